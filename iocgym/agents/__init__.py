@@ -1,0 +1,35 @@
+"""Agents: thesis methods, baselines, their protocols and the registry.
+
+Built-in agents are registered in :mod:`iocgym.agents._builtin` by import path, so importing
+this package stays cheap; each agent module is imported only when the agent is made.
+"""
+
+from iocgym.agents.protocols import (
+    PROTOCOLS,
+    CostLearner,
+    CostToGoLearner,
+    ImageToMotion,
+    PassiveDynamics,
+    Policy,
+    TrajectoryLearner,
+    TrajectoryPredictor,
+)
+from iocgym.agents.registry import AgentSpec, agent_specs, get_spec, load_entry_points, make, register
+from iocgym.agents import _builtin  # noqa: F401  (registers the built-in agents)
+
+__all__ = [
+    "PROTOCOLS",
+    "AgentSpec",
+    "CostLearner",
+    "CostToGoLearner",
+    "ImageToMotion",
+    "PassiveDynamics",
+    "Policy",
+    "TrajectoryLearner",
+    "TrajectoryPredictor",
+    "agent_specs",
+    "get_spec",
+    "load_entry_points",
+    "make",
+    "register",
+]

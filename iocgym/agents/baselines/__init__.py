@@ -1,0 +1,1 @@
+"""Baseline methods the thesis compares against."""

@@ -1,0 +1,28 @@
+"""Benchmarks: one module per thesis experiment, each with ``run(config) -> BenchmarkResult``.
+
+:data:`BENCHMARKS` maps a benchmark name (as in ``iocgym bench NAME``) to the import path of
+its module. A benchmark module defines:
+
+- ``DESCRIPTION``: one line;
+- ``PROTOCOL``: the agent protocol name its agents implement, or ``None``;
+- ``DEFAULT_AGENTS``: agent names run when ``--agents`` is not given;
+- ``run(config: BenchmarkConfig) -> BenchmarkResult``.
+
+:func:`iocgym.benchmarks.common.finish` writes ``table.md``, ``table.csv`` and prints the table.
+"""
+
+from __future__ import annotations
+
+from importlib import import_module
+from types import ModuleType
+
+BENCHMARKS: dict[str, str] = {
+    # One line per benchmark: "name": "iocgym.benchmarks.module",
+}
+
+
+def get_benchmark(name: str) -> ModuleType:
+    """Import the module of benchmark ``name``; a ValueError lists the known names."""
+    if name not in BENCHMARKS:
+        raise ValueError(f"unknown benchmark {name!r}; available: {', '.join(sorted(BENCHMARKS)) or '(none)'}")
+    return import_module(BENCHMARKS[name])

@@ -1,0 +1,123 @@
+"""Shared plumbing of the benchmarks: configuration, result tables, progress bars, timing."""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Sequence
+
+from tqdm.auto import tqdm
+
+
+@dataclass
+class BenchmarkConfig:
+    """What ``iocgym bench NAME`` passes to a benchmark's ``run``.
+
+    Attributes:
+        out: the output folder (``results/NAME`` by default); created by :func:`finish`.
+        quick: the CI size (a benchmark states in its table what ``quick`` shrinks).
+        seed: the master seed; every random draw derives from it.
+        agents: agent names to run, or ``None`` for the benchmark's defaults.
+        progress: show tqdm progress bars.
+        n_jobs: worker processes for benchmarks that parallelize (1 = serial).
+        options: benchmark-specific ``--set key=value`` overrides.
+    """
+
+    out: Path
+    quick: bool = False
+    seed: int = 0
+    agents: list[str] | None = None
+    progress: bool = True
+    n_jobs: int = 1
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class BenchmarkResult:
+    """Rows of the benchmark's table plus the files it wrote."""
+
+    name: str
+    rows: list[dict[str, Any]]
+    columns: list[str]
+    notes: list[str] = field(default_factory=list)
+    files: list[Path] = field(default_factory=list)
+
+    def markdown(self) -> str:
+        return markdown_table(self.rows, self.columns, self.notes)
+
+
+def _fmt(value: Any) -> str:
+    if isinstance(value, float):
+        if value != value:  # NaN
+            return "n/a"
+        if value == 0 or 1e-3 <= abs(value) < 1e5:
+            return f"{value:.4g}"
+        return f"{value:.3e}"
+    return str(value)
+
+
+def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str], notes: Iterable[str] = ()) -> str:
+    """A GitHub-flavoured Markdown table of ``rows`` over ``columns``, notes below it."""
+    lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+    for row in rows:
+        lines.append("| " + " | ".join(_fmt(row.get(c, "")) for c in columns) + " |")
+    notes = list(notes)
+    if notes:
+        lines.append("")
+        lines.extend(f"- {n}" for n in notes)
+    return "\n".join(lines) + "\n"
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and an atomic rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def finish(result: BenchmarkResult, out: Path, echo: bool = True) -> BenchmarkResult:
+    """Write ``table.md`` and ``table.csv`` under ``out`` and print the Markdown table."""
+    out.mkdir(parents=True, exist_ok=True)
+    text = result.markdown()
+    atomic_write_text(out / "table.md", text)
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(result.columns), extrasaction="ignore")
+    writer.writeheader()
+    for row in result.rows:
+        writer.writerow({c: row.get(c, "") for c in result.columns})
+    atomic_write_text(out / "table.csv", buf.getvalue())
+    result.files[:0] = [out / "table.md", out / "table.csv"]
+    if echo:
+        print(text)
+        for f in result.files[2:]:
+            print(f"wrote {f}")
+    return result
+
+
+def progress(iterable: Iterable, config: BenchmarkConfig, desc: str, total: int | None = None) -> Iterator:
+    """A tqdm progress bar over ``iterable`` when ``config.progress`` is set."""
+    return iter(tqdm(iterable, desc=desc, total=total, disable=not config.progress, leave=False))
+
+
+class Timer:
+    """``with Timer() as t: ...`` then ``t.seconds`` (wall clock, perf_counter)."""
+
+    def __enter__(self) -> "Timer":
+        self._start = time.perf_counter()
+        self.seconds = float("nan")
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.seconds = time.perf_counter() - self._start
+
+
+def machine_note() -> str:
+    """One line naming the machine the numbers were measured on."""
+    import platform
+
+    return f"measured on {platform.machine()} {platform.system()}, {os.cpu_count()} cores, Python {platform.python_version()}"

@@ -1,0 +1,1 @@
+"""Numerical building blocks of iocgym (numpy/scipy only: no gymnasium, no torch)."""
