@@ -83,11 +83,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
         return 0
     module = get_benchmark(args.name)
     protocol = getattr(module, "PROTOCOL", None)
+    protocols = (protocol,) if isinstance(protocol, str) else tuple(protocol or ())
     if args.list_agents:
         from iocgym.agents import agent_specs
 
-        for s in agent_specs(protocol):
-            print(f"{s.name:<24} {s.description}")
+        for s in agent_specs():
+            if not protocols or set(protocols) & set(s.protocols):
+                print(f"{s.name:<24} {', '.join(s.protocols):<28} {s.description}")
         return 0
     agents = None
     if args.agents:
@@ -96,8 +98,10 @@ def cmd_bench(args: argparse.Namespace) -> int:
         agents = [a.strip() for a in args.agents.split(",") if a.strip()]
         for a in agents:
             spec = get_spec(a)
-            if protocol is not None and protocol not in spec.protocols:
-                raise CLIError(f"agent {a!r} does not implement {protocol}, which benchmark {args.name!r} needs")
+            if protocols and not set(protocols) & set(spec.protocols):
+                raise CLIError(
+                    f"agent {a!r} implements none of {', '.join(protocols)}, which benchmark {args.name!r} needs"
+                )
     out = Path(args.out) if args.out else Path("results") / args.name
     config = BenchmarkConfig(
         out=out, quick=args.quick, seed=args.seed, agents=agents, progress=not args.quiet,

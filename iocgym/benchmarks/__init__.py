@@ -4,7 +4,7 @@
 its module. A benchmark module defines:
 
 - ``DESCRIPTION``: one line;
-- ``PROTOCOL``: the agent protocol name its agents implement, or ``None``;
+- ``PROTOCOL``: the agent protocol name (or a tuple of names) its agents implement, or ``None``;
 - ``DEFAULT_AGENTS``: agent names run when ``--agents`` is not given;
 - ``run(config: BenchmarkConfig) -> BenchmarkResult``.
 
