@@ -1,0 +1,62 @@
+import numpy as np
+import pytest
+
+from iocgym.datasets import load_uji
+from iocgym.datasets.letters import normalize_character, render_image, resample_strokes, smooth_strokes
+
+
+def test_normalize_centres_and_scales():
+    strokes = [np.array([[10.0, 20.0], [30.0, 60.0]]), np.array([[20.0, 40.0]])]
+    out = normalize_character(strokes, size=2.0)
+    pts = np.concatenate(out)
+    np.testing.assert_allclose((pts.min(0) + pts.max(0)) / 2, 0.0)
+    assert np.isclose(np.ptp(pts, axis=0).max(), 2.0)
+    np.testing.assert_allclose(np.ptp(pts, axis=0), [1.0, 2.0])  # aspect kept
+
+
+def test_smoothing_preserves_a_straight_line_and_reduces_noise():
+    x = np.linspace(0, 1, 100)
+    line = np.column_stack([x, 2 * x])
+    smooth = smooth_strokes([line], sigma=3.0)[0]
+    np.testing.assert_allclose(smooth[15:-15], line[15:-15], atol=1e-9)
+    noisy = line + np.random.default_rng(0).normal(0, 0.01, line.shape)
+    assert np.abs(smooth_strokes([noisy], 3.0)[0] - line)[10:-10].mean() < np.abs(noisy - line)[10:-10].mean() / 2
+    with pytest.raises(ValueError, match="sigma"):
+        smooth_strokes([line], -1)
+
+
+def test_render_horizontal_bar_matches_geometry():
+    # A horizontal bar rendered with width 2 px: ink in the two central rows; its centre line
+    # spans size - 2 margin - width = 22 px, the round caps add 1 px at each end.
+    img = render_image([np.array([[0.0, 0.0], [1.0, 0.0]])], size=28, line_width=2.0, margin=2)
+    assert img.shape == (28, 28) and img.min() >= 0 and img.max() <= 1
+    rows = img.sum(axis=1)
+    assert set(np.flatnonzero(rows > 1.0)) == {13, 14}
+    cols = np.flatnonzero(img.sum(axis=0) > 0.5)
+    assert cols.min() == 2 and cols.max() == 25
+    assert np.isclose(img.sum(), 2.0 * 22 + np.pi * 1.0**2, rtol=0.05)  # area of the stroke
+
+
+def test_render_real_uji_samples(uji_v1_dir):
+    chars = load_uji(1, root=uji_v1_dir, writers=["w01"], labels=["l", "o", "a"])
+    for c in chars:
+        img = render_image(c.strokes)
+        assert img.shape == (28, 28)
+        assert 0 <= img.min() and img.max() <= 1.0 and img.max() > 0.9
+        assert img[:1].sum() == 0 and img[-1:].sum() == 0 and img[:, :1].sum() == 0 and img[:, -1:].sum() == 0
+        ink_rows = np.flatnonzero(img.sum(1) > 0)
+        ink_cols = np.flatnonzero(img.sum(0) > 0)
+        if c.label == "l":  # tall and thin: full height, narrow width
+            assert ink_rows.max() - ink_rows.min() >= 22 and ink_cols.max() - ink_cols.min() < 14
+    # the top of the image is the highest y: an "l" drawn upward still has ink near the top
+    flipped = [np.column_stack([s[:, 0], -s[:, 1]]) for s in chars[0].strokes]
+    assert not np.allclose(render_image(flipped), render_image(chars[0].strokes))
+
+
+def test_resample_strokes_fixed_length(uji_v1_dir):
+    c = load_uji(1, root=uji_v1_dir, writers=["w02"], labels=["x"])[0]
+    out = resample_strokes(c.strokes, 64)
+    assert [s.shape for s in out] == [(64, 2)] * c.n_strokes
+    for s in out:
+        seg = np.linalg.norm(np.diff(s, axis=0), axis=1)
+        assert seg.std() / seg.mean() < 0.15

@@ -1,0 +1,94 @@
+from collections import Counter
+
+import numpy as np
+import pytest
+
+from iocgym.datasets import load_uji
+from iocgym.datasets.uji import parse_v1, parse_v2
+
+
+def test_v1_counts_match_the_published_description(uji_v1_dir):
+    chars = load_uji(1, root=uji_v1_dir)
+    assert len(chars) == 1364
+    assert len({c.writer for c in chars}) == 11
+    counts = Counter(c.label for c in chars)
+    assert len(counts) == 62 and set(counts.values()) == {22}
+    assert sum(c.n_strokes for c in chars) == 1854
+    assert sum(len(c.points) for c in chars) == 74592
+    assert Counter(c.session for c in chars) == {1: 682, 2: 682}
+    per_writer = Counter()
+    for c in chars:
+        per_writer[c.writer] += c.n_strokes
+    assert per_writer["w01"] == 146 and per_writer["w07"] == 188
+
+
+def test_v1_y_points_up(uji_v1_dir):
+    # A descender ("g", "p", "y") reaches lower than the character's own x-height body;
+    # with y up, the lowest point of "g" lies well below the mean of its points.
+    chars = load_uji(1, root=uji_v1_dir, labels=["g", "p", "y"])
+    for c in chars:
+        pts = c.points
+        assert pts[:, 1].min() < pts[:, 1].mean() - 0.25 * np.ptp(pts[:, 1])
+
+
+def _write_v2(chars, path):
+    lines = ["// UJI Pen Characters v2 fixture written by the test", "// ASCII char: mixed"]
+    for c in chars:
+        lines.append(f"WORD {c.label} trn_UJI_W{int(c.writer[1:]):02d}-{c.session:02d}")
+        lines.append(f"  NUMSTROKES {c.n_strokes}")
+        for s in c.strokes:
+            flat = " ".join(f"{int(x)} {int(-y)}" for x, y in s)  # back to y down
+            lines.append(f"  POINTS {len(s)} # {flat}")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def test_v2_fixture_parses_to_the_same_points(uji_v1_dir, tmp_path):
+    v1 = load_uji(1, root=uji_v1_dir, writers=["w01", "w02"])
+    _write_v2(v1, tmp_path / "ujipenchars2.txt")
+    v2 = load_uji(2, root=tmp_path)
+    assert len(v2) == len(v1) == 248
+    for a, b in zip(v1, v2):
+        assert (a.label, a.session, b.writer, b.split) == (b.label, b.session, f"UJI_W{a.writer[1:]}", "trn")
+        assert a.n_strokes == b.n_strokes
+        for sa, sb in zip(a.strokes, b.strokes):
+            np.testing.assert_array_equal(sa, sb)
+
+
+def test_corrupt_v1_line_names_file_and_line(uji_v1_dir, tmp_path):
+    lines = (uji_v1_dir / "UJIpenchars-w01").read_text().splitlines()
+    idx = next(i for i, l in enumerate(lines) if l.strip() and l[0] == " ")
+    lines[idx] = " 557 abc"
+    bad = tmp_path / "UJIpenchars-w01"
+    bad.write_text("\n".join(lines))
+    with pytest.raises(ValueError, match=rf"UJIpenchars-w01, line {idx + 1}: non-integer"):
+        parse_v1(bad)
+
+
+def test_truncated_v1_file_is_reported(uji_v1_dir, tmp_path):
+    text = (uji_v1_dir / "UJIpenchars-w03").read_text()
+    cut = tmp_path / "UJIpenchars-w03"
+    cut.write_text(text[: len(text) // 2])
+    with pytest.raises(ValueError, match="UJIpenchars-w03.*(truncated|ends inside)"):
+        parse_v1(cut)
+
+
+def test_truncated_v2_file_is_reported(tmp_path):
+    path = tmp_path / "ujipenchars2.txt"
+    path.write_text("WORD a trn_UJI_W01-01\n  NUMSTROKES 2\n  POINTS 2 # 1 2 3 4\n")
+    with pytest.raises(ValueError, match="ujipenchars2.txt, line .*truncated"):
+        parse_v2(path)
+    path.write_text("WORD a trn_UJI_W01-01\n  NUMSTROKES 1\n  POINTS 3 # 1 2 3 4\n")
+    with pytest.raises(ValueError, match="announces 3 points but has 4"):
+        parse_v2(path)
+
+
+def test_unknown_letter_and_writer_list_what_exists(uji_v1_dir):
+    with pytest.raises(ValueError, match=r"unknown UJI v1 character\(s\) \['\?'\]; available: 0 1 2"):
+        load_uji(1, root=uji_v1_dir, labels=["?"])
+    with pytest.raises(ValueError, match="available: w01, w02"):
+        load_uji(1, root=uji_v1_dir, writers=["w99"])
+
+
+def test_missing_files_say_how_to_get_them(tmp_path):
+    with pytest.raises(FileNotFoundError, match="iocgym data download uji --version 1"):
+        load_uji(1, root=tmp_path)
