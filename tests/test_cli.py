@@ -1,0 +1,44 @@
+"""The ``iocgym`` command as a user runs it (a real subprocess)."""
+
+import subprocess
+import sys
+
+import iocgym
+from iocgym.envs import ENV_SPECS
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "iocgym.cli", *args], capture_output=True, text=True, timeout=120)
+
+
+def test_envs_lists_every_registered_id():
+    out = _run("envs")
+    assert out.returncode == 0
+    for spec in ENV_SPECS:
+        assert spec.id in out.stdout
+
+
+def test_data_info_reports_the_shared_datasets():
+    out = _run("data", "info")
+    assert out.returncode == 0, out.stderr
+    assert "LASA handwriting: 30 shapes" in out.stdout
+    assert "UJI Pen Characters v1: 1364 samples, 11 writers, 62 characters" in out.stdout
+
+
+def test_user_mistakes_are_one_line_with_exit_2():
+    for args, needle in [
+        (("bench", "no-such-benchmark"), "unknown benchmark 'no-such-benchmark'"),
+        (("agents", "--protocol", "Nope"), "unknown protocol 'Nope'; allowed:"),
+    ]:
+        out = _run(*args)
+        assert out.returncode == 2
+        assert out.stderr.strip().count("\n") == 0 and needle in out.stderr
+        assert "Traceback" not in out.stderr
+    out = _run("data", "download", "uji", "--version", "3")
+    assert out.returncode == 2 and "invalid choice" in out.stderr
+
+
+def test_version_and_help():
+    assert iocgym.__version__
+    out = _run("--help")
+    assert out.returncode == 0 and "bench" in out.stdout

@@ -1,0 +1,89 @@
+"""The downloader against a real HTTP server on 127.0.0.1."""
+
+import hashlib
+import http.server
+import io
+import threading
+import zipfile
+
+import pytest
+
+from iocgym.datasets.download import download_uji
+
+
+def _zip(files: dict[str, bytes]) -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w") as zf:
+        for name, data in files.items():
+            zf.writestr(f"uji/{name}", data)
+    return buf.getvalue()
+
+
+PAYLOAD = b"WORD a trn_UJI_W01-01\n  NUMSTROKES 1\n  POINTS 2 # 1 2 3 4\n"
+ARCHIVE = _zip({"ujipenchars2.txt": PAYLOAD, "README": b"x"})
+
+
+class _Handler(http.server.BaseHTTPRequestHandler):
+    def do_GET(self):  # noqa: N802
+        if self.path == "/good.zip":
+            body, length = ARCHIVE, len(ARCHIVE)
+        elif self.path == "/truncated.zip":
+            body, length = ARCHIVE[: len(ARCHIVE) // 2], len(ARCHIVE)
+        else:
+            self.send_error(404)
+            return
+        self.send_response(200)
+        self.send_header("Content-Type", "application/zip")
+        self.send_header("Content-Length", str(length))
+        self.end_headers()
+        self.wfile.write(body)
+        self.wfile.flush()
+        self.close_connection = True
+
+    def log_message(self, *args):
+        pass
+
+
+@pytest.fixture()
+def server():
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), _Handler)
+    thread = threading.Thread(target=httpd.serve_forever, daemon=True)
+    thread.start()
+    yield f"http://127.0.0.1:{httpd.server_address[1]}"
+    httpd.shutdown()
+    httpd.server_close()
+
+
+def _checks(data: bytes = PAYLOAD) -> dict:
+    return {"file_sha256": {"ujipenchars2.txt": hashlib.sha256(data).hexdigest()},
+            "archive_sha256": hashlib.sha256(ARCHIVE).hexdigest()}
+
+
+def test_good_file_is_installed(server, tmp_path):
+    dest = download_uji(2, url=f"{server}/good.zip", dest=tmp_path / "v2", progress=False, **_checks())
+    assert (dest / "ujipenchars2.txt").read_bytes() == PAYLOAD
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v2"]  # no staging folder left
+    # a second call finds the files and does not download again (the server is not asked)
+    again = download_uji(2, url=f"{server}/missing.zip", dest=dest, progress=False, **_checks())
+    assert again == dest
+
+
+def test_wrong_checksum_writes_nothing(server, tmp_path):
+    with pytest.raises(ValueError, match="sha256 of .*expected 0+; nothing was written"):
+        download_uji(2, url=f"{server}/good.zip", dest=tmp_path / "v2", progress=False,
+                     archive_sha256="0" * 64, file_sha256=_checks()["file_sha256"])
+    with pytest.raises(ValueError, match="sha256 of ujipenchars2.txt"):
+        download_uji(2, url=f"{server}/good.zip", dest=tmp_path / "v2", progress=False,
+                     file_sha256={"ujipenchars2.txt": "f" * 64})
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_truncated_transfer_is_detected(server, tmp_path):
+    with pytest.raises(ValueError, match="truncated|broke off"):
+        download_uji(2, url=f"{server}/truncated.zip", dest=tmp_path / "v2", progress=False, **_checks())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_unreachable_server_is_a_clear_error(server, tmp_path):
+    with pytest.raises(ValueError, match="cannot download"):
+        download_uji(2, url=f"{server}/nothing-here.zip", dest=tmp_path / "v2", progress=False, **_checks())
