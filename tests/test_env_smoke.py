@@ -1,0 +1,110 @@
+"""Smoke suite over every registered ``iocgym/`` environment.
+
+Run it alone with ``python -m pytest tests/test_env_smoke.py``. For each id: gymnasium's
+``check_env`` (render check included), Stable-Baselines3's ``check_env``, seeded determinism of
+a 50-step random rollout, a pickle round trip, the ``rgb_array`` frame shape, and ``close()``.
+"""
+
+from __future__ import annotations
+
+import pickle
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import iocgym  # noqa: F401  (registers the environments)
+from iocgym.envs import env_ids
+
+IDS = env_ids()
+
+
+def _rollout(env: gym.Env, seed: int, n_steps: int = 50) -> tuple[list, list]:
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    observations, rewards = [obs], []
+    for _ in range(n_steps):
+        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        observations.append(obs)
+        rewards.append(float(reward))
+        if terminated or truncated:
+            obs, _ = env.reset()
+            observations.append(obs)
+    return observations, rewards
+
+
+def _flat(observations: list) -> np.ndarray:
+    return np.concatenate([gym.spaces.flatten(gym.spaces.Box(-np.inf, np.inf, np.shape(o)), o)
+                           if not isinstance(o, dict) else np.concatenate([np.ravel(v) for v in o.values()])
+                           for o in observations])
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_gymnasium_check_env(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make(env_id, render_mode="rgb_array").unwrapped
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            check_env(env, skip_render_check=False)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_sb3_check_env(env_id):
+    from stable_baselines3.common.env_checker import check_env
+
+    env = gym.make(env_id)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            check_env(env, warn=False)
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_seeded_rollouts_are_identical(env_id):
+    a, b = gym.make(env_id), gym.make(env_id)
+    try:
+        obs_a, rew_a = _rollout(a, seed=123)
+        obs_b, rew_b = _rollout(b, seed=123)
+        np.testing.assert_array_equal(_flat(obs_a), _flat(obs_b))
+        np.testing.assert_array_equal(rew_a, rew_b)
+        obs_c, _ = _rollout(a, seed=124)
+        assert not np.array_equal(_flat(obs_a), _flat(obs_c))  # the seed matters
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_pickle_round_trip_continues_identically(env_id):
+    env = gym.make(env_id)
+    try:
+        env.reset(seed=7)
+        env.action_space.seed(7)
+        action = env.action_space.sample()
+        clone = pickle.loads(pickle.dumps(env))
+        out_a = env.step(action)
+        out_b = clone.step(action)
+        np.testing.assert_array_equal(_flat([out_a[0]]), _flat([out_b[0]]))
+        assert out_a[1] == out_b[1]
+        clone.close()
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_render_rgb_array_shape_and_close(env_id):
+    env = gym.make(env_id, render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
+    assert frame.ndim == 3 and frame.shape[2] == 3 and min(frame.shape[:2]) >= 32
+    assert frame.std() > 0  # not a blank image
+    env.close()
+    env.close()  # closing twice is harmless
