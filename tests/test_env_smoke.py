@@ -45,6 +45,9 @@ def test_gymnasium_check_env(env_id):
     from gymnasium.utils.env_checker import check_env
 
     env = gym.make(env_id, render_mode="rgb_array").unwrapped
+    # check_env makes one env per declared render mode; "human" needs a display (GLFW window),
+    # which headless CI does not have, so only the offscreen modes are exercised here.
+    env.metadata = {**env.metadata, "render_modes": [m for m in env.metadata["render_modes"] if m != "human"]}
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

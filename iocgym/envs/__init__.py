@@ -27,6 +27,7 @@ class EnvSpec:
 
 ENV_SPECS: list[EnvSpec] = [
     # One line per environment; keep sorted by thesis section.
+    EnvSpec("iocgym/AllegroPenWriting-v0", "iocgym.envs.allegro_pen_writing:AllegroPenWritingEnv", "16-DOF Allegro hand writes with a pen held by thumb, index and middle finger (virtual-frame grasp)", "3.6.2"),
 ]
 
 

@@ -1,0 +1,341 @@
+"""AllegroPenWriting-v0: a 16-DOF Allegro hand writes with a pen held by three fingers (3.6.2)."""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from typing import Any
+
+import mujoco
+import numpy as np
+from gymnasium import spaces
+from gymnasium.envs.mujoco import MujocoEnv
+
+from iocgym.envs import allegro_model as am
+from iocgym.envs.letters import letter_path
+
+_TRIPOD_JOINTS = np.array([am.JOINT_NAMES.index(f"{f}_j{k}") for f in am.TRIPOD for k in range(4)])
+
+
+def _rotvec(R: np.ndarray) -> np.ndarray:
+    """The rotation vector (axis * angle) of a rotation matrix."""
+    cos = np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)
+    angle = np.arccos(cos)
+    vee = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if angle < 1e-6:
+        return 0.5 * vee
+    if np.pi - angle < 1e-4:  # near a half turn: axis from the symmetric part
+        axis = np.sqrt(np.maximum((np.diag(R) + 1.0) / 2.0, 0.0))
+        axis *= np.sign(vee + (vee == 0))
+        return axis / np.linalg.norm(axis) * angle
+    return vee * (angle / (2.0 * np.sin(angle)))
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross is slow for single small vectors)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _skew_stack(v: np.ndarray) -> np.ndarray:
+    """Skew-symmetric matrices (n, 3, 3) of (n, 3) vectors: ``_skew_stack(v)[i] @ f = v[i] x f``."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
+    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
+    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
+    return out
+
+
+class AllegroPenWritingEnv(MujocoEnv):
+    """The Allegro hand of 3.6.2 writing a letter with a pen held by thumb, index and middle finger.
+
+    The palm is fixed above a sheet of paper (the plane z = 0). The pen's pose follows the
+    virtual object frame of the three fingertips (origin = mean of the tips, axes from cross
+    products of tip-to-tip vectors, pen tip ``PEN_TIP_OFFSET`` along the pen axis; Fig. 3.11,
+    :func:`iocgym.envs.allegro_model.virtual_frame`). In simulation this is an **object-level
+    impedance grasp**: the pen is a free rigid body pulled toward the virtual frame by a
+    spatial spring-damper (``grasp_stiffness``, ``grasp_rot_stiffness``, critically damped),
+    and the opposite wrench is applied to the three fingertips (the minimum-norm tip forces
+    with that resultant force and moment). Paper contact on the pen tip therefore pushes back on
+    the fingers through the grasp, as a real grasp would, while a pen free of contact sits at
+    kappa(q) (:meth:`kappa`).
+
+    ## Action space
+    ``Box(-1, 1, (12,), float32)``: position-servo targets of the tripod's joints in the order
+    thumb j0-j3, index j0-j3, middle j0-j3 (robots.md joints 12-15, 0-3, 4-7), each mapped
+    affinely from [-1, 1] onto its joint range. The ring finger is held curled at its reference
+    pose. Out-of-range actions are clipped; NaN or infinite actions raise a ValueError.
+
+    ## Observation space
+    ``Box(-inf, inf, (52,), float64)``:
+
+    | index | observation |
+    | --- | --- |
+    | 0-15 | joint angles (index, middle, ring, thumb; 4 each) |
+    | 16-31 | joint velocities |
+    | 32-34 | pen-tip position in the paper frame (m) |
+    | 35-37 | pen axis (unit vector from grasp toward tip) in the paper frame |
+    | 38 | pen-tip normal contact force (N) |
+    | 39 | task phase in [0, 1] |
+    | 40-51 | the next ``N_PREVIEW = 6`` reference points of the letter minus the pen tip (x, y) |
+
+    ## Rewards
+    ``reward = -(tracking + lift_penalty * (pen off the paper) + effort * |a_t - a_{t-1}|^2)``
+    with ``tracking = (|tip_xy - ref_xy(phase)| / scale)^2``. Each term is in ``info``.
+
+    ## Episode end
+    Truncated after ``horizon`` steps (``phase`` reaches 1); terminated only if the simulation
+    becomes non-finite.
+
+    ## Reset options
+    ``reset(options={"letter": "e", "source": "uji"|"lasa", "scale": 0.025, "qpos": ...})``:
+    the letter to write (:func:`iocgym.envs.letters.letter_path`; unknown letters list the
+    available ones), its size in metres, and optionally an initial hand pose (16 joint angles).
+    The default letter is LASA's ``GShape`` (always installed); the thesis's "e" is
+    ``letter="e", source="uji"`` (needs UJI v1 in the data home).
+    The default start is the reference tripod grasp (robots.md 5.3) with seeded joint noise
+    ``init_noise`` (rad), its pen tip hovering above the letter's centre.
+
+    ## Version history
+    - v0: initial version (iocgym 0.1).
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}
+    N_PREVIEW = 6
+
+    def __init__(
+        self,
+        letter: str = "GShape",
+        source: str = "lasa",
+        scale: float = 0.025,
+        horizon: int = 200,
+        frame_skip: int = 10,
+        grasp_stiffness: float = 2000.0,
+        grasp_rot_stiffness: float = 4.0,
+        lift_penalty: float = 1.0,
+        effort: float = 0.01,
+        init_noise: float = 0.01,
+        render_mode: str | None = None,
+        width: int = 480,
+        height: int = 360,
+    ) -> None:
+        if horizon < 2:
+            raise ValueError(f"horizon must be at least 2, got {horizon}")
+        if min(grasp_stiffness, grasp_rot_stiffness) <= 0:
+            raise ValueError("grasp stiffnesses must be positive")
+        self.letter, self.source, self.scale = letter, source, float(scale)
+        self.horizon = int(horizon)
+        self.grasp_stiffness, self.grasp_rot_stiffness = float(grasp_stiffness), float(grasp_rot_stiffness)
+        self.lift_penalty, self.effort, self.init_noise = float(lift_penalty), float(effort), float(init_noise)
+        self._reference = letter_path(letter, source, self.scale, self.horizon + 1)
+        obs_space = spaces.Box(-np.inf, np.inf, (40 + 2 * self.N_PREVIEW,), np.float64)
+        super().__init__(
+            str(am.MODEL_FILE), frame_skip, obs_space, render_mode=render_mode, width=width, height=height,
+            camera_name="paper_cam",
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, (len(_TRIPOD_JOINTS),), np.float32)
+        m = self.model
+        self._tip_sites = [m.site(f"{f}_tip").id for f in am.TRIPOD]
+        self._tip_bodies = [m.body(f"{f}_tip").id for f in am.TRIPOD]
+        self._pen_body = m.body("pen").id
+        self._pen_tip_site = m.site("pen_tip").id
+        self._pen_tip_geom = m.geom("pen_tip_geom").id
+        self._paper_geom = m.geom("paper").id
+        self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in am.JOINT_NAMES])
+        self._vadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in am.JOINT_NAMES])
+        self._pen_qadr = m.jnt_qposadr[m.joint("pen_free").id]
+        self._pen_vadr = m.jnt_dofadr[m.joint("pen_free").id]
+        self._lo, self._hi = am.JOINT_RANGES[:, 0], am.JOINT_RANGES[:, 1]
+        self._mass = float(m.body_mass[self._pen_body])
+        inertia = m.body_inertia[self._pen_body].copy()
+        # Rotational grasp gains per principal axis of the pen: the axial axis gets the same
+        # natural frequency as the transverse ones (its inertia is smaller), each critically damped.
+        self._rot_k = self.grasp_rot_stiffness * inertia / inertia[:2].max()
+        self._rot_d = 2.0 * np.sqrt(self._rot_k * inertia)
+        self._lin_d = 2.0 * np.sqrt(self.grasp_stiffness * self._mass)
+        self._eye_row = np.hstack([np.eye(3)] * 3)
+        self._zero3 = np.zeros(3)
+        self._t = 0
+        self._prev_action = np.zeros(len(_TRIPOD_JOINTS))
+        self._prev_frame: tuple[np.ndarray, np.ndarray] | None = None
+        self._offset = np.zeros(2)
+
+    # ------------------------------------------------------------------ kinematics for learners
+    def kappa(self, q: np.ndarray) -> np.ndarray:
+        """kappa(q): pen-tip position in the paper frame for (n, 16) or (16,) joint angles (numpy FK).
+
+        Evaluations only, as the Alg. 2 decoder needs (3.5.2); includes the letter offset so
+        that it is in the same frame as :attr:`reference`.
+        """
+        return am.pen_tip(q) - np.array([*self._offset, 0.0])
+
+    def kappa_tripod(self, q_tripod: np.ndarray) -> np.ndarray:
+        """kappa for the 12 tripod joints (action order) with the ring finger at its reference pose."""
+        q_tripod = np.asarray(q_tripod, dtype=np.float64)
+        full = np.broadcast_to(am.reference_qpos(), q_tripod.shape[:-1] + (16,)).copy()
+        full[..., _TRIPOD_JOINTS] = q_tripod
+        return self.kappa(full.reshape(-1, 16)).reshape(q_tripod.shape[:-1] + (3,))
+
+    @property
+    def reference(self) -> np.ndarray:
+        """The letter's target path ``(horizon + 1, 2)`` in the paper frame (metres)."""
+        return self._reference.copy()
+
+    def action_to_joints(self, action: np.ndarray) -> np.ndarray:
+        """Tripod joint targets (rad) of normalized actions (..., 12)."""
+        lo, hi = self._lo[_TRIPOD_JOINTS], self._hi[_TRIPOD_JOINTS]
+        return lo + (np.clip(action, -1.0, 1.0) + 1.0) * 0.5 * (hi - lo)
+
+    def joints_to_action(self, q_tripod: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`action_to_joints` (joint angles (..., 12) -> actions in [-1, 1])."""
+        lo, hi = self._lo[_TRIPOD_JOINTS], self._hi[_TRIPOD_JOINTS]
+        return np.clip(2.0 * (np.asarray(q_tripod) - lo) / (hi - lo) - 1.0, -1.0, 1.0)
+
+    # ------------------------------------------------------------------ simulation
+    def _grasp_wrench(self) -> None:
+        """Object-level impedance between the pen and the fingertip virtual frame, with reaction.
+
+        Runs every physics step (1 ms), so it is written for small-array speed: the virtual
+        frame inline (same formulas as :func:`~iocgym.envs.allegro_model.virtual_frame`), and the
+        min-norm tip forces from the 6x6 normal equations ``f = -A^T (A A^T)^-1 [F; M]``.
+        """
+        d = self.data
+        tips = d.site_xpos[self._tip_sites]
+        a, b = tips[1] - tips[0], tips[2] - tips[0]
+        normal = _cross(a, b)
+        x = a / np.sqrt(a @ a)
+        z = normal / np.sqrt(normal @ normal)
+        R_v = np.column_stack([x, _cross(z, x), z])
+        origin = tips.mean(axis=0)
+        inv_dt = 1.0 / self.model.opt.timestep
+        if self._prev_frame is None:
+            v_frame, w_frame = np.zeros(3), np.zeros(3)
+        else:
+            v_frame = (origin - self._prev_frame[0]) * inv_dt
+            w_frame = _rotvec(R_v @ self._prev_frame[1].T) * inv_dt
+        self._prev_frame = (origin, R_v)
+        p = d.xpos[self._pen_body]
+        R_p = d.xmat[self._pen_body].reshape(3, 3)
+        v_p = d.qvel[self._pen_vadr:self._pen_vadr + 3]
+        w_body = d.qvel[self._pen_vadr + 3:self._pen_vadr + 6]  # free joint: angular velocity in the body frame
+        k = self.grasp_stiffness
+        force = k * (origin - p) + self._lin_d * (v_frame - v_p)
+        err_body = R_p.T @ _rotvec(R_v @ R_p.T)
+        torque = R_p @ (self._rot_k * err_body + self._rot_d * (R_p.T @ w_frame - w_body))
+        d.xfrc_applied[self._pen_body, :3] = force
+        d.xfrc_applied[self._pen_body, 3:] = torque
+        # Reaction on the fingertips: min-norm forces f_i with sum f_i = -F, sum r_i x f_i = -M.
+        arms = tips - p
+        S = _skew_stack(arms)  # (3, 3, 3)
+        A = np.empty((6, 9))
+        A[:3] = self._eye_row
+        A[3:] = S.transpose(1, 0, 2).reshape(3, 9)
+        f = -A.T @ np.linalg.solve(A @ A.T, np.concatenate([force, torque]))
+        qfrc = d.qfrc_applied
+        qfrc[:] = 0.0
+        for i in range(3):
+            mujoco.mj_applyFT(self.model, d, f[3 * i:3 * i + 3], self._zero3, tips[i], self._tip_bodies[i], qfrc)
+
+    def _step_mujoco_simulation(self, ctrl: np.ndarray, n_frames: int) -> None:
+        self.data.ctrl[:] = ctrl
+        for _ in range(n_frames):
+            self._grasp_wrench()
+            mujoco.mj_step(self.model, self.data)
+        mujoco.mj_rnePostConstraint(self.model, self.data)
+
+    def contact_force(self) -> float:
+        """Normal force (N) between the pen tip and the paper."""
+        total = 0.0
+        wrench = np.zeros(6)
+        for i in range(self.data.ncon):
+            c = self.data.contact[i]
+            if {c.geom1, c.geom2} == {self._pen_tip_geom, self._paper_geom}:
+                mujoco.mj_contactForce(self.model, self.data, i, wrench)
+                total += wrench[0]
+        return float(total)
+
+    def pen_tip_position(self) -> np.ndarray:
+        """The simulated pen-tip centre in the paper frame (letter offset removed)."""
+        return self.data.site_xpos[self._pen_tip_site] - np.array([*self._offset, 0.0])
+
+    # ------------------------------------------------------------------ gymnasium API
+    def _phase(self) -> float:
+        return min(self._t / self.horizon, 1.0)
+
+    def _get_obs(self) -> np.ndarray:
+        d = self.data
+        tip = self.pen_tip_position()
+        axis = d.xmat[self._pen_body].reshape(3, 3)[:, 2]
+        idx = np.minimum(self._t + 1 + np.arange(self.N_PREVIEW), self.horizon)
+        preview = (self._reference[idx] - tip[:2]).ravel()
+        return np.concatenate([
+            d.qpos[self._qadr], d.qvel[self._vadr], tip, axis, [self.contact_force(), self._phase()], preview,
+        ])
+
+    def reset_model(self) -> np.ndarray:
+        raise RuntimeError("AllegroPenWritingEnv resets through reset(seed, options)")
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super(MujocoEnv, self).reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"letter", "source", "scale", "qpos"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: letter, source, scale, qpos")
+        if {"letter", "source", "scale"} & set(options):
+            self.letter = options.get("letter", self.letter)
+            self.source = options.get("source", self.source)
+            self.scale = float(options.get("scale", self.scale))
+            self._reference = letter_path(self.letter, self.source, self.scale, self.horizon + 1)
+        mujoco.mj_resetData(self.model, self.data)
+        if "qpos" in options:
+            q = np.asarray(options["qpos"], dtype=np.float64)
+            if q.shape != (16,) or not np.all(np.isfinite(q)):
+                raise ValueError(f"options['qpos'] must be 16 finite joint angles, got shape {q.shape}")
+        else:
+            q = am.reference_qpos() + self.np_random.normal(0.0, self.init_noise, 16)
+        q = np.clip(q, self._lo, self._hi)
+        self.data.qpos[self._qadr] = q
+        self.data.ctrl[:] = q
+        origin, R = am.pen_pose(q)
+        self.data.qpos[self._pen_qadr:self._pen_qadr + 3] = origin
+        self.data.qpos[self._pen_qadr + 3:self._pen_qadr + 7] = am.mat_to_quat(R)
+        # The letter is written around the start point of the pen tip.
+        self._offset = am.pen_tip(q)[:2] - self._reference[0]
+        self._t = 0
+        self._prev_frame = None
+        self._prev_action = self.joints_to_action(q[_TRIPOD_JOINTS])
+        mujoco.mj_forward(self.model, self.data)
+        return self._get_obs(), {"reference": self._reference[0].copy(), "offset": self._offset.copy()}
+
+    def step(self, action: np.ndarray):
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self.action_space.shape:
+            raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
+        if not np.all(np.isfinite(action)):
+            raise ValueError("action contains NaN or infinite values; actions must be finite (they are clipped to [-1, 1])")
+        action = np.clip(action, -1.0, 1.0)
+        ctrl = self.data.ctrl.copy()
+        ctrl[_TRIPOD_JOINTS] = self.action_to_joints(action)
+        self.do_simulation(ctrl, self.frame_skip)
+        self._t += 1
+        tip = self.pen_tip_position()
+        ref = self._reference[min(self._t, self.horizon)]
+        force = self.contact_force()
+        tracking = float(np.sum((tip[:2] - ref) ** 2) / self.scale**2)
+        lifted = force <= 0.0
+        effort = float(np.sum((action - self._prev_action) ** 2))
+        self._prev_action = action
+        reward = -(tracking + self.lift_penalty * lifted + self.effort * effort)
+        finite = bool(np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel)))
+        obs = self._get_obs() if finite else np.zeros(self.observation_space.shape)
+        info = {
+            "tracking_error": float(np.linalg.norm(tip[:2] - ref)), "reward_tracking": -tracking,
+            "reward_lift": -self.lift_penalty * lifted, "reward_effort": -self.effort * effort,
+            "contact": not lifted, "normal_force": force, "pen_tip": tip, "reference": ref.copy(),
+            "kappa": self.kappa(self.data.qpos[self._qadr]), "phase": self._phase(),
+        }
+        if self.render_mode == "human":
+            self.render()
+        truncated = self._t >= self.horizon
+        return obs, float(reward), not finite, truncated and finite, info

@@ -1,0 +1,132 @@
+"""AllegroPenWriting-v0: kinematics against robots.md, the virtual frame, the simulated grasp."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from iocgym.envs import allegro_model as am
+from iocgym.envs.allegro_pen_writing import _TRIPOD_JOINTS, AllegroPenWritingEnv
+
+
+def test_model_file_is_up_to_date():
+    assert am.MODEL_FILE.read_text() == am.build_mjcf()
+
+
+def test_fingertips_match_the_published_tip_centres():
+    # robots.md 4.4: tip-sphere centres in the palm frame (rounded to 0.1 mm there)
+    tips = am.fingertip_positions(np.zeros(16))
+    np.testing.assert_allclose(tips["ff"], [0, 0.0553, 0.1334], atol=6e-5)
+    np.testing.assert_allclose(tips["mf"], [0, 0, 0.1362], atol=6e-5)
+    np.testing.assert_allclose(tips["rf"], [0, -0.0553, 0.1334], atol=6e-5)
+    q = np.zeros(16)
+    q[12] = 1.396
+    np.testing.assert_allclose(am.fingertip_positions(q)["th"], [0.1317, 0.0383, -0.0747], atol=6e-5)
+    # robots.md 5.3: the reference tripod has all three tip spacings 0.034 m
+    t = am.fingertip_positions(am.reference_qpos())
+    for a, b in [("th", "ff"), ("ff", "mf"), ("mf", "th")]:
+        assert abs(np.linalg.norm(t[a] - t[b]) - 0.034) < 5e-4
+
+
+def test_mujoco_model_matches_numpy_kinematics_at_random_joints():
+    model = mujoco.MjModel.from_xml_path(str(am.MODEL_FILE))
+    data = mujoco.MjData(model)
+    qadr = [model.jnt_qposadr[model.joint(n).id] for n in am.JOINT_NAMES]
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        q = rng.uniform(am.JOINT_RANGES[:, 0], am.JOINT_RANGES[:, 1])
+        data.qpos[qadr] = q
+        mujoco.mj_kinematics(model, data)
+        tips = am.fingertip_positions(q)
+        for f in am.FINGERS:
+            world = data.site(f"{f}_tip").xpos
+            palm = am.PALM_ROT.T @ (world - am.PALM_POS)
+            np.testing.assert_allclose(palm, tips[f], atol=1e-6)
+
+
+def test_virtual_frame_is_right_handed_and_orthonormal():
+    rng = np.random.default_rng(1)
+    pts = rng.normal(size=(200, 3, 3))
+    origin, R = am.virtual_frame(pts[:, 0], pts[:, 1], pts[:, 2])
+    np.testing.assert_allclose(origin, pts.mean(axis=1), atol=1e-12)
+    np.testing.assert_allclose(R.transpose(0, 2, 1) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, atol=1e-12)
+    # x axis from thumb to index; z along (p_i - p_t) x (p_m - p_t)
+    x = (pts[:, 1] - pts[:, 0]) / np.linalg.norm(pts[:, 1] - pts[:, 0], axis=1, keepdims=True)
+    np.testing.assert_allclose(R[:, :, 0], x, atol=1e-12)
+    assert np.all(np.einsum("ij,ij->i", R[:, :, 2], np.cross(pts[:, 1] - pts[:, 0], pts[:, 2] - pts[:, 0])) > 0)
+
+
+def test_degenerate_fingertips_are_a_clear_error():
+    with pytest.raises(ValueError, match="collinear"):
+        am.virtual_frame(np.zeros(3), np.array([1.0, 0, 0]), np.array([2.0, 0, 0]))
+    with pytest.raises(ValueError, match="coincident"):
+        am.virtual_frame(np.ones(3), np.ones(3), np.zeros(3))
+
+
+def _hold(env, q, seconds=0.3):
+    action = env.joints_to_action(q[_TRIPOD_JOINTS])
+    info = {}
+    for _ in range(int(seconds / env.dt)):
+        _, _, _, _, info = env.step(action)
+    return info
+
+
+def test_simulated_pen_tip_equals_kappa_free_of_contact():
+    env = AllegroPenWritingEnv()
+    rng = np.random.default_rng(2)
+    checked = 0
+    while checked < 4:
+        q = am.reference_qpos() + rng.uniform(-0.08, 0.08, 16)
+        q = np.clip(q, am.JOINT_RANGES[:, 0], am.JOINT_RANGES[:, 1])
+        if am.pen_tip(q)[2] < 0.008:  # keep the pen well above the paper
+            continue
+        env.reset(seed=0, options={"qpos": q})
+        info = _hold(env, q)
+        assert info["normal_force"] == 0.0
+        q_now = env.data.qpos[env._qadr]
+        error = np.linalg.norm(env.pen_tip_position() - env.kappa(q_now))
+        assert error < 1e-3, error
+        checked += 1
+    env.close()
+
+
+def test_paper_contact_pushes_back_on_the_fingers():
+    env = AllegroPenWritingEnv(init_noise=0.0)
+    q = am.reference_qpos()
+    env.reset(seed=0, options={"qpos": q})
+    free = _hold(env, q)
+    # targets that would put the pen tip 4 mm into the paper (gradient steps on kappa's height)
+    pressed = q.copy()
+    for _ in range(100):
+        if am.pen_tip(pressed)[2] < am.PEN_TIP_RADIUS - 0.004:
+            break
+        grad = np.array([(am.pen_tip(pressed + 1e-6 * e)[2] - am.pen_tip(pressed)[2]) / 1e-6 for e in np.eye(16)])
+        grad[~np.isin(np.arange(16), _TRIPOD_JOINTS)] = 0.0
+        pressed -= 0.002 * grad / np.linalg.norm(grad)
+    assert am.pen_tip(pressed)[2] < am.PEN_TIP_RADIUS - 0.004
+    info = _hold(env, pressed, seconds=0.5)
+    assert info["normal_force"] > 0.05 and not np.isclose(free["normal_force"], info["normal_force"])
+    assert env.pen_tip_position()[2] > am.PEN_TIP_RADIUS - 0.0015  # the paper holds the pen up
+    # the fingers themselves were pushed back: kappa of the actual joints lies >= 0.5 mm above
+    # kappa of the commanded ones (not only the soft grasp giving way)
+    assert env.kappa(env.data.qpos[env._qadr])[2] > am.pen_tip(pressed)[2] + 0.0005
+    env.close()
+
+
+def test_bad_actions_and_options():
+    env = AllegroPenWritingEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        env.step(np.full(12, np.nan))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(5))
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"colour": "red"})
+    with pytest.raises(ValueError, match="available"):
+        env.reset(options={"letter": "Omega", "source": "lasa"})
+    env.reset(seed=3)
+    a = env.step(np.full(12, 5.0))[0]
+    env.reset(seed=3)
+    b = env.step(np.ones(12))[0]
+    np.testing.assert_array_equal(a, b)  # out-of-range actions are clipped to [-1, 1]
+    env.close()
