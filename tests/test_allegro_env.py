@@ -91,10 +91,7 @@ def test_simulated_pen_tip_equals_kappa_free_of_contact():
 
 
 def test_paper_contact_pushes_back_on_the_fingers():
-    env = AllegroPenWritingEnv(init_noise=0.0)
     q = am.reference_qpos()
-    env.reset(seed=0, options={"qpos": q})
-    free = _hold(env, q)
     # targets that would put the pen tip 4 mm into the paper (gradient steps on kappa's height)
     pressed = q.copy()
     for _ in range(100):
@@ -104,13 +101,22 @@ def test_paper_contact_pushes_back_on_the_fingers():
         grad[~np.isin(np.arange(16), _TRIPOD_JOINTS)] = 0.0
         pressed -= 0.002 * grad / np.linalg.norm(grad)
     assert am.pen_tip(pressed)[2] < am.PEN_TIP_RADIUS - 0.004
-    info = _hold(env, pressed, seconds=0.5)
-    assert info["normal_force"] > 0.05 and not np.isclose(free["normal_force"], info["normal_force"])
-    assert env.pen_tip_position()[2] > am.PEN_TIP_RADIUS - 0.0015  # the paper holds the pen up
-    # the fingers themselves were pushed back: kappa of the actual joints lies >= 0.5 mm above
-    # kappa of the commanded ones (not only the soft grasp giving way)
-    assert env.kappa(env.data.qpos[env._qadr])[2] > am.pen_tip(pressed)[2] + 0.0005
-    env.close()
+    heights, forces = {}, {}
+    for paper in (True, False):
+        env = AllegroPenWritingEnv(init_noise=0.0)
+        if not paper:  # the same hand and targets with the paper made non-colliding
+            env.model.geom_contype[env._paper_geom] = 0
+            env.model.geom_conaffinity[env._paper_geom] = 0
+        env.reset(seed=0, options={"qpos": q})
+        info = _hold(env, pressed, seconds=0.5)
+        heights[paper] = env.kappa(env.data.qpos[env._qadr])[2]
+        forces[paper] = info["normal_force"]
+        if paper:
+            assert env.pen_tip_position()[2] > am.PEN_TIP_RADIUS - 0.0015  # the paper holds the pen up
+        env.close()
+    assert forces[True] > 0.05 and forces[False] == 0.0
+    # the contact force reaches the fingers: their joints end >= 0.2 mm (in kappa height) higher
+    assert heights[True] > heights[False] + 0.0002
 
 
 def test_bad_actions_and_options():

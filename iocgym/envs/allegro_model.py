@@ -21,10 +21,11 @@ Choices where robots.md leaves room (documented here, constants overridable):
 - The palm is fixed in the world with the orientation that points the pen axis of the
   reference grasp (robots.md 5.3) straight down, and the position that puts the pen tip
   ``HOVER`` above the paper in that grasp.
-- Only the pen tip collides (with the paper); finger, palm and pen-body geoms are visual. The
+- Only the pen tip collides (with the paper; friction 0.2, a pen on paper); finger, palm and pen-body geoms are visual. The
   thesis's kappa ignores finger collisions too.
 - COMs at mid-link with the inertia of a thin rod (robots.md 4.4: the xacro inertias are tiny
-  and at the link origins); servos kp = ``KP`` N m/rad (menagerie's right hand), joint damping ``DAMPING``, torque limit
+  and at the link origins); servos kp = ``KP`` N m/rad (3x menagerie's 10, so that the paper's friction load while
+  writing deflects the joints by < 0.005 rad; the torque limit still caps them), joint damping ``DAMPING``, torque limit
   ``TAU_MAX`` (the real hand is below ~0.7 N m; robots.md 6).
 """
 
@@ -48,7 +49,7 @@ PEN_TIP_RADIUS = 0.0015
 PEN_AXIAL_INERTIA = 1e-5  # raised from m r^2 / 2 = 5.6e-7 so the 1 ms grasp loop stays stable (see the env)
 PEN_TIP_OFFSET = 0.08  # pen tip beyond the grasp centre along the pen axis (robots.md 5.3: 0.06-0.10)
 HOVER = 0.004  # pen tip height above the paper in the reference grasp
-KP = 10.0
+KP = 30.0
 DAMPING = 0.05
 TAU_MAX = 0.7
 TIMESTEP = 0.001
@@ -310,7 +311,7 @@ def build_mjcf() -> str:
     <light pos="0 0 1" dir="0 0 -1" castshadow="false"/>
     <camera name="paper_cam" pos="0.22 -0.30 0.24" mode="targetbody" target="pen"/>
     <geom name="paper" type="box" pos="0 0 -0.002" size="0.12 0.12 0.002" rgba="1 1 1 1"
-          contype="2" conaffinity="2" friction="0.3 0.005 0.0001" solref="0.004 1"/>
+          contype="2" conaffinity="2" friction="0.2 0.005 0.0001" solref="0.004 1"/>
     <body name="palm" pos="{_v(PALM_POS)}" quat="{_v(mat_to_quat(PALM_ROT))}">
       <inertial pos="-0.0093 0 -0.0475" mass="0.4154" diaginertia="0.0005 0.0004 0.0002"/>
       <geom type="box" pos="-0.0093 0 -0.0475" size="0.0204 0.0565 0.0475" class="visual" rgba="0.15 0.15 0.15 1"/>
@@ -322,7 +323,7 @@ def build_mjcf() -> str:
       <geom type="capsule" fromto="0 0 {PEN_TIP_OFFSET - PEN_LENGTH:.6f} 0 0 {PEN_TIP_OFFSET - 0.012:.6f}" size="{PEN_RADIUS}" class="visual" rgba="0.1 0.3 0.8 1"/>
       <geom type="cylinder" fromto="0 0 {PEN_TIP_OFFSET - 0.012:.6f} 0 0 {PEN_TIP_OFFSET:.6f}" size="0.002" class="visual" rgba="0.1 0.1 0.1 1"/>
       <geom name="pen_tip_geom" type="sphere" pos="0 0 {PEN_TIP_OFFSET}" size="{PEN_TIP_RADIUS}" contype="2" conaffinity="2"
-            friction="0.3 0.005 0.0001" solref="0.004 1" rgba="0 0 0 1"/>
+            friction="0.2 0.005 0.0001" solref="0.004 1" rgba="0 0 0 1"/>
       <site name="pen_tip" pos="0 0 {PEN_TIP_OFFSET}" size="0.001"/>
     </body>
   </worldbody>

@@ -11,7 +11,7 @@
     <light pos="0 0 1" dir="0 0 -1" castshadow="false"/>
     <camera name="paper_cam" pos="0.22 -0.30 0.24" mode="targetbody" target="pen"/>
     <geom name="paper" type="box" pos="0 0 -0.002" size="0.12 0.12 0.002" rgba="1 1 1 1"
-          contype="2" conaffinity="2" friction="0.3 0.005 0.0001" solref="0.004 1"/>
+          contype="2" conaffinity="2" friction="0.2 0.005 0.0001" solref="0.004 1"/>
     <body name="palm" pos="-0.0858475104 0.0433331688 0.0875600418" quat="0.303588345 -0.945171286 0.120355131 -0">
       <inertial pos="-0.0093 0 -0.0475" mass="0.4154" diaginertia="0.0005 0.0004 0.0002"/>
       <geom type="box" pos="-0.0093 0 -0.0475" size="0.0204 0.0565 0.0475" class="visual" rgba="0.15 0.15 0.15 1"/>
@@ -122,26 +122,26 @@
       <geom type="capsule" fromto="0 0 -0.060000 0 0 0.068000" size="0.0075" class="visual" rgba="0.1 0.3 0.8 1"/>
       <geom type="cylinder" fromto="0 0 0.068000 0 0 0.080000" size="0.002" class="visual" rgba="0.1 0.1 0.1 1"/>
       <geom name="pen_tip_geom" type="sphere" pos="0 0 0.08" size="0.0015" contype="2" conaffinity="2"
-            friction="0.3 0.005 0.0001" solref="0.004 1" rgba="0 0 0 1"/>
+            friction="0.2 0.005 0.0001" solref="0.004 1" rgba="0 0 0 1"/>
       <site name="pen_tip" pos="0 0 0.08" size="0.001"/>
     </body>
   </worldbody>
   <actuator>
-<position name="ff_a0" joint="ff_j0" kp="10.0" ctrlrange="-0.47 0.47" forcerange="-0.7 0.7"/>
-<position name="ff_a1" joint="ff_j1" kp="10.0" ctrlrange="-0.196 1.61" forcerange="-0.7 0.7"/>
-<position name="ff_a2" joint="ff_j2" kp="10.0" ctrlrange="-0.174 1.709" forcerange="-0.7 0.7"/>
-<position name="ff_a3" joint="ff_j3" kp="10.0" ctrlrange="-0.227 1.618" forcerange="-0.7 0.7"/>
-<position name="mf_a0" joint="mf_j0" kp="10.0" ctrlrange="-0.47 0.47" forcerange="-0.7 0.7"/>
-<position name="mf_a1" joint="mf_j1" kp="10.0" ctrlrange="-0.196 1.61" forcerange="-0.7 0.7"/>
-<position name="mf_a2" joint="mf_j2" kp="10.0" ctrlrange="-0.174 1.709" forcerange="-0.7 0.7"/>
-<position name="mf_a3" joint="mf_j3" kp="10.0" ctrlrange="-0.227 1.618" forcerange="-0.7 0.7"/>
-<position name="rf_a0" joint="rf_j0" kp="10.0" ctrlrange="-0.47 0.47" forcerange="-0.7 0.7"/>
-<position name="rf_a1" joint="rf_j1" kp="10.0" ctrlrange="-0.196 1.61" forcerange="-0.7 0.7"/>
-<position name="rf_a2" joint="rf_j2" kp="10.0" ctrlrange="-0.174 1.709" forcerange="-0.7 0.7"/>
-<position name="rf_a3" joint="rf_j3" kp="10.0" ctrlrange="-0.227 1.618" forcerange="-0.7 0.7"/>
-<position name="th_a0" joint="th_j0" kp="10.0" ctrlrange="0.263 1.396" forcerange="-0.7 0.7"/>
-<position name="th_a1" joint="th_j1" kp="10.0" ctrlrange="-0.105 1.163" forcerange="-0.7 0.7"/>
-<position name="th_a2" joint="th_j2" kp="10.0" ctrlrange="-0.189 1.644" forcerange="-0.7 0.7"/>
-<position name="th_a3" joint="th_j3" kp="10.0" ctrlrange="-0.162 1.719" forcerange="-0.7 0.7"/>
+<position name="ff_a0" joint="ff_j0" kp="30.0" ctrlrange="-0.47 0.47" forcerange="-0.7 0.7"/>
+<position name="ff_a1" joint="ff_j1" kp="30.0" ctrlrange="-0.196 1.61" forcerange="-0.7 0.7"/>
+<position name="ff_a2" joint="ff_j2" kp="30.0" ctrlrange="-0.174 1.709" forcerange="-0.7 0.7"/>
+<position name="ff_a3" joint="ff_j3" kp="30.0" ctrlrange="-0.227 1.618" forcerange="-0.7 0.7"/>
+<position name="mf_a0" joint="mf_j0" kp="30.0" ctrlrange="-0.47 0.47" forcerange="-0.7 0.7"/>
+<position name="mf_a1" joint="mf_j1" kp="30.0" ctrlrange="-0.196 1.61" forcerange="-0.7 0.7"/>
+<position name="mf_a2" joint="mf_j2" kp="30.0" ctrlrange="-0.174 1.709" forcerange="-0.7 0.7"/>
+<position name="mf_a3" joint="mf_j3" kp="30.0" ctrlrange="-0.227 1.618" forcerange="-0.7 0.7"/>
+<position name="rf_a0" joint="rf_j0" kp="30.0" ctrlrange="-0.47 0.47" forcerange="-0.7 0.7"/>
+<position name="rf_a1" joint="rf_j1" kp="30.0" ctrlrange="-0.196 1.61" forcerange="-0.7 0.7"/>
+<position name="rf_a2" joint="rf_j2" kp="30.0" ctrlrange="-0.174 1.709" forcerange="-0.7 0.7"/>
+<position name="rf_a3" joint="rf_j3" kp="30.0" ctrlrange="-0.227 1.618" forcerange="-0.7 0.7"/>
+<position name="th_a0" joint="th_j0" kp="30.0" ctrlrange="0.263 1.396" forcerange="-0.7 0.7"/>
+<position name="th_a1" joint="th_j1" kp="30.0" ctrlrange="-0.105 1.163" forcerange="-0.7 0.7"/>
+<position name="th_a2" joint="th_j2" kp="30.0" ctrlrange="-0.189 1.644" forcerange="-0.7 0.7"/>
+<position name="th_a3" joint="th_j3" kp="30.0" ctrlrange="-0.162 1.719" forcerange="-0.7 0.7"/>
   </actuator>
 </mujoco>

@@ -1,0 +1,279 @@
+"""``iocgym bench allegro-decoding``: decoding a learned letter cost into Allegro finger motion (3.6.2).
+
+The pipeline of Fig. 3.10-3.13:
+
+1. **Encode** (Alg. 1): :class:`~iocgym.agents.structured_cost_ioc.StructuredCostIOC` learns
+   the structured cost of the letter "e" from the single-stroke UJI Pen Characters v1 samples
+   (all writers; the thesis does not say which "e" data it used — LASA's ``heee`` holds three
+   joined e's, so UJI's isolated "e" is the closer match), scaled to ``scale`` metres on the
+   paper and expressed relative to the pen's start point.
+2. **Decode** (Alg. 2): :class:`~iocgym.agents.cem_trajectory_optimizer.CEMTrajectoryOptimizer`
+   searches RBF trajectories of the 12 tripod joints (thumb, index, middle), initialized as
+   straight lines in joint space (constant at the start grasp) with the start fixed by
+   nullspace sampling, 15 samples per iteration. The cost of a rollout is the learned cost of
+   the pen-tip path ``kappa(y_t)`` in the paper plane, plus a pen-height term that keeps the
+   tip pressed ``press_depth`` into the paper, a joint-limit penalty and a smoothness
+   (squared second difference) term. kappa is only evaluated, as in the thesis.
+3. **Execute**: the decoded joint trajectory runs as servo targets in ``AllegroPenWriting-v0``
+   with real paper contact; the written trace is compared with the decoded reference
+   ``kappa(y_t)`` (RMSE at paper scale) and the contact ratio is reported.
+
+The KUKA + Allegro cursive word of Fig. 3.14 (``KukaAllegroWriting-v0``) is not built yet;
+the table says so.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+from typing import Any
+
+import numpy as np
+
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note
+
+DESCRIPTION = "Fig. 3.12-3.13: decode the learned 'e' cost into Allegro tripod finger motion (Alg. 2) and write it"
+PROTOCOL = None
+DEFAULT_AGENTS: list[str] = []
+
+COLUMNS = [
+    "letter", "n_demos", "encode_iters", "encode_s", "decode_iters", "samples", "final_cost",
+    "iters_to_5pct", "iters_to_95pct_drop", "ms_per_iter", "decoded_vs_learned_rmse_mm", "exec_rmse_mm", "contact_ratio",
+]
+
+FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000, "n_samples": 15,
+        "n_basis": 9, "exec_steps": 200, "press_depth": 0.0005}
+QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120}
+
+
+def _minimum_jerk(tau: np.ndarray) -> np.ndarray:
+    return 10 * tau**3 - 15 * tau**4 + 6 * tau**5
+
+
+def uji_letter_demos(label: str = "e", scale: float = 0.02, horizon: int = 50) -> np.ndarray:
+    """Single-stroke UJI v1 samples of ``label`` as ``(N, horizon, 2)`` paths in metres.
+
+    Each sample is centred and scaled so its larger side is ``scale``, lightly smoothed
+    (Gaussian, sigma = 1 sample), traversed along its arc length with a minimum-jerk time law
+    (UJI has no timing), and expressed relative to its start point (the pen's start on the paper).
+    """
+    from iocgym.datasets import load_uji, resample_curve
+    from iocgym.datasets.letters import normalize_character, smooth_strokes
+
+    chars = [c for c in load_uji(1, labels=[label]) if c.n_strokes == 1]
+    if len(chars) < 3:
+        raise ValueError(f"UJI v1 has only {len(chars)} single-stroke {label!r} samples; need at least 3")
+    progress = _minimum_jerk(np.linspace(0.0, 1.0, horizon))
+    demos = []
+    for c in chars:
+        stroke = smooth_strokes(normalize_character(c.strokes, size=scale), sigma=1.0)[0]
+        dense = resample_curve(stroke, 1000)
+        idx = progress * (len(dense) - 1)
+        path = np.stack([np.interp(idx, np.arange(len(dense)), dense[:, k]) for k in range(2)], axis=1)
+        demos.append(path - path[0])
+    return np.stack(demos)
+
+
+def _press_start(env: Any, depth: float) -> np.ndarray:
+    """Tripod joints (action order) near the reference grasp whose pen tip is ``depth`` into the paper.
+
+    Damped Gauss-Newton on kappa's height with a finite-difference Jacobian, keeping the
+    in-plane tip position.
+    """
+    from iocgym.envs import allegro_model as am
+    from iocgym.envs.allegro_pen_writing import _TRIPOD_JOINTS
+
+    q = am.reference_qpos()[_TRIPOD_JOINTS].copy()
+    target = env.kappa_tripod(q).copy()
+    target[2] = am.PEN_TIP_RADIUS - depth
+    for _ in range(50):
+        x = env.kappa_tripod(q)
+        err = target - x
+        if np.linalg.norm(err) < 1e-7:
+            break
+        J = np.stack([(env.kappa_tripod(q + 1e-6 * e) - x) / 1e-6 for e in np.eye(len(q))], axis=1)
+        q = q + J.T @ np.linalg.solve(J @ J.T + 1e-8 * np.eye(3), err)
+    return q
+
+
+def _iters_to_within(curve: np.ndarray, fraction: float = 0.05) -> int:
+    """First iteration after which the cost stays within ``fraction`` of its final value (log-aware)."""
+    final = curve[-1]
+    band = np.abs(curve - final) <= fraction * abs(final)
+    outside = np.flatnonzero(~band)
+    return int(outside[-1] + 1) if outside.size else 0
+
+
+def _iters_to_drop(curve: np.ndarray, fraction: float = 0.95) -> int:
+    """First iteration after which the cost stays below ``c_0 - fraction (c_0 - c_final)``."""
+    level = curve[0] - fraction * (curve[0] - curve[-1])
+    outside = np.flatnonzero(curve > level)
+    return int(outside[-1] + 1) if outside.size else 0
+
+
+def run(config: BenchmarkConfig) -> BenchmarkResult:
+    from threadpoolctl import threadpool_limits
+
+    # The CEM's covariance updates are small (~100 x 100) eigendecompositions, which a
+    # multi-threaded BLAS only slows down (badly so when the cores are shared).
+    with threadpool_limits(limits=1):
+        return _run(config)
+
+
+def _run(config: BenchmarkConfig) -> BenchmarkResult:
+    from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer
+    from iocgym.agents.structured_cost_ioc import StructuredCostIOC
+    from iocgym.envs import allegro_model as am
+    from iocgym.envs.allegro_pen_writing import _TRIPOD_JOINTS, AllegroPenWritingEnv
+
+    p = {**(QUICK if config.quick else FULL), **config.options}
+    unknown = set(config.options) - set(FULL)
+    if unknown:
+        raise ValueError(f"unknown allegro-decoding option(s) {sorted(unknown)}; allowed: {sorted(FULL)}")
+    rng = np.random.default_rng(config.seed)
+    demos = uji_letter_demos("e", p["scale"], p["horizon"])
+
+    with Timer() as t_enc:
+        model = StructuredCostIOC(n_basis=9, n_samples=15, n_iter=p["encode_iters"],
+                                  random_state=rng.integers(2**31)).fit(demos)
+    reference = model.reference_
+
+    env = AllegroPenWritingEnv(horizon=p["exec_steps"], render_mode="rgb_array")
+    start = _press_start(env, p["press_depth"])
+    tip0 = env.kappa_tripod(start)
+    lo, hi = am.JOINT_RANGES[_TRIPOD_JOINTS, 0], am.JOINT_RANGES[_TRIPOD_JOINTS, 1]
+    z_press = am.PEN_TIP_RADIUS - p["press_depth"]
+    z_precision = 1.0 / 0.0005**2
+
+    def kappa(Y: np.ndarray) -> np.ndarray:
+        return env.kappa_tripod(Y) - tip0 * np.array([1.0, 1.0, 0.0])
+
+    def task_cost(X: np.ndarray) -> np.ndarray:
+        return model.trajectory_cost(X[..., :2]) + 0.5 * z_precision * np.sum((X[..., 2] - z_press) ** 2, axis=1)
+
+    def joint_cost(Y: np.ndarray) -> np.ndarray:
+        violation = np.maximum(lo - Y, 0.0) + np.maximum(Y - hi, 0.0)
+        accel = np.diff(Y, n=2, axis=1)
+        return 1e6 * np.sum(violation**2, axis=(1, 2)) + 1e2 * np.sum(accel**2, axis=(1, 2))
+
+    # eta = 30 and a slow floor decay (0.99) keep exploring for longer than the optimizer's
+    # defaults (10, 0.97): on this 108-dimensional search they end ~50x lower (0.12 vs 7.5 at
+    # 700 iterations, seed 2; see the issue note).
+    optimizer = CEMTrajectoryOptimizer(
+        n_basis=p["n_basis"], n_samples=p["n_samples"], n_iter=p["decode_iters"], init_var=0.002,
+        eta=30.0, eig_floor_decay=0.99, random_state=rng.integers(2**31),
+    )
+    with Timer() as t_dec:
+        optimizer.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost)
+    decoded = optimizer.task_trajectory_  # (T, 3), relative to the start tip in x-y
+    joints = optimizer.trajectory_  # (T, 12)
+    curve = np.asarray(optimizer.history_["cost_at_mean"], dtype=np.float64)
+
+    # Execute: interpolate the decoded joints to the control rate, hold the start to settle.
+    n_exec, settle = p["exec_steps"], 30
+    phase_exec = np.linspace(0.0, 1.0, n_exec)
+    targets = np.stack([np.interp(phase_exec, optimizer.phase_, joints[:, j]) for j in range(joints.shape[1])], axis=1)
+    q_full = am.reference_qpos()
+    q_full[_TRIPOD_JOINTS] = start
+    env.reset(seed=config.seed, options={"qpos": q_full})
+    for _ in range(settle):
+        env.step(env.joints_to_action(start))
+    origin = env.pen_tip_position()[:2] - decoded[0, :2]
+    trace, contact, frames = [], [], []
+    for k in range(n_exec):
+        _, _, _, _, info = env.step(env.joints_to_action(targets[k]))
+        trace.append(env.pen_tip_position()[:2] - origin)
+        contact.append(info["contact"])
+        if k % max(1, n_exec // 6) == 0:
+            frames.append(env.render())
+    env.close()
+    trace = np.array(trace)
+    wanted = np.stack([np.interp(phase_exec, optimizer.phase_, decoded[:, j]) for j in range(2)], axis=1)
+    exec_rmse = float(np.sqrt(np.mean(np.sum((trace - wanted) ** 2, axis=1))))
+    learned_rmse = float(np.sqrt(np.mean(np.sum((decoded[:, :2] - reference) ** 2, axis=1))))
+
+    row = {
+        "letter": "e (UJI v1)", "n_demos": len(demos), "encode_iters": model.n_iter_, "encode_s": t_enc.seconds,
+        "decode_iters": optimizer.n_iter_, "samples": p["n_samples"], "final_cost": float(optimizer.cost_),
+        "iters_to_5pct": _iters_to_within(curve), "iters_to_95pct_drop": _iters_to_drop(curve),
+        "ms_per_iter": 1000 * t_dec.seconds / max(optimizer.n_iter_, 1),
+        "decoded_vs_learned_rmse_mm": 1000 * learned_rmse, "exec_rmse_mm": 1000 * exec_rmse,
+        "contact_ratio": float(np.mean(contact)),
+    }
+    notes = [
+        f"letter 'e' at {1000 * p['scale']:.0f} mm on paper; encode {p['encode_iters']} CEM iterations, decode "
+        f"{p['decode_iters']} iterations x {p['n_samples']} samples{' (--quick sizes)' if config.quick else ''}",
+        "exec_rmse_mm: executed pen trace (simulated, with paper contact) vs the decoded reference kappa(y_t)",
+        "iters_to_5pct: first iteration after which the decoding cost at the proposal mean stays within 5% of its final "
+        "value; iters_to_95pct_drop: first iteration after which it stays below initial - 95% of (initial - final). "
+        "The learned cost's minimum is near 0 (the reference itself), so the relative 5% band keeps shrinking as "
+        "the decoder improves; the second column is the scale-free convergence measure",
+        "KukaAllegroWriting-v0 (the cursive word of Fig. 3.14 on the KUKA with a tilting board) is not built yet: no row",
+        machine_note(),
+    ]
+    result = BenchmarkResult("allegro-decoding", [row], COLUMNS, notes)
+    config.out.mkdir(parents=True, exist_ok=True)
+    result.files.extend(_plots(config.out, optimizer, demos, reference, decoded, trace, joints, frames))
+    return finish(result, config.out)
+
+
+def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames) -> list:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    samples = np.asarray(optimizer.history_["cost_samples"], dtype=np.float64)
+    mean = np.asarray(optimizer.history_["cost_at_mean"], dtype=np.float64)
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    it = np.arange(1, len(samples) + 1)
+    finite = np.where(np.isfinite(samples), samples, np.nan)
+    for j in range(finite.shape[1]):
+        ax.plot(it, np.log(finite[:, j]), lw=0.5, alpha=0.6)
+    ax.plot(np.arange(len(mean)), np.log(mean), "k", lw=2, label="proposal mean")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("log cost")
+    ax.set_title(f"Fig. 3.12: decoding the 'e' cost ({finite.shape[1]} samples per iteration)")
+    ax.legend()
+    fig.tight_layout()
+    files.append(out / "fig3_12_decoding_cost.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    names = [f"{f} j{k}" for f in ("thumb", "index", "middle") for k in range(4)]
+    for j in range(joints.shape[1]):
+        ax.plot(optimizer.phase_, joints[:, j], label=names[j], lw=1.2)
+    ax.set_xlabel("phase")
+    ax.set_ylabel("joint angle (rad)")
+    ax.set_title("Fig. 3.13: tripod joint motion writing 'e'")
+    ax.legend(ncol=3, fontsize=6)
+    fig.tight_layout()
+    files.append(out / "fig3_13_joint_motion.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(4.5, 4.5))
+    for d in demos:
+        ax.plot(1000 * d[:, 0], 1000 * d[:, 1], color="0.8", lw=0.8)
+    ax.plot(1000 * reference[:, 0], 1000 * reference[:, 1], "b--", label="learned reference")
+    ax.plot(1000 * decoded[:, 0], 1000 * decoded[:, 1], "g", label="decoded kappa(y)")
+    ax.plot(1000 * trace[:, 0], 1000 * trace[:, 1], "r", lw=1, label="written (simulated)")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    files.append(out / "allegro_e_trace.png")
+    fig.savefig(files[-1], dpi=120)
+    plt.close(fig)
+
+    if frames:
+        import imageio.v2 as imageio
+
+        files.append(out / "allegro_e_frames.png")
+        imageio.imwrite(files[-1], np.concatenate(frames, axis=1))
+    return files

@@ -1,0 +1,35 @@
+"""The allegro-decoding benchmark at its quick size: encode 'e', decode into finger motion, write it."""
+
+import csv
+
+import numpy as np
+
+from iocgym.benchmarks.allegro_decoding import _iters_to_within, run, uji_letter_demos
+from iocgym.benchmarks.common import BenchmarkConfig
+
+
+def test_uji_demos_are_aligned_at_the_pen_start(uji_v1_dir):
+    demos = uji_letter_demos("e", scale=0.02, horizon=40)
+    assert demos.shape[1:] == (40, 2) and demos.shape[0] >= 15
+    np.testing.assert_array_equal(demos[:, 0], 0.0)
+    extent = np.ptp(demos, axis=1).max(axis=1)
+    np.testing.assert_allclose(extent, 0.02, rtol=0.1)  # each larger side is the scale (less the smoothing)
+
+
+def test_iters_to_within_counts_the_last_excursion():
+    curve = np.array([10.0, 5.0, 2.2, 2.0, 2.05, 2.0])
+    assert _iters_to_within(curve, 0.05) == 3
+
+
+def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
+    result = run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
+                                 options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80}))
+    row = result.rows[0]
+    assert row["decode_iters"] == 60 and row["n_demos"] >= 15
+    assert np.isfinite(row["final_cost"]) and row["final_cost"] > 0
+    assert row["contact_ratio"] > 0.5  # the pen stays on the paper while writing
+    assert row["exec_rmse_mm"] < 10.0
+    with open(tmp_path / "table.csv") as fh:
+        assert next(csv.DictReader(fh))["letter"].startswith("e")
+    for name in ("fig3_12_decoding_cost.png", "fig3_13_joint_motion.png", "allegro_e_trace.png"):
+        assert (tmp_path / name).stat().st_size > 1000

@@ -1,0 +1,105 @@
+"""OptV (Dvijotham & Todorov 2010): the objective's gradient against finite differences, the
+quadrature rule against closed-form Gaussian expectations, and recovery of a known quadratic
+cost-to-go from transitions sampled from the exact optimal LMDP transition (thesis eq. 4.4),
+with the Bellman cost (eq. 4.7) against the closed-form Gaussian integral (eq. 4.5)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from iocgym.agents.baselines.optv import OptV, gauss_hermite_nodes
+from iocgym.agents.protocols import CostLearner, CostToGoLearner, PassiveDynamics
+
+A_F = np.array([[1.0, 0.1], [-0.1, 0.95]])
+B_F = 0.3 * np.eye(2)
+S0 = np.array([[1.0, 0.2], [0.2, 0.5]])
+LAM = np.array([[1.5, 0.4], [0.4, 0.8]])
+
+
+def passive() -> PassiveDynamics:
+    return PassiveDynamics(f=lambda X: X @ A_F.T, B=B_F, noise_cov=S0)
+
+
+def optimal_transitions(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """x' ~ p*(x'|x) proportional to N(x'; f(x), Sigma) exp(-1/2 x'^T Lambda x'), i.e. eq. 4.4."""
+    rng = np.random.default_rng(seed)
+    Sig = B_F @ S0 @ B_F.T
+    Sp = np.linalg.inv(np.linalg.inv(Sig) + LAM)
+    X0 = rng.uniform(-3, 3, (n, 2))
+    mu = (X0 @ A_F.T) @ np.linalg.inv(Sig).T @ Sp.T
+    return X0, mu + rng.standard_normal((n, 2)) @ np.linalg.cholesky(Sp).T
+
+
+def test_gauss_hermite_matches_gaussian_moment_generating_function():
+    nodes, logw = gauss_hermite_nodes(S0, 12)
+    for a in (np.array([0.3, -0.7]), np.array([1.0, 2.0])):
+        exact = np.exp(0.5 * a @ S0 @ a)
+        assert np.sum(np.exp(logw + nodes @ a)) == pytest.approx(exact, rel=1e-8)
+
+
+def test_optv_objective_gradient_matches_finite_differences():
+    X0, X1 = optimal_transitions(50, seed=0)
+    for features in ("rbf", "quadratic"):
+        nll, K, _ = OptV(features=features, l2=1e-3, quadrature=6)._setup((X0, X1), passive())
+        w = np.random.default_rng(1).normal(size=K)
+        f, g = nll(w)
+        eps = 1e-6
+        num = np.array([(nll(w + e)[0] - nll(w - e)[0]) / (2 * eps) for e in np.eye(K) * eps])
+        np.testing.assert_allclose(g, num, rtol=1e-5, atol=1e-9)
+        num_h = np.array([(nll(w + e)[1] - nll(w - e)[1]) / (2 * eps) for e in np.eye(K) * eps])
+        np.testing.assert_allclose(nll.hess(w), num_h, rtol=1e-5, atol=1e-8)
+
+
+def test_optv_recovers_the_true_cost_to_go_and_the_bellman_cost():
+    X0, X1 = optimal_transitions(4000, seed=2)
+    est = OptV(features="quadratic", feature_params={"center": "zero"}, l2=0.0, quadrature=10).fit((X0, X1), passive())
+    assert isinstance(est, CostToGoLearner) and not isinstance(est, CostLearner)
+    Lam_hat, b_hat = est.features_.quadratic_form(est.weights_)
+    np.testing.assert_allclose(Lam_hat, LAM, atol=0.1)
+    assert np.abs(b_hat).max() < 0.1
+    # eq. 4.7 with the fitted quadratic v: q(x) = v(x) + log E[exp(-v(x'))], the expectation in
+    # closed form (eq. 4.5) for a Gaussian passive transition N(f(x), Sigma)
+    Sig = B_F @ S0 @ B_F.T
+    X = np.random.default_rng(3).uniform(-2, 2, (20, 2))
+    F = X @ A_F.T
+    Li = np.linalg.inv(Lam_hat)
+    M = np.linalg.inv(Li + Sig)
+    v = est.cost_to_go(X)
+    v0 = est.cost_to_go(np.zeros((1, 2)))[0]  # the additive constant of v(x) = b^T x + 1/2 x^T Q x + v0 form
+    assert v0 == pytest.approx(0.0, abs=1e-12)
+    # with a linear term: v(x') = 1/2 (x' - c)^T Lam (x' - c) - 1/2 c^T Lam c, c = -Lam^-1 b
+    c = -Li @ b_hat
+    closed = (
+        0.5 * np.linalg.slogdet(Li)[1] - 0.5 * np.linalg.slogdet(Li + Sig)[1]
+        - 0.5 * np.einsum("na,ab,nb->n", F - c, M, F - c) + 0.5 * c @ Lam_hat @ c
+    )
+    np.testing.assert_allclose(est.recovered_cost(X), v + closed, atol=1e-6)
+
+
+def test_optv_wraps_periodic_coordinates_and_rejects_bad_input():
+    X0, X1 = optimal_transitions(30, seed=4)
+    est = OptV(periods=(2 * np.pi, None), quadrature=4).fit((np.mod(X0, 2 * np.pi), X1), passive())
+    Xq = est._next_states(np.array([[2 * np.pi - 1e-3, 0.0]]))
+    assert np.all((Xq[..., 0] >= 0) & (Xq[..., 0] < 2 * np.pi))
+    with pytest.raises(ValueError, match="passive dynamics"):
+        OptV().fit((X0, X1), None)
+    with pytest.raises(ValueError, match="equal shape"):
+        OptV().fit((X0, X1[:-1]), passive())
+    with pytest.raises(ValueError, match="NaN"):
+        OptV().fit((np.full_like(X0, np.nan), X1), passive())
+    with pytest.raises(ValueError, match="quadrature"):
+        OptV(quadrature=0).fit((X0, X1), passive())
+    with pytest.raises(ValueError, match="not fitted"):
+        OptV().cost_to_go(X0)
+
+
+def test_optv_chooses_the_ridge_by_held_out_likelihood():
+    X0, X1 = optimal_transitions(300, seed=5)
+    est = OptV(features="quadratic", l2=(1e-6, 10.0), cv=3, quadrature=6, random_state=0).fit((X0, X1), passive())
+    assert set(est.cv_scores_) == {1e-6, 10.0}
+    assert est.l2_ == 1e-6  # a heavy ridge shrinks the true quadratic value away
+    with pytest.raises(ValueError, match="l2"):
+        OptV(l2=()).fit((X0, X1), passive())
+    with pytest.raises(ValueError, match="cv"):
+        OptV(l2=(1e-3, 1e-2), cv=1).fit((X0, X1), passive())
