@@ -18,8 +18,10 @@ The pipeline of Fig. 3.10-3.13:
    with real paper contact; the written trace is compared with the decoded reference
    ``kappa(y_t)`` (RMSE at paper scale) and the contact ratio is reported.
 
-The KUKA + Allegro cursive word of Fig. 3.14 (``KukaAllegroWriting-v0``) is not built yet;
-the table says so.
+4. **Cursive word on the arm** (Fig. 3.14): ``KukaAllegroWriting-v0`` writes a word (UJI
+   letters of one writer joined, "allegro"; LASA's ``heee`` in ``--quick``) with the hand
+   on the KUKA, once on a fixed board and once on a board a "human" tilts; trace error in
+   the current board frame and contact ratio.
 """
 
 from __future__ import annotations
@@ -39,13 +41,14 @@ PROTOCOL = None
 DEFAULT_AGENTS: list[str] = []
 
 COLUMNS = [
-    "letter", "n_demos", "encode_iters", "encode_s", "decode_iters", "samples", "final_cost",
+    "task", "letter", "n_demos", "encode_iters", "encode_s", "decode_iters", "samples", "final_cost",
     "iters_to_5pct", "iters_to_95pct_drop", "ms_per_iter", "decoded_vs_learned_rmse_mm", "exec_rmse_mm", "contact_ratio",
 ]
 
 FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000, "n_samples": 15,
-        "n_basis": 9, "exec_steps": 200, "press_depth": 0.0005}
-QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120}
+        "n_basis": 9, "exec_steps": 200, "press_depth": 0.0005, "word": "allegro", "word_steps": 700,
+        "tilt_deg": 10.0}
+QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120, "word": "heee", "word_steps": 150}
 
 
 def _minimum_jerk(tau: np.ndarray) -> np.ndarray:
@@ -195,7 +198,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     learned_rmse = float(np.sqrt(np.mean(np.sum((decoded[:, :2] - reference) ** 2, axis=1))))
 
     row = {
-        "letter": "e (UJI v1)", "n_demos": len(demos), "encode_iters": model.n_iter_, "encode_s": t_enc.seconds,
+        "task": "Allegro hand, decoded", "letter": "e (UJI v1)", "n_demos": len(demos), "encode_iters": model.n_iter_, "encode_s": t_enc.seconds,
         "decode_iters": optimizer.n_iter_, "samples": p["n_samples"], "final_cost": float(optimizer.cost_),
         "iters_to_5pct": _iters_to_within(curve), "iters_to_95pct_drop": _iters_to_drop(curve),
         "ms_per_iter": 1000 * t_dec.seconds / max(optimizer.n_iter_, 1),
@@ -210,13 +213,39 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         "value; iters_to_95pct_drop: first iteration after which it stays below initial - 95% of (initial - final). "
         "The learned cost's minimum is near 0 (the reference itself), so the relative 5% band keeps shrinking as "
         "the decoder improves; the second column is the scale-free convergence measure",
-        "KukaAllegroWriting-v0 (the cursive word of Fig. 3.14 on the KUKA with a tilting board) is not built yet: no row",
+        f"KukaAllegroWriting-v0 rows (Fig. 3.14): the word written by the arm carrying the hand, {p['word_steps']} steps of "
+        f"10 ms, with the board fixed and tilted by a 'human' (+/-{p['tilt_deg']:g} deg, 4 s period) the arm is not told "
+        "about; exec_rmse_mm there is the pen trace in the current board frame vs the word path",
         machine_note(),
     ]
-    result = BenchmarkResult("allegro-decoding", [row], COLUMNS, notes)
+    rows = [row] + _word_rows(p, config.seed)
+    result = BenchmarkResult("allegro-decoding", rows, COLUMNS, notes)
     config.out.mkdir(parents=True, exist_ok=True)
     result.files.extend(_plots(config.out, optimizer, demos, reference, decoded, trace, joints, frames))
     return finish(result, config.out)
+
+
+def _word_rows(p: dict[str, Any], seed: int) -> list[dict[str, Any]]:
+    """Write the word with KukaAllegroWriting-v0, board fixed and tilted (Fig. 3.14)."""
+    from iocgym.envs.kuka_allegro_writing import KukaAllegroWritingEnv
+
+    rows = []
+    for tilt in (None, {"amplitude_deg": p["tilt_deg"], "period": 4.0, "axis": [1.0, 0.0, 0.0]}):
+        env = KukaAllegroWritingEnv(word=p["word"], horizon=p["word_steps"], tilt=tilt)
+        env.reset(seed=seed)
+        errors, contact = [], []
+        for _ in range(p["word_steps"]):
+            _, _, terminated, _, info = env.step(np.zeros(3))
+            errors.append(info["tracking_error"])
+            contact.append(info["contact"])
+            if terminated:
+                break
+        env.close()
+        rows.append({
+            "task": "KUKA + Allegro, " + ("board tilted" if tilt else "board fixed"), "letter": f"{p['word']!r} (word)",
+            "exec_rmse_mm": 1000 * float(np.sqrt(np.mean(np.square(errors)))), "contact_ratio": float(np.mean(contact)),
+        })
+    return rows
 
 
 def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames) -> list:

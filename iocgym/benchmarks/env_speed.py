@@ -1,0 +1,101 @@
+"""``iocgym bench env-speed``: environment steps per second, iocgym vs Gymnasium's ``Pusher-v5``.
+
+Every environment of :data:`iocgym.envs.ENV_SPECS` (so environments registered later appear by
+themselves) is made with ``gymnasium.make`` (default wrappers, environment checker off), reset
+with a fixed seed and stepped with a fixed pseudo-random action sequence from its own action
+space (reset on termination/truncation; reset time is included). ``Pusher-v5`` is timed in the
+same run with the same ``frame_skip`` as each MuJoCo environment that has one (a ``frame_skip``
+attribute), so ``ratio = env steps/s / Pusher steps/s`` compares equal simulation work per
+step; environments without ``frame_skip`` are compared with Pusher's default (5). Timings
+alternate between the environment and Pusher over ``repeats`` rounds and the median of each is
+reported, which damps the effect of other processes on a shared machine.
+
+Options (``--set key=value``): ``steps`` (per timing round; default 3000, quick 500),
+``repeats`` (rounds; default 5, quick 2), ``envs`` (comma-separated ids; default all).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, finish, machine_note, progress
+
+DESCRIPTION = "steps per second of every iocgym environment and of Gymnasium's Pusher-v5 (same frame skip), as a ratio"
+PROTOCOL = None
+DEFAULT_AGENTS: list[str] = []
+COLUMNS = ["env", "frame_skip", "dt (s)", "steps/s", "Pusher-v5 steps/s", "ratio", "rounds"]
+_OPTIONS = {"steps", "repeats", "envs"}
+PUSHER = "Pusher-v5"
+
+
+def _actions(env: Any, n: int, seed: int) -> list[Any]:
+    env.action_space.seed(seed)
+    return [env.action_space.sample() for _ in range(n)]
+
+
+def steps_per_second(env: Any, actions: list[Any], seed: int) -> float:
+    """Wall-clock steps/s of ``env`` over ``actions`` (resets on episode end are included)."""
+    env.reset(seed=seed)
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset()
+    return len(actions) / (time.perf_counter() - t0)
+
+
+def run(config: BenchmarkConfig) -> BenchmarkResult:
+    """Time every registered environment against Pusher-v5 (see the module docstring)."""
+    import gymnasium as gym
+
+    import iocgym  # noqa: F401
+    from iocgym.envs import ENV_SPECS
+
+    unknown = sorted(set(config.options) - _OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
+    steps = int(config.options.get("steps", 500 if config.quick else 3000))
+    repeats = int(config.options.get("repeats", 2 if config.quick else 5))
+    if steps < 1 or repeats < 1:
+        raise ValueError(f"steps and repeats must be >= 1, got {steps}, {repeats}")
+    ids = [s.id for s in ENV_SPECS]
+    if "envs" in config.options:
+        wanted = [e for e in str(config.options["envs"]).split(",") if e]
+        bad = [e for e in wanted if e not in ids]
+        if bad:
+            raise ValueError(f"unknown env id(s) {bad}; registered: {ids}")
+        ids = wanted
+    rows: list[dict[str, Any]] = []
+    notes: list[str] = []
+    pushers: dict[int, Any] = {}
+    for env_id in progress(ids, config, desc="env-speed"):
+        try:
+            env = gym.make(env_id, disable_env_checker=True)
+        except Exception as exc:  # an env that cannot be built here (missing optional data) is reported, not fatal
+            notes.append(f"{env_id}: not timed ({type(exc).__name__}: {exc})")
+            continue
+        fs = int(getattr(env.unwrapped, "frame_skip", 5))
+        if fs not in pushers:
+            pushers[fs] = gym.make(PUSHER, frame_skip=fs, disable_env_checker=True)
+        pusher = pushers[fs]
+        acts = _actions(env, steps, config.seed)
+        pacts = _actions(pusher, steps, config.seed)
+        steps_per_second(env, acts[: max(1, steps // 10)], config.seed)  # warm-up (caches, first reset)
+        steps_per_second(pusher, pacts[: max(1, steps // 10)], config.seed)
+        mine, theirs = [], []
+        for r in range(repeats):
+            mine.append(steps_per_second(env, acts, config.seed + r))
+            theirs.append(steps_per_second(pusher, pacts, config.seed + r))
+        sps, psps = float(np.median(mine)), float(np.median(theirs))
+        rows.append({"env": env_id, "frame_skip": fs, "dt (s)": float(getattr(env.unwrapped, "dt", float("nan"))),
+                     "steps/s": sps, "Pusher-v5 steps/s": psps, "ratio": sps / psps, "rounds": repeats})
+        env.close()
+    for p in pushers.values():
+        p.close()
+    notes.append(f"{steps} random actions per round, median of {repeats} alternating rounds; gymnasium.make wrappers, env checker off; "
+                 "ratio = env / Pusher-v5 at the same frame_skip")
+    notes.append(machine_note())
+    return finish(BenchmarkResult("env-speed", rows, COLUMNS, notes), config.out)

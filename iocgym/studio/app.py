@@ -1,0 +1,510 @@
+"""The iocgym studio web app (WSGI, Flask): Draw (thesis 5.6.4) and Study (thesis 4.7.2.2).
+
+``create_app(db_path, admin_token)`` builds the app; ``serve(...)`` runs it with waitress
+(``iocgym serve``). Pages are plain HTML/JS/CSS from ``static/`` (no build step).
+
+HTTP API (JSON in, JSON out; errors are ``{"error": {"status": int, "message": str}}`` with
+the matching status code):
+
+=========================================  ===================================================
+``GET  /api/health``                        liveness
+``GET  /api/backends``                      Draw backends and whether each is available
+``POST /api/draw``                          ``{strokes, erased?, backend?}`` -> image, motion,
+                                            animation (GIF data URL), neighbours
+``POST /api/study/join``                    a fresh participant token (open enrollment only)
+``GET  /api/study/<token>``                 the participant's current page (never the key)
+``POST /api/study/<token>/demographics``    the demographics form, once
+``POST /api/study/<token>/answer``          ``{position, choice, confidence}`` for the current
+                                            page; a retry of the same answer is idempotent,
+                                            another answer to a past page (going back) and an
+                                            answer to a later page (skipping) get 409
+``GET  /admin/api/study``                   researcher: configuration and counts
+``POST /admin/api/study``                   researcher: a new study from a configuration
+``POST /admin/api/invitations``             researcher: ``{n}`` participant tokens
+``GET  /admin/api/results``                 researcher: the 4.7.2.2 statistics
+``GET  /admin/api/export?format=csv|json``  researcher: every response with its answer key
+``GET  /admin/api/figure.png``              researcher: the Fig. 4.17-style plot
+=========================================  ===================================================
+
+Researcher endpoints and the ``/admin`` page need the admin token (header ``X-Admin-Token``
+or ``?token=``), compared in constant time; without it they answer 403.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import hmac
+import io
+import secrets
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from flask import Flask, Response, jsonify, request, send_from_directory
+from PIL import Image
+from werkzeug.exceptions import HTTPException
+
+from iocgym.studio import backends as backend_mod
+from iocgym.studio.db import StudioDB
+from iocgym.studio.study import (
+    MODEL_NOTES,
+    StudyConfig,
+    build_stimuli,
+    new_token,
+    participant_plan,
+    valid_token,
+    validate_answer,
+    validate_demographics,
+)
+
+STATIC = Path(__file__).resolve().parent / "static"
+MAX_BODY = 1 << 20
+NEIGHBOUR_NOTE = "nearest UJI v1 characters by 28x28 image distance (a stand-in: the AssocVAE latent space is not available yet)"
+
+
+class APIError(Exception):
+    """An error answered as JSON with ``status``."""
+
+    def __init__(self, status: int, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+        self.message = message
+
+
+def _png_data_url(image: np.ndarray, upscale: int = 1) -> str:
+    arr = np.asarray(image)
+    if arr.dtype != np.uint8:
+        arr = (np.clip(arr, 0.0, 1.0) * 255).round().astype(np.uint8)
+    img = Image.fromarray(arr)
+    if upscale > 1:
+        img = img.resize((img.width * upscale, img.height * upscale), Image.NEAREST)
+    buf = io.BytesIO()
+    img.save(buf, format="PNG")
+    return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode("ascii")
+
+
+class Studio:
+    """State shared by the request handlers: database, backends, neighbours, stimulus cache."""
+
+    def __init__(self, db: StudioDB, admin_token: str, default_config: StudyConfig | None = None) -> None:
+        self.db = db
+        self.default_config = default_config or StudyConfig()
+        self.admin_token = admin_token
+        self.neighbours = backend_mod.ImageNeighbours()
+        self._backends: dict[str, Any] = {}
+        self._lock = threading.Lock()
+        self._study_lock = threading.Lock()
+        self._stimuli: dict[int, dict[tuple[int, int], dict[str, Any]]] = {}
+
+    def backend(self, name: str) -> Any:
+        if name not in backend_mod.BACKENDS:
+            raise APIError(400, f"unknown backend {name!r}; available: {', '.join(backend_mod.BACKENDS)}")
+        spec = backend_mod.BACKENDS[name]
+        ok, reason = spec.available()
+        if not ok:
+            raise APIError(503, f"backend {name!r} is not available: {reason}")
+        with self._lock:
+            if name not in self._backends:
+                self._backends[name] = spec.factory()
+            return self._backends[name]
+
+    def close(self) -> None:
+        for b in self._backends.values():
+            close = getattr(b, "close", None)
+            if close is not None:
+                close()
+        self._backends.clear()
+
+    def ensure_study(self) -> dict[str, Any]:
+        """The active study, creating ``default_config``'s (default: the thesis design) on first use."""
+        study = self.db.active_study()
+        if study is not None:
+            return study
+        with self._study_lock:
+            study = self.db.active_study()
+            if study is None:
+                self.create_study(self.default_config)
+                study = self.db.active_study()
+        return study
+
+    def create_study(self, config: StudyConfig, progress: Any = None) -> int:
+        stimuli = build_stimuli(config, progress=progress)
+        stored = config.to_dict()
+        stored["resolved_models"] = config.resolved_models()
+        stored["model_notes"] = {m: MODEL_NOTES[m] for m in stored["resolved_models"] if m in MODEL_NOTES}
+        return self.db.create_study(config.name, stored, stimuli)
+
+    def _stimulus_table(self, study_id: int) -> dict[tuple[int, int], dict[str, Any]]:
+        with self._lock:
+            if study_id not in self._stimuli:
+                rows = self.db.stimuli(study_id)
+                if not rows:
+                    raise APIError(500, f"study {study_id} has no stimuli")
+                self._stimuli[study_id] = {(s["item"], s["slot"]): s for s in rows}
+            return self._stimuli[study_id]
+
+    def stimulus(self, study_id: int, item: int, slot: int) -> dict[str, Any]:
+        return self._stimulus_table(study_id)[(item, slot)]
+
+    def new_participant(self, study: dict[str, Any]) -> str:
+        """Store a participant of ``study`` with a fresh randomized plan; return its token."""
+        stimuli = list(self._stimulus_table(study["id"]).values())
+        cfg = StudyConfig.from_dict({k: v for k, v in study["config"].items() if k in StudyConfig.__dataclass_fields__})
+        tok = new_token()
+        self.db.add_participant(tok, study["id"], participant_plan(cfg, stimuli, np.random.default_rng(secrets.randbits(128))))
+        return tok
+
+
+def create_app(db_path: str | Path | None = None, admin_token: str | None = None,
+               study_config: StudyConfig | dict[str, Any] | None = None) -> Flask:
+    """The studio app on the database ``db_path`` (default under the cache home).
+
+    ``study_config`` is the study created when the database has no active one (default: the
+    thesis design, :class:`StudyConfig`); ``admin_token`` defaults to a fresh random token.
+    """
+    if isinstance(study_config, dict):
+        study_config = StudyConfig.from_dict(study_config)
+    if study_config is not None:
+        study_config.validate()
+    app = Flask("iocgym.studio", static_folder=None)
+    app.config["MAX_CONTENT_LENGTH"] = MAX_BODY
+    token = admin_token or secrets.token_urlsafe(24)
+    if len(token) < 16:
+        raise ValueError("the admin token must have at least 16 characters")
+    studio = Studio(StudioDB(db_path), token, study_config)
+    app.extensions["iocgym_studio"] = studio
+    app.config["ADMIN_TOKEN"] = token
+
+    # ---------------------------------------------------------------- plumbing
+    def body() -> Any:
+        if request.content_length is not None and request.content_length > MAX_BODY:
+            raise APIError(413, f"request body larger than {MAX_BODY} bytes")
+        data = request.get_json(silent=True)
+        if data is None:
+            raise APIError(400, "the request body must be JSON (Content-Type: application/json)")
+        return data
+
+    def is_admin() -> bool:
+        given = request.headers.get("X-Admin-Token") or request.args.get("token") or ""
+        return hmac.compare_digest(given.encode("utf-8", "replace"), token.encode())
+
+    def require_admin() -> None:
+        if not is_admin():
+            raise APIError(403, "this page needs the researcher's admin token (printed when the server started)")
+
+    def participant(tok: str) -> dict[str, Any]:
+        if not valid_token(tok):
+            raise APIError(404, "unknown participant token")
+        p = studio.db.participant(tok)
+        if p is None:
+            raise APIError(404, "unknown participant token")
+        return p
+
+    @app.before_request
+    def _check_host():
+        # with TRUSTED_HOSTS set (loopback binding, see serve), reading request.host rejects any
+        # other Host header with 400: a DNS-rebinding page cannot talk to the local server
+        _ = request.host
+
+    @app.errorhandler(APIError)
+    def _api_error(exc: APIError):
+        return jsonify({"error": {"status": exc.status, "message": exc.message}}), exc.status
+
+    @app.errorhandler(ValueError)
+    def _value_error(exc: ValueError):
+        return jsonify({"error": {"status": 400, "message": str(exc)}}), 400
+
+    @app.errorhandler(HTTPException)
+    def _http_error(exc: HTTPException):
+        if request.path.startswith("/api/") or request.path.startswith("/admin"):
+            return jsonify({"error": {"status": exc.code, "message": exc.description}}), exc.code
+        return exc
+
+    @app.after_request
+    def _headers(resp: Response) -> Response:
+        resp.headers.setdefault(
+            "Content-Security-Policy",
+            "default-src 'self'; img-src 'self' data: blob:; style-src 'self'; script-src 'self'; object-src 'none'; frame-ancestors 'none'",
+        )
+        resp.headers.setdefault("X-Content-Type-Options", "nosniff")
+        resp.headers.setdefault("Referrer-Policy", "no-referrer")
+        if request.path.startswith("/api/") or request.path.startswith("/admin"):
+            resp.headers.setdefault("Cache-Control", "no-store")
+        return resp
+
+    # ---------------------------------------------------------------- pages
+    @app.get("/")
+    def index():
+        return send_from_directory(STATIC, "index.html")
+
+    @app.get("/draw")
+    def draw_page():
+        return send_from_directory(STATIC, "draw.html")
+
+    @app.get("/study")
+    def study_page():
+        return send_from_directory(STATIC, "study.html")
+
+    @app.get("/admin")
+    def admin_page():
+        if not is_admin():
+            return Response(
+                "<!doctype html><meta charset=utf-8><title>403 Forbidden</title><h1>403 Forbidden</h1>"
+                "<p>The researcher pages need the admin token printed when <code>iocgym serve</code> started.</p>",
+                status=403, mimetype="text/html",
+            )
+        return send_from_directory(STATIC, "admin.html")
+
+    @app.get("/static/<path:name>")
+    def static_file(name: str):
+        return send_from_directory(STATIC, name)
+
+    # ---------------------------------------------------------------- draw
+    @app.get("/api/health")
+    def health():
+        return jsonify({"ok": True})
+
+    @app.get("/api/backends")
+    def backends():
+        return jsonify({"backends": backend_mod.backend_status(), "default": backend_mod.default_backend()})
+
+    @app.post("/api/draw")
+    def draw():
+        t0 = time.perf_counter()
+        data = body()
+        name = data.get("backend") if isinstance(data, dict) and data.get("backend") else backend_mod.default_backend()
+        if not isinstance(name, str):
+            raise APIError(400, "backend must be a string")
+        req = backend_mod.prepare_request(data)
+        backend = studio.backend(name)
+        result = backend.run(req)
+        drawn = result.drawn_strokes()
+        drawn_image = backend_mod.render_image(drawn) if drawn and float(np.ptp(np.concatenate(drawn), axis=0).max()) > 0 else np.zeros_like(req.image)
+        gif = backend_mod.encode_gif(result.frames, result.fps)
+        step = max(1, len(result.trace) // 400)
+        return jsonify({
+            "backend": result.backend,
+            "kind": result.kind,
+            "notes": result.notes,
+            "metrics": {k: (None if not np.isfinite(v) else round(float(v), 5)) for k, v in result.metrics.items()},
+            "units": result.units,
+            "image": np.round(req.image, 3).tolist(),
+            "image_png": _png_data_url(req.image, 6),
+            "occluded_pixels": int(req.occlusion.sum()),
+            "drawn_png": _png_data_url(drawn_image, 6),
+            "animation_gif": "data:image/gif;base64," + base64.b64encode(gif).decode("ascii"),
+            "reference": np.round(result.reference[::step], 5).tolist(),
+            "trace": np.round(result.trace[::step], 5).tolist(),
+            "trace_pen_down": result.trace_pen_down[::step].astype(bool).tolist(),
+            "dt": result.dt * step,
+            "neighbours": studio.neighbours.query(req.image, 3),
+            "neighbours_note": NEIGHBOUR_NOTE,
+            "latency_ms": round(1000 * (time.perf_counter() - t0), 1),
+        })
+
+    # ---------------------------------------------------------------- study (participants)
+    def state_of(p: dict[str, Any]) -> dict[str, Any]:
+        plan = p["plan"]
+        study = studio.db.study(p["study_id"])
+        n_options = int(study["config"]["n_options"])
+        out: dict[str, Any] = {"token": p["token"], "position": int(p["position"]), "total": len(plan), "n_options": n_options}
+        if p["demographics"] is None:
+            out["stage"] = "demographics"
+        elif p["position"] >= len(plan):
+            out["stage"] = "done"
+        else:
+            page = plan[p["position"]]
+            out["stage"] = "question"
+            out["character"] = page["character"]
+            out["options"] = [studio.stimulus(p["study_id"], int(page["item"]), int(s))["payload"] for s in page["slots"]]
+        return out
+
+    @app.post("/api/study/join")
+    def join():
+        study = studio.ensure_study()
+        if not study["config"].get("open_enrollment", True):
+            raise APIError(403, "this study takes invited participants only (ask the researcher for a link)")
+        tok = studio.new_participant(study)
+        return jsonify({"token": tok, "url": f"/study?t={tok}"}), 201
+
+    @app.get("/api/study/<tok>")
+    def study_state(tok: str):
+        return jsonify(state_of(participant(tok)))
+
+    @app.post("/api/study/<tok>/demographics")
+    def demographics(tok: str):
+        participant(tok)
+        demo = validate_demographics(body())
+        status = studio.db.set_demographics(tok, demo)
+        if status == "conflict":
+            raise APIError(409, "the demographics were already submitted and cannot be changed")
+        return jsonify({"status": status, "state": state_of(participant(tok))})
+
+    @app.post("/api/study/<tok>/answer")
+    def answer(tok: str):
+        p = participant(tok)
+        study = studio.db.study(p["study_id"])
+        position, choice, confidence = validate_answer(body(), int(study["config"]["n_options"]))
+        status, info = studio.db.record_answer(tok, position, choice, confidence)
+        if status == "conflict":
+            raise APIError(409, f"page {position + 1} was already answered; going back to change an answer is not allowed")
+        if status == "out_of_order":
+            raise APIError(409, f"page {position + 1} is not the current page ({info['position'] + 1}); skipping is not allowed")
+        if status == "no_demographics":
+            raise APIError(409, "submit the demographics page first")
+        if status == "finished":
+            raise APIError(409, "the questionnaire is already complete")
+        return jsonify({"status": status, "state": state_of(participant(tok))})
+
+    # ---------------------------------------------------------------- researcher
+    @app.get("/admin/api/study")
+    def admin_study():
+        require_admin()
+        study = studio.ensure_study()
+        parts = studio.db.participants(study["id"])
+        return jsonify({
+            "study": study,
+            "participants": len(parts),
+            "completed": sum(1 for p in parts if p["finished"] is not None),
+            "responses": len(studio.db.responses(study["id"])),
+            "studies": studio.db.studies(),
+        })
+
+    @app.post("/admin/api/study")
+    def admin_new_study():
+        require_admin()
+        cfg = StudyConfig.from_dict(body())
+        study_id = studio.create_study(cfg)
+        return jsonify({"study": studio.db.study(study_id)}), 201
+
+    @app.post("/admin/api/invitations")
+    def admin_invitations():
+        require_admin()
+        data = body()
+        n = data.get("n") if isinstance(data, dict) else None
+        if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 1000:
+            raise APIError(400, "n must be an integer in 1..1000")
+        study = studio.ensure_study()
+        tokens = [studio.new_participant(study) for _ in range(n)]
+        return jsonify({"tokens": tokens, "urls": [f"/study?t={t}" for t in tokens]}), 201
+
+    @app.get("/admin/api/results")
+    def admin_results():
+        require_admin()
+        from iocgym.studio.analysis import analyze_db
+
+        study = studio.ensure_study()
+        try:
+            report = analyze_db(studio.db, study_id=study["id"])
+        except ValueError as exc:
+            return jsonify({"study": study["id"], "report": None, "message": str(exc)})
+        return jsonify({"study": study["id"], "report": report.to_dict()})
+
+    @app.get("/admin/api/figure.png")
+    def admin_figure():
+        require_admin()
+        from iocgym.studio.analysis import analyze_db, figure_png
+
+        study = studio.ensure_study()
+        report = analyze_db(studio.db, study_id=study["id"])
+        return Response(figure_png(report), mimetype="image/png")
+
+    @app.get("/admin/api/export")
+    def admin_export():
+        require_admin()
+        fmt = request.args.get("format", "json")
+        if fmt not in ("json", "csv"):
+            raise APIError(400, f"format must be json or csv, got {fmt!r}")
+        study = studio.ensure_study()
+        rows = studio.db.responses(study["id"])
+        demo = {p["token"]: p["demographics"] or {} for p in studio.db.participants(study["id"])}
+        for r in rows:
+            r.update({f"demographics_{k}": v for k, v in demo.get(r["token"], {}).items()})
+        if fmt == "json":
+            return jsonify({"study": study, "responses": rows, "stimuli": [{k: v for k, v in s.items() if k != "payload"} for s in studio.db.stimuli(study["id"])]})
+        buf = io.StringIO()
+        cols = sorted({k for r in rows for k in r}, key=lambda k: (k.startswith("demographics_"), k))
+        writer = csv.DictWriter(buf, fieldnames=cols or ["token"])
+        writer.writeheader()
+        writer.writerows(rows)
+        return Response(buf.getvalue(), mimetype="text/csv", headers={"Content-Disposition": "attachment; filename=responses.csv"})
+
+    return app
+
+
+LOOPBACK = ("127.0.0.1", "localhost", "::1")
+
+
+def trust_loopback(app: Flask, host: str) -> None:
+    """On a loopback binding, accept only loopback ``Host`` headers (Flask ``TRUSTED_HOSTS``)."""
+    if host in LOOPBACK:
+        app.config["TRUSTED_HOSTS"] = ["127.0.0.1", "localhost", "::1", "[::1]"]
+
+
+def serve(host: str = "127.0.0.1", port: int = 8000, db_path: str | Path | None = None, admin_token: str | None = None,
+          threads: int = 8, warm: bool = True, study_config: StudyConfig | dict[str, Any] | None = None) -> None:
+    """Run the studio with waitress until interrupted; print the URLs and the admin token."""
+    from waitress import create_server
+
+    app = create_app(db_path, admin_token, study_config)
+    trust_loopback(app, host)
+    studio: Studio = app.extensions["iocgym_studio"]
+    if studio.db.active_study() is None:
+        models = studio.default_config.resolved_models()
+        print(f"building the study's stimuli ({len(studio.default_config.characters)} characters, models {', '.join(models)}) ...", flush=True)
+
+        def progress(done: int, total: int, label: str) -> None:
+            print(f"  {done}/{total} {label!r}", flush=True)
+
+        studio.create_study(studio.default_config, progress=progress)
+    if warm:
+        threading.Thread(target=studio.neighbours.load, daemon=True).start()
+    server = create_server(app, host=host, port=port, threads=threads, max_request_body_size=MAX_BODY)
+    shown = f"[{host}]" if ":" in host else host
+    base = f"http://{shown}:{server.effective_port}"
+    print(f"iocgym studio on {base}  (database {studio.db.path})")
+    print(f"  draw:   {base}/draw")
+    print(f"  study:  {base}/study")
+    print(f"  admin:  {base}/admin?token={app.config['ADMIN_TOKEN']}")
+    if host not in LOOPBACK:
+        print(f"  warning: listening on {host}, reachable from other machines")
+    try:
+        server.run()
+    finally:
+        studio.close()
+
+
+class ServerThread:
+    """Run an app with waitress on a background thread (tests, notebooks): a context manager.
+
+    ``with ServerThread(app) as server: urlopen(server.url + "/api/health")``; port 0 (default)
+    picks a free port on ``host``.
+    """
+
+    def __init__(self, app: Flask, host: str = "127.0.0.1", port: int = 0, threads: int = 8) -> None:
+        from waitress import create_server
+
+        self.app = app
+        trust_loopback(app, host)
+        self.server = create_server(app, host=host, port=port, threads=threads, max_request_body_size=MAX_BODY)
+        self.url = f"http://{host}:{self.server.effective_port}"
+        self._thread = threading.Thread(target=self.server.run, name="iocgym-studio", daemon=True)
+
+    def __enter__(self) -> "ServerThread":
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop serving, wait for the thread, close the app's backends and database connections."""
+        self.server.close()
+        self.server.task_dispatcher.shutdown()
+        self._thread.join(timeout=10)
+        studio: Studio = self.app.extensions["iocgym_studio"]
+        studio.close()
+        studio.db.close()

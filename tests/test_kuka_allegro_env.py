@@ -1,0 +1,65 @@
+"""KukaAllegroWriting-v0: the composed arm + hand model, the start pose, writing on a tilting board."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from iocgym.envs import allegro_model as am
+from iocgym.envs.kuka_allegro_writing import PALM_OFFSET, KukaAllegroWritingEnv, build_spec
+
+
+def test_composed_model_keeps_the_hand_kinematics():
+    model = build_spec().compile()
+    data = mujoco.MjData(model)
+    assert model.nu == 7 + 16 and model.opt.timestep == am.TIMESTEP
+    rng = np.random.default_rng(0)
+    q = rng.uniform(am.JOINT_RANGES[:, 0], am.JOINT_RANGES[:, 1])
+    for name, value in zip(am.JOINT_NAMES, q):
+        data.qpos[model.jnt_qposadr[model.joint(f"hand_{name}").id]] = value
+    data.qpos[model.jnt_qposadr[model.joint("joint2").id]] = 0.7
+    mujoco.mj_kinematics(model, data)
+    palm = model.body("hand_palm").id
+    R, p = data.xmat[palm].reshape(3, 3), data.xpos[palm]
+    flange = model.site("flange").id
+    np.testing.assert_allclose(p, data.site_xpos[flange] + data.site_xmat[flange].reshape(3, 3)[:, 2] * PALM_OFFSET, atol=1e-12)
+    tips = am.fingertip_positions(q)
+    for f in am.FINGERS:
+        np.testing.assert_allclose(R.T @ (data.site(f"hand_{f}_tip").xpos - p), tips[f], atol=1e-9)
+
+
+def test_start_pose_puts_the_pen_on_the_word_start():
+    env = KukaAllegroWritingEnv()
+    env.reset(seed=0)
+    tip = env.pen_tip_board()
+    np.testing.assert_allclose(tip[:2], env.word_path[0], atol=1e-3)
+    assert abs(tip[2]) < 1e-3
+    env.close()
+
+
+@pytest.mark.parametrize("tilt", [None, {"amplitude_deg": 10.0, "period": 2.0}])
+def test_writing_keeps_the_pen_on_the_board(tilt):
+    env = KukaAllegroWritingEnv(horizon=200, tilt=tilt)
+    env.reset(seed=0)
+    contact, heights = [], []
+    for _ in range(200):
+        _, _, terminated, _, info = env.step(np.zeros(3))
+        assert not terminated
+        contact.append(info["contact"])
+        heights.append(info["pen_tip"][2])
+    assert np.mean(contact) > 0.9  # the compliance absorbs the tilt the arm is not told about
+    assert np.max(np.abs(heights)) < 0.01
+    env.close()
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="unknown word"):
+        KukaAllegroWritingEnv(word="hello")
+    with pytest.raises(ValueError, match="unknown tilt key"):
+        KukaAllegroWritingEnv(tilt={"speed": 1})
+    env = KukaAllegroWritingEnv()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        env.step(np.array([np.nan, 0, 0]))
+    with pytest.raises(ValueError, match="unknown reset option"):
+        env.reset(options={"letter": "e"})
+    env.close()

@@ -1,0 +1,163 @@
+"""Tests of iocgym/KukaLetterWriting-v0 and its MJCF models (thesis 3.6.2-3.6.3)."""
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import iocgym  # noqa: F401
+from iocgym.envs.kuka_model import ROBOTS, asset_path, build_mjcf, dh_forward_kinematics
+
+ENV_ID = "iocgym/KukaLetterWriting-v0"
+
+
+@pytest.mark.parametrize("robot", sorted(ROBOTS))
+def test_mjcf_forward_kinematics_equals_dh_table(robot):
+    """robots.md 1.2 / 2.2 DH tables vs the MJCF flange site at random joint angles."""
+    m = mujoco.MjModel.from_xml_path(str(asset_path(robot)))
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(1)
+    site = m.site("flange").id
+    lo, hi = m.jnt_range[:7].T
+    for _ in range(25):
+        q = rng.uniform(lo, hi)
+        d.qpos[:7] = q
+        mujoco.mj_kinematics(m, d)
+        T = dh_forward_kinematics(robot, q)
+        assert np.max(np.abs(d.site_xpos[site] - T[:3, 3])) < 1e-6
+        assert np.max(np.abs(d.site_xmat[site].reshape(3, 3) - T[:3, :3])) < 1e-6
+    # pen tip 0.12 m beyond the flange along flange z (robots.md 5.1)
+    tip = d.site_xpos[m.site("pen_tip").id]
+    assert np.allclose(tip, T[:3, 3] + 0.12 * T[:3, 2], atol=1e-9)
+
+
+@pytest.mark.parametrize("robot", sorted(ROBOTS))
+def test_assets_match_builder_and_robots_md(robot):
+    assert asset_path(robot).read_text() == build_mjcf(robot)
+    m = mujoco.MjModel.from_xml_path(str(asset_path(robot)))
+    spec = ROBOTS[robot]
+    assert np.allclose(m.actuator_ctrlrange[:7, 1], [lk.tau_max for lk in spec.links])
+    assert np.allclose(m.jnt_range[:7, 1], [lk.range for lk in spec.links])
+    assert np.allclose(m.body_mass[[m.body(f"link{i}").id for i in range(1, 8)]], [lk.mass for lk in spec.links])
+    assert np.allclose(m.dof_damping[:7], 0.5)
+
+
+@pytest.mark.parametrize("action_type", ["impedance", "cartesian", "torque"])
+def test_check_env_gymnasium_and_sb3(action_type):
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    env = gym.make(ENV_ID, action_type=action_type, duration=0.5).unwrapped
+    check_env(env, skip_render_check=True)
+    sb3_check_env(env, warn=True)
+    env.close()
+
+
+def _rollout(seed, actions, **kw):
+    env = gym.make(ENV_ID, **kw)
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append(np.append(obs, r))
+        if term or trunc:
+            break
+    env.close()
+    return np.array(out[1:])
+
+
+def test_same_seed_same_rollout():
+    acts = np.random.default_rng(0).uniform(-1, 1, (40, 7)).astype(np.float32)
+    a = _rollout(3, acts)
+    b = _rollout(3, acts)
+    c = _rollout(4, acts)
+    assert np.array_equal(a, b)
+    assert not np.array_equal(a[:, :7], c[:, :7])
+
+
+def test_bad_actions_raise_and_out_of_range_is_clipped():
+    env = gym.make(ENV_ID).unwrapped
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        env.step(np.array([np.nan, 0, 0, 0, 0, 0, 0], dtype=np.float32))
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        env.step(np.array([np.inf, 0, 0, 0, 0, 0, 0], dtype=np.float32))
+    big = np.array([3.0, -5.0, 2.0, 0.5, 9.0, -2.0, 0.0], dtype=np.float32)
+    a = _rollout(0, [big] * 5)
+    b = _rollout(0, [np.clip(big, -1, 1)] * 5)
+    assert np.array_equal(a, b)
+
+
+def test_unknown_letter_lists_available():
+    with pytest.raises(ValueError, match="GShape"):
+        gym.make(ENV_ID).reset(options={"letter": "not-a-letter"})
+    with pytest.raises(ValueError, match="unknown reset option"):
+        gym.make(ENV_ID).reset(options={"lettr": "G"})
+    with pytest.raises(ValueError, match="allowed"):
+        gym.make(ENV_ID, action_type="force")
+
+
+def test_action_encoding_roundtrip():
+    env = gym.make(ENV_ID).unwrapped
+    th = 0.3
+    E = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    K = (E * [900.0, 150.0]) @ E.T
+    a = env.encode_impedance_action(np.array([0.02, -0.03]), K, 4.0, 500.0)
+    phys = env.decode_action(a)
+    assert np.allclose(phys["x_ref"], [0.02, -0.03], atol=1e-6)
+    assert np.allclose(phys["K"], K, rtol=1e-4, atol=1e-3)
+    assert np.isclose(phys["f_n"], 4.0, atol=1e-5) and np.isclose(phys["k_n"], 500.0, rtol=1e-4)
+
+
+def test_writes_letter_and_push_is_applied():
+    """Stiff tracking of the target writes G within a few mm; a scheduled push shows in info."""
+    env = gym.make(ENV_ID, duration=2.0).unwrapped
+    push = {"phase": 0.5, "duration": 0.2, "force": 5.0, "direction": "radial"}
+    obs, info = env.reset(seed=0, options={"letter": "G", "perturbation": [push]})
+    path = info["target_path"]
+    assert np.isclose(np.ptp(path, axis=0).max(), 0.12)
+    errs, forces, contact = [], [], []
+    while True:
+        a = env.encode_impedance_action(path[min(env._t + 1, env.n_steps)], 2000.0 * np.eye(2), 3.0, 300.0)
+        obs, r, term, trunc, info = env.step(a)
+        errs.append(info["tracking_error"])
+        forces.append(np.linalg.norm(info["perturbation"]))
+        contact.append(info["in_contact"])
+        if term:
+            break
+    assert len(errs) == env.n_steps
+    assert np.sqrt(np.mean(np.square(errs))) < 5e-3
+    assert np.max(forces) == pytest.approx(5.0, rel=0.05)
+    k0 = int(0.5 * env.n_steps)
+    assert forces[k0 - 2] == 0.0 and forces[k0 + 5] > 0.0
+    assert np.mean(contact) > 0.95
+
+
+def test_board_options_and_lwr():
+    env = gym.make(ENV_ID, robot="lwr4", board="upright").unwrapped
+    obs, info = env.reset(seed=0, options={"board_tilt": {"amplitude": 0.1, "period": 1.0}})
+    assert np.allclose(info["board_rotation"][:, 2], [-1, 0, 0])
+    assert abs(obs[16]) < 1e-3  # pen tip starts on the board
+    for _ in range(20):
+        obs, *_ = env.step(env.action_space.sample() * 0)
+    assert np.all(np.isfinite(obs))
+
+
+def test_uji_letter_source(monkeypatch):
+    from pathlib import Path
+
+    root = Path("/work/shared/datasets")
+    if not (root / "uji" / "v1").is_dir():
+        pytest.skip("UJI v1 files not available")
+    monkeypatch.setenv("IOCGYM_DATA", str(root))
+    from iocgym.envs import letters
+
+    letters._uji_characters.cache_clear()
+    env = gym.make(ENV_ID, duration=1.0).unwrapped
+    _, info = env.reset(seed=0, options={"letter": "a", "source": "uji", "scale": 0.1})
+    path = info["target_path"]
+    assert np.isclose(np.ptp(path, axis=0).max(), 0.1)
+    # minimum-jerk time law: starts and ends at rest
+    assert np.linalg.norm(path[1] - path[0]) < 0.05 * np.linalg.norm(path[len(path) // 2 + 1] - path[len(path) // 2])
+    with pytest.raises(ValueError, match="available"):
+        env.reset(options={"letter": "no such", "source": "uji"})

@@ -1,0 +1,196 @@
+"""Statistics of the 4.7.2.2 study: TOST, t-tests, Pearson, against scipy and the thesis's numbers."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from iocgym.cli import main
+from iocgym.studio.analysis import analyze_db, analyze_responses, figure_png, machine_observer, tost_one_sample
+from iocgym.studio.db import StudioDB
+from iocgym.studio.study import MODEL_NOTES, StudyConfig, build_stimuli, participant_plan
+
+
+def _population(rng, n, K, p_detect, conf_fn, n_options=5):
+    """Scripted participants: with probability ``p_detect`` pick the synthesized option, else guess."""
+    rows = []
+    for i in range(n):
+        for k in range(K):
+            synth = int(rng.integers(n_options))
+            choice = synth if rng.random() < p_detect else int(rng.integers(n_options))
+            correct = int(choice == synth)
+            rows.append({"token": f"p{i:03d}", "position": k, "item": k, "character": "abcdefghijklmnopqrst"[k],
+                         "model": "m", "correct": correct, "confidence": int(conf_fn(rng, correct))})
+    return rows
+
+
+def _per_participant(rows, key):
+    out = {}
+    for r in rows:
+        out.setdefault(r["token"], []).append(r[key])
+    return np.array([np.mean(v) for _, v in sorted(out.items())], dtype=np.float64)
+
+
+def test_tost_reproduces_the_thesis_t_values():
+    # 68 participants, c_hat = 0.226 +/- 0.086, c = 0.2, delta = 0.089: t1(67) = 6.04, t2(67) = 11.03
+    z = np.random.default_rng(0).normal(size=68)
+    z = (z - z.mean()) / z.std(ddof=1)
+    x = 0.226 + 0.086 * z
+    res = tost_one_sample(x, 0.2 - 0.089, 0.2 + 0.089)
+    assert res.t_upper == pytest.approx(6.04, abs=0.01)
+    assert res.t_lower == pytest.approx(11.03, abs=0.01)
+    assert res.equivalent and max(res.p_upper, res.p_lower) < 0.01
+    # H2: 2.71 +/- 0.70 against the neutral 3 (the thesis prints t(67) = 3.38 from unrounded numbers)
+    conf = 2.71 + 0.70 * z
+    t = stats.ttest_1samp(conf, 3.0, alternative="less")
+    assert -t.statistic == pytest.approx((3 - 2.71) / (0.70 / np.sqrt(68)), rel=1e-12)
+
+
+def test_default_delta_is_one_binomial_sd():
+    rows = _population(np.random.default_rng(1), 10, 20, 0.0, lambda r, c: 3)
+    rep = analyze_responses(rows, n_options=5)
+    assert rep.delta == pytest.approx(np.sqrt(0.2 * 0.8 / 20))
+    assert rep.delta == pytest.approx(0.0894, abs=1e-4)  # the thesis's 0.089
+
+
+def test_chance_population_is_equivalent_to_random_guessing():
+    rng = np.random.default_rng(2)
+    rows = _population(rng, 68, 20, 0.0, lambda r, c: r.integers(1, 4))  # confidence 1..3
+    rep = analyze_responses(rows, n_options=5)
+    acc = _per_participant(rows, "correct")
+    conf = _per_participant(rows, "confidence")
+    se = acc.std(ddof=1) / np.sqrt(len(acc))
+    up = stats.ttest_1samp(acc, 0.2 + rep.delta, alternative="less")
+    lo = stats.ttest_1samp(acc, 0.2 - rep.delta, alternative="greater")
+    assert rep.n_participants == 68
+    assert rep.accuracy.mean == pytest.approx(acc.mean())
+    assert rep.accuracy.t_upper == pytest.approx((0.2 + rep.delta - acc.mean()) / se)
+    assert rep.accuracy.t_upper == pytest.approx(-up.statistic)
+    assert rep.accuracy.p_upper == pytest.approx(up.pvalue)
+    assert rep.accuracy.t_lower == pytest.approx(lo.statistic)
+    assert rep.accuracy.p_lower == pytest.approx(lo.pvalue)
+    assert rep.accuracy.equivalent
+    assert rep.h1_verdict.startswith("supported")
+    h2 = stats.ttest_1samp(conf, 3.0, alternative="less")
+    assert rep.confidence_t == pytest.approx(-h2.statistic)
+    assert rep.confidence_p == pytest.approx(h2.pvalue)
+    assert rep.h2_verdict.startswith("supported")
+    # Pearson per character, computed here from scratch
+    chars = sorted({r["character"] for r in rows})
+    ca = np.array([np.mean([r["correct"] for r in rows if r["character"] == c]) for c in chars])
+    cc = np.array([np.mean([r["confidence"] for r in rows if r["character"] == c]) for c in chars])
+    assert rep.pearson_characters[0] == pytest.approx(np.corrcoef(ca, cc)[0, 1])
+    assert rep.pearson_participants[0] == pytest.approx(np.corrcoef(acc, conf)[0, 1])
+
+
+def test_detecting_population_is_rejected_and_confident_population_fails_h2():
+    rng = np.random.default_rng(3)
+    rows = _population(rng, 30, 20, 0.9, lambda r, c: r.integers(4, 6))  # confident: 4..5
+    rep = analyze_responses(rows, n_options=5)
+    assert not rep.accuracy.equivalent
+    assert rep.above_chance_p < 1e-6
+    assert rep.h1_verdict.startswith("rejected")
+    assert rep.h2_verdict.startswith("not supported")
+    acc = _per_participant(rows, "correct")
+    assert rep.above_chance_t == pytest.approx(stats.ttest_1samp(acc, 0.2, alternative="greater").statistic)
+
+
+def test_always_synthetic_population_with_zero_variance():
+    rows = _population(np.random.default_rng(4), 5, 20, 1.0, lambda r, c: 5)
+    rep = analyze_responses(rows, n_options=5)
+    assert rep.accuracy.mean == 1.0 and rep.accuracy.sd == 0.0
+    assert rep.above_chance_p == 0.0 and not rep.accuracy.equivalent
+    assert rep.h1_verdict.startswith("rejected")
+
+
+def test_confidence_on_correct_answers_paired_tost():
+    rng = np.random.default_rng(5)
+    rows = _population(rng, 40, 20, 0.0, lambda r, c: r.integers(1, 6))
+    rep = analyze_responses(rows, n_options=5, confidence_margin=0.5)
+    tokens = sorted({r["token"] for r in rows})
+    diffs = []
+    for t in tokens:
+        mine = [r for r in rows if r["token"] == t]
+        good = [r["confidence"] for r in mine if r["correct"]]
+        if good:
+            diffs.append(np.mean(good) - np.mean([r["confidence"] for r in mine]))
+    diffs = np.array(diffs)
+    up = stats.ttest_1samp(diffs, 0.5, alternative="less")
+    assert rep.confidence_correct_tost.t_upper == pytest.approx(-up.statistic)
+    assert rep.confidence_correct_tost.n == len(diffs)
+
+
+def test_incomplete_participants_and_bad_input():
+    rows = _population(np.random.default_rng(6), 4, 20, 0.0, lambda r, c: 3)
+    rows = [r for r in rows if not (r["token"] == "p000" and r["position"] > 5)]
+    rep = analyze_responses(rows, n_options=5, n_pages=20)
+    assert rep.n_participants == 3 and "incomplete" in rep.notes[0]
+    with pytest.raises(ValueError, match="no responses"):
+        analyze_responses([], n_options=5)
+    with pytest.raises(ValueError, match="n_options"):
+        analyze_responses(rows, n_options=1)
+    with pytest.raises(ValueError, match="two participants"):
+        analyze_responses(rows[:20], n_options=5)
+
+
+def test_machine_observer_finds_an_obvious_fake():
+    def payload(duration, n=30):
+        t = np.linspace(0, duration, n)
+        return {"strokes": [np.column_stack([np.linspace(0, 1, n), np.sin(t), t]).tolist()], "duration": duration}
+
+    rng = np.random.default_rng(7)
+    stimuli = []
+    for item in range(6):
+        for slot in range(4):
+            stimuli.append({"item": item, "slot": slot, "source": "human", "model": None, "payload": payload(1.0 + 0.1 * rng.random())})
+        stimuli.append({"item": item, "slot": 4, "source": "synthetic", "model": "m", "payload": payload(5.0 + rng.random())})
+    for method in ("kinematic", "auto"):
+        res = machine_observer(stimuli, method=method)
+        assert res["pages"] == 6 and res["accuracy"] == 1.0, method
+        assert res["p_value"] == pytest.approx(0.2**6)  # exact binomial tail P(X >= 6)
+    with pytest.raises(ValueError, match="method"):
+        machine_observer(stimuli, method="oracle")
+
+
+def _fill(db: StudioDB, n: int, behaviour: str, seed: int = 0) -> int:
+    cfg = StudyConfig(characters=list("abcdefghkm"), seed=seed, models=["perturbation"])
+    study_id = db.create_study(cfg.name, {**cfg.to_dict(), "resolved_models": ["perturbation"], "model_notes": {"perturbation": MODEL_NOTES["perturbation"]}}, build_stimuli(cfg))
+    stimuli = db.stimuli(study_id)
+    rng = np.random.default_rng(seed)
+    for i in range(n):
+        tok = f"participant-{i:04d}-xxxxxxxx"
+        db.add_participant(tok, study_id, participant_plan(cfg, stimuli, rng))
+        db.set_demographics(tok, {"age": 20 + i, "gender": "undisclosed", "handedness": "right", "robotics_experience": "none"})
+        for pos, page in enumerate(db.participant(tok)["plan"]):
+            if behaviour == "synthetic":
+                choice, conf = page["slots"].index(page["synthetic_slot"]), 5
+            else:
+                choice, conf = int(rng.integers(5)), int(rng.integers(1, 4))
+            assert db.record_answer(tok, pos, choice, conf)[0] == "stored"
+    return study_id
+
+
+def test_analyze_a_database_filled_by_scripted_participants(tmp_path, capsys, uji_v1_dir):
+    db = StudioDB(tmp_path / "synthetic.sqlite")
+    _fill(db, 5, "synthetic")
+    rep = analyze_db(db)
+    assert rep.accuracy.mean == 1.0 and rep.h1_verdict.startswith("rejected")
+    assert rep.demographics["age_mean"] == pytest.approx(np.mean(np.arange(20, 25)))
+    db2 = StudioDB(tmp_path / "chance.sqlite")
+    _fill(db2, 24, "chance", seed=1)
+    rep2 = analyze_db(db2, machine=True)
+    acc = _per_participant(db2.responses(), "correct")
+    assert rep2.accuracy.mean == pytest.approx(acc.mean())
+    assert rep2.accuracy.p_upper == pytest.approx(stats.ttest_1samp(acc, 0.2 + np.sqrt(0.016), alternative="less").pvalue)
+    assert rep2.machine is not None and rep2.machine["pages"] == 10
+    png = figure_png(rep2, path=tmp_path / "fig.png")
+    assert png[:8] == b"\x89PNG\r\n\x1a\n" and (tmp_path / "fig.png").stat().st_size == len(png)
+    # the CLI
+    assert main(["study", "analyze", str(tmp_path / "chance.sqlite"), "--out", str(tmp_path / "out")]) == 0
+    out = capsys.readouterr().out
+    assert "H1 accuracy vs chance" in out and "machine observer" in out and "perturbation" in out
+    assert (tmp_path / "out" / "fig4_17.png").is_file() and (tmp_path / "out" / "study.json").is_file()
+    assert main(["study", "analyze", str(tmp_path / "missing.sqlite")]) == 2
+    assert "no studio database" in capsys.readouterr().err
+    assert main(["study", "analyze", str(tmp_path / "chance.sqlite"), "--study", "99"]) == 2
