@@ -23,13 +23,16 @@ def test_iters_to_within_counts_the_last_excursion():
 
 def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
     result = run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
-                                 options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80}))
+                                 options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80, "word_steps": 100}))
     row = result.rows[0]
+    words = result.rows[1:]
+    assert [w["task"] for w in words] == ["KUKA + Allegro, board fixed", "KUKA + Allegro, board tilted"]
+    assert all(w["contact_ratio"] > 0.8 for w in words)
     assert row["decode_iters"] == 60 and row["n_demos"] >= 15
     assert np.isfinite(row["final_cost"]) and row["final_cost"] > 0
     assert row["contact_ratio"] > 0.5  # the pen stays on the paper while writing
     assert row["exec_rmse_mm"] < 10.0
     with open(tmp_path / "table.csv") as fh:
         assert next(csv.DictReader(fh))["letter"].startswith("e")
-    for name in ("fig3_12_decoding_cost.png", "fig3_13_joint_motion.png", "allegro_e_trace.png"):
+    for name in ("fig3_12_decoding_cost.png", "fig3_13_joint_motion.png", "allegro_e_trace.png", "fig3_14_word.png"):
         assert (tmp_path / name).stat().st_size > 1000

@@ -218,34 +218,61 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         "about; exec_rmse_mm there is the pen trace in the current board frame vs the word path",
         machine_note(),
     ]
-    rows = [row] + _word_rows(p, config.seed)
+    word_rows, word_traces = _word_rows(p, config.seed)
+    rows = [row] + word_rows
     result = BenchmarkResult("allegro-decoding", rows, COLUMNS, notes)
     config.out.mkdir(parents=True, exist_ok=True)
     result.files.extend(_plots(config.out, optimizer, demos, reference, decoded, trace, joints, frames))
+    result.files.append(_word_plot(config.out, word_traces))
     return finish(result, config.out)
 
 
-def _word_rows(p: dict[str, Any], seed: int) -> list[dict[str, Any]]:
+def _word_rows(p: dict[str, Any], seed: int) -> tuple[list[dict[str, Any]], dict[str, np.ndarray]]:
     """Write the word with KukaAllegroWriting-v0, board fixed and tilted (Fig. 3.14)."""
     from iocgym.envs.kuka_allegro_writing import KukaAllegroWritingEnv
 
-    rows = []
+    rows, traces = [], {}
     for tilt in (None, {"amplitude_deg": p["tilt_deg"], "period": 4.0, "axis": [1.0, 0.0, 0.0]}):
         env = KukaAllegroWritingEnv(word=p["word"], horizon=p["word_steps"], tilt=tilt)
         env.reset(seed=seed)
-        errors, contact = [], []
+        errors, contact, tips = [], [], []
         for _ in range(p["word_steps"]):
             _, _, terminated, _, info = env.step(np.zeros(3))
             errors.append(info["tracking_error"])
             contact.append(info["contact"])
+            tips.append(info["pen_tip"][:2])
             if terminated:
                 break
+        traces["target"] = env.word_path
+        traces["tilted" if tilt else "fixed"] = np.array(tips)
         env.close()
         rows.append({
             "task": "KUKA + Allegro, " + ("board tilted" if tilt else "board fixed"), "letter": f"{p['word']!r} (word)",
             "exec_rmse_mm": 1000 * float(np.sqrt(np.mean(np.square(errors)))), "contact_ratio": float(np.mean(contact)),
         })
-    return rows
+    return rows, traces
+
+
+def _word_plot(out, traces: dict[str, np.ndarray]):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 2.6))
+    ax.plot(1000 * traces["target"][:, 0], 1000 * traces["target"][:, 1], "k--", lw=1, label="word path")
+    ax.plot(1000 * traces["fixed"][:, 0], 1000 * traces["fixed"][:, 1], "b", lw=1, label="written, board fixed")
+    ax.plot(1000 * traces["tilted"][:, 0], 1000 * traces["tilted"][:, 1], "r", lw=1, label="written, board tilted")
+    ax.set_aspect("equal")
+    ax.set_xlabel("board x (mm)")
+    ax.set_ylabel("board y (mm)")
+    ax.set_title("Fig. 3.14: the KUKA + Allegro writing a cursive word")
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    path = out / "fig3_14_word.png"
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames) -> list:

@@ -224,12 +224,15 @@ class KukaAllegroWritingEnv(MujocoEnv):
         amp, period, axis = self._tilt
         return self._board_pos0, self._board_R0 @ _axis_angle(axis, amp * np.sin(2 * np.pi * t / period))
 
-    def _word_world(self, k: int) -> np.ndarray:
-        p = self._word[min(int(k * (len(self._word) - 1) / self.horizon), len(self._word) - 1)]
-        return self._board_pos0 + self._board_R0 @ np.array([p[0], p[1], 0.0])
+    def _word_board(self, k: int | np.ndarray) -> np.ndarray:
+        """The word point(s) at step(s) ``k`` (linear interpolation along the path's samples)."""
+        s = np.clip(np.asarray(k, dtype=np.float64) / self.horizon, 0.0, 1.0) * (len(self._word) - 1)
+        grid = np.arange(len(self._word))
+        return np.stack([np.interp(s, grid, self._word[:, j]) for j in range(2)], axis=-1)
 
-    def _word_board(self, k: int) -> np.ndarray:
-        return self._word[np.minimum((np.asarray(k) * (len(self._word) - 1) / self.horizon).astype(int), len(self._word) - 1)]
+    def _word_world(self, k: int) -> np.ndarray:
+        p = self._word_board(k)
+        return self._board_pos0 + self._board_R0 @ np.array([p[0], p[1], 0.0])
 
     @staticmethod
     def _palm_rotation(axis_palm: np.ndarray, R_board: np.ndarray) -> np.ndarray:
@@ -297,7 +300,7 @@ class KukaAllegroWritingEnv(MujocoEnv):
             mujoco.mj_applyFT(self.model, d, f[3 * i:3 * i + 3], self._zero3, tips[i], self._tip_bodies[i], d.qfrc_applied)
 
     def _step_mujoco_simulation(self, ctrl: np.ndarray, n_frames: int) -> None:
-        """``ctrl`` = the arm's reference point (3,) in world coordinates."""
+        """``ctrl`` = the arm's reference point (3,) in world coordinates; ``self._xd_ref`` its velocity."""
         for i in range(n_frames):
             t = self.data.time
             pos, R = self._board_pose(t)
@@ -306,7 +309,9 @@ class KukaAllegroWritingEnv(MujocoEnv):
             self.data.mocap_pos[self._board_mocap] = pos
             self.data.mocap_quat[self._board_mocap] = quat
             if i % 2 == 0:  # arm torques at 500 Hz, held for two 1 ms physics steps
-                tau = self.controller.torque(self.data, ctrl, self._K, R_ref=self._R_palm_nominal, check=False)
+                tau = self.controller.torque(
+                    self.data, ctrl, self._K, xd_ref=self._xd_ref, R_ref=self._R_palm_nominal, check=False
+                )
                 self.data.ctrl[self._arm_act] = np.clip(tau, -self._tau_max, self._tau_max)
             self._grasp_wrench()
             mujoco.mj_step(self.model, self.data)
@@ -365,6 +370,7 @@ class KukaAllegroWritingEnv(MujocoEnv):
         self.data.qpos[self._pen_qadr:self._pen_qadr + 3] = o
         self.data.qpos[self._pen_qadr + 3:self._pen_qadr + 7] = am.mat_to_quat(R)
         self._t, self._prev_frame = 0, None
+        self._xd_ref = np.zeros(3)
         mujoco.mj_forward(self.model, self.data)
         return self._get_obs(), {"word": self.word_name, "tilt": self._tilt is not None}
 
@@ -378,6 +384,8 @@ class KukaAllegroWritingEnv(MujocoEnv):
         self._t += 1
         offset = self._board_R0 @ (self.action_scale * action)
         ref = self._word_world(self._t) - self.press_depth * self._normal0 + offset
+        # velocity feed-forward of the scripted path (removes the damping lag of eq. 3.1)
+        self._xd_ref = (self._word_world(self._t + 1) - self._word_world(self._t)) / self.dt
         self.do_simulation(ref, self._frame_skip)
         tip = self.pen_tip_board()
         target = self._word_board(self._t)

@@ -1,0 +1,190 @@
+"""Tests of the Baxter MJCF model and iocgym/BaxterMailDelivery-v0 (thesis 4.7.3.2)."""
+
+import itertools
+import warnings
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+import pytest
+
+import iocgym  # noqa: F401
+from iocgym.datasets import mail_delivery as md
+from iocgym.envs.baxter_mail_delivery import (
+    OBS_INDEX, TOOL_DOWN, BaxterMailDeliveryEnv, MailDeliveryDemonstrator, frames_from_observation,
+)
+from iocgym.envs.baxter_model import ARM_JOINTS, JOINT_RANGE, baxter_xml, dh_forward_kinematics, solve_ik
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = BaxterMailDeliveryEnv(action_type="target")
+    yield e
+    e.close()
+
+
+def test_forward_kinematics_matches_dh_table():
+    model = mujoco.MjModel.from_xml_string(baxter_xml(left="active", right="active"))
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    for side in ("left", "right"):
+        adr = [model.jnt_qposadr[model.joint(f"{side}_{j}").id] for j in ARM_JOINTS]
+        hand = model.body(f"{side}_hand").id
+        ee = model.site(f"{side}_ee").id if side == "left" else None
+        for q in rng.uniform(JOINT_RANGE[:, 0], JOINT_RANGE[:, 1], size=(25, 7)):
+            data.qpos[adr] = q
+            mujoco.mj_kinematics(model, data)
+            T = dh_forward_kinematics(q, side)
+            assert np.abs(data.xpos[hand] - T[:3, 3]).max() < 1e-6
+            assert np.abs(data.xmat[hand].reshape(3, 3) - T[:3, :3]).max() < 1e-6
+            if ee is not None:  # suction-cup tip 0.10 m along hand z
+                assert np.abs(data.site_xpos[ee] - dh_forward_kinematics(q, side, tool_offset=0.10)[:3, 3]).max() < 1e-6
+    # published zero pose of the right hand (robots.md 3.2)
+    np.testing.assert_allclose(dh_forward_kinematics(np.zeros(7), "right")[:3, 3], [0.797, -0.992, 0.321], atol=1e-3)
+
+
+@pytest.mark.parametrize("action_type", ["displacement", "target", "torque"])
+def test_check_env(action_type):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check_env
+
+    e = gym.make("iocgym/BaxterMailDelivery-v0", action_type=action_type)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        check_env(e.unwrapped, skip_render_check=True)
+        sb3_check_env(e.unwrapped)
+    e.close()
+
+
+def test_same_seed_same_layout_and_rollout():
+    runs = []
+    for _ in range(2):
+        e = gym.make("iocgym/BaxterMailDelivery-v0", motor_noise=0.01, tag_noise=0.002, tag_dropout=0.2)
+        obs, info = e.reset(seed=123)
+        e.action_space.seed(7)
+        traj = [obs]
+        for _ in range(20):
+            obs, *_ = e.step(e.action_space.sample())
+            traj.append(obs)
+        runs.append((info["layout"], np.array(traj)))
+        e.close()
+    assert runs[0][0] == runs[1][0]
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+    e = gym.make("iocgym/BaxterMailDelivery-v0")
+    assert e.reset(seed=1)[1]["layout"] != e.reset(seed=2)[1]["layout"]
+    e.close()
+
+
+def _key_points(layout):
+    P = layout.positions
+    pts = [P[0] + [0, 0, md.MAIL_THICKNESS], P[0] + [0, 0, md.LIFT + 0.01]]
+    for i in (1, 2):
+        pts += [P[i] + [0, 0, md.VIA_DIP + md.MAIL_THICKNESS], P[i] + [0, 0, md.LIFT + 0.01]]
+    for i in (3, 4, 5):
+        pts += [P[i] + [0, 0, md.RELEASE_HEIGHT], P[i] + [0, 0, md.BOX_APPROACH + 0.01]]
+    return pts
+
+
+def test_every_layout_is_reachable(env):
+    m, d = env.model, env.data
+    points = []
+    # the corners of every sampling region (1 cm beyond, for the demonstrator's jitter) at the working heights
+    for i, name in enumerate(md.OBJECTS):
+        (x0, x1), (y0, y1) = md.REGIONS[name]
+        z0 = md.TABLE_Z + (md.BOX_SIZE[2] if name.startswith("box") else 0.0)
+        hs = ((md.RELEASE_HEIGHT, md.BOX_APPROACH + 0.01) if name.startswith("box")
+              else (md.MAIL_THICKNESS, md.LIFT + 0.02))
+        points += [np.array([x, y, z0 + h]) for x, y, h in itertools.product((x0 - 0.01, x1 + 0.01), (y0 - 0.01, y1 + 0.01), hs)]
+    # and the key points of layouts drawn by reset
+    for seed in range(25):
+        env.reset(seed=seed)
+        points += _key_points(env.layout)
+    for p in points:
+        q, err = solve_ik(m, d, "left_ee", p, TOOL_DOWN, q0=env.home_qpos, iters=300)
+        assert err < 1e-4, f"unreachable {p}"
+        assert np.all(q >= JOINT_RANGE[:, 0] - 1e-9) and np.all(q <= JOINT_RANGE[:, 1] + 1e-9)
+
+
+def test_demonstrator_always_succeeds(env):
+    for k in range(9):
+        mode = k % 3
+        obs, info = env.reset(seed=500 + k, options={"mode": mode})
+        pol = MailDeliveryDemonstrator(env, seed=k)
+        total = 0.0
+        for _ in range(500):
+            obs, r, term, trunc, info = env.step(pol.act(obs))
+            total += r
+            if term:
+                break
+        assert term and info["is_success"] and info["executed_mode"] == mode
+        assert total > env.success_bonus  # progress is positive along the demonstration
+
+
+def test_frames_observation_matches_truth(env):
+    obs, info = env.reset(seed=3)
+    np.testing.assert_allclose(frames_from_observation(obs), info["frames"], atol=1e-12)
+    np.testing.assert_allclose(obs[OBS_INDEX["ee_pos"]], md.HOME_EE, atol=0.03)
+
+
+def test_tag_noise_and_dropout():
+    e = BaxterMailDeliveryEnv(tag_noise=0.01, tag_dropout=0.5)
+    obs, info = e.reset(seed=0)
+    held = obs[OBS_INDEX["tag_pos"]].copy()
+    drops = 0
+    for _ in range(10):
+        obs, *_ , info = e.step(np.zeros(4, dtype=np.float32))
+        vis = obs[OBS_INDEX["tag_visible"]].astype(bool)
+        pos = obs[OBS_INDEX["tag_pos"]].reshape(6, 3)
+        np.testing.assert_array_equal(pos[~vis], held.reshape(6, 3)[~vis])  # unseen tags repeat the last pose
+        assert np.all(np.abs(pos[vis] - info["frames"][vis, :3, 3]) < 0.06)
+        drops += (~vis).sum()
+        held = obs[OBS_INDEX["tag_pos"]].copy()
+    assert drops > 0
+    e.close()
+
+
+def test_move_box_and_human_guidance(env):
+    obs, info = env.reset(seed=4, options={"move_box": {"box": 1, "step": 2, "delta": [0.05, 0.0]}})
+    x0 = info["layout"]["box1"][0]
+    for _ in range(3):
+        obs, *_, info = env.step(np.append(obs[OBS_INDEX["ee_pos"]], -1.0).astype(np.float32))
+    assert info["layout"]["box1"][0] == pytest.approx(x0 + 0.05)
+    # a person pulling towards the mail moves the hand against the controller holding still
+    start = None
+    for human in (None, {"mode": 0, "start": 0, "stop": 50, "stiffness": 400.0, "max_force": 30.0}):
+        opts = {} if human is None else {"human": human}
+        obs, info = env.reset(seed=5, options=opts)
+        hold = obs[OBS_INDEX["ee_pos"]].copy()
+        for _ in range(30):
+            obs, *_, info = env.step(np.append(hold, -1.0).astype(np.float32))
+        d = np.linalg.norm(obs[OBS_INDEX["ee_pos"]] - (info["mail_pos"] + [0, 0, md.MAIL_THICKNESS]))
+        if human is None:
+            start = d
+        else:
+            assert np.linalg.norm(info["human_force"]) > 0
+            assert d < start - 0.01
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="action_type"):
+        BaxterMailDeliveryEnv(action_type="joint")
+    e = BaxterMailDeliveryEnv()
+    with pytest.raises(ValueError, match="unknown reset option"):
+        e.reset(seed=0, options={"colour": 1})
+    with pytest.raises(ValueError, match="mode"):
+        e.reset(seed=0, options={"mode": 5})
+    e.reset(seed=0)
+    with pytest.raises(ValueError, match="action"):
+        e.step(np.zeros(3))
+    e.close()
+
+
+def test_render_rgb_array():
+    e = gym.make("iocgym/BaxterMailDelivery-v0", render_mode="rgb_array", width=64, height=48)
+    e.reset(seed=0)
+    try:
+        img = e.render()
+    except Exception as exc:  # no OpenGL on this machine
+        pytest.skip(f"offscreen rendering unavailable: {exc}")
+    assert img.shape == (48, 64, 3) and img.std() > 0
+    e.close()

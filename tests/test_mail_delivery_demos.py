@@ -1,0 +1,78 @@
+"""Tests of the mail delivery layouts and demonstrator (iocgym.datasets.mail_delivery, 4.7.3.2)."""
+
+import numpy as np
+import pytest
+
+from iocgym.datasets import mail_delivery as md
+
+
+def test_minimum_jerk_law():
+    tau = np.linspace(0, 1, 2001)
+    s, ds = md.minimum_jerk(tau)
+    assert s[0] == 0 and s[-1] == pytest.approx(1.0)
+    np.testing.assert_allclose(np.gradient(s, tau)[5:-5], ds[5:-5], atol=1e-4)  # finite differences
+    assert ds[0] == 0 and ds[-1] == pytest.approx(0.0, abs=1e-12)
+    assert np.argmax(ds) == 1000  # bell-shaped, peak at mid-time (15/8 of the mean speed)
+    assert ds.max() == pytest.approx(15 / 8)
+
+
+def test_layouts_in_ranges_and_separated():
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        L = md.sample_layout(rng)
+        for i, name in enumerate(md.OBJECTS):
+            (x0, x1), (y0, y1) = md.REGIONS[name]
+            assert x0 <= L.positions[i, 0] <= x1 and y0 <= L.positions[i, 1] <= y1
+        assert np.all(np.abs(L.yaw) <= md.YAW_RANGE)
+        for group in ((0, 1, 2), (3, 4, 5)):
+            p = L.positions[list(group), :2]
+            d = np.linalg.norm(p[:, None] - p[None], axis=-1)[np.triu_indices(3, 1)]
+            assert d.min() >= md.MIN_SEPARATION
+        F = L.frames()
+        np.testing.assert_allclose(np.einsum("mji,mjk->mik", F[:, :3, :3], F[:, :3, :3]), np.broadcast_to(np.eye(3), (6, 3, 3)), atol=1e-12)
+
+
+def test_demonstrations_follow_their_mode():
+    rng = np.random.default_rng(1)
+    for k in range(150):
+        mode = k % 3
+        L = md.sample_layout(rng)
+        d = md.demonstrate(L, mode, rng)
+        visited = md.visited_areas(d.pos - [0, 0, md.MAIL_THICKNESS], d.grasp, L)
+        want = np.zeros(2, bool)
+        want[md.MODE_VIA[mode] - 1] = True
+        assert np.array_equal(visited, want)
+        np.testing.assert_allclose(d.pos[0], md.HOME_EE)
+        # the grasp happens at the mail, the release over the opening of the mode's box
+        i_on = np.argmax(d.grasp)
+        i_off = len(d.grasp) - np.argmax(d.grasp[::-1])
+        np.testing.assert_allclose(d.pos[i_on], L.positions[0] + [0, 0, md.MAIL_THICKNESS], atol=1e-9)
+        box = L.positions[md.MODE_BOX[mode]]
+        assert np.linalg.norm(d.pos[i_off][:2] - box[:2]) < 0.015
+        assert d.pos[:, 2].min() >= md.TABLE_Z + md.MAIL_THICKNESS - 1e-9  # never below the table
+        # the hand rests (minimum-jerk end points) at the grasp and at the release
+        v = np.linalg.norm(np.diff(d.pos, axis=0), axis=1) / 0.02
+        assert v[i_on - 1] < 1e-9 and v[-1] < 1e-9 and v.max() < 1.5  # human-like speeds (m/s)
+
+
+def test_default_set_is_four_per_mode():
+    tr = md.mail_delivery_demonstrations()
+    assert tr.states.shape == (12, 200, 3) and tr.frames.shape == (12, 6, 4, 4)
+    assert np.bincount(tr.labels["mode"]).tolist() == [4, 4, 4]
+    assert len({tuple(np.round(l[:, :2].ravel(), 6)) for l in tr.extras["layout"]}) == 12  # a new layout each
+    ev = tr.extras["events"]
+    assert np.all((0 < ev[:, 0]) & (ev[:, 0] < ev[:, 1]) & (ev[:, 1] < ev[:, 2]) & (ev[:, 2] < 1))
+    again = md.mail_delivery_demonstrations()
+    np.testing.assert_array_equal(tr.states, again.states)
+
+
+def test_layout_options_and_errors():
+    L = md.layout_from_options({"box1": [0.6, -0.1, 0.3]}, rng=0)
+    np.testing.assert_allclose(L.positions[4], [0.6, -0.1, md.TABLE_Z + md.BOX_SIZE[2]])
+    assert L.yaw[4] == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="unknown layout"):
+        md.layout_from_options({"box9": [0, 0]})
+    with pytest.raises(ValueError, match="mode"):
+        md.demonstrate(L, 3)
+    with pytest.raises(ValueError, match="n_per_mode"):
+        md.mail_delivery_demonstrations(n_per_mode=0)

@@ -1,0 +1,101 @@
+"""Tests of TPGMM (eq. 2.21-2.26) and the multi-mode cloner baseline (4.7.3.2)."""
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal as mvn
+
+from iocgym.agents.baselines.tpgmm import TPGMM, MultiModeCloner
+from iocgym.core.frames import yaw_frames
+
+
+def test_single_component_single_frame_is_the_sample_gaussian():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(6, 30, 3)) * [0.1, 0.2, 0.05] + [1.0, 2.0, 3.0]
+    frames = np.broadcast_to(np.eye(4), (6, 1, 4, 4))
+    g = TPGMM(n_components=1, reg_covar=1e-9).fit(x, frames)
+    phase = np.linspace(0, 1, 30)
+    data = np.column_stack([np.tile(phase, 6), x.reshape(-1, 3)])
+    np.testing.assert_allclose(g.means_[0, 0], data.mean(0), atol=1e-10)
+    np.testing.assert_allclose(g.covariances_[0, 0], np.cov(data.T, bias=True), atol=1e-8)
+    w, mu, cov = g.world_gaussians(np.eye(4)[None])
+    # GMR score = the exact Gaussian conditional of x given phase (independent: scipy on the Schur complement)
+    t = 0.3
+    m = mu[0, 1:] + cov[0, 1:, 0] / cov[0, 0, 0] * (t - mu[0, 0])
+    S = cov[0, 1:, 1:] - np.outer(cov[0, 1:, 0], cov[0, 1:, 0]) / cov[0, 0, 0]
+    xq = np.array([[1.05, 2.1, 2.98]])
+    assert g.score_samples(xq, [t], np.eye(4)[None])[0] == pytest.approx(mvn(m, S).logpdf(xq[0]))
+
+
+def test_generalizes_to_new_frames():
+    # ground truth: during the first half of the phase the hand draws a fixed local curve in frame A,
+    # during the second half another one in frame B (each frame's local description is invariant,
+    # small noise). The frame that is consistent dominates the product (eq. 2.26), so TP-GMM must
+    # reproduce the motion for frame poses it has never seen.
+    rng = np.random.default_rng(1)
+    phase = np.linspace(0, 1, 80)
+    first = phase < 0.5
+    c1 = np.column_stack([0.2 * phase, 0.1 * np.sin(2 * np.pi * phase), 0.05 + 0 * phase])
+    c2 = np.column_stack([0.1 * np.cos(2 * np.pi * phase), -0.2 * (1 - phase), 0.1 * phase])
+
+    def demo(fa, fb):
+        wa = fa[:3, 3] + c1 @ fa[:3, :3].T
+        wb = fb[:3, 3] + c2 @ fb[:3, :3].T
+        return np.where(first[:, None], wa, wb)
+
+    frames, pos = [], []
+    for _ in range(10):
+        F = yaw_frames(np.column_stack([rng.uniform(-1, 1, (2, 2)), np.zeros(2)]), rng.uniform(-np.pi, np.pi, 2))
+        frames.append(F)
+        pos.append(demo(*F) + rng.normal(0, 0.001, (80, 3)))
+    g = TPGMM(n_components=10).fit(np.array(pos), np.array(frames), phase)
+    F_new = yaw_frames(np.array([[0.3, -0.2, 0.0], [-0.35, 0.25, 0.0]]), np.array([0.6, -2.5]))
+    pred = g.predict(F_new, phase)
+    truth = demo(*F_new)
+    inner = (np.abs(phase - 0.5) > 0.08)  # away from the switch between frames
+    assert np.abs(pred - truth)[inner].max() < 0.02
+    mean, cov = g.predict_cov(F_new, phase)
+    np.testing.assert_allclose(mean, pred)
+    assert np.all(np.linalg.eigvalsh(cov) > 0)
+    # a point on the path is more likely than one 5 cm beside it
+    assert g.score_samples(truth[20:21], [phase[20]], F_new)[0] > g.score_samples(truth[20:21] + 0.05, [phase[20]], F_new)[0]
+
+
+def test_em_increases_likelihood_and_errors():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(4, 40, 3))
+    F = np.broadcast_to(np.eye(4), (4, 2, 4, 4))
+    lls = [TPGMM(n_components=3, max_iter=it, tol=0).fit(x, F).lower_bound_ for it in (1, 5, 30)]
+    assert lls[0] <= lls[1] + 1e-9 <= lls[2] + 2e-9
+    with pytest.raises(ValueError, match="not fitted"):
+        TPGMM().predict(np.eye(4)[None], [0.5])
+    with pytest.raises(ValueError, match="frames"):
+        TPGMM().fit(x, np.eye(4)[None])
+    with pytest.raises(ValueError, match="n_components"):
+        TPGMM(n_components=0).fit(x, F)
+
+
+def test_multimode_cloner_groups_and_follows():
+    # two groups of demos that go to frame 0 or frame 1; K-means on TP features must separate them
+    rng = np.random.default_rng(3)
+    phase = np.linspace(0, 1, 40)
+    pos, frames, labels = [], [], []
+    for k in range(8):
+        F = yaw_frames(np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]]) + rng.normal(0, 0.05, (2, 3)) * [1, 1, 0], np.zeros(2))
+        goal = F[k % 2, :3, 3]
+        pos.append(phase[:, None] * goal[None] + rng.normal(0, 0.003, (40, 3)))
+        frames.append(F)
+        labels.append(k % 2)
+    pos, frames, labels = np.array(pos), np.array(frames), np.array(labels)
+    dur, win = np.full(8, 2.0), np.tile([0.1, 0.9], (8, 1))
+    c = MultiModeCloner(2, n_init=20, n_components=3, random_state=0).fit(pos, frames, dur, win, phase)
+    assert len(set(zip(c.group_labels_, labels))) == 2  # perfect grouping (up to names)
+    g0 = c.group_labels_[0]  # the group going to frame 0
+    c.reset(int(g0))
+    target, grasp, g = c.step(np.zeros(3), frames[0], 0.0, 0.02)
+    assert g == g0 and grasp is False
+    # the hand is already most of the way to frame 1: the cloner switches to that group
+    target, grasp, g = c.step(0.8 * frames[0, 1, :3, 3], frames[0], 1.6, 0.02)
+    assert g != g0 and grasp is True
+    assert np.linalg.norm(target - frames[0, 1, :3, 3] * 0.81) < 0.05
+    with pytest.raises(ValueError, match="labels"):
+        MultiModeCloner(2).fit(pos, frames, dur, win, phase, labels=np.zeros(8))
