@@ -1,0 +1,52 @@
+"""Tests of the letter-encoding benchmark (thesis 3.6.1): the quick run and its metrics."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from iocgym.benchmarks import get_benchmark
+from iocgym.benchmarks.common import BenchmarkConfig
+from iocgym.benchmarks.letter_encoding import axis_alignment
+
+
+def test_axis_alignment_against_constructed_ellipses():
+    t = np.linspace(0, 1, 60)
+    mean = np.stack([np.cos(np.pi * t), np.sin(np.pi * t)], axis=1)
+    demos = mean[None] + np.zeros((3, 1, 1))
+    tangent = np.stack([-np.sin(np.pi * t), np.cos(np.pi * t)], axis=1)
+    for deg, expect_angle, expect_normal in [(0.0, 0.0, 0.0), (30.0, 30.0, 0.0), (90.0, 0.0, 1.0), (70.0, 20.0, 1.0)]:
+        a = np.arctan2(tangent[:, 1], tangent[:, 0]) + np.radians(deg)
+        major = np.stack([np.cos(a), np.sin(a)], axis=1)
+        minor = np.stack([-major[:, 1], major[:, 0]], axis=1)
+        cov = 4.0 * major[:, :, None] * major[:, None] + 1.0 * minor[:, :, None] * minor[:, None]
+        angle, normal_frac = axis_alignment(mean, cov, demos)
+        assert angle == pytest.approx(expect_angle, abs=0.5)
+        assert normal_frac == pytest.approx(expect_normal)
+
+
+def test_quick_run(tmp_path):
+    module = get_benchmark("letter-encoding")
+    result = module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False))
+    with open(tmp_path / "table.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == 2 * len(module.DEFAULT_AGENTS)
+    for name in ("fig3_8_reference_evolution.png", "fig3_9_precision_ellipses.png", "convergence.png"):
+        assert (tmp_path / name).stat().st_size > 10_000
+    structured = [r for r in result.rows if r["method"] == "structured-cost-ioc"]
+    for r in structured:
+        assert np.isfinite(r["nll_heldout"]) and r["gains_stable"] == "yes"
+        assert r["ref_rmse_mm"] < 5.0  # LASA letters span ~45 mm
+        assert r["axis_angle_deg"] < 15.0
+    for r in result.rows:
+        assert np.isfinite(r["nll_heldout"]) and np.isfinite(r["nll_train"])
+
+
+def test_bad_options(tmp_path):
+    module = get_benchmark("letter-encoding")
+    with pytest.raises(ValueError, match="unknown option"):
+        module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"letter": "G"}))
+    with pytest.raises(ValueError, match="unknown LASA letter"):
+        module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"letters": "Q"}))
+    with pytest.raises(ValueError, match="folds"):
+        module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"folds": 9}))

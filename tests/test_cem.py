@@ -1,0 +1,123 @@
+"""Tests of the cross-entropy optimizer (eq. 3.14-3.16) and its proposals."""
+
+import numpy as np
+import pytest
+
+from iocgym.core.cem import (
+    CrossEntropyMethod,
+    DeterministicConditional,
+    DirichletProposal,
+    FactorizedProposal,
+    GaussianProposal,
+    importance_weights,
+    truncate_eigenvalues,
+)
+
+
+def test_soft_importance_is_eq_3_15():
+    costs = np.array([3.0, 1.0, 2.0, np.inf, 5.0])
+    w = importance_weights(costs, eta=2.0, cost_scaling="none")
+    finite = costs[np.isfinite(costs)]
+    expected = np.exp(-2.0 * finite) / np.exp(-2.0 * finite).sum()
+    np.testing.assert_allclose(w[np.isfinite(costs)], expected, rtol=1e-12)
+    assert w[3] == 0.0
+    w = importance_weights(costs, eta=2.0, cost_scaling="range")
+    scaled = (finite - 1.0) / 4.0
+    np.testing.assert_allclose(w[np.isfinite(costs)], np.exp(-2 * scaled) / np.exp(-2 * scaled).sum(), rtol=1e-12)
+    elite = importance_weights(costs, importance="elite", elite_fraction=0.4)
+    np.testing.assert_allclose(elite, [0, 0.5, 0.5, 0, 0])
+
+
+def test_importance_bad_input():
+    with pytest.raises(ValueError, match="NaN"):
+        importance_weights(np.array([1.0, np.nan]))
+    with pytest.raises(ValueError, match="infinite"):
+        importance_weights(np.array([np.inf, np.inf]))
+    with pytest.raises(ValueError, match="importance"):
+        importance_weights(np.array([1.0]), importance="best")
+
+
+def test_weighted_refit_is_eq_3_16_and_truncation():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(40, 3)) @ np.diag([1.0, 0.1, 0.01])
+    w = rng.random(40)
+    w /= w.sum()
+    q = GaussianProposal(np.zeros(3), 1.0)
+    q.refit(X, w, floor=1e-12)
+    np.testing.assert_allclose(q.mean, np.average(X, axis=0, weights=w))
+    np.testing.assert_allclose(q.cov, np.cov(X.T, aweights=w, bias=True), atol=1e-14)
+    q.refit(X, w, floor=1e-2, ceiling=0.5)
+    vals = np.linalg.eigvalsh(q.cov)
+    assert vals.min() >= 1e-2 - 1e-14 and vals.max() <= 0.5 + 1e-12
+    A = np.diag([4.0, 1e-9]) + 0.1
+    vals_A, vecs_A = np.linalg.eigh(A)
+    np.testing.assert_allclose(truncate_eigenvalues(A, 1e-3), (vecs_A * np.maximum(vals_A, 1e-3)) @ vecs_A.T)
+
+
+def test_shifted_quadratic_optimum():
+    """5-D quadratic with an anisotropic Hessian, optimum at c: 15 samples x 150 iterations."""
+    c = np.array([1.5, -2.0, 0.3, 4.0, -0.7])
+    H = np.diag([1.0, 3.0, 10.0, 0.5, 2.0])
+    fun = lambda X: 0.5 * np.einsum("ni,ij,nj->n", X - c, H, X - c)
+    for seed in range(3):
+        cem = CrossEntropyMethod(n_samples=15, n_iter=150, eig_floor=1e-2, eig_floor_decay=0.93, random_state=seed)
+        res = cem.minimize(fun, x0=np.zeros(5), cov0=4.0)
+        assert np.max(np.abs(res.x - c)) < 5e-3
+        assert res.history["cost_samples"].shape == (150, 15)
+        assert res.history["cost_at_mean"][-1] <= res.history["cost_at_mean"][0]
+
+
+def test_rosenbrock():
+    """2-D Rosenbrock from (-1, -1): elite CEM, 20 samples x 500 iterations, constant floor 1e-3."""
+    rosen = lambda X: np.sum(100 * (X[:, 1:] - X[:, :-1] ** 2) ** 2 + (1 - X[:, :-1]) ** 2, axis=1)
+    for seed in range(3):
+        cem = CrossEntropyMethod(n_samples=20, n_iter=500, importance="elite", eig_floor=1e-3, random_state=seed)
+        res = cem.minimize(rosen, x0=np.full(2, -1.0), cov0=1.0)
+        assert np.max(np.abs(res.best_x - 1.0)) < 2e-2
+        assert res.best_fun < 1e-3
+
+
+def test_same_seed_same_result_and_tol_stop():
+    fun = lambda X: np.sum(X**2, axis=1)
+    a = CrossEntropyMethod(n_iter=30, random_state=7).minimize(fun, x0=np.ones(3), cov0=1.0)
+    b = CrossEntropyMethod(n_iter=30, random_state=7).minimize(fun, x0=np.ones(3), cov0=1.0)
+    np.testing.assert_array_equal(a.x, b.x)
+    c = CrossEntropyMethod(n_iter=500, eig_floor=1e-2, eig_floor_decay=0.8, tol=1e-6, patience=3, random_state=0).minimize(fun, x0=np.ones(3), cov0=1.0)
+    assert c.converged and c.n_iter < 500
+    assert np.max(np.abs(c.x)) < 1e-3
+
+
+def test_factorized_proposal_with_conditionals():
+    rng = np.random.default_rng(0)
+    anchors = np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 10.0]])
+    prop = FactorizedProposal([
+        ("a", GaussianProposal(np.zeros(2), 1.0)),
+        ("double", DeterministicConditional(lambda v: 2 * v["a"], ("a",))),
+        ("mix", DirichletProposal(np.array([1.0, 2.0, 3.0])), lambda pi, v: pi @ anchors + v["a"], ("a",)),
+    ])
+    assert prop.dim == 5
+    theta = prop.sample(1000, rng)
+    vals = prop.unpack(theta)
+    np.testing.assert_allclose(vals["double"], 2 * theta[:, :2])
+    np.testing.assert_allclose(theta[:, 2:].sum(axis=1), 1.0)
+    np.testing.assert_allclose(vals["mix"], theta[:, 2:] @ anchors + theta[:, :2])
+    # Monte Carlo: the Dirichlet mean is alpha / sum(alpha)
+    np.testing.assert_allclose(theta[:, 2:].mean(axis=0), [1 / 6, 2 / 6, 3 / 6], atol=0.03)
+    w = np.zeros(1000)
+    w[:10] = 0.1
+    prop.refit(theta, w, floor=1e-6)
+    d = prop.factors[2].dist
+    np.testing.assert_allclose(d.concentration / d.concentration.sum(), theta[:10, 2:].mean(axis=0), rtol=1e-10)
+    with pytest.raises(ValueError, match="earlier"):
+        FactorizedProposal([("b", DeterministicConditional(lambda v: v["a"], ("a",)))])
+
+
+def test_minimize_bad_input():
+    with pytest.raises(ValueError, match="n_samples"):
+        CrossEntropyMethod(n_samples=1).minimize(lambda X: X[:, 0], x0=np.zeros(1))
+    with pytest.raises(ValueError, match="costs"):
+        CrossEntropyMethod(n_iter=2).minimize(lambda X: np.zeros(3), x0=np.zeros(2))
+    with pytest.raises(ValueError, match="symmetric"):
+        GaussianProposal(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]]))
+    with pytest.raises(ValueError, match="either"):
+        CrossEntropyMethod().minimize(lambda X: X[:, 0])

@@ -1,0 +1,160 @@
+"""Tests of finite-horizon LQR, iLQR and the impedance gains of eq. 3.5-3.6."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+import scipy.optimize
+
+from iocgym.core.lqr import (
+    ilqr,
+    impedance_gains,
+    impedance_stability,
+    lqr,
+    lqr_control_from_cost_to_go,
+    point_mass_dynamics,
+)
+
+
+def test_long_horizon_riccati_equals_discrete_are():
+    A, B = point_mass_dynamics(0.05, 2)
+    Q = np.diag([10.0, 5.0, 1.0, 0.5])
+    R = np.diag([0.1, 0.2])
+    sol = lqr(A, B, Q, R, horizon=2000)
+    P = scipy.linalg.solve_discrete_are(A, B, Q, R)
+    np.testing.assert_allclose(sol.P[0], P, rtol=1e-8)
+    K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+    np.testing.assert_allclose(sol.K[0], K, rtol=1e-8)
+
+
+def test_tracking_lqr_equals_brute_force_qp():
+    """Time-varying tracking with an affine term against the stacked least-squares QP."""
+    rng = np.random.default_rng(0)
+    n, m, T = 3, 2, 12
+    A = np.eye(n) + 0.1 * rng.normal(size=(T, n, n))
+    B = rng.normal(size=(n, m))
+    c = 0.05 * rng.normal(size=(T, n))
+    Q = np.stack([np.diag(rng.uniform(0.5, 2.0, n)) for _ in range(T)])
+    QT = 5 * np.eye(n)
+    R = 0.3 * np.eye(m)
+    ref = rng.normal(size=(T + 1, n))
+    x0 = rng.normal(size=n)
+    sol = lqr(A, B, Q, R, horizon=T, QT=QT, reference=ref, c=c)
+    X, U = sol.rollout(x0)
+
+    def cost(u_flat, start=x0):
+        u = u_flat.reshape(T, m)
+        x, J = start, 0.0
+        for t in range(T):
+            J += 0.5 * (x - ref[t]) @ Q[t] @ (x - ref[t]) + 0.5 * u[t] @ R @ u[t]
+            x = A[t] @ x + B @ u[t] + c[t]
+        return J + 0.5 * (x - ref[T]) @ QT @ (x - ref[T])
+
+    best = scipy.optimize.minimize(cost, np.zeros(T * m), method="BFGS", options={"gtol": 1e-10})
+    np.testing.assert_allclose(U.reshape(-1), best.x, atol=1e-5)
+    # the value function V_0(x0) = 1/2 x^T P x - p^T x + const is consistent with the optimum's cost
+    x1 = x0 + rng.normal(size=n)
+    _, U1 = sol.rollout(x1)
+    v = lambda x: 0.5 * x @ sol.P[0] @ x - sol.p[0] @ x
+    np.testing.assert_allclose(cost(U1.reshape(-1), x1) - cost(U.reshape(-1)), v(x1) - v(x0), rtol=1e-9)
+
+
+def _one_step_lqr(x_hat, mu_hat, L_hat, dt, R):
+    """Independent: argmin_u 1/2 u^T R u + 1/2 (A x + B u - A mu)^T L (A x + B u - A mu) by BFGS."""
+    A, B = point_mass_dynamics(dt, 2)
+    f = lambda u: 0.5 * u @ R @ u + 0.5 * (A @ (x_hat - mu_hat) + B @ u) @ L_hat @ (A @ (x_hat - mu_hat) + B @ u)
+    return scipy.optimize.minimize(f, np.zeros(2), method="BFGS", options={"gtol": 1e-12}).x
+
+
+def test_eq_3_5_gains_reproduce_lqr_control_of_eq_3_4():
+    rng = np.random.default_rng(1)
+    T, dt = 6, 0.1
+    M = rng.normal(size=(T, 2, 2))
+    Lam = M @ np.swapaxes(M, 1, 2) * 50 + np.eye(2)
+    Md = rng.normal(size=(T, 2, 2))
+    Lam_dot = Md @ np.swapaxes(Md, 1, 2) + 0.1 * np.eye(2)
+    R = np.array([[0.02, 0.005], [0.005, 0.03]])
+    K, D = impedance_gains(Lam, dt, R=R, velocity_precisions=Lam_dot)
+    for t in range(T):
+        x, mu = rng.normal(size=4), rng.normal(size=4)
+        L_hat = scipy.linalg.block_diag(Lam[t], Lam_dot[t])
+        u_gain = -K[t] @ (x[:2] - mu[:2]) - D[t] @ (x[2:] - mu[2:])
+        np.testing.assert_allclose(u_gain, lqr_control_from_cost_to_go(x, mu, L_hat, dt, R), rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(u_gain, _one_step_lqr(x, mu, L_hat, dt, R), rtol=1e-5, atol=1e-7)
+    # eq. 3.6: 1/2 dt^2 [(R + dt^2 Lambda_dot) Lambda^-1 + dt^4 / 4]^-1 = 1/2 dt^2 Lambda S^-1, the
+    # transpose of eq. 3.5's S^-1 Lambda (equal when R, Lambda_dot commute with Lambda).
+    K36 = 0.5 * dt**2 * np.linalg.inv((R + dt**2 * Lam_dot) @ np.linalg.inv(Lam) + 0.25 * dt**4 * np.eye(2))
+    np.testing.assert_allclose(np.swapaxes(K, 1, 2), K36, rtol=1e-9)
+    Ks, _ = impedance_gains(Lam, dt, R=0.02, velocity_precisions=0.3)
+    np.testing.assert_allclose(Ks, np.swapaxes(Ks, 1, 2), atol=1e-12)  # scalar R, Lambda_dot: symmetric
+
+
+def test_impedance_gains_are_stable_for_psd_weights():
+    rng = np.random.default_rng(2)
+    dt = 0.05
+    M = rng.normal(size=(50, 2, 2))
+    Lam = M @ np.swapaxes(M, 1, 2) * rng.uniform(1, 1e6, size=(50, 1, 1)) + 1e-3 * np.eye(2)
+    K, D = impedance_gains(Lam, dt, R=1.0, velocity_precisions=0.5)
+    st = impedance_stability(K, D, dt)
+    assert np.all(st["spectral_radius"] < 1) and np.all(st["max_real_part"] < 0)
+    assert np.all(st["min_stiffness_eig"] > 0) and np.all(st["min_damping_eig"] > 0)
+    bad = impedance_stability(-K, D, dt)
+    assert np.all(bad["max_real_part"] > 0)
+
+
+def test_ilqr_matches_lqr_on_linear_quadratic_problem():
+    A, B = point_mass_dynamics(0.1, 1)
+    T = 30
+    target = np.array([1.0, 0.0])
+    q, r = 2.0, 0.1
+    dyn = lambda X, U: X @ A.T + U @ B.T
+    res_fn = lambda X, U: np.concatenate([np.sqrt(q) * (X - target), np.sqrt(r) * U], axis=1)
+    term = lambda X: np.sqrt(10.0) * (X - target)
+    x0 = np.zeros(2)
+    out = ilqr(dyn, res_fn, x0, np.zeros((T, 1)), terminal_residual=term, tol=1e-12)
+    sol = lqr(A, B, q * np.eye(2), r * np.eye(1), horizon=T, QT=10.0 * np.eye(2), reference=target)
+    X, U = sol.rollout(x0)
+    np.testing.assert_allclose(out.U, U, atol=1e-5)
+    np.testing.assert_allclose(out.X, X, atol=1e-5)
+
+
+def test_ilqr_nonlinear_pendulum_beats_or_matches_bfgs():
+    dt, T = 0.05, 15
+
+    def dyn(X, U):
+        th, w = X[:, 0], X[:, 1]
+        return np.stack([th + dt * w, w + dt * (-9.81 * np.sin(th) - 0.1 * w + U[:, 0])], axis=1)
+
+    res_fn = lambda X, U: np.concatenate([0.3 * (X - np.array([1.0, 0.0])), 0.1 * U], axis=1)
+    term = lambda X: 3.0 * (X - np.array([1.0, 0.0]))
+    x0 = np.zeros(2)
+    out = ilqr(dyn, res_fn, x0, np.zeros((T, 1)), terminal_residual=term, tol=1e-10)
+    assert out.converged and np.all(np.diff(out.cost_history) <= 1e-12)
+
+    def total(u):
+        X = [x0]
+        for t in range(T):
+            X.append(dyn(X[-1][None], u[t:t + 1, None])[0])
+        X = np.array(X)
+        return 0.5 * np.sum(res_fn(X[:-1], u[:, None]) ** 2) + 0.5 * np.sum(term(X[-1:]) ** 2)
+
+    ref = scipy.optimize.minimize(total, np.zeros(T), method="BFGS", options={"gtol": 1e-9})
+    assert out.cost <= ref.fun + 1e-6
+    np.testing.assert_allclose(out.cost, total(out.U[:, 0]), rtol=1e-10)
+
+
+def test_bad_input():
+    A, B = point_mass_dynamics(0.1, 1)
+    with pytest.raises(ValueError, match="positive definite"):
+        lqr(A, B, np.eye(2), np.zeros((1, 1)), horizon=5)
+    with pytest.raises(ValueError, match="shape"):
+        lqr(A, B, np.eye(3), np.eye(1), horizon=5)
+    with pytest.raises(ValueError, match="NaN"):
+        lqr(A, B, np.full((2, 2), np.nan), np.eye(1), horizon=5)
+    with pytest.raises(ValueError, match="dt"):
+        point_mass_dynamics(0.0)
+    with pytest.raises(ValueError, match="symmetric"):
+        impedance_gains(np.array([[[1.0, 2.0], [0.0, 1.0]]]), 0.1)
+    with pytest.raises(ValueError, match="semi-definite"):
+        impedance_gains(-np.eye(2)[None], 0.1)
+    with pytest.raises(ValueError, match="shape"):
+        impedance_gains(np.eye(2), 0.1)

@@ -1,0 +1,148 @@
+"""Tests of StructuredCostIOC (Alg. 1, eq. 3.12, 3.17) and the unstructured GaussianTrajectoryModel."""
+
+import numpy as np
+import pytest
+from scipy.stats import multivariate_normal
+
+from iocgym.agents import TrajectoryLearner, make
+from iocgym.agents.structured_cost_ioc import GaussianTrajectoryModel, StructuredCostIOC
+from iocgym.core.lqr import impedance_gains
+
+T = 40
+SIG_TAN, SIG_NOR = 0.15, 0.5
+
+
+def _synthetic(n=30, seed=0):
+    """Demos around a half circle of radius 10 with a known Frenet-frame covariance."""
+    t = np.linspace(0, 1, T)
+    ref = 10 * np.stack([np.cos(np.pi * t), np.sin(np.pi * t)], axis=1)
+    tan = np.stack([-np.sin(np.pi * t), np.cos(np.pi * t)], axis=1)
+    nor = np.stack([-tan[:, 1], tan[:, 0]], axis=1)
+    rng = np.random.default_rng(seed)
+    e = rng.standard_normal((n, T, 2))
+    X = ref + SIG_TAN * e[..., :1] * tan + SIG_NOR * e[..., 1:] * nor
+    return X, ref, tan
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    X, ref, tan = _synthetic()
+    return StructuredCostIOC(n_iter=120, random_state=0).fit(X), X, ref, tan
+
+
+def test_recovers_reference_and_frenet_covariance(fitted):
+    model, X, ref, tan = fitted
+    assert isinstance(model, TrajectoryLearner)
+    # the reference converges to the true curve (radius 10; end points fixed at the demo means).
+    # 15-sample CEM stops short of the exact likelihood optimum, so the bounds are loose.
+    assert np.sqrt(np.mean(np.sum((model.reference_ - ref) ** 2, axis=1))) < 0.5
+    assert model.n_iter_converged_ < 100
+    # Lambda_t^-1 has its major axis along the normal and its minor axis along the tangent
+    cov = model.covariances_
+    vals, vecs = np.linalg.eigh(cov)
+    inner = slice(5, T - 5)
+    cos_minor = np.abs(np.sum(vecs[inner, :, 0] * tan[inner], axis=1))
+    assert np.all(cos_minor > np.cos(np.radians(15)))
+    ratio = np.median(model.principal_precisions_[inner, 0] / model.principal_precisions_[inner, 1])
+    assert 2.0 < ratio < (SIG_NOR / SIG_TAN) ** 2 * 2  # tangent stiffer than normal (true ratio 11)
+    # the frame angle is the reference tangent's (eq. 3.12, deterministic conditional)
+    vel = model.reference_velocity_
+    np.testing.assert_allclose(np.cos(model.frame_angles_ - np.arctan2(vel[:, 1], vel[:, 0])), 1.0, atol=1e-9)
+    # the learning curve decreases overall
+    assert model.nll_curve_[-1] < model.nll_curve_[0]
+    assert model.history_["reference"].shape == (model.n_iter_ + 1, T, 2)
+    assert model.history_["sample_references"].shape == (model.n_iter_, 15, T, 2)
+
+
+def test_profile_update_reaches_the_generating_parameters():
+    """eigen_update='profile' (CEM over the reference, exact conditional eigenvalues) is tight."""
+    X, ref, tan = _synthetic()
+    model = make("structured-cost-ioc-profile", random_state=1, keep_history=False).fit(X)
+    assert np.sqrt(np.mean(np.sum((model.reference_ - ref) ** 2, axis=1))) < 0.25
+    inner = slice(5, T - 5)
+    lam = model.principal_precisions_[inner]
+    np.testing.assert_allclose(np.median(lam[:, 0]), 1 / SIG_TAN**2, rtol=0.4)
+    np.testing.assert_allclose(np.median(lam[:, 1]), 1 / SIG_NOR**2, rtol=0.25)
+    assert model.n_iter_converged_ < 100
+
+
+def test_end_points_fixed_in_every_sample(fitted):
+    model, X, _, _ = fitted
+    samples = model.history_["sample_references"]
+    np.testing.assert_allclose(samples[:, :, 0], np.broadcast_to(X[:, 0].mean(axis=0), samples[:, :, 0].shape), atol=1e-9)
+    np.testing.assert_allclose(samples[:, :, -1], np.broadcast_to(X[:, -1].mean(axis=0), samples[:, :, -1].shape), atol=1e-9)
+
+
+def test_log_likelihood_and_sampling_are_the_gaussian_boltzmann_model(fitted):
+    model, X, _, _ = fitted
+    expected = np.array([sum(multivariate_normal(model.reference_[t], model.covariances_[t]).logpdf(x[t])
+                             for t in range(T)) for x in X[:3]])
+    np.testing.assert_allclose(model.log_likelihood(X[:3]), expected, rtol=1e-10)
+    S = model.sample(4000, rng=1)
+    emp = np.einsum("ntd,nte->tde", S - model.reference_, S - model.reference_) / len(S)
+    scale = np.sqrt(np.einsum("tii->t", model.covariances_))[:, None, None] ** 2
+    assert np.max(np.abs(emp - model.covariances_) / scale) < 0.1
+
+
+def test_impedance_gains_use_next_step_precision(fitted):
+    model = fitted[0]
+    K, D = model.impedance_gains(0.05, R=1e-3)
+    K2, D2 = impedance_gains(np.concatenate([model.precisions_[1:], model.precisions_[-1:]]), 0.05, R=1e-3)
+    np.testing.assert_array_equal(K, K2)
+    np.testing.assert_array_equal(D, D2)
+    assert K.shape == D.shape == (T, 2, 2)
+
+
+def test_importance_partition_agrees_with_exact():
+    X, ref, _ = _synthetic(n=12, seed=3)
+    a = StructuredCostIOC(n_iter=80, partition="exact", keep_history=False, random_state=1).fit(X)
+    b = StructuredCostIOC(n_iter=80, partition="importance", keep_history=False, random_state=1).fit(X)
+    nll_a, nll_b = -a.score(X), -b.score(X)
+    assert abs(nll_a - nll_b) < 0.05 * abs(nll_a) + 5.0
+    for m in (a, b):
+        assert np.sqrt(np.mean(np.sum((m.reference_ - ref) ** 2, axis=1))) < 0.6
+
+
+def test_variants_run_and_seed_is_deterministic():
+    X, _, _ = _synthetic(n=8, seed=4)
+    kw = dict(n_iter=15, keep_history=False, random_state=5)
+    for extra in ({"frame": "dirichlet"}, {"eigen_param": "linear"}, {"partition": "importance-trajectory"},
+                  {"fix_start": False, "fix_end": False}, {"eigen_update": "profile", "frame": "dirichlet"}):
+        m = StructuredCostIOC(**kw, **extra).fit(X)
+        assert np.all(np.isfinite(m.precisions_)) and np.all(np.isfinite(m.reference_))
+    a = StructuredCostIOC(**kw).fit(X)
+    b = StructuredCostIOC(**kw).fit(X)
+    np.testing.assert_array_equal(a.precisions_, b.precisions_)
+
+
+def test_gaussian_model_is_per_step_mle():
+    X, _, _ = _synthetic(n=10, seed=2)
+    g = GaussianTrajectoryModel(reg_covar=1e-3).fit(X)
+    np.testing.assert_allclose(g.reference_, X.mean(axis=0))
+    scale = 0.5 * np.max(np.ptp(X.reshape(-1, 2), axis=0))
+    for t in (0, 17, T - 1):
+        np.testing.assert_allclose(g.covariances_[t], np.cov(X[:, t].T, bias=True) + 1e-3 * scale**2 * np.eye(2), rtol=1e-9)
+    smooth = make("gaussian-trajectory-rbf").fit(X)
+    assert np.all(np.linalg.eigvalsh(smooth.precisions_) > 0)
+
+
+def test_bad_input():
+    X, _, _ = _synthetic(n=5)
+    with pytest.raises(ValueError, match="2-D"):
+        StructuredCostIOC().fit(np.zeros((3, 10, 3)))
+    bad = X.copy()
+    bad[0, 3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        StructuredCostIOC().fit(bad)
+    with pytest.raises(ValueError, match="frame"):
+        StructuredCostIOC(frame="global").fit(X)
+    with pytest.raises(ValueError, match="partition"):
+        StructuredCostIOC(partition="laplace").fit(X)
+    with pytest.raises(ValueError, match="profile"):
+        StructuredCostIOC(eigen_update="profile", eigen_param="linear").fit(X)
+    with pytest.raises(ValueError, match="at least 2"):
+        StructuredCostIOC().fit(X[:1])
+    with pytest.raises(ValueError, match="not fitted"):
+        StructuredCostIOC().log_likelihood(X)
+    with pytest.raises(ValueError, match="steps"):
+        GaussianTrajectoryModel().fit(X).log_likelihood(X[:, :10])
