@@ -267,7 +267,7 @@ def _word_plot(out, traces: dict[str, np.ndarray]):
     ax.set_xlabel("board x (mm)")
     ax.set_ylabel("board y (mm)")
     ax.set_title("Fig. 3.14: the KUKA + Allegro writing a cursive word")
-    ax.legend(fontsize=7, loc="upper right")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=3)
     fig.tight_layout()
     path = out / "fig3_14_word.png"
     fig.savefig(path, dpi=120)

@@ -1,0 +1,426 @@
+"""``iocgym bench handwriting-synthesis``: human-like handwriting from sigma-lognormal cost ensembles (4.7.2).
+
+On UJI Pen Characters (v1; v2 with ``--set version=2`` when present), writers are split into
+training and held-out writers. Every synthesizer (an agent with ``fit(characters)`` and
+``synthesize(label, n, rng)``, by default ``lognormal-handwriting``) is fitted on the training
+writers, then it is measured without a user study:
+
+- **Extraction SNR** (4.5): the sigma-lognormal extraction of every real stroke (all strokes of
+  the data set in the full run, a seeded subset in ``--quick``) under the model's time model;
+  the share reaching 25 dB, in the notes and ``snr.csv``.
+- **Classifier two-sample test** (in place of the Turing-like test of 4.7.2.2): a gradient-
+  boosting classifier on kinematic, shape and image features
+  (:mod:`iocgym.benchmarks._handwriting_features`) is trained to tell a generated set from the
+  held-out writers' characters, label for label the same counts; its 5-fold cross-validated
+  accuracy (0.5 = indistinguishable) with a Wilson 95% interval, overall and per character
+  (``per_character.csv``). Controls: *human vs human* (the training writers' real characters
+  against the held-out writers) and a *naive generator* (training characters with i.i.d.
+  Gaussian noise on the coordinates).
+- **Recognizability**: an RBF-SVM recognizer trained on the training writers' real characters
+  (35 UJI classes: case folded, "0" with "O") classifies each generated set and the held-out
+  writers.
+
+Both sets pass the same pipeline (normalize, Gaussian smoothing over 1 sample, constant-rate
+time stamps) before the features. Plots: sample sheets (Fig. 4.15), deformities (Fig. 4.16),
+ensemble heat maps (Fig. 4.14) and a GIF of synthesized writing.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+
+DESCRIPTION = "4.7.2: lognormal handwriting synthesis on UJI: extraction SNR, classifier two-sample test, recognizability"
+PROTOCOL = None
+DEFAULT_AGENTS = ["lognormal-handwriting"]
+
+QUICK_LABELS = ("a", "d", "k", "s", "t", "y", "B", "E", "3")
+SHEET_LABELS = ("a", "d", "g", "k", "s", "t", "y", "A", "B", "E", "M", "R", "3", "8")
+HEATMAP_LABELS = ("a", "b", "s", "S", "y")
+COLUMNS = ["generator", "compared with", "n", "two-sample accuracy", "95% CI low", "95% CI high",
+           "labels with CI above 0.5", "recognizer accuracy", "fit (s)"]
+
+
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k / n``."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return float(c - h), float(c + h)
+
+
+def recognition_class(label: str) -> str:
+    """UJI's 35 recognition classes: case folded, with "0" in [O]."""
+    return "o" if label in ("0", "o", "O") else label.lower()
+
+
+# ------------------------------------------------------------------------------ workers
+
+
+def _snr_task(task: tuple[list[np.ndarray], dict]) -> list[tuple[float, int, int]]:
+    """Extraction SNR of every stroke of some characters: ``(snr dB, components, points)``."""
+    from threadpoolctl import threadpool_limits
+
+    from iocgym.agents.lognormal_handwriting import prepare_character
+    from iocgym.core.lognormal import extract
+
+    chars, kw = task
+    out = []
+    with threadpool_limits(1):
+        for strokes in chars:
+            ps, ts = prepare_character(strokes, kw["time_model"], kw["dt"], kw["smooth_sigma"])
+            for s, t in zip(ps, ts):
+                if len(s) < 3 or np.ptp(s, axis=0).max() == 0:
+                    continue
+                f = extract(t, s, snr_threshold=kw["snr_threshold"], max_components=kw["max_components"])
+                out.append((f.snr_db, f.n_components, len(s)))
+    return out
+
+
+def _fit_task(task: tuple[str, dict, list, list[str], int]) -> Any:
+    """Fit agent ``name`` on the training characters for ``labels`` (one worker's share)."""
+    from iocgym.agents import make
+
+    name, kwargs, chars, labels, quick = task
+    return make(name, quick=bool(quick), **kwargs).fit(chars, labels=labels)
+
+
+# ------------------------------------------------------------------------------ tests
+
+
+def _prep(model_like: dict, strokes: Sequence[np.ndarray]):
+    from iocgym.agents.lognormal_handwriting import prepare_character
+
+    return prepare_character(strokes, model_like["time_model"], model_like["dt"], model_like["smooth_sigma"])
+
+
+def two_sample_test(
+    X_real: np.ndarray, X_gen: np.ndarray, lab_real: np.ndarray, lab_gen: np.ndarray, seed: int, n_splits: int = 5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Out-of-fold predictions of a gradient-boosting classifier telling generated (1) from real (0).
+
+    The character label is a categorical feature (one classifier for all labels). Returns
+    ``(y, correct, labels)`` per sample.
+    """
+    from sklearn.ensemble import HistGradientBoostingClassifier
+    from sklearn.model_selection import StratifiedKFold
+
+    X = np.vstack([X_real, X_gen])
+    y = np.r_[np.zeros(len(X_real), int), np.ones(len(X_gen), int)]
+    labels = np.r_[lab_real, lab_gen]
+    codes = {l: i for i, l in enumerate(sorted(set(labels)))}
+    code = np.array([codes[l] for l in labels], dtype=float)[:, None]
+    X = np.hstack([code, X])
+    strata = np.array([f"{a}|{b}" for a, b in zip(y, labels)])
+    # strata with too few members fall back to the class only
+    uniq, cnt = np.unique(strata, return_counts=True)
+    small = set(uniq[cnt < n_splits])
+    strata = np.array([str(a) if s in small else s for a, s in zip(y, strata)])
+    correct = np.zeros(len(y), bool)
+    skf = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=seed)
+    for tr, te in skf.split(X, strata):
+        clf = HistGradientBoostingClassifier(  # min_samples_leaf: sklearn's 20, smaller for small (test) sets
+            max_iter=300, learning_rate=0.05, max_leaf_nodes=15, l2_regularization=1.0, min_samples_leaf=min(20, max(2, len(tr) // 25)),
+            categorical_features=[0] if len(codes) <= 255 else None, random_state=seed,
+        )
+        clf.fit(X[tr], y[tr])
+        correct[te] = clf.predict(X[te]) == y[te]
+    return y, correct, labels
+
+
+# ------------------------------------------------------------------------------ plots
+
+
+def _plot_strokes(ax, strokes, color=None, lw=1.5) -> None:
+    for s in strokes:
+        ax.plot(s[:, 0], s[:, 1], color=color, lw=lw)
+    ax.set_aspect("equal")
+    ax.axis("off")
+
+
+def _sample_sheet(model, human: dict, labels: Sequence[str], path: Path, seed: int, n_cols: int = 8) -> Path:
+    import matplotlib.pyplot as plt
+
+    labels = [l for l in labels if l in model.labels_]
+    fig, axes = plt.subplots(len(labels), n_cols + 3, figsize=(1.1 * (n_cols + 3), 1.1 * len(labels)), squeeze=False)
+    for r, lab in enumerate(labels):
+        for j in range(3):
+            ax = axes[r, j]
+            ax.axis("off")
+            if j < len(human.get(lab, [])):
+                _plot_strokes(ax, human[lab][j], color="0.35")
+        for j, c in enumerate(model.synthesize(lab, n_cols, np.random.default_rng([seed, r]))):
+            _plot_strokes(axes[r, 3 + j], c.strokes, color="C0")
+    fig.suptitle("grey: training writers; blue: synthesized (Fig. 4.15)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def _deformity_sheet(model, labels: Sequence[str], path: Path, seed: int, n_cols: int = 6) -> Path:
+    import matplotlib.pyplot as plt
+
+    from iocgym.agents.lognormal_handwriting import DEFORMITIES
+
+    labels = [l for l in labels if l in model.labels_]
+    rows = [(lab, kind) for lab in labels for kind in (None, *DEFORMITIES)]
+    fig, axes = plt.subplots(len(rows), n_cols, figsize=(1.1 * n_cols + 1.2, 1.1 * len(rows)), squeeze=False)
+    for r, (lab, kind) in enumerate(rows):
+        chars = model.synthesize(lab, n_cols, np.random.default_rng([seed, r]), deformity=kind, deformity_scale=1.5)
+        for j, c in enumerate(chars):
+            _plot_strokes(axes[r, j], c.strokes, color="C3" if kind else "C0")
+        axes[r, 0].text(-0.1, 0.5, kind or "model", transform=axes[r, 0].transAxes, ha="right", va="center", fontsize=8)
+    fig.suptitle("controlled deformities (Fig. 4.16), 1.5x the default strength", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def _heatmaps(model, labels: Sequence[str], path: Path, seed: int) -> Path:
+    import matplotlib.pyplot as plt
+
+    labels = [l for l in labels if l in model.labels_]
+    fig, axes = plt.subplots(1, len(labels), figsize=(2.2 * len(labels), 2.4), squeeze=False)
+    for j, lab in enumerate(labels):
+        H = model.heatmap(lab, n_samples=300, rng=np.random.default_rng([seed, j]))
+        axes[0, j].imshow(np.sqrt(H), cmap="hot", extent=[-0.8, 0.8, -0.8, 0.8])
+        axes[0, j].set_title(lab)
+        axes[0, j].axis("off")
+    fig.suptitle("learned ensembles folded along time (Fig. 4.14)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def _writing_gif(model, labels: Sequence[str], path: Path, seed: int, fps: int = 25) -> Path:
+    """Pen-tip animation of synthesized letters written at their lognormal speed (real time)."""
+    import imageio.v2 as imageio
+    import matplotlib.pyplot as plt
+
+    labels = [l for l in labels if l in model.labels_][:6]
+    chars = [model.synthesize(lab, 1, np.random.default_rng([seed, i]))[0] for i, lab in enumerate(labels)]
+    # each letter after the previous one, strokes in order, at the model's time stamps
+    timeline = []
+    t_off = 0.0
+    for ci, c in enumerate(chars):
+        for si, (s, t) in enumerate(zip(c.strokes, c.times)):
+            timeline.append((ci, si, t - t[0] + t_off))
+            t_off += t[-1] - t[0] + 0.15
+        t_off += 0.2
+    frames = []
+    fig, axes = plt.subplots(1, len(chars), figsize=(1.4 * len(chars), 1.6))
+    axes = np.atleast_1d(axes)
+    for ax in axes:
+        ax.set_xlim(-0.7, 0.7)
+        ax.set_ylim(-0.7, 0.7)
+        ax.set_aspect("equal")
+        ax.axis("off")
+    ink = [axes[ci].plot([], [], color="C0", lw=2)[0] for ci, _, _ in timeline]
+    pens = [axes[ci].plot([], [], "o", color="C3", ms=4)[0] for ci, _, _ in timeline]
+    for k in range(int(np.ceil(t_off * fps)) + 1):
+        now = k / fps
+        for (ci, si, tt), line, pen in zip(timeline, ink, pens):
+            s = chars[ci].strokes[si]
+            m = int(np.searchsorted(tt, now, side="right"))
+            line.set_data(s[:m, 0], s[:m, 1])
+            pen.set_data(s[m - 1:m, 0], s[m - 1:m, 1]) if 0 < m < len(s) else pen.set_data([], [])
+        fig.canvas.draw()
+        frames.append(np.asarray(fig.canvas.buffer_rgba())[..., :3].copy())
+    plt.close(fig)
+    imageio.mimsave(path, frames, duration=1.0 / fps, loop=0)
+    return path
+
+
+# ------------------------------------------------------------------------------ run
+
+
+def run(config: BenchmarkConfig) -> BenchmarkResult:
+    """Run the benchmark (see the module docstring); ``--set`` options:
+
+    ``version`` (1), ``n_test_writers`` (4: the last writers are held out), ``labels``
+    (comma-separated; quick: 9 labels), ``snr_strokes`` (``"all"``; quick 60), ``naive_sd``
+    (0.03 character heights), ``block_variant`` (also run ``covariance="block"``, eq. 4.15 as
+    printed; default on in the full run), and any agent keyword via ``agent.<name>=value``.
+    """
+    from sklearn.svm import SVC
+
+    from iocgym.agents import make
+    from iocgym.agents.registry import get_spec
+    from iocgym.benchmarks._handwriting_features import features, shape_features
+    from iocgym.benchmarks.parallel import run_tasks
+    from iocgym.datasets import load_uji
+    from iocgym.datasets.letters import normalize_character, render_image
+
+    opts = dict(config.options)
+    quick = config.quick
+    version = int(opts.pop("version", 1))
+    n_test = int(opts.pop("n_test_writers", 4))
+    labels_opt = opts.pop("labels", None)
+    snr_strokes = opts.pop("snr_strokes", 60 if quick else "all")
+    naive_sd = float(opts.pop("naive_sd", 0.03))
+    block_variant = bool(opts.pop("block_variant", not quick))
+    agent_kw = {k.split(".", 1)[1]: v for k, v in opts.items() if k.startswith("agent.")}
+    unknown = [k for k in opts if not k.startswith("agent.")]
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown}; allowed: version, n_test_writers, labels, snr_strokes, naive_sd, block_variant, agent.<kw>")
+    seed = config.seed
+    chars = load_uji(version)
+    writers = sorted({c.writer for c in chars})
+    if not 1 <= n_test < len(writers):
+        raise ValueError(f"n_test_writers must be in [1, {len(writers) - 1}], got {n_test}")
+    test_writers = set(writers[-n_test:])
+    if labels_opt is not None:
+        labels = [l for l in str(labels_opt).split(",") if l]
+    elif quick:
+        labels = list(QUICK_LABELS)
+    else:
+        labels = sorted({c.label for c in chars})
+    bad = sorted(set(labels) - {c.label for c in chars})
+    if bad:
+        raise ValueError(f"unknown label(s) {bad} for UJI v{version}")
+    train = [c for c in chars if c.writer not in test_writers and c.label in labels]
+    test = [c for c in chars if c.writer in test_writers and c.label in labels]
+    n_jobs = max(1, int(config.n_jobs))
+    notes = [
+        f"UJI v{version}: train writers {sorted({c.writer for c in train})}, held out {sorted(test_writers)}; "
+        f"{len(labels)} labels, {len(train)} training and {len(test)} held-out characters",
+        f"{'quick (CI) run: ' + str(len(labels)) + ' labels, small ensembles, a stroke subset for the SNR' if quick else 'full run'}; seed {seed}; {machine_note()}; {n_jobs} worker process(es)",
+    ]
+    pipeline = {"time_model": "constant_rate", "dt": 0.01, "smooth_sigma": 1.0, "snr_threshold": 25.0, "max_components": 8}
+
+    # --- extraction SNR on real strokes
+    rng = np.random.default_rng(seed)
+    all_chars = [c.strokes for c in chars]
+    if snr_strokes != "all":
+        flat = [(i, j) for i, c in enumerate(chars) for j in range(c.n_strokes)]
+        pick = rng.choice(len(flat), size=min(int(snr_strokes), len(flat)), replace=False)
+        all_chars = [[chars[flat[p][0]].strokes[flat[p][1]]] for p in sorted(pick)]
+    chunks = [all_chars[i::max(n_jobs * 4, 1)] for i in range(max(n_jobs * 4, 1))]
+    with Timer() as t_snr:
+        snr_rows = [r for part in run_tasks(_snr_task, [(ch, pipeline) for ch in chunks if ch], n_jobs=n_jobs) for r in part]
+    snr = np.array([r[0] for r in snr_rows])
+    comps = np.array([r[1] for r in snr_rows])
+    share = float(np.mean(snr >= 25.0))
+    notes.append(
+        f"lognormal extraction (time model constant_rate, dt 0.01 s, smoothing 1 sample): {share:.1%} of {len(snr)} real UJI v{version} strokes "
+        f"reach >= 25 dB velocity SNR (median {np.median(snr):.1f} dB, 10th percentile {np.percentile(snr, 10):.1f} dB; "
+        f"{comps.mean():.2f} components per stroke; {t_snr.seconds:.0f} s)"
+    )
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    np.savetxt(out / "snr.csv", np.array(snr_rows), delimiter=",", header="snr_db,n_components,n_points", comments="", fmt=["%.3f", "%d", "%d"])
+
+    # --- held-out human features
+    test_prep = [_prep(pipeline, c.strokes) for c in test]
+    X_test = features(test_prep)
+    lab_test = np.array([c.label for c in test])
+    counts = {l: int(np.sum(lab_test == l)) for l in labels}
+    train_prep = [_prep(pipeline, c.strokes) for c in train]
+    lab_train = np.array([c.label for c in train])
+
+    # --- recognizer on human training characters
+    def rec_feats(prepped) -> np.ndarray:
+        return np.stack([np.concatenate([render_image(normalize_character(s), 28).ravel(), shape_features(normalize_character(s))]) for s, _ in prepped])
+
+    recog = SVC(C=10.0, gamma="scale").fit(rec_feats(train_prep), [recognition_class(l) for l in lab_train])
+
+    def recog_acc(prepped, labs) -> float:
+        pred = recog.predict(rec_feats(prepped))
+        return float(np.mean(pred == np.array([recognition_class(l) for l in labs])))
+
+    rows: list[dict[str, Any]] = []
+    per_char: list[dict[str, Any]] = []
+
+    def add_row(name: str, gen_prep, lab_gen, fit_s: float, recog_value: float) -> None:
+        X_gen = features(gen_prep)
+        y, correct, labs = two_sample_test(X_test, X_gen, lab_test, np.asarray(lab_gen), seed)
+        k, n = int(correct.sum()), len(correct)
+        lo, hi = wilson_interval(k, n)
+        above = 0
+        for l in labels:
+            m = labs == l
+            kl, nl = int(correct[m].sum()), int(m.sum())
+            llo, lhi = wilson_interval(kl, nl)
+            above += llo > 0.5
+            per_char.append({"generator": name, "label": l, "n": nl, "accuracy": kl / max(nl, 1), "ci_low": llo, "ci_high": lhi})
+        rows.append({"generator": name, "compared with": "held-out writers", "n": n, "two-sample accuracy": k / n,
+                     "95% CI low": lo, "95% CI high": hi, "labels with CI above 0.5": f"{above}/{len(labels)}",
+                     "recognizer accuracy": recog_value, "fit (s)": fit_s})
+
+    # controls: human (training writers) vs held-out, and the naive generator
+    g = np.random.default_rng([seed, 1])
+    human_gen, human_lab, naive_gen = [], [], []
+    for l in labels:
+        pool = [i for i in range(len(train)) if lab_train[i] == l]
+        for i in g.choice(pool, size=counts[l], replace=len(pool) < counts[l]):
+            human_gen.append(train_prep[i])
+            human_lab.append(l)
+            s, t = train_prep[i]
+            naive_gen.append(([x + g.normal(0.0, naive_sd, x.shape) for x in s], t))
+    add_row("human (training writers)", human_gen, human_lab, float("nan"), recog_acc(test_prep, lab_test))
+    rows[-1]["compared with"] = "held-out writers (recognizer: on the held-out writers)"
+    add_row(f"naive: training characters + N(0, {naive_sd:g}^2) noise", naive_gen, human_lab, float("nan"), recog_acc(naive_gen, human_lab))
+
+    # synthesizers
+    agents = list(config.agents or DEFAULT_AGENTS)
+    runs: list[tuple[str, str, dict]] = [(a, a, dict(agent_kw)) for a in agents]
+    if block_variant and "lognormal-handwriting" in agents:
+        runs.append(("lognormal-handwriting", "lognormal-handwriting [covariance=block, eq. 4.15 as printed]", {**agent_kw, "covariance": "block"}))
+    sheet_model = None
+    for name, shown, kw in runs:
+        get_spec(name)
+        kw = {"random_state": seed, **kw}
+        shares = [labels[i::n_jobs] for i in range(n_jobs)]
+        with Timer() as t_fit:
+            parts = run_tasks(_fit_task, [(name, kw, [c for c in train if c.label in set(sh)], sh, quick) for sh in shares if sh], n_jobs=n_jobs)
+        model = parts[0]
+        for p in parts[1:]:
+            model = model.combine(p) if hasattr(model, "combine") else model
+        gen, gen_lab = [], []
+        for j, l in enumerate(progress(labels, config, desc=f"synthesize {shown}")):
+            if l not in getattr(model, "labels_", labels):
+                continue
+            for c in model.synthesize(l, counts[l], np.random.default_rng([seed, 2, j])):
+                gen.append(_prep(pipeline, c.strokes))
+                gen_lab.append(l)
+        add_row(shown, gen, gen_lab, t_fit.seconds, recog_acc(gen, gen_lab))
+        notes.append(f"{shown}: make({name!r}, quick={quick}, **{kw}); fit on {n_jobs} process(es) by label")
+        if sheet_model is None:
+            sheet_model = model
+
+    # --- figures
+    files: list[Path] = []
+    if sheet_model is not None and hasattr(sheet_model, "heatmap"):
+        human_examples = {}
+        for c, (s, _) in zip(train, train_prep):
+            human_examples.setdefault(c.label, []).append(s)
+        sheet_labels = [l for l in SHEET_LABELS if l in labels] or labels[:8]
+        files.append(_sample_sheet(sheet_model, human_examples, sheet_labels, out / "samples.png", seed))
+        files.append(_deformity_sheet(sheet_model, sheet_labels[:3], out / "deformities.png", seed))
+        files.append(_heatmaps(sheet_model, [l for l in HEATMAP_LABELS if l in labels] or labels[:5], out / "heatmaps.png", seed))
+        files.append(_writing_gif(sheet_model, sheet_labels, out / "writing.gif", seed))
+    import csv
+
+    with open(out / "per_character.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=["generator", "label", "n", "accuracy", "ci_low", "ci_high"])
+        w.writeheader()
+        w.writerows(per_char)
+    files += [out / "snr.csv", out / "per_character.csv"]
+    notes.append(
+        "two-sample accuracy: 5-fold cross-validated accuracy of a gradient-boosting classifier (kinematic, shape and 14x14 image "
+        "features, label as a categorical feature) telling the generated set from the held-out writers (same count per label); 0.5 = "
+        "indistinguishable; Wilson 95% interval; 'labels with CI above 0.5' counts labels whose own interval excludes chance (per_character.csv)"
+    )
+    notes.append("recognizer: RBF-SVM on 28x28 images + arc-length path, trained on the training writers' real characters, 35 UJI classes")
+    result = BenchmarkResult("handwriting-synthesis", rows, COLUMNS, notes, files)
+    return finish(result, out)
