@@ -1,0 +1,133 @@
+"""SVR behaviour cloning, the baseline of Fig. 4.12.
+
+One RBF-kernel support vector regressor (scikit-learn ``SVR``) per state dimension maps
+``x_t`` to ``x_{t+1}`` (``target="next"``, as the thesis describes the baseline) or to the
+increment ``x_{t+1} - x_t`` (``target="increment"``, the default: the easier regression and
+hence the stronger baseline). Inputs are standardized; ``C``, ``gamma`` and ``epsilon`` are
+chosen by K-fold cross-validation on (a subsample of) the training transitions only
+(``GridSearchCV``), then the model is refit on up to ``max_fit_samples`` transitions.
+A trajectory is predicted by feeding predictions back (which is where errors cascade).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import numpy as np
+
+from iocgym.agents.protocols import PassiveDynamics
+from iocgym.core.pendulum import wrap_periodic
+
+
+class SVRCloner:
+    """Behaviour cloning of ``x_t -> x_{t+1}`` with RBF SVRs (Fig. 4.12's baseline).
+
+    Args:
+        target: ``"increment"`` (regress ``x_{t+1} - x_t``) or ``"next"`` (regress ``x_{t+1}``).
+        C_grid, gamma_grid, epsilon_grid: hyperparameter grids of the cross-validation
+            (``gamma`` in units of the standardized inputs).
+        cv: number of folds.
+        max_cv_samples: transitions used for the search (random subsample).
+        max_fit_samples: transitions used for the final fit (random subsample).
+        periods: optional period per state dimension (``None`` = not periodic); predicted
+            coordinates with a period are wrapped into ``[0, period)``, as the demonstrations'
+            angles are (a benchmark passes e.g. ``(2 pi, None)`` for the pendulum).
+        random_state: seed or ``numpy.random.Generator`` of the subsampling.
+
+    Attributes (after ``fit``): ``models_`` (one fitted SVR pipeline per dimension),
+    ``best_params_`` (per dimension), ``n_features_in_``.
+    """
+
+    def __init__(
+        self,
+        target: str = "increment",
+        C_grid: Sequence[float] = (1.0, 10.0, 100.0),
+        gamma_grid: Sequence[float] = (0.3, 1.0, 3.0),
+        epsilon_grid: Sequence[float] = (0.01,),
+        cv: int = 3,
+        max_cv_samples: int = 1500,
+        max_fit_samples: int = 4000,
+        periods: Sequence[float | None] | None = None,
+        random_state: int | np.random.Generator | None = None,
+    ):
+        self.target = target
+        self.C_grid = C_grid
+        self.gamma_grid = gamma_grid
+        self.epsilon_grid = epsilon_grid
+        self.cv = cv
+        self.max_cv_samples = max_cv_samples
+        self.max_fit_samples = max_fit_samples
+        self.periods = periods
+        self.random_state = random_state
+
+    def fit(self, transitions: tuple[np.ndarray, np.ndarray], passive: PassiveDynamics | None = None) -> "SVRCloner":
+        """Fit one SVR per state dimension; ``passive`` is ignored (behaviour cloning needs none)."""
+        from sklearn.model_selection import GridSearchCV, KFold
+        from sklearn.pipeline import make_pipeline
+        from sklearn.preprocessing import StandardScaler
+        from sklearn.svm import SVR
+
+        if self.target not in ("increment", "next"):
+            raise ValueError(f"target must be 'increment' or 'next', got {self.target!r}")
+        for name in ("C_grid", "gamma_grid", "epsilon_grid"):
+            grid = np.asarray(getattr(self, name), dtype=np.float64)
+            bad = np.any(grid < 0) if name == "epsilon_grid" else np.any(grid <= 0)
+            if grid.ndim != 1 or len(grid) == 0 or bad or not np.all(np.isfinite(grid)):
+                kind = "non-negative" if name == "epsilon_grid" else "positive"
+                raise ValueError(f"{name} must be a non-empty list of {kind} numbers, got {getattr(self, name)}")
+        if int(self.cv) != self.cv or self.cv < 2:
+            raise ValueError(f"cv must be an integer >= 2, got {self.cv}")
+        try:
+            X, Y = transitions
+        except (TypeError, ValueError):
+            raise ValueError("transitions must be a pair (X, Y) of (n, d) arrays") from None
+        X = np.asarray(X, dtype=np.float64)
+        Y = np.asarray(Y, dtype=np.float64)
+        if X.ndim != 2 or X.shape != Y.shape:
+            raise ValueError(f"transitions must be two (n, d) arrays of equal shape, got {X.shape} and {Y.shape}")
+        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
+            raise ValueError("transitions contain NaN or infinite values")
+        if len(X) < 2 * self.cv:
+            raise ValueError(f"need at least {2 * self.cv} transitions for {self.cv}-fold cross-validation, got {len(X)}")
+        rng = np.random.default_rng(self.random_state)
+        T = Y - X if self.target == "increment" else Y
+        cv_idx = rng.permutation(len(X))[: int(self.max_cv_samples)]
+        fit_idx = rng.permutation(len(X))[: int(self.max_fit_samples)]
+        grid = {"svr__C": list(self.C_grid), "svr__gamma": list(self.gamma_grid), "svr__epsilon": list(self.epsilon_grid)}
+        folds = KFold(n_splits=int(self.cv), shuffle=True, random_state=int(rng.integers(2**31)))
+        self.models_: list[Any] = []
+        self.best_params_: list[dict[str, float]] = []
+        for j in range(X.shape[1]):
+            search = GridSearchCV(make_pipeline(StandardScaler(), SVR(kernel="rbf")), grid, cv=folds,
+                                  scoring="neg_mean_squared_error")
+            search.fit(X[cv_idx], T[cv_idx, j])
+            model = make_pipeline(StandardScaler(), SVR(kernel="rbf")).set_params(**search.best_params_)
+            model.fit(X[fit_idx], T[fit_idx, j])
+            self.models_.append(model)
+            self.best_params_.append({k.split("__")[1]: float(v) for k, v in search.best_params_.items()})
+        self.n_features_in_ = X.shape[1]
+        return self
+
+    def predict_next(self, X: np.ndarray) -> np.ndarray:
+        """Predicted ``x_{t+1}`` for ``(n, d)`` states."""
+        if not hasattr(self, "models_"):
+            raise ValueError("this SVRCloner is not fitted yet; call fit first")
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != self.n_features_in_:
+            raise ValueError(f"X must have shape (n, {self.n_features_in_}), got {X.shape}")
+        if not np.all(np.isfinite(X)):
+            raise ValueError("X contains NaN or infinite values")
+        out = np.stack([m.predict(X) for m in self.models_], axis=1)
+        out = X + out if self.target == "increment" else out
+        return wrap_periodic(out, self.periods)
+
+    def predict_trajectory(self, x0: np.ndarray, n_steps: int) -> np.ndarray:
+        """Recursive prediction ``(n, n_steps + 1, d)`` from ``(n, d)`` initial states."""
+        if int(n_steps) != n_steps or n_steps < 1:
+            raise ValueError(f"n_steps must be a positive integer, got {n_steps}")
+        x = np.asarray(x0, dtype=np.float64)
+        out = np.empty((len(x), int(n_steps) + 1, x.shape[1]))
+        out[:, 0] = x
+        for t in range(int(n_steps)):
+            out[:, t + 1] = self.predict_next(out[:, t])
+        return out

@@ -1,0 +1,143 @@
+"""iocgym/InvertedPendulum-v0 and the pendulum model (section 4.7.1)."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import iocgym  # noqa: F401
+from iocgym.core.pendulum import PendulumModel, angle_difference, wrap_angle
+from iocgym.datasets import Trajectories
+from iocgym.datasets.pendulum import pendulum_demonstrations, solve_pendulum, wrapped_transitions
+
+ID = "iocgym/InvertedPendulum-v0"
+
+
+def test_check_env_and_sb3_check():
+    env = gym.make(ID, render_mode="rgb_array")
+    check_env(env.unwrapped, skip_render_check=False)
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    sb3_check(env.unwrapped, warn=False)
+    env.close()
+
+
+def test_step_matches_hand_computed_semi_implicit_euler():
+    env = gym.make(ID)
+    env.reset(seed=0, options={"state": [1.0, 2.0]})
+    _, reward, term, trunc, info = env.step(np.array([3.0]))
+    m, l, b, g, dt = 1.0, 0.5, 0.1, 9.81, 0.05
+    I = m * l * l
+    omega = 2.0 + dt * (3.0 - b * 2.0 - m * g * l * np.sin(1.0)) / I
+    theta = 1.0 + dt * omega
+    np.testing.assert_allclose(env.unwrapped.state, [theta, omega])
+    assert info["state_cost"] == pytest.approx(0.5 * (1.0 - np.pi) ** 2)
+    assert info["control_cost"] == pytest.approx(0.5 * 0.1 * 9.0)
+    assert reward == pytest.approx(-(info["state_cost"] + info["control_cost"]))
+    assert not term and not trunc
+    env.close()
+
+
+def test_control_affine_passive_dynamics_and_jacobian():
+    env = gym.make(ID).unwrapped
+    rng = np.random.default_rng(1)
+    X = np.stack([rng.uniform(0.5, 5.5, 50), rng.uniform(-3, 3, 50)], axis=1)
+    U = rng.uniform(-5, 5, (50, 1))
+    nxt = env.dynamics.step(X, U)
+    aff = env.passive_f(X) + U @ env.B.T
+    np.testing.assert_allclose(nxt, aff, atol=1e-12)
+    # Jacobian of f against central finite differences
+    h = 1e-6
+    J = env.dynamics.passive_jacobian(X)
+    for j in range(2):
+        e = np.zeros(2)
+        e[j] = h
+        fd = (env.dynamics.passive(X + e) - env.dynamics.passive(X - e)) / (2 * h)
+        np.testing.assert_allclose(J[:, :, j], fd, atol=1e-6)
+    assert env.noise_cov.shape == (1, 1) and env.noise_cov[0, 0] == pytest.approx(1 / 0.1)
+
+
+def test_explicit_euler_option():
+    model = PendulumModel(dt=0.01, integrator="euler")
+    nxt = model.step(np.array([[1.0, 2.0]]), np.array([[0.0]]))
+    assert nxt[0, 0] == pytest.approx(1.0 + 0.01 * 2.0)
+    np.testing.assert_allclose(model.B, [[0.0], [0.01 / 0.25]])
+
+
+def test_seeded_determinism_and_render():
+    def run(seed):
+        env = gym.make(ID, control_noise=1.0)
+        obs, _ = env.reset(seed=seed)
+        env.action_space.seed(seed)
+        out = [obs]
+        for _ in range(20):
+            out.append(env.step(env.action_space.sample())[0])
+        env.close()
+        return np.array(out)
+
+    np.testing.assert_array_equal(run(3), run(3))
+    assert not np.array_equal(run(3), run(4))
+    env = gym.make(ID, render_mode="rgb_array", width=64, height=48)
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (48, 64, 3) and frame.dtype == np.uint8 and frame.std() > 0
+    env.close()
+
+
+def test_truncation_and_angle_wrap():
+    env = gym.make(ID)
+    env.reset(seed=0, options={"state": [2 * np.pi - 0.01, 5.0]})
+    obs, *_ = env.step(np.array([0.0]))
+    assert 0.0 <= obs[0] < 2 * np.pi and obs[0] < 1.0
+    n = 1
+    while True:
+        *_, trunc, _ = env.step(np.array([0.0]))
+        n += 1
+        if trunc:
+            break
+    assert n == 100
+    env.close()
+
+
+def test_bad_input():
+    env = gym.make(ID)
+    env.reset(seed=0)
+    with pytest.raises(ValueError):
+        env.step(np.array([np.nan]))
+    with pytest.raises(ValueError):
+        env.reset(options={"bogus": 1})
+    with pytest.raises(ValueError):
+        env.reset(options={"state": [0.0, 50.0]})
+    with pytest.raises(ValueError):
+        gym.make(ID, mass=-1.0)
+    with pytest.raises(ValueError):
+        gym.make(ID, not_an_option=1)
+    with pytest.raises(ValueError):
+        PendulumModel(integrator="rk4")
+    env.close()
+
+
+def test_angle_helpers():
+    np.testing.assert_allclose(wrap_angle(np.array([-0.1, 2 * np.pi + 0.1])), [2 * np.pi - 0.1, 0.1])
+    np.testing.assert_allclose(angle_difference(0.1, 2 * np.pi - 0.1), 0.2)
+
+
+def test_demonstrations():
+    expert = solve_pendulum(n_angle=51, n_velocity=51)
+    train, test = pendulum_demonstrations(n_demos=12, n_steps=30, n_train=8, expert=expert, rng=0)
+    assert isinstance(train, Trajectories)
+    assert train.states.shape == (8, 31, 2) and test.states.shape == (4, 31, 2)
+    noise = train.states - train.extras["clean_states"]
+    noise[..., 0] = angle_difference(train.states[..., 0], train.extras["clean_states"][..., 0])
+    assert 0.015 < noise.std() < 0.025
+    # held-out demonstrations are noise-free rollouts of the dynamics
+    model = expert.model
+    np.testing.assert_allclose(model.step(test.states[:, 0], test.actions[:, 0]), test.states[:, 1], atol=1e-12)
+    X, Y = wrapped_transitions(test)
+    assert np.all(np.abs(Y[:, 0] - X[:, 0]) <= np.pi)
+    again, _ = pendulum_demonstrations(n_demos=12, n_steps=30, n_train=8, expert=expert, rng=0)
+    np.testing.assert_array_equal(again.states, train.states)
+    with pytest.raises(ValueError):
+        pendulum_demonstrations(n_demos=5, n_train=5, expert=expert)

@@ -1,0 +1,56 @@
+"""SVRCloner (Fig. 4.12's behaviour-cloning baseline)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from iocgym.agents import TrajectoryPredictor, make
+from iocgym.agents.baselines.svr import SVRCloner
+
+
+def _data(rng, n=300):
+    A = np.array([[0.9, 0.2], [-0.2, 0.9]])
+    X = rng.uniform(-1, 1, (n, 2))
+    return X, X @ A.T, A
+
+
+@pytest.mark.parametrize("target", ["increment", "next"])
+def test_svr_learns_a_linear_map_and_rolls_out(target):
+    rng = np.random.default_rng(0)
+    X, Y, A = _data(rng)
+    agent = SVRCloner(target=target, C_grid=(10.0, 100.0), gamma_grid=(0.1, 0.5), epsilon_grid=(0.001,),
+                      random_state=0).fit((X, Y))
+    Z = rng.uniform(-0.8, 0.8, (50, 2))
+    np.testing.assert_allclose(agent.predict_next(Z), Z @ A.T, atol=0.02)
+    traj = agent.predict_trajectory(Z[:3], 5)
+    exact = [Z[:3]]
+    for _ in range(5):
+        exact.append(exact[-1] @ A.T)
+    assert traj.shape == (3, 6, 2)
+    np.testing.assert_allclose(traj, np.stack(exact, axis=1), atol=0.08)
+    assert set(agent.best_params_[0]) == {"C", "gamma", "epsilon"}
+
+
+def test_registry_and_protocol():
+    agent = make("svr", quick=True)
+    assert isinstance(agent, SVRCloner) and isinstance(agent, TrajectoryPredictor)
+    assert agent.max_cv_samples == 400
+
+
+def test_bad_input():
+    rng = np.random.default_rng(1)
+    X, Y, _ = _data(rng, n=40)
+    with pytest.raises(ValueError):
+        SVRCloner(target="delta").fit((X, Y))
+    with pytest.raises(ValueError):
+        SVRCloner(C_grid=(-1.0,)).fit((X, Y))
+    with pytest.raises(ValueError):
+        SVRCloner().fit((X, Y[:10]))
+    with pytest.raises(ValueError, match="not fitted"):
+        SVRCloner().predict_next(X)
+    agent = SVRCloner(C_grid=(1.0,), gamma_grid=(1.0,)).fit((X, Y))
+    with pytest.raises(ValueError):
+        agent.predict_next(np.zeros((2, 3)))
+    with pytest.raises(ValueError):
+        agent.predict_trajectory(X[:2], 0)
