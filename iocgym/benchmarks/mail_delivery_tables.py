@@ -1,0 +1,469 @@
+"""Mail delivery Tables 4.1 and 4.2 (thesis 4.7.3.2 D, Fig. 4.24-4.25, 4.28): the proposed adaptive
+mode policy vs the multi-mode cloner on ``iocgym/BaxterMailDelivery-v0``.
+
+Training: the 12 demonstrations of 4.7.3.2 A (4 per mode, a new layout each,
+:func:`~iocgym.datasets.mail_delivery.mail_delivery_demonstrations`). The proposed approach
+(:class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy`) finds the modes by the
+random-trees clustering (1,000 trees), fits 10 time-varying quadratic cost-to-go models per mode
+and filters the mode belief with the thesis's ``T`` (eq. 4.16); the baseline
+(:class:`~iocgym.agents.baselines.tpgmm.MultiModeCloner`) groups by K-means (best of 500) and
+follows the most likely TP-GMM every step. Clusters are matched to the true modes by the
+Hungarian assignment on the training labels (used for this naming only: a user names the clusters
+so that the designed ``T`` refers to the right ones). The demonstrations are time-aligned on four
+events seen in every demonstration (suction on, lift, the lowest point of the carry, suction
+off; the lowest point is found in the trajectory itself).
+
+Both controllers get the same observation: the end-effector position, the AR-tag frames as the
+camera reports them, except that the mail frame is held at the pose it had when the suction
+engaged (the "mail location" frame of 4.7.3.2; the carried mail's tag moves with the hand and would
+make the hand chase itself), and the time.
+
+* **Table 4.1**: for each intended mode, ``trials`` random layouts (5 in the thesis; ``trials_50``
+  more, beyond the thesis) with robot motor noise (``motor_noise`` x torque limits, per step) and
+  the target mailbox moved mid-task (at ``move_phase`` of the mean duration, by ``move_dist`` m in
+  a random direction that keeps it on the table and apart from the other boxes). Success = the
+  executed mode (via area passed and box) is the intended one.
+* **Table 4.2**: all 3 x 3 combinations of the robot's initial mode R and a simulated person's
+  intended mode H (the env's ``human`` option: a pull of ``human_stiffness`` N/m, at most
+  ``human_force`` N, towards the next key point of mode H) during ``human_duration`` s starting
+  ``human_delay`` s after the (mean) lowest point of the carry, i.e. after the via area has been
+  passed. Success = the executed mode is H when H is compatible with the area already passed
+  (same via area as R), else R (4.7.3.2 D).
+
+Figures: ``fig_4_25_belief.png`` (belief over time of the proposed approach, and the mode the
+cloner follows, Fig. 4.24-4.25), ``fig_4_28_cost.png`` (the learned cost over the workspace with
+mode, time and height collapsed, Fig. 4.28), ``rollout_mode{m}.gif`` (full runs only, needs
+offscreen rendering). Success rates of the 50-layout version come with Wilson 95 % intervals.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+
+DESCRIPTION = "Mail delivery Tables 4.1 / 4.2 (4.7.3.2 D): adaptive mode policy (eq. 4.16) vs multi-mode cloner"
+PROTOCOL = None
+DEFAULT_AGENTS = ["adaptive-mode-policy", "multimode-cloner"]
+THESIS_41 = {"Proposed Approach": ("5/5", "5/5", "4/5"), "Baseline": ("1/5", "0/5", "0/5")}
+THESIS_42 = (("5/5", "5/5", "5/5"), ("5/5", "5/5", "4/5"), ("4/5", "5/5", "4/5"))  # rows H, columns R
+
+_FULL = {"trials": 5, "trials_50": 50, "trials_42": 5, "motor_noise": 0.02, "n_trees": 1000, "kmeans_init": 500,
+         "train_horizon": 200, "n_per_mode": 4, "move_phase": 0.75, "move_dist": 0.05, "human_stiffness": 300.0,
+         "human_force": 40.0, "human_delay": 0.3, "human_duration": 2.0, "gif": True, "baseline_42": True}
+_QUICK = {**_FULL, "trials": 1, "trials_50": 0, "trials_42": 1, "n_trees": 100, "kmeans_init": 50,
+          "gif": False, "baseline_42": False}
+
+
+def _options(config: BenchmarkConfig) -> dict[str, Any]:
+    opts = dict(_QUICK if config.quick else _FULL)
+    unknown = set(config.options) - set(opts)
+    if unknown:
+        raise ValueError(f"unknown mail-delivery-tables option(s) {sorted(unknown)}; allowed: {sorted(opts)}")
+    opts.update(config.options)
+    for k in ("trials", "trials_42", "n_trees", "kmeans_init", "train_horizon", "n_per_mode"):
+        if int(opts[k]) != opts[k] or opts[k] < 1:
+            raise ValueError(f"{k} must be a positive integer, got {opts[k]!r}")
+    if int(opts["trials_50"]) != opts["trials_50"] or opts["trials_50"] < 0:
+        raise ValueError(f"trials_50 must be a non-negative integer, got {opts['trials_50']!r}")
+    for k in ("motor_noise", "move_dist", "human_stiffness", "human_force", "human_delay", "human_duration"):
+        if not (np.isfinite(float(opts[k])) and float(opts[k]) >= 0):
+            raise ValueError(f"{k} must be finite and >= 0, got {opts[k]!r}")
+    if not 0.0 < float(opts["move_phase"]) < 1.0:
+        raise ValueError(f"move_phase must lie in (0, 1), got {opts['move_phase']!r}")
+    return opts
+
+
+def demonstration_events(states: np.ndarray, frames: np.ndarray, events: np.ndarray, near: float = 0.04) -> np.ndarray:
+    """``(N, 4)`` phases of suction on, lift, the lowest point of the carry, suction off.
+
+    ``events`` are the recorded ``(grasp, lift, release)`` phases; the lowest point (the via
+    "stamp" dip) is the minimum height, between lift and release, among the samples within ``near``
+    m (in the plane) of one of the two area tags (frames 1 and 2), else over the middle of the carry.
+    """
+    from iocgym.core.frames import to_frames
+
+    z = states[:, :, 2]
+    n, h = z.shape
+    idx = np.arange(h)[None]
+    carry = (idx > events[:, 1:2] * (h - 1)) & (idx < events[:, 2:3] * (h - 1))
+    d = np.linalg.norm(to_frames(states, frames)[:, :, 1:3, :2], axis=-1).min(axis=-1)
+    mask = carry & (d < near)
+    span = events[:, 2:3] - events[:, 1:2]
+    middle = (idx > (events[:, 1:2] + 0.15 * span) * (h - 1)) & (idx < (events[:, 1:2] + 0.75 * span) * (h - 1))
+    mask = np.where(mask.any(axis=1, keepdims=True), mask, middle)
+    dip = np.argmin(np.where(mask, z, np.inf), axis=1) / (h - 1)
+    return np.column_stack([events[:, 0], events[:, 1], dip, events[:, 2]])
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion ``k / n``."""
+    if n == 0:
+        return (float("nan"), float("nan"))
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
+    return (max(0.0, c - half), min(1.0, c + half))
+
+
+def filter_timing(n_local: int = 240, n_modes: int = 3, repeats: int = 2000, seed: int = 0) -> dict[str, float]:
+    """Micro-benchmark (microseconds per call) of one eq. 4.16 update over ``n_local`` local models:
+    ``"grouped"``: ``n_local`` models in ``n_modes`` modes (eq. 4.9 soft minimum per mode, then the
+    update with the thesis ``T``); ``"per-model"``: every local model a mode, dense random ``T``."""
+    import time
+
+    from iocgym.agents.mode_filter import ModeFilter, mode_costs
+
+    rng = np.random.default_rng(seed)
+    J = rng.uniform(0, 50, size=n_local)
+    groups = np.repeat(np.arange(n_modes), int(np.ceil(n_local / n_modes)))[:n_local]
+    f3 = ModeFilter("thesis" if n_modes == 3 else "uniform", n_modes=n_modes)
+    fk = ModeFilter(rng.dirichlet(np.ones(n_local), size=n_local))
+    out = {}
+    for name, fn in (("grouped", lambda: f3.update(mode_costs(J, groups, n_modes=n_modes))), ("per-model", lambda: fk.update(J))):
+        fn()
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        out[name] = (time.perf_counter() - t0) / repeats * 1e6
+    return out
+
+
+def _match_groups(groups: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """``group_of_mode[m]``: Hungarian assignment of learned groups to the true modes."""
+    from scipy.optimize import linear_sum_assignment
+
+    k = int(max(groups.max(), labels.max())) + 1
+    C = np.zeros((k, k))
+    np.add.at(C, (labels, groups), 1)
+    rows, cols = linear_sum_assignment(-C)
+    out = np.zeros(k, dtype=int)
+    out[rows] = cols
+    return out
+
+
+def _moved_box(layout, box: int, dist: float, rng: np.random.Generator) -> np.ndarray:
+    """A new ``[x, y]`` for ``box`` at ``dist`` m in a random direction, inside the union of the
+    boxes' sampling regions and at least 0.12 m from the other boxes (rejection sampling)."""
+    from iocgym.datasets.mail_delivery import REGIONS
+
+    lo = np.min([[REGIONS[f"box{b}"][0][0], REGIONS[f"box{b}"][1][0]] for b in range(3)], axis=0)
+    hi = np.max([[REGIONS[f"box{b}"][0][1], REGIONS[f"box{b}"][1][1]] for b in range(3)], axis=0)
+    P = layout.positions[3:, :2]
+    for _ in range(1000):
+        a = rng.uniform(0, 2 * np.pi)
+        xy = P[box] + dist * np.array([np.cos(a), np.sin(a)])
+        others = np.delete(P, box, axis=0)
+        if np.all(xy >= lo) and np.all(xy <= hi) and np.min(np.linalg.norm(others - xy, axis=1)) >= 0.12:
+            return xy
+    return P[box].copy()
+
+
+class _Controller:
+    """Drives a policy with ``step(ee, frames, time, dt) -> (target, grasp, mode)`` in the env."""
+
+    def __init__(self, policy, mode_of_group: np.ndarray):
+        self.policy = policy
+        self.mode_of_group = mode_of_group
+
+    def rollout(self, env, reset_options: dict[str, Any], seed: int, initial_group: int,
+                record: bool = False) -> dict[str, Any]:
+        from iocgym.envs.baxter_mail_delivery import OBS_INDEX, frames_from_observation
+
+        obs, info = env.reset(seed=seed, options=reset_options)
+        self.policy.reset(int(initial_group))
+        dt = env.unwrapped.dt
+        latched = None
+        followed, frames_png = [], []
+        done = False
+        while not done:
+            F = frames_from_observation(obs)
+            if obs[OBS_INDEX["holding"]][0] > 0.5:  # hold the mail-location frame while carrying
+                latched = F[0].copy() if latched is None else latched
+                F[0] = latched
+            else:
+                latched = None
+            target, grasp, g = self.policy.step(obs[OBS_INDEX["ee_pos"]], F, float(obs[OBS_INDEX["time"]][0]), dt)
+            followed.append(int(self.mode_of_group[g]))
+            obs, _, term, trunc, info = env.step(np.append(target, 1.0 if grasp else -1.0).astype(np.float32))
+            done = term or trunc
+            if record and len(followed) % 5 == 0:
+                frames_png.append(env.render())
+        out = {"executed": int(info["executed_mode"]), "followed": followed, "frames": frames_png,
+               "layout": info["layout"]}
+        hist = getattr(self.policy, "belief_history_", None)
+        if hist is not None:
+            # columns in the order of the true modes
+            out["belief"] = np.array(hist)[:, [int(np.flatnonzero(self.mode_of_group == m)[0]) for m in range(3)]]
+        return out
+
+
+def _fit(config: BenchmarkConfig, opts: dict[str, Any], methods: list[str]):
+    from iocgym.agents.adaptive_mode_policy import AdaptiveModePolicy
+    from iocgym.agents.baselines.tpgmm import MultiModeCloner
+    from iocgym.datasets.mail_delivery import mail_delivery_demonstrations
+
+    ss = np.random.SeedSequence([config.seed, 4101])
+    demos = mail_delivery_demonstrations(n_per_mode=int(opts["n_per_mode"]), seed=np.random.default_rng(ss),
+                                         horizon=int(opts["train_horizon"]))
+    labels = demos.labels["mode"]
+    window = demos.extras["events"][:, [0, 2]]
+    events = demonstration_events(demos.states, demos.frames, demos.extras["events"])
+    with Timer() as t_p:
+        prop = AdaptiveModePolicy(n_trees=int(opts["n_trees"]), random_state=config.seed).fit(
+            demos.states, demos.frames, demos.extras["duration"], window, demos.phase, events=events)
+        gom = _match_groups(prop.labels_, labels)
+        prop.relabel(gom)  # policy mode m = the cluster matched to true mode m
+    from sklearn.metrics import adjusted_rand_score
+
+    info = {"ari_proposed": adjusted_rand_score(labels, prop.labels_), "ari_cloner": float("nan"),
+            "fit_proposed": t_p.seconds, "fit_cloner": 0.0, "demos": demos, "events": events}
+    ctrl = {"Proposed Approach": (_Controller(prop, np.arange(3)), np.arange(3))}
+    if "Baseline" in methods:
+        with Timer() as t_c, warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            clo = MultiModeCloner(3, n_init=int(opts["kmeans_init"]), random_state=config.seed).fit(
+                demos.states, demos.frames, demos.extras["duration"], window, demos.phase)
+        gom = _match_groups(clo.group_labels_, labels)
+        info["ari_cloner"], info["fit_cloner"] = adjusted_rand_score(labels, clo.group_labels_), t_c.seconds
+        ctrl["Baseline"] = (_Controller(clo, np.argsort(gom)), gom)
+    return ctrl, prop, info
+
+
+def run(config: BenchmarkConfig) -> BenchmarkResult:
+    """Tables 4.1 and 4.2, the 50-layout version and the figures; writes ``table.md`` / ``table.csv``."""
+    return finish(run_tables(config), config.out)
+
+
+def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
+    """The rollouts, rows, notes and figures of :func:`run`, without writing the tables (so another
+    benchmark, e.g. ``mail-delivery``, can merge the rows as parts of its own table)."""
+    import gymnasium
+
+    import iocgym  # noqa: F401 - registers the environments
+    from iocgym.datasets.mail_delivery import MODE_VIA, sample_layout
+
+    opts = _options(config)
+    names = {"adaptive-mode-policy": "Proposed Approach", "multimode-cloner": "Baseline"}
+    agents = DEFAULT_AGENTS if config.agents is None else list(config.agents)
+    for a in agents:
+        if a not in names:
+            raise ValueError(f"unknown agent {a!r} for mail-delivery-tables; allowed: {sorted(names)}")
+    methods = [names[a] for a in agents]
+    ctrl, prop, finfo = _fit(config, opts, methods)
+    env = gymnasium.make("iocgym/BaxterMailDelivery-v0", action_type="target", motor_noise=float(opts["motor_noise"]),
+                         render_mode="rgb_array" if opts["gif"] else None, width=320, height=240)
+    dt = env.unwrapped.dt
+    D = float(np.mean(prop.durations_))
+    move_step = int(round(float(opts["move_phase"]) * D / dt))
+    ev_mean = finfo["events"].mean(axis=0)
+    h_start = int(round((ev_mean[2] * D + float(opts["human_delay"])) / dt))
+    h_stop = h_start + int(round(float(opts["human_duration"]) / dt))
+    rng_eval = np.random.default_rng(np.random.SeedSequence([config.seed, 4102]))
+    n41, n50, n42 = int(opts["trials"]), int(opts["trials_50"]), int(opts["trials_42"])
+    seeds41 = rng_eval.integers(2**31, size=(3, n41 + n50))
+    seeds42 = rng_eval.integers(2**31, size=(3, 3, n42))
+    total = len(methods) * 3 * (n41 + n50) + 9 * n42 * (len(methods) if opts["baseline_42"] else 1)
+    bar = iter(progress(range(total), config, "mail delivery rollouts", total=total))
+    rows: list[dict[str, Any]] = []
+    wins41 = {m: np.zeros((3, n41 + n50), dtype=bool) for m in methods}
+    examples: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
+    times: dict[str, float] = {m: 0.0 for m in methods}
+    counts: dict[str, int] = {m: 0 for m in methods}
+    for name in methods:
+        c, _ = ctrl[name]
+        for mode in range(3):
+            for j in range(n41 + n50):
+                s = int(seeds41[mode, j])
+                lay = sample_layout(np.random.default_rng(s))
+                xy = _moved_box(lay, mode, float(opts["move_dist"]), np.random.default_rng(s + 1))
+                options = {"mode": mode, "layout": lay, "move_box": {"box": mode, "step": move_step, "to": xy}}
+                with Timer() as t:
+                    r = c.rollout(env, options, s, initial_group=int(np.flatnonzero(c.mode_of_group == mode)[0]),
+                                  record=bool(opts["gif"]) and j == 0 and name == "Proposed Approach")
+                times[name] += t.seconds
+                counts[name] += 1
+                wins41[name][mode, j] = r["executed"] == mode
+                if j == 0:
+                    examples[name].append(r)
+                next(bar, None)
+        w = wins41[name][:, :n41]
+        rows.append({"part": "Table 4.1", "method": name, "row": f"{n41} layouts per mode",
+                     **{f"col {k}": f"{int(w[k].sum())}/{n41}" for k in range(3)},
+                     "total": f"{int(w.sum())}/{3 * n41}", "s / rollout": times[name] / max(counts[name], 1)})
+    for name, vals in THESIS_41.items():
+        if any(n == name for n in methods):
+            rows.append({"part": "Table 4.1", "method": f"{name} (thesis)", "row": "5 layouts per mode",
+                         **{f"col {k}": vals[k] for k in range(3)},
+                         "total": f"{sum(int(v.split('/')[0]) for v in vals)}/15"})
+    if n50:
+        for name in methods:
+            w = wins41[name][:, n41:]
+            cells = {}
+            for k in range(3):
+                lo, hi = wilson(int(w[k].sum()), n50)
+                cells[f"col {k}"] = f"{w[k].mean():.2f} [{lo:.2f}, {hi:.2f}]"
+            lo, hi = wilson(int(w.sum()), w.size)
+            rows.append({"part": f"Table 4.1, {n50} more layouts", "method": name, "row": "success rate [95% CI]",
+                         **cells, "total": f"{w.mean():.2f} [{lo:.2f}, {hi:.2f}]"})
+    # Table 4.2 ---------------------------------------------------------------------------------
+    methods42 = methods if opts["baseline_42"] else [m for m in methods if m == "Proposed Approach"] or methods[:1]
+    human_examples: dict[tuple[int, int], dict[str, Any]] = {}
+    for name in methods42:
+        c, _ = ctrl[name]
+        grid = np.zeros((3, 3), dtype=int)  # [H, R]
+        for R in range(3):
+            for H in range(3):
+                expected = H if MODE_VIA[H] == MODE_VIA[R] else R
+                for j in range(n42):
+                    s = int(seeds42[R, H, j])
+                    options = {"mode": R, "human": {"mode": H, "start": h_start, "stop": h_stop,
+                                                    "stiffness": float(opts["human_stiffness"]),
+                                                    "max_force": float(opts["human_force"])}}
+                    r = c.rollout(env, options, s, initial_group=int(np.flatnonzero(c.mode_of_group == R)[0]))
+                    grid[H, R] += r["executed"] == expected
+                    if j == 0 and name == "Proposed Approach":
+                        human_examples[(R, H)] = r
+                    next(bar, None)
+        for H in range(3):
+            rows.append({"part": "Table 4.2", "method": name, "row": f"H mode {H}",
+                         **{f"col {R}": f"{grid[H, R]}/{n42}" for R in range(3)},
+                         "total": f"{grid[H].sum()}/{3 * n42}"})
+        rows.append({"part": "Table 4.2", "method": name, "row": "all", "col 0": "", "col 1": "", "col 2": "",
+                     "total": f"{grid.sum()}/{9 * n42}"})
+    for H in range(3):
+        rows.append({"part": "Table 4.2", "method": "Proposed Approach (thesis)", "row": f"H mode {H}",
+                     **{f"col {R}": THESIS_42[H][R] for R in range(3)},
+                     "total": f"{sum(int(v.split('/')[0]) for v in THESIS_42[H])}/15"})
+    env.close()
+    files = [_plot_beliefs(config, examples, human_examples, dt)]
+    files.append(_plot_cost(config, prop, examples, coarse=config.quick))
+    if opts["gif"]:
+        files += _write_gifs(config, examples.get("Proposed Approach", []))
+    notes = [
+        "Table 4.1: cells are col k = intended mode k; Table 4.2: rows H = the person's intended mode, "
+        "col R = the robot's initial mode (the thesis's layout).",
+        f"training: {len(finfo['demos'].labels['mode'])} demonstrations; clustering ARI vs true modes: random trees "
+        f"{finfo['ari_proposed']:.2f} (proposed, {opts['n_trees']} trees), K-means {finfo['ari_cloner']:.2f} (cloner, "
+        f"best of {opts['kmeans_init']}); fit {finfo['fit_proposed']:.1f} s / {finfo['fit_cloner']:.1f} s.",
+        f"Table 4.1 disturbances: motor noise {opts['motor_noise']} x torque limits per step; the intended mode's "
+        f"mailbox moved by {opts['move_dist']} m at step {move_step} ({opts['move_phase']} of the mean duration {D:.2f} s).",
+        f"Table 4.2 person: pull {opts['human_stiffness']} N/m (<= {opts['human_force']} N) towards mode H's next key "
+        f"point during steps [{h_start}, {h_stop}) (from {opts['human_delay']} s after the mean lowest point of the "
+        f"carry); success = executed mode is H if H uses the via area of R, else R; motor noise as in Table 4.1.",
+        f"proposed: T = thesis [[1,0,0],[0,.8,.2],[0,.2,.8]] applied once per {prop.transition_steps:g} control steps "
+        f"({prop.transition_steps * dt:.2f} s), initial belief {prop.initial_confidence} on the initial mode, evidence "
+        f"'{prop.evidence}' (beta = {prop.evidence_scale}, evidence_reg = {prop.evidence_reg}), R = {prop.control_cost}.",
+    ]
+    if config.quick:
+        notes.append(f"--quick: trials={n41}, trials_50={n50}, trials_42={n42}, n_trees={opts['n_trees']}, "
+                     f"kmeans_init={opts['kmeans_init']}, no GIF, no Table 4.2 baseline, coarse Fig. 4.28 grid "
+                     "(full: 5, 50, 5, 1000, 500)")
+    ft = filter_timing()
+    notes.append(f"mode filter (eq. 4.16) one update over 240 local models: {ft['grouped']:.0f} us (3 modes x 80 models, "
+                 f"soft minimum per mode + update), {ft['per-model']:.0f} us (240 modes, dense 240 x 240 T); "
+                 "single process, measured in this run.")
+    notes.append(machine_note())
+    columns = ["part", "method", "row", "col 0", "col 1", "col 2", "total", "s / rollout"]
+    return BenchmarkResult(name="mail-delivery-tables", rows=rows, columns=columns, notes=notes, files=files)
+
+
+def _plot_beliefs(config: BenchmarkConfig, examples, human_examples, dt: float):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    colors = ["tab:cyan", "tab:orange", "tab:red"]
+    panels = [(f"Proposed, Table 4.1, intended mode {m}", r) for m, r in enumerate(examples.get("Proposed Approach", []))]
+    panels += [(f"Proposed, Table 4.2, R={R} H={H}", human_examples[(R, H)]) for (R, H) in [(1, 0), (1, 2)]
+               if (R, H) in human_examples]
+    panels += [(f"Baseline, Table 4.1, intended mode {m}", r) for m, r in enumerate(examples.get("Baseline", []))]
+    n = max(len(panels), 1)
+    cols = 3
+    fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(11, 2.6 * ((n + cols - 1) // cols)), squeeze=False)
+    for ax, (title, r) in zip(axes.flat, panels):
+        if "belief" in r:
+            b = r["belief"]
+            t = np.arange(len(b)) * dt
+            for m in range(3):
+                ax.plot(t, b[:, m], color=colors[m], label=f"mode {m}")
+            ax.set_ylabel("belief z")
+        else:
+            f = np.array(r["followed"])
+            t = np.arange(len(f)) * dt
+            for m in range(3):
+                ax.plot(t, (f == m).astype(float), color=colors[m], label=f"mode {m}")
+            ax.set_ylabel("followed (most likely)")
+        ax.set_title(f"{title} -> executed {r['executed']}", fontsize=8)
+        ax.set_xlabel("time (s)")
+        ax.set_ylim(-0.05, 1.05)
+    for ax in list(axes.flat)[len(panels):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle("Fig. 4.24-4.25: mode belief of the proposed approach (eq. 4.16) vs the cloner's most likely mode", fontsize=9)
+    fig.tight_layout()
+    config.out.mkdir(parents=True, exist_ok=True)
+    path = config.out / "fig_4_25_belief.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _plot_cost(config: BenchmarkConfig, policy, examples, coarse: bool = False):
+    """Fig. 4.28: ``-log sum_{mode, time, height} exp(-J)`` over an XY grid for one test layout."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from iocgym.datasets.mail_delivery import OBJECTS, TABLE_Z, layout_from_options
+    from iocgym.envs.baxter_mail_delivery import WORKSPACE_HIGH, WORKSPACE_LOW
+
+    ex = examples.get("Proposed Approach") or next(iter(examples.values()))
+    lay = layout_from_options(ex[0]["layout"])
+    F = lay.frames()
+    xs = np.linspace(WORKSPACE_LOW[0], WORKSPACE_HIGH[0] - 0.1, 18 if coarse else 36)
+    ys = np.linspace(-0.38, 0.7, 24 if coarse else 48)
+    heights = TABLE_Z + np.array([0.03, 0.12])
+    times = np.linspace(0, float(np.mean(policy.durations_)), 8 if coarse else 16)
+    neg = np.full((len(ys), len(xs)), -np.inf)
+    for iy, y in enumerate(ys):
+        for ix, x in enumerate(xs):
+            vals = [-policy.mode_costs(np.array([x, y, z]), F, t) for z in heights for t in times]
+            v = np.concatenate(vals)
+            mx = v.max()
+            neg[iy, ix] = mx + np.log(np.exp(v - mx).sum())
+    fig, ax = plt.subplots(figsize=(5, 6))
+    cs = ax.contourf(xs, ys, np.clip(neg, np.percentile(neg, 40), None), levels=20, cmap="viridis")
+    fig.colorbar(cs, ax=ax, label="log sum exp(-J) over mode, time, height")
+    cols = ["white", "cyan", "orange", "tab:blue", "tab:orange", "tab:brown"]
+    for i, n in enumerate(OBJECTS):
+        ax.plot(*lay.positions[i, :2], "o", color=cols[i], mec="k")
+        ax.annotate(n, lay.positions[i, :2], fontsize=7, color="w")
+    ax.set_xlabel("x (m, base)")
+    ax.set_ylabel("y (m)")
+    ax.set_title("Fig. 4.28: learned cost over the workspace", fontsize=9)
+    fig.tight_layout()
+    path = config.out / "fig_4_28_cost.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
+def _write_gifs(config: BenchmarkConfig, examples) -> list:
+    files = []
+    try:
+        import imageio.v2 as imageio
+    except ImportError:  # pragma: no cover - imageio is a dependency
+        return files
+    for m, r in enumerate(examples):
+        if r["frames"]:
+            path = config.out / f"rollout_mode{m}.gif"
+            imageio.mimsave(path, [np.asarray(f) for f in r["frames"]], duration=0.1)
+            files.append(path)
+    return files

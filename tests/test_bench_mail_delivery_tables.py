@@ -1,0 +1,77 @@
+"""Tests of the mail delivery Tables 4.1 / 4.2 benchmark: helpers against closed forms and one
+small run through the CLI config path."""
+
+import csv
+
+import numpy as np
+import pytest
+
+from iocgym.benchmarks.common import BenchmarkConfig
+from iocgym.benchmarks import mail_delivery_tables as bench
+
+
+def test_wilson_interval_closed_form():
+    # k = 0: upper bound z^2 / (n + z^2); k = n: lower bound n / (n + z^2)
+    z = 1.96
+    lo, hi = bench.wilson(0, 5)
+    assert lo == 0.0 and hi == pytest.approx(z * z / (5 + z * z))
+    lo, hi = bench.wilson(5, 5)
+    assert lo == pytest.approx(5 / (5 + z * z)) and hi == pytest.approx(1.0)
+    lo, hi = bench.wilson(25, 50)
+    assert lo == pytest.approx(1 - hi)
+
+
+def test_moved_box_keeps_distance_and_separation():
+    from iocgym.datasets.mail_delivery import sample_layout
+
+    for s in range(20):
+        lay = sample_layout(s)
+        xy = bench._moved_box(lay, s % 3, 0.05, np.random.default_rng(s))
+        P = lay.positions[3:, :2]
+        if not np.allclose(xy, P[s % 3]):
+            assert np.linalg.norm(xy - P[s % 3]) == pytest.approx(0.05)
+            assert np.min(np.linalg.norm(np.delete(P, s % 3, axis=0) - xy, axis=1)) >= 0.12
+
+
+def test_demonstration_events_find_the_dip():
+    from iocgym.datasets.mail_delivery import demonstrate, sample_layout
+    from iocgym.core.frames import yaw_frames
+
+    rng = np.random.default_rng(0)
+    states, frames, events, truth = [], [], [], []
+    h = 200
+    phase = np.linspace(0, 1, h)
+    for i in range(6):
+        lay = sample_layout(rng)
+        d = demonstrate(lay, i % 3, rng)
+        tq = phase * d.duration
+        states.append(np.column_stack([np.interp(tq, d.t, d.pos[:, k]) for k in range(3)]))
+        frames.append(lay.frames())
+        events.append([d.events[k] / d.duration for k in ("grasp", "lift", "release")])
+        # truth: lowest point while over the mode's via area and carrying
+        via = lay.positions[(1, 2, 2)[i % 3], :2]
+        near = np.linalg.norm(states[-1][:, :2] - via, axis=1) < 0.04
+        carry = (phase > events[-1][1]) & (phase < events[-1][2])
+        truth.append(phase[np.argmin(np.where(near & carry, states[-1][:, 2], np.inf))])
+    ev = bench.demonstration_events(np.array(states), np.array(frames), np.array(events))
+    np.testing.assert_allclose(ev[:, 2], truth)
+    assert np.all(np.diff(ev, axis=1) > 0)
+
+
+def test_small_run(tmp_path):
+    config = BenchmarkConfig(out=tmp_path, quick=True, seed=0, agents=["adaptive-mode-policy"], progress=False,
+                             options={"n_trees": 50})
+    res = bench.run(config)
+    parts = {r["part"] for r in res.rows}
+    assert {"Table 4.1", "Table 4.2"} <= parts
+    own = [r for r in res.rows if r["method"] == "Proposed Approach" and r["part"] == "Table 4.2" and r["row"] != "all"]
+    assert len(own) == 3
+    for r in own:
+        for k in range(3):
+            won, n = (int(v) for v in r[f"col {k}"].split("/"))
+            assert 0 <= won <= n == 1
+    with open(tmp_path / "table.csv") as fh:
+        assert len(list(csv.DictReader(fh))) == len(res.rows)
+    assert (tmp_path / "fig_4_25_belief.png").exists() and (tmp_path / "fig_4_28_cost.png").exists()
+    with pytest.raises(ValueError, match="unknown mail-delivery-tables option"):
+        bench.run(BenchmarkConfig(out=tmp_path, quick=True, options={"bogus": 1}))
