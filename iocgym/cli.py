@@ -103,11 +103,172 @@ def cmd_bench(args: argparse.Namespace) -> int:
                     f"agent {a!r} implements none of {', '.join(protocols)}, which benchmark {args.name!r} needs"
                 )
     out = Path(args.out) if args.out else Path("results") / args.name
+    options = _parse_set(args.set or [])
+    if args.part is not None:
+        options["part"] = args.part
     config = BenchmarkConfig(
         out=out, quick=args.quick, seed=args.seed, agents=agents, progress=not args.quiet,
-        n_jobs=args.jobs, options=_parse_set(args.set or []),
+        n_jobs=args.jobs, options=options,
     )
     module.run(config)
+    return 0
+
+
+def _demo_policy(args: argparse.Namespace, env_id: str):
+    """The ``act(obs)`` a demo runs: a loaded SB3 agent, a registered agent, or random actions."""
+    if args.load:
+        from iocgym.agents.baselines.sb3 import SB3Agent
+
+        return SB3Agent.load(args.load).act, f"SB3 agent from {args.load}"
+    if not args.agent:
+        return None, "random actions"
+    from iocgym.agents import get_spec, make
+
+    spec = get_spec(args.agent)
+    if "Policy" not in spec.protocols:
+        raise CLIError(f"agent {args.agent!r} is no Policy (it implements {', '.join(spec.protocols) or 'nothing'}); "
+                       "a demo needs one: see `iocgym agents --protocol Policy`")
+    agent = make(args.agent, quick=True)
+    from iocgym.agents.baselines.sb3 import SB3Agent
+
+    if isinstance(agent, SB3Agent):
+        print(f"training {args.agent} on {env_id} for {args.timesteps or 'its quick budget of'} steps ...", file=sys.stderr)
+        agent.fit(env_id, total_timesteps=args.timesteps)
+    return agent.act, f"agent {args.agent}"
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """Render one rollout of ``ENV_ID`` to a GIF or MP4 with imageio."""
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    out = Path(args.out)
+    if out.suffix.lower() not in (".gif", ".mp4"):
+        raise CLIError(f"--out must end in .gif or .mp4, got {out.name!r}")
+    if args.steps < 1 or args.fps < 1:
+        raise CLIError("--steps and --fps must be positive")
+    import gymnasium
+
+    import iocgym  # noqa: F401  (registers the environments)
+
+    if args.env_id not in gymnasium.registry:
+        from iocgym.envs import env_ids
+
+        raise CLIError(f"unknown environment {args.env_id!r}; registered: {', '.join(env_ids()) or '(none)'}")
+    act, what = _demo_policy(args, args.env_id)
+    try:
+        env = gymnasium.make(args.env_id, render_mode="rgb_array")
+    except gymnasium.error.Error as exc:
+        raise CLIError(f"cannot render {args.env_id}: {exc}") from exc
+    try:
+        obs, _ = env.reset(seed=args.seed)
+        env.action_space.seed(args.seed)
+        frames, total = [env.render()], 0.0
+        for _ in range(args.steps):
+            action = env.action_space.sample() if act is None else act(obs)
+            obs, reward, terminated, truncated, _ = env.step(action)
+            total += float(reward)
+            frames.append(env.render())
+            if terminated or truncated:
+                break
+    except gymnasium.error.Error as exc:
+        raise CLIError(f"cannot render {args.env_id}: {exc}") from exc
+    finally:
+        env.close()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    if out.suffix.lower() == ".gif":
+        import imageio.v3 as iio
+
+        iio.imwrite(out, frames, duration=1000.0 / args.fps, loop=0)
+    else:
+        import imageio.v2 as iio2
+
+        import numpy as np
+
+        # H.264 needs even frame sizes: pad the bottom/right edge by one pixel where odd
+        h, w = frames[0].shape[:2]
+        frames = [np.pad(f, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge") for f in frames]
+        iio2.mimwrite(out, frames, fps=args.fps, macro_block_size=2)
+    print(f"wrote {out}: {len(frames)} frames of {args.env_id} ({what}), return {total:.4g}")
+    return 0
+
+
+def _csv_list(text: str | None, kind: type = str) -> list:
+    items = [t.strip() for t in (text or "").split(",") if t.strip()]
+    try:
+        return [kind(t) for t in items]
+    except ValueError as exc:
+        raise CLIError(f"bad list {text!r}: {exc}") from exc
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """Run a benchmark over agents x seeds x settings, serially, on processes or on Ray."""
+    from iocgym.benchmarks import parallel
+
+    module = parallel.benchmark_module(args.name)
+    agents = _csv_list(args.agents) or list(getattr(module, "DEFAULT_AGENTS", []))
+    seeds = _csv_list(args.seeds, int) or [0]
+    settings = {}
+    for item in args.grid or []:
+        key, sep, raw = item.partition("=")
+        if not sep or not key or not raw:
+            raise CLIError(f"--grid expects key=v1,v2,..., got {item!r}")
+        settings[key] = [_parse_set([f"{key}={v}"])[key] for v in raw.split(",")]
+    out = Path(args.out) if args.out else Path("results") / f"sweep-{args.name}"
+    common = dict(agents=agents, seeds=seeds, settings=settings, quick=args.quick,
+                  options=_parse_set(args.set or []), address=args.address)
+    if args.compare_serial:
+        report = parallel.compare_serial_parallel(args.name, n_jobs=args.jobs, backend=args.backend or "loky",
+                                                  out=out, progress_bar=not args.quiet, echo=False, **common)
+        print(report["parallel"].markdown())
+        print(f"serial {report['serial_s']:.1f} s, {report['backend']} with {report['n_jobs']} workers "
+              f"{report['parallel_s']:.1f} s: speed-up {report['speedup']:.2f}x; "
+              f"numbers identical to the serial run: {report['identical']}")
+        return 0
+    parallel.run_sweep(args.name, out=out, n_jobs=args.jobs, backend=args.backend,
+                       progress_bar=not args.quiet, **common)
+    return 0
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    """The studio web app: Draw (thesis 5.6.4) and the 4.7.2.2 study (iocgym.studio)."""
+    from iocgym.studio.app import serve
+
+    if not 0 <= args.port <= 65535:
+        raise CLIError(f"--port must be in 0..65535, got {args.port}")
+    if args.threads < 1:
+        raise CLIError(f"--threads must be >= 1, got {args.threads}")
+    config = None
+    if args.study_config:
+        import json as _json
+
+        try:
+            config = _json.loads(Path(args.study_config).read_text())
+        except _json.JSONDecodeError as exc:
+            raise CLIError(f"--study-config {args.study_config}: not JSON ({exc})") from exc
+    serve(host=args.host, port=args.port, db_path=args.db, admin_token=args.admin_token, threads=args.threads,
+          study_config=config)
+    return 0
+
+
+def cmd_study_analyze(args: argparse.Namespace) -> int:
+    """The 4.7.2.2 statistics of a studio database, a Markdown table and a Fig. 4.17-style plot."""
+    from iocgym.studio.analysis import analyze_db, figure_png
+
+    if not Path(args.db).is_file():
+        raise CLIError(f"no studio database at {args.db}")
+    report = analyze_db(args.db, study_id=args.study, alpha=args.alpha, delta=args.delta, machine=not args.no_machine)
+    text = report.markdown()
+    print(text, end="")
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "study.md").write_text(text)
+        import json as _json
+
+        (out / "study.json").write_text(_json.dumps(report.to_dict(), indent=1))
+        figure_png(report, path=out / "fig4_17.png")
+        print(f"wrote {out / 'study.md'}, {out / 'study.json'}, {out / 'fig4_17.png'}")
     return 0
 
 
@@ -148,8 +309,56 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output folder (default results/NAME)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="benchmark option override")
+    p.add_argument("--part", help="run one part of a benchmark that has parts (same as --set part=NAME)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_bench)
+
+    p = sub.add_parser("demo", help="render a rollout of an environment to a GIF or MP4")
+    p.add_argument("env_id", metavar="ENV_ID", help="environment id, e.g. iocgym/InvertedPendulum-v0")
+    p.add_argument("--agent", help="a registered Policy agent (SB3 agents are trained on the env first, quick budget)")
+    p.add_argument("--load", metavar="DIR", help="a folder written by SB3Agent.save (instead of --agent)")
+    p.add_argument("--timesteps", type=int, help="training budget for an SB3 --agent (default: its quick budget)")
+    p.add_argument("--out", required=True, help="output file, .gif or .mp4")
+    p.add_argument("--steps", type=int, default=200, help="at most this many steps (default 200)")
+    p.add_argument("--seed", type=int, default=0, help="reset seed (default 0)")
+    p.add_argument("--fps", type=int, default=20, help="frames per second (default 20)")
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("sweep", help="run a benchmark over agents x seeds x settings in parallel")
+    p.add_argument("name", help="benchmark name")
+    p.add_argument("--agents", help="comma-separated agent names (default: the benchmark's)")
+    p.add_argument("--seeds", default="0", help="comma-separated master seeds (default 0)")
+    p.add_argument("--grid", action="append", metavar="KEY=V1,V2", help="sweep a benchmark option over values")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="option common to every run")
+    p.add_argument("--quick", action="store_true", help="the small CI size of each run")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--backend", choices=["serial", "loky", "ray"], help="default: serial for 1 job, else loky")
+    p.add_argument("--address", help="Ray cluster address (ray backend; default: a local instance)")
+    p.add_argument("--compare-serial", action="store_true", help="also run serially; print the speed-up")
+    p.add_argument("--out", help="output folder (default results/sweep-NAME)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_sweep)
+
+    p = sub.add_parser("serve", help="the studio web app: draw a symbol, run the human-likeness study")
+    p.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1, this machine only)")
+    p.add_argument("--port", type=int, default=8000, help="port (default 8000; 0 picks a free one)")
+    p.add_argument("--db", help="SQLite database (default <cache home>/studio/studio.sqlite)")
+    p.add_argument("--admin-token", help="researcher token (default: a fresh random one, printed)")
+    p.add_argument("--threads", type=int, default=8, help="server worker threads (default 8)")
+    p.add_argument("--study-config", metavar="JSON", help="study created when the database has none (default: the thesis design)")
+    p.set_defaults(func=cmd_serve)
+
+    study = sub.add_parser("study", help="the human-likeness study: analyze")
+    ssub = study.add_subparsers(dest="study_command", metavar="ACTION")
+    ssub.required = True
+    p = ssub.add_parser("analyze", help="thesis 4.7.2.2 statistics of a studio database")
+    p.add_argument("db", metavar="DB", help="the studio SQLite database")
+    p.add_argument("--study", type=int, help="study id (default: the active study)")
+    p.add_argument("--alpha", type=float, default=0.05, help="significance level (default 0.05)")
+    p.add_argument("--delta", type=float, help="equivalence margin (default: one binomial sd, sqrt(c(1-c)/K))")
+    p.add_argument("--no-machine", action="store_true", help="skip the machine observer")
+    p.add_argument("--out", help="folder for study.md, study.json and fig4_17.png")
+    p.set_defaults(func=cmd_study_analyze)
     return parser
 
 

@@ -23,7 +23,7 @@ def test_iters_to_within_counts_the_last_excursion():
 
 def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
     result = run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
-                                 options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80, "word_steps": 100}))
+                                 options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80, "word_steps": 150}))
     row = result.rows[0]
     words = result.rows[1:]
     assert [w["task"] for w in words] == ["KUKA + Allegro, board fixed", "KUKA + Allegro, board tilted"]

@@ -18,6 +18,15 @@ from types import ModuleType
 
 BENCHMARKS: dict[str, str] = {
     # One line per benchmark: "name": "iocgym.benchmarks.module",
+    "mail-delivery": "iocgym.benchmarks.mail_delivery",
+    "mail-delivery-tables": "iocgym.benchmarks.mail_delivery_tables",
+    "pendulum": "iocgym.benchmarks.pendulum",
+    "allegro-decoding": "iocgym.benchmarks.allegro_decoding",
+    "sb3": "iocgym.benchmarks.sb3",
+    "kuka-impedance": "iocgym.benchmarks.kuka_impedance",
+    "env-speed": "iocgym.benchmarks.env_speed",
+    "handwriting-synthesis": "iocgym.benchmarks.handwriting_synthesis",
+    "letter-encoding": "iocgym.benchmarks.letter_encoding",
 }
 
 

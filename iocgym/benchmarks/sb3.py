@@ -1,0 +1,238 @@
+"""``iocgym bench sb3``: Stable-Baselines3 PPO / SAC / TD3 on every iocgym environment's own reward.
+
+For each registered environment (``iocgym.envs.ENV_SPECS``, so environments that land later
+appear by themselves) and each agent, the benchmark trains for the budget of
+``iocgym/agents/baselines/sb3_hyperparams.toml`` (``quick_timesteps`` with ``--quick``),
+evaluates the deterministic policy over fixed seeds with SB3's ``evaluate_policy`` (episode
+``i`` from ``reset(seed=10000 + i)``, disjoint from the training seeds), and prints an
+rl-zoo3-style table: algorithm, environment, mean / std return, success rate where the
+environment reports ``is_success``, timesteps, wall time. One learning-curve PNG per
+environment shows the training-episode returns (moving average) and the periodic fixed-seed
+evaluations.
+
+Where a reference controller exists its return over the same seeds is in the table too:
+``iocgym/InvertedPendulum-v0`` is compared with the value-iteration expert of section 4.7.1
+(the greedy policy of the optimal cost-to-go, :mod:`iocgym.datasets.pendulum`), and the
+``vs reference`` column is the agent's return gap relative to it (``(R - R*) / |R*|``; 0 means
+as good as the expert, ``-0.1`` is 10 % worse).
+
+Options (``--set key=value``): ``envs`` (comma-separated ids; default all registered),
+``timesteps`` (one budget for every run), ``scale`` (multiplies every table budget),
+``scale_envs`` (a JSON object ``{env_id: factor}`` overriding ``scale`` per environment),
+``n_eval`` (evaluation episodes, default 20; 5 with ``--quick``), ``eval_points`` (evaluations
+on the learning curve over 3 seeds, default 5; 0 with ``--quick``), ``threads`` (``torch.set_num_threads``
+per run, default 1). ``--jobs N`` trains the (environment, agent) cells in N worker processes
+(:mod:`iocgym.benchmarks.parallel`); the numbers equal the serial run's for the same seed.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from typing import Any, Callable
+
+import numpy as np
+
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note
+
+DESCRIPTION = "Stable-Baselines3 PPO/SAC/TD3 on every iocgym environment's own reward (rl-zoo3-style table)"
+PROTOCOL = "Policy"
+DEFAULT_AGENTS = ["sb3-ppo", "sb3-sac"]
+COLUMNS = ["algo", "env", "mean return", "std return", "success rate", "reference", "vs reference",
+           "timesteps", "train time (s)", "eval episodes", "hyperparams"]
+EVAL_SEED = 10_000
+_OPTIONS = {"envs", "timesteps", "scale", "scale_envs", "n_eval", "eval_points", "threads"}
+
+
+def _pendulum_expert_act(env_id: str) -> Callable[[Any], Callable[[np.ndarray], np.ndarray]]:
+    """The value-iteration expert of 4.7.1 acting on the env's true state (``env.unwrapped``)."""
+    from iocgym.datasets.pendulum import solve_pendulum
+
+    expert_cache: dict[str, Any] = {}
+
+    def make_act(env: Any) -> Callable[[np.ndarray], np.ndarray]:
+        base = env.unwrapped
+        if "expert" not in expert_cache:
+            expert_cache["expert"] = solve_pendulum(model=getattr(base, "dynamics", None))
+        expert = expert_cache["expert"]
+
+        def act(_obs: np.ndarray) -> np.ndarray:
+            x = np.asarray(base.state, dtype=np.float64).reshape(1, 2)
+            return np.asarray(expert.mdp.greedy_actions(expert.solution.values, x), dtype=np.float32).reshape(1, -1)
+
+        return act
+
+    return make_act
+
+
+#: env id -> (reference name, builder of an ``act`` bound to one env instance)
+REFERENCES: dict[str, tuple[str, Callable[[str], Callable[[Any], Callable]]]] = {
+    "iocgym/InvertedPendulum-v0": ("value-iteration expert (4.7.1)", _pendulum_expert_act),
+}
+
+
+def reference_return(env_id: str, n_episodes: int, seed: int = EVAL_SEED) -> tuple[str, float] | None:
+    """Mean return of the env's reference controller over the evaluation seeds (None if none)."""
+    if env_id not in REFERENCES:
+        return None
+    import gymnasium
+
+    name, builder = REFERENCES[env_id]
+    make_act = builder(env_id)
+    total = []
+    for i in range(n_episodes):
+        env = gymnasium.make(env_id)
+        act = make_act(env)
+        obs, _ = env.reset(seed=seed + i)
+        ret, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, _ = env.step(act(obs)[0])
+            ret += float(r)
+            done = term or trunc
+        env.close()
+        total.append(ret)
+    return name, float(np.mean(total))
+
+
+def _train_cell(task: dict[str, Any]) -> dict[str, Any]:
+    """Train and evaluate one (env, agent) cell; runs in a worker process under ``--jobs``."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import iocgym  # noqa: F401  (registers the environments in a fresh worker)
+    from iocgym.agents import make
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        agent = make(task["agent"], quick=task["quick"], env_id=task["env_id"], seed=task["seed"],
+                     n_threads=task["threads"], n_eval_episodes=task["n_eval"], eval_seed=EVAL_SEED,
+                     eval_points=task["eval_points"])
+        budget = task.get("timesteps")
+        if budget is None and task.get("scale") is not None:
+            params, _ = agent.resolved_hyperparams(task["env_id"])
+            base = params.get("quick_timesteps" if task["quick"] else "n_timesteps")
+            budget = max(1, int(round(float(base) * float(task["scale"]))))
+        with Timer() as t:
+            agent.fit(task["env_id"], total_timesteps=budget)
+        res = agent.evaluate()
+    return {
+        "algo": agent.algo.upper(), "env": task["env_id"], "agent": task["agent"],
+        "mean return": res.mean, "std return": res.std, "success rate": res.success_rate,
+        "timesteps": agent.timesteps_, "train time (s)": t.seconds, "eval episodes": len(res.returns),
+        "hyperparams": f"v{agent.hyperparams_version_}",
+        "curve": {"train_t": agent.curve_.train_timesteps, "train_r": agent.curve_.train_returns,
+                  "eval_t": agent.curve_.eval_timesteps, "eval_m": agent.curve_.eval_means,
+                  "eval_s": agent.curve_.eval_stds},
+    }
+
+
+def _env_ids(option: Any) -> list[str]:
+    from iocgym.envs import env_ids
+
+    known = env_ids()
+    if option is None:
+        return known
+    wanted = [e.strip() for e in str(option).split(",") if e.strip()]
+    unknown = [e for e in wanted if e not in known]
+    if unknown:
+        raise ValueError(f"unknown environment(s) {unknown}; registered: {', '.join(known)}")
+    return wanted
+
+
+def _plot_curves(env_id: str, cells: list[dict[str, Any]], reference: tuple[str, float] | None, out) -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for cell in cells:
+        c = cell["curve"]
+        t, r = np.asarray(c["train_t"]), np.asarray(c["train_r"])
+        if len(r):
+            w = max(1, min(20, len(r) // 5))
+            smooth = np.convolve(r, np.ones(w) / w, mode="valid")
+            line, = ax.plot(t[w - 1:], smooth, label=f"{cell['algo']} train (avg {w})")
+            if len(c["eval_t"]):
+                ax.errorbar(c["eval_t"], c["eval_m"], yerr=c["eval_s"], fmt="o", color=line.get_color(),
+                            capsize=3, label=f"{cell['algo']} eval")
+        ax.axhline(cell["mean return"], ls=":", lw=1, color=ax.lines[-1].get_color() if ax.lines else "k",
+                   label=f"{cell['algo']} final ({cell['eval episodes']} seeds)")
+    if reference is not None:
+        ax.axhline(reference[1], color="k", ls="--", label=reference[0])
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episode return")
+    ax.set_title(env_id)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / f"curve_{env_id.split('/')[-1]}.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run(config: BenchmarkConfig) -> BenchmarkResult:
+    """Train every agent on every environment, evaluate over fixed seeds, tabulate and plot."""
+    from iocgym.agents import get_spec
+    from iocgym.benchmarks.parallel import run_tasks
+
+    unknown = sorted(set(config.options) - _OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown sb3 option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
+    opts = config.options
+    agents = config.agents or DEFAULT_AGENTS
+    from iocgym.agents.baselines.sb3 import SB3Agent
+
+    for name in agents:
+        factory = get_spec(name).resolve()
+        if not (isinstance(factory, type) and issubclass(factory, SB3Agent)):
+            raise ValueError(f"agent {name!r} is not an SB3Agent; the sb3 benchmark trains SB3Agent agents "
+                             "(sb3-ppo, sb3-sac, sb3-td3 or a subclass registered by a plug-in)")
+    envs = _env_ids(opts.get("envs"))
+    n_eval = int(opts.get("n_eval", 5 if config.quick else 20))
+    eval_points = int(opts.get("eval_points", 0 if config.quick else 5))
+    if n_eval < 1 or eval_points < 0:
+        raise ValueError("n_eval must be >= 1 and eval_points >= 0")
+    scale_envs = opts.get("scale_envs") or {}
+    if not isinstance(scale_envs, dict):
+        raise ValueError(f"scale_envs must be a JSON object {{env_id: factor}}, got {scale_envs!r}")
+    if scale_envs:
+        _env_ids(",".join(scale_envs))  # a ValueError names unknown ids
+    tasks = [
+        {"agent": a, "env_id": e, "quick": config.quick, "seed": config.seed, "threads": int(opts.get("threads", 1)),
+         "n_eval": n_eval, "eval_points": eval_points, "timesteps": opts.get("timesteps"),
+         "scale": scale_envs.get(e, opts.get("scale"))}
+        for e in envs for a in agents
+    ]
+    # the long reference cells first, so that parallel workers finish together; rows keep their order
+    order = sorted(range(len(tasks)), key=lambda i: (tasks[i]["env_id"] not in REFERENCES, i))
+    with Timer() as wall:
+        done = run_tasks(_train_cell, [tasks[i] for i in order], n_jobs=config.n_jobs, progress=config.progress,
+                         desc="sb3")
+    cells = [None] * len(tasks)
+    for i, cell in zip(order, done):
+        cells[i] = cell
+    references = {e: reference_return(e, n_eval) for e in envs}
+    config.out.mkdir(parents=True, exist_ok=True)
+    files = []
+    for e in envs:
+        ref = references[e]
+        env_cells = [c for c in cells if c["env"] == e]
+        for c in env_cells:
+            c["reference"] = ref[1] if ref else float("nan")
+            c["vs reference"] = (c["mean return"] - ref[1]) / abs(ref[1]) if ref and ref[1] != 0 else float("nan")
+        files.append(_plot_curves(e, env_cells, ref, config.out))
+    notes = [
+        f"{'quick (CI) budgets' if config.quick else 'budgets'} from sb3_hyperparams.toml"
+        + (f" x {opts['scale']}" if opts.get("scale") is not None else "")
+        + (f" (per env: {scale_envs})" if scale_envs else "") + "; "
+        f"evaluation: deterministic policy, {n_eval} episodes from reset(seed={EVAL_SEED} + i); seed {config.seed}.",
+        "success rate: fraction of evaluation episodes whose last info had is_success (n/a: the env reports none).",
+        "vs reference: (mean return - reference) / |reference|; the pendulum reference is the value-iteration expert "
+        "of section 4.7.1 over the same seeds (0 = expert level, -0.1 = 10% worse).",
+        f"total wall time {wall.seconds:.0f} s with --jobs {config.n_jobs}; {machine_note()}.",
+    ]
+    for e, ref in references.items():
+        if ref:
+            notes.append(f"{e}: {ref[0]} mean return {ref[1]:.4g}.")
+    rows = [{k: v for k, v in c.items() if k != "curve"} for c in cells]
+    result = BenchmarkResult("sb3", rows, COLUMNS, notes, files)
+    return finish(result, config.out)

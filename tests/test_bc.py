@@ -1,0 +1,83 @@
+"""Behaviour cloning on SB3 policies (iocgym.agents.baselines.bc) against closed-form truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from iocgym.agents.baselines.bc import BehaviorCloning
+from iocgym.agents.protocols import Policy
+from iocgym.datasets import Trajectories
+
+
+def _linear_demos(n=40, t=26, sigma=0.2, seed=0):
+    """Demonstrations of a linear-Gaussian expert a = K x + b + N(0, sigma^2)."""
+    rng = np.random.default_rng(seed)
+    K = np.array([[1.5, -0.7, 0.3], [-0.2, 0.4, 1.0]])
+    b = np.array([0.3, -0.5])
+    states = rng.uniform(-1, 1, size=(n, t, 3))
+    actions = states[:, :-1] @ K.T + b + sigma * rng.normal(size=(n, t - 1, 2))
+    return Trajectories(states=states, actions=actions), K, b
+
+
+def test_cloned_mean_matches_the_least_squares_expert_and_std_matches_the_noise():
+    demos, K, b = _linear_demos()
+    bc = BehaviorCloning(net_arch=(32,), activation="tanh", n_epochs=60, batch_size=128,
+                         learning_rate=3e-3, ent_weight=0.0, log_std_init=-1.0, seed=0).fit(demos)
+    assert isinstance(bc, Policy)
+    # held-out states, drawn independently of the training data
+    X = np.random.default_rng(99).uniform(-0.9, 0.9, size=(500, 3))
+    err = bc.act(X) - (X @ K.T + b)
+    assert np.sqrt(np.mean(err**2)) < 0.08  # the noise is 0.2: the mean is learned well below it
+    # maximum likelihood of a Gaussian: the std converges to the residual noise level (0.2)
+    np.testing.assert_allclose(bc.action_std(), 0.2, rtol=0.25)
+    assert bc.losses_[-1] < bc.losses_[0]
+    one = bc.act(X[0])
+    assert one.shape == (2,)
+    np.testing.assert_allclose(one, bc.act(X[:1])[0])
+
+
+def test_same_seed_same_policy_and_t_actions_use_all_rows():
+    demos, _, _ = _linear_demos(n=8, t=6)
+    a = BehaviorCloning(n_epochs=3, seed=5).fit(demos)
+    b = BehaviorCloning(n_epochs=3, seed=5).fit(demos)
+    X = np.zeros((3, 3))
+    np.testing.assert_array_equal(a.act(X), b.act(X))
+    full = Trajectories(states=demos.states, actions=np.concatenate([demos.actions, demos.actions[:, -1:]], axis=1))
+    assert BehaviorCloning(n_epochs=1).fit(full).n_samples_ == 8 * 6
+    assert a.n_samples_ == 8 * 5
+
+
+def test_as_ppo_carries_the_cloned_weights():
+    import gymnasium as gym
+
+    from stable_baselines3.common.env_util import make_vec_env
+
+    env = make_vec_env("Pendulum-v1", n_envs=1, seed=0)
+    rng = np.random.default_rng(1)
+    states = rng.uniform(-1, 1, size=(5, 11, 3))
+    demos = Trajectories(states=states, actions=np.clip(-2 * states[:, :-1, 2:3], -2, 2))
+    bc = BehaviorCloning(n_epochs=5, normalize=False).fit(demos, env.observation_space, env.action_space)
+    model = bc.as_ppo(env, n_steps=64, batch_size=32)
+    obs = rng.uniform(-1, 1, size=(4, 3)).astype(np.float32)
+    np.testing.assert_allclose(model.predict(obs, deterministic=True)[0], bc.act(obs), atol=1e-6)
+    with pytest.raises(ValueError, match="normalize=False"):
+        BehaviorCloning(n_epochs=1).fit(demos).as_ppo(env)
+    assert isinstance(gym.spaces.Box(-1, 1), gym.spaces.Box)
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="actions"):
+        BehaviorCloning().fit(Trajectories(states=np.zeros((2, 3, 2))))
+    with pytest.raises(ValueError, match="not fitted"):
+        BehaviorCloning().act(np.zeros(2))
+    with pytest.raises(ValueError, match="activation"):
+        BehaviorCloning(activation="sigmoid").fit(_linear_demos(n=2, t=3)[0])
+    demos = _linear_demos(n=2, t=3)[0]
+    bc = BehaviorCloning(n_epochs=1).fit(demos)
+    with pytest.raises(ValueError, match="shape"):
+        bc.act(np.zeros(4))
+    import gymnasium as gym
+
+    with pytest.raises(ValueError, match="observation_space"):
+        BehaviorCloning(n_epochs=1).fit(demos, gym.spaces.Box(-1, 1, (5,)))

@@ -1,0 +1,121 @@
+"""Goal-conditioned variants (iocgym.envs.goal_wrappers): the GoalEnv contract and SAC + HER."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import iocgym  # noqa: F401  (registers the environments)
+
+warnings.filterwarnings("ignore")
+GOAL_IDS = ["iocgym/KukaLetterWritingGoal-v0", "iocgym/BaxterMailDeliveryGoal-v0"]
+
+
+def _rollout(env, seed, n):
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    steps = []
+    for _ in range(n):
+        nxt, r, term, trunc, info = env.step(env.action_space.sample())
+        steps.append((nxt, r, term, trunc, info))
+        if term or trunc:
+            break
+    return obs, steps
+
+
+@pytest.mark.parametrize("env_id", GOAL_IDS)
+@pytest.mark.parametrize("reward_type", ["sparse", "dense"])
+def test_compute_reward_and_flags_reproduce_step(env_id, reward_type):
+    from gymnasium_robotics.core import GoalEnv
+
+    env = gym.make(env_id, reward_type=reward_type)
+    base = env.unwrapped
+    assert isinstance(base, GoalEnv)
+    assert set(env.observation_space.spaces) == {"observation", "achieved_goal", "desired_goal"}
+    obs, steps = _rollout(env, seed=3, n=40)
+    assert env.observation_space.contains(obs)
+    for nxt, r, term, trunc, info in steps:
+        # the GoalEnv contract: reward == compute_reward(achieved, desired, info)
+        assert r == base.compute_reward(nxt["achieved_goal"], nxt["desired_goal"], info)
+        assert term == base.compute_terminated(nxt["achieved_goal"], nxt["desired_goal"], info)
+        assert base.compute_truncated(nxt["achieved_goal"], nxt["desired_goal"], info) is False
+    # HER relabels a batch at once: the vectorized reward equals the per-sample one
+    A = np.stack([s[0]["achieved_goal"] for s in steps])
+    D = np.roll(A, 3, axis=0)  # goals achieved at other steps, as "future" relabelling draws them
+    infos = np.array([s[4] for s in steps], dtype=object)
+    batch = base.compute_reward(A, D, infos)
+    assert batch.shape == (len(steps),)
+    np.testing.assert_array_equal(batch, [base.compute_reward(a, d, i) for a, d, i in zip(A, D, infos)])
+    env.close()
+
+
+def test_kuka_dense_goal_reward_is_the_base_env_reward():
+    goal, base = gym.make("iocgym/KukaLetterWritingGoal-v0"), gym.make("iocgym/KukaLetterWriting-v0")
+    g_obs, _ = goal.reset(seed=11)
+    b_obs, _ = base.reset(seed=11)
+    np.testing.assert_array_equal(g_obs["observation"], b_obs)
+    rng = np.random.default_rng(0)
+    for _ in range(25):
+        a = rng.uniform(-1, 1, size=goal.action_space.shape).astype(np.float32)
+        go, gr, gt, _, gi = goal.step(a)
+        bo, br, bt, _, bi = base.step(a)
+        np.testing.assert_array_equal(go["observation"], bo)
+        assert gr == pytest.approx(br, rel=1e-12, abs=1e-12) and gt == bt
+        # the goals are the tip and the target the base env reports
+        np.testing.assert_allclose(go["achieved_goal"][:2], bi["tip"])
+        np.testing.assert_allclose(go["desired_goal"][:2], bi["target"])
+    goal.close(), base.close()
+
+
+def test_baxter_goal_is_met_by_the_scripted_demonstrator_of_the_intended_mode():
+    from iocgym.envs.baxter_mail_delivery import MailDeliveryDemonstrator
+
+    for mode in (0, 2):
+        env = gym.make("iocgym/BaxterMailDeliveryGoal-v0")
+        demo = MailDeliveryDemonstrator(env, seed=mode)
+        obs, info = env.reset(seed=5, options={"mode": mode})
+        want = np.zeros(2)
+        want[0 if mode == 0 else 1] = 1.0
+        np.testing.assert_array_equal(obs["desired_goal"][2:], [1.0, *want])
+        r, term, trunc = -1.0, False, False
+        while not (term or trunc):
+            obs, r, term, trunc, info = env.step(demo.act(obs["observation"]))
+        assert term and info["is_success"] and r == 0.0
+        assert info["executed_mode"] == mode  # the base env agrees the intended mode was executed
+        assert obs["achieved_goal"][2] == 1.0
+        env.close()
+
+
+def test_sac_with_her_trains_on_a_goal_env():
+    from stable_baselines3 import HerReplayBuffer
+
+    from iocgym.agents.baselines.sb3 import SB3Agent
+
+    agent = SB3Agent("sac", env_id="iocgym/BaxterMailDeliveryGoal-v0", total_timesteps=160, n_eval_episodes=2,
+                     hyperparams={"learning_starts": 80, "batch_size": 32, "env_kwargs": {"max_episode_steps": 40}})
+    agent.fit()
+    assert isinstance(agent.model_.replay_buffer, HerReplayBuffer)
+    assert agent.model_._n_updates > 0  # gradient steps on relabelled goals happened
+    res = agent.evaluate()
+    assert res.successes is not None and res.lengths.max() <= 40
+    obs, _ = gym.make("iocgym/BaxterMailDeliveryGoal-v0").reset(seed=0)
+    assert agent.act(obs).shape == (4,)
+
+
+def test_bad_options():
+    with pytest.raises(ValueError, match="reward_type"):
+        gym.make("iocgym/BaxterMailDeliveryGoal-v0", reward_type="shaped")
+    with pytest.raises(ValueError, match="distance_threshold"):
+        gym.make("iocgym/KukaLetterWritingGoal-v0", distance_threshold=0.0)
+
+
+def test_compute_reward_accepts_the_empty_info_slots_of_sb3_buffers():
+    env = gym.make("iocgym/KukaLetterWritingGoal-v0").unwrapped
+    a = np.zeros((2, 3))
+    d = np.array([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])
+    r = env.compute_reward(a, d, np.array([{}, {}], dtype=object))  # HER pre-fills infos with {}
+    np.testing.assert_allclose(r, [0.0, -env.tracking_weight * 1e-4])
+    env.close()

@@ -1,0 +1,241 @@
+"""SB3 baselines (iocgym.agents.baselines.sb3) and the quick ``iocgym bench sb3`` run."""
+
+from __future__ import annotations
+
+import inspect
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from iocgym.agents import make
+from iocgym.agents.baselines import sb3 as sb3mod
+from iocgym.agents.baselines.sb3 import SB3Agent, evaluate_callable_policy, load_hyperparams, load_hyperparams_file
+from iocgym.agents.protocols import Policy
+
+warnings.filterwarnings("ignore", category=UserWarning)
+
+
+class Bandit(gym.Env):
+    """One-step task with a closed-form optimum: reward -(a - 0.5)^2, success if |a - 0.5| < 0.15."""
+
+    def __init__(self):
+        self.observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self._obs = self.np_random.uniform(-1, 1, size=1).astype(np.float32)
+        return self._obs, {}
+
+    def step(self, action):
+        err = float(action[0]) - 0.5
+        return self._obs, -err**2, True, False, {"is_success": abs(err) < 0.15}
+
+
+def _manual_returns(agent, env_fn, seeds):
+    out = []
+    for s in seeds:
+        env = env_fn()
+        obs, _ = env.reset(seed=int(s))
+        total, done = 0.0, False
+        while not done:
+            obs, r, term, trunc, _ = env.step(agent.act(obs))
+            total += float(r)
+            done = term or trunc
+        out.append(total)
+    return np.array(out)
+
+
+def test_shipped_table_is_versioned_and_every_key_is_a_real_sb3_argument():
+    import stable_baselines3 as sb3
+
+    table = load_hyperparams_file()
+    assert isinstance(table["version"], str)
+    classes = {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}
+    for algo, cls in classes.items():
+        allowed = set(inspect.signature(cls.__init__).parameters) | sb3mod.META_KEYS
+        for env_id, params in table[algo].items():
+            bad = set(params) - allowed
+            assert not bad, f"[{algo}.{env_id!r}] has keys SB3 {cls.__name__} does not take: {bad}"
+            assert params.get("n_timesteps", table[algo]["default"]["n_timesteps"]) > 0
+
+
+def test_env_table_is_merged_over_the_default():
+    table = load_hyperparams_file()
+    params, version = load_hyperparams("ppo", "iocgym/InvertedPendulum-v0")
+    assert version == table["version"]
+    assert params["learning_rate"] == table["ppo"]["iocgym/InvertedPendulum-v0"]["learning_rate"]
+    assert params["clip_range"] == table["ppo"]["default"]["clip_range"] or "clip_range" in table["ppo"]["iocgym/InvertedPendulum-v0"]
+    fallback, _ = load_hyperparams("sac", "Some/Unknown-v9")
+    assert fallback == table["sac"]["default"]
+    with pytest.raises(ValueError, match="unknown algorithm"):
+        load_hyperparams("dqn", "x")
+
+
+def test_schedules_activation_and_noise_are_built():
+    space = gym.spaces.Box(-2.0, 2.0, (1,), np.float32)
+    kw = sb3mod._build_kwargs("td3", {"learning_rate": "lin_1e-3", "policy_kwargs": {"activation_fn": "relu"},
+                                      "noise_type": "normal", "noise_std": 0.5}, space)
+    assert kw["learning_rate"](0.5) == pytest.approx(5e-4) and kw["learning_rate"](1.0) == pytest.approx(1e-3)
+    import torch
+
+    assert kw["policy_kwargs"]["activation_fn"] is torch.nn.ReLU
+    np.testing.assert_allclose(kw["action_noise"]._sigma, [1.0])  # 0.5 x half-range 2
+    with pytest.raises(ValueError, match="activation_fn"):
+        sb3mod._build_kwargs("ppo", {"policy_kwargs": {"activation_fn": "swish"}}, space)
+    with pytest.raises(ValueError, match="off-policy"):
+        sb3mod._build_kwargs("ppo", {"noise_type": "normal"}, space)
+
+
+def test_ppo_with_vecnormalize_fixed_seed_evaluation_save_load_and_threads(tmp_path):
+    import torch
+
+    seen_threads = []
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class Threads(BaseCallback):
+        def _on_step(self):
+            seen_threads.append(torch.get_num_threads())
+            return True
+
+    before = torch.get_num_threads()
+    agent = SB3Agent("ppo", env_id="Pendulum-v1", total_timesteps=512, n_threads=1, n_eval_episodes=3, eval_points=2,
+                     hyperparams={"n_envs": 2, "n_steps": 128, "batch_size": 64, "normalize": True})
+    agent.fit(callback=Threads())
+    assert set(seen_threads) == {1} and torch.get_num_threads() == before
+    assert agent.timesteps_ == 512 and agent.normalizer_ is not None
+    assert isinstance(agent, Policy) and isinstance(agent.policy, Policy)
+    assert len(agent.curve_.eval_means) == 2 and len(agent.curve_.train_returns) == 2  # 2 x 200-step episodes
+    res = agent.evaluate()
+    # episode i starts from reset(seed=10000 + i): a hand-written rollout with those seeds agrees
+    manual = _manual_returns(agent, lambda: gym.make("Pendulum-v1"), res.seeds)
+    np.testing.assert_allclose(res.returns, manual, rtol=1e-6)
+    assert res.success_rate != res.success_rate  # NaN: Pendulum-v1 reports no success
+    # frozen statistics: evaluating again (and after save/load) gives the same numbers
+    np.testing.assert_array_equal(agent.evaluate().returns, res.returns)
+    loaded = SB3Agent.load(agent.save(tmp_path / "ppo"))
+    np.testing.assert_allclose(loaded.evaluate().returns, res.returns, rtol=1e-6)
+    with pytest.raises(FileNotFoundError):
+        SB3Agent.load(tmp_path / "nothing")
+
+
+def test_same_seed_same_agent():
+    kw = dict(env_id="Pendulum-v1", total_timesteps=200, n_eval_episodes=1,
+              hyperparams={"learning_starts": 100, "batch_size": 32, "policy_kwargs": {"net_arch": [32, 32]}})
+    a = SB3Agent("sac", seed=3, **kw).fit().evaluate()
+    b = SB3Agent("sac", seed=3, **kw).fit().evaluate()
+    np.testing.assert_array_equal(a.returns, b.returns)
+
+
+def test_sac_learns_the_bandit_optimum_and_reports_success():
+    agent = SB3Agent("sac", env_id="bandit", env_factory=Bandit, total_timesteps=1500, n_eval_episodes=20,
+                     hyperparams={"learning_starts": 200, "batch_size": 64, "learning_rate": 3e-3})
+    agent.fit()
+    # closed form: the optimal action is 0.5 for every observation
+    actions = agent.act(np.linspace(-1, 1, 11, dtype=np.float32)[:, None])
+    np.testing.assert_allclose(actions[:, 0], 0.5, atol=0.15)
+    res = agent.evaluate()
+    assert res.success_rate >= 0.9 and res.mean > -0.0225
+
+
+def test_callable_policy_evaluation_matches_manual_rollouts():
+    act = lambda obs: np.clip(-2.0 * np.asarray(obs)[..., 2:3], -2, 2)  # noqa: E731  damping controller
+    res = evaluate_callable_policy(act, lambda: gym.make("Pendulum-v1"), seeds=range(5, 8))
+
+    class A:
+        def act(self, obs):
+            return act(obs)
+
+    np.testing.assert_allclose(res.returns, _manual_returns(A(), lambda: gym.make("Pendulum-v1"), [5, 6, 7]), rtol=1e-6)
+    with pytest.raises(ValueError, match="consecutive"):
+        evaluate_callable_policy(act, lambda: gym.make("Pendulum-v1"), seeds=[1, 3])
+
+
+def test_registry_and_bad_input():
+    agent = make("sb3-td3", quick=True, env_id="Pendulum-v1")
+    assert isinstance(agent, SB3Agent) and agent.algo == "td3" and agent.quick
+    with pytest.raises(ValueError, match="not fitted"):
+        SB3Agent().evaluate()
+    with pytest.raises(ValueError, match="environment id"):
+        SB3Agent().fit()
+    with pytest.raises(ValueError, match="n_threads"):
+        SB3Agent(env_id="Pendulum-v1", n_threads=0).fit()
+    with pytest.raises(ValueError, match="normalize"):
+        SB3Agent(env_id="Pendulum-v1", total_timesteps=10, hyperparams={"normalize": {"bogus": 1}}).fit()
+
+
+def test_pendulum_reference_is_the_value_iteration_expert_return():
+    from iocgym.benchmarks.sb3 import reference_return
+    from iocgym.datasets.pendulum import solve_pendulum
+
+    import iocgym  # noqa: F401
+
+    name, value = reference_return("iocgym/InvertedPendulum-v0", n_episodes=3, seed=500)
+    # independent: roll the expert out with the model itself from the env's initial states
+    expert = solve_pendulum()
+    model = expert.model
+    X0 = np.stack([gym.make("iocgym/InvertedPendulum-v0").reset(seed=500 + i)[0] for i in range(3)])
+    states, actions = expert.rollout(X0, 100)
+    costs = model.state_cost(states[:, :-1].reshape(-1, 2)) + model.control_cost(actions.reshape(-1, 1))
+    assert "value-iteration" in name
+    assert value == pytest.approx(-costs.reshape(3, 100).sum(axis=1).mean(), rel=1e-6)
+
+
+def test_quick_sb3_benchmark_on_the_pendulum(tmp_path):
+    from iocgym.benchmarks.common import BenchmarkConfig
+    from iocgym.benchmarks.sb3 import run
+
+    import iocgym  # noqa: F401
+
+    res = run(BenchmarkConfig(out=tmp_path, quick=True, progress=False,
+                              options={"envs": "iocgym/InvertedPendulum-v0", "n_eval": 3}))
+    assert [r["algo"] for r in res.rows] == ["PPO", "SAC"]
+    for r in res.rows:
+        assert r["eval episodes"] == 3 and r["timesteps"] > 0 and np.isfinite(r["mean return"])
+        assert r["vs reference"] == pytest.approx((r["mean return"] - r["reference"]) / abs(r["reference"]))
+    assert (tmp_path / "table.md").is_file() and (tmp_path / "curve_InvertedPendulum-v0.png").is_file()
+    with pytest.raises(ValueError, match="unknown environment"):
+        run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"envs": "iocgym/Nope-v0"}))
+    with pytest.raises(ValueError, match="not an SB3Agent"):
+        run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["sb3-bc"]))
+
+
+def test_periodic_features_wrapper_and_act_on_base_observations():
+    import iocgym  # noqa: F401
+    from iocgym.agents.baselines.sb3 import PeriodicFeatures
+
+    env = PeriodicFeatures(gym.make("iocgym/InvertedPendulum-v0"), indices=[0])
+    obs, _ = env.reset(seed=1)
+    raw = env.unwrapped.state
+    np.testing.assert_allclose(obs, [np.cos(raw[0]), np.sin(raw[0]), raw[1]])
+    assert env.observation_space.shape == (3,)
+    with pytest.raises(ValueError, match="indices"):
+        PeriodicFeatures(gym.make("iocgym/InvertedPendulum-v0"), indices=[5])
+    wrapper = {"class": "iocgym.agents.baselines.sb3:PeriodicFeatures", "kwargs": {"indices": [0]}}
+    agent = SB3Agent("ppo", env_id="iocgym/InvertedPendulum-v0", quick=True, n_eval_episodes=2,
+                     hyperparams={"env_wrapper": wrapper}).fit()
+    res = agent.evaluate()
+    # act() takes the base env's (angle, velocity) observation: hand rollouts on the bare env agree
+    np.testing.assert_allclose(res.returns, _manual_returns(agent, lambda: gym.make("iocgym/InvertedPendulum-v0"),
+                                                            res.seeds), rtol=1e-6)
+
+
+def test_demo_renders_a_rollout_to_gif_and_mp4(tmp_path, capsys):
+    import imageio.v3 as iio
+
+    from iocgym.cli import main
+
+    out = tmp_path / "roll.gif"
+    assert main(["demo", "iocgym/InvertedPendulum-v0", "--steps", "6", "--out", str(out)]) == 0
+    frames = iio.imread(out, index=None)
+    assert frames.shape[0] == 7 and frames.shape[-1] == 3  # the reset frame + 6 steps
+    mp4 = tmp_path / "roll.mp4"
+    assert main(["demo", "iocgym/InvertedPendulum-v0", "--steps", "3", "--out", str(mp4)]) == 0
+    assert mp4.stat().st_size > 0
+    assert main(["demo", "iocgym/InvertedPendulum-v0", "--out", str(tmp_path / "x.avi")]) == 2
+    assert main(["demo", "iocgym/Nope-v0", "--out", str(out)]) == 2
+    assert main(["demo", "iocgym/InvertedPendulum-v0", "--agent", "ensemble-ioc", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("iocgym: error:") == 3 and "Traceback" not in err
