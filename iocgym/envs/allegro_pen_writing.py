@@ -47,6 +47,73 @@ def _skew_stack(v: np.ndarray) -> np.ndarray:
     return out
 
 
+class TripodGrasp:
+    """The object-level impedance grasp of a pen held by three fingertips (3.6.2, Fig. 3.11).
+
+    Every physics step, the pen (a free body) is pulled toward the fingertips' virtual frame
+    by a spatial spring-damper: translational stiffness ``stiffness`` (N/m) and rotational
+    ``rot_stiffness`` (N m/rad) about the transverse axes, the axial axis at the same natural
+    frequency, each critically damped relative to the frame's own (finite-difference) motion.
+    The opposite wrench goes to the three fingertips as the minimum-norm tip forces with that
+    resultant force and moment, so contact on the pen pushes back on the fingers. Written for
+    small-array speed: the virtual frame inline (the formulas of
+    :func:`~iocgym.envs.allegro_model.virtual_frame`), the tip forces from the 6x6 normal
+    equations ``f = -A^T (A A^T)^-1 [F; M]``.
+    """
+
+    def __init__(self, model: mujoco.MjModel, tip_sites: list[int], tip_bodies: list[int], pen_body: int,
+                 pen_dof: int, stiffness: float, rot_stiffness: float) -> None:
+        if min(stiffness, rot_stiffness) <= 0:
+            raise ValueError("grasp stiffnesses must be positive")
+        self.model, self.tip_sites, self.tip_bodies = model, tip_sites, tip_bodies
+        self.pen_body, self.pen_dof, self.stiffness = pen_body, pen_dof, float(stiffness)
+        inertia = model.body_inertia[pen_body].copy()
+        self._rot_k = float(rot_stiffness) * inertia / inertia[:2].max()
+        self._rot_d = 2.0 * np.sqrt(self._rot_k * inertia)
+        self._lin_d = 2.0 * np.sqrt(self.stiffness * float(model.body_mass[pen_body]))
+        self._eye_row = np.hstack([np.eye(3)] * 3)
+        self._zero3 = np.zeros(3)
+        self._prev: tuple[np.ndarray, np.ndarray] | None = None
+
+    def reset(self) -> None:
+        """Forget the previous frame (call after a reset or a teleport)."""
+        self._prev = None
+
+    def apply(self, d: mujoco.MjData) -> None:
+        """Write the pen wrench to ``xfrc_applied`` and the tip reaction to ``qfrc_applied``."""
+        tips = d.site_xpos[self.tip_sites]
+        a, b = tips[1] - tips[0], tips[2] - tips[0]
+        normal = _cross(a, b)
+        x = a / np.sqrt(a @ a)
+        z = normal / np.sqrt(normal @ normal)
+        R_v = np.column_stack([x, _cross(z, x), z])
+        origin = tips.mean(axis=0)
+        inv_dt = 1.0 / self.model.opt.timestep
+        if self._prev is None:
+            v_frame, w_frame = np.zeros(3), np.zeros(3)
+        else:
+            v_frame = (origin - self._prev[0]) * inv_dt
+            w_frame = _rotvec(R_v @ self._prev[1].T) * inv_dt
+        self._prev = (origin, R_v)
+        p = d.xpos[self.pen_body]
+        R_p = d.xmat[self.pen_body].reshape(3, 3)
+        v_p = d.qvel[self.pen_dof:self.pen_dof + 3]
+        w_body = d.qvel[self.pen_dof + 3:self.pen_dof + 6]  # free joint: angular velocity in the body frame
+        force = self.stiffness * (origin - p) + self._lin_d * (v_frame - v_p)
+        err_body = R_p.T @ _rotvec(R_v @ R_p.T)
+        torque = R_p @ (self._rot_k * err_body + self._rot_d * (R_p.T @ w_frame - w_body))
+        d.xfrc_applied[self.pen_body, :3] = force
+        d.xfrc_applied[self.pen_body, 3:] = torque
+        A = np.empty((6, 9))
+        A[:3] = self._eye_row
+        A[3:] = _skew_stack(tips - p).transpose(1, 0, 2).reshape(3, 9)
+        f = -A.T @ np.linalg.solve(A @ A.T, np.concatenate([force, torque]))
+        qfrc = d.qfrc_applied
+        qfrc[:] = 0.0
+        for i in range(3):
+            mujoco.mj_applyFT(self.model, d, f[3 * i:3 * i + 3], self._zero3, tips[i], self.tip_bodies[i], qfrc)
+
+
 class AllegroPenWritingEnv(MujocoEnv):
     """The Allegro hand of 3.6.2 writing a letter with a pen held by thumb, index and middle finger.
 
@@ -147,18 +214,10 @@ class AllegroPenWritingEnv(MujocoEnv):
         self._pen_qadr = m.jnt_qposadr[m.joint("pen_free").id]
         self._pen_vadr = m.jnt_dofadr[m.joint("pen_free").id]
         self._lo, self._hi = am.JOINT_RANGES[:, 0], am.JOINT_RANGES[:, 1]
-        self._mass = float(m.body_mass[self._pen_body])
-        inertia = m.body_inertia[self._pen_body].copy()
-        # Rotational grasp gains per principal axis of the pen: the axial axis gets the same
-        # natural frequency as the transverse ones (its inertia is smaller), each critically damped.
-        self._rot_k = self.grasp_rot_stiffness * inertia / inertia[:2].max()
-        self._rot_d = 2.0 * np.sqrt(self._rot_k * inertia)
-        self._lin_d = 2.0 * np.sqrt(self.grasp_stiffness * self._mass)
-        self._eye_row = np.hstack([np.eye(3)] * 3)
-        self._zero3 = np.zeros(3)
+        self.grasp = TripodGrasp(m, self._tip_sites, self._tip_bodies, self._pen_body, int(self._pen_vadr),
+                                 self.grasp_stiffness, self.grasp_rot_stiffness)
         self._t = 0
         self._prev_action = np.zeros(len(_TRIPOD_JOINTS))
-        self._prev_frame: tuple[np.ndarray, np.ndarray] | None = None
         self._offset = np.zeros(2)
 
     # ------------------------------------------------------------------ kinematics for learners
@@ -193,54 +252,10 @@ class AllegroPenWritingEnv(MujocoEnv):
         return np.clip(2.0 * (np.asarray(q_tripod) - lo) / (hi - lo) - 1.0, -1.0, 1.0)
 
     # ------------------------------------------------------------------ simulation
-    def _grasp_wrench(self) -> None:
-        """Object-level impedance between the pen and the fingertip virtual frame, with reaction.
-
-        Runs every physics step (1 ms), so it is written for small-array speed: the virtual
-        frame inline (same formulas as :func:`~iocgym.envs.allegro_model.virtual_frame`), and the
-        min-norm tip forces from the 6x6 normal equations ``f = -A^T (A A^T)^-1 [F; M]``.
-        """
-        d = self.data
-        tips = d.site_xpos[self._tip_sites]
-        a, b = tips[1] - tips[0], tips[2] - tips[0]
-        normal = _cross(a, b)
-        x = a / np.sqrt(a @ a)
-        z = normal / np.sqrt(normal @ normal)
-        R_v = np.column_stack([x, _cross(z, x), z])
-        origin = tips.mean(axis=0)
-        inv_dt = 1.0 / self.model.opt.timestep
-        if self._prev_frame is None:
-            v_frame, w_frame = np.zeros(3), np.zeros(3)
-        else:
-            v_frame = (origin - self._prev_frame[0]) * inv_dt
-            w_frame = _rotvec(R_v @ self._prev_frame[1].T) * inv_dt
-        self._prev_frame = (origin, R_v)
-        p = d.xpos[self._pen_body]
-        R_p = d.xmat[self._pen_body].reshape(3, 3)
-        v_p = d.qvel[self._pen_vadr:self._pen_vadr + 3]
-        w_body = d.qvel[self._pen_vadr + 3:self._pen_vadr + 6]  # free joint: angular velocity in the body frame
-        k = self.grasp_stiffness
-        force = k * (origin - p) + self._lin_d * (v_frame - v_p)
-        err_body = R_p.T @ _rotvec(R_v @ R_p.T)
-        torque = R_p @ (self._rot_k * err_body + self._rot_d * (R_p.T @ w_frame - w_body))
-        d.xfrc_applied[self._pen_body, :3] = force
-        d.xfrc_applied[self._pen_body, 3:] = torque
-        # Reaction on the fingertips: min-norm forces f_i with sum f_i = -F, sum r_i x f_i = -M.
-        arms = tips - p
-        S = _skew_stack(arms)  # (3, 3, 3)
-        A = np.empty((6, 9))
-        A[:3] = self._eye_row
-        A[3:] = S.transpose(1, 0, 2).reshape(3, 9)
-        f = -A.T @ np.linalg.solve(A @ A.T, np.concatenate([force, torque]))
-        qfrc = d.qfrc_applied
-        qfrc[:] = 0.0
-        for i in range(3):
-            mujoco.mj_applyFT(self.model, d, f[3 * i:3 * i + 3], self._zero3, tips[i], self._tip_bodies[i], qfrc)
-
     def _step_mujoco_simulation(self, ctrl: np.ndarray, n_frames: int) -> None:
         self.data.ctrl[:] = ctrl
         for _ in range(n_frames):
-            self._grasp_wrench()
+            self.grasp.apply(self.data)
             mujoco.mj_step(self.model, self.data)
         mujoco.mj_rnePostConstraint(self.model, self.data)
 
@@ -303,7 +318,7 @@ class AllegroPenWritingEnv(MujocoEnv):
         # The letter is written around the start point of the pen tip.
         self._offset = am.pen_tip(q)[:2] - self._reference[0]
         self._t = 0
-        self._prev_frame = None
+        self.grasp.reset()
         self._prev_action = self.joints_to_action(q[_TRIPOD_JOINTS])
         mujoco.mj_forward(self.model, self.data)
         return self._get_obs(), {"reference": self._reference[0].copy(), "offset": self._offset.copy()}

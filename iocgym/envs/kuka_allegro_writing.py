@@ -15,7 +15,7 @@ from gymnasium import spaces
 from gymnasium.envs.mujoco import MujocoEnv
 
 from iocgym.envs import allegro_model as am
-from iocgym.envs.allegro_pen_writing import _TRIPOD_JOINTS, _cross, _rotvec, _skew_stack
+from iocgym.envs.allegro_pen_writing import TripodGrasp, _cross, _rotvec
 from iocgym.envs.controllers import OperationalSpaceImpedance
 from iocgym.envs.kuka_model import asset_path
 from iocgym.envs.letters import letter_path
@@ -172,18 +172,13 @@ class KukaAllegroWritingEnv(MujocoEnv):
         self.controller = OperationalSpaceImpedance(
             m, "hand_tcp", dofs=self._arm_vadr, posture=HOME, orientation_stiffness=30.0, posture_stiffness=10.0,
         )
-        inertia = m.body_inertia[self._pen_body].copy()
-        mass = float(m.body_mass[self._pen_body])
-        self._rot_k = self.grasp_rot_stiffness * inertia / inertia[:2].max()
-        self._rot_d = 2.0 * np.sqrt(self._rot_k * inertia)
-        self._lin_d = 2.0 * np.sqrt(self.grasp_stiffness * mass)
-        self._eye_row = np.hstack([np.eye(3)] * 3)
-        self._zero3 = np.zeros(3)
+        self.grasp = TripodGrasp(m, self._tip_sites, self._tip_bodies, self._pen_body, int(self._pen_vadr),
+                                 self.grasp_stiffness, self.grasp_rot_stiffness)
         n = self._board_R0[:, 2]
         self._K = self._board_R0 @ np.diag([self.arm_stiffness, self.arm_stiffness, self.normal_stiffness]) @ self._board_R0.T
         self._normal0 = n
         self._q_start = self._solve_ik(self._word_world(0))
-        self._t, self._prev_frame = 0, None
+        self._t = 0
 
     # ------------------------------------------------------------------ model and task
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
@@ -266,39 +261,6 @@ class KukaAllegroWritingEnv(MujocoEnv):
         return q
 
     # ------------------------------------------------------------------ simulation
-    def _grasp_wrench(self) -> None:
-        """The object-level impedance grasp of ``AllegroPenWriting-v0`` (see its docstring)."""
-        d = self.data
-        tips = d.site_xpos[self._tip_sites]
-        a, b = tips[1] - tips[0], tips[2] - tips[0]
-        normal = _cross(a, b)
-        x = a / np.sqrt(a @ a)
-        z = normal / np.sqrt(normal @ normal)
-        R_v = np.column_stack([x, _cross(z, x), z])
-        origin = tips.mean(axis=0)
-        inv_dt = 1.0 / self.model.opt.timestep
-        if self._prev_frame is None:
-            v_frame, w_frame = np.zeros(3), np.zeros(3)
-        else:
-            v_frame = (origin - self._prev_frame[0]) * inv_dt
-            w_frame = _rotvec(R_v @ self._prev_frame[1].T) * inv_dt
-        self._prev_frame = (origin, R_v)
-        p = d.xpos[self._pen_body]
-        R_p = d.xmat[self._pen_body].reshape(3, 3)
-        v_p = d.qvel[self._pen_vadr:self._pen_vadr + 3]
-        w_body = d.qvel[self._pen_vadr + 3:self._pen_vadr + 6]
-        force = self.grasp_stiffness * (origin - p) + self._lin_d * (v_frame - v_p)
-        torque = R_p @ (self._rot_k * (R_p.T @ _rotvec(R_v @ R_p.T)) + self._rot_d * (R_p.T @ w_frame - w_body))
-        d.xfrc_applied[self._pen_body, :3] = force
-        d.xfrc_applied[self._pen_body, 3:] = torque
-        A = np.empty((6, 9))
-        A[:3] = self._eye_row
-        A[3:] = _skew_stack(tips - p).transpose(1, 0, 2).reshape(3, 9)
-        f = -A.T @ np.linalg.solve(A @ A.T, np.concatenate([force, torque]))
-        d.qfrc_applied[:] = 0.0
-        for i in range(3):
-            mujoco.mj_applyFT(self.model, d, f[3 * i:3 * i + 3], self._zero3, tips[i], self._tip_bodies[i], d.qfrc_applied)
-
     def _step_mujoco_simulation(self, ctrl: np.ndarray, n_frames: int) -> None:
         """``ctrl`` = the arm's reference point (3,) in world coordinates; ``self._xd_ref`` its velocity."""
         for i in range(n_frames):
@@ -313,7 +275,7 @@ class KukaAllegroWritingEnv(MujocoEnv):
                     self.data, ctrl, self._K, xd_ref=self._xd_ref, R_ref=self._R_palm_nominal, check=False
                 )
                 self.data.ctrl[self._arm_act] = np.clip(tau, -self._tau_max, self._tau_max)
-            self._grasp_wrench()
+            self.grasp.apply(self.data)
             mujoco.mj_step(self.model, self.data)
         mujoco.mj_rnePostConstraint(self.model, self.data)
 
@@ -369,7 +331,8 @@ class KukaAllegroWritingEnv(MujocoEnv):
         o, R = am.virtual_frame(tips[0], tips[1], tips[2])
         self.data.qpos[self._pen_qadr:self._pen_qadr + 3] = o
         self.data.qpos[self._pen_qadr + 3:self._pen_qadr + 7] = am.mat_to_quat(R)
-        self._t, self._prev_frame = 0, None
+        self._t = 0
+        self.grasp.reset()
         self._xd_ref = np.zeros(3)
         mujoco.mj_forward(self.model, self.data)
         return self._get_obs(), {"word": self.word_name, "tilt": self._tilt is not None}
