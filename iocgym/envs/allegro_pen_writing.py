@@ -38,6 +38,12 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
+def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
+    """``v`` scaled down to Euclidean norm ``limit`` if it is longer."""
+    n = np.sqrt(v @ v)
+    return v * (limit / n) if n > limit else v
+
+
 def _skew_stack(v: np.ndarray) -> np.ndarray:
     """Skew-symmetric matrices (n, 3, 3) of (n, 3) vectors: ``_skew_stack(v)[i] @ f = v[i] x f``."""
     out = np.zeros((len(v), 3, 3))
@@ -58,8 +64,16 @@ class TripodGrasp:
     resultant force and moment, so contact on the pen pushes back on the fingers. Written for
     small-array speed: the virtual frame inline (the formulas of
     :func:`~iocgym.envs.allegro_model.virtual_frame`), the tip forces from the 6x6 normal
-    equations ``f = -A^T (A A^T)^-1 [F; M]``.
+    equations ``f = -A^T (A A^T)^-1 [F; M]``. The wrench saturates at ``MAX_FORCE`` /
+    ``MAX_TORQUE`` (a grasp slips beyond some load; it also bounds the explicitly integrated
+    forces when random actions slam the fingers), finite-difference frame velocities are
+    clipped, and nearly collinear tips keep the previous frame's axes.
     """
+
+    MAX_FORCE = 20.0  # N: the grasp slips beyond this (and explicit integration stays bounded)
+    MAX_TORQUE = 0.4  # N m
+    MAX_FRAME_SPEED = 1.0  # m/s: finite-difference frame velocities are clipped to these
+    MAX_FRAME_SPIN = 20.0  # rad/s
 
     def __init__(self, model: mujoco.MjModel, tip_sites: list[int], tip_bodies: list[int], pen_body: int,
                  pen_dof: int, stiffness: float, rot_stiffness: float) -> None:
@@ -84,24 +98,28 @@ class TripodGrasp:
         tips = d.site_xpos[self.tip_sites]
         a, b = tips[1] - tips[0], tips[2] - tips[0]
         normal = _cross(a, b)
-        x = a / np.sqrt(a @ a)
-        z = normal / np.sqrt(normal @ normal)
-        R_v = np.column_stack([x, _cross(z, x), z])
+        area2 = normal @ normal
         origin = tips.mean(axis=0)
+        if area2 < 1e-14 and self._prev is not None:  # (nearly) collinear tips: keep the last frame's axes
+            R_v = self._prev[1]
+        else:
+            x = a / np.sqrt(a @ a)
+            z = normal / np.sqrt(area2)
+            R_v = np.column_stack([x, _cross(z, x), z])
         inv_dt = 1.0 / self.model.opt.timestep
         if self._prev is None:
             v_frame, w_frame = np.zeros(3), np.zeros(3)
         else:
-            v_frame = (origin - self._prev[0]) * inv_dt
-            w_frame = _rotvec(R_v @ self._prev[1].T) * inv_dt
+            v_frame = _clip_norm((origin - self._prev[0]) * inv_dt, self.MAX_FRAME_SPEED)
+            w_frame = _clip_norm(_rotvec(R_v @ self._prev[1].T) * inv_dt, self.MAX_FRAME_SPIN)
         self._prev = (origin, R_v)
         p = d.xpos[self.pen_body]
         R_p = d.xmat[self.pen_body].reshape(3, 3)
         v_p = d.qvel[self.pen_dof:self.pen_dof + 3]
         w_body = d.qvel[self.pen_dof + 3:self.pen_dof + 6]  # free joint: angular velocity in the body frame
-        force = self.stiffness * (origin - p) + self._lin_d * (v_frame - v_p)
+        force = _clip_norm(self.stiffness * (origin - p) + self._lin_d * (v_frame - v_p), self.MAX_FORCE)
         err_body = R_p.T @ _rotvec(R_v @ R_p.T)
-        torque = R_p @ (self._rot_k * err_body + self._rot_d * (R_p.T @ w_frame - w_body))
+        torque = _clip_norm(R_p @ (self._rot_k * err_body + self._rot_d * (R_p.T @ w_frame - w_body)), self.MAX_TORQUE)
         d.xfrc_applied[self.pen_body, :3] = force
         d.xfrc_applied[self.pen_body, 3:] = torque
         A = np.empty((6, 9))
