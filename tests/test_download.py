@@ -40,7 +40,7 @@ class _Handler(http.server.BaseHTTPRequestHandler):
         self.wfile.flush()
         self.close_connection = True
 
-    def log_message(self, *args):
+    def log_message(self, *args):  # keep the test output free of access logs
         pass
 
 

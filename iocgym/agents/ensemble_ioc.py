@@ -40,23 +40,11 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from iocgym.agents.protocols import PassiveDynamics
+from iocgym.agents.protocols import PassiveDynamics, check_transitions
 from iocgym.core.gaussian import LOG_2PI, batched_weighted_mean_cov, logsumexp, passive_mle
 from iocgym.core.pendulum import wrap_periodic
 
 
-def _check_pairs(transitions: Any) -> tuple[np.ndarray, np.ndarray]:
-    try:
-        X, Y = transitions
-    except (TypeError, ValueError):
-        raise ValueError("transitions must be a pair (X, Y) of (n, d) arrays") from None
-    X = np.asarray(X, dtype=np.float64)
-    Y = np.asarray(Y, dtype=np.float64)
-    if X.ndim != 2 or X.shape != Y.shape:
-        raise ValueError(f"transitions must be two (n, d) arrays of equal shape, got {X.shape} and {Y.shape}")
-    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
-        raise ValueError("transitions contain NaN or infinite values")
-    return X, Y
 
 
 def _gaussian_entropy_batch(cov: np.ndarray) -> np.ndarray:
@@ -226,7 +214,7 @@ class EnsembleIOC:
     ) -> "EnsembleIOC":
         """Learn the ensemble from ``(x_t, x_{t+1})`` pairs (Alg. 4) and optional passive dynamics."""
         self._validate()
-        X, Y = _check_pairs(transitions)
+        X, Y = check_transitions(transitions)
         n, d = X.shape
         if n < self.min_samples_leaf:
             raise ValueError(f"need at least min_samples_leaf={self.min_samples_leaf} transitions, got {n}")

@@ -9,7 +9,7 @@ therefore needs nothing but numpy and one of these protocols. The protocols are
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Protocol, runtime_checkable
+from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -38,6 +38,25 @@ class PassiveDynamics:
     def state_noise_cov(self) -> np.ndarray:
         """The state-space noise covariance ``B Sigma_0 B^T`` (d, d)."""
         return self.B @ self.noise_cov @ self.B.T
+
+
+def check_transitions(transitions: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Validate ``(x_t, x_{t+1})`` transitions: two finite ``(n, d)`` float arrays of equal shape.
+
+    Raises:
+        ValueError: not a pair, shapes differ or are not 2-D, or NaN/inf values.
+    """
+    try:
+        X, Y = transitions
+    except (TypeError, ValueError):
+        raise ValueError("transitions must be a pair (X, Y) of (n, d) arrays") from None
+    X = np.asarray(X, dtype=np.float64)
+    Y = np.asarray(Y, dtype=np.float64)
+    if X.ndim != 2 or X.shape != Y.shape:
+        raise ValueError(f"transitions must be two (n, d) arrays of equal shape, got {X.shape} and {Y.shape}")
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
+        raise ValueError("transitions contain NaN or infinite values")
+    return X, Y
 
 
 @runtime_checkable

@@ -44,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+from iocgym.benchmarks.mail_delivery import _match_groups
 
 DESCRIPTION = "Mail delivery Tables 4.1 / 4.2 (4.7.3.2 D): adaptive mode policy (eq. 4.16) vs multi-mode cloner"
 PROTOCOL = None
@@ -130,19 +131,6 @@ def filter_timing(n_local: int = 240, n_modes: int = 3, repeats: int = 2000, see
         for _ in range(repeats):
             fn()
         out[name] = (time.perf_counter() - t0) / repeats * 1e6
-    return out
-
-
-def _match_groups(groups: np.ndarray, labels: np.ndarray) -> np.ndarray:
-    """``group_of_mode[m]``: Hungarian assignment of learned groups to the true modes."""
-    from scipy.optimize import linear_sum_assignment
-
-    k = int(max(groups.max(), labels.max())) + 1
-    C = np.zeros((k, k))
-    np.add.at(C, (labels, groups), 1)
-    rows, cols = linear_sum_assignment(-C)
-    out = np.zeros(k, dtype=int)
-    out[rows] = cols
     return out
 
 

@@ -501,9 +501,11 @@ class ImageNeighbours:
                 images = np.stack([render_image(c.strokes) for c in chars]).astype(np.float32)
                 labels = np.array([c.label for c in chars])
                 writers = np.array([f"{c.writer}/s{c.session}" for c in chars])
-                try:
+                try:  # written atomically; a read-only cache folder only costs a re-render next time
                     os.makedirs(os.path.dirname(self.cache), exist_ok=True)
-                    np.savez_compressed(self.cache, images=images, labels=labels, writers=writers)
+                    tmp = f"{self.cache}.{os.getpid()}.tmp.npz"
+                    np.savez_compressed(tmp, images=images, labels=labels, writers=writers)
+                    os.replace(tmp, self.cache)
                 except OSError:
                     pass
             self.images_, self.labels_, self.writers_ = images.reshape(len(images), -1), labels, writers

@@ -156,7 +156,7 @@ class StudioDB:
         for con in cons:
             try:
                 con.close()
-            except sqlite3.ProgrammingError:
+            except sqlite3.ProgrammingError:  # made in another thread that already closed it
                 pass
 
     # -- studies and stimuli ------------------------------------------------------------------

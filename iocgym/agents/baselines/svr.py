@@ -15,7 +15,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from iocgym.agents.protocols import PassiveDynamics
+from iocgym.agents.protocols import PassiveDynamics, check_transitions
 from iocgym.core.pendulum import wrap_periodic
 
 
@@ -77,16 +77,7 @@ class SVRCloner:
                 raise ValueError(f"{name} must be a non-empty list of {kind} numbers, got {getattr(self, name)}")
         if int(self.cv) != self.cv or self.cv < 2:
             raise ValueError(f"cv must be an integer >= 2, got {self.cv}")
-        try:
-            X, Y = transitions
-        except (TypeError, ValueError):
-            raise ValueError("transitions must be a pair (X, Y) of (n, d) arrays") from None
-        X = np.asarray(X, dtype=np.float64)
-        Y = np.asarray(Y, dtype=np.float64)
-        if X.ndim != 2 or X.shape != Y.shape:
-            raise ValueError(f"transitions must be two (n, d) arrays of equal shape, got {X.shape} and {Y.shape}")
-        if not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
-            raise ValueError("transitions contain NaN or infinite values")
+        X, Y = check_transitions(transitions)
         if len(X) < 2 * self.cv:
             raise ValueError(f"need at least {2 * self.cv} transitions for {self.cv}-fold cross-validation, got {len(X)}")
         rng = np.random.default_rng(self.random_state)
