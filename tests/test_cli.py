@@ -18,7 +18,7 @@ def test_envs_lists_every_registered_id():
         assert spec.id in out.stdout
 
 
-def test_data_info_reports_the_shared_datasets():
+def test_data_info_reports_the_shared_datasets(uji_v1_dir):
     out = _run("data", "info")
     assert out.returncode == 0, out.stderr
     assert "LASA handwriting: 30 shapes" in out.stdout
