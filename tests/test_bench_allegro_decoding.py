@@ -3,6 +3,7 @@
 import csv
 
 import numpy as np
+import pytest
 
 from iocgym.benchmarks.allegro_decoding import _iters_to_within, run, uji_letter_demos
 from iocgym.benchmarks.common import BenchmarkConfig
@@ -36,3 +37,12 @@ def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
         assert next(csv.DictReader(fh))["letter"].startswith("e")
     for name in ("fig3_12_decoding_cost.png", "fig3_13_joint_motion.png", "allegro_e_trace.png", "fig3_14_word.png"):
         assert (tmp_path / name).stat().st_size > 1000
+
+
+def test_decoder_options_reach_the_optimizer(uji_v1_dir, tmp_path):
+    # the decoder settings are benchmark options; a bad covariance type is refused by the optimizer
+    with pytest.raises(ValueError, match="covariance_type"):
+        run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
+                            options={"decode_iters": 2, "encode_iters": 2, "decode_covariance": "banded"}))
+    with pytest.raises(ValueError, match="unknown allegro-decoding option"):
+        run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False, options={"decode_sigma": 1.0}))

@@ -81,3 +81,17 @@ def test_deterministic_and_bad_input():
         CEMTrajectoryOptimizer().optimize(cost, start=np.array([np.nan, 1.0]))
     with pytest.raises(ValueError, match="optimize first"):
         CEMTrajectoryOptimizer().rollout(np.zeros((10, 2)))
+
+
+def test_diagonal_covariance_decodes_the_reachable_trajectory():
+    # covariance_type="diag" (a bench option of allegro-decoding): the same decoding as the
+    # full-covariance test, against the known joint trajectory whose image is the target
+    q_true, target = _target()
+    cost = lambda X: np.sum((X - target) ** 2, axis=(1, 2))
+    opt = CEMTrajectoryOptimizer(n_iter=150, eig_floor=0.1, covariance_type="diag", random_state=0)
+    opt.optimize(cost, start=q_true[0], end=q_true[-1], kappa=kappa, horizon=T)
+    np.testing.assert_allclose(opt.trajectory_[0], q_true[0], atol=1e-12)
+    cov = opt.result_.proposal.cov
+    np.testing.assert_array_equal(cov, np.diag(np.diag(cov)))
+    rmse = np.sqrt(np.mean(np.sum((opt.task_trajectory_ - target) ** 2, axis=1)))
+    assert rmse < 0.05  # from 0.37 for the straight-line initialization

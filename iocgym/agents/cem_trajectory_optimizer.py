@@ -10,6 +10,14 @@ drawn in the nullspace of the start (and optionally end) configuration constrain
 
 Used for the Allegro pen writing (3.6.2), the KUKA writing and the chapter 5 posterior
 trajectory optimization.
+
+Convergence: with ``N`` samples in ``p > N`` dimensions (the Allegro "e": 15 samples, 108
+coordinates) the refitted covariance has rank ``< N``, so after the first iterations most of its
+eigenvalues sit on the floor and the search behaves like an isotropic random search whose step is
+the floor. On an ill-conditioned cost the tail is then as slow as the floor schedule allows: a
+faster decay converges earlier but stalls higher. docs/allegro-decoding/convergence.md measures
+this and the variants that were tried (smoothing, elite sets, diagonal and whitened bases,
+success-adapted floors, mirrored samples); none of them reliably beats the defaults used there.
 """
 
 from __future__ import annotations

@@ -47,7 +47,11 @@ COLUMNS = [
 
 FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000, "n_samples": 15,
         "n_basis": 9, "exec_steps": 200, "press_depth": 0.0005, "word": "allegro", "word_steps": 700,
-        "tilt_deg": 10.0}
+        "tilt_deg": 10.0,
+        # decoder (Alg. 2) settings, overridable with --set for the convergence study of
+        # docs/allegro-decoding/convergence.md; see CEMTrajectoryOptimizer for their meaning
+        "decode_eta": 30.0, "decode_eig_floor": 1e-3, "decode_eig_floor_decay": 0.99,
+        "decode_covariance": "full", "decode_init_var": 0.002}
 QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120, "word": "heee", "word_steps": 150}
 
 
@@ -163,10 +167,15 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
 
     # eta = 30 and a slow floor decay (0.99) keep exploring for longer than the optimizer's
     # defaults (10, 0.97): on this 108-dimensional search they end ~50x lower (0.12 vs 7.5 at
-    # 700 iterations, seed 2; see the issue note).
+    # 700 iterations, seed 2). With 15 samples in 108 dimensions the refitted covariance has
+    # rank <= 14, so the search is driven by the eigenvalue floor; faster floor decays stall
+    # higher, and none of the CEM variants of docs/allegro-decoding/convergence.md (smoothing,
+    # elite sets, diagonal/whitened/Jacobian-aligned bases, success-adapted floors, mirrored
+    # samples, warm start) plateaus within 300 iterations at an equal or lower cost.
     optimizer = CEMTrajectoryOptimizer(
-        n_basis=p["n_basis"], n_samples=p["n_samples"], n_iter=p["decode_iters"], init_var=0.002,
-        eta=30.0, eig_floor_decay=0.99, random_state=rng.integers(2**31),
+        n_basis=p["n_basis"], n_samples=p["n_samples"], n_iter=p["decode_iters"], init_var=p["decode_init_var"],
+        eta=p["decode_eta"], eig_floor=p["decode_eig_floor"], eig_floor_decay=p["decode_eig_floor_decay"],
+        covariance_type=p["decode_covariance"], random_state=rng.integers(2**31),
     )
     with Timer() as t_dec:
         optimizer.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost)
@@ -212,7 +221,13 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         "iters_to_5pct: first iteration after which the decoding cost at the proposal mean stays within 5% of its final "
         "value; iters_to_95pct_drop: first iteration after which it stays below initial - 95% of (initial - final). "
         "The learned cost's minimum is near 0 (the reference itself), so the relative 5% band keeps shrinking as "
-        "the decoder improves; the second column is the scale-free convergence measure",
+        "the decoder improves; the second column is the scale-free convergence measure. A least-squares reference "
+        "optimum of the same decoding objective (Gauss-Newton with finite-difference Jacobians) is ~0.005, so the CEM "
+        "is still descending at 1000 iterations: the tail is limited by the isotropic eigenvalue floor that drives "
+        "the rank-deficient (15 samples, 108 dimensions) search on a cost whose curvature spans ~1e-5..1e6 "
+        "(docs/allegro-decoding/convergence.md)",
+        f"decoder: eta {p['decode_eta']:g}, eig_floor {p['decode_eig_floor']:g} x init_var {p['decode_init_var']:g}, "
+        f"floor decay {p['decode_eig_floor_decay']:g}/iteration, {p['decode_covariance']} covariance",
         f"KukaAllegroWriting-v0 rows (Fig. 3.14): the word written by the arm carrying the hand, {p['word_steps']} steps of "
         f"10 ms, with the board fixed and tilted by a 'human' (+/-{p['tilt_deg']:g} deg, 4 s period) the arm is not told "
         "about; exec_rmse_mm there is the pen trace in the current board frame vs the word path",

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import stat
 from pathlib import Path
 
 
@@ -15,6 +16,13 @@ def data_home(create: bool = False) -> Path:
     return home
 
 
+def _writable(path: Path) -> bool:
+    """Writable by us *and* not marked read-only: root passes ``os.access`` on a ``r-x`` folder,
+    but a folder without any write bit is a read-only share that generated files must not enter."""
+    mode = path.stat().st_mode
+    return os.access(path, os.W_OK) and bool(mode & (stat.S_IWUSR | stat.S_IWGRP | stat.S_IWOTH))
+
+
 def cache_home(create: bool = False) -> Path:
     """Where generated caches go: the data home if writable, else ``~/.cache/iocgym``.
 
@@ -22,7 +30,7 @@ def cache_home(create: bool = False) -> Path:
     user cache so a read-only data home never breaks a run.
     """
     home = data_home()
-    if home.exists() and not os.access(home, os.W_OK):
+    if home.exists() and not _writable(home):
         home = Path.home() / ".cache" / "iocgym"
     if create:
         home.mkdir(parents=True, exist_ok=True)

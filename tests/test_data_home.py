@@ -1,0 +1,33 @@
+"""The data home and the cache home (iocgym.datasets._home)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from iocgym.datasets import cache_home, data_home
+
+
+def test_data_home_follows_environment(tmp_path, monkeypatch):
+    monkeypatch.setenv("IOCGYM_DATA", str(tmp_path / "d"))
+    assert data_home() == tmp_path / "d"
+    assert not (tmp_path / "d").exists()
+    assert data_home(create=True).is_dir()
+
+
+def test_cache_home_is_the_data_home_when_writable(tmp_path, monkeypatch):
+    monkeypatch.setenv("IOCGYM_DATA", str(tmp_path))
+    assert cache_home() == tmp_path
+
+
+def test_cache_home_avoids_a_read_only_share(tmp_path, monkeypatch):
+    # A folder with no write bit is a read-only share (CI mounts the datasets so); even root,
+    # whom os.access lets write anywhere, must not put generated caches into it.
+    share = tmp_path / "share"
+    share.mkdir()
+    share.chmod(0o555)
+    monkeypatch.setenv("IOCGYM_DATA", str(share))
+    monkeypatch.setenv("HOME", str(tmp_path / "home"))
+    try:
+        assert cache_home() == Path(tmp_path / "home") / ".cache" / "iocgym"
+    finally:
+        share.chmod(0o755)
