@@ -71,6 +71,40 @@ def cmd_data_download(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_data_generate(args: argparse.Namespace) -> int:
+    """Generate (or reuse) a cached generated dataset and print its size and the throughput."""
+    import os
+    import time
+
+    from iocgym.datasets import image_motion as im
+
+    if args.n_per_char < 1:
+        raise CLIError(f"--n-per-char must be >= 1, got {args.n_per_char}")
+    if args.jobs == 0 or args.jobs < -1:
+        raise CLIError(f"--jobs must be >= 1 or -1, got {args.jobs}")
+    augmenter = None
+    if args.augmenter == "ensemble":
+        from iocgym.agents.lognormal_handwriting import LognormalHandwritingModel
+
+        augmenter = LognormalHandwritingModel(random_state=args.seed)
+    t0 = time.perf_counter()
+    pairs = im.load_image_motion(n_per_char=args.n_per_char, chars=args.chars, seed=args.seed, n_jobs=args.jobs,
+                                 progress=not args.quiet, refresh=args.refresh, augmenter=augmenter)
+    elapsed = time.perf_counter() - t0
+    manifest = pairs.meta
+    print(f"{len(pairs)} image-motion pairs ({len(set(pairs.labels.tolist()))} characters, "
+          f"{int((~pairs.augmented).sum())} UJI originals) at {manifest['path']}")
+    if manifest.get("from_cache"):
+        print(f"reused the cache (generator version {manifest['generator_version']}); generating took "
+              f"{manifest['seconds']:.1f} s = {manifest['pairs_per_second']:.2f} pairs/s with {manifest['n_jobs']} job(s)")
+    else:
+        print(f"generated in {elapsed:.1f} s: {len(pairs) / elapsed:.2f} pairs/s with {args.jobs} job(s) "
+              f"on {os.cpu_count()} cores")
+    if args.out:
+        print(f"saved a copy to {pairs.save(args.out)}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from iocgym.benchmarks import BENCHMARKS, get_benchmark
     from iocgym.benchmarks.common import BenchmarkConfig
@@ -110,7 +144,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         out=out, quick=args.quick, seed=args.seed, agents=agents, progress=not args.quiet,
         n_jobs=args.jobs, options=options,
     )
-    module.run(config)
+    from iocgym.benchmarks.parallel import run_benchmark
+
+    run_benchmark(module, config, backend=args.backend, address=args.address)
     return 0
 
 
@@ -287,7 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--protocol", help="only agents implementing this protocol")
     p.set_defaults(func=cmd_agents)
 
-    data = sub.add_parser("data", help="datasets: info, download")
+    data = sub.add_parser("data", help="datasets: info, download, generate")
     dsub = data.add_subparsers(dest="data_command", metavar="ACTION")
     dsub.required = True
     p = dsub.add_parser("info", help="which datasets are available and where")
@@ -299,6 +335,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="download again even if present")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_data_download)
+    p = dsub.add_parser("generate", help="generate a dataset into the cache home (once; reused after)")
+    p.add_argument("dataset", choices=["image-motion"], help="image-motion: letter images + Baxter joint motions (5.6.1)")
+    p.add_argument("--n-per-char", type=int, default=1000, help="pairs per character (default 1000, as the thesis)")
+    p.add_argument("--chars", help="characters to include (default: every single-stroke UJI v1 label)")
+    p.add_argument("--seed", type=int, default=0, help="augmentation seed (default 0)")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; -1 = all cores)")
+    p.add_argument("--augmenter", choices=["perturbation", "ensemble"], default="perturbation",
+                   help="perturbation: sigma-lognormal perturbation of each original (default); ensemble: the "
+                        "chapter-4 LognormalHandwritingModel fitted per character")
+    p.add_argument("--refresh", action="store_true", help="generate again even if cached")
+    p.add_argument("--out", help="also save the pairs to this .npz")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_data_generate)
 
     p = sub.add_parser("bench", help="run a benchmark (without NAME: list them)")
     p.add_argument("name", nargs="?", help="benchmark name")
@@ -310,6 +359,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="benchmark option override")
     p.add_argument("--part", help="run one part of a benchmark that has parts (same as --set part=NAME)")
+    p.add_argument("--backend", choices=["serial", "loky", "ray"],
+                   help="where the benchmark's work units run (default: serial for --jobs 1, else loky); "
+                        "ray needs `pip install iocgym[ray]`")
+    p.add_argument("--address", help="Ray cluster address (--backend ray; default: a local instance)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_bench)
 

@@ -1,6 +1,7 @@
 """Quick runs of the kuka-impedance and env-speed benchmarks (the CI sizes)."""
 
 import numpy as np
+import pytest
 
 from iocgym.benchmarks.common import BenchmarkConfig
 
@@ -29,3 +30,33 @@ def test_env_speed_quick(tmp_path):
                                   options={"steps": 50, "repeats": 1, "envs": "iocgym/KukaLetterWriting-v0"}))
     (row,) = res.rows
     assert row["frame_skip"] == 5 and row["steps/s"] > 0 and row["ratio"] > 0
+
+
+def test_kuka_impedance_sb3_rows_are_the_saved_agents_tracking_error(tmp_path):
+    """Opt-in SB3 rows (tiny quick budget): present, finite, and equal to a hand-written rollout of the saved agent."""
+    import gymnasium as gym
+
+    from iocgym.agents.baselines.sb3 import SB3Agent
+    from iocgym.benchmarks import get_benchmark
+
+    mod = get_benchmark("kuka-impedance")
+    # sb3-ppo alone, so that its unpushed episode is the benchmark env's first one: KukaLetterWriting-v0
+    # does not yet repeat an episode exactly after other episodes in the same instance (same seed)
+    res = mod.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["sb3-ppo"],
+                                  options={"learner": "gaussian", "render": "false"}))
+    rl = {r["push"]: r for r in res.rows if r["policy"] == "sb3-ppo"}
+    assert set(rl) == {"none", "agree-radial", "vary-radial"}
+    for r in rl.values():
+        assert np.isfinite(r["rmse (mm)"]) and 0.0 <= r["contact"] <= 1.0 and np.isnan(r["k push (N/m)"])
+    assert any("sb3-ppo (PPO" in n and "256 env steps" in n for n in res.notes)  # the stated sample budget
+    # independent rollout of the saved policy from the documented reset (seed 0, letter G, no push)
+    agent = SB3Agent.load(tmp_path / "sb3_agents" / "sb3-ppo_GShape")
+    env = gym.make("iocgym/KukaLetterWriting-v0")
+    obs, _ = env.reset(seed=0, options={"letter": "GShape", "scale": 0.12, "perturbation": []})
+    err, done = [], False
+    while not done:
+        obs, _, term, trunc, info = env.step(agent.act(obs))
+        err.append(np.linalg.norm(np.asarray(info["tip"]) - np.asarray(info["target"])))
+        done = term or trunc
+    env.close()
+    assert rl["none"]["rmse (mm)"] == pytest.approx(np.sqrt(np.mean(np.square(err))) * 1e3, rel=1e-9)

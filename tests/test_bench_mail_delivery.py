@@ -10,11 +10,13 @@ from iocgym.benchmarks.common import BenchmarkConfig
 def test_quick_run(tmp_path):
     from iocgym.cli import main
 
-    assert main(["bench", "mail-delivery", "--quick", "--quiet", "--out", str(tmp_path)]) == 0
+    # with the opt-in SB3 row (tiny quick budget, goal variant) beside the default methods
+    assert main(["bench", "mail-delivery", "--quick", "--quiet", "--out", str(tmp_path),
+                 "--agents", "multimode-cloner,sb3-ppo", "--set", "sb3_env=goal"]) == 0
     rows = list(csv.DictReader(open(tmp_path / "table.csv")))
     clus = [r for r in rows if r["part"] == "clustering"]
     clon = [r for r in rows if r["part"] == "cloner"]
-    assert len(clus) == 4 and len(clon) == 5
+    assert len(clus) == 4 and len(clon) == 6
     for r in clus:
         assert -1.0 <= float(r["ARI mean"]) <= 1.0 and float(r["ARI sd"]) >= 0
     demo = next(r for r in clon if r["method"].startswith("scripted demonstrator"))
@@ -26,6 +28,31 @@ def test_quick_run(tmp_path):
             won, total = r[f"mode {m}"].split("/")
             assert 0 <= int(won) <= int(total)
     assert (tmp_path / "fig_4_22.png").stat().st_size > 0 and (tmp_path / "fig_4_24.png").stat().st_size > 0
+    _check_sb3_row(tmp_path, clon[-1])
+
+
+def _check_sb3_row(out, row):
+    """The SB3 row states its budget and agrees with a hand-written rollout of the saved agent on the
+    benchmark's documented layouts (eval seeds: SeedSequence([seed, 424]), second child)."""
+    import gymnasium
+    import numpy as np
+
+    from iocgym.agents.baselines.sb3 import SB3Agent
+
+    assert row["method"] == "sb3-ppo: PPO on BaxterMailDeliveryGoal-v0, 256 env steps"  # the stated sample budget
+    assert np.isfinite(float(row["s / trial"]))
+    seeds = np.random.default_rng(np.random.SeedSequence([0, 424]).spawn(2)[1]).integers(2**31, size=(3, 1))
+    agent = SB3Agent.load(out / "sb3_agents" / "sb3-ppo_goal")
+    env = gymnasium.make("iocgym/BaxterMailDeliveryGoal-v0", motor_noise=0.02)
+    obs, _ = env.reset(seed=int(seeds[0, 0]), options={"mode": 0})  # intended mode 0 (one episode: CI time)
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(agent.act(obs))
+        done = term or trunc
+    env.close()
+    assert row["mode 0"] == f"{int(info['executed_mode'] == 0)}/1"
+    won = sum(int(row[f"mode {m}"].split("/")[0]) for m in range(3))
+    assert won <= int(row["consistent delivery"].split("/")[0]) <= 3  # executing the intended mode is consistent
 
 
 def test_options_are_checked(tmp_path):
@@ -35,3 +62,8 @@ def test_options_are_checked(tmp_path):
         mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"trees": 3}))
     with pytest.raises(ValueError, match="part"):
         mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"part": "tables"}))
+    with pytest.raises(ValueError, match="sb3_env"):
+        mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"sb3_env": "both"}))
+    with pytest.raises(ValueError, match="sb3_timesteps"):
+        mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"sb3_timesteps": 0}))
+

@@ -133,3 +133,76 @@ def test_bad_input():
         ctrl.torque(d, np.array([np.nan, 0, 0]), np.eye(3))
     with pytest.raises(ValueError, match="shape"):
         ctrl.torque(d, np.zeros(2), np.eye(3))
+
+
+def _rand_rotation(rng):
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    return R * np.sign(np.linalg.det(R))
+
+
+@pytest.mark.parametrize("refresh_every,damping", [(1, False), (3, True)])
+def test_set_planar_equals_general_set(refresh_every, damping):
+    """The scalar fast path writes what ``set`` writes for axes ``frame Rz(theta)`` (vectors in frame coordinates)."""
+    rng = np.random.default_rng(1)
+    m1, d1 = _model()
+    m2, d2 = _model()
+    c1, c2 = (MujocoCartesianImpedance(m, "pen_tip", range(7), posture=Q_HOME["iiwa14"], refresh_every=refresh_every,
+                                       compensate_joint_damping=damping) for m in (m1, m2))
+    frame = _rand_rotation(rng)
+    R_ref = d1.site_xmat[c1.site_id].reshape(3, 3).copy()
+    for i in range(7):
+        if i == 4:
+            frame = _rand_rotation(rng)  # a new frame object (a tilting board)
+        x_ref = d1.site_xpos[c1.site_id] + rng.normal(scale=0.01, size=3)
+        k = rng.uniform(30.0, 3000.0, 3)
+        theta = rng.uniform(-np.pi / 2, np.pi / 2)
+        v, a, f = rng.normal(size=3) * 0.1, rng.normal(size=3), rng.normal(size=3)
+        E = frame @ _rot_z(theta)
+        c1.set(d1, x_ref, k, E, xd_ref=frame @ v, xdd_ref=frame @ a, force=frame @ f, R_ref=R_ref, compensate_coriolis=True)
+        c2.set_planar(d2, tuple(x_ref), tuple(k), frame, theta, xd_ref=tuple(v), xdd_ref=tuple(a), force=tuple(f),
+                      R_ref=R_ref, compensate_coriolis=True)
+        assert np.allclose(m2.actuator_biasprm, m1.actuator_biasprm, rtol=1e-10, atol=1e-12)
+        assert np.allclose(d2.ctrl, d1.ctrl, rtol=1e-9, atol=1e-10)
+        assert np.allclose(c2.last_damping, c1.last_damping, rtol=1e-10)
+        assert np.allclose(c2.last_masses, c1.last_masses, rtol=1e-10)
+        for dd in (d1, d2):
+            mujoco.mj_kinematics(m1 if dd is d1 else m2, dd)
+        b = m1.body("impedance_frame").id
+        assert np.allclose(d2.xpos[b], d1.xpos[b], atol=1e-12)
+        assert np.allclose(d2.xmat[b], d1.xmat[b], atol=1e-12)  # same frame (quaternion sign is irrelevant)
+        for m, d in ((m1, d1), (m2, d2)):  # move on identically
+            d.qvel[:7] += 0.01
+            mujoco.mj_step(m, d)
+            mujoco.mj_forward(m, d)
+
+
+def test_joint_damping_compensation_cancels_passive_damping():
+    """With the compensation the bias torque makes the damped arm accelerate like an undamped one."""
+    rng = np.random.default_rng(2)
+    m, d = _model()
+    d.qvel[:7] = rng.normal(scale=0.5, size=7)
+    mujoco.mj_forward(m, d)
+    ctrl = OperationalSpaceImpedance(m, "pen_tip", range(7), compensate_joint_damping=True)
+    m.actuator_gainprm[7:, 0] = 0.0  # Cartesian actuators off
+    d.ctrl[:7] = ctrl.bias(d)
+    mujoco.mj_forward(m, d)
+    qacc = d.qacc[:7].copy()
+    m0, d0 = _model()
+    m0.dof_damping[:] = 0.0
+    m0.actuator_gainprm[7:, 0] = 0.0
+    d0.qvel[:] = d.qvel
+    mujoco.mj_forward(m0, d0)
+    d0.ctrl[:7] = OperationalSpaceImpedance(m0, "pen_tip", range(7)).bias(d0)
+    mujoco.mj_forward(m0, d0)
+    assert np.max(m.dof_damping[:7]) > 0
+    assert np.allclose(qacc, d0.qacc[:7], rtol=1e-9, atol=1e-9)
+
+
+def test_fast_inverse_equals_numpy_and_raises_on_singular():
+    from iocgym.envs.controllers import _inv
+
+    A = np.random.default_rng(3).normal(size=(6, 6))
+    A = A @ A.T + np.eye(6)
+    assert np.allclose(_inv(A) @ A, np.eye(6), atol=1e-10)
+    with pytest.raises(np.linalg.LinAlgError), np.errstate(invalid="ignore"):
+        _inv(np.zeros((6, 6)))

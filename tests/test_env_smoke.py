@@ -81,6 +81,11 @@ def test_seeded_rollouts_are_identical(env_id):
         np.testing.assert_array_equal(rew_a, rew_b)
         obs_c, _ = _rollout(a, seed=124)
         assert not np.array_equal(_flat(obs_a), _flat(obs_c))  # the seed matters
+        # the same seed repeats its episode in an instance that has run another one (no state
+        # such as controller gains or caches leaks from one episode into the next)
+        obs_again, rew_again = _rollout(a, seed=123)
+        np.testing.assert_array_equal(_flat(obs_a), _flat(obs_again))
+        np.testing.assert_array_equal(rew_a, rew_again)
     finally:
         a.close()
         b.close()

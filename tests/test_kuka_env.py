@@ -161,3 +161,42 @@ def test_uji_letter_source(monkeypatch):
     assert np.linalg.norm(path[1] - path[0]) < 0.05 * np.linalg.norm(path[len(path) // 2 + 1] - path[len(path) // 2])
     with pytest.raises(ValueError, match="available"):
         env.reset(options={"letter": "no such", "source": "uji"})
+
+
+def test_observation_equals_fresh_forward_kinematics():
+    """The step's observation equals one recomputed from scratch (mj_forward on a copy of the state)."""
+    env = gym.make(ENV_ID, duration=1.0).unwrapped
+    obs, info = env.reset(seed=1, options={"board_tilt": {"amplitude": 0.05, "period": 0.5}})
+    rng = np.random.default_rng(0)
+    m = env.model
+    for _ in range(12):
+        obs, *_ = env.step(rng.uniform(-0.3, 0.3, 7).astype(np.float32))
+    d = mujoco.MjData(m)
+    d.qpos[:], d.qvel[:], d.mocap_pos[:], d.mocap_quat[:] = env.data.qpos, env.data.qvel, env.data.mocap_pos, env.data.mocap_quat
+    mujoco.mj_forward(m, d)
+    site = m.site("pen_tip").id
+    board = m.body("board").id
+    R, p0 = d.xmat[board].reshape(3, 3), d.xpos[board]
+    vel = np.zeros(6)
+    mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, site, vel, 0)  # (angular, linear), world
+    assert np.allclose(obs[:7], d.qpos[:7]) and np.allclose(obs[7:14], d.qvel[:7])
+    assert np.allclose(obs[14:17], R.T @ (d.site_xpos[site] - p0), atol=1e-12)
+    assert np.allclose(obs[17:20], R.T @ vel[3:], atol=1e-10)
+    assert obs[21] == pytest.approx(env._t / env.n_steps)
+    path = env.target_path
+    look = [path[min(env._t + env.lookahead_stride * (k + 1), env.n_steps)] for k in range(env.n_lookahead)]
+    assert np.array_equal(obs[22:], np.ravel(look))
+
+
+def test_joint_damping_compensation_removes_most_lag():
+    """A compliant arm lags behind its reference mostly because of its own joint damping (0.5 N m s/rad)."""
+    rmse = {}
+    for comp in (False, True):
+        env = gym.make(ENV_ID, joint_damping_compensation=comp).unwrapped  # 4 s: the benchmark speed
+        obs, info = env.reset(seed=0, options={"letter": "N"})
+        path, errs = info["target_path"], []
+        for t in range(env.n_steps):
+            obs, r, term, trunc, info = env.step(env.encode_impedance_action(path[t + 1], 150.0 * np.eye(2), 3.0, 300.0))
+            errs.append(info["tracking_error"])
+        rmse[comp] = np.sqrt(np.mean(np.square(errs)))
+    assert rmse[True] < 0.6 * rmse[False], rmse

@@ -38,11 +38,36 @@ FAKE = textwrap.dedent('''
 ''')
 
 
+# a benchmark whose work units go through run_tasks (as sb3 / kuka-impedance / mail-delivery do)
+FAKE_UNITS = textwrap.dedent('''
+    """A tiny benchmark that distributes its work units through run_tasks."""
+    import os
+    import numpy as np
+    from iocgym.benchmarks.common import BenchmarkResult, finish
+    from iocgym.benchmarks.parallel import run_tasks
+
+    DESCRIPTION = "fake with units"
+    PROTOCOL = None
+    DEFAULT_AGENTS = ["a", "bb", "ccc"]
+    PARALLEL_UNITS = "one draw per agent"
+
+    def unit(task):
+        seed, agent = task
+        return {"agent": agent, "score": float(np.random.default_rng([seed, len(agent)]).normal()), "pid": os.getpid()}
+
+    def run(config):
+        agents = config.agents or DEFAULT_AGENTS
+        rows = run_tasks(unit, [(config.seed, a) for a in agents], n_jobs=config.n_jobs)
+        return finish(BenchmarkResult("fake-units", rows, ["agent", "score"]), config.out, echo=False)
+''')
+
+
 @pytest.fixture
 def fake_benchmark(tmp_path, monkeypatch):
     (tmp_path / "iocgym_fake").mkdir()
     (tmp_path / "iocgym_fake" / "__init__.py").write_text("")
     (tmp_path / "iocgym_fake" / "bench.py").write_text(FAKE)
+    (tmp_path / "iocgym_fake" / "units.py").write_text(FAKE_UNITS)
     monkeypatch.syspath_prepend(str(tmp_path))
     import os
 
@@ -52,8 +77,8 @@ def fake_benchmark(tmp_path, monkeypatch):
 
     get_reusable_executor().shutdown(wait=True)  # workers started earlier did not see PYTHONPATH
     yield "iocgym_fake.bench"
-    sys.modules.pop("iocgym_fake.bench", None)
-    sys.modules.pop("iocgym_fake", None)
+    for name in ("iocgym_fake.bench", "iocgym_fake.units", "iocgym_fake"):
+        sys.modules.pop(name, None)
 
 
 def test_grid_is_the_cartesian_product():
@@ -100,12 +125,76 @@ def test_sweep_stacks_cells_and_parallel_equals_serial(fake_benchmark, tmp_path)
     assert not parallel.same_numbers(serial, other)
 
 
+def _units_config(out, n_jobs=1):
+    from iocgym.benchmarks.common import BenchmarkConfig
+
+    return BenchmarkConfig(out=out, seed=3, progress=False, n_jobs=n_jobs)
+
+
+def test_run_benchmark_puts_the_units_on_the_backend(fake_benchmark, tmp_path):
+    import importlib
+    import os
+
+    units = importlib.import_module("iocgym_fake.units")
+    expect = [float(np.random.default_rng([3, len(a)]).normal()) for a in units.DEFAULT_AGENTS]  # recomputed
+    serial = parallel.run_benchmark(units, _units_config(tmp_path / "s"))
+    assert [r["score"] for r in serial.rows] == expect and {r["pid"] for r in serial.rows} == {os.getpid()}
+    on_loky = parallel.run_benchmark(units, _units_config(tmp_path / "l", n_jobs=2), backend="loky")
+    assert [r["score"] for r in on_loky.rows] == expect
+    assert os.getpid() not in {r["pid"] for r in on_loky.rows}  # the units really ran in worker processes
+    assert "backend loky, 2 worker(s) (1 parallel stage(s))" in (tmp_path / "l" / "table.md").read_text()
+    # a benchmark without run_tasks units runs serially and says how to parallelize it
+    bench = importlib.import_module("iocgym_fake.bench")
+    from iocgym.benchmarks.common import BenchmarkConfig
+
+    with pytest.warns(UserWarning, match="iocgym sweep"):
+        parallel.run_benchmark(bench, BenchmarkConfig(out=tmp_path / "b", agents=["a"], n_jobs=2), backend="loky")
+    with pytest.raises(ValueError, match="address"):
+        parallel.run_benchmark(units, _units_config(tmp_path / "x"), address="127.0.0.1:6379")
+    with pytest.raises(ValueError, match="ray backend only"):
+        parallel.run_benchmark(units, _units_config(tmp_path / "x"), backend="loky", address="127.0.0.1:6379")
+
+
+def test_bench_command_line_backend_errors(monkeypatch, capsys):
+    from iocgym.cli import main
+
+    assert main(["bench", "sb3", "--quick", "--address", "auto"]) == 2
+    assert "--address needs --backend ray" in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if the ray extra were not installed
+    assert main(["bench", "sb3", "--quick", "--backend", "ray", "--quiet"]) == 2
+    assert "pip install 'iocgym[ray]'" in capsys.readouterr().err
+
+
 def test_ray_backend_matches_serial(fake_benchmark, tmp_path):
-    pytest.importorskip("ray")
+    """Against a local Ray instance (2 CPUs, no dashboard), shared by all checks and shut down after."""
+    import importlib
+
+    ray = pytest.importorskip("ray")
+    from iocgym.benchmarks import sb3
+    from iocgym.benchmarks.common import BenchmarkConfig
+
     kw = dict(agents=["a", "bb"], seeds=[0, 1], progress_bar=False, echo=False)
     serial = parallel.run_sweep(fake_benchmark, out=tmp_path / "s", n_jobs=1, **kw)
-    on_ray = parallel.run_sweep(fake_benchmark, out=tmp_path / "r", n_jobs=2, backend="ray", **kw)
+    units = importlib.import_module("iocgym_fake.units")
+    units_serial = parallel.run_benchmark(units, _units_config(tmp_path / "us"))
+
+    def sb3_config(out, n_jobs):  # a real benchmark end to end: quick PPO on the pendulum
+        return BenchmarkConfig(out=out, quick=True, agents=["sb3-ppo"], progress=False, n_jobs=n_jobs,
+                               options={"envs": "iocgym/InvertedPendulum-v0", "n_eval": 2})
+
+    sb3_serial = sb3.run(sb3_config(tmp_path / "bs", 1))
+    assert not ray.is_initialized()
+    with parallel.backend_scope("ray", n_jobs=2) as scope:
+        assert scope.ray_started and ray.is_initialized()
+        on_ray = parallel.run_sweep(fake_benchmark, out=tmp_path / "r", n_jobs=2, backend="ray", **kw)
+        units_ray = parallel.run_benchmark(units, _units_config(tmp_path / "ur", n_jobs=2), backend="ray")
+        sb3_ray = parallel.run_benchmark(sb3, sb3_config(tmp_path / "br", 2), backend="ray")
+        assert ray.is_initialized()  # the inner scopes reused this instance
+    assert not ray.is_initialized()
     assert parallel.same_numbers(serial, on_ray)
+    assert [r["score"] for r in units_ray.rows] == [r["score"] for r in units_serial.rows]
+    assert parallel.same_numbers(sb3_serial, sb3_ray)
+    assert "backend ray" in (tmp_path / "br" / "table.md").read_text()
 
 
 def test_sweep_command_line(fake_benchmark, tmp_path, capsys):

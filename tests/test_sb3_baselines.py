@@ -239,3 +239,31 @@ def test_demo_renders_a_rollout_to_gif_and_mp4(tmp_path, capsys):
     assert main(["demo", "iocgym/InvertedPendulum-v0", "--agent", "ensemble-ioc", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert err.count("iocgym: error:") == 3 and "Traceback" not in err
+
+
+def test_act_and_predict_run_under_the_agents_thread_count():
+    import torch
+
+    from iocgym.agents.baselines.sb3 import SB3Agent
+
+    seen = []
+
+    class Stub:
+        def act(self, obs):
+            seen.append(torch.get_num_threads())
+            return obs
+
+        def predict(self, obs, *args):
+            seen.append(torch.get_num_threads())
+            return obs, None
+
+    agent = SB3Agent(n_threads=1)
+    agent.model_, agent._policy = object(), Stub()
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        agent.act(np.zeros(2))
+        agent.predict(np.zeros(2))
+        assert seen == [1, 1] and torch.get_num_threads() == 2  # restored after each call
+    finally:
+        torch.set_num_threads(before)

@@ -86,3 +86,19 @@ register("mode-filter", "iocgym.agents.mode_filter:ModeFilter", protocols=(),
          description="latent Markov mode filter z' ~ (T^T z) * exp(-J_i(x')) in log space (eq. 4.16); T given or counted")
 register("adaptive-mode-policy", "iocgym.agents.adaptive_mode_policy:AdaptiveModePolicy", protocols=(),
          description="per-mode ensembles of time-varying block-diagonal quadratic cost-to-go (eq. 4.19) + mode filter + LQR tracking (4.7.3.2)")
+
+# Chapter 5 (issue 12, thesis 5.4-5.6, eq. 5.11-5.14, Fig. 5.6-5.12): image -> motion.
+register("assoc-vae", "iocgym.agents.assoc_vae:AssocVAE", protocols=("ImageToMotion",),
+         description="associative VAE: image and motion VAEs joined by a symmetric KL on the latent (eq. 5.11-5.13); CEM latent search for occluded input (eq. 5.14)",
+         quick_defaults={"lr": 2e-3, "max_epochs": 30, "patience": 6})
+for _cov in ("full", "diag"):
+    for _pca in (False, True):
+        register(f"gmm-{_cov}" + ("-pca" if _pca else ""), "iocgym.agents.baselines.gmm:GMMImageToMotion",
+                 protocols=("ImageToMotion",),
+                 description=f"GMM ({_cov} covariance{', per-modality PCA to 99% variance' if _pca else ''}) on [image, motion], "
+                             "K by BIC, K-means init + restarts, motion by Gaussian mixture regression (5.6.2, Fig. 5.6)",
+                 defaults={"covariance_type": _cov, "pca_variance": 0.99 if _pca else None,
+                           "n_components_grid": (1, 3, 10) if _cov == "full" else (10, 50, 100, 200, 350),
+                           "n_init": 1 if (_cov == "full" and not _pca) else 3, "max_iter": 20 if _cov == "full" else 100},
+                 quick_defaults={"n_components_grid": (1, 2) if _cov == "full" else (2, 5), "n_init": 1, "max_iter": 20})
+del _cov, _pca

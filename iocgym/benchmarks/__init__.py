@@ -27,6 +27,9 @@ BENCHMARKS: dict[str, str] = {
     "env-speed": "iocgym.benchmarks.env_speed",
     "handwriting-synthesis": "iocgym.benchmarks.handwriting_synthesis",
     "letter-encoding": "iocgym.benchmarks.letter_encoding",
+    "image-to-motion": "iocgym.benchmarks.image_to_motion",
+    "image-motion-data": "iocgym.benchmarks.image_motion_data",
+    "handwriting-adaptation": "iocgym.benchmarks.handwriting_adaptation",
 }
 
 

@@ -6,9 +6,12 @@ with a fixed seed and stepped with a fixed pseudo-random action sequence from it
 space (reset on termination/truncation; reset time is included). ``Pusher-v5`` is timed in the
 same run with the same ``frame_skip`` as each MuJoCo environment that has one (a ``frame_skip``
 attribute), so ``ratio = env steps/s / Pusher steps/s`` compares equal simulation work per
-step; environments without ``frame_skip`` are compared with Pusher's default (5). Timings
-alternate between the environment and Pusher over ``repeats`` rounds and the median of each is
-reported, which damps the effect of other processes on a shared machine.
+step; environments without ``frame_skip`` are compared with Pusher's default (5). Each of
+``repeats`` rounds times the environment and Pusher back to back (alternating which goes first);
+``steps/s`` and ``Pusher-v5 steps/s`` are the medians over rounds, ``ratio`` is the median of the
+per-round ratios and ``ratio range`` their minimum and maximum: pairing the two timings of a round
+damps the effect of other processes on a shared machine, whose load average is noted. BLAS runs
+single-threaded (``threadpoolctl``), as for every benchmark.
 
 Options (``--set key=value``): ``steps`` (per timing round; default 3000, quick 500),
 ``repeats`` (rounds; default 5, quick 2), ``envs`` (comma-separated ids; default all).
@@ -26,7 +29,7 @@ from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, finish, m
 DESCRIPTION = "steps per second of every iocgym environment and of Gymnasium's Pusher-v5 (same frame skip), as a ratio"
 PROTOCOL = None
 DEFAULT_AGENTS: list[str] = []
-COLUMNS = ["env", "frame_skip", "dt (s)", "steps/s", "Pusher-v5 steps/s", "ratio", "rounds"]
+COLUMNS = ["env", "frame_skip", "dt (s)", "steps/s", "Pusher-v5 steps/s", "ratio", "ratio range", "rounds"]
 _OPTIONS = {"steps", "repeats", "envs"}
 PUSHER = "Pusher-v5"
 
@@ -49,6 +52,15 @@ def steps_per_second(env: Any, actions: list[Any], seed: int) -> float:
 
 def run(config: BenchmarkConfig) -> BenchmarkResult:
     """Time every registered environment against Pusher-v5 (see the module docstring)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1):
+        return _run(config)
+
+
+def _run(config: BenchmarkConfig) -> BenchmarkResult:
+    import os
+
     import gymnasium as gym
 
     import iocgym  # noqa: F401
@@ -71,6 +83,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
     pushers: dict[int, Any] = {}
+    load0 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     for env_id in progress(ids, config, desc="env-speed"):
         try:
             env = gym.make(env_id, disable_env_checker=True)
@@ -87,15 +100,23 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         steps_per_second(pusher, pacts[: max(1, steps // 10)], config.seed)
         mine, theirs = [], []
         for r in range(repeats):
-            mine.append(steps_per_second(env, acts, config.seed + r))
-            theirs.append(steps_per_second(pusher, pacts, config.seed + r))
-        sps, psps = float(np.median(mine)), float(np.median(theirs))
+            if r % 2 == 0:
+                mine.append(steps_per_second(env, acts, config.seed + r))
+                theirs.append(steps_per_second(pusher, pacts, config.seed + r))
+            else:
+                theirs.append(steps_per_second(pusher, pacts, config.seed + r))
+                mine.append(steps_per_second(env, acts, config.seed + r))
+        ratios = np.array(mine) / np.array(theirs)
         rows.append({"env": env_id, "frame_skip": fs, "dt (s)": float(getattr(env.unwrapped, "dt", float("nan"))),
-                     "steps/s": sps, "Pusher-v5 steps/s": psps, "ratio": sps / psps, "rounds": repeats})
+                     "steps/s": float(np.median(mine)), "Pusher-v5 steps/s": float(np.median(theirs)),
+                     "ratio": float(np.median(ratios)), "ratio range": f"{ratios.min():.3f}-{ratios.max():.3f}",
+                     "rounds": repeats})
         env.close()
     for p in pushers.values():
         p.close()
-    notes.append(f"{steps} random actions per round, median of {repeats} alternating rounds; gymnasium.make wrappers, env checker off; "
-                 "ratio = env / Pusher-v5 at the same frame_skip")
+    load1 = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    notes.append(f"{steps} random actions per round, {repeats} rounds (env and Pusher-v5 back to back, alternating order); "
+                 "gymnasium.make wrappers, env checker off; ratio = median over rounds of env / Pusher-v5 steps/s at the same frame_skip")
+    notes.append(f"1-minute load average {load0:.1f} at the start, {load1:.1f} at the end (other processes share the cores)")
     notes.append(machine_note())
     return finish(BenchmarkResult("env-speed", rows, COLUMNS, notes), config.out)

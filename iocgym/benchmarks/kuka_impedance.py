@@ -37,6 +37,17 @@ G,N,W; quick: G), ``learner`` (structured / gaussian), ``k_low``, ``k_high``, ``
 ``n_iter`` (StructuredCostIOC iterations; 100), ``render`` (true/false).
 ``--quick`` runs "G" with radial pushes only. Third-party ``Policy`` agents are built by
 ``make(name, reference=..., encoder=..., phase_lead=...)``.
+
+**RL rows (opt-in).** Stable-Baselines3 agents (``--agents impedance-learned,constant-low,
+constant-high,sb3-ppo,sb3-sac``; any registered ``SB3Agent``) are trained on the environment's own
+reward (``-(tracking + pen-lift + effort)``, default ``impedance`` actions: the policy chooses the
+reference *and* the stiffness ellipse) for each letter, with the same robot, duration and scale,
+then run through the same unpushed and pushed episodes as the other policies; ``k push`` is n/a
+for them (no stiffness schedule to read). Sample budget: option ``sb3_timesteps`` (default the
+``n_timesteps`` of ``sb3_hyperparams.toml``: PPO 30,000, SAC 8,000 steps of 10 ms; with
+``--quick`` its ``quick_timesteps``), stated in the notes beside the IOC methods, which learn from
+the 7 demonstrations and no environment steps. The training units (letter x SB3 agent) run on
+``--jobs`` / ``--backend``.
 """
 
 from __future__ import annotations
@@ -52,7 +63,8 @@ PROTOCOL = "Policy"
 DEFAULT_AGENTS = ["impedance-learned", "constant-low", "constant-high"]
 COLUMNS = ["letter", "policy", "push", "phase", "k push (N/m)", "rmse (mm)", "ref rmse (mm)", "peak dev (mm)", "settle (s)", "contact"]
 _OPTIONS = {"robot", "letters", "learner", "k_low", "k_high", "push_force", "push_duration", "settle_tol",
-            "duration", "scale", "n_iter", "render"}
+            "duration", "scale", "n_iter", "render", "sb3_timesteps"}
+PARALLEL_UNITS = "SB3 training runs (letter x SB3 agent; only with SB3 agents)"
 SOURCE_LETTER = "GShape"
 
 
@@ -122,6 +134,37 @@ def _stiffness_along(policy: Any, phase: float, direction: str) -> float:
     return float(e @ K @ e)
 
 
+def _import_torch_first() -> None:
+    """torch (SB3) before any MuJoCo GL renderer exists in the process."""
+    import torch  # noqa: F401
+
+
+def _train_rl(config: BenchmarkConfig, rl_agents: list[str], letters: list[str], robot: str, duration: float,
+              scale: float, timesteps: Any, dt: float) -> tuple[dict[tuple[str, str], Any], list[str]]:
+    """Train each SB3 agent on ``KukaLetterWriting-v0`` for each letter; ``{(letter, agent): agent}``, notes."""
+    if not rl_agents:
+        return {}, []
+    from iocgym.benchmarks.sb3 import train_sb3_agents
+
+    if timesteps is not None and (int(timesteps) != float(timesteps) or int(timesteps) < 1):
+        raise ValueError(f"sb3_timesteps must be a positive integer, got {timesteps!r}")
+    env_id = "iocgym/KukaLetterWriting-v0"
+    units = [{"agent": a, "env_id": env_id, "timesteps": None if timesteps is None else int(timesteps),
+              "env_kwargs": {"robot": robot, "duration": duration, "scale": scale, "letter": letter},
+              "path": config.out / "sb3_agents" / f"{a}_{letter}"}
+             for letter in letters for a in rl_agents]
+    trained = train_sb3_agents(units, config, desc="kuka-impedance sb3")
+    policies, notes = {}, []
+    for u, (agent, info) in zip(units, trained):
+        policies[(u["env_kwargs"]["letter"], u["agent"])] = agent
+        notes.append(f"{u['agent']} ({agent.algo.upper()}, hyperparams v{info['version']}"
+                     f"{', quick' if config.quick else ''}) on {u['env_kwargs']['letter']}: trained on {env_id}'s own reward "
+                     f"for {info['timesteps']} env steps ({info['timesteps'] * dt:.0f} s "
+                     f"of writing, {info['train time (s)']:.0f} s wall), impedance actions, deterministic policy; "
+                     "the IOC policies use the 7 demonstrations and no environment steps")
+    return policies, notes
+
+
 def _ellipses(ax: Any, reference: np.ndarray, K: np.ndarray, k_high: float, every: int, color: str) -> None:
     from matplotlib.patches import Ellipse
 
@@ -157,6 +200,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     render = str(o.get("render", "true")).lower() in ("1", "true", "yes")
     agents = config.agents or DEFAULT_AGENTS
     directions = ["radial"] if quick else ["radial", "tangential"]
+    from iocgym.benchmarks.sb3 import is_sb3_agent
+
+    rl_agents = [a for a in agents if is_sb3_agent(a)]
+    if rl_agents:
+        _import_torch_first()
 
     env = gym.make("iocgym/KukaLetterWriting-v0", robot=robot, duration=duration, scale=scale,
                    render_mode="rgb_array" if render else None, width=320, height=320, camera_name="writing_cam")
@@ -177,6 +225,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     learned_g = ImpedancePolicy.from_cost_model(model, dt=dt, k_min=k_low, k_max=k_high, n_steps=n_steps + 1,
                                                 encoder=encoder, phase_lead=lead, name="impedance-learned")
 
+    rl_policies, rl_notes = _train_rl(config, rl_agents, letters, robot, duration, scale, o.get("sb3_timesteps"), dt)
+    notes += rl_notes
+
     rows: list[dict[str, Any]] = []
     traces: dict[tuple, dict] = {}
     checks: list[str] = []
@@ -187,6 +238,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         reference = schedule.reference_
         if agent == "impedance-learned":
             policy = make(agent, reference=reference, stiffness=schedule.stiffness_, encoder=encoder, phase_lead=lead)
+        elif (letter, agent) in rl_policies:
+            policy = rl_policies[(letter, agent)]
         else:
             policy = make(agent, reference=reference, encoder=encoder, phase_lead=lead)
         phases = _push_phases(schedule.radial_stiffness())

@@ -25,6 +25,19 @@ The benchmark is organised in parts, chosen with ``--set part=NAME`` (default ``
   time (Fig. 4.24).
 
 ``--quick`` shrinks every size (stated in the notes).
+
+**RL rows (opt-in).** Stable-Baselines3 agents named in ``--agents`` (``sb3-ppo``, ``sb3-sac``,
+``sb3-td3`` or any registered ``SB3Agent``; e.g. ``--agents multimode-cloner,sb3-sac``) add rows
+to the cloner part: each is trained on the environment's own reward, with the cloner trials'
+motor noise, on ``iocgym/BaxterMailDelivery-v0`` (``base``: displacement actions, the intended
+mode is *not* observed, so only "consistent delivery" - the env's own success - is comparable)
+and on ``iocgym/BaxterMailDeliveryGoal-v0`` (``goal``: the intended mode's box and via area are
+the desired goal; SAC there uses hindsight experience replay, SAC+HER), chosen by option
+``sb3_env`` (``base``, ``goal`` or ``base,goal``, the default), then run on the same layouts,
+intended modes and motor noise as the cloner. Sample budget: option ``sb3_timesteps`` (default
+the ``n_timesteps`` of ``sb3_hyperparams.toml``: PPO 30,000, SAC 8,000 steps of 0.02 s; with
+``--quick`` its ``quick_timesteps``), stated in each row, beside the cloner's 12
+demonstrations. The training units run on ``--jobs`` / ``--backend``.
 """
 
 from __future__ import annotations
@@ -41,6 +54,8 @@ DESCRIPTION = "Mail delivery (4.7.3.2): trajectory clustering ARI (Fig. 4.22) an
 PROTOCOL = None
 DEFAULT_AGENTS = ["multimode-cloner"]
 PARTS = ("clustering", "cloner")
+PARALLEL_UNITS = "SB3 training runs (SB3 agent x env variant; only with SB3 agents)"
+SB3_ENVS = {"base": "iocgym/BaxterMailDelivery-v0", "goal": "iocgym/BaxterMailDeliveryGoal-v0"}
 THESIS_BASELINE = ("1/5", "0/5", "0/5")
 
 _FULL = {"n_sets": 20, "n_trees": 1000, "kmeans_init": 500, "horizon": 20, "trials": 5, "motor_noise": 0.02,
@@ -52,6 +67,8 @@ _QUICK = {"n_sets": 2, "n_trees": 100, "kmeans_init": 50, "horizon": 20, "trials
 def _options(config: BenchmarkConfig) -> dict[str, Any]:
     opts = dict(_QUICK if config.quick else _FULL)
     opts["part"] = "all"
+    opts["sb3_env"] = "base,goal"
+    opts["sb3_timesteps"] = None
     unknown = set(config.options) - set(opts)
     if unknown:
         raise ValueError(f"unknown mail-delivery option(s) {sorted(unknown)}; allowed: {sorted(opts)}")
@@ -63,6 +80,13 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
             raise ValueError(f"{k} must be a positive integer, got {opts[k]!r}")
     if not (np.isfinite(opts["motor_noise"]) and opts["motor_noise"] >= 0):
         raise ValueError(f"motor_noise must be >= 0, got {opts['motor_noise']!r}")
+    variants = [v.strip() for v in str(opts["sb3_env"]).split(",") if v.strip()]
+    if not variants or set(variants) - set(SB3_ENVS):
+        raise ValueError(f"sb3_env must be a comma list of {sorted(SB3_ENVS)}, got {opts['sb3_env']!r}")
+    opts["sb3_env"] = variants
+    t = opts["sb3_timesteps"]
+    if t is not None and (int(t) != float(t) or int(t) < 1):
+        raise ValueError(f"sb3_timesteps must be a positive integer, got {t!r}")
     return opts
 
 
@@ -202,6 +226,30 @@ def _rollout_demonstrator(env, mode: int, seed: int) -> tuple[bool, bool]:
     return info["executed_mode"] == mode, bool(info["is_success"])
 
 
+def _rollout_policy(env, policy, mode: int, seed: int) -> tuple[bool, bool]:
+    """One episode of a :class:`Policy` (e.g. an SB3 agent): (intended mode executed, consistent delivery)."""
+    obs, info = env.reset(seed=seed, options={"mode": mode})
+    done = False
+    while not done:
+        obs, _, term, trunc, info = env.step(policy.act(obs))
+        done = term or trunc
+    return info["executed_mode"] == mode, info["executed_mode"] >= 0
+
+
+def _train_rl(config: BenchmarkConfig, opts: dict[str, Any], rl_agents: list[str]) -> list[tuple[str, str, Any, dict]]:
+    """Train each SB3 agent on each env variant (with the trials' motor noise): [(agent, variant, model, info)]."""
+    from iocgym.benchmarks.sb3 import train_sb3_agents
+
+    t = opts["sb3_timesteps"]
+    units = [{"agent": a, "env_id": SB3_ENVS[v], "timesteps": None if t is None else int(t),
+              "env_kwargs": {"motor_noise": float(opts["motor_noise"])},
+              "path": config.out / "sb3_agents" / f"{a}_{v}"}
+             for v in opts["sb3_env"] for a in rl_agents]
+    trained = train_sb3_agents(units, config, desc="mail-delivery sb3")
+    return [(u["agent"], v, agent, info) for u, v, (agent, info) in
+            zip(units, [v for v in opts["sb3_env"] for _ in rl_agents], trained)]
+
+
 def run_cloner(config: BenchmarkConfig, opts: dict[str, Any]) -> tuple[list[dict[str, Any]], list[str], list]:
     """The cloner part (Table 4.1 baseline row): rows, notes and written files."""
     import gymnasium
@@ -230,6 +278,8 @@ def run_cloner(config: BenchmarkConfig, opts: dict[str, Any]) -> tuple[list[dict
     from sklearn.metrics import adjusted_rand_score
 
     km_ari = adjusted_rand_score(labels, km.group_labels_)
+    rl_agents = [a for a in (config.agents or []) if _is_sb3(a)]
+    rl_trained = _train_rl(config, opts, rl_agents) if rl_agents else []
     env = gymnasium.make("iocgym/BaxterMailDelivery-v0", action_type="target", motor_noise=float(opts["motor_noise"]))
     trials = int(opts["trials"])
     eval_seeds = np.random.default_rng(eval_ss).integers(2**31, size=(3, trials))
@@ -266,14 +316,43 @@ def run_cloner(config: BenchmarkConfig, opts: dict[str, Any]) -> tuple[list[dict
     rows.append({"part": "cloner", "method": "Baseline, thesis Table 4.1", "mode 0": THESIS_BASELINE[0],
                  "mode 1": THESIS_BASELINE[1], "mode 2": THESIS_BASELINE[2], "consistent delivery": "n/a"})
     env.close()
+    rl_notes = []
+    for name, variant, agent, info in rl_trained:
+        her = agent.hyperparams_.get("replay_buffer_class") == "HerReplayBuffer"
+        label = f"{agent.algo.upper()}{'+HER' if her else ''}"
+        kwargs = {k: v for k, v in info["env_kwargs"].items() if k != "max_episode_steps"}  # full episodes
+        rl_env = gymnasium.make(SB3_ENVS[variant], **kwargs)
+        wins, consistent = np.zeros(3, dtype=int), 0
+        with Timer() as t:
+            for m in range(3):
+                for j in range(trials):
+                    ok, cons = _rollout_policy(rl_env, agent, m, int(eval_seeds[m, j]))
+                    wins[m] += ok
+                    consistent += cons
+        rl_env.close()
+        rows.append({"part": "cloner", "method": f"{name}: {label} on {SB3_ENVS[variant].split('/')[-1]}, "
+                                                 f"{info['timesteps']} env steps",
+                     **{f"mode {m}": f"{wins[m]}/{trials}" for m in range(3)},
+                     "consistent delivery": f"{consistent}/{3 * trials}", "s / trial": t.seconds / (3 * trials)})
+        rl_notes.append(f"{name} ({label}, hyperparams v{info['version']}{', quick' if config.quick else ''}) on "
+                        f"{SB3_ENVS[variant]}: {info['timesteps']} env steps of 0.02 s on the env's own reward "
+                        f"({'sparse goal reward, the intended mode is the desired goal' if variant == 'goal' else 'shaped reward; the intended mode is not observed'}), "
+                        f"motor noise {opts['motor_noise']}, trained in {info['train time (s)']:.0f} s; deterministic policy "
+                        "on the cloner's layouts")
     notes = [
         f"cloner: trained on {len(labels)} demonstrations ({opts['n_per_mode']} per mode), K-means grouping ARI = {km_ari:.2f} "
         f"(fit {t_km.seconds:.1f} s incl. {opts['kmeans_init']} K-means inits); {trials} random layouts per intended mode, "
         f"motor noise {opts['motor_noise']} x torque limit per step; success = executed mode == intended mode; "
         "'consistent delivery' = delivered into the box matching the visited area, whatever the mode.",
-    ]
+    ] + rl_notes
     files = [_plot_modes(config, histories, env_dt=0.02)]
     return rows, notes, files
+
+
+def _is_sb3(name: str) -> bool:
+    from iocgym.benchmarks.sb3 import is_sb3_agent
+
+    return is_sb3_agent(name)
 
 
 def _plot_modes(config: BenchmarkConfig, histories: dict[str, list[list[int]]], env_dt: float):

@@ -16,6 +16,19 @@ apart from timing columns.
 :func:`run_sweep` runs one benchmark per (agent, seed, setting) cell, each through the
 benchmark's own ``run(config)`` with ``agents=[agent]``, and stacks the rows with ``seed`` and
 the setting's keys as extra columns; ``iocgym sweep NAME ...`` is its command line.
+
+:func:`run_benchmark` runs *one* benchmark with its work units on a backend: a benchmark that
+distributes its work through :func:`run_tasks` (``sb3``: one unit per (environment, agent);
+``kuka-impedance``: one per (letter, agent); ``handwriting-synthesis``: per label) has those
+calls run on the backend chosen by ``iocgym bench NAME --backend loky|ray [--address ...]``,
+through :func:`backend_scope`, and writes the same table as the serial run. Such a module says
+what its units are in ``PARALLEL_UNITS``. A benchmark that calls no :func:`run_tasks` runs
+serially with a warning that points to ``iocgym sweep``.
+
+Ray: a local instance (``ray.init(num_cpus=n_jobs, include_dashboard=False)`` on 127.0.0.1)
+when no address is given, started once per :func:`backend_scope` and shut down after it; with
+``address`` (``"auto"``, ``"HOST:6379"``, or ``"ray://HOST:10001"`` for Ray Client, which needs
+``ray[client]``) the cluster's workers must have iocgym installed at the same version.
 """
 
 from __future__ import annotations
@@ -25,9 +38,10 @@ import io
 import itertools
 import re
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, atomic_write_text, finish,
+                                      machine_note)
 
 BACKENDS = ("serial", "loky", "ray")
 # durations and rates by name: "train time (s)", "wall", "train_s", "vi_s", "steps/s", and the
@@ -47,6 +61,46 @@ def _check_backend(backend: str, n_jobs: int) -> None:
         raise ValueError(f"n_jobs must be >= 1, got {n_jobs}")
 
 
+class _Scope:
+    """The backend that :func:`run_tasks` calls without an explicit ``backend`` use."""
+
+    def __init__(self, backend: str, address: str | None, n_jobs: int | None) -> None:
+        self.backend, self.address, self.n_jobs = backend, address, n_jobs
+        self.calls = 0
+        self.ray_started = False
+
+
+_SCOPES: list[_Scope] = []
+
+
+@contextlib.contextmanager
+def backend_scope(backend: str, address: str | None = None, n_jobs: int | None = None) -> Iterator[_Scope]:
+    """Within the block, :func:`run_tasks` calls that name no backend run on ``backend``.
+
+    ``n_jobs`` (if given) overrides the callers' worker count (loky processes, local Ray CPUs).
+    For ``"ray"`` the instance is started once on entry (local, or connected to ``address``) and
+    shut down on exit if it was started here, so several ``run_tasks`` calls share it. The
+    yielded object counts the ``run_tasks`` calls made inside (``.calls``).
+    """
+    if n_jobs is not None and int(n_jobs) < 1:
+        raise ValueError(f"n_jobs must be >= 1, got {n_jobs}")
+    _check_backend(backend, n_jobs or 1)
+    if address and backend != "ray":
+        raise ValueError(f"an address is for the ray backend only (got backend {backend!r})")
+    scope = _Scope(backend, address, None if n_jobs is None else int(n_jobs))
+    if backend == "ray":
+        scope.ray_started = _ray_init(int(n_jobs or 1), address)
+    _SCOPES.append(scope)
+    try:
+        yield scope
+    finally:
+        _SCOPES.remove(scope)
+        if scope.ray_started:
+            import ray
+
+            ray.shutdown()
+
+
 def run_tasks(
     fn: Callable[[Any], Any],
     tasks: Sequence[Any],
@@ -58,9 +112,16 @@ def run_tasks(
 ) -> list[Any]:
     """``[fn(t) for t in tasks]`` on the chosen backend, results in task order.
 
-    ``backend`` defaults to ``"serial"`` for ``n_jobs == 1`` and ``"loky"`` otherwise. ``fn`` must
-    be importable by name (a module-level function) for the process backends.
+    ``backend`` defaults to the enclosing :func:`backend_scope`'s (with its ``address`` and, if
+    it set one, its ``n_jobs``), else to ``"serial"`` for ``n_jobs == 1`` and ``"loky"``
+    otherwise. ``fn`` must be importable by name (a module-level function) for the process
+    backends.
     """
+    if backend is None and _SCOPES:
+        scope = _SCOPES[-1]
+        scope.calls += 1
+        backend, address = scope.backend, address or scope.address
+        n_jobs = scope.n_jobs or n_jobs
     backend = backend or ("serial" if int(n_jobs) == 1 else "loky")
     _check_backend(backend, n_jobs)
     tasks = list(tasks)
@@ -75,26 +136,66 @@ def run_tasks(
     return _run_ray(fn, tasks, int(n_jobs), address)
 
 
-def _run_ray(fn: Callable[[Any], Any], tasks: list[Any], n_jobs: int, address: str | None) -> list[Any]:
+def _ray_init(n_jobs: int, address: str | None) -> bool:
+    """Start (or connect to) Ray unless it is running; whether this call started it."""
     try:
         import ray
     except ImportError as exc:
         raise ValueError("the ray backend needs Ray: pip install 'iocgym[ray]'") from exc
-    started_here = False
-    if not ray.is_initialized():
-        if address:
-            ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-        else:
-            # a local instance on the loopback address: nothing leaves the machine
-            ray.init(num_cpus=n_jobs, include_dashboard=False, ignore_reinit_error=True, log_to_driver=False,
-                     _node_ip_address="127.0.0.1")
-        started_here = True
+    if ray.is_initialized():
+        return False
+    if address:
+        ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
+    else:
+        # a local instance on the loopback address: nothing leaves the machine
+        ray.init(num_cpus=n_jobs, include_dashboard=False, ignore_reinit_error=True, log_to_driver=False,
+                 _node_ip_address="127.0.0.1")
+    return True
+
+
+def _run_ray(fn: Callable[[Any], Any], tasks: list[Any], n_jobs: int, address: str | None) -> list[Any]:
+    started_here = _ray_init(n_jobs, address)  # a ValueError if Ray is not installed
+    import ray
+
     try:
         remote = ray.remote(num_cpus=1)(fn)
         return list(ray.get([remote.remote(t) for t in tasks]))
     finally:
-        if started_here and not address:
+        if started_here:  # a local instance is stopped, a cluster connection closed
             ray.shutdown()
+
+
+def run_benchmark(module: Any, config: BenchmarkConfig, backend: str | None = None,
+                  address: str | None = None) -> BenchmarkResult:
+    """``module.run(config)`` with the benchmark's :func:`run_tasks` work units on ``backend``.
+
+    This is ``iocgym bench NAME --backend B [--address A] [--jobs N]``. ``backend=None`` (or
+    ``"serial"`` with one job) is the plain ``module.run(config)``. Otherwise the run happens
+    inside :func:`backend_scope` with ``config.n_jobs`` workers; every unit carries its own seed,
+    so the table equals the serial run's apart from timing columns. A benchmark that distributes
+    nothing (no ``run_tasks`` call; it has no ``PARALLEL_UNITS``) runs serially and a warning
+    names ``iocgym sweep``, which parallelizes any benchmark over agents x seeds x settings.
+    """
+    if backend is None:
+        if address:
+            raise ValueError("--address needs --backend ray")
+        return module.run(config)
+    with backend_scope(backend, address=address, n_jobs=config.n_jobs) as scope:
+        result = module.run(config)
+    if scope.calls == 0 and backend != "serial":
+        import warnings
+
+        name = getattr(module, "__name__", str(module)).rsplit(".", 1)[-1].replace("_", "-")
+        warnings.warn(f"benchmark {name!r} distributes no work units, so it ran serially; "
+                      f"`iocgym sweep {name} --backend {backend}` runs it per agent x seed in parallel",
+                      stacklevel=2)
+    result.notes.append(f"backend {backend}" + (f" at {address}" if address else "")
+                        + f", {config.n_jobs} worker(s) ({scope.calls} parallel stage(s)); "
+                        "the numbers equal the serial run's for the same seed apart from timings.")
+    table = Path(config.out) / "table.md"
+    if table.is_file():  # finish() wrote it before the note existed
+        atomic_write_text(table, result.markdown())
+    return result
 
 
 def grid(settings: dict[str, Sequence[Any]] | None) -> list[dict[str, Any]]:

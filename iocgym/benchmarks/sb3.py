@@ -21,14 +21,22 @@ Options (``--set key=value``): ``envs`` (comma-separated ids; default all regist
 ``scale_envs`` (a JSON object ``{env_id: factor}`` overriding ``scale`` per environment),
 ``n_eval`` (evaluation episodes, default 20; 5 with ``--quick``), ``eval_points`` (evaluations
 on the learning curve over 3 seeds, default 5; 0 with ``--quick``), ``threads`` (``torch.set_num_threads``
-per run, default 1). ``--jobs N`` trains the (environment, agent) cells in N worker processes
+per run, default 1), ``resume`` (true: reuse the cells of an earlier run in the same ``--out``
+whose settings are identical; every finished cell is written at once to ``OUT/cells/*.json``, so a
+long full run that is stopped keeps what it finished). ``--jobs N`` trains the (environment,
+agent) cells in N worker processes, ``--backend loky|ray [--address ...]`` chooses where
 (:mod:`iocgym.benchmarks.parallel`); the numbers equal the serial run's for the same seed.
+
+SB3 rows in task benchmarks: :func:`train_sb3_agents` trains registered SB3 agents as work
+units of another benchmark (saved and loaded back, so every backend evaluates the same
+weights); ``kuka-impedance`` and ``mail-delivery`` use it when ``--agents`` names SB3 agents.
 """
 
 from __future__ import annotations
 
 import os
 import warnings
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -38,10 +46,11 @@ from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, fi
 DESCRIPTION = "Stable-Baselines3 PPO/SAC/TD3 on every iocgym environment's own reward (rl-zoo3-style table)"
 PROTOCOL = "Policy"
 DEFAULT_AGENTS = ["sb3-ppo", "sb3-sac"]
+PARALLEL_UNITS = "(environment, agent) cells"
 COLUMNS = ["algo", "env", "mean return", "std return", "success rate", "reference", "vs reference",
            "timesteps", "train time (s)", "eval episodes", "hyperparams"]
 EVAL_SEED = 10_000
-_OPTIONS = {"envs", "timesteps", "scale", "scale_envs", "n_eval", "eval_points", "threads"}
+_OPTIONS = {"envs", "timesteps", "scale", "scale_envs", "n_eval", "eval_points", "threads", "resume"}
 
 
 def _pendulum_expert_act(env_id: str) -> Callable[[Any], Callable[[np.ndarray], np.ndarray]]:
@@ -113,7 +122,7 @@ def _train_cell(task: dict[str, Any]) -> dict[str, Any]:
         with Timer() as t:
             agent.fit(task["env_id"], total_timesteps=budget)
         res = agent.evaluate()
-    return {
+    cell = {
         "algo": agent.algo.upper(), "env": task["env_id"], "agent": task["agent"],
         "mean return": res.mean, "std return": res.std, "success rate": res.success_rate,
         "timesteps": agent.timesteps_, "train time (s)": t.seconds, "eval episodes": len(res.returns),
@@ -122,6 +131,90 @@ def _train_cell(task: dict[str, Any]) -> dict[str, Any]:
                   "eval_t": agent.curve_.eval_timesteps, "eval_m": agent.curve_.eval_means,
                   "eval_s": agent.curve_.eval_stds},
     }
+    if task.get("cell_file"):
+        _write_cell(Path(task["cell_file"]), task, cell)
+    return cell
+
+
+def _cell_key(task: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in task.items() if k != "cell_file"}
+
+
+def _write_cell(path: Path, task: dict[str, Any], cell: dict[str, Any]) -> None:
+    """One finished cell as JSON (atomic), with the settings that produced it."""
+    import json
+
+    from iocgym.benchmarks.common import atomic_write_text
+
+    def plain(v: Any) -> Any:
+        if isinstance(v, np.generic):
+            return v.item()
+        if isinstance(v, np.ndarray):
+            return v.tolist()
+        raise TypeError(f"not JSON serializable: {type(v).__name__}")
+
+    atomic_write_text(path, json.dumps({"task": _cell_key(task), "cell": cell}, default=plain))
+
+
+def _read_cell(path: Path, task: dict[str, Any]) -> dict[str, Any] | None:
+    """The stored cell of ``task`` if ``path`` holds one for exactly these settings."""
+    import json
+
+    try:
+        stored = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    if stored.get("task") != json.loads(json.dumps(_cell_key(task))):
+        return None
+    return stored["cell"]
+
+
+# ------------------------------------------------------------------ SB3 rows in task benchmarks
+def is_sb3_agent(name: str) -> bool:
+    """Whether the registered agent ``name`` is an :class:`~iocgym.agents.baselines.sb3.SB3Agent`."""
+    from iocgym.agents import get_spec
+    from iocgym.agents.baselines.sb3 import SB3Agent
+
+    factory = get_spec(name).resolve()
+    return isinstance(factory, type) and issubclass(factory, SB3Agent)
+
+
+def _train_and_save(task: dict[str, Any]) -> dict[str, Any]:
+    """One training unit (runs on the benchmark's backend): fit, save to ``task['path']``."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import iocgym  # noqa: F401  (registers the environments in a fresh worker)
+    from iocgym.agents import make
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        agent = make(task["agent"], quick=task["quick"], env_id=task["env_id"], seed=task["seed"],
+                     n_threads=1, hyperparams=task.get("hyperparams"))
+        if task.get("env_kwargs"):  # merged over the table's env_kwargs (e.g. quick episode lengths)
+            table, _ = agent.resolved_hyperparams(task["env_id"])
+            agent.hyperparams = {**(agent.hyperparams or {}),
+                                 "env_kwargs": {**table.get("env_kwargs", {}), **task["env_kwargs"]}}
+        with Timer() as t:
+            agent.fit(task["env_id"], total_timesteps=task.get("timesteps"))
+        agent.save(task["path"])
+    return {"path": task["path"], "timesteps": agent.timesteps_, "train time (s)": t.seconds,
+            "version": agent.hyperparams_version_, "env_kwargs": dict(agent._env_kwargs)}
+
+
+def train_sb3_agents(units: list[dict[str, Any]], config: BenchmarkConfig, desc: str = "sb3 training") -> list[tuple[Any, dict]]:
+    """Train SB3 agents for a task benchmark's rows; returns ``[(loaded agent, info), ...]`` in order.
+
+    Each unit is ``{"agent": name, "env_id": id, "path": folder, "timesteps": budget or None,
+    "hyperparams": overrides or None, "env_kwargs": merged over the table's env_kwargs or None}``;
+    ``quick`` and ``seed`` come from ``config``. Units run
+    through :func:`iocgym.benchmarks.parallel.run_tasks` (``--jobs`` / ``--backend``), each agent
+    is saved to its folder and loaded back here, so every backend evaluates the same weights.
+    """
+    from iocgym.agents.baselines.sb3 import SB3Agent
+    from iocgym.benchmarks.parallel import run_tasks
+
+    tasks = [{"quick": config.quick, "seed": config.seed, **u, "path": str(u["path"])} for u in units]
+    infos = run_tasks(_train_and_save, tasks, n_jobs=config.n_jobs, progress=config.progress, desc=desc)
+    return [(SB3Agent.load(i["path"]), i) for i in infos]
 
 
 def _env_ids(option: Any) -> list[str]:
@@ -202,14 +295,19 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
          "scale": scale_envs.get(e, opts.get("scale"))}
         for e in envs for a in agents
     ]
+    for t in tasks:
+        t["cell_file"] = str(config.out / "cells" / f"{t['env_id'].split('/')[-1]}__{t['agent']}.json")
+    resume = str(opts.get("resume", "false")).lower() in ("1", "true", "yes")
+    cells: list[Any] = [_read_cell(Path(t["cell_file"]), t) if resume else None for t in tasks]
     # the long reference cells first, so that parallel workers finish together; rows keep their order
-    order = sorted(range(len(tasks)), key=lambda i: (tasks[i]["env_id"] not in REFERENCES, i))
+    order = sorted((i for i in range(len(tasks)) if cells[i] is None),
+                   key=lambda i: (tasks[i]["env_id"] not in REFERENCES, i))
     with Timer() as wall:
         done = run_tasks(_train_cell, [tasks[i] for i in order], n_jobs=config.n_jobs, progress=config.progress,
                          desc="sb3")
-    cells = [None] * len(tasks)
     for i, cell in zip(order, done):
         cells[i] = cell
+    reused = len(tasks) - len(order)
     references = {e: reference_return(e, n_eval) for e in envs}
     config.out.mkdir(parents=True, exist_ok=True)
     files = []
@@ -228,7 +326,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         "success rate: fraction of evaluation episodes whose last info had is_success (n/a: the env reports none).",
         "vs reference: (mean return - reference) / |reference|; the pendulum reference is the value-iteration expert "
         "of section 4.7.1 over the same seeds (0 = expert level, -0.1 = 10% worse).",
-        f"total wall time {wall.seconds:.0f} s with --jobs {config.n_jobs}; {machine_note()}.",
+        f"total wall time {wall.seconds:.0f} s with --jobs {config.n_jobs}"
+        + (f" ({reused} of {len(tasks)} cells reused from an earlier identical run, resume=true)" if reused else "")
+        + f"; {machine_note()}.",
     ]
     for e, ref in references.items():
         if ref:

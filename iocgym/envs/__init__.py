@@ -34,6 +34,7 @@ ENV_SPECS: list[EnvSpec] = [
     EnvSpec("iocgym/BaxterMailDelivery-v0", "iocgym.envs.baxter_mail_delivery:BaxterMailDeliveryEnv", "Baxter delivers mail via a cyan/orange area to one of three AR-tagged mailboxes (three latent modes), with human pushes and moved boxes", "4.7.3.2", max_episode_steps=500),
     EnvSpec("iocgym/KukaLetterWritingGoal-v0", "iocgym.envs.goal_wrappers:KukaLetterWritingGoalEnv", "goal-conditioned KukaLetterWriting (gymnasium-robotics GoalEnv: pen tip vs target point, for HER)", "3.6.2-3.6.3"),
     EnvSpec("iocgym/BaxterMailDeliveryGoal-v0", "iocgym.envs.goal_wrappers:BaxterMailDeliveryGoalEnv", "goal-conditioned BaxterMailDelivery (GoalEnv: mail in the intended box via the right area, for HER)", "4.7.3.2", max_episode_steps=500),
+    EnvSpec("iocgym/ImageToMotionWriting-v0", "iocgym.envs.image_to_motion_writing:ImageToMotionWritingEnv", "one decision per episode: a 28x28 symbol image in, 147 RBF coefficients of a 7-DOF Baxter joint motion out; the arm writes it and the drawn image is scored", "5.6"),
 ]
 
 

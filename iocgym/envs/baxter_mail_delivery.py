@@ -187,9 +187,15 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
     joint angles), ``motor_noise`` (override), ``move_box`` (a dict or a list of dicts
     ``{"box": b, "step": k, "to": [x, y]}`` or ``"delta": [dx, dy]`` - a person relocates a mailbox,
     Fig. 4.23, 4.25), ``human`` (a dict ``{"mode": m, "start": k0, "stop": k1, "stiffness": 300.0,
-    "max_force": 40.0}``: a simulated person who intends mode ``m`` pulls the end-effector with
-    ``F = clip(stiffness (p_goal - p_tip), max_force)`` during steps ``[k0, k1)`` towards the next key
-    point of mode ``m`` - the mail, the dip point of its area, then its box; Fig. 4.26-4.27).
+    "max_force": 40.0, "guide": "key_point", "lookahead": 0.1}``: a simulated person who intends mode
+    ``m`` pulls the end-effector with ``F = clip(stiffness (p_goal - p_tip), max_force)`` during steps
+    ``[k0, k1)``; before the grasp ``p_goal`` is the mail; then with ``guide="key_point"`` the next key
+    point of mode ``m`` - the dip point of its area until that area is visited, then its box's release
+    point; with ``guide="path"`` the point ``lookahead`` m ahead (along the path, never going back) of
+    the nearest point of mode ``m``'s demonstrator path in the current layout (:func:`demonstrate`
+    without jitter) - its part up to the via dip while no area is visited, its part from the dip to
+    the box afterwards: the person guides the hand the way they would demonstrate mode ``m``;
+    Fig. 4.26-4.27).
 
     Args:
         action_type: ``"displacement"``, ``"target"`` or ``"torque"``.
@@ -377,13 +383,18 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
             return None
         if not isinstance(spec, dict) or "mode" not in spec:
             raise ValueError("human must be a dict {'mode': m, 'start': k0, 'stop': k1, 'stiffness': ..., 'max_force': ...}")
-        allowed = {"mode", "start", "stop", "stiffness", "max_force"}
+        allowed = {"mode", "start", "stop", "stiffness", "max_force", "guide", "lookahead"}
         if set(spec) - allowed:
             raise ValueError(f"unknown human keys {sorted(set(spec) - allowed)}; allowed: {sorted(allowed)}")
         h = {"mode": int(spec["mode"]), "start": int(spec.get("start", 0)), "stop": int(spec.get("stop", 10**9)),
-             "stiffness": float(spec.get("stiffness", 300.0)), "max_force": float(spec.get("max_force", 40.0))}
-        if h["mode"] not in (0, 1, 2) or h["stiffness"] < 0 or h["max_force"] < 0 or h["stop"] < h["start"]:
+             "stiffness": float(spec.get("stiffness", 300.0)), "max_force": float(spec.get("max_force", 40.0)),
+             "guide": spec.get("guide", "key_point"), "lookahead": float(spec.get("lookahead", 0.10))}
+        if h["guide"] not in ("key_point", "path"):
+            raise ValueError(f"human 'guide' must be 'key_point' or 'path', got {h['guide']!r}")
+        if h["mode"] not in (0, 1, 2) or h["stiffness"] < 0 or h["max_force"] < 0 or h["stop"] < h["start"] \
+                or not (np.isfinite(h["lookahead"]) and h["lookahead"] > 0):
             raise ValueError(f"invalid human guidance {spec!r}")
+        h["path"], h["progress"] = None, 0
         return h
 
     # ------------------------------------------------------------------------------------------
@@ -412,11 +423,42 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         rel = P[boxes] + np.array([0.0, 0.0, RELEASE_HEIGHT - MAIL_THICKNESS])
         return 2.0 - float(np.min(np.linalg.norm(rel - mail, axis=1)))
 
+    def _human_path(self) -> tuple[np.ndarray, int]:
+        """Mode ``H``'s nominal carry path in the current layout (the demonstrator's motion without
+        jitter, dense samples from the grasp to the release) and the index of its via dip."""
+        h = self._human
+        key = self.layout.positions.tobytes() + self.layout.yaw.tobytes()
+        if h["path"] is None or h["path"][0] != key:
+            demo = demonstrate(self.layout, h["mode"], rng=0, jitter=0.0, height_jitter=0.0,
+                               reach_time=(2.0, 2.0), carry_time=(4.0, 4.0), dwell_time=(0.3, 0.3), dt=0.01)
+            path = demo.pos[demo.grasp]
+            via = self.layout.positions[MODE_VIA[h["mode"]]]
+            near = np.linalg.norm(path[:, :2] - via[:2], axis=1) < VIA_RADIUS
+            dip = int(np.argmin(np.where(near, path[:, 2], np.inf)))
+            h["path"] = (key, path, dip)
+            h["progress"] = 0
+        return h["path"][1], h["path"][2]
+
     def _human_goal(self) -> np.ndarray:
+        """Where the simulated person pulls the hand (see ``human`` in the class docstring)."""
         m = self._human["mode"]
         P = self.layout.positions
         if not self.holding:
             return self._mail_pos + np.array([0.0, 0.0, MAIL_THICKNESS])
+        if self._human["guide"] == "path":
+            # pure pursuit along the person's own way of doing mode H: the point `lookahead` m
+            # (along the path) ahead of the nearest point, on the part before the via dip while no
+            # area is visited, else on the part after it (towards H's box: once the mail passed an
+            # area the person redirects the delivery, Fig. 4.26-4.27); progress never goes back
+            path, dip = self._human_path()
+            lo, hi = (0, dip + 1) if not self.visited.any() else (dip, len(path))
+            i0 = int(np.clip(self._human["progress"], lo, hi - 1))
+            seg = path[i0:hi]
+            i = i0 + int(np.argmin(np.linalg.norm(seg - self.data.site_xpos[self._ee], axis=1)))
+            self._human["progress"] = i
+            arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path[i:hi], axis=0), axis=1))])
+            j = i + int(np.searchsorted(arc, self._human["lookahead"]))
+            return path[min(j, hi - 1)].copy()
         if not self.visited[MODE_VIA[m] - 1]:
             return P[MODE_VIA[m]] + np.array([0.0, 0.0, VIA_DIP + MAIL_THICKNESS])
         return P[MODE_BOX[m]] + np.array([0.0, 0.0, RELEASE_HEIGHT])

@@ -24,7 +24,8 @@ An arm may be ``"active"`` (7 hinge joints with motors) or ``"fixed"`` (the same
 joints, frozen at a given posture, e.g. the right arm carrying the wrist camera of Fig. 4.20).
 
 :func:`dh_forward_kinematics` is the standard-DH forward kinematics of robots.md 3.3 (pure
-numpy), used to check the MJCF chain and usable by agents that need kappa(q).
+numpy), used to check the MJCF chain and usable by agents that need kappa(q); it and the joint
+tables live in :mod:`iocgym.core.baxter_kinematics` (re-exported here).
 """
 
 from __future__ import annotations
@@ -33,31 +34,18 @@ from typing import Sequence
 
 import numpy as np
 
-ARM_JOINTS = ("s0", "s1", "e0", "e1", "w0", "w1", "w2")
-"""Joint suffixes of one arm, base to tip (joint names are ``{side}_{suffix}``)."""
-
-JOINT_RANGE = np.array(
-    [
-        [-1.70168, 1.70168],
-        [-2.147, 1.047],
-        [-3.05418, 3.05418],
-        [-0.05, 2.618],
-        [-3.059, 3.059],
-        [-1.5708, 2.094],
-        [-3.059, 3.059],
-    ]
+from iocgym.core.baxter_kinematics import (  # noqa: F401  (re-exported: the kinematics live in core)
+    ARM_JOINTS,
+    JOINT_RANGE,
+    MOUNT_POS,
+    MOUNT_YAW,
+    S0_OFFSET,
+    TORQUE_LIMIT,
+    VELOCITY_LIMIT,
+    dh_forward_kinematics,
+    dls_ik,
+    tool_pose_jacobian,
 )
-"""Joint ranges (rad), robots.md 3.2."""
-
-TORQUE_LIMIT = np.array([50.0, 100.0, 50.0, 50.0, 15.0, 15.0, 15.0])
-"""Joint torque limits (N m), the "new" URDF of robots.md 3.2."""
-
-VELOCITY_LIMIT = np.array([1.5, 1.5, 1.5, 1.5, 4.0, 4.0, 4.0])
-"""Joint speed limits (rad/s), the "new" URDF of robots.md 3.2 (not enforced by the model)."""
-
-MOUNT_POS = {"left": (0.024645, 0.219645, 0.118588), "right": (0.024645, -0.219645, 0.118588)}
-MOUNT_YAW = {"left": np.pi / 4, "right": -np.pi / 4}
-S0_OFFSET = (0.055695, 0.0, 0.011038)
 
 # (child body, joint pos in parent, MJCF quat (w, x, y, z), mass, com, (Ixx Iyy Izz Ixy Ixz Iyz))
 _CHAIN = (
@@ -262,45 +250,6 @@ def baxter_xml(
 {extra}
 </mujoco>
 """
-
-
-def dh_forward_kinematics(q: np.ndarray, side: str = "left", tool_offset: float = 0.0) -> np.ndarray:
-    """Homogeneous pose (4, 4) of the ``hand`` frame (+ ``tool_offset`` along its z) in ``base``.
-
-    Standard DH of robots.md 3.3: ``T_i = Rz(theta_i + off_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``,
-    preceded by ``base -> mount`` (yaw +-pi/4) and ``mount -> S0`` (translation). ``q`` may be
-    ``(7,)`` or ``(n, 7)``; the result is then ``(4, 4)`` or ``(n, 4, 4)``.
-    """
-    if side not in MOUNT_POS:
-        raise ValueError(f"side must be 'left' or 'right', got {side!r}")
-    q = np.asarray(q, dtype=float)
-    single = q.ndim == 1
-    q = np.atleast_2d(q)
-    if q.shape[1] != 7:
-        raise ValueError(f"q must have 7 joint angles per row, got shape {q.shape}")
-    a = np.array([0.069, 0.0, 0.069, 0.0, 0.010, 0.0, 0.0])
-    alpha = np.array([-1, 1, -1, 1, -1, 1, 0]) * (np.pi / 2)
-    d = np.array([0.27035, 0.0, 0.36442, 0.0, 0.37429, 0.0, 0.229525 + tool_offset])
-    off = np.array([0.0, np.pi / 2, 0.0, 0.0, 0.0, 0.0, 0.0])
-    n = q.shape[0]
-    yaw = MOUNT_YAW[side]
-    base = np.eye(4)
-    base[:3, :3] = [[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]]
-    base[:3, 3] = MOUNT_POS[side]
-    s0 = np.eye(4)
-    s0[:3, 3] = S0_OFFSET
-    T = np.broadcast_to(base @ s0, (n, 4, 4)).copy()
-    for i in range(7):
-        th = q[:, i] + off[i]
-        ct, st = np.cos(th), np.sin(th)
-        ca, sa = np.cos(alpha[i]), np.sin(alpha[i])
-        A = np.zeros((n, 4, 4))
-        A[:, 0, 0], A[:, 0, 1], A[:, 0, 2], A[:, 0, 3] = ct, -st * ca, st * sa, a[i] * ct
-        A[:, 1, 0], A[:, 1, 1], A[:, 1, 2], A[:, 1, 3] = st, ct * ca, -ct * sa, a[i] * st
-        A[:, 2, 1], A[:, 2, 2], A[:, 2, 3] = sa, ca, d[i]
-        A[:, 3, 3] = 1.0
-        T = T @ A
-    return T[0] if single else T
 
 
 def solve_ik(model, data, site: str, target_pos: np.ndarray, target_rot: np.ndarray | None = None,

@@ -28,8 +28,10 @@ Two implementations share this law and its damping design:
   holds them over the physics sub-steps of one control period (fine up to a few ms);
 - :class:`MujocoCartesianImpedance` writes gains and references into MuJoCo Cartesian
   site-transmission actuators (MJCF from :func:`iocgym.envs.kuka_model.impedance_actuators_xml`)
-  so MuJoCo evaluates the spring-damper at every physics step (``set(data, x_ref, k, E, ...)``);
-  this is what the KUKA writing environment uses at 10 ms control periods.
+  so MuJoCo evaluates the spring-damper at every physics step (``set(data, x_ref, k, E, ...)``;
+  ``set_planar`` is the same for a stiffness ellipse in a plane, e.g. a writing board, written as
+  scalar code for an environment step); this is what the KUKA writing environment uses at 10 ms
+  control periods.
 
 The Python controller only reads an ``MjData`` whose position-dependent quantities are current
 (``mj_forward``, or ``mj_step`` when a sub-step of staleness is acceptable) and returns
@@ -44,10 +46,31 @@ Example::
 
 from __future__ import annotations
 
+import math
 from typing import Iterable, Sequence
 
 import mujoco
 import numpy as np
+
+
+try:  # numpy.linalg.inv's LAPACK kernel without its Python wrapper (a third of a 6x6 inverse's cost)
+    from numpy.linalg import _umath_linalg as _ul
+
+    _ul.inv(np.eye(2), signature="d->d")
+except Exception:  # pragma: no cover - another numpy layout
+    _ul = None
+
+
+def _inv(a: np.ndarray) -> np.ndarray:
+    """``np.linalg.inv`` of a float64 matrix (same LAPACK routine, same result; singular -> LinAlgError)."""
+    if _ul is not None:
+        try:
+            out = _ul.inv(a, signature="d->d")
+        except RuntimeWarning:  # warnings turned into errors: singular
+            return np.linalg.inv(a)
+        if out[0, 0] == out[0, 0]:  # a singular matrix comes back as NaN: let numpy raise its error
+            return out
+    return np.linalg.inv(a)
 
 
 def orientation_error(R: np.ndarray, R_ref: np.ndarray) -> np.ndarray:
@@ -80,6 +103,10 @@ class OperationalSpaceImpedance:
         orientation_damping: rotational damping in N m s/rad (default
             ``2 zeta sqrt(k_r * 0.01)``).
         compensate_bias: add ``qfrc_bias`` (gravity + Coriolis) of ``dofs`` to the torque.
+        compensate_joint_damping: also cancel the model's viscous joint damping, i.e. add
+            ``dof_damping * dq`` to the compensated bias (:meth:`bias`): the friction compensation
+            of a torque-controlled arm's joint controllers (the KUKA LWR's own Cartesian impedance
+            mode does this), without which a compliant ``K`` yields to the arm's own drag.
 
     Raises:
         ValueError: unknown site, a dof out of range or on a ball/free joint, a posture of the
@@ -99,6 +126,7 @@ class OperationalSpaceImpedance:
         orientation_stiffness: float | None = None,
         orientation_damping: float | None = None,
         compensate_bias: bool = True,
+        compensate_joint_damping: bool = False,
     ) -> None:
         site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, site)
         if site_id < 0:
@@ -140,6 +168,7 @@ class OperationalSpaceImpedance:
                 else orientation_damping
             )
         self.compensate_bias = bool(compensate_bias)
+        self.compensate_joint_damping = bool(compensate_joint_damping)
         self._all_dofs = dofs_arr.size == model.nv and np.array_equal(dofs_arr, np.arange(model.nv))
         self._other_dofs = np.setdiff1d(np.arange(model.nv), dofs_arr)
         # contiguous dofs / qpos addresses allow cheap slicing in the per-step paths
@@ -294,13 +323,16 @@ class OperationalSpaceImpedance:
         return tau
 
     def bias(self, data: mujoco.MjData) -> np.ndarray:
-        """The bias torques of ``dofs`` still to compensate: ``qfrc_bias - qfrc_gravcomp``.
+        """The bias torques of ``dofs`` still to compensate: ``qfrc_bias - qfrc_gravcomp``
+        (``+ dof_damping * dq`` with ``compensate_joint_damping``).
 
         ``qfrc_bias`` is gravity + Coriolis/centrifugal (eq. 2.3's ``C dq + G``); bodies with
         MuJoCo's ``gravcomp`` attribute already receive ``qfrc_gravcomp`` as a passive force,
         which is subtracted so gravity is never compensated twice.
         """
         b = data.qfrc_bias - data.qfrc_gravcomp
+        if self.compensate_joint_damping:
+            b += self.model.dof_damping * data.qvel  # cancels the passive -dof_damping * dq
         return b if self._all_dofs else b[self.dofs]
 
     def _nullspace_torque(
@@ -354,7 +386,9 @@ class MujocoCartesianImpedance(OperationalSpaceImpedance):
 
     Args:
         model, site, dofs, posture, damping_ratio, posture_stiffness, posture_damping,
-        orientation_stiffness, orientation_damping: as :class:`OperationalSpaceImpedance`.
+        orientation_stiffness, orientation_damping, compensate_joint_damping: as
+            :class:`OperationalSpaceImpedance` (the joint damping is compensated with the bias of
+            ``set(..., compensate_coriolis=True)``).
         prefix: actuator name prefix (``{prefix}_x`` ... ``{prefix}_rz``).
         frame_body: the mocap body holding ``refsite`` of the translational actuators.
         orientation_body: the mocap body holding the rotational actuators' refsite.
@@ -387,11 +421,13 @@ class MujocoCartesianImpedance(OperationalSpaceImpedance):
         orientation_stiffness: float | None = 30.0,
         orientation_damping: float | None = None,
         refresh_every: int = 1,
+        compensate_joint_damping: bool = False,
     ) -> None:
         super().__init__(
             model, site, dofs, posture, damping_ratio=damping_ratio, posture_stiffness=posture_stiffness,
             posture_damping=posture_damping, orientation_stiffness=orientation_stiffness,
             orientation_damping=orientation_damping, compensate_bias=False,
+            compensate_joint_damping=compensate_joint_damping,
         )
 
         def actuator(name: str) -> int:
@@ -433,13 +469,24 @@ class MujocoCartesianImpedance(OperationalSpaceImpedance):
             motor_ids = [actuator(n) for n in motors]
         self.motors = np.array(motor_ids)
         self._quat = np.empty(4)
-        self.last_damping: np.ndarray | None = None
-        self.last_masses: np.ndarray | None = None
+        self._last_planar = None
+        self.last_damping = None
+        self.last_masses = None
         if int(refresh_every) != refresh_every or refresh_every < 1:
             raise ValueError(f"refresh_every must be a positive integer, got {refresh_every}")
         self.refresh_every = int(refresh_every)
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._calls = 0
+        self._generation = 0  # bumped at every task-inertia refresh (keys the set_planar constants)
+        self._planar_views: tuple | None = None
+        self._planar_posture: tuple = (-1, None, None, None, None)
+        self._planar_quat: tuple = (None,)
+        self._planar_inertia: tuple | None = None
+        n = self.dofs.size
+        self._planar_P = np.zeros((n, 2 * n))
+        self._planar_P_left, self._planar_P_right = self._planar_P[:, :n], self._planar_P[:, n:]
+        self._planar_P_diag = self._planar_P.reshape(-1)[n :: 2 * n + 1]  # the diagonal of the right block
+        self._last_planar: tuple[float, ...] | None = None
         self._last_R_ref: np.ndarray | None = None
         if not np.array_equal(self._trans, np.arange(self._trans[0], self._trans[0] + 3)):
             raise ValueError(f"the actuators {prefix}_x, {prefix}_y, {prefix}_z must be consecutive")
@@ -494,12 +541,7 @@ class MujocoCartesianImpedance(OperationalSpaceImpedance):
         k = np.asarray(stiffness, dtype=np.float64)
         self._calls += 1
         if self._cache is None or self._calls % self.refresh_every == 0:
-            J = self.jacobian(data)
-            Jt = J if self._rot is not None else J[:3]
-            inv_l = self._inv_lambda(data)[: Jt.shape[0], : Jt.shape[0]]
-            lam = np.linalg.inv(inv_l)  # task inertia Lambda (6x6 or 3x3)
-            minv_jt = self._minv_jt[: Jt.shape[0]] if self._all_dofs else self._minv_jt[: Jt.shape[0], self.dofs]
-            self._cache = (Jt.copy(), lam, minv_jt.copy())
+            self._refresh(data)
         Jt, lam, minv_jt = self._cache
         lam_p = lam[:3, :3]
         mass = (axes * (lam_p @ axes)).sum(axis=0)  # e_i^T Lambda_p e_i
@@ -532,6 +574,182 @@ class MujocoCartesianImpedance(OperationalSpaceImpedance):
             tau = tau + self.bias(data)
         data.ctrl[self.motors] = tau
         return tau
+
+    def _refresh(self, data: mujoco.MjData) -> None:
+        """Recompute the cached Jacobian, task inertia ``Lambda`` and ``J M^{-1}`` at this state."""
+        J = self.jacobian(data)
+        Jt = J if self._rot is not None else J[:3]
+        inv_l = self._inv_lambda(data)[: Jt.shape[0], : Jt.shape[0]]
+        lam = _inv(inv_l)  # task inertia Lambda (6x6 or 3x3)
+        minv_jt = self._minv_jt[: Jt.shape[0]] if self._all_dofs else self._minv_jt[: Jt.shape[0], self.dofs]
+        self._cache = (Jt.copy(), lam, minv_jt.copy())
+        self._generation += 1
+
+    def set_planar(
+        self,
+        data: mujoco.MjData,
+        x_ref: Sequence[float],
+        stiffness: Sequence[float],
+        frame: np.ndarray,
+        theta: float,
+        *,
+        xd_ref: Sequence[float] | None = None,
+        xdd_ref: Sequence[float] | None = None,
+        force: Sequence[float] | None = None,
+        R_ref: np.ndarray | None = None,
+        compensate_coriolis: bool = False,
+    ) -> None:
+        """:meth:`set` for principal axes ``E = frame Rz(theta)`` with critical damping, in scalar code.
+
+        Equivalent (to rounding) to ``set(data, x_ref, stiffness, frame @ Rz(theta), xd_ref=frame @
+        xd_ref, xdd_ref=frame @ xdd_ref, force=frame @ force, R_ref=R_ref, compensate_coriolis=...)``:
+        a stiffness ellipse at angle ``theta`` in the plane of the first two columns of ``frame``
+        (a writing board; its normal, the third column, is the third principal axis). The
+        per-call work is float arithmetic on 3-vectors (the apparent masses ``e_i^T Lambda_p e_i``
+        come from ``frame^T Lambda_p frame``, cached with the task inertia) and one product for the
+        nullspace posture torque (``N^T`` cached with the task inertia), which removes the
+        small-array overhead of :meth:`set` from an environment step.
+
+        Args:
+            data: the ``MjData`` (kinematics current).
+            x_ref: reference position, 3 floats, **world**.
+            stiffness: principal stiffnesses ``(k_1, k_2, k_n)``, 3 floats >= 0, N/m.
+            frame: rotation matrix (3, 3), columns ``(u, v, n)`` in the world; cached by identity,
+                so pass a new array when it changes (do not modify a passed array in place).
+            theta: ellipse angle from ``u`` towards ``v``, rad.
+            xd_ref, xdd_ref, force: reference velocity, acceleration (inertial feed-forward
+                ``Lambda_p xdd_ref``) and feed-forward force as in :meth:`set`, but 3 floats each in
+                **frame** coordinates ``(u, v, n)`` (``None`` = zero).
+            R_ref, compensate_coriolis: as :meth:`set`.
+
+        The damping used is readable as :attr:`last_damping`, the masses as :attr:`last_masses`.
+        """
+        self._calls += 1
+        if self._cache is None or self._calls % self.refresh_every == 0:
+            self._refresh(data)
+        views = self._planar_views
+        if views is None or views[0] is not data:
+            views = self._planar_views = self._planar_data_views(data)
+        inert = self._planar_inertia
+        if inert is None or inert[0] != self._generation or inert[1] is not frame:
+            inert = self._planar_inertia = self._planar_frame_inertia(frame)
+        _, _, L00, L01, L02, L11, L12, L22, qw, qx, qy, qz = inert
+        post = self._planar_posture
+        damp = compensate_coriolis and self.compensate_joint_damping
+        if views[-1] is not None and (post[0] != self._generation or post[1] != self.posture_stiffness
+                                      or post[2] != self.posture_damping or post[3] != damp):
+            post = self._planar_posture = self._planar_posture_matrix(damp)
+        P = post[4]
+        _, mpos, mquat, bp, ctrl3, posture_views = views
+        c, s = math.cos(theta), math.sin(theta)
+        cc, ss, cs2 = c * c, s * s, 2.0 * c * s
+        m1 = cc * L00 + cs2 * L01 + ss * L11  # e_1^T Lambda_p e_1, e_1 = frame (c, s, 0)
+        m2 = ss * L00 - cs2 * L01 + cc * L11  # e_2 = frame (-s, c, 0)
+        m3 = L22
+        k1, k2, k3 = stiffness
+        z2 = 2.0 * self.damping_ratio
+        d1, d2, d3 = z2 * math.sqrt(k1 * m1), z2 * math.sqrt(k2 * m2), z2 * math.sqrt(k3 * m3)
+        self._last_planar = (m1, m2, m3, d1, d2, d3)
+        # mocap frame at x_ref with orientation frame Rz(theta): q_frame (x) (cos theta/2, 0, 0, sin theta/2)
+        ch, sh = math.cos(0.5 * theta), math.sin(0.5 * theta)
+        mpos[0], mpos[1], mpos[2] = x_ref
+        mquat[0], mquat[1], mquat[2], mquat[3] = qw * ch - qz * sh, qx * ch + qy * sh, qy * ch - qx * sh, qw * sh + qz * ch
+        bp[0, 0], bp[1, 0], bp[2, 0], bp[0, 1], bp[1, 1], bp[2, 1] = -k1, -k2, -k3, -d1, -d2, -d3
+        # ctrl_i = e_i^T (force + Lambda_p xdd_ref) + d_i e_i^T xd_ref, everything in frame coordinates
+        f0, f1, f2 = (0.0, 0.0, 0.0) if force is None else force
+        if xdd_ref is not None:
+            a0, a1, a2 = xdd_ref
+            f0 += L00 * a0 + L01 * a1 + L02 * a2
+            f1 += L01 * a0 + L11 * a1 + L12 * a2
+            f2 += L02 * a0 + L12 * a1 + L22 * a2
+        c1, c2, c3 = c * f0 + s * f1, c * f1 - s * f0, f2
+        if xd_ref is not None:
+            v0, v1, v2 = xd_ref
+            c1 += d1 * (c * v0 + s * v1)
+            c2 += d2 * (c * v1 - s * v0)
+            c3 += d3 * v2
+        ctrl3[0], ctrl3[1], ctrl3[2] = c1, c2, c3
+        if self._rot is not None and R_ref is not None and R_ref is not self._last_R_ref:
+            mujoco.mju_mat2Quat(self._quat, np.ascontiguousarray(R_ref).ravel())
+            data.mocap_quat[self._oframe] = self._quat
+            self._last_R_ref = R_ref
+        if posture_views is not None:
+            q, qd, z, z_q, z_qd, bias, gravcomp, out = posture_views
+            np.subtract(q, self.posture, out=z_q)
+            z_qd[:] = qd
+            np.dot(P, z, out=out)  # N^T tau_0 straight into the motors' ctrl
+            if compensate_coriolis:
+                out += bias  # + qfrc_bias - qfrc_gravcomp (:meth:`bias`; its dof_damping * dq is in P)
+                out -= gravcomp
+        else:
+            tau = self._posture_torque(data, *self._cache)
+            if compensate_coriolis:
+                tau = tau + self.bias(data)
+            data.ctrl[self.motors] = tau
+
+    def _planar_frame_inertia(self, frame: np.ndarray) -> tuple:
+        """``frame^T Lambda_p frame`` and the quaternion of ``frame`` for :meth:`set_planar`."""
+        lam = self._cache[1]
+        Lb = (frame.T @ lam[:3, :3] @ frame).tolist()  # Lambda_p in frame coordinates
+        quat = self._planar_quat
+        if quat[0] is not frame:
+            q4 = np.empty(4)
+            mujoco.mju_mat2Quat(q4, np.ascontiguousarray(frame, dtype=np.float64).ravel())
+            quat = self._planar_quat = (frame, *q4.tolist())
+        return (self._generation, frame, Lb[0][0], Lb[0][1], Lb[0][2], Lb[1][1], Lb[1][2], Lb[2][2], *quat[1:])
+
+    def _planar_posture_matrix(self, damping: bool) -> tuple:
+        """``[-k_p N^T, -k_d N^T (+ diag(dof_damping))]`` (n, 2n) for :meth:`set_planar`: with
+        ``N^T = I - J^T Lambda J M^{-1}`` and ``tau_0 = -k_p (q - q_0) - k_d dq`` the posture torque
+        ``N^T tau_0`` (plus the joint-damping compensation ``dof_damping * dq`` when ``damping``) is one
+        product with ``(q - q_0; dq)``. Gains and ``dof_damping`` are read here, at each refresh."""
+        Jt, lam, minv_jt = self._cache
+        NT = self._eye - Jt.T @ (lam @ minv_jt)
+        P = self._planar_P
+        np.multiply(NT, -self.posture_stiffness, out=self._planar_P_left)
+        np.multiply(NT, -self.posture_damping, out=self._planar_P_right)
+        if damping:
+            self._planar_P_diag += self.model.dof_damping[self._vslice[0] : self._vslice[1]]  # P[i, n + i]
+        return (self._generation, self.posture_stiffness, self.posture_damping, damping, P)
+
+    def _planar_data_views(self, data: mujoco.MjData) -> tuple:
+        """Views into ``data`` (and the model's bias parameters) written by :meth:`set_planar`."""
+        t0, t1 = self._trans_slice
+        n = self.dofs.size
+        m0 = int(self.motors[0])
+        posture = None
+        if self._contiguous and np.array_equal(self.motors, np.arange(m0, m0 + n)):
+            a, b = self._qslice
+            va, vb = self._vslice
+            z = np.empty(2 * n)
+            posture = (data.qpos[a:b], data.qvel[va:vb], z, z[:n], z[n:],
+                       data.qfrc_bias[va:vb], data.qfrc_gravcomp[va:vb], data.ctrl[m0 : m0 + n])
+        return (data, data.mocap_pos[self._frame], data.mocap_quat[self._frame],
+                self.model.actuator_biasprm[t0:t1, 1:3], data.ctrl[t0:t1], posture)
+
+    @property
+    def last_damping(self) -> np.ndarray | None:
+        """Per-axis damping (3,) N s/m of the last :meth:`set` / :meth:`set_planar` call."""
+        if self._last_planar is not None:
+            return np.array(self._last_planar[3:])
+        return self._last_damping
+
+    @last_damping.setter
+    def last_damping(self, value: np.ndarray | None) -> None:
+        self._last_planar = None
+        self._last_damping = value
+
+    @property
+    def last_masses(self) -> np.ndarray | None:
+        """Apparent masses ``e_i^T Lambda_p e_i`` (3,) kg of the last :meth:`set` / :meth:`set_planar` call."""
+        if self._last_planar is not None:
+            return np.array(self._last_planar[:3])
+        return self._last_masses
+
+    @last_masses.setter
+    def last_masses(self, value: np.ndarray | None) -> None:
+        self._last_planar = None
+        self._last_masses = value
 
     def _posture_torque(self, data: mujoco.MjData, Jt: np.ndarray, lam: np.ndarray, minv_jt: np.ndarray) -> np.ndarray:
         """``N^T tau_0 = tau_0 - J^T Lambda J M^{-1} tau_0`` with cached ``J``, ``Lambda``, ``J M^{-1}``."""

@@ -124,6 +124,16 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     disturbances still meet ``K``. Joint-motor torques are clipped to the tabulated limits, the
     Cartesian actuator forces to +/- 200 N (+/- 30 N m).
 
+    What a compliant ``K`` still yields to while writing is the arm's own viscous joint damping
+    (0.5 N m s/rad per joint, robots.md) and the board's sliding friction: at 150 N/m and the
+    10-16 cm/s of a LASA letter they leave the pen several mm behind the reference and let it
+    cut sharp corners, the joint damping being the larger part. So in the impedance modes the
+    controller also cancels the joint damping (``joint_damping_compensation=True``, the default):
+    ``dof_damping * dq`` from the state at the step start is added to the bias compensation and
+    held over the sub-steps like the Coriolis term, as the joint controllers of a
+    torque-controlled KUKA do. The board friction stays a disturbance the stiffness has to
+    resist; the torque mode's compensation is gravity and bias only.
+
     ## Observation Space
     ``Box(-inf, inf, (22 + 2 * n_lookahead,), float64)``:
 
@@ -180,6 +190,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     | ``controller`` | ``"mujoco"`` | ``"mujoco"`` (per-sub-step, default) or ``"python"`` (see Description) |
     | ``reference_velocity``, ``reference_acceleration`` | True, True | feed-forward of the commanded reference motion |
     | ``dynamics_refresh`` | 5 | env steps between updates of the task inertia / nullspace projector |
+    | ``joint_damping_compensation`` | True | impedance modes: cancel the joints' viscous damping (0.5 N m s/rad) in the bias compensation, as a torque-controlled arm's friction compensation does (see Description); False = the dynamics before this option existed |
     | ``contact_distance`` | 1e-3 | m, see Rewards |
     | ``board`` | ``"flat"`` | board preset |
     | ``board_friction`` | 0.2 | sliding friction of pen tip and board |
@@ -193,7 +204,10 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     | ``render_mode``, ``width``, ``height``, ``camera_name`` | None, 480, 480, ``"board_cam"`` | rendering (``"rgb_array"`` offscreen, shadows off) |
 
     ## Version History
-    * v0: initial version (iocgym 0.1).
+    * v0: initial version (iocgym 0.1). Since then (development, before any release): the joint
+      damping is compensated in the impedance modes (``joint_damping_compensation=False``
+      restores the first dynamics); a faster step (same physics and observations to ~1e-11,
+      scalar code instead of small numpy arrays).
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
@@ -237,6 +251,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         camera_name: str | None = "board_cam",
         width: int = 480,
         height: int = 480,
+        joint_damping_compensation: bool = True,
         **kwargs: Any,
     ) -> None:
         utils.EzPickle.__init__(
@@ -246,7 +261,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
             reference_acceleration, max_reference_acceleration,
             orientation_stiffness, posture_stiffness, posture_damping, dynamics_refresh, controller, contact_distance, n_lookahead, lookahead_stride, tracking_weight, lift_weight,
             effort_weight, lift_timeout, reset_noise_scale, default_camera_config, camera_name,
-            width, height, **kwargs,
+            width, height, joint_damping_compensation, **kwargs,
         )
         if robot not in ROBOTS:
             raise ValueError(f"unknown robot {robot!r}; allowed: {sorted(ROBOTS)}")
@@ -299,6 +314,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         self.controller_type = controller
         self.lift_timeout = float(lift_timeout)
         self.reset_noise_scale = float(reset_noise_scale)
+        self.joint_damping_compensation = bool(joint_damping_compensation)
 
         obs_dim = 22 + 2 * self.n_lookahead
         observation_space = Box(low=-np.inf, high=np.inf, shape=(obs_dim,), dtype=np.float64)
@@ -343,16 +359,30 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
                 m, "pen_tip", dofs=range(7), posture=self._seed_q,
                 orientation_stiffness=orientation_stiffness, posture_stiffness=posture_stiffness,
                 posture_damping=posture_damping, refresh_every=dynamics_refresh,
+                compensate_joint_damping=self.joint_damping_compensation,
             )
         else:
             self.controller = OperationalSpaceImpedance(
                 m, "pen_tip", dofs=range(7), posture=self._seed_q,
                 orientation_stiffness=orientation_stiffness, posture_stiffness=posture_stiffness,
-                posture_damping=posture_damping,
+                posture_damping=posture_damping, compensate_joint_damping=self.joint_damping_compensation,
             )
             MujocoCartesianImpedance(m, "pen_tip", dofs=range(7), orientation_stiffness=orientation_stiffness).disable(self.data)
         self._motors = np.arange(7)
         self._jac = np.zeros((3, m.nv))
+        # views into data made once (MjData buffers never move) and scratch buffers of _get_obs
+        d = self.data
+        self._qpos7, self._qvel7, self._qvel_all = d.qpos[:7], d.qvel[:7], d.qvel
+        self._qfrc_actuator7 = d.qfrc_actuator[:7]
+        self._tip_xpos = d.site_xpos[self._tip_site]
+        self._sensordata = d.sensordata
+        self._pv = np.zeros((2, 3))
+        self._pv0, self._pv1 = self._pv[0], self._pv[1]
+        self._tipvel_b = np.zeros((2, 3))
+        self._tip_row = self._tipvel_b[0]
+        self._tipvel_flat = self._tipvel_b.reshape(6)
+        self._obs_extra = np.zeros(2)
+        self._path_cache: dict[tuple, tuple] = {}
         self._ik_data = mujoco.MjData(m)
         self._ik_cache: dict[tuple, np.ndarray] = {}
         self._qfrc = np.zeros(m.nv)
@@ -471,12 +501,20 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         if source not in SOURCES:
             raise ValueError(f"unknown source {source!r}; allowed: {SOURCES}")
         scale = float(task["scale"])
-        path = letter_path(task["letter"], source, scale, self.n_steps + 1)
+        key = (str(task["letter"]), source, scale)
+        cached = self._path_cache.get(key)
+        if cached is None:  # letter look-up and resampling are done once per task, not at every reset
+            path = letter_path(task["letter"], source, scale, self.n_steps + 1)
+            path.setflags(write=False)
+            ext = np.concatenate([path, np.repeat(path[-1:], self.n_lookahead * self.lookahead_stride + 1, axis=0)])
+            n_rows = len(ext) - self.n_lookahead * self.lookahead_stride
+            # row t: the next n_lookahead target points seen from step t (observation entries 22-...)
+            look = ext[np.arange(n_rows)[:, None] + self._look_idx[None, :]].reshape(n_rows, 2 * self.n_lookahead)
+            cached = self._path_cache[key] = (path, ext, look, [tuple(r) for r in path.tolist()])
         self._letter = str(task["letter"])
         self._source = source
         self._scale = scale
-        self._target = path
-        self._target_ext = np.concatenate([path, np.repeat(path[-1:], self.n_lookahead * self.lookahead_stride + 1, axis=0)])
+        self._target, self._target_ext, self._look_table, self._target_rows = cached
         pos, R = self._board_pos_preset.copy(), self._board_R_preset.copy()
         if board is not None:
             if not isinstance(board, dict) or set(board) - {"position", "rpy"}:
@@ -515,6 +553,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         self.data.mocap_pos[self._board_body_mocap] = pos
         self.data.mocap_quat[self._board_body_mocap] = quat
         self._bp, self._bR = pos, R
+        self._bp_list, self._bR_rows = pos.tolist(), R.tolist()
 
     def _solve_ik(self, p_world: np.ndarray, pen_dir: np.ndarray) -> np.ndarray:
         key = (self.robot, tuple(np.round(p_world, 9)), tuple(np.round(pen_dir, 9)))
@@ -584,24 +623,31 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
                                     R_ref=self.data.site_xmat[self._tip_site].reshape(3, 3).copy())
         self._R_ref0 = self.data.site_xmat[self._tip_site].reshape(3, 3).copy()
         self._R_ref0_board = R.T @ self._R_ref0
+        # set_state's mj_forward ran with the actuator gains the controller left in the model at
+        # the end of the previous episode; recompute so the first observation's contact force
+        # comes from this episode's controller (same seed, same episode, in any instance).
+        mujoco.mj_forward(self.model, self.data)
         return self._get_obs()
 
     def _get_obs(self) -> np.ndarray:
         """Observation after a step. ``mj_step`` leaves kinematics from the start of its last
         sub-step; positions are refreshed here (``mj_kinematics`` + ``mj_comPos``), the
-        contact force is that of the last sub-step (<= 2 ms old)."""
+        contact force is that of the last sub-step (<= 2 ms old). Written into preallocated
+        buffers (views into ``data`` are made once) and concatenated into a new array."""
         m, d = self.model, self.data
         mujoco.mj_kinematics(m, d)
         mujoco.mj_comPos(m, d)
         mujoco.mj_jacSite(m, d, self._jac, None, self._tip_site)
-        R = self._bR
-        tip_b = (d.site_xpos[self._tip_site] - self._bp) @ R
-        self._fn = float(d.sensordata[self._touch_adr])  # MuJoCo touch sensor at the pen tip
-        self._tip_b = tip_b
-        return np.concatenate(
-            (d.qpos[:7], d.qvel[:7], tip_b, (self._jac @ d.qvel) @ R, (self._fn, self._t / self.n_steps),
-             self._target_ext[self._t + self._look_idx].ravel())
-        )
+        pv = self._pv
+        np.subtract(self._tip_xpos, self._bp, out=self._pv0)
+        np.dot(self._jac, self._qvel_all, out=self._pv1)
+        np.dot(pv, self._bR, out=self._tipvel_b)  # rows: tip position, tip velocity, in the board frame (u, v, n)
+        self._fn = fn = float(self._sensordata[self._touch_adr])  # MuJoCo touch sensor at the pen tip
+        self._tip_b = self._tip_row.copy()
+        extra = self._obs_extra
+        extra[0] = fn
+        extra[1] = self._t / self.n_steps
+        return np.concatenate((self._qpos7, self._qvel7, self._tipvel_flat, extra, self._look_table[self._t]))
 
     def _push_force(self, k: int) -> np.ndarray:
         f = np.zeros(3)
@@ -613,27 +659,32 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         return f
 
     def step(self, action: np.ndarray):
-        a = np.asarray(action, dtype=np.float64)
+        # Scalar code for the 2-7 action entries and 3-vectors: numpy's per-call overhead on tiny
+        # arrays is what an env step of this size spends its time on (see iocgym bench env-speed).
+        a = action
+        if type(a) is not np.ndarray or a.dtype.char not in "fd":
+            a = np.asarray(action, dtype=np.float64)
         if a.shape != self._act_shape:
             raise ValueError(f"action must have shape {self._act_shape}, got {a.shape}")
-        if not np.isfinite(a).all():
+        al = a.tolist()
+        if not math.isfinite(sum(al)) and not all(map(math.isfinite, al)):
             raise ValueError(f"action contains NaN or infinite values: {a}; actions must be finite (clipped to [-1, 1])")
-        a = a.clip(-1.0, 1.0)
+        if min(al) < -1.0 or max(al) > 1.0:
+            al = [-1.0 if x < -1.0 else (1.0 if x > 1.0 else x) for x in al]
         d = self.data
         if self._tilt is not None:
             pos, R = self._board_pose(self._t * self._dt)
             self._apply_board(pos, R)  # mocap pose: acts on contacts from the next sub-step on
-        R, bp = self._bR, self._bp
+        R = self._bR
         x_ref_b = None
         K_b = None
         if self.action_type == "torque":
-            tau = a * self._tau_max
-            if self.torque_gravity_compensation:
-                tau += self.controller.bias(d)  # gravity itself is MuJoCo's gravcomp
+            tau = np.array(al) * self._tau_max
+            if self.torque_gravity_compensation:  # Coriolis (gravity itself is MuJoCo's gravcomp)
+                tau += d.qfrc_bias[:7] - d.qfrc_gravcomp[:7]
             d.ctrl[:7] = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
         else:
             hw = self.workspace_half_size
-            al = a.tolist()
             xu, xv = al[0] * hw, al[1] * hw
             if self.action_type == "cartesian":
                 k1, k2 = self._cart_k
@@ -645,55 +696,86 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
                 theta = al[4] * (math.pi / 2.0)
                 f_n = (al[5] + 1.0) * 0.5 * self.normal_force_range[1]
                 k_n = k_lo * ratio ** ((al[6] + 1.0) * 0.5)
-            c, s_ = math.cos(theta), math.sin(theta)
-            E = R @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])  # principal axes, world
-            x_ref_w = R @ np.array([xu, xv, 0.0]) + bp
-            k3 = np.array([k1, k2, k_n])
+            (R00, R01, R02), (R10, R11, R12), (R20, R21, R22) = self._bR_rows
+            b0, b1, b2 = self._bp_list
+            # reference point in the world: R (xu, xv, 0) + board origin
+            x_ref_w = (R00 * xu + R01 * xv + b0, R10 * xu + R11 * xv + b1, R20 * xu + R21 * xv + b2)
+            # reference velocity / acceleration by differences, in board coordinates (u, v, n);
+            # a tilting board moves the world reference, so there they are world differences
             xd_ref = xdd_ref = None
-            if self.reference_velocity and self._x_ref_prev is not None:
-                xd_ref = (x_ref_w - self._x_ref_prev) * self._inv_dt
-                speed = math.sqrt(xd_ref @ xd_ref)
+            tilt = self._tilt is not None
+            x_cur = x_ref_w if tilt else (xu, xv, 0.0)
+            prev = self._x_ref_prev
+            if self.reference_velocity and prev is not None:
+                inv_dt = self._inv_dt
+                v0, v1, v2 = (x_cur[0] - prev[0]) * inv_dt, (x_cur[1] - prev[1]) * inv_dt, (x_cur[2] - prev[2]) * inv_dt
+                speed = math.sqrt(v0 * v0 + v1 * v1 + v2 * v2)
                 if speed > self.max_reference_speed:
-                    xd_ref *= self.max_reference_speed / speed
-                if self.reference_acceleration and self._xd_ref_prev is not None:
-                    xdd_ref = (xd_ref - self._xd_ref_prev) * self._inv_dt
-                    acc = math.sqrt(xdd_ref @ xdd_ref)
+                    f = self.max_reference_speed / speed
+                    v0, v1, v2 = v0 * f, v1 * f, v2 * f
+                xd_ref = (v0, v1, v2)
+                pv = self._xd_ref_prev
+                if self.reference_acceleration and pv is not None:
+                    w0, w1, w2 = (v0 - pv[0]) * inv_dt, (v1 - pv[1]) * inv_dt, (v2 - pv[2]) * inv_dt
+                    acc = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
                     if acc > self.max_reference_acceleration:
-                        xdd_ref *= self.max_reference_acceleration / acc
-            self._x_ref_prev = x_ref_w
+                        f = self.max_reference_acceleration / acc
+                        w0, w1, w2 = w0 * f, w1 * f, w2 * f
+                    xdd_ref = (w0, w1, w2)
+            self._x_ref_prev = x_cur
             self._xd_ref_prev = xd_ref
-            R_ref = R @ self._R_ref0_board if self._tilt is not None else self._R_ref0
-            force = R[:, 2] * (-f_n)
-            if self.controller_type == "mujoco":
-                self.controller.set(d, x_ref_w, k3, E, xd_ref=xd_ref, xdd_ref=xdd_ref, force=force, R_ref=R_ref,
-                                    compensate_coriolis=True)
+            xd_b, xdd_b = xd_ref, xdd_ref
+            if tilt:  # world -> board coordinates of the current board
+                R_ref = R @ self._R_ref0_board
+                if xd_ref is not None:
+                    v0, v1, v2 = xd_ref
+                    xd_b = (R00 * v0 + R10 * v1 + R20 * v2, R01 * v0 + R11 * v1 + R21 * v2, R02 * v0 + R12 * v1 + R22 * v2)
+                if xdd_ref is not None:
+                    v0, v1, v2 = xdd_ref
+                    xdd_b = (R00 * v0 + R10 * v1 + R20 * v2, R01 * v0 + R11 * v1 + R21 * v2, R02 * v0 + R12 * v1 + R22 * v2)
             else:
+                R_ref = self._R_ref0
+            if self.controller_type == "mujoco":
+                # pressing force f_n along -n; velocity and inertial feed-forward of the reference
+                self.controller.set_planar(d, x_ref_w, (k1, k2, k_n), R, theta, xd_ref=xd_b, xdd_ref=xdd_b,
+                                           force=(0.0, 0.0, -f_n), R_ref=R_ref, compensate_coriolis=True)
+            else:
+                c, s_ = math.cos(theta), math.sin(theta)
+                E = R @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])  # principal axes, world
+                k3 = np.array([k1, k2, k_n])
+                xd_w = None if xd_ref is None else (np.array(xd_ref) if tilt else R @ np.array(xd_b))
                 tau = self.controller.torque(
-                    d, x_ref_w, (E * k3) @ E.T, xd_ref=xd_ref, force=force, R_ref=R_ref, principal=(k3, E), check=False
+                    d, np.array(x_ref_w), (E * k3) @ E.T, xd_ref=xd_w, force=R[:, 2] * (-f_n), R_ref=R_ref,
+                    principal=(k3, E), check=False
                 )
                 d.ctrl[:7] = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
             x_ref_b = (xu, xv)
             K_b = (k1, k2, theta, f_n, k_n)
-        push_b = self._push_force(self._t) if self._pushes else self._zero3
-        if self._push_active or push_b.any():
-            self._qfrc[:] = 0.0
-            if push_b.any():
-                mujoco.mj_applyFT(self.model, d, R @ push_b, self._zero3, d.site_xpos[self._tip_site], self._pen_body, self._qfrc)
-            d.qfrc_applied[:] = self._qfrc
-            self._push_active = bool(push_b.any())
+        if self._pushes or self._push_active:
+            push_b = self._push_force(self._t) if self._pushes else self._zero3
+            pushing = bool(push_b.any())
+            if self._push_active or pushing:
+                self._qfrc[:] = 0.0
+                if pushing:
+                    mujoco.mj_applyFT(self.model, d, R @ push_b, self._zero3, d.site_xpos[self._tip_site], self._pen_body, self._qfrc)
+                d.qfrc_applied[:] = self._qfrc
+                self._push_active = pushing
+        else:
+            push_b = self._zero3
         mujoco.mj_step(self.model, d, nstep=self.frame_skip)
         self._t += 1
         obs = self._get_obs()
         target = self._target[self._t]
-        tu, tv, tn = self._tip_b.tolist()
-        e_u, e_v = tu - target[0], tv - target[1]
+        g0, g1 = self._target_rows[self._t]
+        tu, tv, tn = self._tip_row.tolist()
+        e_u, e_v = tu - g0, tv - g1
         err2 = e_u * e_u + e_v * e_v
         in_contact = tn < self.contact_distance
         self._lift_time = 0.0 if in_contact else self._lift_time + self._dt
         tracking_cost = self.tracking_weight * err2
         lift_penalty = 0.0 if in_contact else self.lift_weight
         # total actuation torque (joint motors + Cartesian impedance actuators), normalized
-        tau_rel = d.qfrc_actuator[:7] / self._tau_max
+        tau_rel = self._qfrc_actuator7 / self._tau_max
         effort = self.effort_weight * float(tau_rel @ tau_rel) / 7.0
         reward = -(tracking_cost + lift_penalty + effort)
         terminated = bool(self._t >= self.n_steps or self._lift_time > self.lift_timeout)

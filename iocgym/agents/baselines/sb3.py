@@ -25,6 +25,7 @@ builds environments with ``gymnasium.make``.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import time
@@ -35,7 +36,7 @@ except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI
 from copy import deepcopy
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -54,6 +55,24 @@ def _import_torch():
     import torch
 
     return torch
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """``torch.set_num_threads(n)`` inside the block, the previous count restored after it.
+
+    Small MLP forward passes are ~20x slower with 2 intra-op threads on a loaded 2-core machine
+    than with 1, so :meth:`SB3Agent.act` runs under the agent's ``n_threads`` too."""
+    torch = _import_torch()
+    previous = torch.get_num_threads()
+    if previous == int(n):
+        yield
+        return
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 def load_hyperparams_file(path: str | os.PathLike | None = None) -> dict[str, Any]:
@@ -510,12 +529,15 @@ class SB3Agent:
         return self._policy
 
     def act(self, obs: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
-        """:class:`Policy` protocol: the deterministic action for ``obs`` (one or a batch)."""
-        return self.policy.act(obs)
+        """:class:`Policy` protocol: the deterministic action for ``obs`` (one or a batch), computed
+        with ``n_threads`` torch threads."""
+        with torch_threads(self.n_threads):
+            return self.policy.act(obs)
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
-        """SB3's ``predict``, with the training observation normalization applied."""
-        return self.policy.predict(obs, state, episode_start, deterministic)
+        """SB3's ``predict``, with the training observation normalization applied (``n_threads`` torch threads)."""
+        with torch_threads(self.n_threads):
+            return self.policy.predict(obs, state, episode_start, deterministic)
 
     def evaluate(self, n_episodes: int | None = None, seed: int | None = None, deterministic: bool = True) -> EvalResult:
         """Evaluate with SB3's ``evaluate_policy``: episode ``i`` starts from ``reset(seed=seed + i)``.

@@ -1,0 +1,85 @@
+"""``iocgym bench image-motion-data``: throughput of the 5.6.1 image / joint-motion generator.
+
+Times :func:`iocgym.datasets.image_motion.build_image_motion` (UJI v1 single-stroke letters ->
+iLQR joint motion -> 147 RBF coefficients -> FK pen path -> 28x28 image) on the same work with
+1 worker and with ``--jobs`` workers (default 2), in pairs per second, and projects the time of
+the full-size set (every single-stroke UJI v1 character x 1000 pairs, ~59,000 pairs; the thesis
+has ~70,000). Two stages are timed separately:
+
+* ``originals``: pairs of human samples only (letter -> iLQR -> RBF -> image);
+* ``augmented``: the originals of a few writers (``writers``) each augmented to ``n_per_char``
+  pairs per character by sigma-lognormal perturbation, which adds one lognormal extraction per
+  original (:class:`~iocgym.datasets.image_motion.LognormalPerturbation`); the full-size set is
+  ~1.6 % originals with ~60 augmentations each, close to this mix, so its rate is what the
+  projection uses.
+
+The UJI files are loaded and the worker pool is started once before timing. Wall times on a
+shared machine are inflated by other processes; the speed-up is a ratio from the same run.
+Options (``--set key=value``): ``chars`` (default ``"aeoS2"``, quick ``"eo2"``), ``writers``
+(comma-separated, of the augmented stage; default ``w01,w02``, quick ``w01``), ``n_per_char``
+(pairs per character of the augmented stage; default 100, quick 30), ``uji_root``.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note
+
+DESCRIPTION = "pairs/s of the 5.6.1 letter-image / Baxter joint-motion generator (1 vs N workers) and the full-size projection"
+PROTOCOL = None
+DEFAULT_AGENTS: list[str] = []
+COLUMNS = ["stage", "workers", "pairs", "seconds", "pairs/s", "speed-up"]
+_OPTIONS = {"chars", "n_per_char", "uji_root", "writers"}
+FULL_PER_CHAR = 1000
+
+
+def run(config: BenchmarkConfig) -> BenchmarkResult:
+    """Time the generator (see the module docstring)."""
+    from threadpoolctl import threadpool_limits
+
+    from iocgym.datasets import image_motion as im
+    from iocgym.datasets.uji import load_uji
+
+    unknown = sorted(set(config.options) - _OPTIONS)
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
+    chars = str(config.options.get("chars", "eo2" if config.quick else "aeoS2"))
+    n_aug = int(config.options.get("n_per_char", 30 if config.quick else 100))
+    writers = str(config.options.get("writers", "w01" if config.quick else "w01,w02")).split(",")
+    workers = max(2, int(config.n_jobs)) if config.n_jobs != -1 else (os.cpu_count() or 2)
+    characters = load_uji(1, root=config.options.get("uji_root"))
+    singles = im.single_stroke_characters(characters, chars)
+    n_orig = {c: sum(1 for s in singles if s.label == c) for c in chars}
+    n_orig_per_char = min(n_orig.values())
+    few = [c for c in characters if c.writer in set(writers)]
+    n_few = len(im.single_stroke_characters(few, chars))
+    rows: list[dict[str, Any]] = []
+    rates: dict[tuple[str, int], float] = {}
+    from joblib import Parallel, delayed
+
+    Parallel(n_jobs=workers, backend="loky")(delayed(abs)(i) for i in range(workers))  # start the pool
+    stages = [("originals", characters, n_orig_per_char), ("augmented", few, n_aug)]
+    for stage, source, per_char in stages:
+        for n_jobs in (1, workers):
+            with threadpool_limits(1), Timer() as t:
+                pairs = im.build_image_motion(source, n_per_char=per_char, chars=chars, seed=config.seed,
+                                              n_jobs=n_jobs, progress=config.progress)
+            rate = len(pairs) / t.seconds
+            rates[stage, n_jobs] = rate
+            rows.append({"stage": stage, "workers": n_jobs, "pairs": len(pairs), "seconds": t.seconds,
+                         "pairs/s": rate, "speed-up": rate / rates[stage, 1]})
+    all_labels = {c.label for c in im.single_stroke_characters(characters)}
+    full = len(all_labels) * FULL_PER_CHAR
+    rate = rates["augmented", workers]
+    notes = [
+        f"characters {chars}; originals stage: {n_orig_per_char} UJI samples per character; augmented stage: "
+        f"{n_few} originals of writer(s) {','.join(writers)} augmented to {n_aug} pairs per character",
+        f"full size: {len(all_labels)} single-stroke characters x {FULL_PER_CHAR} = {full} pairs; projected "
+        f"{full / rate / 3600:.2f} h with {workers} workers at the augmented rate ({rate:.1f} pairs/s)",
+        f"load average at the end {os.getloadavg()[0]:.1f}: wall times on a shared machine are inflated",
+        machine_note(),
+    ]
+    result = BenchmarkResult("image-motion-data", rows, COLUMNS, notes)
+    return finish(result, config.out, echo=True)

@@ -1,0 +1,693 @@
+"""Benchmark ``image-to-motion``: the associative VAE against GMM baselines (thesis 5.6, Fig. 5.6-5.12).
+
+Data: :func:`iocgym.datasets.image_motion.load_image_motion` (UJI v1 single-stroke letters and
+digits -> Baxter joint motion by iLQR -> 147 RBF coefficients, paired with the 28 x 28 image the
+motion draws; sigma-lognormal augmentation), split by origin group (an augmented copy never sits
+on the other side of its original) into train and a held-out test split.
+
+1. **Model selection.** ``assoc-vae`` (:class:`iocgym.agents.assoc_vae.AssocVAE`) is fitted for every
+   (latent size, lambda) of a small grid; every fit early-stops on the same group-wise validation
+   split of the training data, and the pair with the lowest *validation* image -> motion reconstruction error
+   (standardized coefficients, through the shared latent) is kept (``grid.md``). GMMs
+   (``gmm-full``, ``gmm-diag``, ``gmm-full-pca``, ``gmm-diag-pca``) pick their number of components
+   by BIC on the training data (Fig. 5.6, ``fig5_6_bic.png``).
+2. **Fig. 5.9** motion prediction error on the test split: Euclidean distance in the 147-D
+   coefficient space, mean and sd per method; training time and image -> motion latency per sample.
+3. **Fig. 5.7** images and Cartesian pen paths decoded along the first two latent axes in
+   [-5, 5] (the other coordinates 0), and how far those paths leave the writing surface.
+4. **Fig. 5.10** occluded input: one random quadrant of each held-out letter is blanked; the latent
+   is searched by CEM (eq. 5.14, 20 iterations x 20 samples); a recognizer (:class:`LetterRecognizer`,
+   a small CNN trained on the augmented *unoccluded training* images, same-shape characters merged,
+   :data:`SAME_SHAPE_CLASSES`) classifies the clean, the occluded and the recovered test images;
+   "class kept" is reported among the letters it recognizes when clean and over all of them.
+5. **Fig. 5.11-5.12** posterior trajectory optimization on the novel symbols: CEM on the pixel
+   error of the image the motion draws (the fast kinematic :func:`draw_images`), seeded by each
+   initializer: ``straight-line`` (joint-space line between the mean start and end poses of the
+   training motions), ``assoc-vae full`` (50 samples over the coefficients), ``assoc-vae latent``
+   (20 samples over the latent) and every GMM (50 samples over the coefficients). Same CEM
+   settings (iterations, initial spread, temperature) for all.
+
+**Coefficient conditioning.** The 20 normalized RBFs plus the linear feature are nearly collinear
+(condition ~9,300); since generator version 3 the data set's coefficients are a small ridge fit
+towards each trajectory's mean posture (:data:`iocgym.datasets.image_motion.MOTION_RIDGE`), so the
+Euclidean coefficient error of Fig. 5.9 measures trajectory differences instead of swings along
+the invisible direction. ``refit_ridge`` (default 0 = off) re-fits a set loaded with ``dataset``
+that was made by an older generator the same way; the joint-trajectory RMS error, which does not
+depend on the coefficient basis, is reported as well.
+
+Options (``--set key=value``): ``dataset`` (path of a saved :class:`ImageMotionPairs` ``.npz`` to
+use instead of :func:`load_image_motion`), ``redraw`` (only for such an old ``dataset``: re-draw every image and
+pen path from its motion with the current :func:`draw_images` / :func:`motions_to_paths`, so that
+it agrees with the drawing used as the posterior cost; fresh sets already do; default false),
+``refit_ridge`` (see above; default 0 = keep the coefficients as generated), ``n_per_char`` (pairs per character; 30, quick 8), ``chars``
+(default all single-stroke labels; quick ``aos2``), ``data_home`` (dataset cache folder),
+``latent_grid`` (``8,16``; quick ``2,4``), ``lambda_grid`` (``1,10``; quick ``1``), ``lr`` (1e-3;
+the thesis's 1e-4 needs ~10x the epochs), ``max_epochs`` (300; quick 25), ``n_occluded`` (held-out
+letters in the occlusion test; 300, quick 10), ``recognizer_epochs`` (30, quick 4),
+``early_stopping`` (the AssocVAE validation score: ``loss`` = eq. 5.12, default;
+``reconstruction`` = image BCE + motion NLL; ``reconstruction+cross`` = those + the image -> motion
+NLL; on the n_per_char=40 set the three restore models with validation image BCE 203 / 235 / 207
+and image -> motion MSE 0.479 / 0.513 / 0.491: training longer only overfits), ``patience`` (30;
+quick the agent's 6), ``motion_std`` (sigma of the Gaussian motion decoder in scaled units, 0.3:
+with latent 8 / 16, lambda 1, validation image BCE 203 / 197 at 0.1, 186 / 183 at 0.3, 173 (latent
+8) at 1.0, and image -> motion MSE 0.479 / 0.453, 0.476 / 0.442, 0.523: 0.3 is best or close on both), ``posterior_iter`` (20; quick 6), ``symbols``
+(comma list of novel symbols; quick ``square``), ``posterior_gmms`` (also seed the posterior
+optimization with every GMM; true, quick false), ``torch_threads`` (1).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+
+DESCRIPTION = "Ch. 5.6: associative VAE vs GMMs: image -> Baxter motion, occluded input, posterior CEM (Fig. 5.6-5.12)"
+PROTOCOL = "ImageToMotion"
+DEFAULT_AGENTS = ["assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag-pca"]
+OPTIONS = ("dataset", "redraw", "refit_ridge", "n_per_char", "chars", "data_home", "latent_grid", "lambda_grid", "lr", "max_epochs", "n_occluded",
+           "recognizer_epochs", "early_stopping", "patience", "motion_std", "posterior_iter", "symbols", "posterior_gmms", "torch_threads")
+COLUMNS = ["figure", "method", "case", "metric", "value", "sd", "n"]
+QUICK_CHARS = "aos2"
+CHECKPOINTS = (3, 8, 13, 18)
+
+
+def _limit_threads() -> Any:
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover
+        return None
+    return threadpool_limits(1)
+
+
+def _floats(value: Any) -> list[float]:
+    items = value.split(",") if isinstance(value, str) else list(np.atleast_1d(value))
+    try:
+        return [float(v) for v in items if str(v).strip()]
+    except ValueError:
+        raise ValueError(f"expected a comma list of numbers, got {value!r}") from None
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+SAME_SHAPE_CLASSES = ("cC", "kK", "oO0", "pP", "sS", "uU", "vV", "wW", "xX", "zZ", "lIi", "jJ")
+"""Characters whose single-stroke glyphs are the same shape once the image pipeline has normalized
+size and position (so no image recognizer can tell them apart): the case pairs c/C, k/K, o/O (and
+the digit 0), p/P, s/S, u/U, v/V, w/W, x/X, z/Z, the vertical bars l/I/dotless i (a single-stroke
+``i`` has no dot) and the dotless j/J. Each group is one class of the Fig. 5.10 recognizer, named
+after its first member."""
+
+
+def merge_same_shape(labels: np.ndarray) -> np.ndarray:
+    """Map every label to its :data:`SAME_SHAPE_CLASSES` representative (others unchanged)."""
+    table = {c: group[0] for group in SAME_SHAPE_CLASSES for c in group}
+    return np.asarray([table.get(str(lab), str(lab)) for lab in np.asarray(labels)], dtype=str)
+
+
+class LetterRecognizer:
+    """The Fig. 5.10 recognizer: a small CNN on 28 x 28 images, trained with shift/scale/rotation augmentation.
+
+    Three 3x3 conv layers (32, 64, 64 channels, ReLU, 2x2 max pooling) -> 128 ReLU (dropout 0.3) ->
+    one logit per class; Adam (lr 1e-3, batch 64) for ``n_epochs`` epochs on random affine
+    copies of the training images (scale 0.85-1.15, aspect 0.85-1.15, rotation +-0.2 rad, shift
+    +-6 % of the side), as the thesis's recognizer is trained on unoccluded images only. Labels
+    are merged by :func:`merge_same_shape` (set ``merge=False`` to keep every character).
+    """
+
+    def __init__(self, n_epochs: int = 30, merge: bool = True, n_threads: int = 1, random_state: int = 0) -> None:
+        self.n_epochs = n_epochs
+        self.merge = merge
+        self.n_threads = n_threads
+        self.random_state = random_state
+
+    def _labels(self, labels: np.ndarray) -> np.ndarray:
+        return merge_same_shape(labels) if self.merge else np.asarray(labels, dtype=str)
+
+    @staticmethod
+    def _net(n_classes: int) -> Any:
+        import torch.nn as nn
+
+        return nn.Sequential(
+            nn.Conv2d(1, 32, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(32, 64, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Flatten(), nn.Linear(64 * 3 * 3, 128), nn.ReLU(), nn.Dropout(0.3), nn.Linear(128, n_classes))
+
+    @staticmethod
+    def _augment(x: Any, gen: Any) -> Any:
+        import torch
+        import torch.nn.functional as F
+
+        n = x.shape[0]
+        sc = torch.empty(n).uniform_(0.85, 1.15, generator=gen)
+        asp = torch.empty(n).uniform_(0.85, 1.15, generator=gen)
+        rot = torch.empty(n).uniform_(-0.2, 0.2, generator=gen)
+        theta = torch.zeros(n, 2, 3)
+        theta[:, 0, 0], theta[:, 0, 1] = sc * asp * torch.cos(rot), -sc * torch.sin(rot)
+        theta[:, 1, 0], theta[:, 1, 1] = sc * asp * torch.sin(rot), sc * torch.cos(rot)
+        theta[:, :, 2] = torch.empty(n, 2).uniform_(-0.12, 0.12, generator=gen)
+        grid = F.affine_grid(theta, list(x.shape), align_corners=False)
+        return F.grid_sample(x, grid, align_corners=False)
+
+    def fit(self, images: np.ndarray, labels: np.ndarray) -> "LetterRecognizer":
+        """Train on ``(n, 28, 28)`` images in [0, 1] and their character labels; returns self."""
+        import time as _time
+
+        import torch
+        import torch.nn.functional as F
+
+        images = np.asarray(images, dtype=np.float32)
+        if images.ndim != 3 or images.shape[1:] != (28, 28):
+            raise ValueError(f"images must have shape (n, 28, 28), got {images.shape}")
+        y = self._labels(labels)
+        if len(y) != len(images):
+            raise ValueError(f"{len(images)} images but {len(y)} labels")
+        self.classes_ = np.unique(y)
+        t0 = _time.perf_counter()
+        old = torch.get_num_threads()
+        torch.set_num_threads(int(self.n_threads))
+        try:
+            with torch.random.fork_rng(devices=[]):
+                torch.manual_seed(int(self.random_state))
+                gen = torch.Generator().manual_seed(int(self.random_state) + 1)
+                net = self._net(len(self.classes_))
+                opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+                X = torch.from_numpy(images[:, None])
+                Y = torch.from_numpy(np.searchsorted(self.classes_, y))
+                for _ in range(int(self.n_epochs)):
+                    net.train()
+                    perm = torch.randperm(len(X), generator=gen)
+                    for b in range(0, len(X), 64):
+                        idx = perm[b:b + 64]
+                        loss = F.cross_entropy(net(self._augment(X[idx], gen)), Y[idx])
+                        opt.zero_grad(set_to_none=True)
+                        loss.backward()
+                        opt.step()
+                net.eval()
+        finally:
+            torch.set_num_threads(old)
+        self.net_ = net
+        self.fit_time_s_ = _time.perf_counter() - t0
+        return self
+
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        """The (merged) class of each ``(n, 28, 28)`` image."""
+        import torch
+
+        x = torch.from_numpy(np.asarray(images, dtype=np.float32).reshape(-1, 1, 28, 28))
+        with torch.no_grad():
+            return self.classes_[self.net_(x).argmax(1).numpy()]
+
+    def score(self, images: np.ndarray, labels: np.ndarray) -> float:
+        """Fraction of images whose (merged) class is predicted correctly."""
+        return float(np.mean(self.predict(images) == self._labels(labels)))
+
+
+def occlusion_masks(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` random quadrant occlusions: ``(n, 28, 28)`` bool masks (True = observed) and the quadrants 0-3."""
+    quad = rng.integers(0, 4, n)
+    masks = np.ones((n, 28, 28), dtype=bool)
+    for i, q in enumerate(quad):
+        r, c = divmod(int(q), 2)
+        masks[i, 14 * r:14 * (r + 1), 14 * c:14 * (c + 1)] = False
+    return masks, quad
+
+
+def _fit_vae_grid(train: Any, latents: list[int], lambdas: list[float], lr: float, max_epochs: int,
+                  threads: int, seed: int, quick: bool, config: BenchmarkConfig, early_stopping: str = "loss",
+                  patience: int | None = None, motion_std: float = 0.3) -> tuple[Any, list[dict]]:
+    from iocgym.agents import make
+
+    grid_rows, best, best_score = [], None, np.inf
+    combos = [(k, lam) for k in latents for lam in lambdas]
+    for i, (k, lam) in enumerate(progress(combos, config, "AssocVAE grid")):
+        model = make("assoc-vae", quick=quick, latent_dim=int(k), assoc_weight=float(lam), lr=lr,
+                     max_epochs=max_epochs, n_threads=threads, random_state=seed, early_stopping=early_stopping,
+                     motion_std=float(motion_std),
+                     **({} if patience is None else {"patience": int(patience)}),
+                     progress=config.progress).fit(train.images, train.motions, groups=train.groups)
+        h, b = model.history_, model.best_epoch_
+        score = float(h["val_cross_motion_mse"][b])
+        grid_rows.append({"latent_dim": int(k), "lambda": float(lam), "val_image_to_motion_mse": score,
+                          "val_motion_mse": float(h["val_motion_mse"][b]), "val_image_bce": float(h["val_image_bce"][b]),
+                          "val_assoc": float(h["val_assoc"][b]), "epochs": model.n_epochs_, "best_epoch": b,
+                          "fit_time_s": model.fit_time_s_})
+        if score < best_score:
+            best, best_score = model, score
+    return best, grid_rows
+
+
+def _latency(model: Any, images: np.ndarray, repeats: int = 10) -> tuple[float, float]:
+    """(batched ms per sample over ``images``, ms for a single image)."""
+    t0 = time.perf_counter()
+    model.predict(images)
+    batched = (time.perf_counter() - t0) / len(images) * 1e3
+    t0 = time.perf_counter()
+    for i in range(repeats):
+        model.predict(images[i % len(images)][None])
+    single = (time.perf_counter() - t0) / repeats * 1e3
+    return batched, single
+
+
+def _plot_latent_walk(path: Any, vae: Any, paths_fn: Any, n: int = 7) -> float:
+    """Fig. 5.7: decoded images and pen paths on a grid of (z1, z2) in [-5, 5]^2; returns the max surface deviation."""
+    from iocgym.datasets.image_motion import surface_deviation
+
+    plt = _plt()
+    k = vae.net_.latent_dim
+    g = np.linspace(-5, 5, n)
+    Z = np.zeros((n * n, k))
+    Z[:, 0] = np.repeat(g, n)
+    if k > 1:
+        Z[:, 1] = np.tile(g, n)
+    imgs = vae.decode_images(Z)
+    motions = vae.decode_motions(Z)
+    paths = paths_fn(motions)
+    dev = float(np.max(np.abs(surface_deviation(motions))))
+    fig, axes = plt.subplots(n, 2 * n, figsize=(2 * n * 1.0, n * 1.0))
+    for idx in range(n * n):
+        r, c = divmod(idx, n)
+        ax = axes[n - 1 - c, r]  # z1 along columns, z2 up the rows
+        ax.imshow(imgs[idx], cmap="gray", vmin=0, vmax=1)
+        ax = axes[n - 1 - c, n + r]
+        p = paths[idx] * 100
+        ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.0)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_facecolor("#f4f4f4")
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle(f"Fig. 5.7: decoded images (left) and pen paths on the surface (right, cm) for z1 (columns), z2 (rows) "
+                 f"in [-5, 5]; latent {k}-D; max |height above surface| {dev * 1e3:.2f} mm", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return dev
+
+
+def _plot_bic(path: Any, gmms: dict[str, Any]) -> None:
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for name, m in gmms.items():
+        ax = axes[1 if name.endswith("pca") else 0]
+        ks = sorted(m.bic_)
+        ax.plot(ks, [m.bic_[k] for k in ks], "o-", label=f"{name} (K={m.n_components_})")
+    for ax, title in zip(axes, ("(a) complete features", "(b) per-modality PCA, 99 % variance")):
+        ax.set_xscale("log")
+        ax.set_xlabel("components K")
+        ax.set_ylabel("BIC (train)")
+        ax.set_title(f"Fig. 5.6 {title}", fontsize=9)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _plot_errors(path: Any, errors: dict[str, np.ndarray]) -> None:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    names = list(errors)
+    ax.bar(range(len(names)), [errors[n].mean() for n in names], yerr=[errors[n].std() for n in names], capsize=4,
+           color=["tab:red" if n == "assoc-vae" else "tab:gray" for n in names])
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels(names, fontsize=8)
+    ax.set_ylabel("|motion - truth| (coefficients, rad)")
+    ax.set_title("Fig. 5.9: image -> motion error on the held-out test split (mean +- sd)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _plot_occlusion(path: Any, cases: list[dict], paths_fn: Any) -> None:
+    plt = _plt()
+    n = len(cases)
+    cols = 2 + len(CHECKPOINTS) + 1
+    fig, axes = plt.subplots(n, cols, figsize=(cols * 1.4, n * 1.4), squeeze=False)
+    for r, case in enumerate(cases):
+        axes[r, 0].imshow(case["clean"], cmap="gray", vmin=0, vmax=1)
+        axes[r, 1].imshow(np.where(case["mask"], case["clean"], 0.35), cmap="gray", vmin=0, vmax=1)
+        hist = case["result"].history_images
+        for j, it in enumerate(CHECKPOINTS):
+            axes[r, 2 + j].imshow(hist[min(it, len(hist) - 1)], cmap="gray", vmin=0, vmax=1)
+        p = paths_fn(case["result"].motion[None])[0] * 100
+        ax = axes[r, -1]
+        ax.plot(p[:, 0], p[:, 1], lw=1.0)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_facecolor("#f4f4f4")
+        axes[r, 0].set_ylabel(f"{case['label']} -> {case['pred']}", fontsize=8)
+    titles = ["clean", "input"] + [f"iter {i}" for i in CHECKPOINTS] + ["motion"]
+    for j, t in enumerate(titles):
+        axes[0, j].set_title(t, fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle("Fig. 5.10: occluded quadrant (grey) recovered by latent CEM (eq. 5.14); row label: true -> recognized",
+                 fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str, Any]], targets: dict[str, np.ndarray],
+                    draw: Any, paths_fn: Any) -> None:
+    plt = _plt()
+    symbols = list(runs)
+    cols = min(4, len(symbols))
+    rows = int(np.ceil(len(symbols) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 3.0 * rows), squeeze=False)
+    for i, sym in enumerate(symbols):
+        ax = axes.ravel()[i]
+        for method, res in runs[sym].items():
+            c = res.cost_samples
+            it = np.arange(1, len(c) + 1)
+            line, = ax.plot(it, c.mean(axis=1), label=method, lw=1.2)
+            ax.fill_between(it, c.mean(axis=1) - c.std(axis=1), c.mean(axis=1) + c.std(axis=1),
+                            color=line.get_color(), alpha=0.15)
+        ax.set_title(sym, fontsize=9)
+        ax.set_xlabel("CEM iteration")
+        ax.set_ylabel("pixel SSE of the samples")
+    for ax in axes.ravel()[len(symbols):]:
+        ax.axis("off")
+    axes.ravel()[0].legend(fontsize=7)
+    fig.suptitle("Fig. 5.12: sample cost (mean +- sd) of CEM posterior trajectory optimization per initializer", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path_curves, dpi=100)
+    plt.close(fig)
+
+    methods = [m for m in ("assoc-vae full", "assoc-vae latent", "straight-line") if m in runs[symbols[0]]]
+    cols = 1 + len(CHECKPOINTS) + 1
+    nrow = len(symbols) * len(methods)
+    fig, axes = plt.subplots(nrow, cols, figsize=(cols * 1.4, nrow * 1.4), squeeze=False)
+    r = 0
+    for sym in symbols:
+        for method in methods:
+            res = runs[sym][method]
+            axes[r, 0].imshow(targets[sym], cmap="gray", vmin=0, vmax=1)
+            axes[r, 0].set_ylabel(f"{sym}\n{method}", fontsize=6)
+            imgs = draw(res.mean_motions[[min(i, len(res.mean_motions) - 1) for i in CHECKPOINTS]])
+            for j in range(len(CHECKPOINTS)):
+                axes[r, 1 + j].imshow(imgs[j], cmap="gray", vmin=0, vmax=1)
+            p = paths_fn(res.motion[None])[0] * 100
+            axes[r, -1].plot(p[:, 0], p[:, 1], lw=1.0)
+            axes[r, -1].set_aspect("equal", adjustable="datalim")
+            axes[r, -1].set_facecolor("#f4f4f4")
+            r += 1
+    for j, t in enumerate(["target"] + [f"iter {i}" for i in CHECKPOINTS] + ["final path"]):
+        axes[0, j].set_title(t, fontsize=8)
+    for ax in axes.ravel():
+        ax.set_xticks([])
+        ax.set_yticks([])
+    fig.suptitle("Fig. 5.11: images drawn by the proposal mean over CEM iterations, and the final pen path", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path_images, dpi=90)
+    plt.close(fig)
+
+
+def run(config: BenchmarkConfig) -> BenchmarkResult:
+    """Run the benchmark (see the module docstring); writes table.md/csv, grid.md and the PNGs."""
+    from iocgym.agents import assoc_vae as _assoc_vae  # noqa: F401  (torch before anything that may render)
+    from iocgym.agents import get_spec, make
+    from iocgym.agents.posterior_optimization import optimize_motion, pixel_cost, straight_line_motion
+    from iocgym.benchmarks.common import markdown_table
+    from iocgym.datasets.image_motion import (
+        ImageMotionPairs, draw_images, load_image_motion, motions_to_joints, motions_to_paths, novel_symbols, rbf_basis,
+    )
+
+    unknown = sorted(set(config.options) - set(OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown option(s) {unknown} for image-to-motion; allowed: {', '.join(OPTIONS)}")
+    o, quick = config.options, config.quick
+    n_per_char = int(o.get("n_per_char", 8 if quick else 30))
+    chars = o.get("chars", QUICK_CHARS if quick else None)
+    latents = [int(v) for v in _floats(o.get("latent_grid", "2,4" if quick else "8,16"))]
+    lambdas = _floats(o.get("lambda_grid", "1" if quick else "1,10"))
+    lr = float(o.get("lr", 2e-3 if quick else 1e-3))
+    max_epochs = int(o.get("max_epochs", 25 if quick else 300))
+    n_occ = int(o.get("n_occluded", 10 if quick else 300))
+    rec_epochs = int(o.get("recognizer_epochs", 4 if quick else 30))
+    stop_on = str(o.get("early_stopping", "loss"))
+    motion_std = float(o.get("motion_std", 0.3))
+    patience = int(o["patience"]) if "patience" in o else (None if quick else 30)
+    post_iter = int(o.get("posterior_iter", 6 if quick else 20))
+    threads = int(o.get("torch_threads", 1))
+    post_gmms = str(o.get("posterior_gmms", not quick)).lower() in ("1", "true", "yes")
+    all_symbols = novel_symbols()
+    symbols = [s.strip() for s in str(o.get("symbols", "square" if quick else ",".join(all_symbols))).split(",") if s.strip()]
+    bad = [s for s in symbols if s not in all_symbols]
+    if bad:
+        raise ValueError(f"unknown novel symbol(s) {bad}; available: {', '.join(all_symbols)}")
+    agents = config.agents or list(DEFAULT_AGENTS)
+    for a in agents:
+        if "ImageToMotion" not in get_spec(a).protocols:
+            raise ValueError(f"agent {a!r} does not implement ImageToMotion")
+    if "assoc-vae" not in agents:
+        raise ValueError("the image-to-motion benchmark needs the assoc-vae agent (figures 5.7, 5.10, 5.11)")
+    seed = int(config.seed)
+    rows: list[dict[str, Any]] = []
+    files: list[Any] = []
+    config.out.mkdir(parents=True, exist_ok=True)
+    limiter = _limit_threads()
+    try:
+        with Timer() as t_data:
+            if "dataset" in o:
+                data = ImageMotionPairs.load(o["dataset"])
+                n_per_char = int(np.median(np.unique(data.labels, return_counts=True)[1]))
+            else:
+                data = load_image_motion(n_per_char=n_per_char, chars=chars, seed=seed, data_home=o.get("data_home"),
+                                         progress=config.progress, n_jobs=max(1, config.n_jobs))
+        redraw = str(o.get("redraw", False)).lower() in ("1", "true", "yes")
+        if redraw:
+            data.paths = motions_to_paths(data.motions)
+            data.images = draw_images(data.motions)
+        ridge = float(o.get("refit_ridge", 0.0))
+        if ridge < 0:
+            raise ValueError(f"refit_ridge must be >= 0, got {ridge}")
+        if ridge > 0:
+            joints_raw = motions_to_joints(data.motions)
+            data.motions = np.ascontiguousarray(np.swapaxes(rbf_basis().fit(joints_raw, ridge=ridge), -1, -2)
+                                                .reshape(len(data), -1))
+            refit_rms = float(np.sqrt(np.mean((motions_to_joints(data.motions) - joints_raw) ** 2)))
+        else:
+            refit_rms = 0.0
+        train, test = data.split(test_fraction=0.2, seed=seed)
+        labels = sorted(set(data.labels.tolist()))
+
+        # ---- model selection and fits
+        vae, grid_rows = _fit_vae_grid(train, latents, lambdas, lr, max_epochs, threads, seed, quick, config,
+                                       early_stopping=stop_on, patience=patience, motion_std=motion_std)
+        grid_md = markdown_table(grid_rows, list(grid_rows[0]), [
+            "every fit early-stops on the same group-wise 10 % validation split of the training data; selection: lowest "
+            "val_image_to_motion_mse (image -> latent mean -> motion decoder; mean squared error per coefficient in the model's scaled units: centred, one global scale)"])
+        (config.out / "grid.md").write_text(grid_md)
+        files.append(config.out / "grid.md")
+        models: dict[str, Any] = {"assoc-vae": vae}
+        fit_time = {"assoc-vae": vae.fit_time_s_}
+        for name in progress([a for a in agents if a != "assoc-vae"], config, "baselines"):
+            kwargs = {"random_state": seed} if "random_state" in _params(get_spec(name).resolve()) else {}
+            with Timer() as t:
+                models[name] = make(name, quick=quick, **kwargs).fit(train.images, train.motions, groups=train.groups)
+            fit_time[name] = t.seconds
+
+        # ---- Fig. 5.9: motion prediction on the test split
+        errors: dict[str, np.ndarray] = {}
+        test_joints = motions_to_joints(test.motions)
+        for name, m in models.items():
+            pred = m.predict(test.images)
+            errors[name] = np.linalg.norm(pred - test.motions, axis=1)
+            jerr = np.sqrt(np.mean((motions_to_joints(pred) - test_joints) ** 2, axis=(1, 2)))
+            batched, single = _latency(m, test.images)
+            sel = (f"latent {vae.latent_dim}, lambda {vae.assoc_weight:g}" if name == "assoc-vae"
+                   else f"K={getattr(m, 'n_components_', '?')}")
+            rows.append({"figure": "5.9", "method": name, "case": sel, "metric": "test motion error",
+                         "value": float(errors[name].mean()), "sd": float(errors[name].std()), "n": len(test)})
+            rows.append({"figure": "5.9", "method": name, "case": "", "metric": "test joint-trajectory RMS error (rad)",
+                         "value": float(jerr.mean()), "sd": float(jerr.std()), "n": len(test)})
+            rows.append({"figure": "5.9", "method": name, "case": "", "metric": "fit time (s)", "value": fit_time[name],
+                         "sd": "", "n": len(train)})
+            rows.append({"figure": "5.9", "method": name, "case": "batched / single image",
+                         "metric": "latency (ms/sample)", "value": batched, "sd": single, "n": len(test)})
+        mean_err = np.linalg.norm(train.motions.mean(axis=0) - test.motions, axis=1)
+        rows.append({"figure": "5.9", "method": "mean motion", "case": "reference", "metric": "test motion error",
+                     "value": float(mean_err.mean()), "sd": float(mean_err.std()), "n": len(test)})
+        class_mean = {lab: train.motions[train.labels == lab].mean(axis=0) for lab in set(train.labels.tolist())}
+        known = np.array([lab in class_mean for lab in test.labels])
+        if known.any():
+            cm_err = np.linalg.norm(np.array([class_mean[lab] for lab in test.labels[known]]) - test.motions[known], axis=1)
+            rows.append({"figure": "5.9", "method": "class-mean motion (oracle label)", "case": "reference",
+                         "metric": "test motion error", "value": float(cm_err.mean()), "sd": float(cm_err.std()),
+                         "n": int(known.sum())})
+        gmm_names = [n for n in models if n != "assoc-vae"]
+        if gmm_names:
+            best_gmm = min(gmm_names, key=lambda n: errors[n].mean())
+            rows.append({"figure": "5.9", "method": "assoc-vae", "case": f"vs best GMM ({best_gmm})",
+                         "metric": "error ratio", "value": float(errors["assoc-vae"].mean() / errors[best_gmm].mean()),
+                         "sd": "", "n": len(test)})
+        p = config.out / "fig5_9_motion_error.png"
+        _plot_errors(p, errors)
+        files.append(p)
+        gmms = {n: m for n, m in models.items() if hasattr(m, "bic_")}
+        if gmms:
+            p = config.out / "fig5_6_bic.png"
+            _plot_bic(p, gmms)
+            files.append(p)
+
+        # ---- Fig. 5.7: the latent walk
+        p = config.out / "fig5_7_latent_walk.png"
+        dev = _plot_latent_walk(p, vae, motions_to_paths)
+        files.append(p)
+        rows.append({"figure": "5.7", "method": "assoc-vae", "case": "z1, z2 in [-5, 5]",
+                     "metric": "max |pen height above surface| (mm)", "value": dev * 1e3, "sd": "", "n": 49})
+
+        # ---- Fig. 5.10: occluded input
+        from sklearn.linear_model import LogisticRegression
+
+        recognizer = LetterRecognizer(n_epochs=rec_epochs, n_threads=threads, random_state=seed).fit(train.images, train.labels)
+        test_truth = merge_same_shape(test.labels)
+        rows.append({"figure": "5.10", "method": "recognizer", "case": f"all clean test images ({len(recognizer.classes_)} classes)",
+                     "metric": "recognized correctly (fraction)", "value": recognizer.score(test.images, test.labels),
+                     "sd": "", "n": len(test)})
+        rows.append({"figure": "5.10", "method": "recognizer", "case": "CNN on unoccluded training images",
+                     "metric": "fit time (s)", "value": recognizer.fit_time_s_, "sd": "", "n": len(train)})
+        rng = np.random.default_rng([seed, 10])
+        idx = np.sort(rng.choice(len(test), size=min(n_occ, len(test)), replace=False))
+        masks, _ = occlusion_masks(len(idx), rng)
+        clean = test.images[idx]
+        truth = test_truth[idx]
+        occluded = np.where(masks, clean, 0.0).astype(np.float32)
+        recovered, z_star, z_guess, cases = [], [], [], []
+        with Timer() as t_occ:
+            for j, i in enumerate(progress(range(len(idx)), config, "occluded inference")):
+                res = vae.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, random_state=seed + j)
+                recovered.append(res.image)
+                z_star.append(res.z)
+                z_guess.append(res.z0)
+                if len(cases) < 6:
+                    cases.append({"clean": clean[j], "mask": masks[j], "result": res, "label": test.labels[idx][j]})
+        recovered = np.asarray(recovered)
+        pred_clean = recognizer.predict(clean)
+        pred_occ = recognizer.predict(occluded)
+        pred_rec = recognizer.predict(recovered)
+        pred_enc = recognizer.predict(vae.reconstruct_images(occluded))
+        pred_ceiling = recognizer.predict(vae.reconstruct_images(clean))
+        ok_clean = pred_clean == truth
+        for case, pr in zip(cases, pred_rec):
+            case["pred"] = pr
+        for case_name, pred in (("clean test image", pred_clean), ("occluded, no recovery", pred_occ),
+                                ("encoder guess only (iteration 0)", pred_enc), ("recovered by latent CEM", pred_rec),
+                                ("model reconstruction of the clean image (ceiling)", pred_ceiling)):
+            rows.append({"figure": "5.10", "method": "recognizer" if case_name.startswith(("clean", "occluded")) else "assoc-vae",
+                         "case": case_name, "metric": "recognized correctly (fraction)",
+                         "value": float(np.mean(pred == truth)), "sd": "", "n": len(idx)})
+        if ok_clean.any():
+            for case_name, pred in (("occluded, no recovery, among clean-correct", pred_occ),
+                                    ("recovered by latent CEM, among clean-correct", pred_rec)):
+                rows.append({"figure": "5.10", "method": "recognizer" if "no recovery" in case_name else "assoc-vae",
+                             "case": case_name, "metric": "class kept (fraction)",
+                             "value": float(np.mean(pred[ok_clean] == truth[ok_clean])), "sd": "", "n": int(ok_clean.sum())})
+        ok_ceiling = pred_ceiling == truth
+        if ok_ceiling.any():
+            rows.append({"figure": "5.10", "method": "assoc-vae", "case": "recovered, among clean-reconstruction-correct",
+                         "metric": "class kept (fraction)",
+                         "value": float(np.mean(pred_rec[ok_ceiling] == truth[ok_ceiling])), "sd": "", "n": int(ok_ceiling.sum())})
+        # the same question asked in the latent space: a recognizer on the encodings of unoccluded training images
+        latent_rec = LogisticRegression(C=1.0, max_iter=1000).fit(vae.encode_images(train.images)[0],
+                                                                  merge_same_shape(train.labels))
+        for case_name, Z in (("latent of the clean image", vae.encode_images(clean)[0]),
+                             ("latent of the occluded image (encoder guess)", np.asarray(z_guess)),
+                             ("latent found by CEM (eq. 5.14)", np.asarray(z_star))):
+            rows.append({"figure": "5.10", "method": "assoc-vae", "case": case_name,
+                         "metric": "recognized correctly in the latent (fraction)",
+                         "value": float(np.mean(latent_rec.predict(Z) == truth)), "sd": "", "n": len(idx)})
+        rows.append({"figure": "5.10", "method": "assoc-vae", "case": "20 iterations x 20 samples",
+                     "metric": "latency (ms/image)", "value": t_occ.seconds / max(len(idx), 1) * 1e3, "sd": "", "n": len(idx)})
+        p = config.out / "fig5_10_occlusion.png"
+        _plot_occlusion(p, cases, motions_to_paths)
+        files.append(p)
+
+        # ---- Fig. 5.11-5.12: posterior trajectory optimization on novel symbols
+        joints = motions_to_joints(train.motions)
+        line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
+        scale = train.motions.std(axis=0)
+        scale = np.maximum(scale, 1e-3 * scale.max())
+        runs: dict[str, dict[str, Any]] = {}
+        targets = {s: all_symbols[s] for s in symbols}
+        tasks = [(s, m) for s in symbols for m in ["straight-line", "assoc-vae full", "assoc-vae latent"]
+                 + (gmm_names if post_gmms else [])]
+        with Timer() as t_post:
+            for k, (sym, method) in enumerate(progress(tasks, config, "posterior optimization")):
+                cost = pixel_cost(draw_images, targets[sym])
+                common = dict(n_iter=post_iter, init_std=0.5, random_state=[seed, 11, k])
+                if method == "assoc-vae latent":
+                    z0 = vae.encode_images(targets[sym][None])[0][0]
+                    res = optimize_motion(cost, z0, 1.0, decode=vae.decode_motions, n_samples=20, **common)
+                else:
+                    init = line if method == "straight-line" else (
+                        vae.predict(targets[sym][None])[0] if method == "assoc-vae full" else models[method].predict(targets[sym][None])[0])
+                    res = optimize_motion(cost, init, scale, n_samples=50, **common)
+                runs.setdefault(sym, {})[method] = res
+                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "pixel SSE initial -> final",
+                             "value": res.cost, "sd": res.initial_cost, "n": post_iter})
+        p1, p2 = config.out / "fig5_12_posterior_costs.png", config.out / "fig5_11_posterior_images.png"
+        _plot_posterior(p1, p2, runs, targets, draw_images, motions_to_paths)
+        files += [p1, p2]
+        wins = sum(runs[s]["assoc-vae full"].cost < runs[s]["straight-line"].cost for s in symbols)
+        wins_lat = sum(runs[s]["assoc-vae latent"].cost < runs[s]["straight-line"].cost for s in symbols)
+        rows.append({"figure": "5.12", "method": "assoc-vae full", "case": "vs straight-line",
+                     "metric": "symbols with lower final cost", "value": float(wins), "sd": "", "n": len(symbols)})
+        rows.append({"figure": "5.12", "method": "assoc-vae latent", "case": "vs straight-line",
+                     "metric": "symbols with lower final cost", "value": float(wins_lat), "sd": "", "n": len(symbols)})
+    finally:
+        if limiter is not None:
+            limiter.unregister()
+
+    notes = [
+        f"data: {len(data)} pairs ({n_per_char} per character, {len(labels)} characters: {''.join(labels)}), "
+        f"train {len(train)} / test {len(test)} split by origin group; data load/generation {t_data.seconds:.1f} s; "
+        + (f"coefficients re-fitted with ridge {ridge:g} (joint trajectories moved by {refit_rms:.2e} rad RMS)" if ridge > 0
+           else f"generator version {data.meta.get('generator_version', '?')}, coefficients as generated")
+        + ("; images and paths re-drawn from the motions with the current draw_images." if redraw else "."),
+        f"AssocVAE: Adam lr {lr:g} (thesis 1e-4), batch 64, image 784-256-128-z, motion 147-128-64-z, motion decoder "
+        f"sigma {motion_std:g} (coefficients centred and divided by one global scale), early stopping on the validation '{stop_on}' (patience {vae.patience}, max {max_epochs} epochs); grid latent "
+        f"{latents} x lambda {lambdas} -> latent {vae.latent_dim}, lambda {vae.assoc_weight:g} (grid.md); "
+        f"{threads} torch thread(s).",
+        "GMMs: sklearn GaussianMixture, K-means init, reg_covar 1e-3, K by training BIC over the grid of the agent "
+        "(full: " + ", ".join(f"{n} {sorted(m.bic_)}->{m.n_components_}" for n, m in gmms.items()) + "); motion by GMR.",
+        "Fig. 5.9 rows: test motion error = Euclidean distance in the 147-D coefficient space (rad), value = mean, "
+        "sd = standard deviation; latency row: value = batched ms/sample, sd column = one image per call (ms).",
+        f"Fig. 5.10: {len(idx)} held-out test letters, one random quadrant blanked each; recognizer = a small CNN "
+        f"(LetterRecognizer: 3 conv layers, {rec_epochs} epochs of shift/scale/rotation-augmented unoccluded training images, "
+        f"{recognizer.fit_time_s_:.0f} s) over {len(recognizer.classes_)} classes: same-shape characters merged "
+        f"({' '.join('/'.join(g) for g in SAME_SHAPE_CLASSES)}); 'class kept among clean-correct' = of the letters the "
+        "recognizer gets right unoccluded, the fraction whose recovered image it still gets right; CEM eq. 5.14 with "
+        "eta 1 on the squared error of the observed pixels, 20 iterations x 20 samples, initial sd 0.5 around the encoder's guess; "
+        "'ceiling' = the recognizer on the model's reconstruction of the unoccluded image; latent rows: a logistic "
+        "regression on the image-encoder means of the unoccluded training images, applied to the latents.",
+        f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "
+        "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
+        "latent encoding for 'assoc-vae latent' (20 samples); cost = sum of squared pixel errors of the kinematically drawn "
+        f"image; value = best cost found, sd column = cost of the initial guess; {t_post.seconds:.1f} s in all.",
+        machine_note() + "; BLAS limited to 1 thread; the machine was shared with other jobs, so wall times are inflated.",
+    ]
+    if quick:
+        notes.append(f"--quick: {n_per_char} pairs per character of '{chars}', latent grid {latents}, lambda {lambdas}, "
+                     f"{max_epochs} epochs max, {n_occ} occluded letters, {post_iter} posterior iterations on {symbols}.")
+    result = BenchmarkResult("image-to-motion", rows, COLUMNS, notes, files)
+    return finish(result, config.out)
+
+
+def _params(factory: Any) -> Any:
+    import inspect
+
+    try:
+        return inspect.signature(factory).parameters
+    except (TypeError, ValueError):
+        return {}

@@ -1,0 +1,215 @@
+"""Tests of the associative VAE (thesis 5.4, eq. 5.11-5.14).
+
+Truth is independent of the model: the KL closed form of two Gaussians written with full
+matrices and a Monte Carlo estimate; the per-pixel mean image as the reconstruction baseline;
+a synthetic image/motion data set (rendered curves, motions a fixed nonlinear map of the pen
+path fitted by RBFs) so these tests do not depend on the dataset generator.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+import torch
+from scipy.stats import multivariate_normal
+
+from iocgym.agents import ImageToMotion, make
+from iocgym.agents.assoc_vae import AssocVAE, kl_to_standard_normal, symmetric_kl
+from iocgym.core.rbf import RBFBasis
+from iocgym.datasets.letters import render_image
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_blas_thread():
+    """Small matrices: a single BLAS thread avoids oversubscribing a shared machine."""
+    with threadpool_limits(1):
+        yield
+
+
+def _kl_full(m1, S1, m2, S2):
+    """KL[N(m1, S1) || N(m2, S2)] with full matrices (the textbook closed form)."""
+    k = m1.size
+    S2i = np.linalg.inv(S2)
+    d = m2 - m1
+    return 0.5 * (np.trace(S2i @ S1) + d @ S2i @ d - k + np.log(np.linalg.det(S2) / np.linalg.det(S1)))
+
+
+def test_symmetric_kl_closed_form_and_monte_carlo():
+    rng = np.random.default_rng(0)
+    k = 3
+    mu1, mu2 = rng.normal(size=(2, 4, k))
+    lv1, lv2 = rng.normal(scale=0.7, size=(2, 4, k))
+    got = symmetric_kl(*(torch.tensor(a) for a in (mu1, lv1, mu2, lv2))).numpy()
+    closed = [
+        _kl_full(mu1[i], np.diag(np.exp(lv1[i])), mu2[i], np.diag(np.exp(lv2[i])))
+        + _kl_full(mu2[i], np.diag(np.exp(lv2[i])), mu1[i], np.diag(np.exp(lv1[i])))
+        for i in range(4)
+    ]
+    np.testing.assert_allclose(got, closed, rtol=1e-10)
+    # Monte Carlo: E_p[log p - log q] + E_q[log q - log p]
+    n = 200_000
+    for i in range(2):
+        p = multivariate_normal(mu1[i], np.diag(np.exp(lv1[i])))
+        q = multivariate_normal(mu2[i], np.diag(np.exp(lv2[i])))
+        xp = p.rvs(n, random_state=rng)
+        xq = q.rvs(n, random_state=rng)
+        a, b = p.logpdf(xp) - q.logpdf(xp), q.logpdf(xq) - p.logpdf(xq)
+        est = a.mean() + b.mean()
+        se = np.sqrt(a.var() / n + b.var() / n)
+        assert abs(est - got[i]) < 4 * se, (est, got[i], se)
+    # zero for identical encodings, symmetric in its arguments
+    t = torch.tensor(mu1), torch.tensor(lv1)
+    assert torch.allclose(symmetric_kl(*t, *t), torch.zeros(4, dtype=torch.float64))
+    swapped = symmetric_kl(torch.tensor(mu2), torch.tensor(lv2), torch.tensor(mu1), torch.tensor(lv1)).numpy()
+    np.testing.assert_allclose(swapped, got)
+    # KL to N(0, I) against the full-matrix closed form
+    kl0 = kl_to_standard_normal(torch.tensor(mu1), torch.tensor(lv1)).numpy()
+    np.testing.assert_allclose(kl0, [_kl_full(mu1[i], np.diag(np.exp(lv1[i])), np.zeros(k), np.eye(k))
+                                     for i in range(4)], rtol=1e-10)
+
+
+def _curve(kind: int, p: np.ndarray, T: int = 60) -> np.ndarray:
+    t = np.linspace(0.0, 1.0, T)
+    if kind == 0:
+        a = 2 * np.pi * t
+        xy = np.stack([np.cos(a) * (1 + 0.3 * p[0]), np.sin(a) * (1 - 0.3 * p[0])], 1)
+    elif kind == 1:
+        xy = np.stack([t, np.abs(((t * (3 + p[1])) % 1) - 0.5)], 1)
+    elif kind == 2:
+        xy = np.where(t[:, None] < 0.5, np.stack([np.zeros_like(t), 1 - 2 * t], 1), np.stack([2 * t - 1, np.zeros_like(t)], 1))
+    else:
+        a = 4 * np.pi * t
+        xy = np.stack([t * np.cos(a), t * np.sin(a)], 1)
+    th = 0.4 * p[2]
+    R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+    return xy @ R.T
+
+
+def synthetic_pairs(n: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rendered curves (4 shape families) and 7-'joint' RBF motions (20 RBFs + linear term, joint-major)."""
+    rng = np.random.default_rng(seed)
+    A = np.random.default_rng(123).standard_normal((2, 7)) * 0.3  # the same "kinematics" for every split
+    basis = RBFBasis(20)
+    labels = rng.integers(0, 4, n)
+    images, motions = [], []
+    for kind in labels:
+        xy = _curve(int(kind), rng.uniform(-1, 1, 3))
+        images.append(render_image([xy]))
+        q = np.tanh((xy / np.abs(xy).max()) @ A) + 0.2
+        motions.append(basis.fit(q, ridge=1e-3).T.reshape(-1))
+    return np.asarray(images, np.float32), np.asarray(motions), labels
+
+
+@pytest.fixture(scope="module")
+def data():
+    return synthetic_pairs(500, 0), synthetic_pairs(150, 1)
+
+
+@pytest.fixture(scope="module")
+def model(data):
+    (X, M, _), _ = data
+    return AssocVAE(latent_dim=4, assoc_weight=1.0, image_hidden=(128, 64), motion_hidden=(64, 32), lr=2e-3,
+                    max_epochs=40, patience=8, n_threads=1, random_state=0).fit(X, M)
+
+
+def test_elbo_gradient_flows_through_both_encoders(data):
+    (X, M, _), _ = data
+    vae = AssocVAE(latent_dim=3, image_hidden=(32, 16), motion_hidden=(32, 16), max_epochs=1, n_threads=1).fit(X[:64], M[:64])
+    net = vae.net_
+    xv = torch.from_numpy(X[:16].reshape(16, -1))
+    xm = torch.from_numpy(vae._scale(M[:16]))
+    # the association term alone reaches both encoders and neither decoder
+    net.zero_grad()
+    assoc = symmetric_kl(*net.encode_image(xv), *net.encode_motion(xm)).mean()
+    assoc.backward()
+    for enc in (net.image_encoder, net.motion_encoder):
+        assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
+    for dec in (net.image_decoder, net.motion_decoder):
+        assert all(p.grad is None or p.grad.abs().sum() == 0 for p in dec.parameters())
+    # the whole objective of eq. 5.12 reaches all four networks
+    net.zero_grad()
+    vae.loss(X[:16], M[:16]).backward()
+    for part in (net.image_encoder, net.motion_encoder, net.image_decoder, net.motion_decoder):
+        assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in part.parameters())
+
+
+def test_trained_model_beats_mean_image_and_mean_motion(model, data):
+    (X, M, _), (Xt, Mt, _) = data
+    assert isinstance(model, ImageToMotion)
+    rec = model.reconstruct_images(Xt)
+    mse_model = float(np.mean((rec - Xt) ** 2))
+    mse_mean = float(np.mean((X.mean(axis=0) - Xt) ** 2))
+    assert mse_model < 0.5 * mse_mean, (mse_model, mse_mean)
+    pred = model.predict(Xt)
+    assert pred.shape == (len(Xt), 147)
+    err = np.linalg.norm(pred - Mt, axis=1).mean()
+    err_mean = np.linalg.norm(M.mean(axis=0) - Mt, axis=1).mean()
+    assert err < 0.7 * err_mean, (err, err_mean)
+    assert model.history_["val_loss"].size == model.n_epochs_ and 0 <= model.best_epoch_ < model.n_epochs_
+    # batching does not change the result; Monte Carlo eq. 5.13 stays near the mean decode
+    np.testing.assert_allclose(np.concatenate([model.predict(Xt[:7]), model.predict(Xt[7:])]), pred, rtol=1e-5, atol=1e-5)
+    mc = model.predict(Xt[:10], n_samples=30)
+    assert np.linalg.norm(mc - Mt[:10], axis=1).mean() < err_mean
+
+
+def test_occluded_inference_leaves_input_unchanged(model, data):
+    _, (Xt, _, _) = data
+    img = Xt[3].copy()
+    ref = img.copy()
+    mask = np.ones((28, 28), bool)
+    mask[:14, 14:] = False
+    mask_ref = mask.copy()
+    res = model.infer_occluded(img, mask, n_iter=6, n_samples=10)
+    assert np.array_equal(img, ref) and np.array_equal(mask, mask_ref)
+    ro = ref.copy()
+    ro.setflags(write=False)
+    model.infer_occluded(ro, mask, n_iter=2, n_samples=5)
+    assert res.image.shape == (28, 28) and res.motion.shape == (147,)
+    assert res.history_images.shape == (7, 28, 28) and res.history_cost.shape == (7,)
+    # CEM keeps the best: never worse than the encoder's guess under eq. 5.14
+    assert res.cost <= res.history_cost[0] + 1e-9
+    with pytest.raises(ValueError, match="mask"):
+        model.infer_occluded(img, mask.astype(float))
+
+
+def test_save_load_roundtrip_and_seed(model, data, tmp_path):
+    _, (Xt, _, _) = data
+    path = model.save(tmp_path / "vae.pt")
+    back = AssocVAE.load(path)
+    np.testing.assert_array_equal(back.predict(Xt[:5]), model.predict(Xt[:5]))
+    np.testing.assert_array_equal(back.motion_scale_, model.motion_scale_)
+    (tmp_path / "bad.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="checkpoint"):
+        AssocVAE.load(tmp_path / "bad.pt")
+    (X, M, _), _ = data
+    kw = dict(latent_dim=2, image_hidden=(16, 8), motion_hidden=(16, 8), max_epochs=2, n_threads=1, random_state=5)
+    a = AssocVAE(**kw).fit(X[:100], M[:100]).predict(Xt[:3])
+    b = AssocVAE(**kw).fit(X[:100], M[:100]).predict(Xt[:3])
+    np.testing.assert_array_equal(a, b)
+
+
+def test_registry_and_bad_input(data):
+    (X, M, _), _ = data
+    vae = make("assoc-vae", latent_dim=2)
+    assert isinstance(vae, AssocVAE) and vae.latent_dim == 2
+    with pytest.raises(ValueError, match="motions"):
+        AssocVAE(max_epochs=1).fit(X[:10], M[:10, :100])
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        AssocVAE(max_epochs=1).fit(X[:10] * 255, M[:10])
+    with pytest.raises(ValueError, match="latent_dim"):
+        AssocVAE(latent_dim=0).fit(X[:10], M[:10])
+    with pytest.raises(RuntimeError, match="not fitted"):
+        AssocVAE().predict(X[:2])
+
+
+def test_early_stopping_on_reconstruction_and_cross_prediction(data):
+    (X, M, _), _ = data
+    with pytest.raises(ValueError, match="early_stopping"):
+        AssocVAE(early_stopping="bce").fit(X[:10], M[:10])
+    m = AssocVAE(latent_dim=2, image_hidden=(32, 16), motion_hidden=(16, 8), lr=3e-3, max_epochs=8, patience=20,
+                 early_stopping="reconstruction+cross", n_threads=1, random_state=0).fit(X[:200], M[:200])
+    h = m.history_
+    # the restored epoch minimizes image BCE + motion NLL + image -> motion NLL (eq. 5.13) on validation
+    score = h["val_image_bce"] + 0.5 * 147 * (h["val_motion_mse"] + h["val_cross_motion_mse"]) / m.motion_std**2
+    assert m.n_epochs_ == 8 and m.best_epoch_ == int(np.argmin(score))

@@ -1,0 +1,130 @@
+"""Tests of the image-to-motion benchmark (thesis 5.6) and its posterior optimization helpers."""
+
+from __future__ import annotations
+
+import csv
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+
+from iocgym.agents.posterior_optimization import optimize_motion, pixel_cost, straight_line_motion
+from iocgym.benchmarks import get_benchmark
+from iocgym.benchmarks.common import BenchmarkConfig
+from iocgym.benchmarks.image_to_motion import LetterRecognizer, merge_same_shape, occlusion_masks
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_blas_thread():
+    """Small matrices: a single BLAS thread avoids oversubscribing a shared machine."""
+    with threadpool_limits(1):
+        yield
+
+
+def test_straight_line_motion_is_a_joint_space_line():
+    from iocgym.datasets.image_motion import motions_to_joints
+
+    rng = np.random.default_rng(0)
+    a, b = rng.uniform(-1, 1, (2, 7))
+    q = motions_to_joints(straight_line_motion(a, b)[None], n_steps=50)[0]
+    t = np.linspace(0, 1, 50)[:, None]
+    np.testing.assert_allclose(q, a + t * (b - a), atol=1e-12)
+
+
+def test_pixel_cost_and_cem_on_a_known_optimum():
+    target = np.zeros((28, 28))
+    target[10:18, 10:18] = 1.0
+    draw = lambda m: np.clip(m[:, :1, None] * target[None], 0, 1)  # noqa: E731  (a 1-parameter "drawing")
+    cost = pixel_cost(draw, target)
+    m = np.zeros((3, 147))
+    m[:, 0] = [0.0, 0.5, 1.0]
+    np.testing.assert_allclose(cost(m), [64.0, 16.0, 0.0])
+    # quadratic bowl with its minimum at 1: CEM from 0 moves towards it and never ends worse than its start
+    c = np.linspace(1, 2, 147)
+    res = optimize_motion(lambda X: np.sum(c * (X - 1.0) ** 2, axis=1), np.zeros(147), 1.0, n_samples=50,
+                          n_iter=40, init_std=0.5, random_state=0)
+    assert res.cost <= res.initial_cost and res.initial_cost == pytest.approx(np.sum(c))
+    assert res.cost < 0.6 * res.initial_cost
+    assert np.linalg.norm(res.motion - 1.0) < 0.8 * np.linalg.norm(np.zeros(147) - 1.0)
+    assert res.cost_samples.shape == (40, 50) and res.mean_motions.shape == (41, 147)
+    # latent search: decode maps a 2-D latent to motions
+    dec = lambda Z: np.repeat(Z[:, :1], 147, axis=1)  # noqa: E731
+    lat = optimize_motion(lambda X: np.sum((X - 1.0) ** 2, axis=1), np.zeros(2), 1.0, decode=dec, n_samples=20,
+                          n_iter=20, init_std=0.5, random_state=0)
+    assert lat.motion.shape == (147,) and lat.cost < 0.05 * lat.initial_cost
+
+
+def test_occlusion_masks_cover_one_quadrant():
+    masks, quad = occlusion_masks(40, np.random.default_rng(1))
+    assert masks.shape == (40, 28, 28) and masks.dtype == bool
+    assert np.all((~masks).sum(axis=(1, 2)) == 196)
+    for m, q in zip(masks, quad):
+        r, c = divmod(int(q), 2)
+        assert not m[14 * r:14 * r + 14, 14 * c:14 * c + 14].any()
+
+
+def test_same_shape_merge():
+    np.testing.assert_array_equal(merge_same_shape(np.array(["c", "C", "O", "0", "o", "a", "A", "I", "l", "S", "2"])),
+                                  ["c", "c", "o", "o", "o", "a", "A", "l", "l", "s", "2"])
+
+
+def test_recognizer_tells_shifted_shapes_apart_and_validates_input():
+    rng = np.random.default_rng(0)
+
+    def shapes(n):
+        imgs, labels = np.zeros((n, 28, 28), np.float32), []
+        for i in range(n):
+            k, (dr, dc) = i % 3, rng.integers(-3, 4, 2)
+            if k == 0:
+                imgs[i, 6 + dr:22 + dr, 13 + dc:15 + dc] = 1  # vertical bar
+            elif k == 1:
+                imgs[i, 13 + dr:15 + dr, 6 + dc:22 + dc] = 1  # horizontal bar
+            else:
+                rr, cc = np.mgrid[:28, :28]
+                imgs[i] = (np.abs(np.hypot(rr - 14 - dr, cc - 14 - dc) - 7) < 1.2).astype(np.float32)  # ring
+            labels.append(("lI"[i % 2], "h", "oO"[i % 2])[k])  # l/I and o/O are one class each
+        return imgs, np.array(labels)
+
+    X, y = shapes(60)
+    rec = LetterRecognizer(n_epochs=12, random_state=0).fit(X, y)
+    assert rec.classes_.tolist() == ["h", "l", "o"]
+    Xt, yt = shapes(30)
+    assert rec.score(Xt, yt) > 0.9
+    with pytest.raises(ValueError, match="shape"):
+        rec.fit(X[:, :20], y)
+
+
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("image-to-motion")
+    return get_benchmark("image-to-motion").run(BenchmarkConfig(out=out, quick=True, progress=False)), out
+
+
+def test_quick_run(quick_run):
+    result, out = quick_run
+    with open(out / "table.csv") as fh:
+        rows = list(csv.DictReader(fh))
+    methods = {r["method"] for r in rows if r["metric"] == "test motion error"}
+    assert {"assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag-pca", "mean motion"} <= methods
+    for r in rows:
+        assert np.isfinite(float(r["value"])), r
+    for name in ("fig5_6_bic.png", "fig5_7_latent_walk.png", "fig5_9_motion_error.png", "fig5_10_occlusion.png",
+                 "fig5_11_posterior_images.png", "fig5_12_posterior_costs.png"):
+        assert (out / name).stat().st_size > 5_000, name
+    assert "val_image_to_motion_mse" in (out / "grid.md").read_text()
+    post = [r for r in result.rows if r["figure"] == "5.12" and r["metric"].startswith("pixel SSE")]
+    assert {r["method"] for r in post} == {"straight-line", "assoc-vae full", "assoc-vae latent"}
+    # CEM keeps the best sample: the final cost never exceeds the cost of the initial guess
+    assert all(r["value"] <= r["sd"] + 1e-9 for r in post)
+    fractions = [r["value"] for r in result.rows if "fraction" in r["metric"]]
+    assert fractions and all(0.0 <= f <= 1.0 for f in fractions)
+
+
+def test_bad_options(tmp_path):
+    module = get_benchmark("image-to-motion")
+    with pytest.raises(ValueError, match="unknown option"):
+        module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"latent": "2"}))
+    with pytest.raises(ValueError, match="novel symbol"):
+        module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"symbols": "circle"}))
+    with pytest.raises(ValueError, match="ImageToMotion"):
+        module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["assoc-vae", "svr"]))

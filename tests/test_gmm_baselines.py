@@ -1,0 +1,101 @@
+"""Tests of the GMM image -> motion baselines (thesis 5.6.2): Gaussian mixture regression against
+the conditional of a single Gaussian written with its precision matrix, brute-force numerical
+integration on tiny mixtures, and ridge regression (a one-component full GMM is exactly ridge)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+from scipy.stats import multivariate_normal
+
+from iocgym.agents import ImageToMotion, make
+from iocgym.agents.baselines.gmm import GMMImageToMotion, gmr_predict
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_blas_thread():
+    """Small matrices: a single BLAS thread avoids oversubscribing a shared machine."""
+    with threadpool_limits(1):
+        yield
+
+
+def _random_cov(rng, d):
+    A = rng.normal(size=(d, d))
+    return A @ A.T + 0.5 * np.eye(d)
+
+
+def test_gmr_single_gaussian_is_the_closed_form_conditional():
+    rng = np.random.default_rng(0)
+    p, q = 4, 3
+    mu = rng.normal(size=p + q)
+    S = _random_cov(rng, p + q)
+    X = rng.normal(size=(6, p))
+    got = gmr_predict(np.ones(1), mu[None], S[None], X, p)
+    # E[y | x] = mu_y - Lambda_yy^{-1} Lambda_yx (x - mu_x), Lambda = S^{-1}
+    L = np.linalg.inv(S)
+    expect = mu[p:] - (np.linalg.solve(L[p:, p:], L[p:, :p]) @ (X - mu[:p]).T).T
+    np.testing.assert_allclose(got, expect, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("covariance_type", ["full", "diag"])
+def test_gmr_tiny_mixture_brute_force(covariance_type):
+    rng = np.random.default_rng(1)
+    K, p = 3, 2
+    w = np.array([0.5, 0.3, 0.2])
+    mus = rng.normal(scale=1.5, size=(K, p + 1))
+    if covariance_type == "full":
+        covs = np.stack([_random_cov(rng, p + 1) * 0.5 for _ in range(K)])
+        full = covs
+    else:
+        covs = rng.uniform(0.3, 1.5, size=(K, p + 1))
+        full = np.stack([np.diag(c) for c in covs])
+    X = rng.normal(size=(5, p))
+    got = gmr_predict(w, mus, covs, X, p, covariance_type)
+    # E[y | x] = int y p(x, y) dy / int p(x, y) dy on a fine grid
+    y = np.linspace(-15, 15, 30001)
+    for i, x in enumerate(X):
+        pts = np.column_stack([np.tile(x, (y.size, 1)), y])
+        dens = sum(w[k] * multivariate_normal(mus[k], full[k]).pdf(pts) for k in range(K))
+        expect = np.trapezoid(y * dens, y) / np.trapezoid(dens, y)
+        assert got[i, 0] == pytest.approx(expect, abs=1e-6)
+
+
+def test_one_component_full_gmm_is_ridge_regression():
+    from sklearn.linear_model import Ridge
+
+    rng = np.random.default_rng(2)
+    n = 120
+    Xv = rng.uniform(0, 1, size=(n, 784))
+    W = rng.normal(scale=0.05, size=(784, 147))
+    Xm = Xv @ W + rng.normal(scale=0.01, size=(n, 147))
+    reg = 1e-2
+    model = GMMImageToMotion("full", n_components_grid=(1,), n_init=1, reg_covar=reg, random_state=0).fit(Xv, Xm)
+    assert isinstance(model, ImageToMotion)
+    Xt = rng.uniform(0, 1, size=(7, 784))
+    # the ML covariance (divide by n) + reg I gives ridge with alpha = n reg
+    expect = Ridge(alpha=n * reg).fit(Xv, Xm).predict(Xt)
+    np.testing.assert_allclose(model.predict(Xt), expect, rtol=1e-6, atol=1e-8)
+
+
+def test_bic_selection_pca_and_registry():
+    rng = np.random.default_rng(3)
+    n = 150
+    lab = rng.integers(0, 3, n)
+    centres_v = rng.uniform(0, 1, size=(3, 784))
+    centres_m = rng.normal(size=(3, 147))
+    Xv = np.clip(centres_v[lab] + rng.normal(scale=0.05, size=(n, 784)), 0, 1)
+    Xm = centres_m[lab] + rng.normal(scale=0.05, size=(n, 147))
+    m = GMMImageToMotion("diag", n_components_grid=(1, 3, 6), n_init=1, random_state=0).fit(Xv, Xm)
+    assert set(m.bic_) == {1, 3, 6} and m.n_components_ == min(m.bic_, key=m.bic_.get)
+    assert m.n_components_ >= 3
+    test_lab = rng.integers(0, 3, 20)
+    Xt = np.clip(centres_v[test_lab] + rng.normal(scale=0.05, size=(20, 784)), 0, 1)
+    np.testing.assert_allclose(m.predict(Xt), centres_m[test_lab], atol=0.05)
+    p = make("gmm-diag-pca", quick=True).fit(Xv.reshape(n, 28, 28), Xm)
+    assert p.n_image_features_ < 784 and p.n_motion_features_ < 147
+    assert p.predict(Xt).shape == (20, 147)
+    with pytest.raises(ValueError, match="covariance_type"):
+        GMMImageToMotion("spherical").fit(Xv, Xm)
+    with pytest.raises(ValueError, match="motions"):
+        GMMImageToMotion().fit(Xv, Xm[:, :10])

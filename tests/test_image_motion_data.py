@@ -1,0 +1,353 @@
+"""The 5.6.1 image / Baxter joint-motion generator: kinematics, iLQR, RBF fit, images, cache."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from iocgym.core import baxter_kinematics as bk
+from iocgym.core.lqr import ilqr
+from iocgym.datasets import image_motion as im
+from iocgym.datasets.uji import load_uji
+
+
+def _circle(n: int = 120) -> np.ndarray:
+    a = np.linspace(0.5 * np.pi, 2.3 * np.pi, n)
+    return np.stack([np.cos(a), 0.8 * np.sin(a)], axis=1)
+
+
+@pytest.fixture(scope="module")
+def uji_singles(uji_v1_dir):
+    chars = im.single_stroke_characters(load_uji(1, root=uji_v1_dir))
+    # a spread of letters and digits with corners, loops and long strokes
+    picked = []
+    for label in "aBmSW26":
+        picked.append(next(c for c in chars if c.label == label))
+    return picked
+
+
+# ---------------------------------------------------------------- kinematics
+
+
+def test_jacobian_matches_finite_differences_of_forward_kinematics():
+    rng = np.random.default_rng(0)
+    q = rng.uniform(bk.JOINT_RANGE[:, 0], bk.JOINT_RANGE[:, 1], size=(5, 7))
+    p, z, J = bk.tool_pose_jacobian(q, "left", 0.12)
+    T = bk.dh_forward_kinematics(q, "left", 0.12)
+    np.testing.assert_allclose(p, T[:, :3, 3], atol=1e-14)
+    np.testing.assert_allclose(z, T[:, :3, 2], atol=1e-14)
+    eps = 1e-6
+    for i in range(7):
+        dq = np.zeros(7)
+        dq[i] = eps
+        Tp, Tm = bk.dh_forward_kinematics(q + dq, "left", 0.12), bk.dh_forward_kinematics(q - dq, "left", 0.12)
+        np.testing.assert_allclose(J[:, :3, i], (Tp[:, :3, 3] - Tm[:, :3, 3]) / (2 * eps), atol=1e-8)
+        # angular velocity: dz/dq_i = w_i x z
+        dz = (Tp[:, :3, 2] - Tm[:, :3, 2]) / (2 * eps)
+        np.testing.assert_allclose(np.cross(J[:, 3:, i], z), dz, atol=1e-8)
+
+
+def test_envs_module_reexports_the_core_kinematics():
+    from iocgym.envs import baxter_model
+
+    assert baxter_model.dh_forward_kinematics is bk.dh_forward_kinematics
+    np.testing.assert_array_equal(baxter_model.JOINT_RANGE, bk.JOINT_RANGE)
+
+
+def test_dls_ik_reaches_the_writing_area_with_the_pen_down():
+    u, v = np.meshgrid(np.linspace(-0.06, 0.06, 4), np.linspace(-0.06, 0.06, 4))
+    targets = im.surface_to_base(np.stack([u.ravel(), v.ravel()], axis=1))
+    q, err = bk.dls_ik(targets, -im.SURFACE_NORMAL, im.Q_CENTER, "left", im.PEN_LENGTH)
+    T = bk.dh_forward_kinematics(q, "left", im.PEN_LENGTH)
+    assert np.abs(T[:, :3, 3] - targets).max() < 1e-8
+    np.testing.assert_allclose(T[:, :3, 2], np.broadcast_to(-im.SURFACE_NORMAL, (16, 3)), atol=1e-8)
+    assert np.all(q >= bk.JOINT_RANGE[:, 0]) and np.all(q <= bk.JOINT_RANGE[:, 1])
+
+
+def test_surface_frame_round_trip_and_orientation():
+    uv = np.random.default_rng(1).normal(size=(10, 2)) * 0.05
+    p = im.surface_to_base(uv, 0.003)
+    back, h = im.base_to_surface(p)
+    np.testing.assert_allclose(back, uv, atol=1e-15)
+    np.testing.assert_allclose(h, 0.003, atol=1e-15)
+    # right-handed: u x v = normal
+    np.testing.assert_allclose(np.cross(im.SURFACE_U, im.SURFACE_V), im.SURFACE_NORMAL)
+
+
+# ---------------------------------------------------------------- iLQR and RBF
+
+
+def _tracking_rmse(Q: np.ndarray, refs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    tip = bk.dh_forward_kinematics(Q, "left", im.PEN_LENGTH)[..., :3, 3]
+    uv, h = im.base_to_surface(tip)
+    return np.sqrt(np.mean(np.sum((uv - refs) ** 2, axis=-1), axis=-1)), np.abs(h).max(axis=-1)
+
+
+def test_ilqr_path_reproduces_uji_letters_within_1mm(uji_singles):
+    raw = np.stack([im.letter_reference(c.strokes[0], rbf_filter=False) for c in uji_singles])
+    refs = np.stack([im.letter_reference(c.strokes[0]) for c in uji_singles])
+    Q, info = im.joint_ilqr(refs)
+    rmse, height = _tracking_rmse(Q, refs)
+    assert rmse.max() < 1e-3, rmse
+    assert height.max() < 1e-3
+    # also against the letter before the RBF projection of the reference
+    rmse_raw, _ = _tracking_rmse(Q, raw)
+    assert rmse_raw.max() < 1e-3, rmse_raw
+    # the effort term did work: the optimized cost is below the IK initialization's
+    assert np.all(info["cost"] < info["cost_ik"])
+
+
+def test_ilqr_cost_is_what_the_docstring_says_and_matches_generic_ilqr():
+    """Our batched analytic iLQR vs the generic finite-difference core.lqr.ilqr on one letter."""
+    T = 25
+    ref = im.letter_reference(_circle(), n_steps=T, rbf_filter=False)
+    w = im.ILQRWeights()
+    Q, info = im.joint_ilqr(ref[None], w, max_iter=30, tol=1e-9)
+    # independent evaluation of the stated cost on our result
+    dt = im.DURATION / (T - 1)
+    targets = im.surface_to_base(ref)
+    q_ik, _ = bk.dls_ik(targets, -im.SURFACE_NORMAL, im.Q_CENTER, "left", im.PEN_LENGTH, iters=60)
+    v_ik = np.diff(q_ik, axis=0) / dt
+    Tm = bk.dh_forward_kinematics(Q[0], "left", im.PEN_LENGTH)
+    v_all = np.vstack([v_ik[:1], np.diff(Q[0], axis=0) / dt])  # the initial velocity is fixed at the IK one
+    u = np.diff(v_all, axis=0) / dt
+    Wu = w.effort * im.INERTIA_CENTER
+    cost = 0.5 * (w.position**2 * np.sum((Tm[:, :3, 3] - targets) ** 2)
+                  + w.orientation**2 * np.sum((Tm[:, :3, 2] + im.SURFACE_NORMAL) ** 2)
+                  + np.sum((u @ Wu.T) ** 2) + w.terminal_velocity**2 * np.sum(v_all[-1] ** 2)
+                  + w.posture**2 * np.sum((Q[0] - q_ik) ** 2))
+    assert cost == pytest.approx(info["cost"][0], rel=1e-6)
+    np.testing.assert_allclose(Q[0, 0], q_ik[0], atol=1e-12)
+
+    # the same problem through core.lqr.ilqr (central finite differences)
+    x0 = np.concatenate([q_ik[0], v_ik[0]])
+    U0 = np.diff(np.vstack([v_ik[:1], v_ik]), axis=0) / dt
+
+    def dyn(X, U):
+        vel = X[:, 7:] + dt * U
+        return np.concatenate([X[:, :7] + dt * vel, vel], axis=1)
+
+    def track(X, tg):
+        F = bk.dh_forward_kinematics(X[:, :7], "left", im.PEN_LENGTH)
+        return np.concatenate([w.position * (F[:, :3, 3] - tg), w.orientation * (F[:, :3, 2] + im.SURFACE_NORMAL)], axis=1)
+
+    def posture(X, qr):
+        return w.posture * (X[:, :7] - qr)
+
+    res = ilqr(dyn, lambda X, U: np.concatenate([track(X, targets[:-1]), U @ Wu.T, posture(X, q_ik[:-1])], axis=1), x0,
+               U0, terminal_residual=lambda X: np.concatenate([track(X, targets[-1:]), w.terminal_velocity * X[:, 7:],
+                                                               posture(X, q_ik[-1:])], axis=1),
+               max_iter=30, tol=1e-9)
+    assert res.cost < info["cost_ik"][0]
+    # both are local methods from the same start: the optima agree closely
+    assert info["cost"][0] <= 1.01 * res.cost
+    assert info["cost"][0] == pytest.approx(res.cost, rel=0.05)
+
+
+def test_rbf_fit_reconstructs_the_joint_motion_within_1e3_rad(uji_singles):
+    refs = np.stack([im.letter_reference(c.strokes[0]) for c in uji_singles])
+    Q, _ = im.joint_ilqr(refs)
+    motions = im.joints_to_motions(Q)
+    assert motions.shape == (len(refs), im.MOTION_DIM)
+    back = im.motions_to_joints(motions)
+    # the ridge fit (MOTION_RIDGE) gives up the nearly invisible direction of the basis: the
+    # trajectory stays within 1e-3 rad RMS (measured ~1e-4) and 5e-3 rad at worst (measured
+    # ~3.5e-3, at the first time step, on 67 UJI letters); exact least squares is within 1e-3 max
+    assert np.sqrt(np.mean((back - Q) ** 2, axis=(1, 2))).max() < 1e-3
+    assert np.abs(back - Q).max() < 5e-3
+    exact = im.joints_to_motions(Q, ridge=0.0)
+    assert np.abs(im.motions_to_joints(exact) - Q).max() < 1e-3
+    # ... and it keeps the coefficients near the posture: each RBF weight of joint j is close to
+    # the joint's values (the RBFs are local), the linear term small; plain least squares swings
+    # by radians along the direction the trajectory hardly sees
+    center = np.concatenate([np.append(np.full(im.N_RBF, q), 0.0) for q in im.Q_CENTER])
+    excursion = np.abs(Q - im.Q_CENTER).max()
+    assert np.abs(motions - center).max() < 2.5 * excursion < np.abs(exact - center).max()
+    with pytest.raises(ValueError, match="ridge"):
+        im.joints_to_motions(Q, ridge=-1.0)
+    # joint-major layout: motion[j*21:(j+1)*21] evaluates to joint j
+    Phi = im.rbf_basis().features(im.N_STEPS)
+    np.testing.assert_allclose(Phi @ motions[0, 3 * 21:4 * 21], back[0, :, 3], atol=1e-12)
+
+
+def test_rbf_fit_of_a_synthetic_letter_without_uji():
+    refs = im.letter_reference(_circle())[None]
+    Q, _ = im.joint_ilqr(refs)
+    rmse, height = _tracking_rmse(Q, refs)
+    assert rmse[0] < 1e-3 and height[0] < 1e-3
+    back = im.motions_to_joints(im.joints_to_motions(Q))
+    assert np.sqrt(np.mean((back - Q) ** 2)) < 1e-3 and np.abs(back - Q).max() < 5e-3
+
+
+# ---------------------------------------------------------------- pairs, images, splits
+
+
+def test_generate_pairs_images_come_from_the_motion_path():
+    strokes = [_circle(), im.novel_symbol_paths()["triangle"][0], im.novel_symbol_paths()["Sigma"][0]]
+    pairs = im.generate_pairs(strokes, labels=["o", "t", "S"])
+    assert pairs.images.shape == (3, 28, 28) and pairs.images.dtype == np.float32
+    assert pairs.images.min() >= 0 and pairs.images.max() <= 1 and pairs.images.max() > 0.9
+    np.testing.assert_array_equal(im.draw_images(pairs.motions), pairs.images)
+    np.testing.assert_allclose(im.motions_to_paths(pairs.motions), pairs.paths, atol=1e-15)
+    # the path is the letter: within 1 mm RMSE of the reference, on the surface
+    assert np.sqrt(np.mean(np.sum((pairs.paths - pairs.references) ** 2, -1), -1)).max() < 1e-3
+    assert np.abs(im.surface_deviation(pairs.motions)).max() < 1e-3
+    # the image of the reference letter itself, through the same pipeline, is nearly the same
+    ref_images = im.paths_to_images(pairs.references)
+    assert np.mean((ref_images - pairs.images) ** 2) < 2e-3
+
+
+def test_split_keeps_groups_whole_and_save_load_round_trip(tmp_path):
+    n = 30
+    rng = np.random.default_rng(0)
+    groups = np.repeat(np.arange(10), 3)
+    pairs = im.ImageMotionPairs(rng.random((n, 28, 28)), rng.normal(size=(n, 147)), np.repeat(list("ab"), 15),
+                                np.array(["w01"] * n), groups, rng.normal(size=(n, 5, 2)))
+    train, test = pairs.split(0.2, seed=3)
+    assert len(train) + len(test) == n and len(test) > 0
+    assert not set(train.groups) & set(test.groups)
+    assert set(test.labels) == {"a", "b"}
+    path = pairs.save(tmp_path / "p.npz")
+    back = im.ImageMotionPairs.load(path)
+    for name in ("images", "motions", "labels", "writers", "groups", "paths", "references", "augmented"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(pairs, name))
+    (tmp_path / "bad.npz").write_bytes(b"not a zip file")
+    with pytest.raises(ValueError, match="not a readable"):
+        im.ImageMotionPairs.load(tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="motions"):
+        im.ImageMotionPairs(pairs.images, pairs.motions[:, :10], pairs.labels, pairs.writers, pairs.groups, pairs.paths)
+
+
+def test_bad_inputs_raise_value_errors():
+    with pytest.raises(ValueError, match="single-stroke"):
+        im.letter_reference([_circle(), _circle()])
+    with pytest.raises(ValueError, match="does not move"):
+        im.letter_reference(np.zeros((5, 2)))
+    with pytest.raises(ValueError, match="147"):
+        im.motions_to_paths(np.zeros((2, 100)))
+    with pytest.raises(ValueError, match="NaN"):
+        im.draw_images(np.full((1, 147), np.nan))
+    with pytest.raises(ValueError, match="n_per_char"):
+        im.build_image_motion([], n_per_char=0)
+
+
+def test_novel_symbols():
+    nov = im.novel_symbols()
+    assert tuple(nov) == im.NOVEL_SYMBOLS == ("square", "triangle", "moon", "Sigma", "script_d", "six", "seven")
+    for name, img in nov.items():
+        assert img.shape == (28, 28) and img.dtype == np.float32
+        assert 0.05 < img.mean() < 0.5, name
+    paths = im.novel_symbol_paths()
+    assert len(paths["six"]) == 2 and len(paths["seven"]) == 2 and len(paths["square"]) == 1
+    # the square's image has ink along its four sides and none in the middle
+    sq = nov["square"]
+    assert sq[13:15, 13:15].max() < 0.05 and sq[2:26, 3].mean() > 0.5
+
+
+# ---------------------------------------------------------------- augmentation and the data set
+
+
+def test_lognormal_perturbation_is_seeded_and_stays_close(uji_singles):
+    stroke = uji_singles[0].strokes[0]
+    pert = im.LognormalPerturbation().fit(stroke)
+    assert pert.snr_db_ > 15
+    a, b = pert.sample(3, rng=5), pert.sample(3, rng=5)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    from iocgym.datasets.letters import normalize_character
+    from iocgym.datasets.trajectories import resample_curve
+
+    def shape(s):
+        return resample_curve(normalize_character([s])[0], 64)
+
+    rms = lambda x, y: float(np.sqrt(np.mean(np.sum((x - y) ** 2, -1))))  # noqa: E731
+    # the extraction reproduces the stroke's shape (within 10 % of its height, RMS)
+    assert rms(pert.shape_, shape(stroke)) < 0.1
+    # draws differ from the fit but keep its shape within max_deviation (the acceptance test)
+    d = [rms(shape(s), pert.shape_) for s in a]
+    assert all(1e-3 < x <= pert.max_deviation for x in d), d
+
+
+def test_build_groups_augmentation_and_jobs(uji_v1_dir):
+    chars = load_uji(1, root=uji_v1_dir, writers=["w01"])
+    pairs = im.build_image_motion(chars, n_per_char=5, chars="c", seed=1, chunk_pairs=3)
+    assert len(pairs) == 5 and set(pairs.labels) == {"c"}
+    originals = ~pairs.augmented
+    assert originals.sum() == 2  # w01 wrote "c" once in each of two sessions
+    for g in np.unique(pairs.groups):
+        m = pairs.groups == g
+        assert originals[m].sum() == 1 and len(set(pairs.writers[m])) == 1
+    assert sorted(np.bincount(pairs.groups).tolist()) == [2, 3]  # the 3 augmentations spread evenly
+    again = im.build_image_motion(chars, n_per_char=5, chars="c", seed=1, n_jobs=2, chunk_pairs=3)
+    np.testing.assert_array_equal(again.motions, pairs.motions)
+    np.testing.assert_array_equal(again.groups, pairs.groups)
+
+
+def test_cache_is_reused_and_invalidated_by_the_generator_version(uji_v1_dir, tmp_path, monkeypatch):
+    calls = []
+    real = im.build_image_motion
+
+    def counting(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(im, "build_image_motion", counting)
+    kw = dict(n_per_char=1, chars="oS", seed=0, data_home=tmp_path, uji_root=uji_v1_dir)
+    first = im.load_image_motion(**kw)
+    assert len(calls) == 1 and len(first) == 2
+    path = im.cache_path(1, "oS", 0, tmp_path)
+    manifest = json.loads(path.with_suffix(".json").read_text())
+    assert manifest["generator_version"] == im.GENERATOR_VERSION
+    assert manifest["seed"] == 0 and manifest["n_pairs"] == 2 and manifest["n_per_char"] == 1
+    second = im.load_image_motion(**kw)
+    assert len(calls) == 1  # reused
+    np.testing.assert_array_equal(second.motions, first.motions)
+    monkeypatch.setattr(im, "GENERATOR_VERSION", im.GENERATOR_VERSION + "-changed")
+    third = im.load_image_motion(**kw)
+    assert len(calls) == 2  # stale manifest: generated again
+    assert json.loads(path.with_suffix(".json").read_text())["generator_version"].endswith("-changed")
+    np.testing.assert_array_equal(third.motions, first.motions)  # deterministic
+    im.load_image_motion(**kw, refresh=True)
+    assert len(calls) == 3
+
+
+class _ScaledCopies:
+    """A toy population augmenter (fit/synthesize): scaled copies of the first original's stroke."""
+
+    def fit(self, characters):
+        self.members_ = list(characters)
+        return self
+
+    def synthesize(self, label, n, rng=None):
+        rng = np.random.default_rng(rng)
+        first = self.members_[0].strokes[0]
+        return [[first * (1.0 + 0.01 * rng.standard_normal())] for _ in range(n)]
+
+
+def test_population_augmenter_assigns_samples_to_the_nearest_original(uji_v1_dir):
+    chars = load_uji(1, root=uji_v1_dir, writers=["w01", "w02"])
+    pairs = im.build_image_motion(chars, n_per_char=7, chars="o", seed=0, augmenter=_ScaledCopies())
+    assert len(pairs) == 7 and pairs.augmented.sum() == 3
+    first_group = pairs.groups[~pairs.augmented][0]
+    # a scaled copy normalizes to the same letter as the first original: same group
+    assert np.all(pairs.groups[pairs.augmented] == first_group)
+    orig = pairs.images[(pairs.groups == first_group) & ~pairs.augmented][0]
+    assert np.mean((pairs.images[pairs.augmented] - orig) ** 2) < 1e-3
+
+
+def test_cli_generate_prints_throughput_and_reuses_the_cache(uji_v1_dir, tmp_path, monkeypatch, capsys):
+    from iocgym.cli import main
+
+    (tmp_path / "uji").mkdir()
+    (tmp_path / "uji" / "v1").symlink_to(uji_v1_dir)
+    monkeypatch.setenv("IOCGYM_DATA", str(tmp_path))
+    args = ["data", "generate", "image-motion", "--n-per-char", "1", "--chars", "oz", "--quiet"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "2 image-motion pairs" in out and "pairs/s" in out and "generated in" in out
+    assert main(args) == 0
+    assert "reused the cache" in capsys.readouterr().out
+    assert main(["data", "generate", "image-motion", "--n-per-char", "0"]) == 2
+    assert "--n-per-char" in capsys.readouterr().err
