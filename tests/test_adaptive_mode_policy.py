@@ -41,7 +41,7 @@ def _fit(rng, **kw):
 
 def test_estimates_are_per_frame_maxent():
     rng = np.random.default_rng(0)
-    pol, pos, frames, lab = _fit(rng)
+    pol, pos, frames, lab = _fit(rng, shrinkage=0.0)
     local = to_frames(pos, frames)  # (N, H, F, 3)
     sel = lab == 1
     t = 17
@@ -50,6 +50,48 @@ def test_estimates_are_per_frame_maxent():
         np.testing.assert_allclose(pol.means_[1, 0, t, f], x.mean(axis=0), atol=1e-12)
         cov = np.cov(x.T, bias=True) + 1e-4 * np.eye(3)
         np.testing.assert_allclose(np.linalg.inv(pol.precisions_[1, 0, t, f]), cov, atol=1e-12)
+
+
+def test_shrinkage_keeps_trace_and_fixes_a_degenerate_frame():
+    rng = np.random.default_rng(0)
+    pos, frames, lab = _two_mode_demos(rng)
+    n = len(pos)
+    args = (pos, frames, np.full(n, 1.0), np.tile([0.2, 0.8], (n, 1)))
+    kw = dict(n_modes=2, n_models=1, time_window=0, reg_covar=1e-4, transition="uniform", random_state=0)
+    plain = AdaptiveModePolicy(shrinkage=0.0, **kw).fit(*args, labels=lab)
+    shr = AdaptiveModePolicy(shrinkage=0.25, **kw).fit(*args, labels=lab)
+    S = np.linalg.inv(plain.precisions_[1, 0, 17]) - 1e-4 * np.eye(3)  # (F, 3, 3) sample covariances
+    expect = 0.75 * S + 0.25 * np.trace(S, axis1=-2, axis2=-1)[:, None, None] / 3 * np.eye(3) + 1e-4 * np.eye(3)
+    np.testing.assert_allclose(np.linalg.inv(shr.precisions_[1, 0, 17]), expect, atol=1e-12)
+    # the demonstrations are planar (z spread ~ 3 mm noise only): shrinkage lifts the smallest
+    # eigenvalue to at least alpha tr / 3
+    ev = np.linalg.eigvalsh(expect - 1e-4 * np.eye(3))
+    assert np.all(ev >= 0.25 * np.trace(S, axis1=-2, axis2=-1)[:, None] / 3 - 1e-12)
+    with pytest.raises(ValueError, match="shrinkage"):
+        AdaptiveModePolicy(shrinkage=1.5, **kw).fit(*args, labels=lab)
+
+
+def test_world_evidence_is_a_gaussian_log_density():
+    # one frame: the observation model is N(b + R mu, R Sigma R^T + evidence_reg I) in the world
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(8)
+    pos, frames, lab = _two_mode_demos(rng)
+    frames = frames[:, :1]
+    n = len(pos)
+    pol = AdaptiveModePolicy(n_modes=2, n_models=2, transition="uniform", evidence="world", evidence_reg=2e-3,
+                             random_state=0).fit(pos, frames, np.full(n, 1.0), np.tile([0.2, 0.8], (n, 1)), labels=lab)
+    F = _frames(np.random.default_rng(97), 1)[0][:1]
+    t = 0.37
+    h = pol.phase_index(t)
+    R, b = F[0, :3, :3], F[0, :3, 3]
+    for p in rng.normal(0, 0.2, (3, 3)):
+        J = pol.local_costs(p, F, t)
+        for m in range(2):
+            for k in range(2):
+                cov = R @ np.linalg.inv(pol.precisions_[m, k, h[m], 0]) @ R.T + 2e-3 * np.eye(3)
+                ref = -multivariate_normal(b + R @ pol.means_[m, k, h[m], 0], cov).logpdf(p)
+                assert J[m, k] == pytest.approx(ref, rel=1e-9, abs=1e-9)
 
 
 def test_command_is_one_step_lqr_minimizer():
@@ -123,7 +165,9 @@ def test_identity_never_switches_uniform_follows_push():
     rng = np.random.default_rng(4)
     F = _frames(np.random.default_rng(98), 1)[0]
     side = F[0, :3, 1]
-    push = (8, 20, -0.06 * side)  # shove towards mode 1's side while following mode 0
+    # shove towards mode 1's side while following mode 0, past the midpoint between the two modes'
+    # paths (they are 0.6 sin(pi t) apart; 0.35-0.6 m during the push)
+    push = (8, 20, -0.4 * side)
     ident, *_ = _fit(rng, transition="identity", initial_confidence=1.0, control_cost=1.0, n_models=3, evidence_scale=1.0)
     modes, _ = _rollout(ident, F, 0, push=push)
     assert np.all(modes == 0)
@@ -185,3 +229,120 @@ def test_bad_input():
         pol.reset(2)
     with pytest.raises(ValueError, match="increasing"):
         AdaptiveModePolicy(n_modes=2, transition="uniform").fit(*args, labels=lab, events=np.tile([0.5, 0.4], (n, 1)))
+
+
+def _product_minimizer(mu, L, F):
+    """argmin_p sum_f 1/2 (x^f(p) - mu_f)^T L_f (x^f(p) - mu_f) by BFGS (eq. 2.26 without the closed form)."""
+    def obj(p):
+        d = to_frames(p[None], F)[0] - mu
+        return 0.5 * np.einsum("fa,fab,fb->", d, L, d)
+
+    return minimize(obj, F[:, :3, 3].mean(axis=0), method="BFGS", options={"gtol": 1e-12}).x
+
+
+def test_reference_position_is_the_product_mean():
+    rng = np.random.default_rng(11)
+    pol, pos, frames, lab = _fit(rng, n_models=2)
+    F = _frames(np.random.default_rng(5), 1)[0]
+    t = 0.43
+    h = pol.phase_index(t)
+    ref = np.array([np.mean([_product_minimizer(pol.means_[m, k, h[m]], pol.precisions_[m, k, h[m]], F)
+                             for k in range(2)], axis=0) for m in range(2)])
+    np.testing.assert_allclose(pol.reference_position(F, t), ref, atol=1e-6)
+
+
+def test_velocity_evidence_against_brute_force():
+    rng = np.random.default_rng(12)
+    pol, pos, frames, lab = _fit(rng, n_models=1, control_cost=200.0, evidence_velocity_weight=50.0)
+    F = frames[1]
+    q = pos[1, 12] + np.array([0.01, 0.02, -0.01])
+    p = q + np.array([0.004, -0.006, 0.002])
+    t, dt = 0.3, 0.02
+    # "command": mode i predicts the velocity of its one-step LQR minimizer from q
+    v = (p - q) / dt
+    ref, us = [], []
+    for m in range(2):
+        h = pol.phase_index(t + dt)[m]
+        mu, L = pol.means_[m, 0, h], pol.precisions_[m, 0, h]
+
+        def obj(u):
+            d = to_frames((q + u)[None], F)[0] - mu
+            return 0.5 * 200.0 * u @ u + 0.5 * np.einsum("fa,fab,fb->", d, L, d)
+
+        u = minimize(obj, np.zeros(3), method="BFGS", options={"gtol": 1e-12}).x
+        us.append(u)
+        ref.append(0.5 * 50.0 * np.sum((v - u / dt) ** 2))
+    np.testing.assert_allclose(pol.velocity_costs(p, q, F, t, dt), ref, rtol=1e-5)
+    # "direction": minus w times the observed-minus-commanded velocity (mode 1 commanded) along
+    # the unit direction from mode 1's command to mode i's (its length floored at 1 cm)
+    pol.evidence_velocity = "direction"
+    r = (p - q - us[1]) / dt
+    d0 = us[0] - us[1]
+    ref = [-50.0 * d0 @ r / max(np.linalg.norm(d0), 0.01), 0.0]
+    np.testing.assert_allclose(pol.velocity_costs(p, q, F, t, dt, followed=1), ref, rtol=1e-5, atol=1e-9)
+    pol.evidence_velocity_deadzone = 0.1
+    along = d0 @ r / max(np.linalg.norm(d0), 0.01)
+    assert along > 0.1  # the support exceeds the deadzone here, so the cost is not trivially 0
+    ref = [-50.0 * max(along - 0.1, 0.0), 0.0]
+    np.testing.assert_allclose(pol.velocity_costs(p, q, F, t, dt, followed=1), ref, rtol=1e-5, atol=1e-9)
+    pol.evidence_velocity_deadzone = 0.0
+    pol.evidence_velocity_project = True
+    rp = r - (r @ us[1]) * us[1] / (us[1] @ us[1])
+    ref = [-50.0 * d0 @ rp / max(np.linalg.norm(d0), 0.01), 0.0]
+    np.testing.assert_allclose(pol.velocity_costs(p, q, F, t, dt, followed=1), ref, rtol=1e-5, atol=1e-9)
+    pol.evidence_velocity_project = False
+    pol.evidence_velocity = "reference"
+    # "reference": mode i predicts the finite difference of its product mean over k steps
+    pol.evidence_velocity_steps = 3
+    span = 3 * dt
+    v = (p - q) / span
+    ref = []
+    for m in range(2):
+        a, b = (pol.phase_index(s)[m] for s in (t, t + span))
+        pa = _product_minimizer(pol.means_[m, 0, a], pol.precisions_[m, 0, a], F)
+        pb = _product_minimizer(pol.means_[m, 0, b], pol.precisions_[m, 0, b], F)
+        ref.append(0.5 * 50.0 * np.sum((v - (pb - pa) / span) ** 2))
+    np.testing.assert_allclose(pol.velocity_costs(p, q, F, t, dt), ref, rtol=1e-5)
+
+
+def test_velocity_evidence_enters_the_filter_and_is_off_by_default():
+    F = _frames(np.random.default_rng(98), 1)[0]
+    push = (8, 20, -0.05 * F[0, :3, 1])
+    n = 39
+    dt = 1.0 / n
+    for w, kind in ((0.0, "command"), (1e-3, "command"), (0.5, "direction")):
+        pol, *_ = _fit(np.random.default_rng(13), n_models=2, control_cost=1.0, evidence_scale=1.0,
+                       evidence_velocity_weight=w, evidence_velocity=kind, evidence_velocity_steps=3,
+                       evidence_velocity_deadzone=0.01 if kind == "direction" else 0.0)
+        # the recorded costs of the step at time k dt are the position costs plus (w > 0) the
+        # velocity term of the displacement from the previous step's state ("direction": of the
+        # support averaged over the last 3 steps, less the deadzone)
+        pol.reset(0)
+        p, prev, sup, followed, active = F[0, :3, 3].copy(), None, [], 0, 0
+        for k in range(n + 1):
+            t = k * dt
+            c_pos = pol.mode_costs(p, F, t) if k > 0 else None
+            if k > 0 and kind == "direction":
+                sup.append(pol.direction_support(p, prev, F, t - dt, dt, followed=followed))
+            target, _, followed = pol.step(p, F, t, dt)
+            if k > 0:
+                if kind == "direction":
+                    c_vel = -w * np.maximum(np.mean(sup[-3:], axis=0) - 0.01, 0.0)
+                else:
+                    c_vel = pol.velocity_costs(p, prev, F, t - dt, dt) if w > 0 else 0.0
+                np.testing.assert_allclose(pol.cost_history_[-1], c_pos + c_vel, rtol=1e-10)
+                if w > 0 and kind == "command":
+                    assert np.all(c_vel > 0)
+                active += bool(np.any(np.asarray(c_vel) != 0))
+            prev = p.copy()
+            p = target + (push[2] if push[0] <= k < push[1] else 0.0)
+        assert (active > 0) == (w > 0)
+    rng = np.random.default_rng(0)
+    with pytest.raises(ValueError, match="evidence_velocity"):
+        _fit(rng, evidence_velocity="acceleration")
+    with pytest.raises(ValueError, match="evidence_velocity_weight"):
+        _fit(rng, evidence_velocity_weight=-1.0)
+    with pytest.raises(ValueError, match="evidence_velocity_deadzone"):
+        _fit(rng, evidence_velocity_deadzone=-0.1)
+    with pytest.raises(ValueError, match="evidence_velocity_steps"):
+        _fit(rng, evidence_velocity="reference", evidence_velocity_steps=0)

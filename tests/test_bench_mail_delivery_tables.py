@@ -75,3 +75,39 @@ def test_small_run(tmp_path):
     assert (tmp_path / "fig_4_25_belief.png").exists() and (tmp_path / "fig_4_28_cost.png").exists()
     with pytest.raises(ValueError, match="unknown mail-delivery-tables option"):
         bench.run(BenchmarkConfig(out=tmp_path, quick=True, options={"bogus": 1}))
+
+
+def test_path_guided_person_pulls_along_the_intended_mode():
+    import gymnasium
+
+    import iocgym  # noqa: F401
+    from iocgym.datasets.mail_delivery import MAIL_THICKNESS, RELEASE_HEIGHT, VIA_DIP, sample_layout
+
+    lay = sample_layout(3)
+    env = gymnasium.make("iocgym/BaxterMailDelivery-v0", action_type="target")
+    env.reset(seed=0, options={"mode": 1, "layout": lay, "human": {"mode": 2, "guide": "path", "lookahead": 0.1}})
+    u = env.unwrapped
+    assert np.allclose(u._human_goal(), u._mail_pos + [0, 0, MAIL_THICKNESS])  # not holding: the mail
+    u.holding = True
+    P = lay.positions
+    dip = P[2] + [0, 0, VIA_DIP + MAIL_THICKNESS]
+    g0 = u._human_goal()  # no area visited: on the way to the orange dip, 0.1 m ahead of the hand's nearest point
+    assert np.linalg.norm(g0 - dip) < np.linalg.norm(u.ee_pos - dip)
+    u.visited[:] = [False, True]  # orange passed: towards box 2 along the path, never back to the dip
+    u._human["progress"] = 0
+    release = P[5] + [0, 0, RELEASE_HEIGHT]
+    g1 = u._human_goal()
+    assert np.linalg.norm(g1 - release) < np.linalg.norm(dip - release)
+    assert np.linalg.norm(g1 - dip) > 0.05
+    with pytest.raises(ValueError, match="guide"):
+        env.reset(seed=0, options={"human": {"mode": 2, "guide": "bogus"}})
+    env.close()
+
+
+def test_robot_stiffness_42_option_is_validated():
+    assert bench._options(BenchmarkConfig(out=".", quick=True))["robot_stiffness_42"] is None
+    assert bench._options(BenchmarkConfig(out=".", quick=True, options={"robot_stiffness_42": 600.0}))[
+        "robot_stiffness_42"] == 600.0
+    for bad in (0.0, -5.0, float("nan")):
+        with pytest.raises(ValueError, match="robot_stiffness_42"):
+            bench._options(BenchmarkConfig(out=".", quick=True, options={"robot_stiffness_42": bad}))

@@ -13,14 +13,17 @@
    reference frames and impose a model sparsity"). The estimates are the MaxEnt ones of
    Proposition 1 (``mu`` = mean, ``Lambda^-1`` = covariance of the demonstrated states), per frame,
    pooled over a time window of ``+-time_window`` phase steps (the along-path spread this adds is
-   the demonstrations' timing variability) and ridge-regularized by ``reg_covar``. The ensemble
+   the demonstrations' timing variability), shrunk towards isotropy by ``shrinkage`` and
+   ridge-regularized by ``reg_covar``. The ensemble
    (``n_models`` = 10 per mode) is a Bayesian bootstrap: model ``k`` weighs the mode's
    demonstrations by Dirichlet(1, ..., 1) weights (the thesis does not say how its 10 models differ;
    bagging is the ensemble's construction in 4.3). Mode ``i``'s cost is the soft minimum eq. 4.9,
    ``J_i = -log sum_k w_k exp(-J^i_k)``, ``w_k = 1 / n_models``.
-3. **Evidence and belief.** ``evidence="density"`` (default) adds each local Gaussian's
-   log-normalizer ``1/2 log det(2 pi Lambda^-1)`` to its quadratic cost, so ``exp(-J)`` is a
-   density and modes of different spread compare fairly; ``"quadratic"`` uses eq. 4.19 alone. The
+3. **Evidence and belief.** ``evidence="world"`` (default) reads each local model as the
+   observation model of the filter: the product over the frames of its Gaussians (eq. 2.26, the
+   quadratic eq. 4.19 in the world), convolved with the execution noise ``evidence_reg``, as a
+   normalized density, so modes of different spread compare fairly (see :meth:`local_costs` for
+   the alternatives ``"product"``, ``"frames"``, ``"density"``). The
    belief is filtered every step by :class:`~iocgym.agents.mode_filter.ModeFilter` (eq. 4.16) with
    the user-designed ``transition`` (default the thesis's ``T`` of 4.7.3.2) from an initial belief
    ``initial_confidence`` on the intended mode and the rest spread evenly.
@@ -65,13 +68,25 @@ class AdaptiveModePolicy:
             ``(M, M)`` array, ``T[i, j]`` = P(j | i)), in the order of the fitted modes (see
             :meth:`relabel`).
         initial_confidence: belief on the intended mode at reset (the rest spread evenly).
-        evidence: ``"density"`` or ``"quadratic"`` (see the module docstring).
+        evidence: ``"world"`` (default), ``"product"``, ``"frames"`` or ``"density"`` (see
+            :meth:`local_costs`).
         evidence_scale: ``beta`` of the filter (``exp(-beta J)``).
         reg_covar: ridge (m^2) added to every per-frame covariance (of the command).
-        evidence_reg: further ridge (m^2) on the covariances of the evidence model only: the
-            observation model of the filter accounts for execution (tracking) errors of about
-            ``sqrt(evidence_reg)``, which the demonstrations' spread does not contain; without it,
-            the near-singular precisions at key points make the per-step evidence spiky.
+        shrinkage: ``alpha`` of the shrinkage of every per-frame covariance towards the isotropic
+            one of the same trace, ``(1 - alpha) S + alpha tr(S) / 3 I`` (before ``reg_covar``).
+            With 4 demonstrations per mode, the sample covariance of a frame that does not matter
+            at that moment (a mailbox during the grasp) can be near-singular in one direction and
+            then pulls the product mean (eq. 2.26) away by centimetres (measured on the mail task:
+            the grasp missed the mail in 5 of 20 tuning layouts of mode 1 without it, 0 of 20 with
+            0.1); shrinkage keeps such a frame broad in every direction while a frame that matters
+            (small trace) stays tight. 0 gives the plain MaxEnt estimates of Proposition 1.
+        evidence_reg: variance (m^2) of the execution (tracking) error in the observation model of
+            the filter, which the demonstrations' spread does not contain; without it the
+            near-singular precisions at key points make the per-step evidence spiky. With
+            ``"world"`` it is added once, isotropically, to the world covariance of the product of
+            the frames' Gaussians (eq. 2.26); with the other evidences it is added to every frame's
+            covariance before the product. ``None`` (default): 4e-4 for ``"world"`` (2 cm), 4e-3
+            for the others (the earlier default).
         time_window: half-width (phase steps) of the pooling window of the estimates.
         control_cost: ``R`` (1/m^2) of the one-step LQR.
         max_step: optional bound (m) on the norm of one step's displacement command.
@@ -79,20 +94,50 @@ class AdaptiveModePolicy:
             ``events``) the mean event phases of *all* demonstrations, so modes that coincide on a
             segment (modes 1 and 2 until the orange area) predict the same there and give no
             spurious evidence; ``"mode"``: each mode's own mean duration and events.
-        phase_tolerance: with ``evidence="product"``, each model's evidence is the soft minimum over
+        phase_tolerance: with ``evidence="world"`` or ``"product"``, each model's evidence is the soft minimum over
             its phase index and up to ``phase_tolerance`` steps before it, so an execution that lags
             its own mode's schedule (impedance tracking lag) is not read as evidence for a slower mode.
         transition_steps: control steps per application of ``T`` (the filter's
             ``transition_steps``; 100 steps = 2 s at the env's 50 Hz).
+        evidence_velocity_weight: ``w_v`` (s^2/m^2) of an optional velocity term of the evidence,
+            the extension of the state with velocity that the footnote of 4.6 suggests: every
+            step, mode ``i``'s cost gets ``1/2 w_v ||v - v_i||^2`` (see :meth:`velocity_costs`).
+            0 (default) leaves the position-only evidence of eq. 4.19.
+        evidence_velocity: what mode ``i`` predicts for the observed velocity
+            ``v = (p_t - p_{t-k}) / (k dt)``: ``"command"`` (default): the velocity of mode ``i``'s own
+            one-step LQR command from the previous state (``u_i(p_{t-1}) / dt``; ``k = 1``), so a
+            hand pushed off its command towards another mode's way is evidence for that mode;
+            ``"reference"``: the velocity of mode ``i``'s product mean (eq. 2.26) over the last
+            ``k`` steps in the observed frames; ``"direction"``: not a Gaussian but the support of
+            the observed-minus-commanded velocity ``r = (p_t - p_{t-1} - u_g) / dt`` (``g`` the mode
+            commanded) for each mode: mode ``i``'s cost is ``-w_v max(r . d_i / max(|d_i|, 1 cm) -
+            dz, 0)``, ``d_i = u_i - u_g`` (0 for ``g``), i.e. a hand pushed off its command towards
+            where mode ``i`` would take it is evidence for ``i``, regardless of how far away mode
+            ``i`` is (``w_v`` in s/m here). Measured on the mail task (tuning seeds): the one-step
+            LQR command ``u_i`` is a fixed fraction of mode ``i``'s position error, so ``"command"``
+            mostly re-weights the position evidence (like a larger ``evidence_scale``);
+            ``"reference"`` sees the person only while the deflection builds up.
+        evidence_velocity_steps: ``k`` of ``"reference"``; with ``"direction"``, the support is
+            averaged over the last ``k`` steps (a person's push is sustained, tracking transients
+            are not).
+        evidence_velocity_deadzone: ``dz`` (m/s) of ``"direction"``: the support up to ``dz`` is
+            ignored (tracking lag and motor noise; on the mail task they reach 0.3-0.8 m/s at the
+            via area without any person, a 40 N pull gives 0.7-1.2 m/s).
+        evidence_velocity_project: with ``"direction"``, drop the component of ``r`` along the
+            commanded ``u_g`` first: the tracking lag (which is largest when the robot starts or
+            turns) is mostly along the command, a person's push is not.
 
-    Defaults (``reg_covar``, ``time_window``, ``control_cost``, ``evidence_reg``, ``evidence_scale``,
-    ``transition_steps``) were chosen on the mail delivery task with demonstration and layout
-    seeds disjoint from those of the benchmark's tables; the thesis gives none of them. The small
-    ``evidence_scale = 0.01`` is the robustness end of the trade-off of 4.6: consecutive states are
-    strongly correlated, and at 50 Hz the per-step evidence of the estimation noise of 4
-    demonstrations per mode (modes 1 and 2 coincide until the orange area) otherwise decides
-    between modes 1 and 2 before they differ (measured on the tuning seeds: modes 1/2 kept 6/20
-    times with 0.3, 16/20 with 0.01, 19/20 with 0.003); the price is responsiveness to a person.
+    Defaults (``reg_covar``, ``time_window``, ``control_cost``, ``evidence``, ``evidence_reg``,
+    ``evidence_scale``, ``shrinkage``, ``transition_steps``) were chosen on the mail delivery task
+    with demonstration and layout seeds disjoint from those of the benchmark's tables (benchmark
+    seeds 1 and 2); the thesis gives none of them. ``evidence_scale`` (``beta``) trades robustness
+    against responsiveness (4.6): consecutive states are strongly correlated and at 50 Hz the
+    per-step evidence is counted 50 times a second. With the earlier per-frame-ridged
+    ``"product"`` evidence, modes 1 and 2 drifted apart before the areas differ unless
+    ``beta <= 0.01`` (tuning seeds: 6/20 kept with 0.3, 16/20 with 0.01); with the ``"world"``
+    evidence and ``shrinkage = 0.1`` the two modes predict the same until the orange area and
+    ``beta = 0.1`` keeps modes 1 and 2 in 40/40 tuning layouts (seed 2; 39/40 on seed 1, where the
+    miss was not delivered) - as many as ``beta = 0.01``, with ten times the responsiveness.
         n_trees: trees of the random-trees clustering; cluster_horizon: phase steps of the
             trajectories it clusters.
         random_state: seed (bootstrap weights, clustering).
@@ -106,11 +151,13 @@ class AdaptiveModePolicy:
     """
 
     def __init__(self, n_modes: int = 3, n_models: int = 10, transition: str | np.ndarray = "thesis",
-                 initial_confidence: float = 1.0, evidence: str = "product", evidence_scale: float = 0.01,
+                 initial_confidence: float = 1.0, evidence: str = "world", evidence_scale: float = 0.1,
                  reg_covar: float = 4e-6, time_window: int = 2, control_cost: float = 100.0,
-                 evidence_reg: float = 4e-3, align: str = "global", max_step: float | None = None,
+                 evidence_reg: float | None = None, align: str = "global", max_step: float | None = None,
                  transition_steps: float = 100.0, phase_tolerance: int = 0, n_trees: int = 1000, cluster_horizon: int = 20,
-                 random_state: int | None = None) -> None:
+                 random_state: int | None = None, shrinkage: float = 0.1, evidence_velocity_weight: float = 0.0,
+                 evidence_velocity: str = "command", evidence_velocity_steps: int = 1,
+                 evidence_velocity_deadzone: float = 0.0, evidence_velocity_project: bool = False) -> None:
         self.n_modes = n_modes
         self.n_models = n_models
         self.transition = transition
@@ -128,6 +175,12 @@ class AdaptiveModePolicy:
         self.n_trees = n_trees
         self.cluster_horizon = cluster_horizon
         self.random_state = random_state
+        self.shrinkage = shrinkage
+        self.evidence_velocity_weight = evidence_velocity_weight
+        self.evidence_velocity = evidence_velocity
+        self.evidence_velocity_steps = evidence_velocity_steps
+        self.evidence_velocity_deadzone = evidence_velocity_deadzone
+        self.evidence_velocity_project = evidence_velocity_project
 
     # ------------------------------------------------------------------ fitting
     def _validate(self, n: int) -> None:
@@ -145,14 +198,29 @@ class AdaptiveModePolicy:
             raise ValueError(f"phase_tolerance must be a non-negative integer, got {self.phase_tolerance!r}")
         if self.align not in ("global", "mode"):
             raise ValueError(f"align must be 'global' or 'mode', got {self.align!r}")
-        if self.evidence not in ("product", "frames", "density"):
-            raise ValueError(f"evidence must be 'product', 'frames' or 'density', got {self.evidence!r}")
+        if self.evidence not in ("world", "product", "frames", "density"):
+            raise ValueError(f"evidence must be 'world', 'product', 'frames' or 'density', got {self.evidence!r}")
         for name in ("reg_covar", "control_cost", "evidence_scale", "evidence_reg"):
-            v = getattr(self, name)
+            v = self._evidence_reg() if name == "evidence_reg" else getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{name} must be positive, got {v!r}")
+        if not (np.isfinite(self.shrinkage) and 0.0 <= self.shrinkage <= 1.0):
+            raise ValueError(f"shrinkage must lie in [0, 1], got {self.shrinkage!r}")
+        if not (np.isfinite(self.evidence_velocity_weight) and self.evidence_velocity_weight >= 0):
+            raise ValueError(f"evidence_velocity_weight must be finite and >= 0, got {self.evidence_velocity_weight!r}")
+        if not (np.isfinite(self.evidence_velocity_deadzone) and self.evidence_velocity_deadzone >= 0):
+            raise ValueError(f"evidence_velocity_deadzone must be finite and >= 0, got {self.evidence_velocity_deadzone!r}")
+        if self.evidence_velocity not in ("command", "reference", "direction"):
+            raise ValueError(f"evidence_velocity must be 'command', 'reference' or 'direction', got {self.evidence_velocity!r}")
+        if int(self.evidence_velocity_steps) != self.evidence_velocity_steps or self.evidence_velocity_steps < 1:
+            raise ValueError(f"evidence_velocity_steps must be a positive integer, got {self.evidence_velocity_steps!r}")
         if self.max_step is not None and not (np.isfinite(self.max_step) and self.max_step > 0):
             raise ValueError(f"max_step must be None or positive, got {self.max_step!r}")
+
+    def _evidence_reg(self) -> float:
+        if self.evidence_reg is None:
+            return 4e-4 if self.evidence == "world" else 4e-3
+        return float(self.evidence_reg)
 
     def _cluster(self, positions: np.ndarray, frames: np.ndarray, phase: np.ndarray, seed: int) -> np.ndarray:
         import warnings
@@ -254,10 +322,14 @@ class AdaptiveModePolicy:
             cnt = (hi - lo).astype(float)
             mu = (c1[:, hi] - c1[:, lo]) / cnt[None, :, None, None]
             cov = (c2[:, hi] - c2[:, lo]) / cnt[None, :, None, None, None] - np.einsum("khfa,khfb->khfab", mu, mu)
-            cov = 0.5 * (cov + np.swapaxes(cov, -1, -2)) + self.reg_covar * eye
+            cov = 0.5 * (cov + np.swapaxes(cov, -1, -2))
+            if self.shrinkage > 0:  # towards the isotropic covariance of the same total variance
+                iso = np.trace(cov, axis1=-2, axis2=-1)[..., None, None] / 3.0 * eye
+                cov = (1.0 - self.shrinkage) * cov + self.shrinkage * iso
+            cov = cov + self.reg_covar * eye
             means[i] = mu
             precs[i] = np.linalg.inv(cov)
-            cov_ev = cov + self.evidence_reg * eye
+            cov_ev = cov + self._evidence_reg() * eye
             ev_precs[i] = np.linalg.inv(cov_ev)
             lognorm[i] = 0.5 * (np.linalg.slogdet(cov_ev)[1] + 3 * _LOG2PI).sum(axis=-1)
             durs[i] = durations.mean() if self.align == "global" else durations[sel].mean()
@@ -309,6 +381,15 @@ class AdaptiveModePolicy:
     def local_costs(self, ee_pos: np.ndarray, frames: np.ndarray, time: float) -> np.ndarray:
         """``(M, K)`` evidence costs of every local model at the state (see ``evidence``).
 
+        ``"world"`` (default): the negative log density of the observation model
+        ``N(p*, Lambda_w^-1 + evidence_reg I)``: the product Gaussian of eq. 2.26 of the command's
+        own per-frame estimates (``Lambda_w = sum_f R_f Lambda_f R_f^T``), convolved with isotropic
+        execution noise in the world. The robot tracks ``p*``, so while two modes predict the same
+        ``p*`` (modes 1 and 2 until the orange area) they get the same evidence; ridging every
+        frame first (``"product"``) instead gives the broad, few-sample frames weight in ``p*`` and
+        shifts it by centimetres from where the robot actually is (measured on the mail task: the
+        robot following mode 1 was 6 cm from mode 1's ``"product"`` mean and 2.7 cm from mode 2's,
+        which made mode 1 drift to mode 2 before the areas differ);
         ``"product"``: the state-dependent part of eq. 4.19 in the world as a normalized density,
         ``1/2 (p - p*)^T Lambda_w (p - p*) - 1/2 log det(Lambda_w / 2 pi)`` with ``Lambda_w = sum_f R_f Lambda_f R_f^T`` and ``p*`` the
         product mean of eq. 2.26 for the observed frames; ``"frames"``: eq. 4.19 itself,
@@ -321,6 +402,25 @@ class AdaptiveModePolicy:
         hi = self.phase_index(time)
         ar = np.arange(int(self.n_modes))
         lag = int(self.phase_tolerance)
+        if self.evidence == "world":
+            his = np.clip(hi[:, None] - np.arange(lag + 1)[None], 0, None)
+            mu = self.means_[ar[:, None], :, his]  # (M, S, K, F, 3)
+            L = self.precisions_[ar[:, None], :, his]  # the command's precisions
+            R, b = F[:, :3, :3], F[:, :3, 3]
+            W = np.einsum("fab,mskfbc,fdc->mskfad", R, L, R)
+            c = b + np.einsum("fab,mskfb->mskfa", R, mu)
+            Lw = W.sum(axis=3)
+            pstar = np.linalg.solve(Lw, np.einsum("mskfab,mskfb->mska", W, c)[..., None])[..., 0]
+            # observation model: the product Gaussian N(p*, Lambda_w^-1) of eq. 2.26 convolved with
+            # isotropic execution noise N(0, evidence_reg I) in the world
+            S = np.linalg.inv(Lw) + self._evidence_reg() * np.eye(3)
+            S = 0.5 * (S + np.swapaxes(S, -1, -2))
+            d = p - pstar
+            J = 0.5 * (np.einsum("mska,mskab,mskb->msk", d, np.linalg.inv(S), d) + np.linalg.slogdet(S)[1] + 3 * _LOG2PI)
+            if lag == 0:
+                return J[:, 0]
+            mn = J.min(axis=1, keepdims=True)
+            return mn[:, 0] - np.log(np.exp(-(J - mn)).mean(axis=1))
         if self.evidence == "product":
             his = np.clip(hi[:, None] - np.arange(lag + 1)[None], 0, None)  # (M, S): now and up to `lag` steps back
             mu = self.means_[ar[:, None], :, his]  # (M, S, K, F, 3)
@@ -352,6 +452,74 @@ class AdaptiveModePolicy:
         J = self.local_costs(ee_pos, frames, time)
         groups = np.repeat(np.arange(int(self.n_modes)), int(self.n_models))
         return mode_costs(J.ravel(), groups, n_modes=int(self.n_modes))
+
+    def reference_position(self, frames: np.ndarray, time: float) -> np.ndarray:
+        """``(M, 3)`` every mode's predicted position at ``time`` in the observed frames: the product
+        mean ``p*`` of eq. 2.26 of each local model's per-frame estimates, averaged over the models."""
+        self._check_fitted()
+        F = np.asarray(frames, dtype=np.float64)
+        if F.shape != (self.n_frames_, 4, 4) or not np.all(np.isfinite(F)):
+            raise ValueError(f"frames must be finite with shape ({self.n_frames_}, 4, 4), got {F.shape}")
+        hi = self.phase_index(time)
+        ar = np.arange(int(self.n_modes))
+        mu, L = self.means_[ar, :, hi], self.precisions_[ar, :, hi]  # (M, K, F, 3), (M, K, F, 3, 3)
+        R, b = F[:, :3, :3], F[:, :3, 3]
+        W = np.einsum("fab,mkfbc,fdc->mkfad", R, L, R)
+        c = b + np.einsum("fab,mkfb->mkfa", R, mu)
+        pstar = np.linalg.solve(W.sum(axis=2), np.einsum("mkfab,mkfb->mka", W, c)[..., None])[..., 0]
+        return pstar.mean(axis=1)
+
+    def velocity_costs(self, ee_pos: np.ndarray, prev_ee_pos: np.ndarray, prev_frames: np.ndarray,
+                       prev_time: float, dt: float, frames: np.ndarray | None = None,
+                       followed: int | None = None) -> np.ndarray:
+        """``(M,)`` velocity evidence ``1/2 w_v ||v - v_i||^2`` (``evidence_velocity_weight``).
+
+        ``v = (ee_pos - prev_ee_pos) / (time - prev_time)`` is the observed velocity, ``time =
+        prev_time + k dt``. ``"command"``: ``v_i = u_i / dt`` with ``u_i`` mode ``i``'s one-step LQR
+        command (:meth:`command`) from ``prev_ee_pos`` in ``prev_frames`` for ``prev_time + dt``
+        (``k = 1``); ``"reference"``: ``v_i = (p*_i(time) - p*_i(prev_time)) / (k dt)`` with ``p*``
+        :meth:`reference_position` in ``frames`` (default ``prev_frames``); ``"direction"``: see
+        ``evidence_velocity`` in the class docstring (``followed``: the mode commanded at
+        ``prev_time``, default :attr:`mode_`)."""
+        p = np.asarray(ee_pos, dtype=np.float64)
+        q = np.asarray(prev_ee_pos, dtype=np.float64)
+        m = int(self.n_modes)
+        if self.evidence_velocity == "direction":
+            return self._direction_cost(self.direction_support(p, q, prev_frames, prev_time, dt, followed))
+        if self.evidence_velocity == "command":
+            span = float(dt)
+            pred = np.stack([self.command(i, q, prev_frames, prev_time + dt) for i in range(m)]) / span
+        else:
+            span = float(dt) * int(self.evidence_velocity_steps)
+            Fn = prev_frames if frames is None else frames
+            pred = (self.reference_position(Fn, prev_time + span) - self.reference_position(Fn, prev_time)) / span
+        v = (p - q) / span
+        return 0.5 * float(self.evidence_velocity_weight) * np.sum((v[None] - pred) ** 2, axis=-1)
+
+    def direction_support(self, ee_pos: np.ndarray, prev_ee_pos: np.ndarray, prev_frames: np.ndarray,
+                          prev_time: float, dt: float, followed: int | None = None) -> np.ndarray:
+        """``(M,)`` ``r . d_i / max(|d_i|, 1 cm)`` (m/s) of ``evidence_velocity="direction"``: the
+        observed-minus-commanded velocity ``r`` (with ``evidence_velocity_project``: its part
+        orthogonal to the command ``u_g``) along the direction from the commanded mode's command
+        to mode ``i``'s (0 for the commanded mode)."""
+        p = np.asarray(ee_pos, dtype=np.float64)
+        q = np.asarray(prev_ee_pos, dtype=np.float64)
+        u = np.stack([self.command(i, q, prev_frames, prev_time + dt) for i in range(int(self.n_modes))])
+        g = int(self.mode_ if followed is None else followed)
+        r = (p - q - u[g]) / float(dt)  # observed minus commanded velocity
+        if getattr(self, "evidence_velocity_project", False):
+            # drop the part along the command: the tracking lag (mostly along it), not a push
+            n = np.linalg.norm(u[g])
+            if n > 1e-9:
+                e = u[g] / n
+                r = r - (r @ e) * e
+        d = u - u[g]
+        return (d @ r) / np.maximum(np.linalg.norm(d, axis=-1), 0.01)
+
+    def _direction_cost(self, support: np.ndarray) -> np.ndarray:
+        dz = float(getattr(self, "evidence_velocity_deadzone", 0.0))
+        return -float(self.evidence_velocity_weight) * np.maximum(support - dz, 0.0) if dz > 0 else \
+            -float(self.evidence_velocity_weight) * support
 
     def command(self, mode: int, ee_pos: np.ndarray, frames: np.ndarray, time: float) -> np.ndarray:
         """The one-step LQR displacement ``u`` ``(3,)`` towards mode ``mode``'s models at ``time``."""
@@ -389,6 +557,8 @@ class AdaptiveModePolicy:
         self.mode_ = int(mode)
         self.belief_history_: list[np.ndarray] = [self.filter_.belief_.copy()]
         self.cost_history_: list[np.ndarray] = []
+        self._past: list[tuple[np.ndarray, np.ndarray, float]] = []  # (p, frames, time) of the last steps
+        self._support: list[np.ndarray] = []  # the last direction supports
 
     def step(self, ee_pos: np.ndarray, frames: np.ndarray, time: float, dt: float) -> tuple[np.ndarray, bool, int]:
         """Update the belief with the state at ``time`` (eq. 4.16), then command the most probable
@@ -398,10 +568,25 @@ class AdaptiveModePolicy:
         p, F = self._check_state(ee_pos, frames)
         if time > 0:
             c = self.mode_costs(p, F, time)
+            wv = float(getattr(self, "evidence_velocity_weight", 0.0))
+            kind = getattr(self, "evidence_velocity", "command")
+            k = int(self.evidence_velocity_steps) if kind == "reference" else 1
+            past = getattr(self, "_past", [])
+            if wv > 0 and kind == "direction" and past:
+                # the support averaged over the last evidence_velocity_steps steps (a sustained push)
+                q, Fq, tq = past[-1]
+                hist = getattr(self, "_support", []) + [self.direction_support(p, q, Fq, tq, dt)]
+                self._support = hist[-int(self.evidence_velocity_steps):]
+                c = c + self._direction_cost(np.mean(self._support, axis=0))
+            elif wv > 0 and len(past) >= k:
+                q, Fq, tq = past[-k]
+                c = c + self.velocity_costs(p, q, Fq, tq, dt, frames=F)
             self.cost_history_.append(c)
             self.filter_.update(c)
             self.belief_history_.append(self.filter_.belief_.copy())
             self.mode_ = self.filter_.mode_
+        if float(getattr(self, "evidence_velocity_weight", 0.0)) > 0:
+            self._past = (getattr(self, "_past", []) + [(p.copy(), F.copy(), float(time))])[-int(self.evidence_velocity_steps) - 1:]
         g = self.mode_
         target = p + self.command(g, p, F, time + dt)
         ph = min((time + dt) / self.durations_[g], 1.0)

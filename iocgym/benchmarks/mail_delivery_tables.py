@@ -25,10 +25,28 @@ make the hand chase itself), and the time.
   executed mode (via area passed and box) is the intended one.
 * **Table 4.2**: all 3 x 3 combinations of the robot's initial mode R and a simulated person's
   intended mode H (the env's ``human`` option: a pull of ``human_stiffness`` N/m, at most
-  ``human_force`` N, towards the next key point of mode H) during ``human_duration`` s starting
+  ``human_force`` N; ``human_guide="path"`` (default): towards the point ``human_lookahead`` m
+  ahead on the person's own way of doing mode H - the demonstrator's path in this layout, after
+  the via dip once an area has been passed, i.e. the person redirects the delivery to H's
+  mailbox the way they demonstrated it (4.7.3.2 A: kinesthetic demonstrations; Fig. 4.26-4.27:
+  the person "aiming to redirect the delivery to mailbox-0", "pushes the delivery towards
+  mailbox-2"); ``"key_point"``: straight towards H's next key point, its via dip or its
+  mailbox's release point) during ``human_duration`` s starting
   ``human_delay`` s after the (mean) lowest point of the carry, i.e. after the via area has been
   passed. Success = the executed mode is H when H is compatible with the area already passed
   (same via area as R), else R (4.7.3.2 D).
+  ``robot_stiffness_42`` (default ``None``: the env's 1500 N/m) runs this table on a more
+  compliant arm (Cartesian stiffness in N/m; Baxter is series-elastic). Measured on the tuning
+  seeds 1 and 2 (10 trials per yield cell, 5 per hold cell): 500 N/m raised the yield cells only
+  from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5, the person drags the mail to the wrong
+  box), so it stays off (800 N/m: no change). ``evidence_velocity_weight`` /
+  ``_deadzone`` / ``_project`` (default 0 / 0 / off) add the ``"direction"`` velocity evidence of
+  :class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy` (the footnote of 4.6: the push
+  of the person seen as observed-minus-commanded velocity). On the same tuning cases (10 / 5
+  trials, seeds 1 / 2) w = 60 s/m with a 0.6 m/s deadzone made the robot yield in 8-10/10 of both
+  yield cells but lost Table 4.1 (mode 2: 2-5/10) and the hold cell R2 H0 (0/5: the pull towards
+  box 0 points where mode 1 would go); projected off the command, the holds and Table 4.1 stay
+  10/10 but the yields fall back to 0-6/10; no setting kept both, so it stays off.
 
 Figures: ``fig_4_25_belief.png`` (belief over time of the proposed approach, and the mode the
 cloner follows, Fig. 4.24-4.25), ``fig_4_28_cost.png`` (the learned cost over the workspace with
@@ -54,7 +72,9 @@ THESIS_42 = (("5/5", "5/5", "5/5"), ("5/5", "5/5", "4/5"), ("4/5", "5/5", "4/5")
 
 _FULL = {"trials": 5, "trials_50": 50, "trials_42": 5, "motor_noise": 0.02, "n_trees": 1000, "kmeans_init": 500,
          "train_horizon": 200, "n_per_mode": 4, "move_phase": 0.75, "move_dist": 0.05, "human_stiffness": 300.0,
-         "human_force": 40.0, "human_delay": 0.3, "human_duration": 2.0, "gif": True, "baseline_42": True}
+         "human_force": 40.0, "human_delay": 0.3, "human_duration": 2.0, "human_guide": "path", "human_lookahead": 0.1,
+         "gif": True, "baseline_42": True, "robot_stiffness_42": None, "evidence_velocity_weight": 0.0,
+         "evidence_velocity_deadzone": 0.0, "evidence_velocity_project": False}
 _QUICK = {**_FULL, "trials": 1, "trials_50": 0, "trials_42": 1, "n_trees": 100, "kmeans_init": 50,
           "gif": False, "baseline_42": False}
 
@@ -70,9 +90,18 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
             raise ValueError(f"{k} must be a positive integer, got {opts[k]!r}")
     if int(opts["trials_50"]) != opts["trials_50"] or opts["trials_50"] < 0:
         raise ValueError(f"trials_50 must be a non-negative integer, got {opts['trials_50']!r}")
-    for k in ("motor_noise", "move_dist", "human_stiffness", "human_force", "human_delay", "human_duration"):
+    if opts["human_guide"] not in ("path", "key_point"):
+        raise ValueError(f"human_guide must be 'path' or 'key_point', got {opts['human_guide']!r}")
+    for k in ("motor_noise", "move_dist", "human_stiffness", "human_force", "human_delay", "human_duration",
+              "human_lookahead"):
         if not (np.isfinite(float(opts[k])) and float(opts[k]) >= 0):
             raise ValueError(f"{k} must be finite and >= 0, got {opts[k]!r}")
+    for k in ("evidence_velocity_weight", "evidence_velocity_deadzone"):
+        if not (np.isfinite(float(opts[k])) and float(opts[k]) >= 0):
+            raise ValueError(f"{k} must be finite and >= 0, got {opts[k]!r}")
+    k42 = opts["robot_stiffness_42"]
+    if k42 is not None and not (np.isfinite(float(k42)) and float(k42) > 0):
+        raise ValueError(f"robot_stiffness_42 must be None or a positive stiffness (N/m), got {k42!r}")
     if not 0.0 < float(opts["move_phase"]) < 1.0:
         raise ValueError(f"move_phase must lie in (0, 1), got {opts['move_phase']!r}")
     return opts
@@ -202,7 +231,10 @@ def _fit(config: BenchmarkConfig, opts: dict[str, Any], methods: list[str]):
     window = demos.extras["events"][:, [0, 2]]
     events = demonstration_events(demos.states, demos.frames, demos.extras["events"])
     with Timer() as t_p:
-        prop = AdaptiveModePolicy(n_trees=int(opts["n_trees"]), random_state=config.seed).fit(
+        prop = AdaptiveModePolicy(n_trees=int(opts["n_trees"]), random_state=config.seed, evidence_velocity="direction",
+                                  evidence_velocity_weight=float(opts["evidence_velocity_weight"]),
+                                  evidence_velocity_deadzone=float(opts["evidence_velocity_deadzone"]),
+                                  evidence_velocity_project=bool(opts["evidence_velocity_project"])).fit(
             demos.states, demos.frames, demos.extras["duration"], window, demos.phase, events=events)
         gom = _match_groups(prop.labels_, labels)
         prop.relabel(gom)  # policy mode m = the cluster matched to true mode m
@@ -300,6 +332,10 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
                          **cells, "total": f"{w.mean():.2f} [{lo:.2f}, {hi:.2f}]"})
     # Table 4.2 ---------------------------------------------------------------------------------
     methods42 = methods if opts["baseline_42"] else [m for m in methods if m == "Proposed Approach"] or methods[:1]
+    env42 = env
+    if opts["robot_stiffness_42"] is not None:  # a more compliant arm for the interaction table
+        env42 = gymnasium.make("iocgym/BaxterMailDelivery-v0", action_type="target",
+                               motor_noise=float(opts["motor_noise"]), stiffness=float(opts["robot_stiffness_42"]))
     human_examples: dict[tuple[int, int], dict[str, Any]] = {}
     for name in methods42:
         c, _ = ctrl[name]
@@ -311,8 +347,10 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
                     s = int(seeds42[R, H, j])
                     options = {"mode": R, "human": {"mode": H, "start": h_start, "stop": h_stop,
                                                     "stiffness": float(opts["human_stiffness"]),
-                                                    "max_force": float(opts["human_force"])}}
-                    r = c.rollout(env, options, s, initial_group=int(np.flatnonzero(c.mode_of_group == R)[0]))
+                                                    "max_force": float(opts["human_force"]),
+                                                    "guide": opts["human_guide"],
+                                                    "lookahead": float(opts["human_lookahead"])}}
+                    r = c.rollout(env42, options, s, initial_group=int(np.flatnonzero(c.mode_of_group == R)[0]))
                     grid[H, R] += r["executed"] == expected
                     if j == 0 and name == "Proposed Approach":
                         human_examples[(R, H)] = r
@@ -328,6 +366,8 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
                      **{f"col {R}": THESIS_42[H][R] for R in range(3)},
                      "total": f"{sum(int(v.split('/')[0]) for v in THESIS_42[H])}/15"})
     env.close()
+    if env42 is not env:
+        env42.close()
     files = [_plot_beliefs(config, examples, human_examples, dt)]
     files.append(_plot_cost(config, prop, examples, coarse=config.quick))
     if opts["gif"]:
@@ -340,12 +380,21 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
         f"best of {opts['kmeans_init']}); fit {finfo['fit_proposed']:.1f} s / {finfo['fit_cloner']:.1f} s.",
         f"Table 4.1 disturbances: motor noise {opts['motor_noise']} x torque limits per step; the intended mode's "
         f"mailbox moved by {opts['move_dist']} m at step {move_step} ({opts['move_phase']} of the mean duration {D:.2f} s).",
-        f"Table 4.2 person: pull {opts['human_stiffness']} N/m (<= {opts['human_force']} N) towards mode H's next key "
-        f"point during steps [{h_start}, {h_stop}) (from {opts['human_delay']} s after the mean lowest point of the "
+        f"Table 4.2 person: pull {opts['human_stiffness']} N/m (<= {opts['human_force']} N) "
+        + (f"towards the point {opts['human_lookahead']} m ahead on mode H's demonstrator path (after the via dip once "
+           "an area is passed)" if opts["human_guide"] == "path" else "towards mode H's next key point")
+        + f" during steps [{h_start}, {h_stop}) (from {opts['human_delay']} s after the mean lowest point of the "
         f"carry); success = executed mode is H if H uses the via area of R, else R; motor noise as in Table 4.1.",
-        f"proposed: T = thesis [[1,0,0],[0,.8,.2],[0,.2,.8]] applied once per {prop.transition_steps:g} control steps "
-        f"({prop.transition_steps * dt:.2f} s), initial belief {prop.initial_confidence} on the initial mode, evidence "
-        f"'{prop.evidence}' (beta = {prop.evidence_scale}, evidence_reg = {prop.evidence_reg}), R = {prop.control_cost}.",
+        f"proposed: T = thesis [[1,0,0],[0,.8,.2],[0,.2,.8]] per {prop.transition_steps:g} control steps "
+        f"({prop.transition_steps * dt:.2f} s), applied every step as T^(1/{prop.transition_steps:g}), initial belief {prop.initial_confidence} on the initial mode, evidence "
+        f"'{prop.evidence}' (beta = {prop.evidence_scale}, evidence_reg = {prop._evidence_reg():g} m^2), covariance "
+        f"shrinkage {prop.shrinkage}, R = {prop.control_cost}"
+        + (f"; plus the 'direction' velocity evidence (w = {prop.evidence_velocity_weight:g} s/m, deadzone "
+           f"{prop.evidence_velocity_deadzone:g} m/s, averaged over {prop.evidence_velocity_steps} step(s), "
+           f"{'projected off the command' if prop.evidence_velocity_project else 'not projected'})"
+           if prop.evidence_velocity_weight > 0 else "") + "."
+        + (f" Table 4.2 arm stiffness {float(opts['robot_stiffness_42']):g} N/m." if opts["robot_stiffness_42"] is not None
+           else ""),
     ]
     if config.quick:
         notes.append(f"--quick: trials={n41}, trials_50={n50}, trials_42={n42}, n_trees={opts['n_trees']}, "
