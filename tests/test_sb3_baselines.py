@@ -267,3 +267,15 @@ def test_act_and_predict_run_under_the_agents_thread_count():
         assert seen == [1, 1] and torch.get_num_threads() == 2  # restored after each call
     finally:
         torch.set_num_threads(before)
+
+
+def test_reward_only_normalization_evaluates(tmp_path):
+    # VecNormalize(norm_obs=False) has no obs_rms: evaluation and save/load must still work and
+    # agree with a hand-written rollout of the raw env
+    agent = SB3Agent("ppo", env_id="Pendulum-v1", total_timesteps=256, n_eval_episodes=2, eval_points=0,
+                     hyperparams={"n_envs": 2, "n_steps": 64, "batch_size": 64,
+                                  "normalize": {"norm_obs": False, "norm_reward": True}}).fit()
+    res = agent.evaluate()
+    np.testing.assert_allclose(res.returns, _manual_returns(agent, lambda: gym.make("Pendulum-v1"), res.seeds), rtol=1e-6)
+    loaded = SB3Agent.load(agent.save(tmp_path / "ppo"))
+    np.testing.assert_allclose(loaded.evaluate().returns, res.returns, rtol=1e-6)

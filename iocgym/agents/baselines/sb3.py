@@ -558,7 +558,8 @@ class SB3Agent:
             venv = self._make_vec(k, first_seed, self._env_kwargs)
             if self.normalizer_ is not None:
                 norm = VecNormalize(venv, training=False, norm_reward=False, **_norm_opts(self.normalizer_))
-                norm.obs_rms = deepcopy(self.normalizer_.obs_rms)
+                if hasattr(self.normalizer_, "obs_rms"):  # absent when norm_obs=False
+                    norm.obs_rms = deepcopy(self.normalizer_.obs_rms)
                 venv = norm
             return venv
 
