@@ -114,8 +114,11 @@ def test_quick_run(quick_run):
     assert "val_image_to_motion_mse" in (out / "grid.md").read_text()
     post = [r for r in result.rows if r["figure"] == "5.12" and r["metric"].startswith("pixel SSE")]
     assert {r["method"] for r in post} == {"straight-line", "assoc-vae full", "assoc-vae latent"}
+    initial = {(r["method"], r["case"]): r["value"] for r in post if "initial" in r["metric"]}
+    final = {(r["method"], r["case"]): r["value"] for r in post if "final" in r["metric"]}
+    assert initial and initial.keys() == final.keys()
     # CEM keeps the best sample: the final cost never exceeds the cost of the initial guess
-    assert all(r["value"] <= r["sd"] + 1e-9 for r in post)
+    assert all(final[k] <= initial[k] + 1e-9 for k in final)
     fractions = [r["value"] for r in result.rows if "fraction" in r["metric"]]
     assert fractions and all(0.0 <= f <= 1.0 for f in fractions)
 

@@ -634,8 +634,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                         vae.predict(targets[sym][None])[0] if method == "assoc-vae full" else models[method].predict(targets[sym][None])[0])
                     res = optimize_motion(cost, init, scale, n_samples=50, **common)
                 runs.setdefault(sym, {})[method] = res
-                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "pixel SSE initial -> final",
-                             "value": res.cost, "sd": res.initial_cost, "n": post_iter})
+                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "pixel SSE of the initial guess",
+                             "value": res.initial_cost, "sd": "", "n": post_iter})
+                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "pixel SSE after CEM (final)",
+                             "value": res.cost, "sd": "", "n": post_iter})
         p1, p2 = config.out / "fig5_12_posterior_costs.png", config.out / "fig5_11_posterior_images.png"
         _plot_posterior(p1, p2, runs, targets, draw_images, motions_to_paths)
         files += [p1, p2]
