@@ -182,9 +182,6 @@ def test_bad_arguments():
 def test_render_rgb_array():
     e = gym.make("iocgym/BaxterMailDelivery-v0", render_mode="rgb_array", width=64, height=48)
     e.reset(seed=0)
-    try:
-        img = e.render()
-    except Exception as exc:  # no OpenGL on this machine
-        pytest.skip(f"offscreen rendering unavailable: {exc}")
+    img = e.render()  # real offscreen rendering (EGL/OSMesa), as CI installs it
     assert img.shape == (48, 64, 3) and img.std() > 0
     e.close()

@@ -31,3 +31,22 @@ def test_cache_home_avoids_a_read_only_share(tmp_path, monkeypatch):
         assert cache_home() == Path(tmp_path / "home") / ".cache" / "iocgym"
     finally:
         share.chmod(0o755)
+
+
+def test_npz_cache_round_trip_and_damage(tmp_path):
+    import numpy as np
+
+    from iocgym.datasets._home import read_cache_npz, write_cache_npz
+
+    path = tmp_path / "c" / "x.npz"
+    assert read_cache_npz(path, ("a",)) is None  # missing
+    assert write_cache_npz(path, a=np.arange(3), b=np.ones(2))
+    a, b = read_cache_npz(path, ("a", "b"))
+    np.testing.assert_array_equal(a, [0, 1, 2])
+    assert read_cache_npz(path, ("a", "nope")) is None  # a key it lacks
+    path.write_bytes(path.read_bytes()[:20])  # truncated
+    assert read_cache_npz(path, ("a",)) is None
+    assert list(path.parent.glob(".*tmp*")) == []  # no temporary file left behind
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    assert write_cache_npz(blocker / "x.npz", a=np.arange(3)) is False  # unwritable: nothing, no error

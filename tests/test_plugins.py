@@ -84,10 +84,6 @@ def test_documented_agent_satisfies_its_protocol(plugin_path):
 
 
 def test_entry_point_agent_runs_in_the_pendulum_benchmark(plugin_path, tmp_path):
-    from iocgym.benchmarks import BENCHMARKS
-
-    if "pendulum" not in BENCHMARKS:
-        pytest.skip("the pendulum benchmark is not registered in this checkout")
     out = _iocgym(["bench", "pendulum", "--quick", "--quiet", "--agents", "kde-ctg", "--out", str(tmp_path)],
                   plugin_path)
     assert out.returncode == 0, out.stderr[-2000:]

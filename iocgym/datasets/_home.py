@@ -4,7 +4,11 @@ from __future__ import annotations
 
 import os
 import stat
+import zipfile
 from pathlib import Path
+from typing import Sequence
+
+import numpy as np
 
 
 def data_home(create: bool = False) -> Path:
@@ -35,3 +39,37 @@ def cache_home(create: bool = False) -> Path:
     if create:
         home.mkdir(parents=True, exist_ok=True)
     return home
+
+
+def save_npz_atomic(path: str | os.PathLike, **arrays) -> Path:
+    """Write ``arrays`` to a compressed ``.npz`` at ``path`` atomically (temporary file, then rename),
+    so a reader never sees a half-written file; the temporary file is removed on failure."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+    try:
+        np.savez_compressed(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def write_cache_npz(path: str | os.PathLike, **arrays) -> bool:
+    """Best-effort cache write with :func:`save_npz_atomic`: False (nothing written) when the cache
+    folder cannot be written, since a missing cache only costs recomputing it next time."""
+    try:
+        save_npz_atomic(path, **arrays)
+    except OSError:
+        return False
+    return True
+
+
+def read_cache_npz(path: str | os.PathLike, keys: Sequence[str]) -> tuple[np.ndarray, ...] | None:
+    """The arrays ``keys`` of a cached ``.npz``, or None when it is missing, truncated or lacks a key
+    (the caller then rebuilds it)."""
+    try:
+        with np.load(path) as f:
+            return tuple(f[k] for k in keys)
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+        return None

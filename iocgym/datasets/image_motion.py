@@ -91,7 +91,7 @@ import numpy as np
 from iocgym.core import lognormal as ln
 from iocgym.core.baxter_kinematics import dh_forward_kinematics, dls_ik, tool_pose_jacobian
 from iocgym.core.rbf import RBFBasis
-from iocgym.datasets._home import cache_home
+from iocgym.datasets._home import cache_home, save_npz_atomic
 from iocgym.datasets.letters import normalize_character, render_image, smooth_strokes
 from iocgym.datasets.trajectories import Character
 
@@ -659,14 +659,10 @@ class ImageMotionPairs:
 
     def save(self, path: str | Path) -> Path:
         """Write an ``.npz`` (atomic: a temporary file renamed into place)."""
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-        np.savez_compressed(tmp, images=self.images, motions=self.motions, labels=self.labels, writers=self.writers,
-                            groups=self.groups, paths=self.paths, references=self.references,
-                            augmented=self.augmented, meta=np.array(json.dumps(self.meta)))
-        os.replace(tmp, path)
-        return path
+        return save_npz_atomic(path, images=self.images, motions=self.motions, labels=self.labels,
+                               writers=self.writers, groups=self.groups, paths=self.paths,
+                               references=self.references, augmented=self.augmented,
+                               meta=np.array(json.dumps(self.meta)))
 
     @classmethod
     def load(cls, path: str | Path) -> "ImageMotionPairs":

@@ -10,6 +10,8 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from iocgym.datasets._home import save_npz_atomic
+
 _PER_SAMPLE = ("actions", "images", "frames")
 
 
@@ -172,11 +174,7 @@ class Trajectories:
         arrays.update({f"extra__{k}": v for k, v in self.extras.items()})
         if self.dt is not None:
             arrays["dt"] = np.asarray(self.dt)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-        np.savez_compressed(tmp, **arrays)
-        os.replace(tmp, path)
-        return path
+        return save_npz_atomic(path, **arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Trajectories":

@@ -70,16 +70,13 @@ _FALLBACK = {
 @lru_cache(maxsize=8)
 def _uji_targets() -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Images, labels and writers of every single-stroke UJI v1 sample (cached on disk), or None."""
-    from iocgym.datasets._home import cache_home
+    from iocgym.datasets._home import cache_home, read_cache_npz, write_cache_npz
     from iocgym.datasets.uji import load_uji
 
     path = cache_home() / "image_motion" / f"targets_uji1_v{im.GENERATOR_VERSION}.npz"
-    if path.is_file():
-        try:
-            with np.load(path) as f:
-                return f["images"], f["labels"], f["writers"]
-        except Exception:  # a damaged cache: rebuild
-            pass
+    cached = read_cache_npz(path, ("images", "labels", "writers"))
+    if cached is not None:
+        return cached
     try:
         chars = im.single_stroke_characters(load_uji(1))
     except (FileNotFoundError, ValueError):
@@ -88,13 +85,7 @@ def _uji_targets() -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     images = im.paths_to_images(refs)
     labels = np.array([c.label for c in chars])
     writers = np.array([c.writer for c in chars])
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
-        np.savez_compressed(tmp, images=images, labels=labels, writers=writers)
-        os.replace(tmp, path)
-    except OSError:
-        pass
+    write_cache_npz(path, images=images, labels=labels, writers=writers)
     return images, labels, writers
 
 

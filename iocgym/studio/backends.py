@@ -49,6 +49,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 
 from iocgym.datasets import cache_home
+from iocgym.datasets._home import read_cache_npz, write_cache_npz
 from iocgym.datasets.letters import normalize_character, render_image, smooth_strokes
 from iocgym.datasets.trajectories import resample_curve
 
@@ -491,23 +492,17 @@ class ImageNeighbours:
         with self._lock:
             if self.images_ is not None:
                 return self
-            try:
-                with np.load(self.cache) as z:
-                    images, labels, writers = z["images"], z["labels"], z["writers"]
-            except (OSError, KeyError, ValueError):
+            cached = read_cache_npz(self.cache, ("images", "labels", "writers"))
+            if cached is not None:
+                images, labels, writers = cached
+            else:
                 from iocgym.datasets import load_uji
 
                 chars = load_uji(1)
                 images = np.stack([render_image(c.strokes) for c in chars]).astype(np.float32)
                 labels = np.array([c.label for c in chars])
                 writers = np.array([f"{c.writer}/s{c.session}" for c in chars])
-                try:  # written atomically; a read-only cache folder only costs a re-render next time
-                    os.makedirs(os.path.dirname(self.cache), exist_ok=True)
-                    tmp = f"{self.cache}.{os.getpid()}.tmp.npz"
-                    np.savez_compressed(tmp, images=images, labels=labels, writers=writers)
-                    os.replace(tmp, self.cache)
-                except OSError:
-                    pass
+                write_cache_npz(self.cache, images=images, labels=labels, writers=writers)
             self.images_, self.labels_, self.writers_ = images.reshape(len(images), -1), labels, writers
         return self
 
