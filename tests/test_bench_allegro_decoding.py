@@ -24,15 +24,22 @@ def test_iters_to_within_counts_the_last_excursion():
 
 def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
     result = run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
-                                 options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80, "word_steps": 150}))
-    row = result.rows[0]
-    words = result.rows[1:]
+                                 options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80, "word_steps": 150,
+                                          "decode_preconditioner": "gauss-newton", "decode_pre_refresh": 20}))
+    row, pre = result.rows[:2]
+    words = result.rows[2:]
     assert [w["task"] for w in words] == ["KUKA + Allegro, board fixed", "KUKA + Allegro, board tilted"]
     assert all(w["contact_ratio"] > 0.8 for w in words)
     assert row["decode_iters"] == 60 and row["n_demos"] >= 15
     assert np.isfinite(row["final_cost"]) and row["final_cost"] > 0
     assert row["contact_ratio"] > 0.5  # the pen stays on the paper while writing
     assert row["exec_rmse_mm"] < 10.0
+    # the opt-in preconditioned decoder: its own row, same start cost, metric rollouts counted
+    assert pre["task"].endswith("(Gauss-Newton-preconditioned CEM)") and pre["decode_iters"] == 60
+    assert np.isfinite(pre["final_cost"]) and pre["exec_rmse_mm"] < 10.0 and pre["contact_ratio"] > 0.5
+    p_dim = 12 * 9  # tripod joints x nullspace RBF coordinates
+    assert pre["precond_rollouts"] == 1 + 3 * (p_dim + 1)  # start cost + Jacobians at 0, 20, 40
+    assert pre["iters_to_5pct_incl_precond"] > pre["iters_to_5pct"]
     with open(tmp_path / "table.csv") as fh:
         assert next(csv.DictReader(fh))["letter"].startswith("e")
     for name in ("fig3_12_decoding_cost.png", "fig3_13_joint_motion.png", "allegro_e_trace.png", "fig3_14_word.png"):
@@ -44,5 +51,8 @@ def test_decoder_options_reach_the_optimizer(uji_v1_dir, tmp_path):
     with pytest.raises(ValueError, match="covariance_type"):
         run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                             options={"decode_iters": 2, "encode_iters": 2, "decode_covariance": "banded"}))
+    with pytest.raises(ValueError, match="decode_preconditioner"):
+        run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
+                            options={"decode_iters": 2, "encode_iters": 2, "decode_preconditioner": "newton"}))
     with pytest.raises(ValueError, match="unknown allegro-decoding option"):
         run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False, options={"decode_sigma": 1.0}))

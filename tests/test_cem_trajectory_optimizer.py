@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer
+from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer, rewhiten
 
 L1, L2 = 1.0, 0.8
 T = 40
@@ -95,3 +95,124 @@ def test_diagonal_covariance_decodes_the_reachable_trajectory():
     np.testing.assert_array_equal(cov, np.diag(np.diag(cov)))
     rmse = np.sqrt(np.mean(np.sum((opt.task_trajectory_ - target) ** 2, axis=1)))
     assert rmse < 0.05  # from 0.37 for the straight-line initialization
+
+
+# --- the opt-in preconditioned (whitened) variant of Alg. 2 -------------------------------------
+
+W_ILL = np.array([1e4, 1.0])  # per-DOF weights: a 1e4-conditioned quadratic
+
+
+def _ill_quadratic():
+    t = np.linspace(0, 1, 30)
+    target = np.stack([0.5 * np.sin(np.pi * t) + 0.2 * t, -0.4 * t + 0.3 * t**2], axis=1)
+    cost = lambda Y: np.einsum("d,ntd->n", W_ILL, (Y - target) ** 2)
+    residuals = lambda X, Y: (np.sqrt(W_ILL) * (Y - target)).reshape(Y.shape[0], -1)
+    return t, target, cost, residuals
+
+
+def _closed_form_minimum(opt, t, target):
+    """Independent optimum of sum_d w_d ||Phi (Wp + U Z)_d - target_d||^2 (per DOF least squares)."""
+    Phi = opt.basis_.features(t)
+    U, Wp = opt.constraints_.nullspace, opt.constraints_.particular
+    A = Phi @ U
+    Z = np.linalg.lstsq(A, target - Phi @ Wp, rcond=None)[0]
+    best = Phi @ (Wp + U @ Z)
+    return float(np.einsum("d,td->", W_ILL, (best - target) ** 2)), A
+
+
+def test_preconditioned_cem_reaches_the_closed_form_minimum_faster_than_plain():
+    t, target, cost, residuals = _ill_quadratic()
+    start = target[0]
+    common = dict(n_iter=120, n_samples=15, init_var=0.05, eta=30.0, eig_floor=0.1, eig_floor_decay=0.9)
+    for seed in (0, 1):
+        plain = CEMTrajectoryOptimizer(**common, random_state=seed).optimize(cost, start=start, horizon=30)
+        pre = CEMTrajectoryOptimizer(**common, preconditioner="gauss-newton", preconditioner_damping=1e-3,
+                                     random_state=seed).optimize(cost, start=start, horizon=30, residuals=residuals)
+        j_star, A = _closed_form_minimum(pre, t, target)
+        j_init = pre.history_["cost_at_mean"][0]
+        assert pre.cost_ <= j_star + 2e-5 * (j_init - j_star)  # from 58763 to within ~1 of J* = 0.28
+        # same samples and iterations (the metric adds p + 2 = 20 rollouts, ~1 iteration of 16)
+        assert pre.cost_ - j_star < 0.1 * (plain.cost_ - j_star)
+    # the Gauss-Newton metric of linear residuals is exact: 2 A^T W A per DOF (+ damping / init_var)
+    k, n = A.shape[1], 2
+    G = np.zeros((k * n, k * n))
+    for d in range(n):
+        G[d::n, d::n] = 2 * W_ILL[d] * A.T @ A
+    np.testing.assert_allclose(pre.metric_, G + 1e-3 * np.eye(k * n) / 0.05, rtol=1e-4, atol=1e-3)
+    # the Jacobian (p + 1 rollouts) and the start's cost (1 rollout)
+    assert pre.n_preconditioner_evals_ == k * n + 2 and plain.n_preconditioner_evals_ == 0
+
+
+def test_whitening_maps_the_sampling_covariance_back_exactly():
+    t, target, cost, residuals = _ill_quadratic()
+    opt = CEMTrajectoryOptimizer(n_iter=5, eig_floor=0.1, preconditioner="gauss-newton", random_state=1)
+    opt.optimize(cost, start=target[0], horizon=30, residuals=residuals)
+    L = np.linalg.cholesky(opt.metric_)
+    Linv = np.linalg.inv(L)
+    np.testing.assert_allclose(opt.whitening_, Linv.T, rtol=1e-10, atol=1e-12)
+    # samples drawn in the whitened coordinates, mapped to theta = c + L^-T u
+    prop = opt.result_.proposal
+    u = prop.sample(200_000, np.random.default_rng(0))
+    theta = opt.whitening_centre_ + u @ opt.whitening_.T
+    expected = Linv.T @ prop.cov @ Linv
+    emp = np.cov(theta, rowvar=False)
+    scale = np.sqrt(np.outer(np.diag(expected), np.diag(expected)))
+    assert np.max(np.abs(emp - expected) / scale) < 0.03
+    np.testing.assert_allclose(opt.sampling_covariance_, expected, rtol=1e-8, atol=1e-14)
+    np.testing.assert_allclose(theta.mean(axis=0), opt.whitening_centre_ + opt.whitening_ @ prop.mean,
+                               atol=0.02 * np.sqrt(np.diag(expected)).max())
+
+
+def test_refresh_carries_the_proposal_over_exactly():
+    rng = np.random.default_rng(0)
+    p = 4
+    B = rng.standard_normal((p, p))
+    cov_u = B @ B.T + 0.1 * np.eye(p)
+    mean_u, centre, new_centre = rng.standard_normal((3, p))
+    W = np.linalg.inv(np.linalg.cholesky(np.diag([1e4, 1.0, 10.0, 0.1]))).T
+    C = rng.standard_normal((p, p))
+    L_new = np.linalg.cholesky(C @ C.T + np.eye(p))
+    m2, c2 = rewhiten(mean_u, cov_u, centre, W, new_centre, L_new)
+    # draw in the old coordinates, map to theta, then into the new ones: the moments agree
+    u = rng.multivariate_normal(mean_u, cov_u, size=200_000)
+    theta = centre + u @ W.T
+    u_new = (theta - new_centre) @ L_new
+    np.testing.assert_allclose(u_new.mean(axis=0), m2, atol=0.02 * np.sqrt(np.diag(c2)).max())
+    emp = np.cov(u_new, rowvar=False)
+    assert np.max(np.abs(emp - c2) / np.sqrt(np.outer(np.diag(c2), np.diag(c2)))) < 0.02
+    # and the new coordinates map back to the same theta distribution
+    back = new_centre + np.linalg.solve(L_new.T, np.eye(p))
+    np.testing.assert_allclose(new_centre + np.linalg.solve(L_new.T, m2), centre + W @ mean_u, atol=1e-10)
+    np.testing.assert_allclose((back - new_centre) @ c2 @ (back - new_centre).T, W @ cov_u @ W.T, rtol=1e-8, atol=1e-12)
+    # in the optimizer: a refresh schedule spends one Jacobian per refresh
+    t, target, cost, residuals = _ill_quadratic()
+    kw = dict(n_iter=6, eig_floor=0.1, preconditioner="gauss-newton", random_state=2)
+    a = CEMTrajectoryOptimizer(**kw).optimize(cost, start=target[0], horizon=30, residuals=residuals)
+    b = CEMTrajectoryOptimizer(**kw, preconditioner_refresh=2).optimize(cost, start=target[0], horizon=30,
+                                                                        residuals=residuals)
+    c = CEMTrajectoryOptimizer(**kw, preconditioner_refresh=[3]).optimize(cost, start=target[0], horizon=30,
+                                                                          residuals=residuals)
+    jac = a.n_preconditioner_evals_ - 1  # p + 1 rollouts per Jacobian, plus the start's cost once
+    assert b.n_preconditioner_evals_ == 1 + 3 * jac and c.n_preconditioner_evals_ == 1 + 2 * jac
+    assert np.isfinite(b.cost_) and b.cost_ < b.history_["cost_at_mean"][0]
+
+
+def test_preconditioner_bad_options():
+    t, target, cost, residuals = _ill_quadratic()
+    s = target[0]
+    with pytest.raises(ValueError, match="unknown preconditioner"):
+        CEMTrajectoryOptimizer(preconditioner="newton").optimize(cost, start=s, horizon=30, residuals=residuals)
+    with pytest.raises(ValueError, match="needs residuals"):
+        CEMTrajectoryOptimizer(preconditioner="gauss-newton").optimize(cost, start=s, horizon=30)
+    for kw, msg in [({"preconditioner_damping": 0.0}, "damping"), ({"preconditioner_refresh": 0}, "refresh"), ({"preconditioner_refresh": [2.5]}, "refresh"),
+                    ({"preconditioner_damping_shrink": 1.5}, "shrink"), ({"preconditioner_step": -1.0}, "step"), ({"preconditioner_scale": 0.0}, "scale")]:
+        with pytest.raises(ValueError, match=msg):
+            CEMTrajectoryOptimizer(preconditioner="gauss-newton", **kw).optimize(cost, start=s, horizon=30,
+                                                                                  residuals=residuals)
+    with pytest.raises(ValueError, match=r"\(18, 18\)"):
+        CEMTrajectoryOptimizer(n_iter=2, preconditioner=np.eye(3)).optimize(cost, start=s, horizon=30)
+    with pytest.raises(ValueError, match="fixed"):
+        CEMTrajectoryOptimizer(preconditioner=np.eye(18), preconditioner_refresh=5).optimize(cost, start=s, horizon=30)
+    with pytest.raises(ValueError, match="residuals must return"):
+        CEMTrajectoryOptimizer(n_iter=2, preconditioner="gauss-newton").optimize(
+            cost, start=s, horizon=30, residuals=lambda X, Y: np.zeros(3))

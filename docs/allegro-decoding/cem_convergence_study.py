@@ -7,7 +7,10 @@ package API; run from the repository root:
 
     IOCGYM_DATA=... nice -n 10 .venv/bin/python docs/allegro-decoding/cem_convergence_study.py
 
-which prints the 1000-iteration comparison of convergence.md (a few minutes); ``--reference`` computes\nthe least-squares reference optimum instead.
+which prints the 1000-iteration comparison of convergence.md (a few minutes); ``--reference`` computes
+the least-squares reference optimum instead, and ``--preconditioned`` runs the package's plain and
+Gauss-Newton-preconditioned ``CEMTrajectoryOptimizer`` (section "Preconditioned CEM") for the decoder
+seeds bench, 1 and 2. ``cem_pre`` is the stand-alone loop of that section's exploration tables.
 The grids at 300-400 iterations in convergence.md use the same functions (cem, cem2, cem3, cem7,
 cem8, make, make2, make4, make5) with the keyword arguments listed in its tables.
 """
@@ -311,6 +314,71 @@ def reference_optimum(P, max_nfev=300):
     return float(np.sum(r.fun**2)), r.x
 
 
+def residuals_fn(P):
+    """Residuals (X, Y) -> (n, m) with task_cost + joint_cost = sum r^2 (the benchmark's ``residuals``)."""
+    from iocgym.envs import allegro_model as am
+    m = P["model"]; chol = np.linalg.cholesky(m.precisions_)
+    z_press = am.PEN_TIP_RADIUS - 0.0005; zp = 1 / 0.0005**2; lo, hi = P["lo"], P["hi"]
+    def residuals(X, Y):
+        n = X.shape[0]
+        return np.concatenate([np.sqrt(0.5) * np.einsum("tde,ntd->nte", chol, X[..., :2] - m.reference_).reshape(n, -1),
+                               np.sqrt(0.5 * zp) * (X[..., 2] - z_press),
+                               1e3 * (np.maximum(lo - Y, 0) + np.maximum(Y - hi, 0)).reshape(n, -1),
+                               10 * np.diff(Y, n=2, axis=1).reshape(n, -1)], axis=1)
+    return residuals
+
+
+def cem_pre(P, n_iter=1000, N=15, mu=1e4, floor0=0.1, decay=0.97, eta=30.0, refresh=50, shrink=0.3, mu_min=0.0,
+            rng=0, floor_min=1e-8, h=1e-6):
+    """Stand-alone CEM in the whitened coordinates of M = 2 J^T J + mu I (J: forward differences of the
+    residuals at the centre), unit initial covariance, floor floor0 * decay^it; every ``refresh``
+    iterations M is re-estimated at the mean with mu <- max(mu * shrink, mu_min) and the proposal carried
+    over exactly. Returns the cost curve at the mean."""
+    start = P["start"]; n = start.size; phase = np.linspace(0, 1, 50)
+    basis = RBFBasis(9); cons = ViaPointConstraints.from_points(basis, phase[:1], start[None]); k = cons.dim
+    f, z0 = make(P); res = residuals_fn(P)
+    def R(Z):
+        Y = basis.evaluate(cons.coefficients(Z.reshape(-1, k, n)), phase)
+        return res(P["kappa"](Y.reshape(-1, n)).reshape(Y.shape[0], 50, -1), Y)
+    def whiten(z, mu_):
+        r = R(np.vstack([z[None], z + h * np.eye(z.size)])); J = ((r[1:] - r[0]) / h).T
+        L = np.linalg.cholesky(2 * J.T @ J + mu_ * np.eye(z.size)); return L, np.linalg.inv(L).T
+    rng = np.random.default_rng(rng); p = z0.size
+    c0 = z0.copy(); L, W = whiten(c0, mu); m_u = np.zeros(p); S = np.eye(p); curve = []
+    for it in range(n_iter):
+        v, V = np.linalg.eigh(S); U = m_u + rng.standard_normal((N, p)) @ (V * np.sqrt(np.clip(v, 0, None))).T
+        c = f(c0 + np.vstack([U, m_u[None]]) @ W.T); curve.append(c[N])
+        w = weights(c[:N], eta); new = w @ U; D = U - new
+        S = (D * w[:, None]).T @ D; S = 0.5 * (S + S.T); v, V = np.linalg.eigh(S)
+        S = (V * np.clip(v, max(floor0 * decay**it, floor_min), None)) @ V.T; m_u = new
+        if refresh and (it + 1) % refresh == 0 and it + 1 < n_iter:
+            zc = c0 + W @ m_u; Sz = W @ S @ W.T; mu = max(mu * shrink, mu_min)
+            L, W = whiten(zc, mu); c0 = zc; m_u = np.zeros(p); S = L.T @ Sz @ L
+    curve.append(f((c0 + W @ m_u)[None])[0])
+    return np.array(curve)
+
+
+def preconditioned_runs(P, seeds):
+    """The package's plain and preconditioned decoders (the benchmark's settings) on the study problem."""
+    from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer
+    from iocgym.benchmarks.allegro_decoding import FULL as F
+    res = residuals_fn(P)
+    for seed in seeds:
+        for name, kw in [("plain", dict(eig_floor=F["decode_eig_floor"], eig_floor_decay=F["decode_eig_floor_decay"])),
+                         ("gauss-newton", dict(eig_floor=F["decode_pre_eig_floor"], eig_floor_decay=F["decode_pre_eig_floor_decay"],
+                                               preconditioner="gauss-newton", preconditioner_damping=F["decode_pre_damping"],
+                                               preconditioner_refresh=F["decode_pre_refresh"],
+                                               preconditioner_damping_shrink=F["decode_pre_damping_shrink"],
+                                               preconditioner_damping_min=F["decode_pre_damping_min"]))]:
+            opt = CEMTrajectoryOptimizer(n_basis=9, n_samples=15, n_iter=1000, init_var=F["decode_init_var"],
+                                         eta=F["decode_eta"], random_state=seed, **kw)
+            opt.optimize(P["task_cost"], start=P["start"], kappa=P["kappa"], horizon=50, joint_cost=P["joint_cost"],
+                         **({"residuals": res} if "preconditioner" in kw else {}))
+            c = opt.history_["cost_at_mean"]
+            print(f"seed {seed} {name}: c100 {c[100]:.3g} c200 {c[200]:.3g} c300 {c[300]:.3g} final {c[-1]:.4g} "
+                  f"it5 {iters_to_within(c)} it95drop {_drop(c)} metric rollouts {opt.n_preconditioner_evals_}", flush=True)
+
+
 def _drop(c, fr=0.95):
     lvl = c[0] - fr * (c[0] - c[-1]); o = np.flatnonzero(c > lvl); return int(o[-1] + 1) if o.size else 0
 
@@ -320,6 +388,9 @@ if __name__ == "__main__":
     if "--reference" in sys.argv:  # ~8 minutes on a loaded 2-core machine
         J, z = reference_optimum(P)
         print("least-squares reference J =", J, "(objective re-evaluated: %.6g)" % f(z[None])[0])
+        sys.exit(0)
+    if "--preconditioned" in sys.argv:
+        preconditioned_runs(P, (P["dec_seed"], 1, 2))
         sys.exit(0)
     f5, z05, _ = make5(P, a=0.5, b=3.0)
     runs = {

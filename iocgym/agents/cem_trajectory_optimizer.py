@@ -18,18 +18,48 @@ the floor. On an ill-conditioned cost the tail is then as slow as the floor sche
 faster decay converges earlier but stalls higher. docs/allegro-decoding/convergence.md measures
 this and the variants that were tried (smoothing, elite sets, diagonal and whitened bases,
 success-adapted floors, mirrored samples); none of them reliably beats the defaults used there.
+The preconditioned variant below ends 50-90x lower on that problem (within 2x of the least-squares optimum),
+but it too is still descending at iteration 300.
+
+Preconditioned variant (opt-in, ``preconditioner="gauss-newton"`` or a given metric): not the
+thesis's plain Alg. 2 but Alg. 2 run in whitened coordinates. With a metric ``M = L L^T`` (by
+default the Gauss-Newton matrix ``2 J^T J`` of the cost's residuals at the start, ``J`` their
+finite-difference Jacobian through kappa — evaluations only — plus the plain search's prior
+precision ``damping / init_var``) the coefficients are ``theta = theta_c + L^{-T} u`` and the CEM
+(the same sampling, eq. 3.15 weights, eq. 3.16 refit and eigenvalue floor) runs on ``u`` from an
+isotropic initial covariance scaled to the start's cost. The floor is then isotropic in the metric in which the cost is well conditioned
+instead of in the raw coefficients. Optionally the metric is re-estimated at the proposal mean every
+``preconditioner_refresh`` iterations (the proposal is carried over exactly) with the damping
+shrunk each time (Levenberg-Marquardt style). The extra rollouts the metric costs (``p + 1`` per
+Jacobian, through kappa and the residuals only) are counted in ``n_preconditioner_evals_``.
 """
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
 from iocgym.core.cem import CEMResult, CrossEntropyMethod, GaussianProposal
 from iocgym.core.rbf import RBFBasis, ViaPointConstraints, as_phase, straight_line_coefficients
 
-__all__ = ["CEMTrajectoryOptimizer"]
+PRECONDITIONERS = ("gauss-newton",)
+
+__all__ = ["CEMTrajectoryOptimizer", "rewhiten"]
+
+
+def rewhiten(
+    mean: np.ndarray, cov: np.ndarray, centre: np.ndarray, W: np.ndarray, new_centre: np.ndarray, new_L: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The same Gaussian in new whitened coordinates.
+
+    ``theta = centre + W u`` with ``u ~ N(mean, cov)`` is, in ``u' = L'^T (theta - centre')``,
+    ``N(L'^T (centre + W mean - centre'), L'^T W cov W^T L')``. Returns ``(mean', cov')``.
+    """
+    mean_theta = centre + W @ mean
+    A = new_L.T @ W
+    cov_new = A @ cov @ A.T
+    return new_L.T @ (mean_theta - new_centre), 0.5 * (cov_new + cov_new.T)
 
 
 class CEMTrajectoryOptimizer:
@@ -54,6 +84,32 @@ class CEMTrajectoryOptimizer:
         fix_start: keep ``y_0 = start`` exactly (nullspace sampling); default True.
         fix_end: keep ``y_T = end`` exactly as well.
         record_samples: keep every sampled coefficient set in ``result_.history``.
+        preconditioner: ``None`` (default: the plain Alg. 2), ``"gauss-newton"`` (the metric
+            ``2 J^T J`` of the ``residuals`` passed to :meth:`optimize`, by forward differences
+            through kappa at the start, ``p + 1`` rollouts for ``p`` coordinates) or a
+            symmetric positive semi-definite ``(p, p)`` metric over the stacked nullspace
+            coordinates (row-major ``(k, n_dof)``). The sampling metric is
+            ``M = G + damping * diag(1 / init_var)`` and the CEM runs in ``u = L^T (theta -
+            theta_c)``, ``M = L L^T``, from the unit covariance (so the initial proposal is the
+            Laplace posterior of the plain prior ``N(theta_0, init_var)`` under the quadratic
+            model, and ``eig_floor`` is relative to 1 there).
+        preconditioner_damping: the ``damping`` above (``> 0``): multiplies the plain search's
+            prior precision ``1 / init_var``; directions the metric does not see keep the plain
+            variance ``init_var / damping``.
+        preconditioner_refresh: re-estimate the Gauss-Newton metric at the proposal mean every
+            this many iterations, or after the listed iterations (e.g. ``[50, 100, 150]``;
+            ``None``: keep the first); the proposal's distribution is carried over exactly into
+            the new coordinates (:func:`rewhiten`).
+        preconditioner_damping_shrink: factor in ``(0, 1]`` applied to the damping at each
+            refresh (Levenberg-Marquardt style: the prior precision hides the directions the
+            start's metric does not see; as the metric is re-estimated closer to the optimum,
+            less damping lets the search whiten the softer directions too).
+        preconditioner_damping_min: the shrinking damping stops here (``>= 0``). Without it the
+            directions no residual constrains get the variance ``floor * init_var / damping``,
+            which grows without bound as the damping shrinks.
+        preconditioner_scale: the factor of ``s0`` above (``> 0``).
+        preconditioner_step: forward-difference step of the Gauss-Newton Jacobian, in
+            coefficient units.
         random_state: seed or ``numpy.random.Generator``.
 
     Attributes (after :meth:`optimize`):
@@ -65,7 +121,15 @@ class CEMTrajectoryOptimizer:
         history_: ``cost_samples`` ``(n_iter_, N)`` (the rollouts' costs, Fig. 3.12),
             ``cost_mean`` (importance-weighted), ``cost_min``, ``cost_at_mean``
             ``(n_iter_ + 1,)``, ``entropy``.
-        n_iter_: iterations run; result_: the :class:`iocgym.core.cem.CEMResult`.
+        n_iter_: iterations run; result_: the :class:`iocgym.core.cem.CEMResult` (with a
+            preconditioner its proposal and ``mean`` history are in the whitened coordinates).
+        metric_: ``(p, p)`` the last sampling metric ``M`` (None without a preconditioner).
+        whitening_: ``(p, p)`` ``L^{-T}`` of the last metric and ``whitening_centre_`` ``(p,)``
+            ``theta_c``: ``theta = theta_c + u @ whitening_.T``.
+        sampling_covariance_: ``(p, p)`` the final proposal's covariance in the nullspace
+            coordinates (``L^{-T} Sigma_u L^{-1}`` when preconditioned).
+        n_preconditioner_evals_: rollouts spent on the metric (0 without a preconditioner);
+            divide by ``n_samples + 1`` for the equivalent number of CEM iterations.
     """
 
     def __init__(
@@ -87,6 +151,13 @@ class CEMTrajectoryOptimizer:
         fix_start: bool = True,
         fix_end: bool = False,
         record_samples: bool = False,
+        preconditioner: str | np.ndarray | None = None,
+        preconditioner_damping: float = 1.0,
+        preconditioner_refresh: int | list[int] | tuple[int, ...] | None = None,
+        preconditioner_damping_shrink: float = 1.0,
+        preconditioner_damping_min: float = 0.0,
+        preconditioner_scale: float = 1.0,
+        preconditioner_step: float = 1e-6,
         random_state: np.random.Generator | int | None = None,
     ) -> None:
         self.n_basis = n_basis
@@ -106,6 +177,13 @@ class CEMTrajectoryOptimizer:
         self.fix_start = fix_start
         self.fix_end = fix_end
         self.record_samples = record_samples
+        self.preconditioner = preconditioner
+        self.preconditioner_damping = preconditioner_damping
+        self.preconditioner_refresh = preconditioner_refresh
+        self.preconditioner_damping_shrink = preconditioner_damping_shrink
+        self.preconditioner_damping_min = preconditioner_damping_min
+        self.preconditioner_scale = preconditioner_scale
+        self.preconditioner_step = preconditioner_step
         self.random_state = random_state
 
     def rollout(self, coef: np.ndarray, kappa: Callable[[np.ndarray], np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -137,6 +215,7 @@ class CEMTrajectoryOptimizer:
         horizon: int | np.ndarray = 100,
         joint_cost: Callable[[np.ndarray], np.ndarray] | None = None,
         callback: Callable[[int, GaussianProposal, np.ndarray, np.ndarray], bool | None] | None = None,
+        residuals: Callable[[np.ndarray, np.ndarray], np.ndarray] | None = None,
     ) -> "CEMTrajectoryOptimizer":
         """Run Alg. 2 and return ``self``.
 
@@ -153,7 +232,11 @@ class CEMTrajectoryOptimizer:
             horizon: ``T`` or a phase array in ``[0, 1]``.
             joint_cost: optional extra cost on actuated trajectories ``(n, T, n_dof) -> (n,)``
                 (joint limits, effort).
-            callback: passed to :meth:`iocgym.core.cem.CrossEntropyMethod.minimize`.
+            callback: passed to :meth:`iocgym.core.cem.CrossEntropyMethod.minimize` (with a
+                preconditioner it sees the proposal in the whitened coordinates).
+            residuals: for ``preconditioner="gauss-newton"``: ``(X, Y) -> (n, m)`` residual
+                vectors of task ``(n, T, dx)`` and actuated ``(n, T, n_dof)`` trajectories with
+                ``cost(X) + joint_cost(Y) = sum r^2`` (up to a constant); only evaluated.
         """
         start = np.asarray(start, dtype=np.float64).reshape(-1)
         if start.size == 0 or not np.all(np.isfinite(start)):
@@ -166,6 +249,7 @@ class CEMTrajectoryOptimizer:
             raise ValueError("fix_end=True needs an end configuration")
         if not callable(cost):
             raise ValueError("cost must be callable: (n, T, dx) -> (n,)")
+        self._check_preconditioner(residuals)
         var = np.broadcast_to(np.asarray(self.init_var, dtype=np.float64), (n_dof,)).copy() \
             if np.ndim(self.init_var) <= 1 and np.size(self.init_var) in (1, n_dof) else None
         if var is None or np.any(var <= 0) or not np.all(np.isfinite(var)):
@@ -206,7 +290,55 @@ class CEMTrajectoryOptimizer:
                 c = c + np.asarray(joint_cost(Y), dtype=np.float64).reshape(-1)
             return np.where(np.isnan(c), np.inf, c)
 
-        floor_scale = float(np.mean(var))
+        self.metric_ = self.whitening_ = None
+        self.n_preconditioner_evals_ = 0
+        theta0 = z0.reshape(-1)
+        if self.preconditioner is None:
+            floor_scale = float(np.mean(var))
+            proposal = GaussianProposal(theta0, cov0, self.covariance_type)
+            run_objective, run_callback = objective, callback
+        else:
+            prior = 1.0 / cov0
+            p = theta0.size
+            state: dict[str, Any] = {"damping": float(self.preconditioner_damping)}
+
+            def metric(theta_c: np.ndarray) -> np.ndarray:
+                if isinstance(self.preconditioner, str):
+                    G = self._gauss_newton(theta_c, to_coef, kappa, residuals, phase)
+                else:
+                    G = self._given_metric(p)
+                return G + np.diag(state["damping"] * prior)
+
+            def set_metric(theta_c: np.ndarray) -> None:
+                M = metric(theta_c)
+                L = np.linalg.cholesky(0.5 * (M + M.T))
+                state["centre"], state["W"], state["L"], state["M"] = theta_c, np.linalg.inv(L).T, L, M
+
+            set_metric(theta0)
+            # initial whitened variance: samples raise the quadratic model's cost by about the
+            # start's cost (p * s0 / 2 = J0), so the search scale follows the problem's
+            j0 = float(objective(theta0[None])[0])
+            self.n_preconditioner_evals_ += 1
+            floor_scale = float(self.preconditioner_scale) * (2.0 * j0 / p if np.isfinite(j0) and j0 > 0 else 1.0)
+            proposal = GaussianProposal(np.zeros(p), np.full(p, floor_scale), self.covariance_type)
+
+            def run_objective(U: np.ndarray) -> np.ndarray:
+                return objective(state["centre"] + U @ state["W"].T)
+
+            refresh_at = self._refresh_iterations()
+
+            def run_callback(it: int, prop: GaussianProposal, samples: np.ndarray, costs: np.ndarray) -> bool | None:
+                stop = callback(it, prop, samples, costs) if callback is not None else None
+                if (it + 1) in refresh_at and it + 1 < self.n_iter and not stop:
+                    state["damping"] = max(state["damping"] * self.preconditioner_damping_shrink,
+                                           float(self.preconditioner_damping_min))
+                    W_old, c_old = state["W"], state["centre"]
+                    set_metric(c_old + W_old @ prop.mean)  # re-estimated at the proposal mean
+                    mean_u, cov_u = rewhiten(prop.mean, prop.cov, c_old, W_old, state["centre"], state["L"])
+                    prop.mean = mean_u
+                    prop.cov = np.diag(np.diag(cov_u)) if prop.covariance_type == "diag" else cov_u
+                return stop
+
         cem = CrossEntropyMethod(
             n_samples=self.n_samples, n_iter=self.n_iter, eta=self.eta, importance=self.importance,
             cost_scaling=self.cost_scaling, eig_floor=self.eig_floor * floor_scale,
@@ -214,14 +346,85 @@ class CEMTrajectoryOptimizer:
             eig_ceiling=None if self.eig_ceiling is None else self.eig_ceiling * floor_scale,
             smoothing=self.smoothing, record_samples=self.record_samples, random_state=self.random_state,
         )
-        proposal = GaussianProposal(z0.reshape(-1), cov0, self.covariance_type)
-        result: CEMResult = cem.minimize(objective, proposal=proposal, callback=callback)
+        result: CEMResult = cem.minimize(run_objective, proposal=proposal, callback=run_callback)
         self.result_ = result
         self.n_iter_ = result.n_iter
-        self.coef_ = to_coef(result.x[None])[0]
+        if self.preconditioner is None:
+            theta = result.x
+            self.sampling_covariance_ = result.proposal.cov.copy()
+        else:
+            W = state["W"]
+            theta = state["centre"] + W @ result.x
+            self.metric_, self.whitening_, self.whitening_centre_ = state["M"], W, state["centre"]
+            self.sampling_covariance_ = W @ result.proposal.cov @ W.T
+        self.coef_ = to_coef(theta[None])[0]
         self.trajectory_ = basis.evaluate(self.coef_, phase)
         self.task_trajectory_ = self._apply_kappa(self.trajectory_[None], kappa)[0]
         self.cost_ = float(result.fun)
         self.history_ = {key: result.history[key] for key in ("cost_samples", "cost_mean", "cost_min",
                                                                "cost_at_mean", "entropy")}
         return self
+
+    def _refresh_iterations(self) -> set[int]:
+        K = self.preconditioner_refresh
+        if K is None:
+            return set()
+        if np.ndim(K) == 0:
+            return set(range(int(K), int(self.n_iter), int(K)))
+        return {int(k) for k in K}
+
+    def _check_preconditioner(self, residuals: Callable | None) -> None:
+        pre = self.preconditioner
+        if pre is None:
+            return
+        if isinstance(pre, str):
+            if pre not in PRECONDITIONERS:
+                raise ValueError(f"unknown preconditioner {pre!r}; allowed: None, {PRECONDITIONERS} or a (p, p) metric")
+            if not callable(residuals):
+                raise ValueError("preconditioner='gauss-newton' needs residuals=(X, Y) -> (n, m) in optimize")
+        elif self.preconditioner_refresh is not None:
+            raise ValueError("preconditioner_refresh needs preconditioner='gauss-newton' (a given metric is fixed)")
+        d = self.preconditioner_damping
+        if not (np.isscalar(d) and np.isfinite(d) and d > 0):
+            raise ValueError(f"preconditioner_damping must be a positive finite number, got {d!r}")
+        K = self.preconditioner_refresh
+        if K is not None:
+            ks = np.atleast_1d(np.asarray(K, dtype=np.float64))
+            if ks.ndim != 1 or ks.size == 0 or np.any(ks != np.round(ks)) or np.any(ks < 1):
+                raise ValueError(f"preconditioner_refresh must be None, a positive integer period or a list of "
+                                 f"positive iteration numbers, got {K!r}")
+        shrink = self.preconditioner_damping_shrink
+        if not (np.isscalar(shrink) and 0 < shrink <= 1):
+            raise ValueError(f"preconditioner_damping_shrink must be in (0, 1], got {shrink!r}")
+        dmin = self.preconditioner_damping_min
+        if not (np.isscalar(dmin) and np.isfinite(dmin) and dmin >= 0):
+            raise ValueError(f"preconditioner_damping_min must be a non-negative finite number, got {dmin!r}")
+        sc = self.preconditioner_scale
+        if not (np.isscalar(sc) and np.isfinite(sc) and sc > 0):
+            raise ValueError(f"preconditioner_scale must be a positive finite number, got {sc!r}")
+        h = self.preconditioner_step
+        if not (np.isscalar(h) and np.isfinite(h) and h > 0):
+            raise ValueError(f"preconditioner_step must be a positive finite number, got {h!r}")
+
+    def _given_metric(self, p: int) -> np.ndarray:
+        G = np.asarray(self.preconditioner, dtype=np.float64)
+        if G.shape != (p, p) or not np.all(np.isfinite(G)):
+            raise ValueError(f"a preconditioner metric must be a finite ({p}, {p}) matrix, got shape {G.shape}")
+        if not np.allclose(G, G.T, atol=1e-10 * max(1.0, np.abs(G).max())):
+            raise ValueError("a preconditioner metric must be symmetric")
+        if np.linalg.eigvalsh(G).min() < -1e-10 * max(1.0, np.abs(G).max()):
+            raise ValueError("a preconditioner metric must be positive semi-definite")
+        return 0.5 * (G + G.T)
+
+    def _gauss_newton(self, theta: np.ndarray, to_coef: Callable, kappa: Callable | None,
+                      residuals: Callable, phase: np.ndarray) -> np.ndarray:
+        """``2 J^T J`` of the residuals at ``theta`` by forward differences (``p + 1`` rollouts)."""
+        h = float(self.preconditioner_step)
+        T = np.vstack([theta[None], theta + h * np.eye(theta.size)])
+        Y = self.basis_.evaluate(to_coef(T), phase)
+        R = np.asarray(residuals(self._apply_kappa(Y, kappa), Y), dtype=np.float64)
+        if R.ndim != 2 or R.shape[0] != T.shape[0] or not np.all(np.isfinite(R)):
+            raise ValueError(f"residuals must return finite (n, m) vectors, one row per trajectory; got {R.shape}")
+        self.n_preconditioner_evals_ += T.shape[0]
+        J = (R[1:] - R[0]).T / h
+        return 2.0 * J.T @ J

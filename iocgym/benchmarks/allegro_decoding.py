@@ -14,6 +14,12 @@ The pipeline of Fig. 3.10-3.13:
    the pen-tip path ``kappa(y_t)`` in the paper plane, plus a pen-height term that keeps the
    tip pressed ``press_depth`` into the paper, a joint-limit penalty and a smoothness
    (squared second difference) term. kappa is only evaluated, as in the thesis.
+   Opt-in (``--set decode_preconditioner=gauss-newton``): a second row decodes with the
+   Gauss-Newton-preconditioned variant of Alg. 2 (``CEMTrajectoryOptimizer(preconditioner=
+   "gauss-newton")``: the same 15-sample CEM in the whitened coordinates of the residuals'
+   finite-difference Gauss-Newton metric, re-estimated every 50 iterations), with the metric's
+   rollouts counted as iterations; Fig. 3.12 then shows both curves. It is not the thesis's
+   plain decoder, so it is off by default (docs/allegro-decoding/convergence.md).
 3. **Execute**: the decoded joint trajectory runs as servo targets in ``AllegroPenWriting-v0``
    with real paper contact; the written trace is compared with the decoded reference
    ``kappa(y_t)`` (RMSE at paper scale) and the contact ratio is reported.
@@ -44,6 +50,8 @@ COLUMNS = [
     "task", "letter", "n_demos", "encode_iters", "encode_s", "decode_iters", "samples", "final_cost",
     "iters_to_5pct", "iters_to_95pct_drop", "ms_per_iter", "decoded_vs_learned_rmse_mm", "exec_rmse_mm", "contact_ratio",
 ]
+# extra columns of the preconditioned decoder (--set decode_preconditioner=gauss-newton)
+PRECOND_COLUMNS = ["cost_at_300", "precond_rollouts", "iters_to_5pct_incl_precond", "iters_to_plain_final_incl_precond"]
 
 FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000, "n_samples": 15,
         "n_basis": 9, "exec_steps": 200, "press_depth": 0.0005, "word": "allegro", "word_steps": 700,
@@ -51,7 +59,12 @@ FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000,
         # decoder (Alg. 2) settings, overridable with --set for the convergence study of
         # docs/allegro-decoding/convergence.md; see CEMTrajectoryOptimizer for their meaning
         "decode_eta": 30.0, "decode_eig_floor": 1e-3, "decode_eig_floor_decay": 0.99,
-        "decode_covariance": "full", "decode_init_var": 0.002}
+        "decode_covariance": "full", "decode_init_var": 0.002,
+        # opt-in: also decode with the Gauss-Newton-preconditioned CEM (a second row and curve;
+        # docs/allegro-decoding/convergence.md, "Preconditioned CEM"); "none" keeps plain Alg. 2 only
+        "decode_preconditioner": "none", "decode_pre_damping": 20.0, "decode_pre_refresh": 50,
+        "decode_pre_damping_shrink": 0.3, "decode_pre_damping_min": 0.02, "decode_pre_eig_floor": 0.017,
+        "decode_pre_eig_floor_decay": 0.975}
 QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120, "word": "heee", "word_steps": 150}
 
 
@@ -139,6 +152,8 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     unknown = set(config.options) - set(FULL)
     if unknown:
         raise ValueError(f"unknown allegro-decoding option(s) {sorted(unknown)}; allowed: {sorted(FULL)}")
+    if p["decode_preconditioner"] not in ("none", "gauss-newton"):
+        raise ValueError(f"decode_preconditioner must be 'none' or 'gauss-newton', got {p['decode_preconditioner']!r}")
     rng = np.random.default_rng(config.seed)
     demos = uji_letter_demos("e", p["scale"], p["horizon"])
 
@@ -165,6 +180,16 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         accel = np.diff(Y, n=2, axis=1)
         return 1e6 * np.sum(violation**2, axis=(1, 2)) + 1e2 * np.sum(accel**2, axis=(1, 2))
 
+    def residuals(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """Residuals with task_cost(X) + joint_cost(Y) = sum r^2 (for the Gauss-Newton metric)."""
+        n = X.shape[0]
+        chol = np.linalg.cholesky(model.precisions_)  # Lambda_t = C_t C_t^T
+        r_xy = np.sqrt(0.5) * np.einsum("tde,ntd->nte", chol, X[..., :2] - model.reference_).reshape(n, -1)
+        r_z = np.sqrt(0.5 * z_precision) * (X[..., 2] - z_press)
+        r_lim = 1e3 * (np.maximum(lo - Y, 0.0) + np.maximum(Y - hi, 0.0)).reshape(n, -1)
+        r_acc = 10.0 * np.diff(Y, n=2, axis=1).reshape(n, -1)
+        return np.concatenate([r_xy, r_z, r_lim, r_acc], axis=1)
+
     # eta = 30 and a slow floor decay (0.99) keep exploring for longer than the optimizer's
     # defaults (10, 0.97): on this 108-dimensional search they end ~50x lower (0.12 vs 7.5 at
     # 700 iterations, seed 2). With 15 samples in 108 dimensions the refitted covariance has
@@ -172,48 +197,54 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     # higher, and none of the CEM variants of docs/allegro-decoding/convergence.md (smoothing,
     # elite sets, diagonal/whitened/Jacobian-aligned bases, success-adapted floors, mirrored
     # samples, warm start) plateaus within 300 iterations at an equal or lower cost.
-    optimizer = CEMTrajectoryOptimizer(
-        n_basis=p["n_basis"], n_samples=p["n_samples"], n_iter=p["decode_iters"], init_var=p["decode_init_var"],
-        eta=p["decode_eta"], eig_floor=p["decode_eig_floor"], eig_floor_decay=p["decode_eig_floor_decay"],
-        covariance_type=p["decode_covariance"], random_state=rng.integers(2**31),
-    )
+    decoder_seed = rng.integers(2**31)
+    common = dict(n_basis=p["n_basis"], n_samples=p["n_samples"], n_iter=p["decode_iters"],
+                  init_var=p["decode_init_var"], eta=p["decode_eta"], covariance_type=p["decode_covariance"],
+                  random_state=decoder_seed)
+    optimizer = CEMTrajectoryOptimizer(**common, eig_floor=p["decode_eig_floor"],
+                                       eig_floor_decay=p["decode_eig_floor_decay"])
     with Timer() as t_dec:
         optimizer.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost)
-    decoded = optimizer.task_trajectory_  # (T, 3), relative to the start tip in x-y
-    joints = optimizer.trajectory_  # (T, 12)
-    curve = np.asarray(optimizer.history_["cost_at_mean"], dtype=np.float64)
+    decoders = [("Allegro hand, decoded", optimizer, t_dec.seconds)]
+    if p["decode_preconditioner"] == "gauss-newton":
+        # the preconditioned variant of Alg. 2 (same samples, weights, refit and floor, run in the
+        # whitened coordinates of the Gauss-Newton metric; same decoder seed as the plain run)
+        pre = CEMTrajectoryOptimizer(
+            **common, eig_floor=p["decode_pre_eig_floor"], eig_floor_decay=p["decode_pre_eig_floor_decay"],
+            preconditioner="gauss-newton", preconditioner_damping=p["decode_pre_damping"],
+            preconditioner_refresh=p["decode_pre_refresh"] or None,
+            preconditioner_damping_shrink=p["decode_pre_damping_shrink"],
+            preconditioner_damping_min=p["decode_pre_damping_min"])
+        with Timer() as t_pre:
+            pre.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost,
+                         residuals=residuals)
+        decoders.append(("Allegro hand, decoded (Gauss-Newton-preconditioned CEM)", pre, t_pre.seconds))
 
-    # Execute: interpolate the decoded joints to the control rate, hold the start to settle.
-    n_exec, settle = p["exec_steps"], 30
-    phase_exec = np.linspace(0.0, 1.0, n_exec)
-    targets = np.stack([np.interp(phase_exec, optimizer.phase_, joints[:, j]) for j in range(joints.shape[1])], axis=1)
-    q_full = am.reference_qpos()
-    q_full[_TRIPOD_JOINTS] = start
-    env.reset(seed=config.seed, options={"qpos": q_full})
-    for _ in range(settle):
-        env.step(env.joints_to_action(start))
-    origin = env.pen_tip_position()[:2] - decoded[0, :2]
-    trace, contact, frames = [], [], []
-    for k in range(n_exec):
-        _, _, _, _, info = env.step(env.joints_to_action(targets[k]))
-        trace.append(env.pen_tip_position()[:2] - origin)
-        contact.append(info["contact"])
-        if k % max(1, n_exec // 6) == 0:
-            frames.append(env.render())
+    rows, curves, executed = [], [], []
+    plain_final = float(optimizer.history_["cost_at_mean"][-1])
+    for task, opt, seconds in decoders:
+        decoded = opt.task_trajectory_  # (T, 3), relative to the start tip in x-y
+        joints = opt.trajectory_  # (T, 12)
+        curve = np.asarray(opt.history_["cost_at_mean"], dtype=np.float64)
+        trace, contact, frames, exec_rmse = _execute(env, am, _TRIPOD_JOINTS, start, opt, p["exec_steps"], config.seed)
+        learned_rmse = float(np.sqrt(np.mean(np.sum((decoded[:, :2] - reference) ** 2, axis=1))))
+        row = {
+            "task": task, "letter": "e (UJI v1)", "n_demos": len(demos), "encode_iters": model.n_iter_,
+            "encode_s": t_enc.seconds, "decode_iters": opt.n_iter_, "samples": p["n_samples"],
+            "final_cost": float(opt.cost_), "iters_to_5pct": _iters_to_within(curve),
+            "iters_to_95pct_drop": _iters_to_drop(curve), "ms_per_iter": 1000 * seconds / max(opt.n_iter_, 1),
+            "decoded_vs_learned_rmse_mm": 1000 * learned_rmse, "exec_rmse_mm": 1000 * exec_rmse,
+            "contact_ratio": float(np.mean(contact)),
+        }
+        if opt.preconditioner is not None:
+            row.update(_precond_counts(opt, curve, plain_final, p))
+        rows.append(row)
+        curves.append((task, opt))
+        executed.append((decoded, trace, joints, frames))
+    row = rows[0]
+    decoded, trace, joints, frames = executed[0]
     env.close()
-    trace = np.array(trace)
-    wanted = np.stack([np.interp(phase_exec, optimizer.phase_, decoded[:, j]) for j in range(2)], axis=1)
-    exec_rmse = float(np.sqrt(np.mean(np.sum((trace - wanted) ** 2, axis=1))))
-    learned_rmse = float(np.sqrt(np.mean(np.sum((decoded[:, :2] - reference) ** 2, axis=1))))
 
-    row = {
-        "task": "Allegro hand, decoded", "letter": "e (UJI v1)", "n_demos": len(demos), "encode_iters": model.n_iter_, "encode_s": t_enc.seconds,
-        "decode_iters": optimizer.n_iter_, "samples": p["n_samples"], "final_cost": float(optimizer.cost_),
-        "iters_to_5pct": _iters_to_within(curve), "iters_to_95pct_drop": _iters_to_drop(curve),
-        "ms_per_iter": 1000 * t_dec.seconds / max(optimizer.n_iter_, 1),
-        "decoded_vs_learned_rmse_mm": 1000 * learned_rmse, "exec_rmse_mm": 1000 * exec_rmse,
-        "contact_ratio": float(np.mean(contact)),
-    }
     notes = [
         f"letter 'e' at {1000 * p['scale']:.0f} mm on paper; encode {p['encode_iters']} CEM iterations, decode "
         f"{p['decode_iters']} iterations x {p['n_samples']} samples{' (--quick sizes)' if config.quick else ''}",
@@ -233,13 +264,72 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         "about; exec_rmse_mm there is the pen trace in the current board frame vs the word path",
         machine_note(),
     ]
+    columns = list(COLUMNS)
+    if len(decoders) > 1:
+        columns += PRECOND_COLUMNS
+        notes.insert(-1, (
+            "Gauss-Newton-preconditioned CEM row: a preconditioned variant of Alg. 2, not the thesis's plain one: "
+            "the same 15 samples, eq. 3.15 weights, eq. 3.16 refit and eigenvalue floor, run in the whitened "
+            "coordinates u = L^T (theta - theta_c) of M = 2 J^T J + damping / init_var = L L^T, J the "
+            "forward-difference Jacobian of the cost's residuals through kappa (kappa only evaluated), "
+            f"re-estimated at the proposal mean every {p['decode_pre_refresh']} iterations with the damping "
+            f"x{p['decode_pre_damping_shrink']:g} each time (damping {p['decode_pre_damping']:g} down to "
+            f"{p['decode_pre_damping_min']:g}, floor "
+            f"{p['decode_pre_eig_floor']:g} x s0 decaying {p['decode_pre_eig_floor_decay']:g}/iteration). "
+            "precond_rollouts: rollouts spent on the metric (109 per Jacobian + the start's cost); "
+            "iters_to_5pct_incl_precond adds those spent before that iteration, in units of one CEM iteration "
+            f"({p['n_samples']} samples + the mean); iters_to_plain_final_incl_precond: first iteration (same "
+            "units) after which the cost stays below the plain decoder's final cost"))
     word_rows, word_traces = _word_rows(p, config.seed)
-    rows = [row] + word_rows
-    result = BenchmarkResult("allegro-decoding", rows, COLUMNS, notes)
+    rows = rows + word_rows
+    result = BenchmarkResult("allegro-decoding", rows, columns, notes)
     config.out.mkdir(parents=True, exist_ok=True)
-    result.files.extend(_plots(config.out, optimizer, demos, reference, decoded, trace, joints, frames))
+    result.files.extend(_plots(config.out, optimizer, demos, reference, decoded, trace, joints, frames, curves,
+                               executed[1:]))
     result.files.append(_word_plot(config.out, word_traces))
     return finish(result, config.out)
+
+
+def _execute(env: Any, am: Any, tripod: Any, start: np.ndarray, opt: Any, n_exec: int, seed: int):
+    """Run the decoded joints as servo targets with paper contact; returns trace, contact, frames, RMSE."""
+    decoded, joints = opt.task_trajectory_, opt.trajectory_
+    settle = 30
+    phase_exec = np.linspace(0.0, 1.0, n_exec)
+    targets = np.stack([np.interp(phase_exec, opt.phase_, joints[:, j]) for j in range(joints.shape[1])], axis=1)
+    q_full = am.reference_qpos()
+    q_full[tripod] = start
+    env.reset(seed=seed, options={"qpos": q_full})
+    for _ in range(settle):  # hold the start to settle
+        env.step(env.joints_to_action(start))
+    origin = env.pen_tip_position()[:2] - decoded[0, :2]
+    trace, contact, frames = [], [], []
+    for k in range(n_exec):
+        _, _, _, _, info = env.step(env.joints_to_action(targets[k]))
+        trace.append(env.pen_tip_position()[:2] - origin)
+        contact.append(info["contact"])
+        if k % max(1, n_exec // 6) == 0:
+            frames.append(env.render())
+    trace = np.array(trace)
+    wanted = np.stack([np.interp(phase_exec, opt.phase_, decoded[:, j]) for j in range(2)], axis=1)
+    return trace, contact, frames, float(np.sqrt(np.mean(np.sum((trace - wanted) ** 2, axis=1))))
+
+
+def _precond_counts(opt: Any, curve: np.ndarray, plain_final: float, p: dict[str, Any]) -> dict[str, Any]:
+    """Convergence of the preconditioned decoder with the metric's rollouts counted as iterations."""
+    per_iter = p["n_samples"] + 1  # rollouts of one CEM iteration (samples + the mean)
+    jac = opt.result_.proposal.dim + 1  # rollouts of one forward-difference Jacobian
+    K = p["decode_pre_refresh"]
+    refreshes = np.arange(K, opt.n_iter_, K) if K else np.zeros(0, dtype=int)
+
+    def incl(it: int) -> float:  # iteration index plus the metric rollouts spent up to it
+        return it + (1 + jac * (1 + np.sum(refreshes <= it))) / per_iter
+
+    below = np.flatnonzero(curve > plain_final)
+    it_plain = int(below[-1] + 1) if below.size else 0
+    it5 = _iters_to_within(curve)
+    return {"cost_at_300": float(curve[min(300, len(curve) - 1)]), "precond_rollouts": int(opt.n_preconditioner_evals_),
+            "iters_to_5pct_incl_precond": round(float(incl(it5)), 1),
+            "iters_to_plain_final_incl_precond": round(float(incl(it_plain)), 1)}
 
 
 def _word_rows(p: dict[str, Any], seed: int) -> tuple[list[dict[str, Any]], dict[str, np.ndarray]]:
@@ -290,7 +380,7 @@ def _word_plot(out, traces: dict[str, np.ndarray]):
     return path
 
 
-def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames) -> list:
+def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, curves=(), extra=()) -> list:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -304,7 +394,13 @@ def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames) -> 
     finite = np.where(np.isfinite(samples), samples, np.nan)
     for j in range(finite.shape[1]):
         ax.plot(it, np.log(finite[:, j]), lw=0.5, alpha=0.6)
-    ax.plot(np.arange(len(mean)), np.log(mean), "k", lw=2, label="proposal mean")
+    ax.plot(np.arange(len(mean)), np.log(mean), "k", lw=2, label="proposal mean (plain Alg. 2)")
+    for task, opt in list(curves)[1:]:
+        m = np.asarray(opt.history_["cost_at_mean"], dtype=np.float64)
+        s = np.asarray(opt.history_["cost_samples"], dtype=np.float64)
+        ax.plot(np.arange(1, len(s) + 1), np.log(np.nanmin(np.where(np.isfinite(s), s, np.nan), axis=1)),
+                color="tab:red", lw=0.5, alpha=0.5)
+        ax.plot(np.arange(len(m)), np.log(m), color="tab:red", lw=2, label="proposal mean (Gauss-Newton-preconditioned)")
     ax.set_xlabel("iteration")
     ax.set_ylabel("log cost")
     ax.set_title(f"Fig. 3.12: decoding the 'e' cost ({finite.shape[1]} samples per iteration)")
@@ -333,6 +429,9 @@ def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames) -> 
     ax.plot(1000 * reference[:, 0], 1000 * reference[:, 1], "b--", label="learned reference")
     ax.plot(1000 * decoded[:, 0], 1000 * decoded[:, 1], "g", label="decoded kappa(y)")
     ax.plot(1000 * trace[:, 0], 1000 * trace[:, 1], "r", lw=1, label="written (simulated)")
+    for dec_x, trace_x, _, _ in extra:  # the preconditioned decoder, if run
+        ax.plot(1000 * dec_x[:, 0], 1000 * dec_x[:, 1], color="tab:orange", ls=":", label="decoded, preconditioned CEM")
+        ax.plot(1000 * trace_x[:, 0], 1000 * trace_x[:, 1], color="tab:purple", lw=1, label="written, preconditioned CEM")
     ax.set_aspect("equal")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
