@@ -185,3 +185,69 @@ def test_render_rgb_array():
     img = e.render()  # real offscreen rendering (EGL/OSMesa), as CI installs it
     assert img.shape == (48, 64, 3) and img.std() > 0
     e.close()
+
+
+def test_person_gives_up_exactly_when_the_robot_resists_long_enough():
+    # the robot holds a fixed reference while a person pulls towards the mail; the resistance
+    # rho = -(K (ref - tip)) . f / |f| recomputed here from the observation must reach the
+    # threshold for ceil(give_up_time / dt) consecutive steps exactly at the give-up step
+    e = BaxterMailDeliveryEnv(action_type="target", stiffness=1500.0)
+    thr, t_give = 20.0, 0.1  # 0.1 s = 5 steps of 0.02 s
+    human = {"mode": 0, "start": 3, "stiffness": 400.0, "max_force": 30.0, "give_up_force": thr,
+             "give_up_time": t_give}
+    obs, _ = e.reset(seed=5, options={"human": human})
+    ref = obs[OBS_INDEX["ee_pos"]].copy()
+    act = np.append(ref, -1.0).astype(np.float32)
+    ref_clipped = np.clip(act[:3].astype(np.float64), e.action_space.low[:3], e.action_space.high[:3])
+    rho, active = [], []
+    for _ in range(40):
+        obs, *_, info = e.step(act)
+        f = info["human_force"]
+        n = np.linalg.norm(f)
+        active.append(n > 0)
+        rho.append(-(1500.0 * (ref_clipped - obs[OBS_INDEX["ee_pos"]])) @ f / n if n > 0 else 0.0)
+    need = int(np.ceil(t_give / e.dt - 1e-9))
+    run, expect = 0, None
+    for k, r in enumerate(rho):
+        if not active[k]:
+            continue
+        run = run + 1 if r >= thr else 0
+        if run >= need:
+            expect = k
+            break
+    assert expect is not None and expect >= 3 + need - 1
+    assert e.human_gave_up_step == expect
+    assert all(active[3:expect + 1]) and not any(active[expect + 1:])  # lets go from the next step on
+    # a threshold the robot never reaches: the person never gives up
+    e.reset(seed=5, options={"human": {**human, "give_up_force": 1e6}})
+    for _ in range(20):
+        e.step(act)
+    assert e.human_gave_up_step is None and np.linalg.norm(e.human_force) > 0
+    e.close()
+
+
+def test_trajectory_guided_person_keeps_the_demonstration_pace(env):
+    lay = md.sample_layout(3)
+    env.reset(seed=0, options={"mode": 1, "layout": lay, "human": {"mode": 2, "guide": "trajectory"}})
+    env.holding = True
+    env.visited[:] = [False, True]  # orange passed: the part of mode 2's path after the via dip
+    g0 = env._human_goal()
+    path, dip = env._human_path()
+    i0 = dip + int(np.argmin(np.linalg.norm(path[dip:] - env.ee_pos, axis=1)))
+    np.testing.assert_allclose(g0, path[i0])
+    env.step_count += 3  # three steps later: 3 x 0.02 s = 6 samples of 0.01 s further, wherever the hand is
+    np.testing.assert_allclose(env._human_goal(), path[min(i0 + 6, len(path) - 1)])
+
+
+def test_bad_human_keys():
+    e = BaxterMailDeliveryEnv(action_type="target")
+    for bad in ({"give_up_force": -1.0}, {"give_up_force": float("nan")}, {"give_up_time": -0.1},
+                {"give_up_time": float("inf")}, {"guide": "bogus"}, {"patience": 1.0}):
+        with pytest.raises(ValueError, match="human|give_up|guide"):
+            e.reset(seed=0, options={"human": {"mode": 1, **bad}})
+    e.close()
+    t = BaxterMailDeliveryEnv(action_type="torque")
+    with pytest.raises(ValueError, match="torque"):
+        t.reset(seed=0, options={"human": {"mode": 1, "give_up_force": 10.0}})
+    t.reset(seed=0, options={"human": {"mode": 1}})  # without the give-up rule torque control is fine
+    t.close()

@@ -111,3 +111,90 @@ def test_robot_stiffness_42_option_is_validated():
     for bad in (0.0, -5.0, float("nan")):
         with pytest.raises(ValueError, match="robot_stiffness_42"):
             bench._options(BenchmarkConfig(out=".", quick=True, options={"robot_stiffness_42": bad}))
+
+
+def _tiny_policy(**kw):
+    from iocgym.agents.adaptive_mode_policy import AdaptiveModePolicy
+    from iocgym.core.frames import yaw_frames
+
+    rng = np.random.default_rng(0)
+    n, h = 8, 30
+    fpos = np.column_stack([rng.uniform(-0.3, 0.3, size=(2 * n, 2)), np.zeros(2 * n)]).reshape(n, 2, 3)
+    frames = yaw_frames(fpos, rng.uniform(-0.5, 0.5, size=(n, 2)))
+    s = np.linspace(0, 1, h)
+    pos = []
+    for i in range(n):
+        a, b = frames[i, 0, :3, 3], frames[i, 1, :3, 3]
+        bump = (1 if i < n // 2 else -1) * 0.2 * np.sin(np.pi * s)
+        pos.append(a + s[:, None] * (b - a) + bump[:, None] * frames[i, 0, :3, 1] + rng.normal(0, 0.003, (h, 3)))
+    lab = (np.arange(n) >= n // 2).astype(int)
+    pol = AdaptiveModePolicy(n_modes=2, n_models=2, time_window=0, transition="uniform", random_state=0, **kw)
+    return pol.fit(np.array(pos), frames, np.full(n, 1.0), np.tile([0.2, 0.8], (n, 1)), labels=lab), frames
+
+
+def test_evidence_outlier_is_a_gaussian_plus_outlier_mixture():
+    # exp(-J_kappa) = exp(-J) + exp(-kappa) exp(-J_min): the outlier component has the height of
+    # the model's peak density times exp(-kappa); J_min found by brute-force minimization over p
+    from scipy.optimize import minimize
+
+    kappa = 3.0
+    plain, frames = _tiny_policy()
+    robust, _ = _tiny_policy(evidence_outlier=kappa)
+    F, t = frames[0], 0.45
+    rng = np.random.default_rng(1)
+    jmin = np.array([[minimize(lambda p: plain.local_costs(p, F, t)[m, k], F[0, :3, 3], method="Nelder-Mead",
+                               options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 4000}).fun for k in range(2)]
+                     for m in range(2)])
+    for _ in range(5):
+        p = F[0, :3, 3] + rng.normal(0, 0.1, 3)
+        Jp, Jr = plain.local_costs(p, F, t), robust.local_costs(p, F, t)
+        np.testing.assert_allclose(np.exp(-Jr), np.exp(-Jp) + np.exp(-kappa - jmin), rtol=1e-6)
+        assert np.all(Jr <= Jp + 1e-12) and np.all(Jr <= jmin + kappa + 1e-9)
+    with pytest.raises(ValueError, match="evidence_outlier"):
+        _tiny_policy(evidence_outlier=-1.0)
+    with pytest.raises(ValueError, match="evidence_outlier"):
+        _tiny_policy(evidence_outlier=2.0, evidence="product")
+
+
+def test_person_plan_keeps_the_mean_pace():
+    from iocgym.datasets.mail_delivery import MODE_BOX, MODE_VIA, RELEASE_HEIGHT, VIA_RADIUS, demonstrate, sample_layout
+
+    lay = sample_layout(4)
+    dt, D = 0.02, 6.0
+    ev = np.array([2.2, 2.4, 4.0, 5.6])
+    for mode in range(3):
+        plan = bench.person_plan(lay, mode, ev, D, dt)
+        assert plan.shape == (int(np.ceil(D / dt)) + 1, 3)
+        d = demonstrate(lay, mode, rng=0, jitter=0.0, height_jitter=0.0, reach_time=(2.0, 2.0), carry_time=(4.0, 4.0),
+                        dwell_time=(0.3, 0.3), dt=0.01)
+        # the demonstration's suction-off point (its box release) falls on ev[3], the lift on ev[1]
+        np.testing.assert_allclose(plan[int(round(ev[3] / dt))], d.pos[int(round(d.events["release"] / 0.01))], atol=1e-9)
+        np.testing.assert_allclose(plan[int(round(ev[1] / dt))], d.pos[int(round(d.events["lift"] / 0.01))], atol=1e-9)
+        np.testing.assert_allclose(plan[-1], lay.positions[MODE_BOX[mode]] + [0, 0, RELEASE_HEIGHT], atol=1e-6)
+        # the lowest point over the via area is at ev[2]
+        via = lay.positions[MODE_VIA[mode]]
+        near = np.linalg.norm(plan[:, :2] - via[:2], axis=1) < VIA_RADIUS
+        near[: int(round(ev[1] / dt)) + 1] = False
+        assert abs(np.argmin(np.where(near, plan[:, 2], np.inf)) * dt - ev[2]) <= dt + 1e-9
+    with pytest.raises(ValueError, match="event_times"):
+        bench.person_plan(lay, 0, ev[::-1], D, dt)
+
+
+def test_person_options_are_validated():
+    for bad in ({"human_give_up_force": -1.0}, {"human_give_up_time": float("nan")}, {"human_redirect": "box"},
+                {"human_redirect": "approach", "human_guide": "path"}, {"human_after_visit": "yes"},
+                {"evidence_outlier": 0.0}, {"human_guide": "bogus"}):
+        with pytest.raises(ValueError):
+            bench._options(BenchmarkConfig(out=".", quick=True, options=bad))
+
+
+def test_small_run_with_the_giving_up_person(tmp_path):
+    config = BenchmarkConfig(out=tmp_path, quick=True, seed=0, agents=["adaptive-mode-policy"], progress=False,
+                             options={"n_trees": 50, "person": "gives-up", "evidence_outlier": 4.0})
+    res = bench.run(config)
+    own = [r for r in res.rows if r["method"] == "Proposed Approach" and r["part"] == "Table 4.2" and r["row"] != "all"]
+    assert len(own) == 3
+    assert any("'gives-up' preset" in n and "lets go after 0.4 s" in n for n in res.notes)
+    assert any("kappa = 4" in n for n in res.notes)
+    with pytest.raises(ValueError, match="person"):
+        bench._options(BenchmarkConfig(out=".", quick=True, options={"person": "stubborn"}))

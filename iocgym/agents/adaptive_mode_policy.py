@@ -123,6 +123,17 @@ class AdaptiveModePolicy:
         evidence_velocity_deadzone: ``dz`` (m/s) of ``"direction"``: the support up to ``dz`` is
             ignored (tracking lag and motor noise; on the mail task they reach 0.3-0.8 m/s at the
             via area without any person, a 40 N pull gives 0.7-1.2 m/s).
+        evidence_outlier: ``kappa`` (nats) of an optional outlier component of the ``"world"``
+            observation model: every local model's density ``N(p; p*, S)`` becomes
+            ``N(p; p*, S) + exp(-kappa) N_0`` (``N_0`` its peak density), i.e. its Mahalanobis cost
+            ``1/2 d^T S^-1 d`` is soft-capped at ``kappa`` (``-log(exp(-q) + exp(-kappa))``): a
+            state far from every mode (a person dragging the hand towards a mode the prior
+            excludes) gives the modes about the same evidence instead of favouring the one that is
+            merely less far. ``None`` (default): the plain Gaussian of eq. 4.19. Measured on the
+            mail task (tuning seeds 1-2): with ``kappa = 4`` a person pulling towards mailbox 0
+            after the orange area no longer makes the robot of mode 2 switch to mode 1 (R2 H0 of
+            Table 4.2: 5-9/10 held instead of 3-5/10), Table 4.1 unchanged (119/120 either way);
+            ``mail-delivery-tables`` takes it as the option ``evidence_outlier`` (default off).
         evidence_velocity_project: with ``"direction"``, drop the component of ``r`` along the
             commanded ``u_g`` first: the tracking lag (which is largest when the robot starts or
             turns) is mostly along the command, a person's push is not.
@@ -157,7 +168,8 @@ class AdaptiveModePolicy:
                  transition_steps: float = 100.0, phase_tolerance: int = 0, n_trees: int = 1000, cluster_horizon: int = 20,
                  random_state: int | None = None, shrinkage: float = 0.1, evidence_velocity_weight: float = 0.0,
                  evidence_velocity: str = "command", evidence_velocity_steps: int = 1,
-                 evidence_velocity_deadzone: float = 0.0, evidence_velocity_project: bool = False) -> None:
+                 evidence_velocity_deadzone: float = 0.0, evidence_velocity_project: bool = False,
+                 evidence_outlier: float | None = None) -> None:
         self.n_modes = n_modes
         self.n_models = n_models
         self.transition = transition
@@ -181,6 +193,7 @@ class AdaptiveModePolicy:
         self.evidence_velocity_steps = evidence_velocity_steps
         self.evidence_velocity_deadzone = evidence_velocity_deadzone
         self.evidence_velocity_project = evidence_velocity_project
+        self.evidence_outlier = evidence_outlier
 
     # ------------------------------------------------------------------ fitting
     def _validate(self, n: int) -> None:
@@ -214,6 +227,10 @@ class AdaptiveModePolicy:
             raise ValueError(f"evidence_velocity must be 'command', 'reference' or 'direction', got {self.evidence_velocity!r}")
         if int(self.evidence_velocity_steps) != self.evidence_velocity_steps or self.evidence_velocity_steps < 1:
             raise ValueError(f"evidence_velocity_steps must be a positive integer, got {self.evidence_velocity_steps!r}")
+        if self.evidence_outlier is not None and not (np.isfinite(self.evidence_outlier) and self.evidence_outlier > 0):
+            raise ValueError(f"evidence_outlier must be None or a positive cost (nats), got {self.evidence_outlier!r}")
+        if self.evidence_outlier is not None and self.evidence != "world":
+            raise ValueError(f"evidence_outlier needs evidence='world', got evidence={self.evidence!r}")
         if self.max_step is not None and not (np.isfinite(self.max_step) and self.max_step > 0):
             raise ValueError(f"max_step must be None or positive, got {self.max_step!r}")
 
@@ -416,7 +433,13 @@ class AdaptiveModePolicy:
             S = np.linalg.inv(Lw) + self._evidence_reg() * np.eye(3)
             S = 0.5 * (S + np.swapaxes(S, -1, -2))
             d = p - pstar
-            J = 0.5 * (np.einsum("mska,mskab,mskb->msk", d, np.linalg.inv(S), d) + np.linalg.slogdet(S)[1] + 3 * _LOG2PI)
+            q = 0.5 * np.einsum("mska,mskab,mskb->msk", d, np.linalg.inv(S), d)
+            kappa = getattr(self, "evidence_outlier", None)
+            if kappa is not None:
+                # outlier mixture: exp(-J) + exp(-(J_0 + kappa)), i.e. the Mahalanobis part soft-capped
+                # at kappa (a state no admissible mode explains is not evidence among them)
+                q = -np.logaddexp(-q, -float(kappa))
+            J = q + 0.5 * (np.linalg.slogdet(S)[1] + 3 * _LOG2PI)
             if lag == 0:
                 return J[:, 0]
             mn = J.min(axis=1, keepdims=True)

@@ -24,29 +24,64 @@ make the hand chase itself), and the time.
   a random direction that keeps it on the table and apart from the other boxes). Success = the
   executed mode (via area passed and box) is the intended one.
 * **Table 4.2**: all 3 x 3 combinations of the robot's initial mode R and a simulated person's
-  intended mode H (the env's ``human`` option: a pull of ``human_stiffness`` N/m, at most
-  ``human_force`` N; ``human_guide="path"`` (default): towards the point ``human_lookahead`` m
-  ahead on the person's own way of doing mode H - the demonstrator's path in this layout, after
-  the via dip once an area has been passed, i.e. the person redirects the delivery to H's
-  mailbox the way they demonstrated it (4.7.3.2 A: kinesthetic demonstrations; Fig. 4.26-4.27:
-  the person "aiming to redirect the delivery to mailbox-0", "pushes the delivery towards
-  mailbox-2"); ``"key_point"``: straight towards H's next key point, its via dip or its
-  mailbox's release point) during ``human_duration`` s starting
-  ``human_delay`` s after the (mean) lowest point of the carry, i.e. after the via area has been
-  passed. Success = the executed mode is H when H is compatible with the area already passed
-  (same via area as R), else R (4.7.3.2 D).
+  intended mode H (the env's ``human`` option). Success = the executed mode is H when H is
+  compatible with the area already passed (same via area as R), else R (4.7.3.2 D). The person
+  is chosen by ``person`` (a preset of the ``human_*`` options in :data:`PERSONS`; any
+  ``human_*`` option given explicitly overrides it):
+
+  - ``"persistent"`` (default): a pull of 300 N/m, at most 40 N, for 2 s from 0.3 s after the
+    mean lowest point, towards the point ``human_lookahead`` m ahead on the person's path
+    (``human_guide="path"``: pure pursuit of the demonstrator's path, after the via dip once an
+    area has been passed - the person redirects the delivery to H's mailbox the way they
+    demonstrated it, 4.7.3.2 A, Fig. 4.26-4.27; ``"key_point"``: straight towards H's next key
+    point; ``"trajectory"``: that path at the demonstrator's own pace from the area visit).
+    Measured on seed 0: every hold and same-mode cell 5/5, the two yield cells R1 H2 and R2 H1 0/5
+    (35/45): the 40 N pull deflects the 1500 N/m arm 2.5-3.8 cm while the two modes' predictions
+    are already 3-8 cm apart; and pure pursuit pulls *forward* along H's path, which is evidence
+    for the faster mode 2, so R2 H1 does not yield even with 80-120 N (tuning seeds).
+  - ``"gives-up"`` (opt-in, ``--set person=gives-up --set evidence_outlier=4``): a person who guides
+    the way they would demonstrate *in space and time* and lets go when the robot resists.
+    ``human_guide="plan"``: the pull goes towards where the person's own demonstration of mode H
+    is at that moment - the demonstrator's motion in this layout at the mean demonstrated pace
+    (:func:`person_plan`: its events put on the mean event times of the 12 demonstrations).
+    ``human_redirect="approach"``: once an area other than H's has been passed the person pulls
+    straight to 10 cm above H's mailbox ("aiming to redirect the delivery to mailbox-0") instead of
+    dragging the mail back through their own area; ``human_after_visit``: only once an area has
+    been visited, from ``human_delay`` = 0.15 s after the mean lowest point of the carry. A firm
+    grip (``human_stiffness`` 3000 N/m, at most ``human_force`` 100 N), and the person lets go
+    after the arm has resisted with >= ``human_give_up_force`` 50 N for ``human_give_up_time``
+    0.4 s (the env's give-up rule: "the robot chooses to ignore the guidance"; once the robot
+    yields the resistance vanishes and the person guides on with little force, "it does not
+    require much effort"). With it the robot should use ``evidence_outlier`` = 4: an outlier
+    component of every local model's observation model
+    (:class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy`), so that a hand dragged
+    towards mailbox 0 after the orange area - far from both modes 1 and 2 - is not read as
+    evidence for mode 1, the one merely less far (mailboxes 0, 1, 2 lie in a row beyond the areas).
+    Tuning (seeds 1 and 2 only, 10 trials per cell): person forces 40-120 N, pursuit vs key point
+    vs the two timed guides, ``human_delay`` 0 / 0.15 / 0.3 s, give-up times 0.2-1.0 s and an
+    impulse rule, kappa 3-8 and off; this setting was the best (cross cells, seeds 1 / 2: R1 H2
+    6 / 8, R2 H1 9 / 10, R1 H0 9 / 8, R2 H0 9 / 5, R0 H1 and R0 H2 10 / 10 of 10; same-mode cells
+    10/10; i.e. about 41/45 expected). Without kappa the yields stay (9-10/10) but the holds R2 H0
+    and R1 H0 fall to 3-5 and 6 of 10. Table 4.1 is the same with and without kappa on the tuning
+    seeds (20 layouts per mode: 60/60 on seed 1, 59/60 on seed 2), and the persistent person gets
+    35/45 on seed 0 with either robot. **On the reported seed 0 it gave 34/45** (R1 H2 0/5, R2 H1
+    2/5, R2 H0 2/5, the other six cells 5/5; Table 4.1 and the 50 layouts unchanged; table in
+    ``docs/mail-delivery/tables/person-gives-up/``): the yields and the R2 H0 hold vary strongly
+    with the demonstration set, so it is not the default.
+
   ``robot_stiffness_42`` (default ``None``: the env's 1500 N/m) runs this table on a more
-  compliant arm (Cartesian stiffness in N/m; Baxter is series-elastic). Measured on the tuning
-  seeds 1 and 2 (10 trials per yield cell, 5 per hold cell): 500 N/m raised the yield cells only
-  from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5, the person drags the mail to the wrong
-  box), so it stays off (800 N/m: no change). ``evidence_velocity_weight`` /
-  ``_deadzone`` / ``_project`` (default 0 / 0 / off) add the ``"direction"`` velocity evidence of
+  compliant arm (Cartesian stiffness in N/m; Baxter is series-elastic). Measured with the
+  persistent person on the tuning seeds 1 and 2 (10 trials per yield cell, 5 per hold cell):
+  500 N/m raised the yield cells only from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5, the
+  person drags the mail to the wrong box), so it stays off (800 N/m: no change).
+  ``evidence_velocity_weight`` / ``_deadzone`` / ``_project`` (default 0 / 0 / off) add the
+  ``"direction"`` velocity evidence of
   :class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy` (the footnote of 4.6: the push
-  of the person seen as observed-minus-commanded velocity). On the same tuning cases (10 / 5
-  trials, seeds 1 / 2) w = 60 s/m with a 0.6 m/s deadzone made the robot yield in 8-10/10 of both
-  yield cells but lost Table 4.1 (mode 2: 2-5/10) and the hold cell R2 H0 (0/5: the pull towards
-  box 0 points where mode 1 would go); projected off the command, the holds and Table 4.1 stay
-  10/10 but the yields fall back to 0-6/10; no setting kept both, so it stays off.
+  of the person seen as observed-minus-commanded velocity). On the same tuning cases (persistent
+  person, 10 / 5 trials, seeds 1 / 2) w = 60 s/m with a 0.6 m/s deadzone made the robot yield in
+  8-10/10 of both yield cells but lost Table 4.1 (mode 2: 2-5/10) and the hold cell R2 H0 (0/5:
+  the pull towards box 0 points where mode 1 would go); projected off the command, the holds and
+  Table 4.1 stay 10/10 but the yields fall back to 0-6/10; no setting kept both, so it stays off.
 
 Figures: ``fig_4_25_belief.png`` (belief over time of the proposed approach, and the mode the
 cloner follows, Fig. 4.24-4.25), ``fig_4_28_cost.png`` (the learned cost over the workspace with
@@ -70,9 +105,23 @@ DEFAULT_AGENTS = ["adaptive-mode-policy", "multimode-cloner"]
 THESIS_41 = {"Proposed Approach": ("5/5", "5/5", "4/5"), "Baseline": ("1/5", "0/5", "0/5")}
 THESIS_42 = (("5/5", "5/5", "5/5"), ("5/5", "5/5", "4/5"), ("4/5", "5/5", "4/5"))  # rows H, columns R
 
+PERSONS: dict[str, dict[str, Any]] = {
+    # guides at their own mean demonstrated pace, redirects straight to their box once another
+    # area was passed, lets go when the robot resists (opt-in: --set person=gives-up)
+    "gives-up": {"human_guide": "plan", "human_redirect": "approach", "human_after_visit": True,
+                 "human_stiffness": 3000.0, "human_force": 100.0, "human_delay": 0.15, "human_give_up_force": 50.0,
+                 "human_give_up_time": 0.4},
+    # the default: a persistent 40 N pull along the person's path for 2 s
+    "persistent": {"human_guide": "path", "human_redirect": None, "human_after_visit": False,
+                   "human_stiffness": 300.0, "human_force": 40.0, "human_delay": 0.3, "human_give_up_force": None,
+                   "human_give_up_time": 0.5},
+}
+"""Presets of the simulated person of Table 4.2 (option ``person``); an explicit ``human_*`` option
+overrides its preset value."""
+
 _FULL = {"trials": 5, "trials_50": 50, "trials_42": 5, "motor_noise": 0.02, "n_trees": 1000, "kmeans_init": 500,
-         "train_horizon": 200, "n_per_mode": 4, "move_phase": 0.75, "move_dist": 0.05, "human_stiffness": 300.0,
-         "human_force": 40.0, "human_delay": 0.3, "human_duration": 2.0, "human_guide": "path", "human_lookahead": 0.1,
+         "train_horizon": 200, "n_per_mode": 4, "move_phase": 0.75, "move_dist": 0.05, "person": "persistent",
+         **PERSONS["persistent"], "human_duration": 2.0, "human_lookahead": 0.1, "evidence_outlier": None,
          "gif": True, "baseline_42": True, "robot_stiffness_42": None, "evidence_velocity_weight": 0.0,
          "evidence_velocity_deadzone": 0.0, "evidence_velocity_project": False}
 _QUICK = {**_FULL, "trials": 1, "trials_50": 0, "trials_42": 1, "n_trees": 100, "kmeans_init": 50,
@@ -84,14 +133,17 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     unknown = set(config.options) - set(opts)
     if unknown:
         raise ValueError(f"unknown mail-delivery-tables option(s) {sorted(unknown)}; allowed: {sorted(opts)}")
+    if opts.get("person") is not None and config.options.get("person", opts["person"]) not in PERSONS:
+        raise ValueError(f"person must be one of {sorted(PERSONS)}, got {config.options.get('person')!r}")
+    opts.update(PERSONS[config.options.get("person", opts["person"])])
     opts.update(config.options)
     for k in ("trials", "trials_42", "n_trees", "kmeans_init", "train_horizon", "n_per_mode"):
         if int(opts[k]) != opts[k] or opts[k] < 1:
             raise ValueError(f"{k} must be a positive integer, got {opts[k]!r}")
     if int(opts["trials_50"]) != opts["trials_50"] or opts["trials_50"] < 0:
         raise ValueError(f"trials_50 must be a non-negative integer, got {opts['trials_50']!r}")
-    if opts["human_guide"] not in ("path", "key_point"):
-        raise ValueError(f"human_guide must be 'path' or 'key_point', got {opts['human_guide']!r}")
+    if opts["human_guide"] not in ("path", "key_point", "trajectory", "plan"):
+        raise ValueError(f"human_guide must be 'path', 'key_point', 'trajectory' or 'plan', got {opts['human_guide']!r}")
     for k in ("motor_noise", "move_dist", "human_stiffness", "human_force", "human_delay", "human_duration",
               "human_lookahead"):
         if not (np.isfinite(float(opts[k])) and float(opts[k]) >= 0):
@@ -99,6 +151,20 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     for k in ("evidence_velocity_weight", "evidence_velocity_deadzone"):
         if not (np.isfinite(float(opts[k])) and float(opts[k]) >= 0):
             raise ValueError(f"{k} must be finite and >= 0, got {opts[k]!r}")
+    gu = opts["human_give_up_force"]
+    if gu is not None and not (np.isfinite(float(gu)) and float(gu) >= 0):
+        raise ValueError(f"human_give_up_force must be None or a force >= 0 (N), got {gu!r}")
+    if not (np.isfinite(float(opts["human_give_up_time"])) and float(opts["human_give_up_time"]) >= 0):
+        raise ValueError(f"human_give_up_time must be finite and >= 0 (s), got {opts['human_give_up_time']!r}")
+    if opts["human_redirect"] not in (None, "approach"):
+        raise ValueError(f"human_redirect must be None or 'approach', got {opts['human_redirect']!r}")
+    if opts["human_redirect"] is not None and opts["human_guide"] != "plan":
+        raise ValueError("human_redirect goes with human_guide='plan'")
+    if not isinstance(opts["human_after_visit"], (bool, np.bool_)):
+        raise ValueError(f"human_after_visit must be a bool, got {opts['human_after_visit']!r}")
+    ko = opts["evidence_outlier"]
+    if ko is not None and not (np.isfinite(float(ko)) and float(ko) > 0):
+        raise ValueError(f"evidence_outlier must be None or a positive cost (nats), got {ko!r}")
     k42 = opts["robot_stiffness_42"]
     if k42 is not None and not (np.isfinite(float(k42)) and float(k42) > 0):
         raise ValueError(f"robot_stiffness_42 must be None or a positive stiffness (N/m), got {k42!r}")
@@ -161,6 +227,30 @@ def filter_timing(n_local: int = 240, n_modes: int = 3, repeats: int = 2000, see
             fn()
         out[name] = (time.perf_counter() - t0) / repeats * 1e6
     return out
+
+
+def person_plan(layout, mode: int, event_times: np.ndarray, duration: float, dt: float) -> np.ndarray:
+    """``(K, 3)`` the simulated person's own timed way of doing ``mode`` in ``layout`` (the env's
+    ``human`` ``guide="plan"``, one goal per step of ``dt``): the demonstrator's motion without
+    jitter (:func:`~iocgym.datasets.mail_delivery.demonstrate`), time-warped piecewise linearly so
+    that its suction on, lift, lowest point at the via area and suction off fall on
+    ``event_times`` (s) and its end on ``duration`` - the person keeps their mean demonstrated pace
+    (the mean event times of the 12 demonstrations)."""
+    from iocgym.datasets.mail_delivery import MODE_VIA, VIA_RADIUS, demonstrate
+
+    ev = np.asarray(event_times, dtype=float)
+    if ev.shape != (4,) or not np.all(np.diff(np.concatenate([[0.0], ev, [duration]])) > 0):
+        raise ValueError(f"event_times must be 4 increasing times in (0, duration), got {event_times!r}")
+    d = demonstrate(layout, int(mode), rng=0, jitter=0.0, height_jitter=0.0, reach_time=(2.0, 2.0),
+                    carry_time=(4.0, 4.0), dwell_time=(0.3, 0.3), dt=0.01)
+    via = layout.positions[MODE_VIA[int(mode)]]
+    near = d.grasp & (np.linalg.norm(d.pos[:, :2] - via[:2], axis=1) < VIA_RADIUS)
+    t_dip = float(d.t[int(np.argmin(np.where(near, d.pos[:, 2], np.inf)))])
+    src = np.array([0.0, d.events["grasp"], d.events["lift"], t_dip, d.events["release"], float(d.t[-1])])
+    dst = np.concatenate([[0.0], ev, [float(duration)]])
+    tk = np.arange(int(np.ceil(duration / dt)) + 1) * dt
+    tq = np.interp(tk, dst, src)
+    return np.column_stack([np.interp(tq, d.t, d.pos[:, k]) for k in range(3)])
 
 
 def _moved_box(layout, box: int, dist: float, rng: np.random.Generator) -> np.ndarray:
@@ -234,7 +324,9 @@ def _fit(config: BenchmarkConfig, opts: dict[str, Any], methods: list[str]):
         prop = AdaptiveModePolicy(n_trees=int(opts["n_trees"]), random_state=config.seed, evidence_velocity="direction",
                                   evidence_velocity_weight=float(opts["evidence_velocity_weight"]),
                                   evidence_velocity_deadzone=float(opts["evidence_velocity_deadzone"]),
-                                  evidence_velocity_project=bool(opts["evidence_velocity_project"])).fit(
+                                  evidence_velocity_project=bool(opts["evidence_velocity_project"]),
+                                  evidence_outlier=None if opts["evidence_outlier"] is None
+                                  else float(opts["evidence_outlier"])).fit(
             demos.states, demos.frames, demos.extras["duration"], window, demos.phase, events=events)
         gom = _match_groups(prop.labels_, labels)
         prop.relabel(gom)  # policy mode m = the cluster matched to true mode m
@@ -265,7 +357,7 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
     import gymnasium
 
     import iocgym  # noqa: F401 - registers the environments
-    from iocgym.datasets.mail_delivery import MODE_VIA, sample_layout
+    from iocgym.datasets.mail_delivery import BOX_APPROACH, MODE_BOX, MODE_VIA, layout_from_options, sample_layout
 
     opts = _options(config)
     names = {"adaptive-mode-policy": "Proposed Approach", "multimode-cloner": "Baseline"}
@@ -345,11 +437,22 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
                 expected = H if MODE_VIA[H] == MODE_VIA[R] else R
                 for j in range(n42):
                     s = int(seeds42[R, H, j])
-                    options = {"mode": R, "human": {"mode": H, "start": h_start, "stop": h_stop,
-                                                    "stiffness": float(opts["human_stiffness"]),
-                                                    "max_force": float(opts["human_force"]),
-                                                    "guide": opts["human_guide"],
-                                                    "lookahead": float(opts["human_lookahead"])}}
+                    human = {"mode": H, "start": h_start, "stop": h_stop, "stiffness": float(opts["human_stiffness"]),
+                             "max_force": float(opts["human_force"]), "guide": opts["human_guide"],
+                             "lookahead": float(opts["human_lookahead"])}
+                    if opts["human_after_visit"]:
+                        human["after_visit"] = True
+                    if opts["human_give_up_force"] is not None:
+                        human["give_up_force"] = float(opts["human_give_up_force"])
+                        human["give_up_time"] = float(opts["human_give_up_time"])
+                    options = {"mode": R, "human": human}
+                    if opts["human_guide"] == "plan":  # the person's timed plan needs the layout first
+                        _, info0 = env42.reset(seed=s, options={"mode": R})
+                        lay = layout_from_options(info0["layout"])
+                        human["plan"] = person_plan(lay, H, ev_mean * D, D, dt)
+                        if opts["human_redirect"] == "approach":  # straight to H's box, above it
+                            human["plan_redirect"] = (lay.positions[MODE_BOX[H]] + [0.0, 0.0, BOX_APPROACH])[None]
+                        options["layout"] = lay
                     r = c.rollout(env42, options, s, initial_group=int(np.flatnonzero(c.mode_of_group == R)[0]))
                     grid[H, R] += r["executed"] == expected
                     if j == 0 and name == "Proposed Approach":
@@ -380,11 +483,21 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
         f"best of {opts['kmeans_init']}); fit {finfo['fit_proposed']:.1f} s / {finfo['fit_cloner']:.1f} s.",
         f"Table 4.1 disturbances: motor noise {opts['motor_noise']} x torque limits per step; the intended mode's "
         f"mailbox moved by {opts['move_dist']} m at step {move_step} ({opts['move_phase']} of the mean duration {D:.2f} s).",
-        f"Table 4.2 person: pull {opts['human_stiffness']} N/m (<= {opts['human_force']} N) "
-        + (f"towards the point {opts['human_lookahead']} m ahead on mode H's demonstrator path (after the via dip once "
-           "an area is passed)" if opts["human_guide"] == "path" else "towards mode H's next key point")
+        f"Table 4.2 person ('{opts['person']}' preset"
+        + (", overridden" if any(opts[k] != PERSONS[opts["person"]][k] for k in PERSONS[opts["person"]]) else "")
+        + f"): pull {opts['human_stiffness']:g} N/m (<= {opts['human_force']:g} N) "
+        + {"path": f"towards the point {opts['human_lookahead']} m ahead on mode H's demonstrator path (after the via "
+                   "dip once an area is passed)",
+           "key_point": "towards mode H's next key point",
+           "trajectory": "along mode H's demonstrator path at the demonstrator's pace",
+           "plan": "towards where the person's own demonstration of H is at that time (mean demonstrated pace)"
+                   + (", straight to 10 cm above H's box once another area was passed"
+                      if opts["human_redirect"] == "approach" else "")}[opts["human_guide"]]
         + f" during steps [{h_start}, {h_stop}) (from {opts['human_delay']} s after the mean lowest point of the "
-        f"carry); success = executed mode is H if H uses the via area of R, else R; motor noise as in Table 4.1.",
+        "carry" + (", once an area was visited" if opts["human_after_visit"] else "") + ")"
+        + (f"; lets go after {opts['human_give_up_time']:g} s of the arm resisting with >= "
+           f"{opts['human_give_up_force']:g} N" if opts["human_give_up_force"] is not None else "")
+        + "; success = executed mode is H if H uses the via area of R, else R; motor noise as in Table 4.1.",
         f"proposed: T = thesis [[1,0,0],[0,.8,.2],[0,.2,.8]] per {prop.transition_steps:g} control steps "
         f"({prop.transition_steps * dt:.2f} s), applied every step as T^(1/{prop.transition_steps:g}), initial belief {prop.initial_confidence} on the initial mode, evidence "
         f"'{prop.evidence}' (beta = {prop.evidence_scale}, evidence_reg = {prop._evidence_reg():g} m^2), covariance "
@@ -392,7 +505,9 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
         + (f"; plus the 'direction' velocity evidence (w = {prop.evidence_velocity_weight:g} s/m, deadzone "
            f"{prop.evidence_velocity_deadzone:g} m/s, averaged over {prop.evidence_velocity_steps} step(s), "
            f"{'projected off the command' if prop.evidence_velocity_project else 'not projected'})"
-           if prop.evidence_velocity_weight > 0 else "") + "."
+           if prop.evidence_velocity_weight > 0 else "")
+        + (f"; outlier component of the evidence kappa = {prop.evidence_outlier:g}" if prop.evidence_outlier is not None
+           else "") + "."
         + (f" Table 4.2 arm stiffness {float(opts['robot_stiffness_42']):g} N/m." if opts["robot_stiffness_42"] is not None
            else ""),
     ]

@@ -66,6 +66,8 @@ OBS_INDEX: dict[str, slice] = {
 }
 """Slices of the flat observation vector (see :class:`BaxterMailDeliveryEnv`)."""
 OBS_DIM = 74
+_HUMAN_PATH_DT = 0.01
+"""Sampling step (s) of the simulated person's own demonstration of their mode (``human`` option)."""
 
 
 def _yaw_quat(yaw: np.ndarray) -> np.ndarray:
@@ -195,7 +197,23 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
     the nearest point of mode ``m``'s demonstrator path in the current layout (:func:`demonstrate`
     without jitter) - its part up to the via dip while no area is visited, its part from the dip to
     the box afterwards: the person guides the hand the way they would demonstrate mode ``m``;
-    Fig. 4.26-4.27).
+    with ``guide="trajectory"`` the same path *in time*: from its point nearest to the hand when the
+    current part began (the person's first step before any visit, the first area visit after it)
+    the goal advances one path sample per 0.01 s (the demonstrator's pace; ``lookahead`` unused);
+    with ``guide="plan"`` the key ``"plan"``, a ``(K, 3)`` array, is the person's own timed plan:
+    ``p_goal = plan[min(k, K - 1)]`` at step ``k`` (e.g. their demonstration of ``m`` at their mean
+    pace, see :func:`iocgym.benchmarks.mail_delivery_tables.person_plan`), and the optional
+    ``"plan_redirect"`` (same form) replaces it once an area other than mode ``m``'s has been
+    visited (the person redirects the delivery to their box instead of going back to their area);
+    Fig. 4.26-4.27). Optional, all off by default (the person above is then unchanged):
+    ``"after_visit": True`` - the person pulls only once an area has been visited;
+    ``"give_up_force": f`` (N), ``"give_up_time": 0.5`` (s), ``"give_up_impulse"`` (N s) - the
+    person *lets go when the robot resists*: at the end of every step the resistance
+    ``rho = -(K (p_ref - p_tip)) . F / |F|`` (the arm's impedance spring force against the pull) is
+    recorded in :attr:`human_resistance`; once ``rho >= f`` for ``ceil(give_up_time / dt)``
+    consecutive steps (or, with ``give_up_impulse``, once ``sum rho dt`` over such consecutive steps
+    reaches it) the person stops pulling for the rest of the episode (from the next step;
+    :attr:`human_gave_up_step` is that step) - "the robot chooses to ignore the guidance" (4.7.3.2 D).
 
     Args:
         action_type: ``"displacement"``, ``"target"`` or ``"torque"``.
@@ -316,6 +334,9 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         self._obs_tags = np.zeros((6, 7))
         self._visible = np.ones(6)
         self.human_force = np.zeros(3)
+        self.human_resistance = 0.0
+        self.human_gave_up_step: int | None = None
+        self._visit: tuple[int, np.ndarray] | None = None
         self._prev_ref: np.ndarray | None = None
 
     def _set_objects(self) -> None:
@@ -383,18 +404,50 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
             return None
         if not isinstance(spec, dict) or "mode" not in spec:
             raise ValueError("human must be a dict {'mode': m, 'start': k0, 'stop': k1, 'stiffness': ..., 'max_force': ...}")
-        allowed = {"mode", "start", "stop", "stiffness", "max_force", "guide", "lookahead"}
+        allowed = {"mode", "start", "stop", "stiffness", "max_force", "guide", "lookahead", "give_up_force",
+                   "give_up_time", "give_up_impulse", "plan", "plan_redirect", "after_visit"}
         if set(spec) - allowed:
             raise ValueError(f"unknown human keys {sorted(set(spec) - allowed)}; allowed: {sorted(allowed)}")
         h = {"mode": int(spec["mode"]), "start": int(spec.get("start", 0)), "stop": int(spec.get("stop", 10**9)),
              "stiffness": float(spec.get("stiffness", 300.0)), "max_force": float(spec.get("max_force", 40.0)),
-             "guide": spec.get("guide", "key_point"), "lookahead": float(spec.get("lookahead", 0.10))}
-        if h["guide"] not in ("key_point", "path"):
-            raise ValueError(f"human 'guide' must be 'key_point' or 'path', got {h['guide']!r}")
+             "guide": spec.get("guide", "key_point"), "lookahead": float(spec.get("lookahead", 0.10)),
+             "give_up_force": spec.get("give_up_force", None), "give_up_time": float(spec.get("give_up_time", 0.5)),
+             "give_up_impulse": spec.get("give_up_impulse", None), "after_visit": spec.get("after_visit", False)}
+        if not isinstance(h["after_visit"], (bool, np.bool_)):
+            raise ValueError(f"human 'after_visit' must be a bool, got {h['after_visit']!r}")
+        if h["guide"] not in ("key_point", "path", "trajectory", "plan"):
+            raise ValueError(f"human 'guide' must be 'key_point', 'path', 'trajectory' or 'plan', got {h['guide']!r}")
+        if (h["guide"] == "plan") != ("plan" in spec):
+            raise ValueError("human 'plan' (a (K, 3) array of goal positions, one per step) goes with guide='plan' "
+                             "and only with it")
+        if "plan_redirect" in spec and "plan" not in spec:
+            raise ValueError("human 'plan_redirect' goes with 'plan'")
+        for key in ("plan", "plan_redirect"):
+            if key in spec:
+                plan = np.asarray(spec[key], dtype=float)
+                if plan.ndim != 2 or plan.shape[1] != 3 or len(plan) < 1 or not np.all(np.isfinite(plan)):
+                    raise ValueError(f"human {key!r} must be a finite (K, 3) array with K >= 1, got shape {plan.shape}")
+                h[key] = plan
         if h["mode"] not in (0, 1, 2) or h["stiffness"] < 0 or h["max_force"] < 0 or h["stop"] < h["start"] \
                 or not (np.isfinite(h["lookahead"]) and h["lookahead"] > 0):
             raise ValueError(f"invalid human guidance {spec!r}")
-        h["path"], h["progress"] = None, 0
+        if h["give_up_force"] is not None:
+            h["give_up_force"] = float(h["give_up_force"])
+            if not (np.isfinite(h["give_up_force"]) and h["give_up_force"] >= 0):
+                raise ValueError(f"human 'give_up_force' must be None or a finite force >= 0 (N), got "
+                                 f"{spec['give_up_force']!r}")
+            if self.action_type == "torque":
+                raise ValueError("human 'give_up_force' needs the impedance controller's reference: action_type "
+                                 "'target' or 'displacement', not 'torque'")
+        if h["give_up_impulse"] is not None:
+            h["give_up_impulse"] = float(h["give_up_impulse"])
+            if h["give_up_force"] is None or not (np.isfinite(h["give_up_impulse"]) and h["give_up_impulse"] > 0):
+                raise ValueError(f"human 'give_up_impulse' must be a positive impulse (N s) and needs "
+                                 f"'give_up_force', got {spec['give_up_impulse']!r}")
+        if not (np.isfinite(h["give_up_time"]) and h["give_up_time"] >= 0):
+            raise ValueError(f"human 'give_up_time' must be finite and >= 0 (s), got {spec.get('give_up_time')!r}")
+        h["path"], h["progress"], h["anchor"] = None, 0, None
+        h["resisted"] = 0  # consecutive steps the robot has resisted (give_up_force)
         return h
 
     # ------------------------------------------------------------------------------------------
@@ -430,13 +483,15 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         key = self.layout.positions.tobytes() + self.layout.yaw.tobytes()
         if h["path"] is None or h["path"][0] != key:
             demo = demonstrate(self.layout, h["mode"], rng=0, jitter=0.0, height_jitter=0.0,
-                               reach_time=(2.0, 2.0), carry_time=(4.0, 4.0), dwell_time=(0.3, 0.3), dt=0.01)
+                               reach_time=(2.0, 2.0), carry_time=(4.0, 4.0), dwell_time=(0.3, 0.3),
+                               dt=_HUMAN_PATH_DT)
             path = demo.pos[demo.grasp]
             via = self.layout.positions[MODE_VIA[h["mode"]]]
             near = np.linalg.norm(path[:, :2] - via[:2], axis=1) < VIA_RADIUS
             dip = int(np.argmin(np.where(near, path[:, 2], np.inf)))
             h["path"] = (key, path, dip)
             h["progress"] = 0
+            h["anchor"] = None
         return h["path"][1], h["path"][2]
 
     def _human_goal(self) -> np.ndarray:
@@ -445,6 +500,30 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         P = self.layout.positions
         if not self.holding:
             return self._mail_pos + np.array([0.0, 0.0, MAIL_THICKNESS])
+        if self._human["guide"] == "plan":  # the person's own timed plan: goal plan[k] at step k
+            plan = self._human["plan"]
+            if "plan_redirect" in self._human and self.visited.any() and not self.visited[MODE_VIA[m] - 1]:
+                plan = self._human["plan_redirect"]  # another area was passed: the person's redirection
+            return plan[min(self.step_count, len(plan) - 1)].copy()
+        if self._human["guide"] == "trajectory":
+            # the person leads the hand along their own demonstration of mode H *in time*: the goal
+            # starts at the point of the current part of the path nearest to the hand when that part
+            # began (the person's first step before any area is visited; the step of the first area
+            # visit after it, so the person keeps time with the via area even if they join later)
+            # and advances at the demonstration's own pace (one path sample per 0.01 s)
+            path, dip = self._human_path()
+            part = int(self.visited.any())
+            lo, hi = (0, dip + 1) if not part else (dip, len(path))
+            a = self._human.get("anchor")
+            if a is None or a[0] != part:
+                k0, tip = (self.step_count, self.data.site_xpos[self._ee]) if not part or self._visit is None \
+                    else self._visit
+                i0 = int(np.clip(self._human["progress"], lo, hi - 1))
+                i = i0 + int(np.argmin(np.linalg.norm(path[i0:hi] - tip, axis=1)))
+                a = self._human["anchor"] = (part, i, k0)
+            j = a[1] + int(round((self.step_count - a[2]) * self.dt / _HUMAN_PATH_DT))
+            self._human["progress"] = min(j, hi - 1)
+            return path[min(j, hi - 1)].copy()
         if self._human["guide"] == "path":
             # pure pursuit along the person's own way of doing mode H: the point `lookahead` m
             # (along the path) ahead of the nearest point, on the part before the via dip while no
@@ -481,7 +560,8 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
                 self._set_objects()
         noise = (self.np_random.normal(0.0, self._motor_noise, size=7) * TORQUE_LIMIT
                  if self._motor_noise > 0 else np.zeros(7))
-        human_on = self._human is not None and self._human["start"] <= self.step_count < self._human["stop"]
+        human_on = (self._human is not None and self._human["start"] <= self.step_count < self._human["stop"]
+                    and self.human_gave_up_step is None and (not self._human["after_visit"] or self.visited.any()))
         ref = None if self.action_type == "torque" else self._reference(action)
         if ref is not None:
             # reference velocity of eq. 2.2: the displacement per step, or the change of target
@@ -514,6 +594,9 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         if not human_on:
             self.human_force = np.zeros(3)
         mujoco.mj_forward(self.model, self.data)
+        self.human_resistance = 0.0
+        if human_on and self._human["give_up_force"] is not None:
+            self._give_up_check(ref)
         self._suction(action[-1] > 0.0)
         self.step_count += 1
         terminated = self.delivered_box >= 0
@@ -530,11 +613,31 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
             self.render()
         return self._get_obs(), reward, bool(terminated), False, self._info(progress, bonus)
 
+    def _give_up_check(self, ref: np.ndarray) -> None:
+        """The person's give-up rule (``human`` keys ``give_up_force``, ``give_up_time``): the
+        resistance ``rho = -(K (p_ref - p_tip)) . f_h / |f_h|`` (N) is the arm's impedance spring
+        force against the person's pull ``f_h`` at the end of the step; after
+        ``ceil(give_up_time / dt)`` consecutive steps with ``rho >= give_up_force`` the person lets
+        go for the rest of the episode (from the next step)."""
+        f = self.human_force
+        n = float(np.linalg.norm(f))
+        rho = -float((self.K * (ref - self.data.site_xpos[self._ee])) @ f) / n if n > 0 else 0.0
+        self.human_resistance = rho
+        h = self._human
+        h["resisted"] = h["resisted"] + 1 if rho >= h["give_up_force"] else 0
+        h["impulse"] = h.get("impulse", 0.0) + rho * self.dt if rho >= h["give_up_force"] else 0.0
+        if h["resisted"] >= max(int(np.ceil(h["give_up_time"] / self.dt - 1e-9)), 1) or (
+                h["give_up_impulse"] is not None and h["impulse"] >= h["give_up_impulse"]):
+            self.human_gave_up_step = self.step_count
+
     def _check_visits(self) -> None:
         P = self.layout.positions
         d = np.linalg.norm(P[1:3, :2] - self._mail_pos[:2], axis=1)
         low = (self._mail_pos[2] - TABLE_Z) < VIA_HEIGHT
+        was = self.visited.any()
         self.visited |= (d < VIA_RADIUS) & low
+        if not was and self.visited.any():  # the first area visit (the trajectory-guided person's clock)
+            self._visit = (self.step_count, self.data.site_xpos[self._ee].copy())
 
     def _suction(self, on: bool) -> None:
         tip = self.ee_pos
