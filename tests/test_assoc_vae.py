@@ -167,6 +167,9 @@ def test_occluded_inference_leaves_input_unchanged(model, data):
     model.infer_occluded(ro, mask, n_iter=2, n_samples=5)
     assert res.image.shape == (28, 28) and res.motion.shape == (147,)
     assert res.history_images.shape == (7, 28, 28) and res.history_cost.shape == (7,)
+    # the completed image is the input where observed and the decoded image where blanked
+    np.testing.assert_array_equal(res.completed[mask], ref[mask].astype(np.float32))
+    np.testing.assert_array_equal(res.completed[~mask], res.image[~mask])
     # CEM keeps the best: never worse than the encoder's guess under eq. 5.14
     assert res.cost <= res.history_cost[0] + 1e-9
     with pytest.raises(ValueError, match="mask"):

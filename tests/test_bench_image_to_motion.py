@@ -11,7 +11,7 @@ from threadpoolctl import threadpool_limits
 from iocgym.agents.posterior_optimization import optimize_motion, pixel_cost, straight_line_motion
 from iocgym.benchmarks import get_benchmark
 from iocgym.benchmarks.common import BenchmarkConfig
-from iocgym.benchmarks.image_to_motion import LetterRecognizer, merge_same_shape, occlusion_masks
+from iocgym.benchmarks.image_to_motion import LetterRecognizer, arc_length_resample, merge_same_shape, occlusion_masks
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -52,6 +52,16 @@ def test_pixel_cost_and_cem_on_a_known_optimum():
     lat = optimize_motion(lambda X: np.sum((X - 1.0) ** 2, axis=1), np.zeros(2), 1.0, decode=dec, n_samples=20,
                           n_iter=20, init_std=0.5, random_state=0)
     assert lat.motion.shape == (147,) and lat.cost < 0.05 * lat.initial_cost
+
+
+def test_arc_length_resample_removes_timing():
+    # a half circle walked with two speed profiles resamples to the same equal-angle points
+    t = np.linspace(0, 1, 2000)
+    circle = lambda a: np.stack([np.cos(a), np.sin(a)], axis=-1)  # noqa: E731
+    out = arc_length_resample(np.stack([circle(np.pi * t**2), circle(np.pi * t)]), n=37)
+    expected = circle(np.linspace(0, np.pi, 37))
+    np.testing.assert_allclose(out[0], expected, atol=1e-5)
+    np.testing.assert_allclose(out[1], expected, atol=1e-5)
 
 
 def test_occlusion_masks_cover_one_quadrant():

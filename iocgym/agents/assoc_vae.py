@@ -102,6 +102,8 @@ class OcclusionResult:
 
     Attributes:
         image: ``(28, 28)`` the recovered full image (decoded from ``z``).
+        completed: ``(28, 28)`` the input with only its unobserved pixels filled in from ``image``
+            (inpainting: what was seen is kept as seen).
         motion: ``(147,)`` the motion decoded from ``z`` (raw coefficients, eq. 5.13).
         z: ``(k,)`` the latent found by CEM (the final proposal mean, or the best sample if better).
         z0: ``(k,)`` the encoder's guess from the occluded image.
@@ -112,6 +114,7 @@ class OcclusionResult:
     """
 
     image: np.ndarray
+    completed: np.ndarray
     motion: np.ndarray
     z: np.ndarray
     z0: np.ndarray
@@ -531,8 +534,9 @@ class AssocVAE:
         z = res.best_x if res.best_fun < res.fun else res.x
         means = res.history["mean"]  # (n_iter + 1, k): before each refit, and the final one
         hist_images = self.decode_images(means)
+        recovered = self.decode_images(z[None])[0]
         return OcclusionResult(
-            image=self.decode_images(z[None])[0], motion=self.decode_motions(z[None])[0], z=np.asarray(z, float),
+            image=recovered, completed=np.where(obs, img, recovered).astype(np.float32), motion=self.decode_motions(z[None])[0], z=np.asarray(z, float),
             z0=z0, cost=float(min(res.best_fun, res.fun)), history_images=hist_images,
             history_cost=np.asarray(res.history["cost_at_mean"], dtype=np.float64))
 

@@ -13,13 +13,20 @@ on the other side of its original) into train and a held-out test split.
    by BIC on the training data (Fig. 5.6, ``fig5_6_bic.png``).
 2. **Fig. 5.9** motion prediction error on the test split: Euclidean distance in the 147-D
    coefficient space, mean and sd per method; training time and image -> motion latency per sample.
+   Reference rows: the training mean motion, the class mean (oracle label), and ridge regression
+   from the *exact* pen path (oracle; :func:`_path_oracles`), once timed and once as shape only.
+   The image shows at most the shape, so the shape-only row bounds what any image reader with a
+   linear map can reach: the timing of the stroke (about 0.1-0.2 of the error) is invisible.
 3. **Fig. 5.7** images and Cartesian pen paths decoded along the first two latent axes in
    [-5, 5] (the other coordinates 0), and how far those paths leave the writing surface.
 4. **Fig. 5.10** occluded input: one random quadrant of each held-out letter is blanked; the latent
    is searched by CEM (eq. 5.14, 20 iterations x 20 samples); a recognizer (:class:`LetterRecognizer`,
    a small CNN trained on the augmented *unoccluded training* images, same-shape characters merged,
    :data:`SAME_SHAPE_CLASSES`) classifies the clean, the occluded and the recovered test images;
-   "class kept" is reported among the letters it recognizes when clean and over all of them.
+   "class kept" is reported among the letters it recognizes when clean and over all of them, for
+   the decoded image and for the *completed* image (the observed pixels kept as seen and only the
+   blanked quadrant filled from the decoded one, :attr:`iocgym.agents.assoc_vae.OcclusionResult.completed`), next to the
+   occluded image left as it is (no recovery).
 5. **Fig. 5.11-5.12** posterior trajectory optimization on the novel symbols: CEM on the pixel
    error of the image the motion draws (the fast kinematic :func:`draw_images`), seeded by each
    initializer: ``straight-line`` (joint-space line between the mean start and end poses of the
@@ -39,7 +46,7 @@ Options (``--set key=value``): ``dataset`` (path of a saved :class:`ImageMotionP
 use instead of :func:`load_image_motion`), ``redraw`` (only for such an old ``dataset``: re-draw every image and
 pen path from its motion with the current :func:`draw_images` / :func:`motions_to_paths`, so that
 it agrees with the drawing used as the posterior cost; fresh sets already do; default false),
-``refit_ridge`` (see above; default 0 = keep the coefficients as generated), ``n_per_char`` (pairs per character; 30, quick 8), ``chars``
+``refit_ridge`` (see above; default 0 = keep the coefficients as generated), ``n_per_char`` (pairs per character; 200, quick 8; the first run generates the set, ~9 min on 2 cores), ``chars``
 (default all single-stroke labels; quick ``aos2``), ``data_home`` (dataset cache folder),
 ``latent_grid`` (``8,16``; quick ``2,4``), ``lambda_grid`` (``1,10``; quick ``1``), ``lr`` (1e-3;
 the thesis's 1e-4 needs ~10x the epochs), ``max_epochs`` (300; quick 25), ``n_occluded`` (held-out
@@ -246,6 +253,42 @@ def _fit_vae_grid(train: Any, latents: list[int], lambdas: list[float], lr: floa
     return best, grid_rows
 
 
+def arc_length_resample(paths: np.ndarray, n: int = 100) -> np.ndarray:
+    """``(N, T, 2)`` pen paths resampled at ``n`` points equally spaced in arc length: the shape
+    of each path with its timing removed (what an image of it can show, up to resolution and the
+    writing direction)."""
+    paths = np.asarray(paths, dtype=float)
+    seg = np.linalg.norm(np.diff(paths, axis=1), axis=2)
+    arc = np.concatenate([np.zeros((len(paths), 1)), np.cumsum(seg, axis=1)], axis=1)
+    out = np.empty((len(paths), n, 2))
+    for i, (p, s) in enumerate(zip(paths, arc)):
+        u = np.linspace(0.0, s[-1], n)
+        out[i, :, 0], out[i, :, 1] = np.interp(u, s, p[:, 0]), np.interp(u, s, p[:, 1])
+    return out
+
+
+def _path_oracles(train: Any, test: Any, alphas: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1)
+                  ) -> dict[str, tuple[np.ndarray, float]]:
+    """Reference bounds for Fig. 5.9: ridge regression to the motion from the **exact** pen path
+    instead of its image, once with its timing (``timed path``) and once as pure shape
+    (``shape only``: arc-length resampled, see :func:`arc_length_resample`). An image holds at most
+    the shape, so the shape-only error is what a perfect image reader with a linear map would reach.
+    ``alpha`` is chosen by 3-fold group-wise cross-validation on the training split."""
+    from sklearn.linear_model import Ridge
+    from sklearn.model_selection import GroupKFold, cross_val_score
+
+    out = {}
+    for case, fn in (("timed path", lambda p: np.asarray(p, float)), ("shape only", arc_length_resample)):
+        X, Xt = fn(train.paths).reshape(len(train), -1), fn(test.paths).reshape(len(test), -1)
+        folds = GroupKFold(n_splits=3)
+        score = [cross_val_score(Ridge(alpha=a), X, train.motions, groups=train.groups, cv=folds,
+                                 scoring="neg_mean_squared_error").mean() for a in alphas]
+        alpha = alphas[int(np.argmax(score))]
+        pred = Ridge(alpha=alpha).fit(X, train.motions).predict(Xt)
+        out[case] = (np.linalg.norm(pred - test.motions, axis=1), alpha)
+    return out
+
+
 def _latency(model: Any, images: np.ndarray, repeats: int = 10) -> tuple[float, float]:
     """(batched ms per sample over ``images``, ms for a single image)."""
     t0 = time.perf_counter()
@@ -330,7 +373,7 @@ def _plot_errors(path: Any, errors: dict[str, np.ndarray]) -> None:
 def _plot_occlusion(path: Any, cases: list[dict], paths_fn: Any) -> None:
     plt = _plt()
     n = len(cases)
-    cols = 2 + len(CHECKPOINTS) + 1
+    cols = 2 + len(CHECKPOINTS) + 2
     fig, axes = plt.subplots(n, cols, figsize=(cols * 1.4, n * 1.4), squeeze=False)
     for r, case in enumerate(cases):
         axes[r, 0].imshow(case["clean"], cmap="gray", vmin=0, vmax=1)
@@ -338,19 +381,20 @@ def _plot_occlusion(path: Any, cases: list[dict], paths_fn: Any) -> None:
         hist = case["result"].history_images
         for j, it in enumerate(CHECKPOINTS):
             axes[r, 2 + j].imshow(hist[min(it, len(hist) - 1)], cmap="gray", vmin=0, vmax=1)
+        axes[r, -2].imshow(case["result"].completed, cmap="gray", vmin=0, vmax=1)
         p = paths_fn(case["result"].motion[None])[0] * 100
         ax = axes[r, -1]
         ax.plot(p[:, 0], p[:, 1], lw=1.0)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_facecolor("#f4f4f4")
         axes[r, 0].set_ylabel(f"{case['label']} -> {case['pred']}", fontsize=8)
-    titles = ["clean", "input"] + [f"iter {i}" for i in CHECKPOINTS] + ["motion"]
+    titles = ["clean", "input"] + [f"iter {i}" for i in CHECKPOINTS] + ["completed", "motion"]
     for j, t in enumerate(titles):
         axes[0, j].set_title(t, fontsize=8)
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle("Fig. 5.10: occluded quadrant (grey) recovered by latent CEM (eq. 5.14); row label: true -> recognized",
+    fig.suptitle("Fig. 5.10: occluded quadrant (grey) recovered by latent CEM (eq. 5.14); row label: true -> recognized (completed image)",
                  fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -426,7 +470,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     if unknown:
         raise ValueError(f"unknown option(s) {unknown} for image-to-motion; allowed: {', '.join(OPTIONS)}")
     o, quick = config.options, config.quick
-    n_per_char = int(o.get("n_per_char", 8 if quick else 30))
+    n_per_char = int(o.get("n_per_char", 8 if quick else 200))
     chars = o.get("chars", QUICK_CHARS if quick else None)
     latents = [int(v) for v in _floats(o.get("latent_grid", "2,4" if quick else "8,16"))]
     lambdas = _floats(o.get("lambda_grid", "1" if quick else "1,10"))
@@ -525,6 +569,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
             rows.append({"figure": "5.9", "method": "class-mean motion (oracle label)", "case": "reference",
                          "metric": "test motion error", "value": float(cm_err.mean()), "sd": float(cm_err.std()),
                          "n": int(known.sum())})
+        for case, (oracle_err, alpha) in _path_oracles(train, test).items():
+            rows.append({"figure": "5.9", "method": "ridge from the exact pen path (oracle)", "case": f"{case}, alpha {alpha:g}",
+                         "metric": "test motion error", "value": float(oracle_err.mean()), "sd": float(oracle_err.std()),
+                         "n": len(test)})
         gmm_names = [n for n in models if n != "assoc-vae"]
         if gmm_names:
             best_gmm = min(gmm_names, key=lambda n: errors[n].mean())
@@ -563,33 +611,42 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         clean = test.images[idx]
         truth = test_truth[idx]
         occluded = np.where(masks, clean, 0.0).astype(np.float32)
-        recovered, z_star, z_guess, cases = [], [], [], []
+        recovered, completed, z_star, z_guess, cases = [], [], [], [], []
         with Timer() as t_occ:
             for j, i in enumerate(progress(range(len(idx)), config, "occluded inference")):
                 res = vae.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, random_state=seed + j)
                 recovered.append(res.image)
+                completed.append(res.completed)
                 z_star.append(res.z)
                 z_guess.append(res.z0)
                 if len(cases) < 6:
                     cases.append({"clean": clean[j], "mask": masks[j], "result": res, "label": test.labels[idx][j]})
         recovered = np.asarray(recovered)
+        completed = np.asarray(completed)
+        enc_rec = vae.reconstruct_images(occluded)
         pred_clean = recognizer.predict(clean)
         pred_occ = recognizer.predict(occluded)
         pred_rec = recognizer.predict(recovered)
-        pred_enc = recognizer.predict(vae.reconstruct_images(occluded))
+        pred_enc = recognizer.predict(enc_rec)
+        pred_cmp = recognizer.predict(completed)
+        pred_enc_cmp = recognizer.predict(np.where(masks, clean, enc_rec))
         pred_ceiling = recognizer.predict(vae.reconstruct_images(clean))
         ok_clean = pred_clean == truth
-        for case, pr in zip(cases, pred_rec):
+        for case, pr in zip(cases, pred_cmp):
             case["pred"] = pr
         for case_name, pred in (("clean test image", pred_clean), ("occluded, no recovery", pred_occ),
                                 ("encoder guess only (iteration 0)", pred_enc), ("recovered by latent CEM", pred_rec),
+                                ("encoder guess, observed pixels kept", pred_enc_cmp),
+                                ("recovered by latent CEM, observed pixels kept", pred_cmp),
                                 ("model reconstruction of the clean image (ceiling)", pred_ceiling)):
             rows.append({"figure": "5.10", "method": "recognizer" if case_name.startswith(("clean", "occluded")) else "assoc-vae",
                          "case": case_name, "metric": "recognized correctly (fraction)",
                          "value": float(np.mean(pred == truth)), "sd": "", "n": len(idx)})
         if ok_clean.any():
             for case_name, pred in (("occluded, no recovery, among clean-correct", pred_occ),
-                                    ("recovered by latent CEM, among clean-correct", pred_rec)):
+                                    ("recovered by latent CEM, among clean-correct", pred_rec),
+                                    ("encoder guess, observed pixels kept, among clean-correct", pred_enc_cmp),
+                                    ("recovered by latent CEM, observed pixels kept, among clean-correct", pred_cmp)):
                 rows.append({"figure": "5.10", "method": "recognizer" if "no recovery" in case_name else "assoc-vae",
                              "case": case_name, "metric": "class kept (fraction)",
                              "value": float(np.mean(pred[ok_clean] == truth[ok_clean])), "sd": "", "n": int(ok_clean.sum())})
