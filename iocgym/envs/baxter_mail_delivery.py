@@ -228,6 +228,13 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         success_bonus, wrong_box_penalty: reward terms.
         reset_noise_scale: uniform joint noise (rad) around the home posture at reset.
         render_mode, width, height, camera_name: rendering (``"overview"``, ``"right_wrist_camera"``).
+
+    ## Version History
+    * v0: initial version (iocgym 0.1). Since then (development, before any release), additive
+      and off by default, so earlier episodes repeat exactly: the ``human`` option's ``guide="path"``
+      (then ``"trajectory"`` and ``"plan"`` with ``plan_redirect``), and its ``after_visit`` and
+      ``give_up_force`` / ``give_up_time`` / ``give_up_impulse`` keys (a person who lets go when the
+      arm resists); :attr:`human_resistance` and :attr:`human_gave_up_step`.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}
