@@ -169,7 +169,7 @@ def test_ray_backend_matches_serial(fake_benchmark, tmp_path):
     """Against a local Ray instance (2 CPUs, no dashboard), shared by all checks and shut down after."""
     import importlib
 
-    ray = pytest.importorskip("ray")
+    ray = pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[ray]'; CI installs it)")
     from iocgym.benchmarks import sb3
     from iocgym.benchmarks.common import BenchmarkConfig
 

@@ -241,7 +241,6 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         rows.append(row)
         curves.append((task, opt))
         executed.append((decoded, trace, joints, frames))
-    row = rows[0]
     decoded, trace, joints, frames = executed[0]
     env.close()
 

@@ -133,9 +133,10 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     unknown = set(config.options) - set(opts)
     if unknown:
         raise ValueError(f"unknown mail-delivery-tables option(s) {sorted(unknown)}; allowed: {sorted(opts)}")
-    if opts.get("person") is not None and config.options.get("person", opts["person"]) not in PERSONS:
-        raise ValueError(f"person must be one of {sorted(PERSONS)}, got {config.options.get('person')!r}")
-    opts.update(PERSONS[config.options.get("person", opts["person"])])
+    person = config.options.get("person", opts["person"])
+    if person not in PERSONS:
+        raise ValueError(f"person must be one of {sorted(PERSONS)}, got {person!r}")
+    opts.update(PERSONS[person])  # the preset first: explicit human_* options override it
     opts.update(config.options)
     for k in ("trials", "trials_42", "n_trees", "kmeans_init", "train_horizon", "n_per_mode"):
         if int(opts[k]) != opts[k] or opts[k] < 1:
