@@ -105,7 +105,7 @@ def test_recognizer_tells_shifted_shapes_apart_and_validates_input():
 
 
 @pytest.fixture(scope="module")
-def quick_run(tmp_path_factory):
+def quick_run(tmp_path_factory, uji_v1_dir):
     out = tmp_path_factory.mktemp("image-to-motion")
     return get_benchmark("image-to-motion").run(BenchmarkConfig(out=out, quick=True, progress=False)), out
 
