@@ -176,6 +176,44 @@ def test_occluded_inference_leaves_input_unchanged(model, data):
         model.infer_occluded(img, mask.astype(float))
 
 
+def _eq_5_14_minimum(model, img, mask, eta=1.0, starts=8, steps=300):
+    """The minimum of eq. 5.14 by gradient descent (Adam on the latent through the decoder), multi-start."""
+    gen = torch.Generator().manual_seed(0)
+    z = torch.randn(starts, model.latent_dim, generator=gen, requires_grad=True)
+    x = torch.from_numpy(img.reshape(-1)[mask.reshape(-1)].astype(np.float32))
+    obs = torch.from_numpy(mask.reshape(-1))
+    dec = model.net_.image_decoder
+    opt = torch.optim.Adam([z], lr=0.05)
+    for _ in range(steps):
+        cost = 0.5 * (z**2).sum(1) + eta * ((torch.sigmoid(dec(z))[:, obs] - x) ** 2).sum(1)
+        opt.zero_grad()
+        cost.sum().backward()
+        opt.step()
+    with torch.no_grad():
+        return float((0.5 * (z**2).sum(1) + eta * ((torch.sigmoid(dec(z))[:, obs] - x) ** 2).sum(1)).min())
+
+
+def test_occluded_inference_reaches_the_gradient_minimum(model, data):
+    """20 x 20 CEM (diagonal proposal) ends near the minimum of eq. 5.14 found independently by
+    multi-start gradient descent, and much closer than the full-covariance proposal of eq. 3.16."""
+    _, (Xt, _, _) = data
+    gaps = {"diag": [], "full": []}
+    for i in range(6):
+        mask = np.ones((28, 28), bool)
+        r, c = divmod(i % 4, 2)
+        mask[14 * r:14 * (r + 1), 14 * c:14 * (c + 1)] = False
+        best = _eq_5_14_minimum(model, Xt[i], mask)
+        for cov in gaps:
+            res = model.infer_occluded(Xt[i], mask, covariance=cov, init_std=1.0 if cov == "diag" else 0.5,
+                                       random_state=i)
+            assert res.cost >= best - 1e-3 * abs(best)  # the gradient minimum is a true lower bound here
+            gaps[cov].append((res.cost - best) / (res.history_cost[0] - best + 1e-9))
+    assert np.median(gaps["diag"]) < 0.05, gaps
+    assert np.mean(gaps["diag"]) < 0.5 * np.mean(gaps["full"]), gaps  # measured: ~0.03 vs ~0.31
+    with pytest.raises(ValueError, match="covariance"):
+        model.infer_occluded(Xt[0], mask, covariance="spherical")
+
+
 def test_save_load_roundtrip_and_seed(model, data, tmp_path):
     _, (Xt, _, _) = data
     path = model.save(tmp_path / "vae.pt")

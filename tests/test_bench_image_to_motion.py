@@ -64,6 +64,36 @@ def test_arc_length_resample_removes_timing():
     np.testing.assert_allclose(out[1], expected, atol=1e-5)
 
 
+def test_path_oracles_linear_and_kernel_readers():
+    """Motions a known function of the shape (circles of radius r): the linear reader recovers
+    the linear part exactly, only the kernel reader the nonlinear part."""
+    from types import SimpleNamespace
+
+    from iocgym.benchmarks.image_to_motion import _path_oracles
+
+    rng = np.random.default_rng(0)
+    t = np.linspace(0, 1, 40)
+
+    def split(n):
+        r = rng.uniform(0.5, 1.5, n)
+        paths = r[:, None, None] * np.stack([np.cos(2 * np.pi * t), np.sin(2 * np.pi * t)], axis=-1)
+        return r, SimpleNamespace(paths=paths, groups=np.arange(n))
+
+    (r, train), (rt, test) = split(240), split(60)
+    for motions in (lambda x: np.column_stack([x, -2 * x]), lambda x: np.sin(4 * x)[:, None]):
+        train.motions, test.motions = motions(r), motions(rt)
+        out = _path_oracles(train, test)
+        assert set(out) == {"timed path", "shape only", "shape only, kernel ridge"}
+        lin, krr = out["shape only"][0].mean(), out["shape only, kernel ridge"][0].mean()
+        if test.motions.shape[1] == 2:  # linear in the shape: ridge is exact up to its penalty
+            assert lin < 0.01 * np.abs(test.motions).mean()
+        else:  # sin(4 r): the coordinates are linear in r, so no linear reader beats the best line in r
+            A = np.column_stack([np.ones_like(rt), rt])
+            best_line = np.abs(A @ np.linalg.lstsq(A, test.motions[:, 0], rcond=None)[0] - test.motions[:, 0]).mean()
+            assert krr < 0.1 * best_line, (krr, best_line)
+            assert "gamma" in out["shape only, kernel ridge"][1]
+
+
 def test_occlusion_masks_cover_one_quadrant():
     masks, quad = occlusion_masks(40, np.random.default_rng(1))
     assert masks.shape == (40, 28, 28) and masks.dtype == bool

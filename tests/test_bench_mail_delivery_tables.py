@@ -12,12 +12,12 @@ from iocgym.benchmarks import mail_delivery_tables as bench
 
 def test_wilson_interval_closed_form():
     # k = 0: upper bound z^2 / (n + z^2); k = n: lower bound n / (n + z^2)
-    z = 1.96
-    lo, hi = bench.wilson(0, 5)
+    z = 1.959964  # the 97.5 % normal quantile
+    lo, hi = bench.wilson_interval(0, 5)
     assert lo == 0.0 and hi == pytest.approx(z * z / (5 + z * z))
-    lo, hi = bench.wilson(5, 5)
+    lo, hi = bench.wilson_interval(5, 5)
     assert lo == pytest.approx(5 / (5 + z * z)) and hi == pytest.approx(1.0)
-    lo, hi = bench.wilson(25, 50)
+    lo, hi = bench.wilson_interval(25, 50)
     assert lo == pytest.approx(1 - hi)
 
 
@@ -73,6 +73,9 @@ def test_small_run(tmp_path):
     with open(tmp_path / "table.csv") as fh:
         assert len(list(csv.DictReader(fh))) == len(res.rows)
     assert (tmp_path / "fig_4_25_belief.png").exists() and (tmp_path / "fig_4_28_cost.png").exists()
+    # the default protocol: the giving-up person, the outlier evidence, the compliant Table 4.2 arm
+    assert any("'gives-up' preset" in n and "lets go after 0.4 s" in n for n in res.notes)
+    assert any("kappa = 4" in n and "Table 4.2 arm stiffness 900 N/m" in n for n in res.notes)
     with pytest.raises(ValueError, match="unknown mail-delivery-tables option"):
         bench.run(BenchmarkConfig(out=tmp_path, quick=True, options={"bogus": 1}))
 
@@ -105,7 +108,10 @@ def test_path_guided_person_pulls_along_the_intended_mode():
 
 
 def test_robot_stiffness_42_option_is_validated():
-    assert bench._options(BenchmarkConfig(out=".", quick=True))["robot_stiffness_42"] is None
+    assert bench._options(BenchmarkConfig(out=".", quick=True))["robot_stiffness_42"] == 900.0  # the default
+    for off in (None, "none", "None"):
+        assert bench._options(BenchmarkConfig(out=".", quick=True, options={"robot_stiffness_42": off}))[
+            "robot_stiffness_42"] is None
     assert bench._options(BenchmarkConfig(out=".", quick=True, options={"robot_stiffness_42": 600.0}))[
         "robot_stiffness_42"] == 600.0
     for bad in (0.0, -5.0, float("nan")):
@@ -188,13 +194,14 @@ def test_person_options_are_validated():
             bench._options(BenchmarkConfig(out=".", quick=True, options=bad))
 
 
-def test_small_run_with_the_giving_up_person(tmp_path):
+def test_small_run_with_the_persistent_person(tmp_path):
     config = BenchmarkConfig(out=tmp_path, quick=True, seed=0, agents=["adaptive-mode-policy"], progress=False,
-                             options={"n_trees": 50, "person": "gives-up", "evidence_outlier": 4.0})
+                             options={"n_trees": 50, "person": "persistent", "evidence_outlier": "none",
+                                      "robot_stiffness_42": None})
     res = bench.run(config)
     own = [r for r in res.rows if r["method"] == "Proposed Approach" and r["part"] == "Table 4.2" and r["row"] != "all"]
     assert len(own) == 3
-    assert any("'gives-up' preset" in n and "lets go after 0.4 s" in n for n in res.notes)
-    assert any("kappa = 4" in n for n in res.notes)
+    assert any("'persistent' preset" in n and "lets go" not in n for n in res.notes)
+    assert not any("kappa" in n or "arm stiffness" in n for n in res.notes)
     with pytest.raises(ValueError, match="person"):
         bench._options(BenchmarkConfig(out=".", quick=True, options={"person": "stubborn"}))

@@ -485,7 +485,8 @@ class AssocVAE:
         n_iter: int = 20,
         n_samples: int = 20,
         eta: float = 1.0,
-        init_std: float = 0.5,
+        init_std: float = 1.0,
+        covariance: str = "diag",
         random_state: int | None = 0,
     ) -> OcclusionResult:
         """Recover a full image and its motion from a partly observed image (5.4.2, eq. 5.14, Fig. 5.10).
@@ -495,16 +496,32 @@ class AssocVAE:
         cross-entropy method (eq. 3.14-3.16, :class:`iocgym.core.cem.CrossEntropyMethod`, soft elite
         importance) with ``n_samples`` latent samples for ``n_iter`` iterations, starting at the
         encoder's guess ``mu_v`` of the occluded image (unobserved pixels set to 0 = background)
-        with isotropic standard deviation ``init_std``.
+        with isotropic standard deviation ``init_std`` (default 1, the scale of the prior ``p_0``).
+
+        The proposal is a diagonal Gaussian by default (``covariance="diag"``): 20 samples cannot
+        estimate the 136 parameters of a full 16-D covariance, whose eq. 3.16 refit from so few
+        weighted samples collapses onto a few directions within a few iterations. Measured on a
+        group-wise validation split of the UJI training letters (600 letters, 20 x 20 samples,
+        latent 16; the test split untouched): the completed image kept the recognizer's class in
+        84.0 % of the clean-correct letters with ``"diag"`` / ``init_std=1``, 80.3 % with
+        ``"full"`` / ``0.5`` (the earlier default), and 84.0-84.6 % at the exact minimum of
+        eq. 5.14 found by gradient descent with restarts, i.e. the diagonal search reaches the
+        objective's own optimum within the 20 iterations. ``covariance="full"`` gives eq. 3.16's
+        full refit.
 
         Args:
             image: ``(28, 28)`` grey levels in [0, 1]; never modified.
             mask: ``(28, 28)`` bool, True where the pixel is observed.
+            n_iter, n_samples: CEM iterations and latent samples per iteration (20 x 20 in 5.6.5).
+            eta: weight of the observed-pixel error in eq. 5.14.
+            init_std: initial proposal standard deviation around the encoder's guess.
+            covariance: ``"diag"`` (default) or ``"full"`` proposal covariance.
+            random_state: seed of the CEM samples.
 
         Returns:
             an :class:`OcclusionResult` (recovered image, motion, latent, per-iteration images).
         """
-        from iocgym.core.cem import CrossEntropyMethod
+        from iocgym.core.cem import CrossEntropyMethod, GaussianProposal
 
         self._check_fitted()
         img = np.array(image, dtype=np.float32, copy=True)
@@ -519,6 +536,8 @@ class AssocVAE:
             raise ValueError(f"eta must be >= 0 and finite, got {eta!r}")
         if not (init_std > 0 and np.isfinite(init_std)):
             raise ValueError(f"init_std must be positive, got {init_std!r}")
+        if covariance not in ("diag", "full"):
+            raise ValueError(f"covariance must be 'diag' or 'full', got {covariance!r}")
         img = self._check_images(img[None], "image")[0].reshape(IMAGE_SIDE, IMAGE_SIDE)
         observed = np.where(obs, img, 0.0).astype(np.float32)
         z0 = self.encode_images(observed[None])[0][0]
@@ -530,7 +549,7 @@ class AssocVAE:
 
         cem = CrossEntropyMethod(n_samples=int(n_samples), n_iter=int(n_iter), eta=10.0, importance="soft",
                                  eig_floor=1e-4, random_state=random_state)
-        res = cem.minimize(objective, x0=z0, cov0=float(init_std) ** 2)
+        res = cem.minimize(objective, proposal=GaussianProposal(z0, float(init_std) ** 2, covariance_type=covariance))
         z = res.best_x if res.best_fun < res.fun else res.x
         means = res.history["mean"]  # (n_iter + 1, k): before each refit, and the final one
         hist_images = self.decode_images(means)

@@ -13,6 +13,17 @@ from typing import Any, Iterable, Iterator, Sequence
 from tqdm.auto import tqdm
 
 
+def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
+    """Wilson score interval (95 % by default) of a binomial proportion ``k / n``; NaNs for ``n = 0``."""
+    if n <= 0:
+        return float("nan"), float("nan")
+    p = k / n
+    den = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / den
+    h = z * (p * (1 - p) / n + z * z / (4 * n * n)) ** 0.5 / den
+    return max(0.0, float(c - h)), min(1.0, float(c + h))
+
+
 @dataclass
 class BenchmarkConfig:
     """What ``iocgym bench NAME`` passes to a benchmark's ``run``.

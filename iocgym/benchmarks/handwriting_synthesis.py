@@ -32,7 +32,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+from iocgym.benchmarks.common import (
+    BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, wilson_interval,
+)
 
 DESCRIPTION = "4.7.2: lognormal handwriting synthesis on UJI: extraction SNR, classifier two-sample test, recognizability"
 PROTOCOL = None
@@ -43,17 +45,6 @@ SHEET_LABELS = ("a", "d", "g", "k", "s", "t", "y", "A", "B", "E", "M", "R", "3",
 HEATMAP_LABELS = ("a", "b", "s", "S", "y")
 COLUMNS = ["generator", "compared with", "n", "two-sample accuracy", "95% CI low", "95% CI high",
            "labels with CI above 0.5", "recognizer accuracy", "fit (s)"]
-
-
-def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion ``k / n``."""
-    if n <= 0:
-        return float("nan"), float("nan")
-    p = k / n
-    den = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / den
-    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return float(c - h), float(c + h)
 
 
 def recognition_class(label: str) -> str:

@@ -13,14 +13,16 @@ on the other side of its original) into train and a held-out test split.
    by BIC on the training data (Fig. 5.6, ``fig5_6_bic.png``).
 2. **Fig. 5.9** motion prediction error on the test split: Euclidean distance in the 147-D
    coefficient space, mean and sd per method; training time and image -> motion latency per sample.
-   Reference rows: the training mean motion, the class mean (oracle label), and ridge regression
-   from the *exact* pen path (oracle; :func:`_path_oracles`), once timed and once as shape only.
-   The image shows at most the shape, so the shape-only row bounds what any image reader with a
-   linear map can reach: the timing of the stroke (about 0.1-0.2 of the error) is invisible.
+   Reference rows: the training mean motion, the class mean (oracle label), and regression from
+   the *exact* pen path (oracle; :func:`_path_oracles`): ridge on the timed path and on the shape
+   alone, and kernel ridge on the shape. The image shows at most the shape (not even the writing
+   direction, which the oracles get), so the shape-only rows are what a perfect image reader with
+   such a map would reach: the timing of the stroke is invisible.
 3. **Fig. 5.7** images and Cartesian pen paths decoded along the first two latent axes in
    [-5, 5] (the other coordinates 0), and how far those paths leave the writing surface.
 4. **Fig. 5.10** occluded input: one random quadrant of each held-out letter is blanked; the latent
-   is searched by CEM (eq. 5.14, 20 iterations x 20 samples); a recognizer (:class:`LetterRecognizer`,
+   is searched by CEM (eq. 5.14, 20 iterations x 20 samples, diagonal proposal; the earlier
+   full-covariance setting is reported next to it); a recognizer (:class:`LetterRecognizer`,
    a small CNN trained on the augmented *unoccluded training* images, same-shape characters merged,
    :data:`SAME_SHAPE_CLASSES`) classifies the clean, the occluded and the recovered test images;
    "class kept" is reported among the letters it recognizes when clean and over all of them, for
@@ -69,7 +71,9 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+from iocgym.benchmarks.common import (
+    BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, wilson_interval,
+)
 
 DESCRIPTION = "Ch. 5.6: associative VAE vs GMMs: image -> Baxter motion, occluded input, posterior CEM (Fig. 5.6-5.12)"
 PROTOCOL = "ImageToMotion"
@@ -267,25 +271,41 @@ def arc_length_resample(paths: np.ndarray, n: int = 100) -> np.ndarray:
     return out
 
 
-def _path_oracles(train: Any, test: Any, alphas: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1)
-                  ) -> dict[str, tuple[np.ndarray, float]]:
-    """Reference bounds for Fig. 5.9: ridge regression to the motion from the **exact** pen path
-    instead of its image, once with its timing (``timed path``) and once as pure shape
-    (``shape only``: arc-length resampled, see :func:`arc_length_resample`). An image holds at most
-    the shape, so the shape-only error is what a perfect image reader with a linear map would reach.
-    ``alpha`` is chosen by 3-fold group-wise cross-validation on the training split."""
+def _path_oracles(train: Any, test: Any, alphas: tuple[float, ...] = (1e-4, 1e-3, 1e-2, 1e-1),
+                  kernel_grid: tuple[tuple[float, float], ...] = ((0.3, 1e-2), (0.3, 1e-1), (1.0, 1e-2), (1.0, 1e-1)),
+                  ) -> dict[str, tuple[np.ndarray, str]]:
+    """Reference bounds for Fig. 5.9: regression to the motion from the **exact** pen path instead
+    of its image. Ridge once with the path's timing (``timed path``) and once on pure shape
+    (``shape only``: arc-length resampled, see :func:`arc_length_resample`); and kernel ridge
+    regression (RBF kernel on the standardized shape, ``gamma = g / dim``) on the shape, a
+    nonlinear reader. An image holds at most the shape (without the writing direction, which
+    these oracles are given), so the shape-only errors are what a perfect image reader with such a
+    map would reach. Hyperparameters are chosen by 3-fold group-wise cross-validation on the
+    training split; returns ``{case: (per-letter test errors, chosen hyperparameters)}``."""
+    from sklearn.kernel_ridge import KernelRidge
     from sklearn.linear_model import Ridge
     from sklearn.model_selection import GroupKFold, cross_val_score
 
+    def chosen(make: Any, grid: list[Any], X: np.ndarray) -> Any:
+        score = [cross_val_score(make(v), X, train.motions, groups=train.groups, cv=GroupKFold(n_splits=3),
+                                 scoring="neg_mean_squared_error").mean() for v in grid]
+        return grid[int(np.argmax(score))]
+
     out = {}
     for case, fn in (("timed path", lambda p: np.asarray(p, float)), ("shape only", arc_length_resample)):
-        X, Xt = fn(train.paths).reshape(len(train), -1), fn(test.paths).reshape(len(test), -1)
-        folds = GroupKFold(n_splits=3)
-        score = [cross_val_score(Ridge(alpha=a), X, train.motions, groups=train.groups, cv=folds,
-                                 scoring="neg_mean_squared_error").mean() for a in alphas]
-        alpha = alphas[int(np.argmax(score))]
+        X, Xt = fn(train.paths).reshape(len(train.paths), -1), fn(test.paths).reshape(len(test.paths), -1)
+        alpha = chosen(lambda a: Ridge(alpha=a), list(alphas), X)
         pred = Ridge(alpha=alpha).fit(X, train.motions).predict(Xt)
-        out[case] = (np.linalg.norm(pred - test.motions, axis=1), alpha)
+        out[case] = (np.linalg.norm(pred - test.motions, axis=1), f"alpha {alpha:g}")
+    X = arc_length_resample(train.paths).reshape(len(train.paths), -1)
+    Xt = arc_length_resample(test.paths).reshape(len(test.paths), -1)
+    mu, sd = X.mean(axis=0), X.std(axis=0) + 1e-9
+    X, Xt = (X - mu) / sd, (Xt - mu) / sd
+    dim = X.shape[1]
+    krr = lambda v: KernelRidge(alpha=v[1], kernel="rbf", gamma=v[0] / dim)  # noqa: E731
+    g, a = chosen(krr, list(kernel_grid), X)
+    pred = krr((g, a)).fit(X, train.motions).predict(Xt)
+    out["shape only, kernel ridge"] = (np.linalg.norm(pred - test.motions, axis=1), f"gamma {g:g}/dim, alpha {a:g}")
     return out
 
 
@@ -569,8 +589,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
             rows.append({"figure": "5.9", "method": "class-mean motion (oracle label)", "case": "reference",
                          "metric": "test motion error", "value": float(cm_err.mean()), "sd": float(cm_err.std()),
                          "n": int(known.sum())})
-        for case, (oracle_err, alpha) in _path_oracles(train, test).items():
-            rows.append({"figure": "5.9", "method": "ridge from the exact pen path (oracle)", "case": f"{case}, alpha {alpha:g}",
+        for case, (oracle_err, hyper) in _path_oracles(train, test).items():
+            rows.append({"figure": "5.9", "method": "regression from the exact pen path (oracle)", "case": f"{case}, {hyper}",
                          "metric": "test motion error", "value": float(oracle_err.mean()), "sd": float(oracle_err.std()),
                          "n": len(test)})
         gmm_names = [n for n in models if n != "assoc-vae"]
@@ -623,12 +643,17 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                     cases.append({"clean": clean[j], "mask": masks[j], "result": res, "label": test.labels[idx][j]})
         recovered = np.asarray(recovered)
         completed = np.asarray(completed)
+        # the earlier setting (eq. 3.16's full covariance refit from 20 samples, initial spread 0.5), for comparison
+        completed_full = np.asarray([vae.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, init_std=0.5,
+                                                        covariance="full", random_state=seed + j).completed
+                                     for j in range(len(idx))])
         enc_rec = vae.reconstruct_images(occluded)
         pred_clean = recognizer.predict(clean)
         pred_occ = recognizer.predict(occluded)
         pred_rec = recognizer.predict(recovered)
         pred_enc = recognizer.predict(enc_rec)
         pred_cmp = recognizer.predict(completed)
+        pred_cmp_full = recognizer.predict(completed_full)
         pred_enc_cmp = recognizer.predict(np.where(masks, clean, enc_rec))
         pred_ceiling = recognizer.predict(vae.reconstruct_images(clean))
         ok_clean = pred_clean == truth
@@ -646,10 +671,13 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
             for case_name, pred in (("occluded, no recovery, among clean-correct", pred_occ),
                                     ("recovered by latent CEM, among clean-correct", pred_rec),
                                     ("encoder guess, observed pixels kept, among clean-correct", pred_enc_cmp),
-                                    ("recovered by latent CEM, observed pixels kept, among clean-correct", pred_cmp)):
+                                    ("recovered by latent CEM, observed pixels kept, among clean-correct", pred_cmp),
+                                    ("as above, full-covariance CEM (init_std 0.5), among clean-correct", pred_cmp_full)):
+                kept = int(np.sum(pred[ok_clean] == truth[ok_clean]))
+                lo, hi = wilson_interval(kept, int(ok_clean.sum()))
                 rows.append({"figure": "5.10", "method": "recognizer" if "no recovery" in case_name else "assoc-vae",
-                             "case": case_name, "metric": "class kept (fraction)",
-                             "value": float(np.mean(pred[ok_clean] == truth[ok_clean])), "sd": "", "n": int(ok_clean.sum())})
+                             "case": f"{case_name} [95% CI {lo:.3f}, {hi:.3f}]", "metric": "class kept (fraction)",
+                             "value": kept / int(ok_clean.sum()), "sd": "", "n": int(ok_clean.sum())})
         ok_ceiling = pred_ceiling == truth
         if ok_ceiling.any():
             rows.append({"figure": "5.10", "method": "assoc-vae", "case": "recovered, among clean-reconstruction-correct",
@@ -727,7 +755,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         f"{recognizer.fit_time_s_:.0f} s) over {len(recognizer.classes_)} classes: same-shape characters merged "
         f"({' '.join('/'.join(g) for g in SAME_SHAPE_CLASSES)}); 'class kept among clean-correct' = of the letters the "
         "recognizer gets right unoccluded, the fraction whose recovered image it still gets right; CEM eq. 5.14 with "
-        "eta 1 on the squared error of the observed pixels, 20 iterations x 20 samples, initial sd 0.5 around the encoder's guess; "
+        "eta 1 on the squared error of the observed pixels, 20 iterations x 20 samples, diagonal Gaussian proposal "
+        "with initial sd 1 around the encoder's guess (row 'full-covariance CEM': eq. 3.16's full refit with initial "
+        "sd 0.5, the earlier setting, same seeds); "
         "'ceiling' = the recognizer on the model's reconstruction of the unoccluded image; latent rows: a logistic "
         "regression on the image-encoder means of the unoccluded training images, applied to the latents.",
         f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "

@@ -29,51 +29,53 @@ make the hand chase itself), and the time.
   is chosen by ``person`` (a preset of the ``human_*`` options in :data:`PERSONS`; any
   ``human_*`` option given explicitly overrides it):
 
-  - ``"persistent"`` (default): a pull of 300 N/m, at most 40 N, for 2 s from 0.3 s after the
-    mean lowest point, towards the point ``human_lookahead`` m ahead on the person's path
+  - ``"gives-up"`` (default): a person who guides the way they would demonstrate *in space and
+    time* and lets go when the robot resists. ``human_guide="plan"``: the pull goes towards where
+    the person's own demonstration of mode H is at that moment - the demonstrator's motion in
+    this layout at the mean demonstrated pace (:func:`person_plan`: its events put on the mean
+    event times of the 12 demonstrations). ``human_redirect="approach"``: once an area other than
+    H's has been passed the person pulls straight to 10 cm above H's mailbox ("aiming to redirect
+    the delivery to mailbox-0") instead of dragging the mail back through their own area;
+    ``human_after_visit``: only once an area has been visited, from ``human_delay`` = 0.15 s after
+    the mean lowest point of the carry. A firm grip (``human_stiffness`` 3000 N/m, at most
+    ``human_force`` 100 N), and the person lets go after the arm has resisted with >=
+    ``human_give_up_force`` 50 N for ``human_give_up_time`` 0.4 s (the env's give-up rule: "the
+    robot chooses to ignore the guidance"; once the robot yields the resistance vanishes and the
+    person guides on with little force, "it does not require much effort"). With it the robot
+    uses ``evidence_outlier`` = 4 (default): an outlier component of every local model's
+    observation model (:class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy`), so that
+    a hand dragged towards mailbox 0 after the orange area - far from both modes 1 and 2 - is not
+    read as evidence for mode 1, the one merely less far (mailboxes 0, 1, 2 lie in a row beyond
+    the areas). And the arm is compliant while a person is around: ``robot_stiffness_42`` = 900
+    N/m (default; the env's 1500 N/m tracking stiffness stays for Table 4.1, which has no person;
+    Baxter is series-elastic).
+  - ``"persistent"`` (the earlier default; ``--set person=persistent --set evidence_outlier=none
+    --set robot_stiffness_42=none``): a pull of 300 N/m, at most 40 N, for 2 s from 0.3 s after
+    the mean lowest point, towards the point ``human_lookahead`` m ahead on the person's path
     (``human_guide="path"``: pure pursuit of the demonstrator's path, after the via dip once an
     area has been passed - the person redirects the delivery to H's mailbox the way they
     demonstrated it, 4.7.3.2 A, Fig. 4.26-4.27; ``"key_point"``: straight towards H's next key
     point; ``"trajectory"``: that path at the demonstrator's own pace from the area visit).
     Measured on seed 0: every hold and same-mode cell 5/5, the two yield cells R1 H2 and R2 H1 0/5
-    (35/45): the 40 N pull deflects the 1500 N/m arm 2.5-3.8 cm while the two modes' predictions
-    are already 3-8 cm apart; and pure pursuit pulls *forward* along H's path, which is evidence
-    for the faster mode 2, so R2 H1 does not yield even with 80-120 N (tuning seeds).
-  - ``"gives-up"`` (opt-in, ``--set person=gives-up --set evidence_outlier=4``): a person who guides
-    the way they would demonstrate *in space and time* and lets go when the robot resists.
-    ``human_guide="plan"``: the pull goes towards where the person's own demonstration of mode H
-    is at that moment - the demonstrator's motion in this layout at the mean demonstrated pace
-    (:func:`person_plan`: its events put on the mean event times of the 12 demonstrations).
-    ``human_redirect="approach"``: once an area other than H's has been passed the person pulls
-    straight to 10 cm above H's mailbox ("aiming to redirect the delivery to mailbox-0") instead of
-    dragging the mail back through their own area; ``human_after_visit``: only once an area has
-    been visited, from ``human_delay`` = 0.15 s after the mean lowest point of the carry. A firm
-    grip (``human_stiffness`` 3000 N/m, at most ``human_force`` 100 N), and the person lets go
-    after the arm has resisted with >= ``human_give_up_force`` 50 N for ``human_give_up_time``
-    0.4 s (the env's give-up rule: "the robot chooses to ignore the guidance"; once the robot
-    yields the resistance vanishes and the person guides on with little force, "it does not
-    require much effort"). With it the robot should use ``evidence_outlier`` = 4: an outlier
-    component of every local model's observation model
-    (:class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy`), so that a hand dragged
-    towards mailbox 0 after the orange area - far from both modes 1 and 2 - is not read as
-    evidence for mode 1, the one merely less far (mailboxes 0, 1, 2 lie in a row beyond the areas).
-    Tuning (seeds 1 and 2 only, 10 trials per cell): person forces 40-120 N, pursuit vs key point
-    vs the two timed guides, ``human_delay`` 0 / 0.15 / 0.3 s, give-up times 0.2-1.0 s and an
-    impulse rule, kappa 3-8 and off; this setting was the best (cross cells, seeds 1 / 2: R1 H2
-    6 / 8, R2 H1 9 / 10, R1 H0 9 / 8, R2 H0 9 / 5, R0 H1 and R0 H2 10 / 10 of 10; same-mode cells
-    10/10; i.e. about 41/45 expected). Without kappa the yields stay (9-10/10) but the holds R2 H0
-    and R1 H0 fall to 3-5 and 6 of 10. Table 4.1 is the same with and without kappa on the tuning
-    seeds (20 layouts per mode: 60/60 on seed 1, 59/60 on seed 2), and the persistent person gets
-    35/45 on seed 0 with either robot. **On the reported seed 0 it gave 34/45** (R1 H2 0/5, R2 H1
-    2/5, R2 H0 2/5, the other six cells 5/5; Table 4.1 and the 50 layouts unchanged; table in
-    ``docs/mail-delivery/tables/person-gives-up/``): the yields and the R2 H0 hold vary strongly
-    with the demonstration set, so it is not the default.
+    (35/45, ``docs/mail-delivery/tables/person-persistent/``): the 40 N pull deflects the 1500 N/m
+    arm 2.5-3.8 cm while the two modes' predictions are already 3-8 cm apart; and pure pursuit
+    pulls *forward* along H's path, which is evidence for the faster mode 2, so R2 H1 does not
+    yield even with 80-120 N (tuning seeds).
 
-  ``robot_stiffness_42`` (default ``None``: the env's 1500 N/m) runs this table on a more
-  compliant arm (Cartesian stiffness in N/m; Baxter is series-elastic). Measured with the
-  persistent person on the tuning seeds 1 and 2 (10 trials per yield cell, 5 per hold cell):
-  500 N/m raised the yield cells only from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5, the
-  person drags the mail to the wrong box), so it stays off (800 N/m: no change).
+  How the default was chosen (tuning seeds 1 and 2 only, never the reported seed 0): for the
+  giving-up person, person forces 40-120 N, pursuit vs key point vs the two timed guides,
+  ``human_delay`` 0 / 0.15 / 0.3 s, give-up times 0.2-1.0 s and an impulse rule, kappa 3-8 and
+  off (10 trials per cell; this setting was the best; without kappa the yields stay but the holds
+  R2 H0 and R1 H0 fall to 3-5 and 6 of 10); then the arm (5 trials per cell, 45 per seed, the
+  same layouts): 1500 N/m 43 and 39 of 45, 900 N/m 43 and 42, 600 N/m 43 and 40 (on other
+  layouts 1500 N/m gave 41 and 41). At 900 N/m every yield cell was 5/5 and the weak cell was the
+  hold R2 H0 (3/5, 2/5: the pull towards mailbox 0 passes over mailbox 1, and the robot follows
+  mode 1). 900 N/m in both tables gave 42 and 42 with Table 4.1 at 15/15 and 20 more layouts per
+  mode at 0.97 / 1.00, no better, so only Table 4.2 is compliant. The persistent person stays at
+  35/45 on seed 0 with or without kappa; with a 500 N/m arm its pull raised the yield cells only
+  from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5: a person who never lets go drags the
+  mail to the wrong box).
+  ``robot_stiffness_42`` (N/m, ``None`` = the env's 1500 N/m) sets the Table 4.2 arm.
   ``evidence_velocity_weight`` / ``_deadzone`` / ``_project`` (default 0 / 0 / off) add the
   ``"direction"`` velocity evidence of
   :class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy` (the footnote of 4.6: the push
@@ -96,7 +98,9 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+from iocgym.benchmarks.common import (
+    BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, wilson_interval,
+)
 from iocgym.benchmarks.mail_delivery import _match_groups
 
 DESCRIPTION = "Mail delivery Tables 4.1 / 4.2 (4.7.3.2 D): adaptive mode policy (eq. 4.16) vs multi-mode cloner"
@@ -106,12 +110,12 @@ THESIS_41 = {"Proposed Approach": ("5/5", "5/5", "4/5"), "Baseline": ("1/5", "0/
 THESIS_42 = (("5/5", "5/5", "5/5"), ("5/5", "5/5", "4/5"), ("4/5", "5/5", "4/5"))  # rows H, columns R
 
 PERSONS: dict[str, dict[str, Any]] = {
-    # guides at their own mean demonstrated pace, redirects straight to their box once another
-    # area was passed, lets go when the robot resists (opt-in: --set person=gives-up)
+    # the default: guides at their own mean demonstrated pace, redirects straight to their box
+    # once another area was passed, lets go when the robot resists
     "gives-up": {"human_guide": "plan", "human_redirect": "approach", "human_after_visit": True,
                  "human_stiffness": 3000.0, "human_force": 100.0, "human_delay": 0.15, "human_give_up_force": 50.0,
                  "human_give_up_time": 0.4},
-    # the default: a persistent 40 N pull along the person's path for 2 s
+    # the earlier default (opt-in: --set person=persistent): a 40 N pull along the person's path for 2 s
     "persistent": {"human_guide": "path", "human_redirect": None, "human_after_visit": False,
                    "human_stiffness": 300.0, "human_force": 40.0, "human_delay": 0.3, "human_give_up_force": None,
                    "human_give_up_time": 0.5},
@@ -120,9 +124,9 @@ PERSONS: dict[str, dict[str, Any]] = {
 overrides its preset value."""
 
 _FULL = {"trials": 5, "trials_50": 50, "trials_42": 5, "motor_noise": 0.02, "n_trees": 1000, "kmeans_init": 500,
-         "train_horizon": 200, "n_per_mode": 4, "move_phase": 0.75, "move_dist": 0.05, "person": "persistent",
-         **PERSONS["persistent"], "human_duration": 2.0, "human_lookahead": 0.1, "evidence_outlier": None,
-         "gif": True, "baseline_42": True, "robot_stiffness_42": None, "evidence_velocity_weight": 0.0,
+         "train_horizon": 200, "n_per_mode": 4, "move_phase": 0.75, "move_dist": 0.05, "person": "gives-up",
+         **PERSONS["gives-up"], "human_duration": 2.0, "human_lookahead": 0.1, "evidence_outlier": 4.0,
+         "gif": True, "baseline_42": True, "robot_stiffness_42": 900.0, "evidence_velocity_weight": 0.0,
          "evidence_velocity_deadzone": 0.0, "evidence_velocity_project": False}
 _QUICK = {**_FULL, "trials": 1, "trials_50": 0, "trials_42": 1, "n_trees": 100, "kmeans_init": 50,
           "gif": False, "baseline_42": False}
@@ -138,6 +142,9 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
         raise ValueError(f"person must be one of {sorted(PERSONS)}, got {person!r}")
     opts.update(PERSONS[person])  # the preset first: explicit human_* options override it
     opts.update(config.options)
+    for k in ("evidence_outlier", "robot_stiffness_42", "human_give_up_force", "human_redirect"):
+        if isinstance(opts[k], str) and opts[k].lower() in ("none", "null", "off"):
+            opts[k] = None  # --set key=None (the CLI passes JSON null already as None)
     for k in ("trials", "trials_42", "n_trees", "kmeans_init", "train_horizon", "n_per_mode"):
         if int(opts[k]) != opts[k] or opts[k] < 1:
             raise ValueError(f"{k} must be a positive integer, got {opts[k]!r}")
@@ -194,17 +201,6 @@ def demonstration_events(states: np.ndarray, frames: np.ndarray, events: np.ndar
     mask = np.where(mask.any(axis=1, keepdims=True), mask, middle)
     dip = np.argmin(np.where(mask, z, np.inf), axis=1) / (h - 1)
     return np.column_stack([events[:, 0], events[:, 1], dip, events[:, 2]])
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion ``k / n``."""
-    if n == 0:
-        return (float("nan"), float("nan"))
-    p = k / n
-    den = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / den
-    half = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / den
-    return (max(0.0, c - half), min(1.0, c + half))
 
 
 def filter_timing(n_local: int = 240, n_modes: int = 3, repeats: int = 2000, seed: int = 0) -> dict[str, float]:
@@ -418,9 +414,9 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
             w = wins41[name][:, n41:]
             cells = {}
             for k in range(3):
-                lo, hi = wilson(int(w[k].sum()), n50)
+                lo, hi = wilson_interval(int(w[k].sum()), n50)
                 cells[f"col {k}"] = f"{w[k].mean():.2f} [{lo:.2f}, {hi:.2f}]"
-            lo, hi = wilson(int(w.sum()), w.size)
+            lo, hi = wilson_interval(int(w.sum()), w.size)
             rows.append({"part": f"Table 4.1, {n50} more layouts", "method": name, "row": "success rate [95% CI]",
                          **cells, "total": f"{w.mean():.2f} [{lo:.2f}, {hi:.2f}]"})
     # Table 4.2 ---------------------------------------------------------------------------------
