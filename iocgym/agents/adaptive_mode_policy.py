@@ -133,7 +133,8 @@ class AdaptiveModePolicy:
             mail task (tuning seeds 1-2): with ``kappa = 4`` a person pulling towards mailbox 0
             after the orange area no longer makes the robot of mode 2 switch to mode 1 (R2 H0 of
             Table 4.2: 5-9/10 held instead of 3-5/10), Table 4.1 unchanged (119/120 either way);
-            ``mail-delivery-tables`` takes it as the option ``evidence_outlier`` (default off).
+            ``mail-delivery-tables`` takes it as the option ``evidence_outlier`` (4 there by
+            default, with its default person).
         evidence_velocity_project: with ``"direction"``, drop the component of ``r`` along the
             commanded ``u_g`` first: the tracking lag (which is largest when the robot starts or
             turns) is mostly along the command, a person's push is not.
