@@ -71,10 +71,12 @@ make the hand chase itself), and the time.
   layouts 1500 N/m gave 41 and 41). At 900 N/m every yield cell was 5/5 and the weak cell was the
   hold R2 H0 (3/5, 2/5: the pull towards mailbox 0 passes over mailbox 1, and the robot follows
   mode 1). 900 N/m in both tables gave 42 and 42 with Table 4.1 at 15/15 and 20 more layouts per
-  mode at 0.97 / 1.00, no better, so only Table 4.2 is compliant. The persistent person stays at
-  35/45 on seed 0 with or without kappa; with a 500 N/m arm its pull raised the yield cells only
-  from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5: a person who never lets go drags the
-  mail to the wrong box).
+  mode at 0.97 / 1.00, no better, so only Table 4.2 is compliant. Re-checking kappa on the
+  900 N/m arm: 2 / 3 / 4 / 6 gave 43+45 / 43+42 / 43+42 / 42+42 (seeds 1+2), and on other layouts
+  kappa 2 gave 40+43 against 42+42 for kappa 4; kappa 2 trades the R2 H0 hold for the yields, so
+  4 stays. The persistent person stays at 35/45 on seed 0 with or without kappa; with a 500 N/m
+  arm its pull raised the yield cells only from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5:
+  a person who never lets go drags the mail to the wrong box).
   ``robot_stiffness_42`` (N/m, ``None`` = the env's 1500 N/m) sets the Table 4.2 arm.
   ``evidence_velocity_weight`` / ``_deadzone`` / ``_project`` (default 0 / 0 / off) add the
   ``"direction"`` velocity evidence of
