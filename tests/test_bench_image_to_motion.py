@@ -171,3 +171,13 @@ def test_bad_options(tmp_path):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"symbols": "circle"}))
     with pytest.raises(ValueError, match="ImageToMotion"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["assoc-vae", "svr"]))
+
+
+def test_occluded_letter_count_option():
+    from iocgym.benchmarks.image_to_motion import _count_or_all
+
+    assert _count_or_all("all", "n_occluded") is None
+    assert _count_or_all(300, "n_occluded") == 300 and _count_or_all("12", "n_occluded") == 12
+    for bad in (0, -3, 2.5, "many", True, None):
+        with pytest.raises(ValueError, match="n_occluded must be a positive integer or 'all'"):
+            _count_or_all(bad, "n_occluded")

@@ -52,7 +52,7 @@ it agrees with the drawing used as the posterior cost; fresh sets already do; de
 (default all single-stroke labels; quick ``aos2``), ``data_home`` (dataset cache folder),
 ``latent_grid`` (``8,16``; quick ``2,4``), ``lambda_grid`` (``1,10``; quick ``1``), ``lr`` (1e-3;
 the thesis's 1e-4 needs ~10x the epochs), ``max_epochs`` (300; quick 25), ``n_occluded`` (held-out
-letters in the occlusion test; 300, quick 10), ``recognizer_epochs`` (30, quick 4),
+letters in the occlusion test, drawn at random; ``all``, the whole test split, by default; quick 10), ``recognizer_epochs`` (30, quick 4),
 ``early_stopping`` (the AssocVAE validation score: ``loss`` = eq. 5.12, default;
 ``reconstruction`` = image BCE + motion NLL; ``reconstruction+cross`` = those + the image -> motion
 NLL; on the n_per_char=40 set the three restore models with validation image BCE 203 / 235 / 207
@@ -99,6 +99,20 @@ def _floats(value: Any) -> list[float]:
         return [float(v) for v in items if str(v).strip()]
     except ValueError:
         raise ValueError(f"expected a comma list of numbers, got {value!r}") from None
+
+
+def _count_or_all(value: Any, name: str) -> int | None:
+    """A positive integer option, or ``None`` for ``"all"``."""
+    if value == "all":
+        return None
+    try:
+        n = int(value)
+        ok = not isinstance(value, bool) and n == float(value) and n >= 1
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be a positive integer or 'all', got {value!r}")
+    return n
 
 
 def _plt() -> Any:
@@ -496,7 +510,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     lambdas = _floats(o.get("lambda_grid", "1" if quick else "1,10"))
     lr = float(o.get("lr", 2e-3 if quick else 1e-3))
     max_epochs = int(o.get("max_epochs", 25 if quick else 300))
-    n_occ = int(o.get("n_occluded", 10 if quick else 300))
+    n_occ = _count_or_all(o.get("n_occluded", 10 if quick else "all"), "n_occluded")
     rec_epochs = int(o.get("recognizer_epochs", 4 if quick else 30))
     stop_on = str(o.get("early_stopping", "loss"))
     motion_std = float(o.get("motion_std", 0.3))
@@ -626,7 +640,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         rows.append({"figure": "5.10", "method": "recognizer", "case": "CNN on unoccluded training images",
                      "metric": "fit time (s)", "value": recognizer.fit_time_s_, "sd": "", "n": len(train)})
         rng = np.random.default_rng([seed, 10])
-        idx = np.sort(rng.choice(len(test), size=min(n_occ, len(test)), replace=False))
+        n_occ = len(test) if n_occ is None else min(n_occ, len(test))
+        idx = np.sort(rng.choice(len(test), size=n_occ, replace=False))
         masks, _ = occlusion_masks(len(idx), rng)
         clean = test.images[idx]
         truth = test_truth[idx]
