@@ -194,6 +194,7 @@ def test_refresh_carries_the_proposal_over_exactly():
                                                                           residuals=residuals)
     jac = a.n_preconditioner_evals_ - 1  # p + 1 rollouts per Jacobian, plus the start's cost once
     assert b.n_preconditioner_evals_ == 1 + 3 * jac and c.n_preconditioner_evals_ == 1 + 2 * jac
+    assert a.preconditioner_refreshes_ == [] and b.preconditioner_refreshes_ == [2, 4] and c.preconditioner_refreshes_ == [3]
     assert np.isfinite(b.cost_) and b.cost_ < b.history_["cost_at_mean"][0]
 
 

@@ -40,7 +40,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from iocgym.core.cem import CEMResult, CrossEntropyMethod, GaussianProposal
+from iocgym.core.cem import CEMResult, CrossEntropyMethod, GaussianProposal, check_symmetric_psd
 from iocgym.core.rbf import RBFBasis, ViaPointConstraints, as_phase, straight_line_coefficients
 
 PRECONDITIONERS = ("gauss-newton",)
@@ -130,6 +130,7 @@ class CEMTrajectoryOptimizer:
             coordinates (``L^{-T} Sigma_u L^{-1}`` when preconditioned).
         n_preconditioner_evals_: rollouts spent on the metric (0 without a preconditioner);
             divide by ``n_samples + 1`` for the equivalent number of CEM iterations.
+        preconditioner_refreshes_: the iterations after which the metric was re-estimated.
     """
 
     def __init__(
@@ -292,6 +293,7 @@ class CEMTrajectoryOptimizer:
 
         self.metric_ = self.whitening_ = None
         self.n_preconditioner_evals_ = 0
+        self.preconditioner_refreshes_: list[int] = []
         theta0 = z0.reshape(-1)
         if self.preconditioner is None:
             floor_scale = float(np.mean(var))
@@ -300,7 +302,7 @@ class CEMTrajectoryOptimizer:
         else:
             prior = 1.0 / cov0
             p = theta0.size
-            state: dict[str, Any] = {"damping": float(self.preconditioner_damping)}
+            state: dict[str, Any] = {"damping": float(self.preconditioner_damping), "refreshed": []}
 
             def metric(theta_c: np.ndarray) -> np.ndarray:
                 if isinstance(self.preconditioner, str):
@@ -332,6 +334,7 @@ class CEMTrajectoryOptimizer:
                 if (it + 1) in refresh_at and it + 1 < self.n_iter and not stop:
                     state["damping"] = max(state["damping"] * self.preconditioner_damping_shrink,
                                            float(self.preconditioner_damping_min))
+                    state["refreshed"].append(it + 1)
                     W_old, c_old = state["W"], state["centre"]
                     set_metric(c_old + W_old @ prop.mean)  # re-estimated at the proposal mean
                     mean_u, cov_u = rewhiten(prop.mean, prop.cov, c_old, W_old, state["centre"], state["L"])
@@ -356,6 +359,7 @@ class CEMTrajectoryOptimizer:
             W = state["W"]
             theta = state["centre"] + W @ result.x
             self.metric_, self.whitening_, self.whitening_centre_ = state["M"], W, state["centre"]
+            self.preconditioner_refreshes_ = list(state["refreshed"])
             self.sampling_covariance_ = W @ result.proposal.cov @ W.T
         self.coef_ = to_coef(theta[None])[0]
         self.trajectory_ = basis.evaluate(self.coef_, phase)
@@ -384,9 +388,10 @@ class CEMTrajectoryOptimizer:
                 raise ValueError("preconditioner='gauss-newton' needs residuals=(X, Y) -> (n, m) in optimize")
         elif self.preconditioner_refresh is not None:
             raise ValueError("preconditioner_refresh needs preconditioner='gauss-newton' (a given metric is fixed)")
-        d = self.preconditioner_damping
-        if not (np.isscalar(d) and np.isfinite(d) and d > 0):
-            raise ValueError(f"preconditioner_damping must be a positive finite number, got {d!r}")
+        for name in ("preconditioner_damping", "preconditioner_scale", "preconditioner_step"):
+            v = getattr(self, name)
+            if not (np.isscalar(v) and np.isfinite(v) and v > 0):
+                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
         K = self.preconditioner_refresh
         if K is not None:
             ks = np.atleast_1d(np.asarray(K, dtype=np.float64))
@@ -399,21 +404,10 @@ class CEMTrajectoryOptimizer:
         dmin = self.preconditioner_damping_min
         if not (np.isscalar(dmin) and np.isfinite(dmin) and dmin >= 0):
             raise ValueError(f"preconditioner_damping_min must be a non-negative finite number, got {dmin!r}")
-        sc = self.preconditioner_scale
-        if not (np.isscalar(sc) and np.isfinite(sc) and sc > 0):
-            raise ValueError(f"preconditioner_scale must be a positive finite number, got {sc!r}")
-        h = self.preconditioner_step
-        if not (np.isscalar(h) and np.isfinite(h) and h > 0):
-            raise ValueError(f"preconditioner_step must be a positive finite number, got {h!r}")
 
     def _given_metric(self, p: int) -> np.ndarray:
         G = np.asarray(self.preconditioner, dtype=np.float64)
-        if G.shape != (p, p) or not np.all(np.isfinite(G)):
-            raise ValueError(f"a preconditioner metric must be a finite ({p}, {p}) matrix, got shape {G.shape}")
-        if not np.allclose(G, G.T, atol=1e-10 * max(1.0, np.abs(G).max())):
-            raise ValueError("a preconditioner metric must be symmetric")
-        if np.linalg.eigvalsh(G).min() < -1e-10 * max(1.0, np.abs(G).max()):
-            raise ValueError("a preconditioner metric must be positive semi-definite")
+        check_symmetric_psd(G, p, "a preconditioner metric", tol=1e-10)
         return 0.5 * (G + G.T)
 
     def _gauss_newton(self, theta: np.ndarray, to_coef: Callable, kappa: Callable | None,

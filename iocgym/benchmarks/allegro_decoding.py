@@ -317,8 +317,7 @@ def _precond_counts(opt: Any, curve: np.ndarray, plain_final: float, p: dict[str
     """Convergence of the preconditioned decoder with the metric's rollouts counted as iterations."""
     per_iter = p["n_samples"] + 1  # rollouts of one CEM iteration (samples + the mean)
     jac = opt.result_.proposal.dim + 1  # rollouts of one forward-difference Jacobian
-    K = p["decode_pre_refresh"]
-    refreshes = np.arange(K, opt.n_iter_, K) if K else np.zeros(0, dtype=int)
+    refreshes = np.asarray(opt.preconditioner_refreshes_, dtype=int)
 
     def incl(it: int) -> float:  # iteration index plus the metric rollouts spent up to it
         return it + (1 + jac * (1 + np.sum(refreshes <= it))) / per_iter

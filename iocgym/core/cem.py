@@ -37,6 +37,7 @@ __all__ = [
     "DirichletProposal",
     "FactorizedProposal",
     "GaussianProposal",
+    "check_symmetric_psd",
     "importance_weights",
     "truncate_eigenvalues",
 ]
@@ -113,6 +114,18 @@ def truncate_eigenvalues(cov: np.ndarray, floor: float, ceiling: float | None = 
     return (vecs * vals) @ vecs.T
 
 
+def check_symmetric_psd(matrix: np.ndarray, p: int, what: str, tol: float = 1e-12) -> None:
+    """Raise ValueError unless ``matrix`` is a finite, symmetric, positive semi-definite ``(p, p)``
+    matrix (symmetry and eigenvalues up to ``tol`` times its largest entry); ``what`` names it."""
+    if matrix.shape != (p, p) or not np.all(np.isfinite(matrix)):
+        raise ValueError(f"{what} must be a finite ({p}, {p}) matrix, got shape {matrix.shape}")
+    scale = tol * max(1.0, float(np.abs(matrix).max()))
+    if not np.allclose(matrix, matrix.T, atol=scale):
+        raise ValueError(f"{what} must be symmetric")
+    if np.linalg.eigvalsh(matrix).min() < -scale:
+        raise ValueError(f"{what} must be positive semi-definite")
+
+
 class GaussianProposal:
     """The Gaussian proposal ``q(theta | mu, Sigma)`` of the cross-entropy method (eq. 3.14, 3.16).
 
@@ -136,12 +149,7 @@ class GaussianProposal:
             if cov.shape != (p,):
                 raise ValueError(f"a diagonal covariance must have shape ({p},), got {cov.shape}")
             cov = np.diag(cov)
-        if cov.shape != (p, p) or not np.all(np.isfinite(cov)):
-            raise ValueError(f"cov must be a finite ({p}, {p}) matrix, got shape {cov.shape}")
-        if not np.allclose(cov, cov.T, atol=1e-12 * max(1.0, np.abs(cov).max())):
-            raise ValueError("cov must be symmetric")
-        if np.linalg.eigvalsh(cov).min() < -1e-12 * max(1.0, np.abs(cov).max()):
-            raise ValueError("cov must be positive semi-definite")
+        check_symmetric_psd(cov, p, "cov", tol=1e-12)
         self.mean = mean
         self.cov = np.diag(np.diag(cov)) if covariance_type == "diag" else 0.5 * (cov + cov.T)
         self.covariance_type = covariance_type
