@@ -282,8 +282,11 @@ def cmd_serve(args: argparse.Namespace) -> int:
             config = _json.loads(Path(args.study_config).read_text())
         except _json.JSONDecodeError as exc:
             raise CLIError(f"--study-config {args.study_config}: not JSON ({exc})") from exc
+    if args.assoc_vae and not Path(args.assoc_vae).expanduser().is_file():
+        raise CLIError(f"--assoc-vae {args.assoc_vae}: no such file (an AssocVAE checkpoint, e.g. "
+                       "results/image-to-motion/assoc_vae.pt from `iocgym bench image-to-motion`)")
     serve(host=args.host, port=args.port, db_path=args.db, admin_token=args.admin_token, threads=args.threads,
-          study_config=config)
+          study_config=config, assoc_vae=args.assoc_vae)
     return 0
 
 
@@ -399,6 +402,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--admin-token", help="researcher token (default: a fresh random one, printed)")
     p.add_argument("--threads", type=int, default=8, help="server worker threads (default 8)")
     p.add_argument("--study-config", metavar="JSON", help="study created when the database has none (default: the thesis design)")
+    p.add_argument("--assoc-vae", metavar="PT", help="AssocVAE checkpoint of the chapter 5 Draw backend (default: "
+                   "$IOCGYM_ASSOC_VAE, else <cache home>/studio/assoc_vae.pt; `iocgym bench image-to-motion` saves one)")
     p.set_defaults(func=cmd_serve)
 
     study = sub.add_parser("study", help="the human-likeness study: analyze")

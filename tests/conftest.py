@@ -21,3 +21,20 @@ def uji_v1_dir() -> Path:
     if not (folder / "UJIpenchars-w01").is_file():
         pytest.skip(f"UJI v1 not found in {folder}; set IOCGYM_DATA")
     return folder
+
+
+@pytest.fixture(scope="session")
+def tiny_assoc_vae(tmp_path_factory, uji_v1_dir) -> Path:
+    """A small AssocVAE checkpoint fitted on real 5.6.1 pairs (the UJI v1 originals of a, c, e, o, l)."""
+    from threadpoolctl import threadpool_limits
+
+    from iocgym.agents.assoc_vae import AssocVAE
+    from iocgym.datasets import image_motion as im
+    from iocgym.datasets import load_uji
+
+    letters = im.single_stroke_characters(load_uji(1, root=uji_v1_dir), "aceol")
+    with threadpool_limits(1):
+        pairs = im.generate_pairs([c.strokes[0] for c in letters], labels=[c.label for c in letters])
+        vae = AssocVAE(latent_dim=4, image_hidden=(64, 32), motion_hidden=(32, 16), lr=3e-3, max_epochs=60, patience=60,
+                       motion_std=0.3, n_threads=1, random_state=0).fit(pairs.images, pairs.motions)
+    return vae.save(tmp_path_factory.mktemp("assoc-vae") / "assoc_vae.pt")

@@ -25,7 +25,7 @@ from selenium.webdriver.chrome.service import Service  # noqa: E402
 from selenium.webdriver.common.action_chains import ActionChains  # noqa: E402
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support import expected_conditions as EC  # noqa: E402
-from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
+from selenium.webdriver.support.ui import Select, WebDriverWait  # noqa: E402
 
 from iocgym.studio.app import ServerThread, create_app  # noqa: E402
 
@@ -37,11 +37,13 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
 
 
 @pytest.fixture(scope="module")
-def server(tmp_path_factory, uji_v1_dir):
+def server(tmp_path_factory, uji_v1_dir, tiny_assoc_vae):
     path = tmp_path_factory.mktemp("studio-browser") / "studio.sqlite"
     # the thesis model ("auto": lognormal when installed) for the README's screenshots; the fast fallback otherwise
     models = ["auto"] if os.environ.get("IOCGYM_STUDIO_SCREENSHOTS") else ["perturbation"]
-    app = create_app(path, admin_token=ADMIN, study_config={"characters": CHARS, "models": models, "seed": 1})
+    # a trained AssocVAE given by $IOCGYM_ASSOC_VAE for the screenshots; a small one fitted for the test otherwise
+    vae = os.environ.get("IOCGYM_ASSOC_VAE") or tiny_assoc_vae
+    app = create_app(path, admin_token=ADMIN, study_config={"characters": CHARS, "models": models, "seed": 1}, assoc_vae=vae)
     app.extensions["iocgym_studio"].ensure_study()
     with ServerThread(app, threads=4) as srv:
         yield srv
@@ -117,6 +119,24 @@ def test_draw_a_symbol_and_get_a_motion(server, driver, shots):
     assert "AssocVAE" in driver.find_element(By.ID, "neighbours-note").text
     assert driver.find_element(By.ID, "kind").text
     driver.save_screenshot(str(shots / "draw.png"))
+
+
+def test_draw_with_the_baxter_and_the_assoc_vae(server, driver, shots):
+    driver.get(server.url + "/draw")
+    canvas = driver.find_element(By.ID, "pad")
+    _wait(driver, lambda d: len(d.find_elements(By.CSS_SELECTOR, "#backend option")) >= 3)
+    Select(driver.find_element(By.ID, "backend")).select_by_value("assoc-vae")
+    assert "AssocVAE" in driver.find_element(By.ID, "backend-note").text
+    _draw_symbol(driver, canvas)
+    driver.find_element(By.ID, "write").click()
+    _wait(driver, lambda d: d.find_element(By.ID, "result").get_attribute("data-ready") == "1", timeout=90)
+    assert "Baxter" in driver.find_element(By.ID, "kind").text
+    assert driver.find_element(By.ID, "anim-caption").text == "animation (assoc-vae)"
+    captions = [e.text for e in driver.find_elements(By.CSS_SELECTOR, "#model-images .model-image figcaption")]
+    assert captions == ["the model's reconstruction of the input"]
+    assert "latent" in driver.find_element(By.ID, "neighbours-note").text
+    assert "pixel error" in driver.find_element(By.ID, "metrics").text
+    driver.save_screenshot(str(shots / "draw_baxter.png"))
 
 
 def _complete_page(driver, position, choice):

@@ -8,7 +8,9 @@ on the other side of its original) into train and a held-out test split.
 1. **Model selection.** ``assoc-vae`` (:class:`iocgym.agents.assoc_vae.AssocVAE`) is fitted for every
    (latent size, lambda) of a small grid; every fit early-stops on the same group-wise validation
    split of the training data, and the pair with the lowest *validation* image -> motion reconstruction error
-   (standardized coefficients, through the shared latent) is kept (``grid.md``). GMMs
+   (standardized coefficients, through the shared latent) is kept (``grid.md``) and saved to
+   ``assoc_vae.pt`` (:meth:`~iocgym.agents.assoc_vae.AssocVAE.load`; the studio's chapter 5 Draw
+   backend: ``iocgym serve --assoc-vae <out>/assoc_vae.pt``). GMMs
    (``gmm-full``, ``gmm-diag``, ``gmm-full-pca``, ``gmm-diag-pca``) pick their number of components
    by BIC on the training data (Fig. 5.6, ``fig5_6_bic.png``).
 2. **Fig. 5.9** motion prediction error on the test split: Euclidean distance in the 147-D
@@ -491,7 +493,7 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
 
 
 def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Run the benchmark (see the module docstring); writes table.md/csv, grid.md and the PNGs."""
+    """Run the benchmark (see the module docstring); writes table.md/csv, grid.md, the PNGs and assoc_vae.pt."""
     from iocgym.agents import assoc_vae as _assoc_vae  # noqa: F401  (torch before anything that may render)
     from iocgym.agents import get_spec, make
     from iocgym.agents.posterior_optimization import optimize_motion, pixel_cost, straight_line_motion
@@ -567,6 +569,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
             "val_image_to_motion_mse (image -> latent mean -> motion decoder; mean squared error per coefficient in the model's scaled units: centred, one global scale)"])
         (config.out / "grid.md").write_text(grid_md)
         files.append(config.out / "grid.md")
+        files.append(vae.save(config.out / "assoc_vae.pt"))  # the selected model: `iocgym serve --assoc-vae`
         models: dict[str, Any] = {"assoc-vae": vae}
         fit_time = {"assoc-vae": vae.fit_time_s_}
         for name in progress([a for a in agents if a != "assoc-vae"], config, "baselines"):

@@ -210,6 +210,11 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
     ``"random"``: a random quadrant; 0-3: that quadrant, 0 = top left, 1 = top right, 2 = bottom
     left, 3 = bottom right).
 
+    ## Rendering
+    ``rgb_array`` from the ``writing`` camera: the arm, the ink of the last step and, as insets,
+    the target and the drawn image. :meth:`render_pose` renders the arm at any recorded posture
+    of :meth:`execute` with a given ink, to animate a motion.
+
     ## Arguments
     ``symbols``, ``pairs`` (an :class:`~iocgym.datasets.image_motion.ImageMotionPairs` to draw targets
     and reference motions from; default: the UJI v1 single-stroke samples, rendered), ``occlusion``
@@ -407,7 +412,8 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         uv, h = im.base_to_surface(tips)
         return {"path": uv, "height": h, "joints": joints, "tips": tips}
 
-    def _drawn_strokes(self, uv: np.ndarray, h: np.ndarray) -> list[np.ndarray]:
+    def drawn_strokes(self, uv: np.ndarray, h: np.ndarray) -> list[np.ndarray]:
+        """The runs of a pen path ``uv`` (surface frame) whose tip height ``h`` is below ``ink_threshold``."""
         down = h < self.ink_threshold
         strokes, start = [], None
         for i, on in enumerate(np.append(down, False)):
@@ -425,7 +431,7 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         action = np.clip(action, -1.0, 1.0)
         motion = action_to_motion(action)
         out = self.execute(motion)
-        strokes = self._drawn_strokes(out["path"], out["height"])
+        strokes = self.drawn_strokes(out["path"], out["height"])
         drawn = im.paths_to_images([strokes])[0]
         target = self.targets[0][self._index].astype(np.float32)
         pixel_error = float(np.sum((drawn.astype(np.float64) - target) ** 2))
@@ -443,12 +449,33 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
+        return self._render_scene(self._ink or [], insets=True)
+
+    def render_pose(self, joints: np.ndarray, ink: list[np.ndarray] | tuple = ()) -> np.ndarray:
+        """An ``rgb_array`` frame of the arm at ``joints`` (7 left-arm angles, rad) with ``ink`` drawn
+        on the surface (strokes ``(n, 2)`` in the surface frame, m), without the image insets.
+
+        For animating an executed motion: :meth:`execute` returns the ``joints`` and ``path`` of
+        every recorded step. Sets the arm's joint positions in :attr:`data` (the next
+        :meth:`step` resets them); needs ``render_mode="rgb_array"``.
+        """
+        if self.render_mode != "rgb_array":
+            raise ValueError(f"render_pose needs render_mode='rgb_array', got {self.render_mode!r}")
+        q = np.asarray(joints, dtype=np.float64).reshape(-1)
+        if q.shape != (len(ARM_JOINTS),) or not np.all(np.isfinite(q)):
+            raise ValueError(f"joints must be {len(ARM_JOINTS)} finite angles, got shape {q.shape}")
+        self.data.qpos[self._qadr] = q
+        self.data.qvel[self._dadr] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+        return self._render_scene([np.asarray(s, dtype=np.float64).reshape(-1, 2) for s in ink], insets=False)
+
+    def _render_scene(self, ink: list[np.ndarray], insets: bool) -> np.ndarray:
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
         r = self._renderer
         r.update_scene(self.data, camera="writing")
         scn = r.scene
-        for stroke in self._ink or []:
+        for stroke in ink:
             pts = im.surface_to_base(stroke, 0.001)
             for a, b in zip(pts[:-1], pts[1:]):
                 if scn.ngeom >= scn.maxgeom:
@@ -459,12 +486,14 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
                 mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, 0.002, a, b)
                 scn.ngeom += 1
         frame = r.render().copy()
+        if not insets:
+            return frame
         # insets: the target (top left) and, after a step, the drawn image (next to it)
         scale = max(2, min(self.width, self.height) // 112)
-        insets = [self.targets[0][self._index]]
+        panels = [self.targets[0][self._index]]
         if self._last_info is not None:
-            insets.append(self._last_info["drawn_image"])
-        for j, img in enumerate(insets):
+            panels.append(self._last_info["drawn_image"])
+        for j, img in enumerate(panels):
             big = np.kron(np.asarray(img, dtype=np.float64), np.ones((scale, scale)))
             px = (255 * big).astype(np.uint8)
             y0, x0 = 4, 4 + j * (px.shape[1] + 4)

@@ -48,6 +48,7 @@ from PIL import Image
 from werkzeug.exceptions import HTTPException
 
 from iocgym.studio import backends as backend_mod
+from iocgym.studio import baxter_backend
 from iocgym.studio.db import StudioDB
 from iocgym.studio.study import (
     MODEL_NOTES,
@@ -62,7 +63,8 @@ from iocgym.studio.study import (
 
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_BODY = 1 << 20
-NEIGHBOUR_NOTE = "nearest UJI v1 characters by 28x28 image distance (a stand-in: the AssocVAE latent space is not available yet)"
+NEIGHBOUR_NOTE = ("nearest UJI v1 characters by 28x28 image distance (the assoc-vae backend lists its "
+                  "AssocVAE latent-space neighbours instead)")
 
 
 class APIError(Exception):
@@ -89,8 +91,10 @@ def _png_data_url(image: np.ndarray, upscale: int = 1) -> str:
 class Studio:
     """State shared by the request handlers: database, backends, neighbours, stimulus cache."""
 
-    def __init__(self, db: StudioDB, admin_token: str, default_config: StudyConfig | None = None) -> None:
+    def __init__(self, db: StudioDB, admin_token: str, default_config: StudyConfig | None = None,
+                 backend_specs: dict[str, backend_mod.BackendSpec] | None = None) -> None:
         self.db = db
+        self.backend_specs = dict(backend_mod.BACKENDS if backend_specs is None else backend_specs)
         self.default_config = default_config or StudyConfig()
         self.admin_token = admin_token
         self.neighbours = backend_mod.ImageNeighbours()
@@ -100,15 +104,18 @@ class Studio:
         self._stimuli: dict[int, dict[tuple[int, int], dict[str, Any]]] = {}
 
     def backend(self, name: str) -> Any:
-        if name not in backend_mod.BACKENDS:
-            raise APIError(400, f"unknown backend {name!r}; available: {', '.join(backend_mod.BACKENDS)}")
-        spec = backend_mod.BACKENDS[name]
+        if name not in self.backend_specs:
+            raise APIError(400, f"unknown backend {name!r}; available: {', '.join(self.backend_specs)}")
+        spec = self.backend_specs[name]
         ok, reason = spec.available()
         if not ok:
             raise APIError(503, f"backend {name!r} is not available: {reason}")
         with self._lock:
             if name not in self._backends:
-                self._backends[name] = spec.factory()
+                try:
+                    self._backends[name] = spec.factory()
+                except ValueError as exc:  # e.g. an unreadable model file: the server's fault, not the request's
+                    raise APIError(503, f"backend {name!r} could not start: {exc}") from exc
             return self._backends[name]
 
     def close(self) -> None:
@@ -159,12 +166,20 @@ class Studio:
 
 
 def create_app(db_path: str | Path | None = None, admin_token: str | None = None,
-               study_config: StudyConfig | dict[str, Any] | None = None) -> Flask:
+               study_config: StudyConfig | dict[str, Any] | None = None,
+               assoc_vae: str | Path | None = None) -> Flask:
     """The studio app on the database ``db_path`` (default under the cache home).
 
     ``study_config`` is the study created when the database has no active one (default: the
-    thesis design, :class:`StudyConfig`); ``admin_token`` defaults to a fresh random token.
+    thesis design, :class:`StudyConfig`); ``admin_token`` defaults to a fresh random token;
+    ``assoc_vae`` is the checkpoint of the ``"assoc-vae"`` Draw backend (default:
+    :func:`iocgym.studio.baxter_backend.default_checkpoint`).
     """
+    if assoc_vae is not None and not Path(assoc_vae).expanduser().is_file():
+        raise ValueError(f"no AssocVAE checkpoint at {assoc_vae}")
+    specs = {**backend_mod.BACKENDS, "assoc-vae": baxter_backend.backend_spec(assoc_vae)}
+    if specs["assoc-vae"].available()[0]:
+        import torch  # noqa: F401  (now, before any MuJoCo GL context: a torch with triton can crash after one)
     if isinstance(study_config, dict):
         study_config = StudyConfig.from_dict(study_config)
     if study_config is not None:
@@ -174,7 +189,7 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
     token = admin_token or secrets.token_urlsafe(24)
     if len(token) < 16:
         raise ValueError("the admin token must have at least 16 characters")
-    studio = Studio(StudioDB(db_path), token, study_config)
+    studio = Studio(StudioDB(db_path), token, study_config, specs)
     app.extensions["iocgym_studio"] = studio
     app.config["ADMIN_TOKEN"] = token
 
@@ -269,13 +284,14 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
 
     @app.get("/api/backends")
     def backends():
-        return jsonify({"backends": backend_mod.backend_status(), "default": backend_mod.default_backend()})
+        return jsonify({"backends": backend_mod.backend_status(studio.backend_specs),
+                        "default": backend_mod.default_backend(studio.backend_specs)})
 
     @app.post("/api/draw")
     def draw():
         t0 = time.perf_counter()
         data = body()
-        name = data.get("backend") if isinstance(data, dict) and data.get("backend") else backend_mod.default_backend()
+        name = data.get("backend") if isinstance(data, dict) and data.get("backend") else backend_mod.default_backend(studio.backend_specs)
         if not isinstance(name, str):
             raise APIError(400, "backend must be a string")
         req = backend_mod.prepare_request(data)
@@ -300,8 +316,9 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
             "trace": np.round(result.trace[::step], 5).tolist(),
             "trace_pen_down": result.trace_pen_down[::step].astype(bool).tolist(),
             "dt": result.dt * step,
-            "neighbours": studio.neighbours.query(req.image, 3),
-            "neighbours_note": NEIGHBOUR_NOTE,
+            "neighbours": studio.neighbours.query(req.image, 3) if result.neighbours is None else result.neighbours,
+            "neighbours_note": NEIGHBOUR_NOTE if result.neighbours is None else result.neighbours_note,
+            "images": [{"caption": caption, "png": _png_data_url(img, 6)} for caption, img in result.images],
             "latency_ms": round(1000 * (time.perf_counter() - t0), 1),
         })
 
@@ -445,11 +462,12 @@ def trust_loopback(app: Flask, host: str) -> None:
 
 
 def serve(host: str = "127.0.0.1", port: int = 8000, db_path: str | Path | None = None, admin_token: str | None = None,
-          threads: int = 8, warm: bool = True, study_config: StudyConfig | dict[str, Any] | None = None) -> None:
+          threads: int = 8, warm: bool = True, study_config: StudyConfig | dict[str, Any] | None = None,
+          assoc_vae: str | Path | None = None) -> None:
     """Run the studio with waitress until interrupted; print the URLs and the admin token."""
     from waitress import create_server
 
-    app = create_app(db_path, admin_token, study_config)
+    app = create_app(db_path, admin_token, study_config, assoc_vae=assoc_vae)
     trust_loopback(app, host)
     studio: Studio = app.extensions["iocgym_studio"]
     if studio.db.active_study() is None:

@@ -19,22 +19,22 @@ Backends are registered by name (:func:`register_backend`) and chosen per reques
 - ``"kinematic"``: the same reference path animated as a 2-D pen: **no robot simulation**. It
   is the fallback when the KUKA environment is not installed.
 
-The slot for chapter 5
-----------------------
-The thesis's pipeline (5.6.4, Fig. 5.8) is image -> AssocVAE -> 147 RBF coefficients of a 7-DOF
-Baxter joint trajectory -> executed by ``iocgym/ImageToMotionWriting-v0``. A backend for it is a
-class with ``name``, ``description`` and ``run(request) -> DrawResult`` that calls an
-:class:`iocgym.agents.protocols.ImageToMotion` agent on ``request.image[None]`` (and, for
-occluded input, the latent CEM of 5.5 with ``request.occlusion``), executes the coefficients in
-the environment and fills :class:`DrawResult` from the environment's pen trace and frames. The
-module that provides it registers it with::
+Chapter 5
+---------
+``"assoc-vae"`` (:mod:`iocgym.studio.baxter_backend`) is the thesis's pipeline (5.6.4, Fig. 5.8):
+image -> AssocVAE -> 147 RBF coefficients of a 7-DOF Baxter joint trajectory (erased pixels:
+the latent CEM of eq. 5.14) -> executed by ``iocgym/ImageToMotionWriting-v0``. It needs a
+trained model (``iocgym serve --assoc-vae PATH``) and lists its own latent-space neighbours.
+Any other backend is a class with ``name``, ``description`` and ``run(request) -> DrawResult``,
+registered with::
 
-    register_backend("assoc-vae", factory, description="...", available=lambda: (ok, reason))
+    register_backend("my-robot", factory, description="...", available=lambda: (ok, reason))
 
 and it then appears in the Draw page's backend menu; nothing in the studio changes.
 
-Latent neighbours: until the AssocVAE exists, "looks like" lists the nearest UJI v1 characters
-by Euclidean distance between 28x28 images (:class:`ImageNeighbours`), and the page says so.
+Neighbours: unless the backend lists its own (:attr:`DrawResult.neighbours`), "looks like"
+lists the nearest UJI v1 characters by Euclidean distance between 28x28 images
+(:class:`ImageNeighbours`), and the page says so.
 """
 
 from __future__ import annotations
@@ -86,6 +86,10 @@ class DrawResult:
         units: ``"m"`` (board metres) or ``"unit"`` (unit-height character).
         notes: remarks (e.g. an episode that ended early).
         metrics: numbers (tracking error, duration ...).
+        images: ``(caption, (28, 28) image in [0, 1])`` pairs the page shows beside the input
+            (e.g. a model's reconstruction).
+        neighbours: the backend's own "looks like" list (``[{label, distance, sample}]``), or
+            None for the studio's pixel-distance neighbours; ``neighbours_note`` says what it is.
     """
 
     backend: str
@@ -100,6 +104,9 @@ class DrawResult:
     units: str = "unit"
     notes: list[str] = field(default_factory=list)
     metrics: dict[str, float] = field(default_factory=dict)
+    images: list[tuple[str, np.ndarray]] = field(default_factory=list)
+    neighbours: list[dict[str, Any]] | None = None
+    neighbours_note: str = ""
 
     def drawn_strokes(self) -> list[np.ndarray]:
         """The pen-down runs of the trace as strokes."""
@@ -450,18 +457,19 @@ def register_backend(name: str, factory: Callable[[], Any], description: str,
     BACKENDS[name] = BackendSpec(name, factory, description, available or (lambda: (True, "")))
 
 
-def backend_status() -> list[dict[str, Any]]:
-    """``[{name, description, available, reason}]`` for every registered backend."""
+def backend_status(specs: dict[str, BackendSpec] | None = None) -> list[dict[str, Any]]:
+    """``[{name, description, available, reason}]`` for every backend of ``specs`` (default: the registry)."""
     out = []
-    for spec in BACKENDS.values():
+    for spec in (BACKENDS if specs is None else specs).values():
         ok, reason = spec.available()
         out.append({"name": spec.name, "description": spec.description, "available": bool(ok), "reason": reason})
     return out
 
 
-def default_backend() -> str:
+def default_backend(specs: dict[str, BackendSpec] | None = None) -> str:
     """``"kuka"`` when available, else ``"kinematic"``."""
-    ok, _ = BACKENDS["kuka"].available() if "kuka" in BACKENDS else (False, "")
+    specs = BACKENDS if specs is None else specs
+    ok, _ = specs["kuka"].available() if "kuka" in specs else (False, "")
     return "kuka" if ok else "kinematic"
 
 
@@ -477,7 +485,8 @@ register_backend("kuka", KukaBackend, KukaBackend.description, kuka_available)
 class ImageNeighbours:
     """Nearest UJI v1 characters to a 28x28 image by Euclidean pixel distance.
 
-    A stand-in for the AssocVAE's latent neighbours (5.6): the 1364 UJI v1 samples are rendered
+    The neighbours of backends without a model of their own (the ``"assoc-vae"`` backend uses its
+    latent space instead, 5.6): the 1364 UJI v1 samples are rendered
     once with :func:`render_image` and cached in ``<cache home>/studio/uji_v1_images.npz``.
     """
 

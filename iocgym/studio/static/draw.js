@@ -94,6 +94,13 @@
       $("kind").textContent = data.kind;
       $("image").src = data.image_png;
       $("drawn").src = data.drawn_png;
+      for (const old of document.querySelectorAll("#model-images .model-image")) old.remove();
+      for (const im of data.images) {
+        const f = document.createElement("figure"), img = document.createElement("img"), c = document.createElement("figcaption");
+        f.className = "model-image";
+        img.src = im.png; img.width = 168; img.height = 168; img.alt = im.caption; c.textContent = im.caption;
+        f.appendChild(img); f.appendChild(c); $("model-images").appendChild(f);
+      }
       $("anim").src = data.animation_gif;
       $("anim-caption").textContent = "animation (" + data.backend + ")";
       $("neighbours").innerHTML = "";
@@ -103,7 +110,8 @@
       }
       $("neighbours-note").textContent = data.neighbours_note;
       const m = data.metrics;
-      $("metrics").textContent = "duration " + m.duration_s + " s, tracking RMSE " + m.tracking_rmse + " " + data.units + ", occluded pixels " + data.occluded_pixels + ", server time " + data.latency_ms + " ms";
+      $("metrics").textContent = "duration " + m.duration_s + " s, tracking RMSE " + m.tracking_rmse + " " + data.units + ", occluded pixels " + data.occluded_pixels +
+        (m.pixel_error !== undefined ? ", pixel error " + m.pixel_error : "") + ", server time " + data.latency_ms + " ms";
       $("notes").innerHTML = "";
       for (const t of data.notes) { const li = document.createElement("li"); li.textContent = t; $("notes").appendChild(li); }
       $("result").classList.remove("hidden");
