@@ -152,6 +152,13 @@ def test_quick_run(quick_run):
                  "fig5_11_posterior_images.png", "fig5_12_posterior_costs.png"):
         assert (out / name).stat().st_size > 5_000, name
     assert "val_image_to_motion_mse" in (out / "grid.md").read_text()
+    # the selected model is saved (the studio's assoc-vae backend loads it)
+    from iocgym.agents.assoc_vae import AssocVAE
+
+    vae = AssocVAE.load(out / "assoc_vae.pt")
+    row = next(r for r in result.rows if r["method"] == "assoc-vae" and r["metric"] == "test motion error")
+    assert f"latent {vae.latent_dim}," in row["case"]
+    assert vae.predict(np.zeros((1, 28, 28), np.float32)).shape == (1, 147)
     post = [r for r in result.rows if r["figure"] == "5.12" and r["metric"].startswith("pixel SSE")]
     assert {r["method"] for r in post} == {"straight-line", "assoc-vae full", "assoc-vae latent"}
     initial = {(r["method"], r["case"]): r["value"] for r in post if "initial" in r["metric"]}

@@ -217,3 +217,17 @@ def test_preconditioner_bad_options():
     with pytest.raises(ValueError, match="residuals must return"):
         CEMTrajectoryOptimizer(n_iter=2, preconditioner="gauss-newton").optimize(
             cost, start=s, horizon=30, residuals=lambda X, Y: np.zeros(3))
+
+
+def test_exported_from_the_agents_package_lazily():
+    import subprocess
+    import sys
+
+    import iocgym.agents
+
+    assert iocgym.agents.CEMTrajectoryOptimizer is CEMTrajectoryOptimizer
+    with pytest.raises(AttributeError, match="no attribute 'Nope'"):
+        iocgym.agents.Nope  # noqa: B018
+    # importing the package does not import the optimizer module
+    code = "import sys, iocgym.agents; print('iocgym.agents.cem_trajectory_optimizer' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"

@@ -32,4 +32,14 @@ __all__ = [
     "load_entry_points",
     "make",
     "register",
+    "CEMTrajectoryOptimizer",
 ]
+
+
+def __getattr__(name: str):
+    # lazily, so that importing the package stays cheap
+    if name == "CEMTrajectoryOptimizer":
+        from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer
+
+        return CEMTrajectoryOptimizer
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
