@@ -177,11 +177,12 @@ def test_sigkill_loses_no_acknowledged_answer(tmp_path, uji_v1_dir):
         assert stored.get((tok, pos)) == (choice, conf)
 
 
-def test_draw_latency(tmp_path, uji_v1_dir, capsys):
-    app = create_app(tmp_path / "draw.sqlite", admin_token=ADMIN, study_config={"characters": list("ab"), "models": ["perturbation"]})
+def test_draw_latency(tmp_path, uji_v1_dir, tiny_assoc_vae, capsys):
+    app = create_app(tmp_path / "draw.sqlite", admin_token=ADMIN, study_config={"characters": list("ab"), "models": ["perturbation"]},
+                     assoc_vae=tiny_assoc_vae)
     theta = np.linspace(0, 2 * np.pi, 80)
     strokes = [np.column_stack([150 + 80 * np.cos(theta), 150 + 100 * np.sin(theta)]).tolist(), [[150, 40], [150, 260]]]
-    names = ["kinematic"] + (["kuka"] if backends.kuka_available()[0] else [])
+    names = ["kinematic"] + (["kuka"] if backends.kuka_available()[0] else []) + ["assoc-vae"]
     report = []
     with ServerThread(app, threads=4) as server:
         for name in names:

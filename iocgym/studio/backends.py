@@ -342,11 +342,33 @@ def kuka_available() -> tuple[bool, str]:
     return True, ""
 
 
+class RenderThread:
+    """Runs calls on one dedicated worker thread, one at a time.
+
+    An OpenGL context (EGL or OSMesa) is bound to the thread that made it current, while the
+    server answers requests on many threads: rendered from another thread, MuJoCo frames come
+    back black (or EGL refuses with ``EGL_BAD_ACCESS``). A backend that renders therefore
+    builds, renders and closes its environment only through :meth:`call`.
+    """
+
+    def __init__(self, name: str) -> None:
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix=f"iocgym-{name}")
+
+    def call(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(*args)`` on the worker thread; its exception is raised here."""
+        return self._pool.submit(fn, *args).result()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True)
+
+
 class KukaBackend:
     """Executes the reference path with ``iocgym/KukaLetterWriting-v0`` (Cartesian impedance action).
 
-    One environment is built lazily and reused (its MuJoCo model takes ~2 s to compile); a lock
-    serializes requests on it. The reference is the drawn character scaled to ``scale`` metres
+    One environment is built lazily and reused (its MuJoCo model takes ~2 s to compile); requests
+    run one at a time on the backend's :class:`RenderThread`. The reference is the drawn character scaled to ``scale`` metres
     on the board (larger side), written at a mean speed of ``speed`` m/s and sampled at the
     environment's control period, preceded by an ``approach_s`` move on the board from the
     reset pose to its first point (drawn grey: not part of the symbol).
@@ -366,7 +388,7 @@ class KukaBackend:
         self.robot = robot
         self.approach_s = float(approach_s)
         self._env = None
-        self._lock = threading.Lock()
+        self._thread = RenderThread(self.name)
 
     def _make_env(self, duration: float):
         os.environ.setdefault("MUJOCO_GL", "egl")
@@ -380,8 +402,7 @@ class KukaBackend:
         )
 
     def run(self, request: DrawRequest) -> DrawResult:
-        with self._lock:
-            return self._run(request)
+        return self._thread.call(self._run, request)
 
     def _run(self, request: DrawRequest) -> DrawResult:
         if self._env is None:
@@ -431,6 +452,10 @@ class KukaBackend:
         )
 
     def close(self) -> None:
+        self._thread.call(self._close_env)
+        self._thread.close()
+
+    def _close_env(self) -> None:
         if self._env is not None:
             self._env.close()
             self._env = None

@@ -35,14 +35,15 @@ from __future__ import annotations
 
 import importlib.util
 import os
-import threading
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from iocgym.datasets import cache_home
-from iocgym.studio.backends import BackendSpec, DrawRequest, DrawResult, ImageNeighbours, ink_panel, register_backend
+from iocgym.studio.backends import (
+    BackendSpec, DrawRequest, DrawResult, ImageNeighbours, RenderThread, ink_panel, register_backend,
+)
 
 CHECKPOINT_ENV = "IOCGYM_ASSOC_VAE"
 
@@ -71,7 +72,8 @@ class AssocVAEBackend:
     """Writes the AssocVAE's motion for the drawn image with the simulated Baxter (see the module docstring).
 
     The model is loaded at construction (a missing or unreadable checkpoint raises ValueError);
-    the environment is built on the first request and reused; a lock serializes requests.
+    the environment is built on the first request and reused; requests run one at a time on the
+    backend's :class:`~iocgym.studio.backends.RenderThread` (the thread its GL context is bound to).
     ``n_iter`` x ``n_samples`` are the latent CEM's budget for erased pixels (5.6.5).
     """
 
@@ -96,7 +98,7 @@ class AssocVAEBackend:
         self._env: Any = None
         self._neighbours = ImageNeighbours()
         self._latents: np.ndarray | None = None
-        self._lock = threading.Lock()
+        self._thread = RenderThread(self.name)
 
     # ---------------------------------------------------------------- lazily built parts
     def _environment(self) -> Any:
@@ -125,8 +127,7 @@ class AssocVAEBackend:
 
     # ---------------------------------------------------------------- the request
     def run(self, request: DrawRequest) -> DrawResult:
-        with self._lock:
-            return self._run(request)
+        return self._thread.call(self._run, request)
 
     def _read(self, request: DrawRequest) -> tuple[np.ndarray, np.ndarray, list[tuple[str, np.ndarray]], str]:
         """``(motion, latent, extra images, how it was read)`` for the request's image and erased pixels."""
@@ -186,6 +187,10 @@ class AssocVAEBackend:
         )
 
     def close(self) -> None:
+        self._thread.call(self._close_env)
+        self._thread.close()
+
+    def _close_env(self) -> None:
         if self._env is not None:
             self._env.close()
             self._env = None
