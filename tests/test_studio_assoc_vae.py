@@ -159,6 +159,9 @@ def test_render_pose_shows_the_ink_and_checks_its_input():
     line = np.column_stack([np.linspace(-0.03, 0.03, 20), np.zeros(20)])
     inked = env.render_pose(out["joints"][0], [line])
     assert plain.shape == (96, 96, 3) and np.abs(inked.astype(int) - plain.astype(int)).sum() > 0
+    matte = env.render_pose(out["joints"][0], preview=True)
+    assert np.abs(matte.astype(int) - plain.astype(int)).sum() > 0
+    assert np.array_equal(env.render_pose(out["joints"][0]), plain)  # the flag does not stick
     with pytest.raises(ValueError, match="7 finite angles"):
         env.render_pose(np.zeros(6))
     with pytest.raises(ValueError, match="rgb_array"):

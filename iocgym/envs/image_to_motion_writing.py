@@ -451,9 +451,11 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
             return None
         return self._render_scene(self._ink or [], insets=True)
 
-    def render_pose(self, joints: np.ndarray, ink: list[np.ndarray] | tuple = ()) -> np.ndarray:
+    def render_pose(self, joints: np.ndarray, ink: list[np.ndarray] | tuple = (), preview: bool = False) -> np.ndarray:
         """An ``rgb_array`` frame of the arm at ``joints`` (7 left-arm angles, rad) with ``ink`` drawn
         on the surface (strokes ``(n, 2)`` in the surface frame, m), without the image insets.
+        ``preview=True`` renders without shadows and reflections and draws the ink as thin lines:
+        about 10x faster with software GL (llvmpipe) once a letter's ink is on the surface.
 
         For animating an executed motion: :meth:`execute` returns the ``joints`` and ``path`` of
         every recorded step. Sets the arm's joint positions in :attr:`data` (the next
@@ -467,23 +469,27 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         self.data.qpos[self._qadr] = q
         self.data.qvel[self._dadr] = 0.0
         mujoco.mj_forward(self.model, self.data)
-        return self._render_scene([np.asarray(s, dtype=np.float64).reshape(-1, 2) for s in ink], insets=False)
+        return self._render_scene([np.asarray(s, dtype=np.float64).reshape(-1, 2) for s in ink], insets=False,
+                                  preview=preview)
 
-    def _render_scene(self, ink: list[np.ndarray], insets: bool) -> np.ndarray:
+    def _render_scene(self, ink: list[np.ndarray], insets: bool, preview: bool = False) -> np.ndarray:
         if self._renderer is None:
             self._renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
         r = self._renderer
         r.update_scene(self.data, camera="writing")
         scn = r.scene
+        scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = int(not preview)
+        scn.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = int(not preview)
+        kind, width = (mujoco.mjtGeom.mjGEOM_LINE, 3.0) if preview else (mujoco.mjtGeom.mjGEOM_CAPSULE, 0.002)
         for stroke in ink:
             pts = im.surface_to_base(stroke, 0.001)
             for a, b in zip(pts[:-1], pts[1:]):
                 if scn.ngeom >= scn.maxgeom:
                     break
                 g = scn.geoms[scn.ngeom]
-                mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_CAPSULE, np.zeros(3), np.zeros(3), np.zeros(9),
+                mujoco.mjv_initGeom(g, kind, np.zeros(3), np.zeros(3), np.zeros(9),
                                     np.array([0.05, 0.05, 0.6, 1.0], dtype=np.float32))
-                mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_CAPSULE, 0.002, a, b)
+                mujoco.mjv_connector(g, kind, width, a, b)
                 scn.ngeom += 1
         frame = r.render().copy()
         if not insets:

@@ -163,7 +163,7 @@ class AssocVAEBackend:
         frames = []
         for k in np.unique(np.linspace(0, len(trace) - 1, self.n_frames).round().astype(int)):
             ink = env.drawn_strokes(trace[: k + 1], height[: k + 1])
-            arm = env.render_pose(joints[k], ink)
+            arm = env.render_pose(joints[k], ink, preview=True)
             panel = ink_panel(trace, down, k + 1, lo, hi, self.frame_size, reference=reference, title="ink on the surface")
             frames.append(np.concatenate([arm, np.asarray(panel)], axis=1))
         err = np.linalg.norm(trace - reference, axis=1)
