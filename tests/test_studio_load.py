@@ -131,6 +131,8 @@ def test_sigkill_loses_no_acknowledged_answer(tmp_path, uji_v1_dir):
             if line.startswith("iocgym studio on "):
                 base = line.split()[3]
         assert base, "the server did not start"
+        banner = [proc.stdout.readline() for _ in range(6)]  # draw, study, admin and one line per backend
+        assert any(line.startswith("  draw backend assoc-vae: ") for line in banner), banner
         acked: list[tuple[str, int, int, int]] = []
         stop = threading.Event()
         lock = threading.Lock()

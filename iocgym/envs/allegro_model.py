@@ -31,6 +31,8 @@ Choices where robots.md leaves room (documented here, constants overridable):
 
 from __future__ import annotations
 
+import functools
+
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -151,27 +153,44 @@ def _as_joint_batch(q: np.ndarray, width: int) -> tuple[np.ndarray, bool]:
     return q, single
 
 
+@functools.lru_cache(maxsize=None)
+def _finger_chain(finger: str) -> tuple:
+    """The constant parts of a finger's chain: base rotation and position, link offsets and, per
+    joint, the cross-product matrix ``K`` of its axis and ``K @ K`` (as :func:`_axis_angle` builds them)."""
+    spec = FINGER_SPECS[finger]
+    axes = []
+    for axis in spec.axes:
+        k = np.asarray(axis, dtype=np.float64)
+        K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+        axes.append((K, K @ K))
+    return (quat_to_mat(np.array(spec.base_quat)), np.array(spec.base_pos),
+            tuple(np.array(o) for o in spec.offsets), tuple(axes))
+
+
 def finger_tip(finger: str, q: np.ndarray) -> np.ndarray:
     """Tip-sphere centre of ``finger`` in the palm frame for (n, 4) or (4,) joint angles."""
     if finger not in FINGER_SPECS:
         raise ValueError(f"unknown finger {finger!r}; allowed: {', '.join(FINGER_SPECS)}")
-    spec = FINGER_SPECS[finger]
     q, single = _as_joint_batch(q, 4)
     n = len(q)
-    R = np.broadcast_to(quat_to_mat(np.array(spec.base_quat)), (n, 3, 3))
-    p = np.broadcast_to(np.array(spec.base_pos), (n, 3))
+    R0, p0, offsets, axes = _finger_chain(finger)
+    R = np.broadcast_to(R0, (n, 3, 3))
+    p = np.broadcast_to(p0, (n, 3))
+    eye = np.eye(3)
     for k in range(4):
         if k > 0:
-            p = p + R @ np.array(spec.offsets[k - 1])
-        R = R @ _axis_angle(np.array(spec.axes[k]), q[:, k])
-    p = p + R @ np.array(spec.offsets[3])
+            p = p + R @ offsets[k - 1]
+        K, K2 = axes[k]
+        s, c = np.sin(q[:, k])[:, None, None], np.cos(q[:, k])[:, None, None]
+        R = R @ (eye + s * K + (1 - c) * K2)  # Rodrigues, as _axis_angle
+    p = p + R @ offsets[3]
     return p[0] if single else p
 
 
-def fingertip_positions(q: np.ndarray) -> dict[str, np.ndarray]:
-    """Tip-sphere centres of all four fingers (palm frame) for (n, 16) or (16,) joint angles."""
+def fingertip_positions(q: np.ndarray, fingers: tuple[str, ...] = FINGERS) -> dict[str, np.ndarray]:
+    """Tip-sphere centres of ``fingers`` (default all four; palm frame) for (n, 16) or (16,) joint angles."""
     q, single = _as_joint_batch(q, 16)
-    out = {f: finger_tip(f, q[:, 4 * i:4 * i + 4]) for i, f in enumerate(FINGERS)}
+    out = {f: finger_tip(f, q[:, 4 * FINGERS.index(f):4 * FINGERS.index(f) + 4]) for f in fingers}
     return {f: v[0] for f, v in out.items()} if single else out
 
 
@@ -238,7 +257,7 @@ PALM_POS = _palm_pos()
 
 def pen_pose(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """World pose ``(origin, R)`` of the pen frame (= the tripod's virtual frame) for (n, 16) joints."""
-    tips = fingertip_positions(q)
+    tips = fingertip_positions(q, TRIPOD)
     o, R = virtual_frame(tips["th"], tips["ff"], tips["mf"])
     return PALM_POS + o @ PALM_ROT.T, PALM_ROT @ R
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
@@ -38,21 +39,6 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
-def _clip_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    """``v`` scaled down to Euclidean norm ``limit`` if it is longer."""
-    n = np.sqrt(v @ v)
-    return v * (limit / n) if n > limit else v
-
-
-def _skew_stack(v: np.ndarray) -> np.ndarray:
-    """Skew-symmetric matrices (n, 3, 3) of (n, 3) vectors: ``_skew_stack(v)[i] @ f = v[i] x f``."""
-    out = np.zeros((len(v), 3, 3))
-    out[:, 0, 1], out[:, 0, 2] = -v[:, 2], v[:, 1]
-    out[:, 1, 0], out[:, 1, 2] = v[:, 2], -v[:, 0]
-    out[:, 2, 0], out[:, 2, 1] = -v[:, 1], v[:, 0]
-    return out
-
-
 class TripodGrasp:
     """The object-level impedance grasp of a pen held by three fingertips (3.6.2, Fig. 3.11).
 
@@ -62,9 +48,11 @@ class TripodGrasp:
     frequency, each critically damped relative to the frame's own (finite-difference) motion.
     The opposite wrench goes to the three fingertips as the minimum-norm tip forces with that
     resultant force and moment, so contact on the pen pushes back on the fingers. Written for
-    small-array speed: the virtual frame inline (the formulas of
-    :func:`~iocgym.envs.allegro_model.virtual_frame`), the tip forces from the 6x6 normal
-    equations ``f = -A^T (A A^T)^-1 [F; M]``. The wrench saturates at ``MAX_FORCE`` /
+    speed in scalar arithmetic (it runs at every 1 ms physics step): the virtual frame inline
+    (the formulas of :func:`~iocgym.envs.allegro_model.virtual_frame`), the tip forces
+    ``f = -A^T (A A^T)^-1 [F; M]`` of the 6x6 normal equations in closed form
+    (:func:`_tip_forces`; ``tests/test_tripod_grasp.py`` checks both against the plain matrix
+    formulation and numpy's minimum-norm least squares). The wrench saturates at ``MAX_FORCE`` /
     ``MAX_TORQUE`` (a grasp slips beyond some load; it also bounds the explicitly integrated
     forces when random actions slam the fingers), finite-difference frame velocities are
     clipped, and nearly collinear tips keep the previous frame's axes.
@@ -85,51 +73,152 @@ class TripodGrasp:
         self._rot_k = float(rot_stiffness) * inertia / inertia[:2].max()
         self._rot_d = 2.0 * np.sqrt(self._rot_k * inertia)
         self._lin_d = 2.0 * np.sqrt(self.stiffness * float(model.body_mass[pen_body]))
-        self._eye_row = np.hstack([np.eye(3)] * 3)
+        self._rot_k_t, self._rot_d_t = tuple(self._rot_k.tolist()), tuple(self._rot_d.tolist())
+        self._inv_dt = 1.0 / float(model.opt.timestep)
         self._zero3 = np.zeros(3)
-        self._prev: tuple[np.ndarray, np.ndarray] | None = None
+        self._tip_force = np.zeros(3)
+        self._prev: tuple[tuple, tuple] | None = None  # (frame origin, frame axes as a row-major 9-tuple)
 
     def reset(self) -> None:
         """Forget the previous frame (call after a reset or a teleport)."""
         self._prev = None
 
     def apply(self, d: mujoco.MjData) -> None:
-        """Write the pen wrench to ``xfrc_applied`` and the tip reaction to ``qfrc_applied``."""
-        tips = d.site_xpos[self.tip_sites]
-        a, b = tips[1] - tips[0], tips[2] - tips[0]
-        normal = _cross(a, b)
-        area2 = normal @ normal
-        origin = tips.mean(axis=0)
-        if area2 < 1e-14 and self._prev is not None:  # (nearly) collinear tips: keep the last frame's axes
-            R_v = self._prev[1]
+        """Write the pen wrench to ``xfrc_applied`` and the tip reaction to ``qfrc_applied``.
+
+        Scalar arithmetic on Python floats (3x3 matrices as row-major 9-tuples): at this size it
+        is several times faster than numpy's small-array calls, and this runs every physics step.
+        The tip forces solve the 6x6 normal equations ``A A^T y = [F; M]`` by block elimination:
+        with ``r_i`` the tips relative to the pen and ``q_i`` relative to their centroid,
+        ``H y_M = M - c x F / 3`` (``H = sum |q_i|^2 I - q_i q_i^T``, ``c = sum r_i``),
+        ``y_F = (F + c x y_M) / 3`` and ``f_i = -(y_F + y_M x r_i)``.
+        """
+        tips = d.site_xpos[self.tip_sites].tolist()
+        (p0x, p0y, p0z), (p1x, p1y, p1z), (p2x, p2y, p2z) = tips
+        ax, ay, az = p1x - p0x, p1y - p0y, p1z - p0z
+        bx, by, bz = p2x - p0x, p2y - p0y, p2z - p0z
+        nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
+        area2 = nx * nx + ny * ny + nz * nz
+        ox, oy, oz = (p0x + p1x + p2x) / 3.0, (p0y + p1y + p2y) / 3.0, (p0z + p1z + p2z) / 3.0
+        prev = self._prev
+        if area2 < 1e-14 and prev is not None:  # (nearly) collinear tips: keep the last frame's axes
+            Rv = prev[1]
+        elif area2 == 0.0:
+            raise ValueError("the fingertips are collinear: the pen's virtual frame is undefined")
         else:
-            x = a / np.sqrt(a @ a)
-            z = normal / np.sqrt(area2)
-            R_v = np.column_stack([x, _cross(z, x), z])
-        inv_dt = 1.0 / self.model.opt.timestep
-        if self._prev is None:
-            v_frame, w_frame = np.zeros(3), np.zeros(3)
+            s = 1.0 / math.sqrt(ax * ax + ay * ay + az * az)
+            xx, xy, xz = ax * s, ay * s, az * s
+            s = 1.0 / math.sqrt(area2)
+            zx, zy, zz = nx * s, ny * s, nz * s
+            yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+            Rv = (xx, yx, zx, xy, yy, zy, xz, yz, zz)  # columns x, y, z
+        if prev is None:
+            vf = wf = (0.0, 0.0, 0.0)
         else:
-            v_frame = _clip_norm((origin - self._prev[0]) * inv_dt, self.MAX_FRAME_SPEED)
-            w_frame = _clip_norm(_rotvec(R_v @ self._prev[1].T) * inv_dt, self.MAX_FRAME_SPIN)
-        self._prev = (origin, R_v)
-        p = d.xpos[self.pen_body]
-        R_p = d.xmat[self.pen_body].reshape(3, 3)
-        v_p = d.qvel[self.pen_dof:self.pen_dof + 3]
-        w_body = d.qvel[self.pen_dof + 3:self.pen_dof + 6]  # free joint: angular velocity in the body frame
-        force = _clip_norm(self.stiffness * (origin - p) + self._lin_d * (v_frame - v_p), self.MAX_FORCE)
-        err_body = R_p.T @ _rotvec(R_v @ R_p.T)
-        torque = _clip_norm(R_p @ (self._rot_k * err_body + self._rot_d * (R_p.T @ w_frame - w_body)), self.MAX_TORQUE)
-        d.xfrc_applied[self.pen_body, :3] = force
-        d.xfrc_applied[self.pen_body, 3:] = torque
-        A = np.empty((6, 9))
-        A[:3] = self._eye_row
-        A[3:] = _skew_stack(tips - p).transpose(1, 0, 2).reshape(3, 9)
-        f = -A.T @ np.linalg.solve(A @ A.T, np.concatenate([force, torque]))
+            inv_dt = self._inv_dt
+            po = prev[0]
+            vf = _clip3(((ox - po[0]) * inv_dt, (oy - po[1]) * inv_dt, (oz - po[2]) * inv_dt), self.MAX_FRAME_SPEED)
+            r = _rotvec9(_mul_abt(Rv, prev[1]))
+            wf = _clip3((r[0] * inv_dt, r[1] * inv_dt, r[2] * inv_dt), self.MAX_FRAME_SPIN)
+        self._prev = ((ox, oy, oz), Rv)
+        px, py, pz = d.xpos[self.pen_body].tolist()
+        Rp = tuple(d.xmat[self.pen_body].tolist())
+        dof = self.pen_dof
+        vx, vy, vz, wbx, wby, wbz = d.qvel[dof:dof + 6].tolist()  # free joint: angular velocity in the body frame
+        k, c = self.stiffness, self._lin_d
+        F = _clip3((k * (ox - px) + c * (vf[0] - vx), k * (oy - py) + c * (vf[1] - vy), k * (oz - pz) + c * (vf[2] - vz)),
+                   self.MAX_FORCE)
+        e = _mul_atv(Rp, _rotvec9(_mul_abt(Rv, Rp)))  # orientation error in the pen's body frame
+        wb = _mul_atv(Rp, wf)
+        (kx, ky, kz), (dx, dy, dz) = self._rot_k_t, self._rot_d_t
+        M = _clip3(_mul_av(Rp, (kx * e[0] + dx * (wb[0] - wbx), ky * e[1] + dy * (wb[1] - wby), kz * e[2] + dz * (wb[2] - wbz))),
+                   self.MAX_TORQUE)
+        xfrc = d.xfrc_applied[self.pen_body]
+        xfrc[0], xfrc[1], xfrc[2], xfrc[3], xfrc[4], xfrc[5] = F[0], F[1], F[2], M[0], M[1], M[2]
+        r = ((p0x - px, p0y - py, p0z - pz), (p1x - px, p1y - py, p1z - pz), (p2x - px, p2y - py, p2z - pz))
         qfrc = d.qfrc_applied
         qfrc[:] = 0.0
-        for i in range(3):
-            mujoco.mj_applyFT(self.model, d, f[3 * i:3 * i + 3], self._zero3, tips[i], self.tip_bodies[i], qfrc)
+        f = self._tip_force
+        for i, fi in enumerate(_tip_forces(r, F, M)):
+            f[0], f[1], f[2] = fi
+            mujoco.mj_applyFT(self.model, d, f, self._zero3, np.asarray(tips[i]), self.tip_bodies[i], qfrc)
+
+
+def _tip_forces(r: tuple, F: tuple, M: tuple) -> tuple:
+    """The minimum-norm forces ``f_i`` at points ``r_i`` (relative to the pen) with resultant ``-F``
+    and moment ``-M`` about the pen: the block elimination of ``A A^T y = [F; M]`` described in
+    :meth:`TripodGrasp.apply`, ``f = -A^T y``."""
+    cx, cy, cz = r[0][0] + r[1][0] + r[2][0], r[0][1] + r[1][1] + r[2][1], r[0][2] + r[1][2] + r[2][2]
+    mx, my, mz = cx / 3.0, cy / 3.0, cz / 3.0
+    h = [0.0] * 6  # H = sum |q|^2 I - q q^T (symmetric: xx, yy, zz, xy, xz, yz)
+    for rx, ry, rz in r:
+        qx, qy, qz = rx - mx, ry - my, rz - mz
+        h[0] += qy * qy + qz * qz
+        h[1] += qx * qx + qz * qz
+        h[2] += qx * qx + qy * qy
+        h[3] -= qx * qy
+        h[4] -= qx * qz
+        h[5] -= qy * qz
+    b = (M[0] - (cy * F[2] - cz * F[1]) / 3.0, M[1] - (cz * F[0] - cx * F[2]) / 3.0, M[2] - (cx * F[1] - cy * F[0]) / 3.0)
+    yMx, yMy, yMz = _solve_sym3(h, b)
+    yFx = (F[0] + cy * yMz - cz * yMy) / 3.0
+    yFy = (F[1] + cz * yMx - cx * yMz) / 3.0
+    yFz = (F[2] + cx * yMy - cy * yMx) / 3.0
+    return tuple((-(yFx + yMy * rz - yMz * ry), -(yFy + yMz * rx - yMx * rz), -(yFz + yMx * ry - yMy * rx))
+                 for rx, ry, rz in r)
+
+
+def _clip3(v: tuple, limit: float) -> tuple:
+    """A 3-vector scaled down to Euclidean norm ``limit`` if it is longer."""
+    n = math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    if n > limit:
+        s = limit / n
+        return (v[0] * s, v[1] * s, v[2] * s)
+    return v
+
+
+def _mul_abt(a: tuple, b: tuple) -> tuple:
+    """``A @ B.T`` of row-major 3x3 tuples."""
+    a0, a1, a2, a3, a4, a5, a6, a7, a8 = a
+    b0, b1, b2, b3, b4, b5, b6, b7, b8 = b
+    return (a0 * b0 + a1 * b1 + a2 * b2, a0 * b3 + a1 * b4 + a2 * b5, a0 * b6 + a1 * b7 + a2 * b8,
+            a3 * b0 + a4 * b1 + a5 * b2, a3 * b3 + a4 * b4 + a5 * b5, a3 * b6 + a4 * b7 + a5 * b8,
+            a6 * b0 + a7 * b1 + a8 * b2, a6 * b3 + a7 * b4 + a8 * b5, a6 * b6 + a7 * b7 + a8 * b8)
+
+
+def _mul_av(a: tuple, v: tuple) -> tuple:
+    """``A @ v`` of a row-major 3x3 tuple."""
+    return (a[0] * v[0] + a[1] * v[1] + a[2] * v[2], a[3] * v[0] + a[4] * v[1] + a[5] * v[2],
+            a[6] * v[0] + a[7] * v[1] + a[8] * v[2])
+
+
+def _mul_atv(a: tuple, v: tuple) -> tuple:
+    """``A.T @ v`` of a row-major 3x3 tuple."""
+    return (a[0] * v[0] + a[3] * v[1] + a[6] * v[2], a[1] * v[0] + a[4] * v[1] + a[7] * v[2],
+            a[2] * v[0] + a[5] * v[1] + a[8] * v[2])
+
+
+def _rotvec9(R: tuple) -> tuple:
+    """:func:`_rotvec` of a row-major 3x3 tuple."""
+    cos = (R[0] + R[4] + R[8] - 1.0) / 2.0
+    angle = math.acos(min(1.0, max(-1.0, cos)))
+    vx, vy, vz = R[7] - R[5], R[2] - R[6], R[3] - R[1]
+    if angle < 1e-6:
+        return (0.5 * vx, 0.5 * vy, 0.5 * vz)
+    if math.pi - angle < 1e-4:  # near a half turn: the matrix version's symmetric-part axis
+        return tuple(_rotvec(np.array(R).reshape(3, 3)).tolist())
+    s = angle / (2.0 * math.sin(angle))
+    return (vx * s, vy * s, vz * s)
+
+
+def _solve_sym3(h: list, b: tuple) -> tuple:
+    """``H^-1 b`` for a symmetric 3x3 ``H`` given as (xx, yy, zz, xy, xz, yz), by its adjugate."""
+    a, e, i, b_, c, f = h  # H = [[a, b_, c], [b_, e, f], [c, f, i]]
+    A, B, C = e * i - f * f, c * f - b_ * i, b_ * f - c * e
+    E, F, I = a * i - c * c, b_ * c - a * f, a * e - b_ * b_
+    inv_det = 1.0 / (a * A + b_ * B + c * C)
+    return ((A * b[0] + B * b[1] + C * b[2]) * inv_det, (B * b[0] + E * b[1] + F * b[2]) * inv_det,
+            (C * b[0] + F * b[1] + I * b[2]) * inv_det)
 
 
 class AllegroPenWritingEnv(MujocoEnv):
@@ -183,7 +272,9 @@ class AllegroPenWritingEnv(MujocoEnv):
     ``init_noise`` (rad), its pen tip hovering above the letter's centre.
 
     ## Version history
-    - v0: initial version (iocgym 0.1).
+    - v0: initial version (iocgym 0.1). The grasp's arithmetic was later rewritten for speed
+      (:class:`~iocgym.envs.allegro_pen_writing.TripodGrasp`); trajectories agree with the earlier
+      code to rounding (joint angles within 2e-9 rad over 60 random steps), so the id is unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}

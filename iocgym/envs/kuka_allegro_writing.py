@@ -103,7 +103,9 @@ class KukaAllegroWritingEnv(MujocoEnv):
     ``None``): the "human" board rotation schedule.
 
     ## Version history
-    - v0: initial version (iocgym 0.1).
+    - v0: initial version (iocgym 0.1). The grasp's arithmetic was later rewritten for speed
+      (:class:`~iocgym.envs.allegro_pen_writing.TripodGrasp`); trajectories agree with the earlier
+      code to rounding (joint angles within 2e-9 rad over 60 random steps), so the id is unchanged.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}

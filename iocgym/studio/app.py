@@ -487,6 +487,8 @@ def serve(host: str = "127.0.0.1", port: int = 8000, db_path: str | Path | None 
     print(f"  draw:   {base}/draw")
     print(f"  study:  {base}/study")
     print(f"  admin:  {base}/admin?token={app.config['ADMIN_TOKEN']}")
+    for b in backend_mod.backend_status(studio.backend_specs):
+        print(f"  draw backend {b['name']}: " + ("available" if b["available"] else f"unavailable ({b['reason']})"))
     if host not in LOOPBACK:
         print(f"  warning: listening on {host}, reachable from other machines")
     try:
