@@ -38,3 +38,22 @@ def tiny_assoc_vae(tmp_path_factory, uji_v1_dir) -> Path:
         vae = AssocVAE(latent_dim=4, image_hidden=(64, 32), motion_hidden=(32, 16), lr=3e-3, max_epochs=60, patience=60,
                        motion_std=0.3, n_threads=1, random_state=0).fit(pairs.images, pairs.motions)
     return vae.save(tmp_path_factory.mktemp("assoc-vae") / "assoc_vae.pt")
+
+
+@pytest.fixture()
+def frames_from_two_threads():
+    """``f(backend, request)``: the last animation frame of the same Draw request served on two
+    different threads (a GL context is bound to one thread; the studio answers on many)."""
+    import threading
+
+    import numpy as np
+
+    def run(backend, request) -> list:
+        frames: list = []
+        for _ in range(2):
+            t = threading.Thread(target=lambda: frames.append(np.asarray(backend.run(request).frames[-1])))
+            t.start()
+            t.join()
+        return frames
+
+    return run

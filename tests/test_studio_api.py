@@ -252,18 +252,12 @@ def test_cli_serve_rejects_bad_options(tmp_path, capsys):
 
 
 @pytest.mark.skipif(not backends.kuka_available()[0], reason="iocgym/KukaLetterWriting-v0 is not installed")
-def test_kuka_frames_are_the_same_from_any_request_thread():
-    # a GL context is bound to one thread; the server answers on many (frames came back black before)
-    import threading
-
+def test_kuka_frames_are_the_same_from_any_request_thread(frames_from_two_threads):
+    # frames came back black when a second request thread rendered
     theta = np.linspace(0, 2 * np.pi, 40)
     req = backends.prepare_request({"strokes": [np.column_stack([100 + 60 * np.cos(theta), 100 + 60 * np.sin(theta)]).tolist()]})
     backend = backends.KukaBackend(n_frames=4)
-    frames = []
-    for _ in range(2):
-        t = threading.Thread(target=lambda: frames.append(np.asarray(backend.run(req).frames[-1])))
-        t.start()
-        t.join()
+    frames = frames_from_two_threads(backend, req)
     backend.close()
     arm = [f[:, : f.shape[1] // 2].astype(float) for f in frames]
     assert arm[0].std() > 10 and np.array_equal(arm[0], arm[1])

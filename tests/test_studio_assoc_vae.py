@@ -169,17 +169,11 @@ def test_render_pose_shows_the_ink_and_checks_its_input():
     env.close()
 
 
-def test_frames_are_the_same_from_any_request_thread(checkpoint):
-    import threading
-
+def test_frames_are_the_same_from_any_request_thread(checkpoint, frames_from_two_threads):
     backend = baxter_backend.AssocVAEBackend(checkpoint, n_frames=3, frame_size=96)
     theta = np.linspace(0, 2 * np.pi, 40)
     req = backends.prepare_request({"strokes": [np.column_stack([100 + 60 * np.cos(theta), 100 + 60 * np.sin(theta)]).tolist()]})
-    frames = []
-    for _ in range(2):
-        t = threading.Thread(target=lambda: frames.append(np.asarray(backend.run(req).frames[-1])))
-        t.start()
-        t.join()
+    frames = frames_from_two_threads(backend, req)
     backend.close()
     arm = [f[:, :96].astype(float) for f in frames]
     assert arm[0].std() > 10 and np.array_equal(arm[0], arm[1])

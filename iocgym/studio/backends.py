@@ -364,7 +364,33 @@ class RenderThread:
         self._pool.shutdown(wait=True)
 
 
-class KukaBackend:
+class SimulatedBackend:
+    """Base of the backends that own a MuJoCo environment: it is built, rendered and closed on the
+    backend's :class:`RenderThread`, one request at a time. Subclasses implement ``_run``."""
+
+    name = "simulated"
+
+    def __init__(self) -> None:
+        self._env: Any = None
+        self._thread = RenderThread(self.name)
+
+    def run(self, request: DrawRequest) -> DrawResult:
+        return self._thread.call(self._run, request)
+
+    def _run(self, request: DrawRequest) -> DrawResult:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        self._thread.call(self._close_env)
+        self._thread.close()
+
+    def _close_env(self) -> None:
+        if self._env is not None:
+            self._env.close()
+            self._env = None
+
+
+class KukaBackend(SimulatedBackend):
     """Executes the reference path with ``iocgym/KukaLetterWriting-v0`` (Cartesian impedance action).
 
     One environment is built lazily and reused (its MuJoCo model takes ~2 s to compile); requests
@@ -387,8 +413,7 @@ class KukaBackend:
         self.n_frames = int(n_frames)
         self.robot = robot
         self.approach_s = float(approach_s)
-        self._env = None
-        self._thread = RenderThread(self.name)
+        super().__init__()
 
     def _make_env(self, duration: float):
         os.environ.setdefault("MUJOCO_GL", "egl")
@@ -400,9 +425,6 @@ class KukaBackend:
             default_camera_config={"trackbodyid": -1, "distance": 1.1, "azimuth": 135.0, "elevation": -35.0,
                                    "lookat": np.array([0.55, 0.0, 0.25])},
         )
-
-    def run(self, request: DrawRequest) -> DrawResult:
-        return self._thread.call(self._run, request)
 
     def _run(self, request: DrawRequest) -> DrawResult:
         if self._env is None:
@@ -450,15 +472,6 @@ class KukaBackend:
             metrics={"duration_s": len(trace) * dt, "tracking_rmse": float(np.sqrt(np.mean(err[trace_down] ** 2))) if trace_down.any() else float("nan"),
                      "completed": float(len(trace) == len(full))},
         )
-
-    def close(self) -> None:
-        self._thread.call(self._close_env)
-        self._thread.close()
-
-    def _close_env(self) -> None:
-        if self._env is not None:
-            self._env.close()
-            self._env = None
 
 
 @dataclass

@@ -42,7 +42,7 @@ import numpy as np
 
 from iocgym.datasets import cache_home
 from iocgym.studio.backends import (
-    BackendSpec, DrawRequest, DrawResult, ImageNeighbours, RenderThread, ink_panel, register_backend,
+    BackendSpec, DrawRequest, DrawResult, ImageNeighbours, SimulatedBackend, ink_panel, register_backend,
 )
 
 CHECKPOINT_ENV = "IOCGYM_ASSOC_VAE"
@@ -68,7 +68,7 @@ def assoc_vae_available(checkpoint: str | os.PathLike | None = None) -> tuple[bo
     return True, ""
 
 
-class AssocVAEBackend:
+class AssocVAEBackend(SimulatedBackend):
     """Writes the AssocVAE's motion for the drawn image with the simulated Baxter (see the module docstring).
 
     The model is loaded at construction (a missing or unreadable checkpoint raises ValueError);
@@ -95,10 +95,9 @@ class AssocVAEBackend:
         from iocgym.agents.assoc_vae import AssocVAE
 
         self.model_ = AssocVAE.load(self.checkpoint)
-        self._env: Any = None
+        super().__init__()
         self._neighbours = ImageNeighbours()
         self._latents: np.ndarray | None = None
-        self._thread = RenderThread(self.name)
 
     # ---------------------------------------------------------------- lazily built parts
     def _environment(self) -> Any:
@@ -126,9 +125,6 @@ class AssocVAEBackend:
         return out
 
     # ---------------------------------------------------------------- the request
-    def run(self, request: DrawRequest) -> DrawResult:
-        return self._thread.call(self._run, request)
-
     def _read(self, request: DrawRequest) -> tuple[np.ndarray, np.ndarray, list[tuple[str, np.ndarray]], str]:
         """``(motion, latent, extra images, how it was read)`` for the request's image and erased pixels."""
         model = self.model_
@@ -185,15 +181,6 @@ class AssocVAEBackend:
             images=images, neighbours=self.neighbours(z, 3),
             neighbours_note="nearest UJI v1 characters in the AssocVAE's latent space (Euclidean between image-encoder means)",
         )
-
-    def close(self) -> None:
-        self._thread.call(self._close_env)
-        self._thread.close()
-
-    def _close_env(self) -> None:
-        if self._env is not None:
-            self._env.close()
-            self._env = None
 
 
 def backend_spec(checkpoint: str | os.PathLike | None = None) -> BackendSpec:
