@@ -188,7 +188,16 @@ class StructuredCostIOC(_FittedTrajectoryModel):
             ``q(omega_Lambda | omega, omega_alpha)``: for each sampled reference the exact
             conditional maximum-likelihood log-eigenvalue coefficients, by damped Newton steps on
             the convex NLL; the CEM then searches the reference alone). An explicit extension
-            of the factorized proposal of 3.5.1, not the thesis's configuration.
+            of the factorized proposal of 3.5.1, not the thesis's configuration. Measured on
+            demonstrations with a known Frenet covariance (``tests/test_structured_cost_ioc.py``:
+            a half circle of radius 10, standard deviations 0.15 along the tangent and 0.5 along
+            the normal, 30 demonstrations): ``"profile"`` gets both precisions within 25 % and
+            the stiff axis on the tangent on every seed, while ``"cem"`` with these defaults leaves
+            them 15-30x below the maximum-likelihood values (1-3 against 44 and 4 after 120-300
+            iterations: the eigenvalue floor has decayed before the reference is accurate enough
+            to reward high precisions), and which axis ends the stiffer one varies with the seed.
+            On the UJI letters, whose variability is far less anisotropic, both are close in
+            held-out NLL (``iocgym bench letter-encoding``).
         profile_ridge: ridge toward the initial log-eigenvalues in the ``"profile"`` update.
         partition: ``"importance"`` (Alg. 1: ``K`` perturbed trajectories from ``r``) or
             ``"exact"`` (closed-form Gaussian partition function, footnote 1).
