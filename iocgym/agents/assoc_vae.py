@@ -509,6 +509,14 @@ class AssocVAE:
         objective's own optimum within the 20 iterations. ``covariance="full"`` gives eq. 3.16's
         full refit.
 
+        The thesis writes the observed-pixel term as an unsquared norm. The squared one is kept
+        (a Gaussian observation model, smooth at a perfect match) because the choice was measured
+        to make no difference: on another draw of 600 validation letters (recognizer trained
+        without them; 508 clean-correct) the completed image kept the class in 78.9 % with the
+        squared norm (eta 1), 80.5 / 79.3 / 78.7 % with the unsquared norm (eta 3 / 10 / 30) and
+        78.7 / 80.1 % with the decoder's own Bernoulli likelihood (eta 1 / 0.3), all within the
+        +-1.8 % binomial error (``docs/image-to-motion/occlusion_norm_study.py``).
+
         Args:
             image: ``(28, 28)`` grey levels in [0, 1]; never modified.
             mask: ``(28, 28)`` bool, True where the pixel is observed.
