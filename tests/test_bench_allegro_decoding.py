@@ -26,8 +26,8 @@ def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
     result = run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                                  options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80, "word_steps": 150,
                                           "decode_preconditioner": "gauss-newton", "decode_pre_refresh": 20}))
-    row, pre = result.rows[:2]
-    words = result.rows[2:]
+    row, pre, seeds = result.rows[:3]
+    words = result.rows[3:]
     assert [w["task"] for w in words] == ["KUKA + Allegro, board fixed", "KUKA + Allegro, board tilted"]
     assert all(w["contact_ratio"] > 0.8 for w in words)
     assert row["decode_iters"] == 60 and row["n_demos"] >= 15
@@ -40,6 +40,12 @@ def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
     p_dim = 12 * 9  # tripod joints x nullspace RBF coordinates
     assert pre["precond_rollouts"] == 1 + 3 * (p_dim + 1)  # start cost + Jacobians at 0, 20, 40
     assert pre["iters_to_5pct_incl_precond"] > pre["iters_to_5pct"]
+    # quick size: the executed decode and one more decoder seed; the row holds their medians
+    assert seeds["task"] == "Allegro hand, decoded: median of 2 decoder seeds"
+    other = next(n for n in result.notes if n.startswith("decoder seeds"))
+    costs = [float(x) for x in other.split("final_cost ")[1].split(";")[0].split(" / ")]
+    assert len(costs) == 2 and costs[0] == pytest.approx(row["final_cost"], rel=1e-3) and costs[1] != costs[0]
+    assert seeds["final_cost"] == pytest.approx(np.median(costs), rel=1e-3)
     with open(tmp_path / "table.csv") as fh:
         assert next(csv.DictReader(fh))["letter"].startswith("e")
     for name in ("fig3_12_decoding_cost.png", "fig3_13_joint_motion.png", "allegro_e_trace.png", "fig3_14_word.png"):
@@ -54,5 +60,8 @@ def test_decoder_options_reach_the_optimizer(uji_v1_dir, tmp_path):
     with pytest.raises(ValueError, match="decode_preconditioner"):
         run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                             options={"decode_iters": 2, "encode_iters": 2, "decode_preconditioner": "newton"}))
+    with pytest.raises(ValueError, match="decoder_seeds"):
+        run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
+                            options={"decode_iters": 2, "encode_iters": 2, "decoder_seeds": 0}))
     with pytest.raises(ValueError, match="unknown allegro-decoding option"):
         run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False, options={"decode_sigma": 1.0}))

@@ -20,6 +20,9 @@ The pipeline of Fig. 3.10-3.13:
    finite-difference Gauss-Newton metric, re-estimated every 50 iterations), with the metric's
    rollouts counted as iterations; Fig. 3.12 then shows both curves. It is not the thesis's
    plain decoder, so it is off by default (docs/allegro-decoding/convergence.md).
+   The decode of 1000 iterations is chaotic under floating-point differences (near-argmax
+   weights), so ``decoder_seeds`` (5; quick 2) plain decodes of the same learned cost are run
+   and a row gives their medians (a note lists each); the first seed's is the executed one.
 3. **Execute**: the decoded joint trajectory runs as servo targets in ``AllegroPenWriting-v0``
    with real paper contact; the written trace is compared with the decoded reference
    ``kappa(y_t)`` (RMSE at paper scale) and the contact ratio is reported.
@@ -56,6 +59,10 @@ PRECOND_COLUMNS = ["cost_at_300", "precond_rollouts", "iters_to_5pct_incl_precon
 FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000, "n_samples": 15,
         "n_basis": 9, "exec_steps": 200, "press_depth": 0.0005, "word": "allegro", "word_steps": 700,
         "tilt_deg": 10.0,
+        # plain decodes of the same learned cost with this many decoder seeds (the first is the one
+        # executed): the 1000-iteration decode is chaotic under floating point, so the medians over
+        # seeds are the numbers to compare across machines
+        "decoder_seeds": 5,
         # decoder (Alg. 2) settings, overridable with --set for the convergence study of
         # docs/allegro-decoding/convergence.md; see CEMTrajectoryOptimizer for their meaning
         "decode_eta": 30.0, "decode_eig_floor": 1e-3, "decode_eig_floor_decay": 0.99,
@@ -65,7 +72,8 @@ FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000,
         "decode_preconditioner": "none", "decode_pre_damping": 20.0, "decode_pre_refresh": 50,
         "decode_pre_damping_shrink": 0.3, "decode_pre_damping_min": 0.02, "decode_pre_eig_floor": 0.017,
         "decode_pre_eig_floor_decay": 0.975}
-QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120, "word": "heee", "word_steps": 150}
+QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120, "word": "heee", "word_steps": 150,
+         "decoder_seeds": 2}
 
 
 def _minimum_jerk(tau: np.ndarray) -> np.ndarray:
@@ -154,6 +162,8 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         raise ValueError(f"unknown allegro-decoding option(s) {sorted(unknown)}; allowed: {sorted(FULL)}")
     if p["decode_preconditioner"] not in ("none", "gauss-newton"):
         raise ValueError(f"decode_preconditioner must be 'none' or 'gauss-newton', got {p['decode_preconditioner']!r}")
+    if int(p["decoder_seeds"]) != p["decoder_seeds"] or p["decoder_seeds"] < 1:
+        raise ValueError(f"decoder_seeds must be a positive integer, got {p['decoder_seeds']!r}")
     rng = np.random.default_rng(config.seed)
     demos = uji_letter_demos("e", p["scale"], p["horizon"])
 
@@ -206,6 +216,14 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     with Timer() as t_dec:
         optimizer.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost)
     decoders = [("Allegro hand, decoded", optimizer, t_dec.seconds)]
+    # more plain decoder seeds (drawn apart from the main stream, so the executed decode is unchanged)
+    seed_runs = [(optimizer, t_dec.seconds)]
+    for s in np.random.default_rng([config.seed, 3120]).integers(2**31, size=int(p["decoder_seeds"]) - 1):
+        other = CEMTrajectoryOptimizer(**{**common, "random_state": int(s)}, eig_floor=p["decode_eig_floor"],
+                                       eig_floor_decay=p["decode_eig_floor_decay"])
+        with Timer() as t_other:
+            other.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost)
+        seed_runs.append((other, t_other.seconds))
     if p["decode_preconditioner"] == "gauss-newton":
         # the preconditioned variant of Alg. 2 (same samples, weights, refit and floor, run in the
         # whitened coordinates of the Gauss-Newton metric; same decoder seed as the plain run)
@@ -243,6 +261,11 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         executed.append((decoded, trace, joints, frames))
     decoded, trace, joints, frames = executed[0]
     env.close()
+    seed_stats = _seed_stats(seed_runs)
+    if len(seed_runs) > 1:
+        rows.append({"task": f"Allegro hand, decoded: median of {len(seed_runs)} decoder seeds", "letter": "e (UJI v1)",
+                     "n_demos": len(demos), "encode_iters": model.n_iter_, "decode_iters": optimizer.n_iter_,
+                     "samples": p["n_samples"], **{k: float(np.median(v)) for k, v in seed_stats.items()}})
 
     notes = [
         f"letter 'e' at {1000 * p['scale']:.0f} mm on paper; encode {p['encode_iters']} CEM iterations, decode "
@@ -263,6 +286,9 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         "about; exec_rmse_mm there is the pen trace in the current board frame vs the word path",
         machine_note(),
     ]
+    if len(seed_runs) > 1:
+        notes.insert(-1, f"decoder seeds (plain Alg. 2, the same learned cost and settings; the first is the executed row's): "
+                     + "; ".join(f"{k} " + " / ".join(f"{x:.4g}" for x in v) for k, v in seed_stats.items()))
     columns = list(COLUMNS)
     if len(decoders) > 1:
         columns += PRECOND_COLUMNS
@@ -284,9 +310,18 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     result = BenchmarkResult("allegro-decoding", rows, columns, notes)
     config.out.mkdir(parents=True, exist_ok=True)
     result.files.extend(_plots(config.out, optimizer, demos, reference, decoded, trace, joints, frames, curves,
-                               executed[1:]))
+                               executed[1:], [o for o, _ in seed_runs[1:]]))
     result.files.append(_word_plot(config.out, word_traces))
     return finish(result, config.out)
+
+
+def _seed_stats(runs: list[tuple[Any, float]]) -> dict[str, list[float]]:
+    """Per decoder seed: final cost, iterations to the 5 % band and to 95 % of the drop, ms per iteration."""
+    curves = [np.asarray(o.history_["cost_at_mean"], dtype=np.float64) for o, _ in runs]
+    return {"final_cost": [float(o.cost_) for o, _ in runs],
+            "iters_to_5pct": [float(_iters_to_within(c)) for c in curves],
+            "iters_to_95pct_drop": [float(_iters_to_drop(c)) for c in curves],
+            "ms_per_iter": [1000 * t / max(o.n_iter_, 1) for o, t in runs]}
 
 
 def _execute(env: Any, am: Any, tripod: Any, start: np.ndarray, opt: Any, n_exec: int, seed: int):
@@ -378,7 +413,7 @@ def _word_plot(out, traces: dict[str, np.ndarray]):
     return path
 
 
-def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, curves=(), extra=()) -> list:
+def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, curves=(), extra=(), others=()) -> list:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -392,6 +427,10 @@ def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, cur
     finite = np.where(np.isfinite(samples), samples, np.nan)
     for j in range(finite.shape[1]):
         ax.plot(it, np.log(finite[:, j]), lw=0.5, alpha=0.6)
+    for k, o in enumerate(others):
+        m = np.asarray(o.history_["cost_at_mean"], dtype=np.float64)
+        ax.plot(np.arange(len(m)), np.log(m), color="0.45", lw=1, ls="--",
+                label=f"proposal mean, {len(others)} other decoder seeds" if k == 0 else None)
     ax.plot(np.arange(len(mean)), np.log(mean), "k", lw=2, label="proposal mean (plain Alg. 2)")
     for task, opt in list(curves)[1:]:
         m = np.asarray(opt.history_["cost_at_mean"], dtype=np.float64)
