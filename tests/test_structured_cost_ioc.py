@@ -35,8 +35,8 @@ def test_recovers_reference_and_keeps_the_frame_on_the_tangent(fitted):
 
     Its reference converges; its eigenvalues do not reach the maximum-likelihood ones here: on this
     half circle (true precisions 44 along the tangent, 4 along the normal) they settle at 1-3
-    after 120-300 iterations, and which axis ends the stiffer one changed with the BLAS kernels
-    (OpenBLAS Haswell vs SkylakeX: median ratio 1.5 vs 3.2 for this seed; 0.6-6.7 over seeds 0-7).
+    after 120-300 iterations, and which axis ends the stiffer one changed with the BLAS kernels and
+    threads (median ratio 1.5 vs 3.2 for this seed; 0.6-6.7 over seeds 0-7).
     The Frenet precisions are therefore checked on ``eigen_update="profile"``
     (:func:`test_profile_update_reaches_the_generating_parameters`), which gets them within 25 %.
     """

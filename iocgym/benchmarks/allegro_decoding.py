@@ -211,19 +211,20 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     common = dict(n_basis=p["n_basis"], n_samples=p["n_samples"], n_iter=p["decode_iters"],
                   init_var=p["decode_init_var"], eta=p["decode_eta"], covariance_type=p["decode_covariance"],
                   random_state=decoder_seed)
-    optimizer = CEMTrajectoryOptimizer(**common, eig_floor=p["decode_eig_floor"],
-                                       eig_floor_decay=p["decode_eig_floor_decay"])
-    with Timer() as t_dec:
-        optimizer.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost)
-    decoders = [("Allegro hand, decoded", optimizer, t_dec.seconds)]
-    # more plain decoder seeds (drawn apart from the main stream, so the executed decode is unchanged)
-    seed_runs = [(optimizer, t_dec.seconds)]
-    for s in np.random.default_rng([config.seed, 3120]).integers(2**31, size=int(p["decoder_seeds"]) - 1):
-        other = CEMTrajectoryOptimizer(**{**common, "random_state": int(s)}, eig_floor=p["decode_eig_floor"],
-                                       eig_floor_decay=p["decode_eig_floor_decay"])
-        with Timer() as t_other:
-            other.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost)
-        seed_runs.append((other, t_other.seconds))
+
+    def decode_plain(seed: int) -> tuple[Any, float]:
+        opt = CEMTrajectoryOptimizer(**{**common, "random_state": seed}, eig_floor=p["decode_eig_floor"],
+                                     eig_floor_decay=p["decode_eig_floor_decay"])
+        with Timer() as t:
+            opt.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost)
+        return opt, t.seconds
+
+    # the executed decode, then more plain decoder seeds (drawn apart from the main stream)
+    seed_runs = [decode_plain(decoder_seed)]
+    seed_runs += [decode_plain(int(s)) for s in
+                  np.random.default_rng([config.seed, 3120]).integers(2**31, size=int(p["decoder_seeds"]) - 1)]
+    optimizer = seed_runs[0][0]
+    decoders = [("Allegro hand, decoded", optimizer, seed_runs[0][1])]
     if p["decode_preconditioner"] == "gauss-newton":
         # the preconditioned variant of Alg. 2 (same samples, weights, refit and floor, run in the
         # whitened coordinates of the Gauss-Newton metric; same decoder seed as the plain run)
@@ -261,8 +262,8 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         executed.append((decoded, trace, joints, frames))
     decoded, trace, joints, frames = executed[0]
     env.close()
-    seed_stats = _seed_stats(seed_runs)
-    if len(seed_runs) > 1:
+    seed_stats = _seed_stats(seed_runs) if len(seed_runs) > 1 else {}
+    if seed_stats:
         rows.append({"task": f"Allegro hand, decoded: median of {len(seed_runs)} decoder seeds", "letter": "e (UJI v1)",
                      "n_demos": len(demos), "encode_iters": model.n_iter_, "decode_iters": optimizer.n_iter_,
                      "samples": p["n_samples"], **{k: float(np.median(v)) for k, v in seed_stats.items()}})
@@ -286,7 +287,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         "about; exec_rmse_mm there is the pen trace in the current board frame vs the word path",
         machine_note(),
     ]
-    if len(seed_runs) > 1:
+    if seed_stats:
         notes.insert(-1, f"decoder seeds (plain Alg. 2, the same learned cost and settings; the first is the executed row's): "
                      + "; ".join(f"{k} " + " / ".join(f"{x:.4g}" for x in v) for k, v in seed_stats.items()))
     columns = list(COLUMNS)
