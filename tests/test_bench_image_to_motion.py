@@ -11,7 +11,9 @@ from threadpoolctl import threadpool_limits
 from iocgym.agents.posterior_optimization import optimize_motion, pixel_cost, straight_line_motion
 from iocgym.benchmarks import get_benchmark
 from iocgym.benchmarks.common import BenchmarkConfig
-from iocgym.benchmarks.image_to_motion import LetterRecognizer, arc_length_resample, merge_same_shape, occlusion_masks
+from iocgym.benchmarks.image_to_motion import (
+    LetterRecognizer, arc_length_resample, merge_same_shape, nearest_neighbour_fill, occlusion_masks,
+)
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -101,6 +103,24 @@ def test_occlusion_masks_cover_one_quadrant():
     for m, q in zip(masks, quad):
         r, c = divmod(int(q), 2)
         assert not m[14 * r:14 * r + 14, 14 * c:14 * c + 14].any()
+
+
+def test_nearest_neighbour_fill_equals_brute_force_and_keeps_the_observed_pixels():
+    rng = np.random.default_rng(3)
+    library = rng.random((50, 28, 28), dtype=np.float32)
+    images = rng.random((25, 28, 28), dtype=np.float32)
+    images[:5] = library[[7, 3, 30, 30, 49]]  # exact members are found whatever quadrant is hidden
+    masks, _ = occlusion_masks(len(images), rng)
+    before = images.copy()
+    filled = nearest_neighbour_fill(images, masks, library)
+    np.testing.assert_array_equal(images, before)
+    for img, m, out in zip(images, masks, filled):
+        best = library[np.argmin([np.sum((lib[m] - img[m]) ** 2) for lib in library])]
+        np.testing.assert_array_equal(out[m], img[m])
+        np.testing.assert_array_equal(out[~m], best[~m])
+    np.testing.assert_array_equal(filled[:5], library[[7, 3, 30, 30, 49]])
+    with pytest.raises(ValueError, match="library"):
+        nearest_neighbour_fill(images, masks, library[:, :20])
 
 
 def test_same_shape_merge():

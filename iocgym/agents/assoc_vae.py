@@ -507,7 +507,11 @@ class AssocVAE:
         ``"full"`` / ``0.5`` (the earlier default), and 84.0-84.6 % at the exact minimum of
         eq. 5.14 found by gradient descent with restarts, i.e. the diagonal search reaches the
         objective's own optimum within the 20 iterations. ``covariance="full"`` gives eq. 3.16's
-        full refit.
+        full refit. The decoder is not what limits it: on the ``image-to-motion`` test split the
+        quadrant filled from the reconstruction of the *clean* letter keeps 88.2 % against 80.0 %
+        for this search; the observed three quarters leave the hidden one ambiguous. Priors fitted
+        to the training encodings instead of ``N(0, I)`` did worse on validation
+        (``docs/image-to-motion/occlusion_prior_study.py``).
 
         The thesis writes the observed-pixel term as an unsquared norm. The squared one is kept
         (a Gaussian observation model, smooth at a perfect match) because the choice was measured

@@ -30,7 +30,10 @@ on the other side of its original) into train and a held-out test split.
    "class kept" is reported among the letters it recognizes when clean and over all of them, for
    the decoded image and for the *completed* image (the observed pixels kept as seen and only the
    blanked quadrant filled from the decoded one, :attr:`iocgym.agents.assoc_vae.OcclusionResult.completed`), next to the
-   occluded image left as it is (no recovery).
+   occluded image left as it is (no recovery). Two references: the quadrant filled from the model's
+   reconstruction of the *clean* letter (a ceiling for the completed image: what the decoder gives
+   when the hidden pixels are known) and from the training image nearest on the observed pixels
+   (:func:`nearest_neighbour_fill`, no model).
 5. **Fig. 5.11-5.12** posterior trajectory optimization on the novel symbols: CEM on the pixel
    error of the image the motion draws (the fast kinematic :func:`draw_images`), seeded by each
    initializer: ``straight-line`` (joint-space line between the mean start and end poses of the
@@ -247,6 +250,32 @@ def occlusion_masks(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.nd
         r, c = divmod(int(q), 2)
         masks[i, 14 * r:14 * (r + 1), 14 * c:14 * (c + 1)] = False
     return masks, quad
+
+
+def nearest_neighbour_fill(images: np.ndarray, masks: np.ndarray, library: np.ndarray) -> np.ndarray:
+    """Fill each image's unobserved pixels from the ``library`` image nearest on its observed pixels.
+
+    A non-parametric reference for Fig. 5.10: ``images`` and ``masks`` are ``(n, 28, 28)`` (True =
+    observed), ``library`` ``(m, 28, 28)``; the distance is the squared Euclidean one over the
+    observed pixels of each image, and the observed pixels are kept as seen. Images that share a
+    mask are searched together as one matrix product. Returns a new ``(n, 28, 28)`` array.
+    """
+    images, masks, library = np.asarray(images, np.float32), np.asarray(masks, bool), np.asarray(library, np.float32)
+    if images.shape != masks.shape or images.shape[1:] != (28, 28) or library.ndim != 3 or library.shape[1:] != (28, 28):
+        raise ValueError(f"need images and masks of one shape (n, 28, 28) and a (m, 28, 28) library, got "
+                         f"{images.shape}, {masks.shape}, {library.shape}")
+    flat_lib = library.reshape(len(library), -1)
+    filled = images.copy()
+    flat_masks = masks.reshape(len(masks), -1)
+    patterns, which = np.unique(flat_masks, axis=0, return_inverse=True)
+    for k, observed in enumerate(patterns):
+        rows = np.flatnonzero(which.ravel() == k)
+        seen = images.reshape(len(images), -1)[rows][:, observed]
+        lib = flat_lib[:, observed]
+        dist = (lib**2).sum(1)[None] - 2.0 * seen @ lib.T  # + |seen|^2, the same for every candidate
+        nearest = library[np.argmin(dist, axis=1)]
+        filled[rows] = np.where(masks[rows], images[rows], nearest)
+    return filled
 
 
 def _fit_vae_grid(train: Any, latents: list[int], lambdas: list[float], lr: float, max_epochs: int,
@@ -649,6 +678,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         clean = test.images[idx]
         truth = test_truth[idx]
         occluded = np.where(masks, clean, 0.0).astype(np.float32)
+        # the figure's six rows: six different characters spread over the alphabet (the sorted test split
+        # starts with many copies of one character)
+        fig_labels = np.unique(test.labels[idx])
+        fig_labels = fig_labels[np.linspace(0, len(fig_labels) - 1, min(6, len(fig_labels))).astype(int)]
+        fig_js = {int(np.flatnonzero(test.labels[idx] == lab)[0]) for lab in fig_labels}
         recovered, completed, z_star, z_guess, cases = [], [], [], [], []
         with Timer() as t_occ:
             for j, i in enumerate(progress(range(len(idx)), config, "occluded inference")):
@@ -657,8 +691,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                 completed.append(res.completed)
                 z_star.append(res.z)
                 z_guess.append(res.z0)
-                if len(cases) < 6:
-                    cases.append({"clean": clean[j], "mask": masks[j], "result": res, "label": test.labels[idx][j]})
+                if j in fig_js:
+                    cases.append({"j": j, "clean": clean[j], "mask": masks[j], "result": res, "label": test.labels[idx][j]})
         recovered = np.asarray(recovered)
         completed = np.asarray(completed)
         # the earlier setting (eq. 3.16's full covariance refit from 20 samples, initial spread 0.5), for comparison
@@ -673,10 +707,16 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         pred_cmp = recognizer.predict(completed)
         pred_cmp_full = recognizer.predict(completed_full)
         pred_enc_cmp = recognizer.predict(np.where(masks, clean, enc_rec))
-        pred_ceiling = recognizer.predict(vae.reconstruct_images(clean))
+        clean_rec = vae.reconstruct_images(clean)
+        pred_ceiling = recognizer.predict(clean_rec)
+        # references for the completed image: the quadrant filled from the model's reconstruction of the
+        # *clean* letter (what the decoder could give if inference knew the hidden pixels), and from the
+        # training image nearest on the observed pixels (no model at all)
+        pred_fill_ceiling = recognizer.predict(np.where(masks, clean, clean_rec))
+        pred_nn = recognizer.predict(nearest_neighbour_fill(clean, masks, train.images))
         ok_clean = pred_clean == truth
-        for case, pr in zip(cases, pred_cmp):
-            case["pred"] = pr
+        for case in cases:
+            case["pred"] = pred_cmp[case.pop("j")]
         for case_name, pred in (("clean test image", pred_clean), ("occluded, no recovery", pred_occ),
                                 ("encoder guess only (iteration 0)", pred_enc), ("recovered by latent CEM", pred_rec),
                                 ("encoder guess, observed pixels kept", pred_enc_cmp),
@@ -690,10 +730,16 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                                     ("recovered by latent CEM, among clean-correct", pred_rec),
                                     ("encoder guess, observed pixels kept, among clean-correct", pred_enc_cmp),
                                     ("recovered by latent CEM, observed pixels kept, among clean-correct", pred_cmp),
-                                    ("as above, full-covariance CEM (init_std 0.5), among clean-correct", pred_cmp_full)):
+                                    ("as above, full-covariance CEM (init_std 0.5), among clean-correct", pred_cmp_full),
+                                    ("nearest training image on the observed pixels fills the quadrant (reference), "
+                                     "among clean-correct", pred_nn),
+                                    ("reconstruction of the clean image fills the quadrant (ceiling), among clean-correct",
+                                     pred_fill_ceiling)):
                 kept = int(np.sum(pred[ok_clean] == truth[ok_clean]))
                 lo, hi = wilson_interval(kept, int(ok_clean.sum()))
-                rows.append({"figure": "5.10", "method": "recognizer" if "no recovery" in case_name else "assoc-vae",
+                method = ("recognizer" if "no recovery" in case_name else
+                          "nearest neighbour" if case_name.startswith("nearest") else "assoc-vae")
+                rows.append({"figure": "5.10", "method": method,
                              "case": f"{case_name} [95% CI {lo:.3f}, {hi:.3f}]", "metric": "class kept (fraction)",
                              "value": kept / int(ok_clean.sum()), "sd": "", "n": int(ok_clean.sum())})
         ok_ceiling = pred_ceiling == truth
