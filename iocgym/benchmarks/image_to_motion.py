@@ -822,7 +822,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         "eta 1 on the squared error of the observed pixels, 20 iterations x 20 samples, diagonal Gaussian proposal "
         "with initial sd 1 around the encoder's guess (row 'full-covariance CEM': eq. 3.16's full refit with initial "
         "sd 0.5, the earlier setting, same seeds); "
-        "'ceiling' = the recognizer on the model's reconstruction of the unoccluded image; latent rows: a logistic "
+        "'ceiling' = the recognizer on the model's reconstruction of the unoccluded image ('fills the quadrant "
+        "(ceiling)': only its hidden quadrant pasted into the occluded image; 'nearest training image': the training "
+        "image closest on the observed pixels pasted the same way); latent rows: a logistic "
         "regression on the image-encoder means of the unoccluded training images, applied to the latents.",
         f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "
         "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
