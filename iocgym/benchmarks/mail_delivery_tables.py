@@ -74,9 +74,9 @@ make the hand chase itself), and the time.
   mode at 0.97 / 1.00, no better, so only Table 4.2 is compliant. Re-checking kappa on the
   900 N/m arm: 2 / 3 / 4 / 6 gave 43+45 / 43+42 / 43+42 / 42+42 (seeds 1+2), and on other layouts
   kappa 2 gave 40+43 against 42+42 for kappa 4; kappa 2 trades the R2 H0 hold for the yields, so
-  4 stays. Held out (never tuned on): seed 0 (the reported run) 38/45, seeds 3 / 4 / 5 38 / 41 /
-  42 (``docs/mail-delivery/tables/held-out-seeds/``), 159/180 pooled; the weak cells are R2 H0
-  (11/20) and R1 H2 (12/20). The persistent person stays at 35/45 on seed 0 with or without kappa; with a 500 N/m
+  4 stays. Held out (never tuned on): seed 0 (the reported run) 38/45, seeds 3 / 4 / 5 / 6 / 7
+  38 / 41 / 42 / 36 / 38 (``docs/mail-delivery/tables/held-out-seeds/``), 233/270 pooled; the
+  weak cells are R2 H0 (15/30), R1 H2 and R2 H1 (21/30 each), the others 29-30/30. The persistent person stays at 35/45 on seed 0 with or without kappa; with a 500 N/m
   arm its pull raised the yield cells only from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5:
   a person who never lets go drags the mail to the wrong box).
   ``robot_stiffness_42`` (N/m, ``None`` = the env's 1500 N/m) sets the Table 4.2 arm.
