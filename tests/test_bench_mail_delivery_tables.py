@@ -72,6 +72,17 @@ def test_small_run(tmp_path):
             assert 0 <= won <= n == 1
     with open(tmp_path / "table.csv") as fh:
         assert len(list(csv.DictReader(fh))) == len(res.rows)
+    # every rollout is recorded, and the recorded outcomes add up to the table's cells
+    with open(tmp_path / "rollouts.csv") as fh:
+        rollouts = list(csv.DictReader(fh))
+    assert len(rollouts) == 3 + 9  # quick: one layout per Table 4.1 mode, one trial per Table 4.2 cell
+    for r in own:
+        H = int(r["row"].split()[-1])
+        for R in range(3):
+            cell = [x for x in rollouts if x["part"] == "Table 4.2" and x["person_mode"] == str(H) and x["robot_mode"] == str(R)]
+            assert len(cell) == 1 and int(cell[0]["success"]) == int(r[f"col {R}"].split("/")[0])
+            assert int(cell[0]["success"]) == (cell[0]["executed"] == cell[0]["expected"])
+            assert cell[0]["expected"] == str(H if (R == 0) == (H == 0) else R)  # modes 1 and 2 share a via area
     assert (tmp_path / "fig_4_25_belief.png").exists() and (tmp_path / "fig_4_28_cost.png").exists()
     # the default protocol: the giving-up person, the outlier evidence, the compliant Table 4.2 arm
     assert any("'gives-up' preset" in n and "lets go after 0.4 s" in n for n in res.notes)

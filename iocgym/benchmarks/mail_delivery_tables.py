@@ -93,6 +93,10 @@ Figures: ``fig_4_25_belief.png`` (belief over time of the proposed approach, and
 cloner follows, Fig. 4.24-4.25), ``fig_4_28_cost.png`` (the learned cost over the workspace with
 mode, time and height collapsed, Fig. 4.28), ``rollout_mode{m}.gif`` (full runs only, needs
 offscreen rendering). Success rates of the 50-layout version come with Wilson 95 % intervals.
+``rollouts.csv`` has one row per rollout (:data:`ROLLOUT_COLUMNS`: the table part, method, robot
+and person mode, trial, layout seed, expected and executed mode, success, the first and last mode
+the robot followed and how often it switched), so that misses can be told apart (a yield that
+kept the robot's mode, a hold that switched, a delivery into no box; executed ``-1``).
 """
 
 from __future__ import annotations
@@ -103,7 +107,7 @@ from typing import Any
 import numpy as np
 
 from iocgym.benchmarks.common import (
-    BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, wilson_interval,
+    BenchmarkConfig, BenchmarkResult, Timer, atomic_write_text, finish, machine_note, progress, wilson_interval,
 )
 from iocgym.benchmarks.mail_delivery import _match_groups
 
@@ -387,6 +391,7 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
     examples: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
     times: dict[str, float] = {m: 0.0 for m in methods}
     counts: dict[str, int] = {m: 0 for m in methods}
+    records: list[dict[str, Any]] = []  # one per rollout: rollouts.csv
     for name in methods:
         c, _ = ctrl[name]
         for mode in range(3):
@@ -401,6 +406,8 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
                 times[name] += t.seconds
                 counts[name] += 1
                 wins41[name][mode, j] = r["executed"] == mode
+                records.append(_record("Table 4.1" if j < n41 else f"Table 4.1, {n50} more layouts", name, mode, None,
+                                       j if j < n41 else j - n41, s, mode, r))
                 if j == 0:
                     examples[name].append(r)
                 next(bar, None)
@@ -456,6 +463,7 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
                         options["layout"] = lay
                     r = c.rollout(env42, options, s, initial_group=int(np.flatnonzero(c.mode_of_group == R)[0]))
                     grid[H, R] += r["executed"] == expected
+                    records.append(_record("Table 4.2", name, R, H, j, s, expected, r))
                     if j == 0 and name == "Proposed Approach":
                         human_examples[(R, H)] = r
                     next(bar, None)
@@ -472,13 +480,15 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
     env.close()
     if env42 is not env:
         env42.close()
-    files = [_plot_beliefs(config, examples, human_examples, dt)]
+    files = [_write_records(config, records)]
+    files.append(_plot_beliefs(config, examples, human_examples, dt))
     files.append(_plot_cost(config, prop, examples, coarse=config.quick))
     if opts["gif"]:
         files += _write_gifs(config, examples.get("Proposed Approach", []))
     notes = [
         "Table 4.1: cells are col k = intended mode k; Table 4.2: rows H = the person's intended mode, "
-        "col R = the robot's initial mode (the thesis's layout).",
+        "col R = the robot's initial mode (the thesis's layout); rollouts.csv: every rollout (layout seed, expected "
+        "and executed mode, the modes the robot followed).",
         f"training: {len(finfo['demos'].labels['mode'])} demonstrations; clustering ARI vs true modes: random trees "
         f"{finfo['ari_proposed']:.2f} (proposed, {opts['n_trees']} trees), K-means {finfo['ari_cloner']:.2f} (cloner, "
         f"best of {opts['kmeans_init']}); fit {finfo['fit_proposed']:.1f} s / {finfo['fit_cloner']:.1f} s.",
@@ -523,6 +533,35 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
     notes.append(machine_note())
     columns = ["part", "method", "row", "col 0", "col 1", "col 2", "total", "s / rollout"]
     return BenchmarkResult(name="mail-delivery-tables", rows=rows, columns=columns, notes=notes, files=files)
+
+
+ROLLOUT_COLUMNS = ["part", "method", "robot_mode", "person_mode", "trial", "seed", "expected", "executed", "success",
+                   "followed_first", "followed_last", "switches"]
+
+
+def _record(part: str, method: str, robot_mode: int, person_mode: int | None, trial: int, seed: int, expected: int,
+            r: dict[str, Any]) -> dict[str, Any]:
+    """One row of ``rollouts.csv``: the rollout's setting, outcome and the modes the robot followed."""
+    followed = np.asarray(r["followed"], dtype=int)
+    return {"part": part, "method": method, "robot_mode": robot_mode,
+            "person_mode": "" if person_mode is None else person_mode, "trial": trial, "seed": seed,
+            "expected": expected, "executed": r["executed"], "success": int(r["executed"] == expected),
+            "followed_first": int(followed[0]), "followed_last": int(followed[-1]),
+            "switches": int(np.count_nonzero(np.diff(followed)))}
+
+
+def _write_records(config: BenchmarkConfig, records: list[dict[str, Any]]):
+    import csv
+    import io
+
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=ROLLOUT_COLUMNS)
+    writer.writeheader()
+    writer.writerows(records)
+    config.out.mkdir(parents=True, exist_ok=True)
+    path = config.out / "rollouts.csv"
+    atomic_write_text(path, buf.getvalue())
+    return path
 
 
 def _plot_beliefs(config: BenchmarkConfig, examples, human_examples, dt: float):
