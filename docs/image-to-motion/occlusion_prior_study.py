@@ -4,7 +4,9 @@ The package uses the VAE's own prior ``N(0, I)``. Measured here against priors f
 training images actually encode (a full-covariance GMM on the encoder means with 20 / 60 / 150
 components, and the aggregate posterior: the mixture of ``q(z | x_n)`` over 2,000 training
 images), with the same 20 x 20 diagonal CEM from the encoder's guess and eta 1; then the
-``N(0, I)`` completion re-encoded and decoded again 1-30 times (a fixed-point iteration). Only the training
+``N(0, I)`` completion with cycle-consistency terms (the latent's decoded motion or image,
+encoded again, should return to it), and re-encoded and decoded again 1-30 times (a fixed-point
+iteration). Only the training
 split is used: the AssocVAE (latent 16, lambda 1) early-stops on its group-wise validation split,
 the recognizer and the priors are fitted without those letters, and every validation letter gets a
 random quadrant blanked. Prints the fraction of the clean-correct letters whose completed image
@@ -61,12 +63,18 @@ def make_prior(kind):
     return aggregate
 
 
-def complete(prior, img, obs, seed, eta=1.0):
+def complete(prior, img, obs, seed, eta=1.0, w_motion=0.0, w_image=0.0):
     z0 = vae.encode_images(np.where(obs, img, 0.0).astype(np.float32)[None])[0][0]
     target = img[obs].astype(np.float64)
 
     def objective(Z):
-        return prior(Z) + eta * np.sum((vae.decode_images(Z)[:, obs].astype(np.float64) - target) ** 2, axis=1)
+        decoded = vae.decode_images(Z)
+        cost = prior(Z) + eta * np.sum((decoded[:, obs].astype(np.float64) - target) ** 2, axis=1)
+        if w_motion:  # the decoded motion, encoded again, should land on z
+            cost += w_motion * np.sum((vae.encode_motions(vae.decode_motions(Z))[0] - Z) ** 2, axis=1)
+        if w_image:  # the same through the decoded image
+            cost += w_image * np.sum((vae.encode_images(decoded)[0] - Z) ** 2, axis=1)
+        return cost
     cem = CrossEntropyMethod(n_samples=20, n_iter=20, eta=10.0, importance="soft", eig_floor=1e-4, random_state=seed)
     res = cem.minimize(objective, proposal=GaussianProposal(z0, 1.0, covariance_type="diag"))
     z = res.best_x if res.best_fun < res.fun else res.x
@@ -84,6 +92,14 @@ for kind in ("normal", "gmm20", "gmm60", "gmm150", "aggregate"):
     prior = make_prior(kind)
     completed[kind] = np.asarray([complete(prior, clean[j], masks[j], j) for j in range(len(idx))])
     print(kind, "class kept", kept(completed[kind]), f"{time.time() - t:.0f} s", flush=True)
+
+# cycle-consistency terms added to eq. 5.14 (N(0, I) prior)
+for w_motion, w_image in ((0.5, 0.0), (2.0, 0.0), (0.0, 0.5), (0.0, 2.0)):
+    t = time.time()
+    done = np.asarray([complete(make_prior("normal"), clean[j], masks[j], j, w_motion=w_motion, w_image=w_image)
+                       for j in range(len(idx))])
+    print(f"normal + motion cycle {w_motion:g} + image cycle {w_image:g} class kept", kept(done),
+          f"{time.time() - t:.0f} s", flush=True)
 
 # re-encoding the completed image: x_hidden <- decoder(encoder mean(x completed)), repeated
 x = completed["normal"]
