@@ -91,17 +91,22 @@ def atomic_write_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def atomic_write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> None:
+    """Write ``rows`` as CSV with the header ``columns`` (missing keys empty, extra keys dropped), atomically."""
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=list(columns), extrasaction="ignore")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({c: row.get(c, "") for c in columns})
+    atomic_write_text(path, buf.getvalue())
+
+
 def finish(result: BenchmarkResult, out: Path, echo: bool = True) -> BenchmarkResult:
     """Write ``table.md`` and ``table.csv`` under ``out`` and print the Markdown table."""
     out.mkdir(parents=True, exist_ok=True)
     text = result.markdown()
     atomic_write_text(out / "table.md", text)
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=list(result.columns), extrasaction="ignore")
-    writer.writeheader()
-    for row in result.rows:
-        writer.writerow({c: row.get(c, "") for c in result.columns})
-    atomic_write_text(out / "table.csv", buf.getvalue())
+    atomic_write_csv(out / "table.csv", result.rows, result.columns)
     result.files[:0] = [out / "table.md", out / "table.csv"]
     if echo:
         print(text)

@@ -264,13 +264,12 @@ def nearest_neighbour_fill(images: np.ndarray, masks: np.ndarray, library: np.nd
     if images.shape != masks.shape or images.shape[1:] != (28, 28) or library.ndim != 3 or library.shape[1:] != (28, 28):
         raise ValueError(f"need images and masks of one shape (n, 28, 28) and a (m, 28, 28) library, got "
                          f"{images.shape}, {masks.shape}, {library.shape}")
-    flat_lib = library.reshape(len(library), -1)
+    flat_images, flat_lib = images.reshape(len(images), -1), library.reshape(len(library), -1)
     filled = images.copy()
-    flat_masks = masks.reshape(len(masks), -1)
-    patterns, which = np.unique(flat_masks, axis=0, return_inverse=True)
+    patterns, which = np.unique(masks.reshape(len(masks), -1), axis=0, return_inverse=True)
     for k, observed in enumerate(patterns):
-        rows = np.flatnonzero(which.ravel() == k)
-        seen = images.reshape(len(images), -1)[rows][:, observed]
+        rows = np.flatnonzero(which.ravel() == k)  # ravel: the inverse's shape differs across numpy 2.x
+        seen = flat_images[rows][:, observed]
         lib = flat_lib[:, observed]
         dist = (lib**2).sum(1)[None] - 2.0 * seen @ lib.T  # + |seen|^2, the same for every candidate
         nearest = library[np.argmin(dist, axis=1)]

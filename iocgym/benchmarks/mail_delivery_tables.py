@@ -107,7 +107,7 @@ from typing import Any
 import numpy as np
 
 from iocgym.benchmarks.common import (
-    BenchmarkConfig, BenchmarkResult, Timer, atomic_write_text, finish, machine_note, progress, wilson_interval,
+    BenchmarkConfig, BenchmarkResult, Timer, atomic_write_csv, finish, machine_note, progress, wilson_interval,
 )
 from iocgym.benchmarks.mail_delivery import _match_groups
 
@@ -551,16 +551,8 @@ def _record(part: str, method: str, robot_mode: int, person_mode: int | None, tr
 
 
 def _write_records(config: BenchmarkConfig, records: list[dict[str, Any]]):
-    import csv
-    import io
-
-    buf = io.StringIO()
-    writer = csv.DictWriter(buf, fieldnames=ROLLOUT_COLUMNS)
-    writer.writeheader()
-    writer.writerows(records)
-    config.out.mkdir(parents=True, exist_ok=True)
     path = config.out / "rollouts.csv"
-    atomic_write_text(path, buf.getvalue())
+    atomic_write_csv(path, records, ROLLOUT_COLUMNS)
     return path
 
 
