@@ -15,7 +15,7 @@ import torch
 from scipy.stats import multivariate_normal
 
 from iocgym.agents import ImageToMotion, make
-from iocgym.agents.assoc_vae import AssocVAE, kl_to_standard_normal, symmetric_kl
+from iocgym.agents.assoc_vae import AssocVAE, kl_divergence, kl_to_standard_normal, quadrant_keep_masks, symmetric_kl
 from iocgym.core.rbf import RBFBasis
 from iocgym.datasets.letters import render_image
 
@@ -63,6 +63,12 @@ def test_symmetric_kl_closed_form_and_monte_carlo():
     assert torch.allclose(symmetric_kl(*t, *t), torch.zeros(4, dtype=torch.float64))
     swapped = symmetric_kl(torch.tensor(mu2), torch.tensor(lv2), torch.tensor(mu1), torch.tensor(lv1)).numpy()
     np.testing.assert_allclose(swapped, got)
+    # the one-way KL (occlusion_weight's term) against the same closed form; its two directions sum to the symmetric one
+    one_way = kl_divergence(*(torch.tensor(a) for a in (mu1, lv1, mu2, lv2))).numpy()
+    np.testing.assert_allclose(one_way, [_kl_full(mu1[i], np.diag(np.exp(lv1[i])), mu2[i], np.diag(np.exp(lv2[i])))
+                                         for i in range(4)], rtol=1e-10)
+    other_way = kl_divergence(*(torch.tensor(a) for a in (mu2, lv2, mu1, lv1))).numpy()
+    np.testing.assert_allclose(one_way + other_way, got, rtol=1e-10)
     # KL to N(0, I) against the full-matrix closed form
     kl0 = kl_to_standard_normal(torch.tensor(mu1), torch.tensor(lv1)).numpy()
     np.testing.assert_allclose(kl0, [_kl_full(mu1[i], np.diag(np.exp(lv1[i])), np.zeros(k), np.eye(k))
@@ -254,3 +260,50 @@ def test_early_stopping_on_reconstruction_and_cross_prediction(data):
     # the restored epoch minimizes image BCE + motion NLL + image -> motion NLL (eq. 5.13) on validation
     score = h["val_image_bce"] + 0.5 * 147 * (h["val_motion_mse"] + h["val_cross_motion_mse"]) / m.motion_std**2
     assert m.n_epochs_ == 8 and m.best_epoch_ == int(np.argmin(score))
+
+
+def test_quadrant_masks_blank_each_quarter_once():
+    keep = quadrant_keep_masks().numpy().reshape(4, 28, 28)
+    assert set(np.unique(keep)) == {0.0, 1.0}
+    np.testing.assert_array_equal((1 - keep).sum(axis=0), np.ones((28, 28)))  # the four hidden parts tile the image
+    for q, (rows, cols) in enumerate([(slice(0, 14), slice(0, 14)), (slice(0, 14), slice(14, 28)),
+                                      (slice(14, 28), slice(0, 14)), (slice(14, 28), slice(14, 28))]):
+        assert keep[q][rows, cols].sum() == 0 and keep[q].sum() == 784 - 196
+
+
+def test_occlusion_weight_trains_the_encoder_for_occluded_input(data):
+    """The term is KL[q(z|x) || q(z|x_obs)] with the clean side fixed, and it does what it is for: the
+    encoding of an occluded held-out image moves towards the encoding of the same image unoccluded."""
+    (X, M, _), (Xt, _, _) = data
+    with pytest.raises(ValueError, match="occlusion_weight"):
+        AssocVAE(occlusion_weight=-1.0).fit(X[:10], M[:10])
+    kw = dict(latent_dim=4, image_hidden=(128, 64), motion_hidden=(64, 32), lr=2e-3, max_epochs=40, patience=8,
+              n_threads=1, random_state=0)
+    plain, trained = AssocVAE(**kw).fit(X, M), AssocVAE(**kw, occlusion_weight=3.0).fit(X, M)
+    # the extra term, evaluated by hand for a fixed draw of quadrants, and where its gradient goes
+    net = trained.net_
+    xv = torch.from_numpy(Xt[:16].reshape(16, -1))
+    gen = torch.Generator().manual_seed(5)
+    terms = trained._loss_terms(net, xv, torch.from_numpy(trained._scale(M[:16])), gen)
+    gen = torch.Generator().manual_seed(5)
+    torch.randn((16, 4), generator=gen), torch.randn((16, 4), generator=gen)  # the reparameterization draws
+    quadrant = torch.randint(0, 4, (16,), generator=gen)
+    (mu, lv), (mu_o, lv_o) = net.encode_image(xv), net.encode_image(xv * quadrant_keep_masks()[quadrant])
+    expected = [_kl_full(*(t[i].detach().double().numpy() for t in (mu,)), np.diag(np.exp(lv[i].detach().double().numpy())),
+                         mu_o[i].detach().double().numpy(), np.diag(np.exp(lv_o[i].detach().double().numpy())))
+                for i in range(16)]
+    np.testing.assert_allclose(terms["occlusion"].detach().numpy(), expected, rtol=1e-4, atol=1e-4)
+    net.zero_grad()
+    terms["occlusion"].sum().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.image_encoder.parameters())
+    for part in (net.image_decoder, net.motion_encoder, net.motion_decoder):
+        assert all(p.grad is None or p.grad.abs().sum() == 0 for p in part.parameters())
+    # held-out images, every quadrant: the occluded encoding is closer to the clean one after training for it
+    occluded = (Xt.reshape(len(Xt), 1, -1) * quadrant_keep_masks().numpy()[None]).reshape(-1, 28, 28)
+    gaps = {}
+    for name, m in (("plain", plain), ("trained", trained)):
+        mu_c, lv_c = m.encode_images(np.repeat(Xt, 4, axis=0))
+        mu_q, lv_q = m.encode_images(occluded)
+        gaps[name] = float(kl_divergence(*(torch.from_numpy(a) for a in (mu_c, lv_c, mu_q, lv_q))).mean())
+    assert gaps["trained"] < 0.5 * gaps["plain"], gaps
+    assert trained.get_params()["occlusion_weight"] == 3.0 and plain.occlusion_weight == 0.0

@@ -188,6 +188,9 @@ def test_quick_run(quick_run):
     assert all(final[k] <= initial[k] + 1e-9 for k in final)
     fractions = [r["value"] for r in result.rows if "fraction" in r["metric"]]
     assert fractions and all(0.0 <= f <= 1.0 for f in fractions)
+    # the occlusion-trained model (option occlusion_weight, default 3) has its error, ratio and class-kept rows
+    occ = {r["metric"] for r in result.rows if r["method"].startswith("assoc-vae, occlusion-trained encoder (weight 3)")}
+    assert {"test motion error", "error ratio", "class kept (fraction)"} <= occ
 
 
 def test_bad_options(tmp_path):
@@ -196,6 +199,9 @@ def test_bad_options(tmp_path):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"latent": "2"}))
     with pytest.raises(ValueError, match="novel symbol"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"symbols": "circle"}))
+    for bad in ("-1", "lots"):
+        with pytest.raises(ValueError, match="occlusion_weight must be a number >= 0"):
+            module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"occlusion_weight": bad}))
     with pytest.raises(ValueError, match="ImageToMotion"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["assoc-vae", "svr"]))
 

@@ -19,6 +19,10 @@ Note: eq. 5.11 as printed omits the constant ``-k`` (``k`` the latent size) of t
 KL divergence; :func:`symmetric_kl` returns the true divergence (zero for identical encodings),
 which has the same gradients.
 
+Beyond the thesis, ``occlusion_weight > 0`` also trains the image encoder on quadrant-occluded
+copies of the training images (``KL[q(z | x_v) || q(z | x_v^{obs})]``, the clean encoding held
+fixed), the starting guess of eq. 5.14.
+
 Inference (eq. 5.13): ``image -> mu_v(image) -> motion decoder``, batched (:meth:`AssocVAE.predict`).
 Occluded input (5.4.2, eq. 5.14): :meth:`AssocVAE.infer_occluded` searches the latent by the
 cross-entropy method for ``argmin -log p_0(z) + eta ||x_v^{obs}(z) - x~_v^{obs}||^2`` starting from
@@ -41,7 +45,7 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["AssocVAE", "OcclusionResult", "symmetric_kl", "kl_to_standard_normal"]
+__all__ = ["AssocVAE", "OcclusionResult", "symmetric_kl", "kl_divergence", "kl_to_standard_normal"]
 
 IMAGE_SIDE = 28
 IMAGE_DIM = IMAGE_SIDE * IMAGE_SIDE
@@ -51,6 +55,22 @@ MOTION_DIM = 147
 def kl_to_standard_normal(mu: torch.Tensor, logvar: torch.Tensor) -> torch.Tensor:
     """``KL[N(mu, diag e^logvar) || N(0, I)]`` per row (eq. 5.9's regularizer), summed over the latent."""
     return 0.5 * torch.sum(mu.pow(2) + logvar.exp() - 1.0 - logvar, dim=-1)
+
+
+def kl_divergence(mu1: torch.Tensor, logvar1: torch.Tensor, mu2: torch.Tensor, logvar2: torch.Tensor) -> torch.Tensor:
+    """``KL[N(mu1, diag e^logvar1) || N(mu2, diag e^logvar2)]`` per row, summed over the latent."""
+    return 0.5 * torch.sum(logvar2 - logvar1 + (logvar1.exp() + (mu1 - mu2).pow(2)) / logvar2.exp() - 1.0, dim=-1)
+
+
+def quadrant_keep_masks() -> torch.Tensor:
+    """``(4, 784)`` float masks, 0 on one 14 x 14 quadrant (row-major: top-left, top-right, bottom-left,
+    bottom-right) and 1 elsewhere: the random-quartile occlusion of 5.6.5."""
+    keep = torch.ones(4, IMAGE_SIDE, IMAGE_SIDE)
+    half = IMAGE_SIDE // 2
+    for q in range(4):
+        r, c = divmod(q, 2)
+        keep[q, half * r:half * (r + 1), half * c:half * (c + 1)] = 0.0
+    return keep.reshape(4, IMAGE_DIM)
 
 
 def symmetric_kl(mu1: torch.Tensor, logvar1: torch.Tensor, mu2: torch.Tensor, logvar2: torch.Tensor) -> torch.Tensor:
@@ -72,6 +92,9 @@ def _mlp(sizes: list[int]) -> nn.Sequential:
         if i < len(sizes) - 2:
             layers.append(nn.ReLU())
     return nn.Sequential(*layers)
+
+
+_QUADRANT_KEEP = quadrant_keep_masks()
 
 
 class _AssocNet(nn.Module):
@@ -157,6 +180,17 @@ class AssocVAE:
         validation_fraction: share of the training data held out for early stopping (whole
             ``groups`` when :meth:`fit` gets them).
         weight_decay: Adam weight decay.
+        occlusion_weight: beyond the thesis (0 = eq. 5.12 exactly): every minibatch image is also
+            encoded with a random quadrant blanked (the occlusion of 5.6.5), and
+            ``occlusion_weight * KL[q(z | x_v) || q(z | x_v^{obs})]`` is added to the loss, the clean
+            encoding held fixed (no gradient), so that the encoder's guess for an occluded image,
+            where :meth:`infer_occluded` starts eq. 5.14, is trained rather than extrapolated. On
+            the group-wise validation split of the UJI training letters (829 letters x 4 quadrants,
+            latent 16, lambda 1) weight 3 raised the class kept by the completed image from 81.4 %
+            to 84.4 % and the validation motion error from 0.428 to 0.457: the one image encoder
+            serves both inputs (``docs/image-to-motion/occlusion_encoder_study.py``); on the
+            ``image-to-motion`` test split 81.9 % against 80.0 %, at error 0.441 against 0.427. The
+            term is part of the ``"loss"`` early-stopping score.
         n_threads: torch intra-op threads during fit/predict (``None``: leave torch's setting).
         progress: show a tqdm bar over epochs with the losses.
         random_state: seed of the initialization, the validation split, the minibatches and
@@ -184,6 +218,7 @@ class AssocVAE:
         early_stopping: str = "loss",
         validation_fraction: float = 0.1,
         weight_decay: float = 0.0,
+        occlusion_weight: float = 0.0,
         n_threads: int | None = None,
         progress: bool = False,
         random_state: int | None = 0,
@@ -201,14 +236,15 @@ class AssocVAE:
         self.early_stopping = early_stopping
         self.validation_fraction = validation_fraction
         self.weight_decay = weight_decay
+        self.occlusion_weight = occlusion_weight
         self.n_threads = n_threads
         self.progress = progress
         self.random_state = random_state
 
     # ------------------------------------------------------------------ parameters
     _PARAMS = ("latent_dim", "assoc_weight", "image_hidden", "motion_hidden", "motion_std", "motion_scaling", "lr", "batch_size",
-               "max_epochs", "patience", "early_stopping", "validation_fraction", "weight_decay", "n_threads", "progress",
-               "random_state")
+               "max_epochs", "patience", "early_stopping", "validation_fraction", "weight_decay", "occlusion_weight",
+               "n_threads", "progress", "random_state")
 
     def get_params(self, deep: bool = True) -> dict[str, Any]:
         """The constructor arguments (scikit-learn convention)."""
@@ -244,6 +280,8 @@ class AssocVAE:
             raise ValueError(f"patience must be a positive integer, got {self.patience!r}")
         if self.early_stopping not in EARLY_STOPPING:
             raise ValueError(f"early_stopping must be one of {EARLY_STOPPING}, got {self.early_stopping!r}")
+        if not (np.isfinite(self.occlusion_weight) and self.occlusion_weight >= 0):
+            raise ValueError(f"occlusion_weight must be >= 0 and finite, got {self.occlusion_weight!r}")
         if not 0 < self.validation_fraction < 1:
             raise ValueError(f"validation_fraction must be in (0, 1), got {self.validation_fraction!r}")
 
@@ -300,11 +338,18 @@ class AssocVAE:
         kl_m = kl_to_standard_normal(mu_m, lv_m)
         assoc = symmetric_kl(mu_v, lv_v, mu_m, lv_m)
         total = kl_v + bce + kl_m + nll_m + float(self.assoc_weight) * assoc
-        return {"total": total, "bce": bce, "motion_sq": sq, "kl_v": kl_v, "kl_m": kl_m, "assoc": assoc,
-                "mu_v": mu_v}
+        terms = {"bce": bce, "motion_sq": sq, "kl_v": kl_v, "kl_m": kl_m, "assoc": assoc, "mu_v": mu_v}
+        if self.occlusion_weight:
+            quadrant = torch.randint(0, 4, (xv.shape[0],), generator=gen)
+            mu_o, lv_o = net.encode_image(xv * _QUADRANT_KEEP[quadrant])
+            terms["occlusion"] = kl_divergence(mu_v.detach(), lv_v.detach(), mu_o, lv_o)
+            total = total + float(self.occlusion_weight) * terms["occlusion"]
+        terms["total"] = total
+        return terms
 
     def loss(self, images: np.ndarray, motions: np.ndarray, sample: bool = True) -> torch.Tensor:
-        """The mean objective of eq. 5.12 on a batch, as a differentiable torch scalar (fitted model)."""
+        """The mean objective of eq. 5.12 on a batch (plus the occlusion term when ``occlusion_weight > 0``),
+        as a differentiable torch scalar (fitted model)."""
         self._check_fitted()
         xv = torch.from_numpy(self._check_images(images))
         xm = torch.from_numpy(self._scale(self._check_motions(motions)))
@@ -511,7 +556,12 @@ class AssocVAE:
         quadrant filled from the reconstruction of the *clean* letter keeps 88.2 % against 80.0 %
         for this search; the observed three quarters leave the hidden one ambiguous. Priors fitted
         to the training encodings instead of ``N(0, I)`` did worse on validation
-        (``docs/image-to-motion/occlusion_prior_study.py``).
+        (``docs/image-to-motion/occlusion_prior_study.py``). The start matters more than the prior:
+        the plain encoder has never seen a blanked quadrant, and a model fitted with
+        ``occlusion_weight > 0`` (its encoder also trained on occluded copies) starts from a guess
+        that alone keeps about as much as the search from the plain guess, and the search then
+        adds about a point (validation: 83.8 % guess, 84.4 % search at weight 3, against 75.7 % and 81.4 %;
+        ``docs/image-to-motion/occlusion_encoder_study.py``).
 
         The thesis writes the observed-pixel term as an unsquared norm. The squared one is kept
         (a Gaussian observation model, smooth at a perfect match) because the choice was measured

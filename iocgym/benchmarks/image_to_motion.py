@@ -64,7 +64,13 @@ NLL; on the n_per_char=40 set the three restore models with validation image BCE
 and image -> motion MSE 0.479 / 0.513 / 0.491: training longer only overfits), ``patience`` (30;
 quick the agent's 6), ``motion_std`` (sigma of the Gaussian motion decoder in scaled units, 0.3:
 with latent 8 / 16, lambda 1, validation image BCE 203 / 197 at 0.1, 186 / 183 at 0.3, 173 (latent
-8) at 1.0, and image -> motion MSE 0.479 / 0.453, 0.476 / 0.442, 0.523: 0.3 is best or close on both), ``posterior_iter`` (20; quick 6), ``symbols``
+8) at 1.0, and image -> motion MSE 0.479 / 0.453, 0.476 / 0.442, 0.523: 0.3 is best or close on both),
+``occlusion_weight`` (3; 0 skips it: a second AssocVAE with the selected latent size and lambda and
+:class:`~iocgym.agents.assoc_vae.AssocVAE`'s ``occlusion_weight`` - its image encoder also trained
+on quadrant-occluded training images, beyond the thesis - is scored on the same test letters, the
+same occlusions and the same CEM seeds: its Fig. 5.9 error and its Fig. 5.10 class kept, the
+trade-off between the two; weight 3 was the best of 1 / 3 / 10 / 30 on the validation split of the
+training letters, ``docs/image-to-motion/occlusion_encoder_study.py``), ``posterior_iter`` (20; quick 6), ``symbols``
 (comma list of novel symbols; quick ``square``), ``posterior_gmms`` (also seed the posterior
 optimization with every GMM; true, quick false), ``torch_threads`` (1).
 """
@@ -84,7 +90,8 @@ DESCRIPTION = "Ch. 5.6: associative VAE vs GMMs: image -> Baxter motion, occlude
 PROTOCOL = "ImageToMotion"
 DEFAULT_AGENTS = ["assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag-pca"]
 OPTIONS = ("dataset", "redraw", "refit_ridge", "n_per_char", "chars", "data_home", "latent_grid", "lambda_grid", "lr", "max_epochs", "n_occluded",
-           "recognizer_epochs", "early_stopping", "patience", "motion_std", "posterior_iter", "symbols", "posterior_gmms", "torch_threads")
+           "recognizer_epochs", "early_stopping", "patience", "motion_std", "occlusion_weight", "posterior_iter", "symbols",
+           "posterior_gmms", "torch_threads")
 COLUMNS = ["figure", "method", "case", "metric", "value", "sd", "n"]
 QUICK_CHARS = "aos2"
 CHECKPOINTS = (3, 8, 13, 18)
@@ -544,6 +551,13 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     rec_epochs = int(o.get("recognizer_epochs", 4 if quick else 30))
     stop_on = str(o.get("early_stopping", "loss"))
     motion_std = float(o.get("motion_std", 0.3))
+    try:
+        occ_weight = float(o.get("occlusion_weight", 3.0))
+    except (TypeError, ValueError):
+        occ_weight = float("nan")
+    if not (np.isfinite(occ_weight) and occ_weight >= 0):
+        raise ValueError(f"occlusion_weight must be a number >= 0 (0 skips the occlusion-trained model), "
+                         f"got {o['occlusion_weight']!r}")
     patience = int(o["patience"]) if "patience" in o else (None if quick else 30)
     post_iter = int(o.get("posterior_iter", 6 if quick else 20))
     threads = int(o.get("torch_threads", 1))
@@ -741,6 +755,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                 rows.append({"figure": "5.10", "method": method,
                              "case": f"{case_name} [95% CI {lo:.3f}, {hi:.3f}]", "metric": "class kept (fraction)",
                              "value": kept / int(ok_clean.sum()), "sd": "", "n": int(ok_clean.sum())})
+        if occ_weight > 0:
+            rows += _occlusion_trained_rows(vae, occ_weight, train, test, clean, masks, truth, ok_clean, recognizer, seed,
+                                            errors[best_gmm].mean() if gmm_names else None)
         ok_ceiling = pred_ceiling == truth
         if ok_ceiling.any():
             rows.append({"figure": "5.10", "method": "assoc-vae", "case": "recovered, among clean-reconstruction-correct",
@@ -824,7 +841,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         "'ceiling' = the recognizer on the model's reconstruction of the unoccluded image ('fills the quadrant "
         "(ceiling)': only its hidden quadrant pasted into the occluded image; 'nearest training image': the training "
         "image closest on the observed pixels pasted the same way); latent rows: a logistic "
-        "regression on the image-encoder means of the unoccluded training images, applied to the latents.",
+        "regression on the image-encoder means of the unoccluded training images, applied to the latents."
+        + (f" 'occlusion-trained encoder' rows (beyond the thesis): a second AssocVAE with the selected latent size "
+           f"and lambda and AssocVAE(occlusion_weight={occ_weight:g}), its image encoder also trained on training "
+           "images with a random quadrant blanked, scored on the same letters, occlusions and CEM seeds."
+           if occ_weight > 0 else ""),
         f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "
         "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
         "latent encoding for 'assoc-vae latent' (20 samples); cost = sum of squared pixel errors of the kinematically drawn "
@@ -836,6 +857,42 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                      f"{max_epochs} epochs max, {n_occ} occluded letters, {post_iter} posterior iterations on {symbols}.")
     result = BenchmarkResult("image-to-motion", rows, COLUMNS, notes, files)
     return finish(result, config.out)
+
+
+def _occlusion_trained_rows(vae: Any, weight: float, train: Any, test: Any, clean: np.ndarray, masks: np.ndarray,
+                            truth: np.ndarray, ok_clean: np.ndarray, recognizer: Any, seed: int,
+                            best_gmm_error: float | None) -> list[dict[str, Any]]:
+    """Fig. 5.9 / 5.10 rows of an AssocVAE like ``vae`` but trained with ``occlusion_weight=weight``."""
+    model = type(vae)(**{**vae.get_params(), "occlusion_weight": weight}).fit(train.images, train.motions,
+                                                                             groups=train.groups)
+    from iocgym.datasets.image_motion import motions_to_joints
+
+    method = f"assoc-vae, occlusion-trained encoder (weight {weight:g})"
+    pred = model.predict(test.images)
+    err = np.linalg.norm(pred - test.motions, axis=1)
+    jerr = np.sqrt(np.mean((motions_to_joints(pred) - motions_to_joints(test.motions)) ** 2, axis=(1, 2)))
+    rows = [{"figure": "5.9", "method": method, "case": f"latent {model.latent_dim}, lambda {model.assoc_weight:g}",
+             "metric": "test motion error", "value": float(err.mean()), "sd": float(err.std()), "n": len(test)},
+            {"figure": "5.9", "method": method, "case": "", "metric": "test joint-trajectory RMS error (rad)",
+             "value": float(jerr.mean()), "sd": float(jerr.std()), "n": len(test)},
+            {"figure": "5.9", "method": method, "case": "", "metric": "fit time (s)", "value": model.fit_time_s_,
+             "sd": "", "n": len(train)}]
+    if best_gmm_error is not None:
+        rows.append({"figure": "5.9", "method": method, "case": "vs best GMM", "metric": "error ratio",
+                     "value": float(err.mean() / best_gmm_error), "sd": "", "n": len(test)})
+    results = [model.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, random_state=seed + j)
+               for j in range(len(clean))]
+    guess_fill = np.where(masks, clean, model.decode_images(np.asarray([r.z0 for r in results])).reshape(clean.shape))
+    n_ok = int(ok_clean.sum())
+    for case_name, images in (("encoder guess, observed pixels kept", guess_fill),
+                              ("recovered by latent CEM, observed pixels kept", np.asarray([r.completed for r in results]))):
+        if n_ok:
+            kept = int(np.sum(recognizer.predict(images)[ok_clean] == truth[ok_clean]))
+            lo, hi = wilson_interval(kept, n_ok)
+            rows.append({"figure": "5.10", "method": method,
+                         "case": f"{case_name}, among clean-correct [95% CI {lo:.3f}, {hi:.3f}]",
+                         "metric": "class kept (fraction)", "value": kept / n_ok, "sd": "", "n": n_ok})
+    return rows
 
 
 def _params(factory: Any) -> Any:
