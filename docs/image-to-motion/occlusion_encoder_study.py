@@ -9,7 +9,7 @@ image (unobserved pixels = background), an input the encoder never saw in traini
   says how ambiguous the hidden part is); its input is the occluded image, or the occluded image and
   the mask (``+mask``), from scratch or started from the AssocVAE's image encoder (``init``).
   The CEM then starts at its guess, with the ``N(0, I)`` prior of eq. 5.14 or with ``q_occ`` itself
-  as ``p_0`` (``prior q_occ``).
+  as ``p_0`` (``prior q_occ``; also for the shared encoder at weight 3).
 - ``shared``: the AssocVAE's own image encoder trained on occluded copies as well (an extra term of
   eq. 5.12, weight ``w``: ``KL[q(z | x) || q(z | x_obs)]`` with the clean side held fixed, the
   package's ``AssocVAE(occlusion_weight=w)``, or the symmetric KL of eq. 5.11 between the two
@@ -20,7 +20,7 @@ Only the training split is used: the AssocVAE (latent 16, lambda 1, the benchmar
 early-stops on its group-wise validation split, the recognizer and the occlusion encoders are fitted
 without those letters, and each of the 829 validation letters is scored with each of its four
 quadrants blanked (4 x 700 clean-correct cases). Prints the fraction of the clean-correct cases
-whose completed image keeps its class (the results: ``occlusion_encoder.md``). About 11 min on 2
+whose completed image keeps its class (the results: ``occlusion_encoder.md``). About 12 min on 2
 cores once the data set is cached:
 
     IOCGYM_DATA=../shared/datasets python docs/image-to-motion/occlusion_encoder_study.py
@@ -166,7 +166,9 @@ for label, kw in [("separate", {}), ("separate +mask", {"with_mask": True}), ("s
     score(label, vae, fit_occlusion_encoder(vae, train.images, enc_tr, enc_va, **kw), ("normal", "q_occ"))
 for w in (1.0, 3.0, 10.0, 30.0):  # the package's option
     shared = av.AssocVAE(**SETTINGS, occlusion_weight=w).fit(train.images, train.motions, groups=train.groups)
-    score(f"shared forward w {w:g} (AssocVAE(occlusion_weight={w:g}))", shared)
+    own_encoder = (lambda model: lambda x, m: model.net_.encode_image(x * m))(shared)  # q(z | x_obs) as p_0 too
+    score(f"shared forward w {w:g} (AssocVAE(occlusion_weight={w:g}))", shared, own_encoder if w == 3.0 else None,
+          ("normal", "q_occ") if w == 3.0 else ("normal",))
 shared = SymmetricOcclusionVAE(**SETTINGS)
 shared.weight = 1.0
 score("shared symmetric w 1", shared.fit(train.images, train.motions, groups=train.groups))
