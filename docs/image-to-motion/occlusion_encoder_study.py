@@ -34,21 +34,14 @@ import torch
 from iocgym.agents import assoc_vae as av
 from iocgym.benchmarks.image_to_motion import LetterRecognizer, merge_same_shape
 from iocgym.core.cem import CrossEntropyMethod, GaussianProposal
-from iocgym.datasets.image_motion import load_image_motion
+from iocgym.datasets.image_motion import load_image_motion, quadrant_masks
 from torch import nn
 
 torch.set_num_threads(2)
-QUADRANTS = np.ones((4, 28, 28), bool)
-for q in range(4):
-    QUADRANTS[q, 14 * (q // 2):14 * (q // 2 + 1), 14 * (q % 2):14 * (q % 2 + 1)] = False
-QMASK = torch.from_numpy(QUADRANTS.reshape(4, 784).astype(np.float32))
+QUADRANTS = quadrant_masks()  # (4, 28, 28), True = observed
+QMASK = av.quadrant_keep_masks()  # the same as (4, 784) float rows
 SETTINGS = dict(latent_dim=16, assoc_weight=1.0, lr=1e-3, max_epochs=300, n_threads=2, random_state=0,
                 early_stopping="loss", motion_std=0.3, patience=30)
-
-
-def kl_diag(mu_p, lv_p, mu_q, lv_q):
-    """KL[N(mu_p, e^lv_p) || N(mu_q, e^lv_q)] per row."""
-    return 0.5 * (lv_q - lv_p + (lv_p.exp() + (mu_p - mu_q) ** 2) / lv_q.exp() - 1).sum(-1)
 
 
 class SymmetricOcclusionVAE(av.AssocVAE):
@@ -92,12 +85,12 @@ def fit_occlusion_encoder(vae, images, tr, va, with_mask=False, init=False, lr=1
         for s in range(0, len(perm), 64):
             b = perm[s:s + 64]
             mu, lv = enc(X[b], QMASK[torch.randint(0, 4, (len(b),), generator=gen)])
-            loss = kl_diag(mu_c[b], lv_c[b], mu, lv).mean()
+            loss = av.kl_divergence(mu_c[b], lv_c[b], mu, lv).mean()
             opt.zero_grad()
             loss.backward()
             opt.step()
         with torch.no_grad():
-            v = float(kl_diag(mu_c[va], lv_c[va], *enc(X[va], m_va)).mean())
+            v = float(av.kl_divergence(mu_c[va], lv_c[va], *enc(X[va], m_va)).mean())
         if not np.isfinite(best) or v < best:
             best, state, waited = v, copy.deepcopy(enc.state_dict()), 0
         else:

@@ -45,6 +45,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from iocgym.datasets.image_motion import quadrant_masks
+
 __all__ = ["AssocVAE", "OcclusionResult", "symmetric_kl", "kl_divergence", "kl_to_standard_normal"]
 
 IMAGE_SIDE = 28
@@ -63,14 +65,9 @@ def kl_divergence(mu1: torch.Tensor, logvar1: torch.Tensor, mu2: torch.Tensor, l
 
 
 def quadrant_keep_masks() -> torch.Tensor:
-    """``(4, 784)`` float masks, 0 on one 14 x 14 quadrant (row-major: top-left, top-right, bottom-left,
-    bottom-right) and 1 elsewhere: the random-quartile occlusion of 5.6.5."""
-    keep = torch.ones(4, IMAGE_SIDE, IMAGE_SIDE)
-    half = IMAGE_SIDE // 2
-    for q in range(4):
-        r, c = divmod(q, 2)
-        keep[q, half * r:half * (r + 1), half * c:half * (c + 1)] = 0.0
-    return keep.reshape(4, IMAGE_DIM)
+    """``(4, 784)`` float masks, 0 on one 14 x 14 quadrant and 1 elsewhere: the random-quartile
+    occlusion of 5.6.5 (:func:`iocgym.datasets.image_motion.quadrant_masks` as float rows)."""
+    return torch.from_numpy(quadrant_masks().reshape(4, IMAGE_DIM).astype(np.float32))
 
 
 def symmetric_kl(mu1: torch.Tensor, logvar1: torch.Tensor, mu2: torch.Tensor, logvar2: torch.Tensor) -> torch.Tensor:

@@ -251,12 +251,10 @@ class LetterRecognizer:
 
 def occlusion_masks(n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """``n`` random quadrant occlusions: ``(n, 28, 28)`` bool masks (True = observed) and the quadrants 0-3."""
+    from iocgym.datasets.image_motion import quadrant_masks
+
     quad = rng.integers(0, 4, n)
-    masks = np.ones((n, 28, 28), dtype=bool)
-    for i, q in enumerate(quad):
-        r, c = divmod(int(q), 2)
-        masks[i, 14 * r:14 * (r + 1), 14 * c:14 * (c + 1)] = False
-    return masks, quad
+    return quadrant_masks()[quad], quad
 
 
 def nearest_neighbour_fill(images: np.ndarray, masks: np.ndarray, library: np.ndarray) -> np.ndarray:
@@ -624,16 +622,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         errors: dict[str, np.ndarray] = {}
         test_joints = motions_to_joints(test.motions)
         for name, m in models.items():
-            pred = m.predict(test.images)
-            errors[name] = np.linalg.norm(pred - test.motions, axis=1)
-            jerr = np.sqrt(np.mean((motions_to_joints(pred) - test_joints) ** 2, axis=(1, 2)))
             batched, single = _latency(m, test.images)
             sel = (f"latent {vae.latent_dim}, lambda {vae.assoc_weight:g}" if name == "assoc-vae"
                    else f"K={getattr(m, 'n_components_', '?')}")
-            rows.append({"figure": "5.9", "method": name, "case": sel, "metric": "test motion error",
-                         "value": float(errors[name].mean()), "sd": float(errors[name].std()), "n": len(test)})
-            rows.append({"figure": "5.9", "method": name, "case": "", "metric": "test joint-trajectory RMS error (rad)",
-                         "value": float(jerr.mean()), "sd": float(jerr.std()), "n": len(test)})
+            errors[name], error_rows = _motion_error_rows(name, sel, m.predict(test.images), test.motions, test_joints)
+            rows += error_rows
             rows.append({"figure": "5.9", "method": name, "case": "", "metric": "fit time (s)", "value": fit_time[name],
                          "sd": "", "n": len(train)})
             rows.append({"figure": "5.9", "method": name, "case": "batched / single image",
@@ -748,16 +741,12 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                                      "among clean-correct", pred_nn),
                                     ("reconstruction of the clean image fills the quadrant (ceiling), among clean-correct",
                                      pred_fill_ceiling)):
-                kept = int(np.sum(pred[ok_clean] == truth[ok_clean]))
-                lo, hi = wilson_interval(kept, int(ok_clean.sum()))
                 method = ("recognizer" if "no recovery" in case_name else
                           "nearest neighbour" if case_name.startswith("nearest") else "assoc-vae")
-                rows.append({"figure": "5.10", "method": method,
-                             "case": f"{case_name} [95% CI {lo:.3f}, {hi:.3f}]", "metric": "class kept (fraction)",
-                             "value": kept / int(ok_clean.sum()), "sd": "", "n": int(ok_clean.sum())})
+                rows.append(_class_kept_row(method, case_name, pred, truth, ok_clean))
         if occ_weight > 0:
-            rows += _occlusion_trained_rows(vae, occ_weight, train, test, clean, masks, truth, ok_clean, recognizer, seed,
-                                            errors[best_gmm].mean() if gmm_names else None)
+            rows += _occlusion_trained_rows(vae, occ_weight, train, test, test_joints, clean, masks, truth, ok_clean,
+                                            recognizer, seed, errors[best_gmm].mean() if gmm_names else None)
         ok_ceiling = pred_ceiling == truth
         if ok_ceiling.any():
             rows.append({"figure": "5.10", "method": "assoc-vae", "case": "recovered, among clean-reconstruction-correct",
@@ -859,39 +848,51 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     return finish(result, config.out)
 
 
-def _occlusion_trained_rows(vae: Any, weight: float, train: Any, test: Any, clean: np.ndarray, masks: np.ndarray,
-                            truth: np.ndarray, ok_clean: np.ndarray, recognizer: Any, seed: int,
+def _motion_error_rows(method: str, case: str, pred: np.ndarray, motions: np.ndarray,
+                       joints: np.ndarray) -> tuple[np.ndarray, list[dict[str, Any]]]:
+    """Fig. 5.9: per-letter coefficient errors of ``pred``, and its error and joint-trajectory RMS rows."""
+    from iocgym.datasets.image_motion import motions_to_joints
+
+    err = np.linalg.norm(pred - motions, axis=1)
+    jerr = np.sqrt(np.mean((motions_to_joints(pred) - joints) ** 2, axis=(1, 2)))
+    return err, [{"figure": "5.9", "method": method, "case": case, "metric": "test motion error",
+                  "value": float(err.mean()), "sd": float(err.std()), "n": len(pred)},
+                 {"figure": "5.9", "method": method, "case": "", "metric": "test joint-trajectory RMS error (rad)",
+                  "value": float(jerr.mean()), "sd": float(jerr.std()), "n": len(pred)}]
+
+
+def _class_kept_row(method: str, case: str, pred: np.ndarray, truth: np.ndarray, ok_clean: np.ndarray) -> dict[str, Any]:
+    """Fig. 5.10: the fraction of the clean-correct letters whose prediction is still right, with a Wilson interval."""
+    n_ok = int(ok_clean.sum())
+    kept = int(np.sum(pred[ok_clean] == truth[ok_clean]))
+    lo, hi = wilson_interval(kept, n_ok)
+    return {"figure": "5.10", "method": method, "case": f"{case} [95% CI {lo:.3f}, {hi:.3f}]",
+            "metric": "class kept (fraction)", "value": kept / n_ok, "sd": "", "n": n_ok}
+
+
+def _occlusion_trained_rows(vae: Any, weight: float, train: Any, test: Any, test_joints: np.ndarray, clean: np.ndarray,
+                            masks: np.ndarray, truth: np.ndarray, ok_clean: np.ndarray, recognizer: Any, seed: int,
                             best_gmm_error: float | None) -> list[dict[str, Any]]:
     """Fig. 5.9 / 5.10 rows of an AssocVAE like ``vae`` but trained with ``occlusion_weight=weight``."""
     model = type(vae)(**{**vae.get_params(), "occlusion_weight": weight}).fit(train.images, train.motions,
                                                                              groups=train.groups)
-    from iocgym.datasets.image_motion import motions_to_joints
-
     method = f"assoc-vae, occlusion-trained encoder (weight {weight:g})"
-    pred = model.predict(test.images)
-    err = np.linalg.norm(pred - test.motions, axis=1)
-    jerr = np.sqrt(np.mean((motions_to_joints(pred) - motions_to_joints(test.motions)) ** 2, axis=(1, 2)))
-    rows = [{"figure": "5.9", "method": method, "case": f"latent {model.latent_dim}, lambda {model.assoc_weight:g}",
-             "metric": "test motion error", "value": float(err.mean()), "sd": float(err.std()), "n": len(test)},
-            {"figure": "5.9", "method": method, "case": "", "metric": "test joint-trajectory RMS error (rad)",
-             "value": float(jerr.mean()), "sd": float(jerr.std()), "n": len(test)},
-            {"figure": "5.9", "method": method, "case": "", "metric": "fit time (s)", "value": model.fit_time_s_,
-             "sd": "", "n": len(train)}]
+    err, rows = _motion_error_rows(method, f"latent {model.latent_dim}, lambda {model.assoc_weight:g}",
+                                   model.predict(test.images), test.motions, test_joints)
+    rows.append({"figure": "5.9", "method": method, "case": "", "metric": "fit time (s)", "value": model.fit_time_s_,
+                 "sd": "", "n": len(train)})
     if best_gmm_error is not None:
         rows.append({"figure": "5.9", "method": method, "case": "vs best GMM", "metric": "error ratio",
                      "value": float(err.mean() / best_gmm_error), "sd": "", "n": len(test)})
+    if not ok_clean.any():
+        return rows
     results = [model.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, random_state=seed + j)
                for j in range(len(clean))]
     guess_fill = np.where(masks, clean, model.decode_images(np.asarray([r.z0 for r in results])).reshape(clean.shape))
-    n_ok = int(ok_clean.sum())
-    for case_name, images in (("encoder guess, observed pixels kept", guess_fill),
-                              ("recovered by latent CEM, observed pixels kept", np.asarray([r.completed for r in results]))):
-        if n_ok:
-            kept = int(np.sum(recognizer.predict(images)[ok_clean] == truth[ok_clean]))
-            lo, hi = wilson_interval(kept, n_ok)
-            rows.append({"figure": "5.10", "method": method,
-                         "case": f"{case_name}, among clean-correct [95% CI {lo:.3f}, {hi:.3f}]",
-                         "metric": "class kept (fraction)", "value": kept / n_ok, "sd": "", "n": n_ok})
+    for case, images in (("encoder guess, observed pixels kept, among clean-correct", guess_fill),
+                         ("recovered by latent CEM, observed pixels kept, among clean-correct",
+                          np.asarray([r.completed for r in results]))):
+        rows.append(_class_kept_row(method, case, recognizer.predict(images), truth, ok_clean))
     return rows
 
 

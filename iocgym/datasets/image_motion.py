@@ -100,7 +100,7 @@ __all__ = [
     "PEN_LENGTH", "SURFACE_CENTER", "SURFACE_U", "SURFACE_V", "SURFACE_NORMAL", "Q_CENTER", "INERTIA_CENTER",
     "NOVEL_SYMBOLS", "ImageMotionPairs", "ILQRWeights", "LognormalPerturbation", "rbf_basis", "letter_reference",
     "surface_to_base", "base_to_surface", "joint_ilqr", "joints_to_motions", "motions_to_joints",
-    "motions_to_tip_positions", "motions_to_paths", "surface_deviation", "paths_to_images", "draw_images",
+    "motions_to_tip_positions", "motions_to_paths", "surface_deviation", "paths_to_images", "draw_images", "quadrant_masks",
     "generate_pairs", "build_image_motion", "load_image_motion", "single_stroke_characters", "novel_symbols",
     "novel_symbol_paths", "cache_path",
 ]
@@ -457,6 +457,17 @@ def paths_to_images(paths: np.ndarray | Sequence[np.ndarray], **render_kwargs: A
 def draw_images(motions: np.ndarray, n_steps: int = N_STEPS) -> np.ndarray:
     """``paths_to_images(motions_to_paths(motions))``: what a motion draws, kinematically."""
     return paths_to_images(motions_to_paths(motions, n_steps))
+
+
+def quadrant_masks() -> np.ndarray:
+    """``(4, 28, 28)`` bool masks of the random-quartile occlusion of 5.6.5: True = observed, False on
+    one quadrant (0-3 row-major: top-left, top-right, bottom-left, bottom-right)."""
+    masks = np.ones((4, *IMAGE_SHAPE), dtype=bool)
+    h, w = IMAGE_SHAPE[0] // 2, IMAGE_SHAPE[1] // 2
+    for q in range(4):
+        r, c = divmod(q, 2)
+        masks[q, h * r:h * (r + 1), w * c:w * (c + 1)] = False
+    return masks
 
 
 # --------------------------------------------------------------------------------------------
