@@ -10,7 +10,8 @@ package API; run from the repository root:
 which prints the 1000-iteration comparison of convergence.md (a few minutes); ``--reference`` computes
 the least-squares reference optimum instead, and ``--preconditioned`` runs the package's plain and
 Gauss-Newton-preconditioned ``CEMTrajectoryOptimizer`` (section "Preconditioned CEM") for the decoder
-seeds bench, 1 and 2. ``cem_pre`` is the stand-alone loop of that section's exploration tables.
+seeds bench, 1 and 2. ``cem_pre`` is the stand-alone loop of that section's exploration tables;
+``--csa`` runs ``cem_csa``, the same loop with CMA-ES's step-size adaptation (section "Step-size adaptation").
 The grids at 300-400 iterations in convergence.md use the same functions (cem, cem2, cem3, cem7,
 cem8, make, make2, make4, make5) with the keyword arguments listed in its tables.
 """
@@ -379,6 +380,56 @@ def preconditioned_runs(P, seeds):
                   f"it5 {iters_to_within(c)} it95drop {_drop(c)} metric rollouts {opt.n_preconditioner_evals_}", flush=True)
 
 
+def cem_csa(P, n_iter=1000, N=15, mu=1e4, refresh=25, shrink=0.2, mu_min=1.0, rng=0, h=1e-6, damp_fac=0.5):
+    """``cem_pre`` with the step size of CMA-ES instead of the decaying floor: an isotropic proposal
+    ``N(m, sigma^2 I)`` in the whitened coordinates of M = 2 J^T J + mu I, the mean moved by the
+    log-rank weights of the best N // 2 samples, and ``sigma`` set by cumulative step-size adaptation
+    (CSA: Hansen's default constants, the damping d_sigma scaled by ``damp_fac``). Every ``refresh``
+    iterations M is re-estimated at the mean with mu <- max(mu * shrink, mu_min); sigma is rescaled by
+    the geometric mean of the singular values of the change of coordinates and the evolution path reset.
+    Returns (cost curve at the mean, sigma per iteration, metric rollouts)."""
+    start = P["start"]; n = start.size; phase = np.linspace(0, 1, 50)
+    basis = RBFBasis(9); cons = ViaPointConstraints.from_points(basis, phase[:1], start[None]); k = cons.dim
+    f, z0 = make(P); res = residuals_fn(P); nev = [0]
+    def R(Z):
+        Y = basis.evaluate(cons.coefficients(Z.reshape(-1, k, n)), phase)
+        return res(P["kappa"](Y.reshape(-1, n)).reshape(Y.shape[0], 50, -1), Y)
+    def whiten(z, mu_):
+        r = R(np.vstack([z[None], z + h * np.eye(z.size)])); nev[0] += z.size + 1; J = ((r[1:] - r[0]) / h).T
+        L = np.linalg.cholesky(2 * J.T @ J + mu_ * np.eye(z.size)); return L, np.linalg.inv(L).T
+    rng = np.random.default_rng(rng); p = z0.size
+    c0 = z0.copy(); L, W = whiten(c0, mu); m_u = np.zeros(p)
+    sigma = np.sqrt(2 * f(c0[None])[0] / p)
+    ms = N // 2; w = np.log(ms + 0.5) - np.log(np.arange(1, ms + 1)); w /= w.sum(); mueff = 1 / np.sum(w**2)
+    cs = (mueff + 2) / (p + mueff + 5); ds = damp_fac * (1 + 2 * max(0, np.sqrt((mueff - 1) / (p + 1)) - 1) + cs)
+    chi = np.sqrt(p) * (1 - 1 / (4 * p) + 1 / (21 * p * p)); ps = np.zeros(p); curve = []; sig = []
+    for it in range(n_iter):
+        E = rng.standard_normal((N, p)); U = m_u + sigma * E
+        c = f(c0 + np.vstack([U, m_u[None]]) @ W.T); curve.append(c[N]); sig.append(sigma)
+        step = w @ E[np.argsort(c[:N])[:ms]]; m_u = m_u + sigma * step
+        ps = (1 - cs) * ps + np.sqrt(cs * (2 - cs) * mueff) * step
+        sigma *= np.exp((cs / ds) * (np.linalg.norm(ps) / chi - 1))
+        if refresh and (it + 1) % refresh == 0 and it + 1 < n_iter:
+            zc = c0 + W @ m_u; mu = max(mu * shrink, mu_min); L_old = L; L, W = whiten(zc, mu)
+            c0 = zc; m_u = np.zeros(p); ps = np.zeros(p)
+            sigma *= np.exp(np.mean(np.log(np.linalg.svd(L.T @ np.linalg.inv(L_old.T), compute_uv=False))))
+    curve.append(f((c0 + W @ m_u)[None])[0])
+    return np.array(curve), np.array(sig), nev[0]
+
+
+def csa_runs(P, seeds):
+    """The rows of convergence.md's section "Step-size adaptation"."""
+    for name, kw in [("refresh 50, shrink 0.3, mu_min 10, damp 1", dict(refresh=50, shrink=0.3, mu_min=10.0, damp_fac=1.0)),
+                     ("refresh 25, shrink 0.2, mu_min 10", dict(mu_min=10.0)),
+                     ("refresh 25, shrink 0.2, mu_min 1", dict(mu_min=1.0)),
+                     ("refresh 25, shrink 0.2, mu_min 0.1", dict(mu_min=0.1))]:
+        cells = []
+        for seed in seeds:
+            c, sig, nev = cem_csa(P, rng=seed, **kw)
+            cells.append(f"c300 {c[300]:.3g} final {c[-1]:.3g} it5 {iters_to_within(c)}")
+        print(name, "|", " | ".join(cells), f"| metric rollouts {nev}", flush=True)
+
+
 def _drop(c, fr=0.95):
     lvl = c[0] - fr * (c[0] - c[-1]); o = np.flatnonzero(c > lvl); return int(o[-1] + 1) if o.size else 0
 
@@ -391,6 +442,9 @@ if __name__ == "__main__":
         sys.exit(0)
     if "--preconditioned" in sys.argv:
         preconditioned_runs(P, (P["dec_seed"], 1, 2))
+        sys.exit(0)
+    if "--csa" in sys.argv:  # ~1 minute
+        csa_runs(P, (P["dec_seed"], 1, 2, 3, 4))
         sys.exit(0)
     f5, z05, _ = make5(P, a=0.5, b=3.0)
     runs = {
