@@ -88,6 +88,11 @@ make the hand chase itself), and the time.
   8-10/10 of both yield cells but lost Table 4.1 (mode 2: 2-5/10) and the hold cell R2 H0 (0/5:
   the pull towards box 0 points where mode 1 would go); projected off the command, the holds and
   Table 4.1 stay 10/10 but the yields fall back to 0-6/10; no setting kept both, so it stays off.
+  Re-measured with the giving-up person (10 trials per cell, seeds 1 / 2; without it 80 / 82 of 90,
+  the hold R2 H0 5 / 4 of 10): w = 20 s/m, deadzone 0.6 m/s gave 78 / 79 with R2 H0 0 / 0 of 10 and
+  Table 4.1 11/15 on both seeds; projected, w = 60 s/m gave 77 / 78, the hold R1 H0 falling to 4 / 5
+  of 10. A pull towards mailbox 0 after the orange area points where mode 1 would go from mode 2's
+  path, so a direction cue cannot tell that hold from the yield R2 H1.
 
 Figures: ``fig_4_25_belief.png`` (belief over time of the proposed approach, and the mode the
 cloner follows, Fig. 4.24-4.25), ``fig_4_28_cost.png`` (the learned cost over the workspace with
