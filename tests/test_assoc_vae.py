@@ -15,7 +15,7 @@ import torch
 from scipy.stats import multivariate_normal
 
 from iocgym.agents import ImageToMotion, make
-from iocgym.agents.assoc_vae import AssocVAE, kl_divergence, kl_to_standard_normal, quadrant_keep_masks, symmetric_kl
+from iocgym.agents.assoc_vae import AssocVAE, AssocVAEEnsemble, kl_divergence, kl_to_standard_normal, quadrant_keep_masks, symmetric_kl
 from iocgym.core.rbf import RBFBasis
 from iocgym.datasets.letters import render_image
 
@@ -307,3 +307,42 @@ def test_occlusion_weight_trains_the_encoder_for_occluded_input(data):
         gaps[name] = float(kl_divergence(*(torch.from_numpy(a) for a in (mu_c, lv_c, mu_q, lv_q))).mean())
     assert gaps["trained"] < 0.5 * gaps["plain"], gaps
     assert trained.get_params()["occlusion_weight"] == 3.0 and plain.occlusion_weight == 0.0
+
+
+def test_ensemble_averages_its_seeds_and_leaves_input_unchanged(model, data):
+    """AssocVAEEnsemble: member k is the estimator with random_state + k (so the first member is the
+    estimator itself, refitted), predict is the members' mean, and occluded inference is each member's
+    eq. 5.14 search (CEM seed + k) averaged in image space."""
+    (X, M, _), (Xt, _, _) = data
+    ens = AssocVAEEnsemble(model, n_members=2).fit(X, M)
+    assert [m.random_state for m in ens.members_] == [0, 1] and ens.get_params()["n_members"] == 2
+    np.testing.assert_allclose(ens.members_[0].predict(Xt[:5]), model.predict(Xt[:5]), atol=1e-6)  # seeded: the same fit
+    np.testing.assert_allclose(ens.predict(Xt[:5]), 0.5 * (model.predict(Xt[:5]) + ens.members_[1].predict(Xt[:5])),
+                               atol=1e-6)
+    img, mask = Xt[4].copy(), np.ones((28, 28), bool)
+    mask[14:, :14] = False
+    ref = img.copy()
+    res = ens.infer_occluded(img, mask, n_iter=4, n_samples=8, random_state=3)
+    assert np.array_equal(img, ref)
+    own = [m.infer_occluded(ref, mask, n_iter=4, n_samples=8, random_state=3 + k) for k, m in enumerate(ens.members_)]
+    np.testing.assert_allclose(res.image, 0.5 * (own[0].image + own[1].image), atol=1e-6)
+    np.testing.assert_allclose(res.motion, 0.5 * (own[0].motion + own[1].motion), atol=1e-9)
+    np.testing.assert_array_equal(res.completed[mask], ref[mask])
+    np.testing.assert_array_equal(res.completed[~mask], res.image[~mask])
+    assert res.z.shape == res.z0.shape == (2, model.latent_dim) and res.history_images.shape == (5, 28, 28)
+    np.testing.assert_allclose(res.history_images[0], 0.5 * (own[0].history_images[0] + own[1].history_images[0]), atol=1e-6)
+    assert AssocVAEEnsemble.from_members([model]).predict(Xt[:2]).shape == (2, 147)
+
+
+def test_ensemble_bad_input(model):
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="n_members"):
+            AssocVAEEnsemble(model, n_members=bad).fit(np.zeros((8, 28, 28), np.float32), np.zeros((8, 147)))
+    with pytest.raises(ValueError, match="estimator"):
+        AssocVAEEnsemble("vae", 2).fit(np.zeros((8, 28, 28), np.float32), np.zeros((8, 147)))
+    with pytest.raises(ValueError, match="fitted AssocVAE"):
+        AssocVAEEnsemble.from_members([AssocVAE()])
+    with pytest.raises(ValueError, match="fitted AssocVAE"):
+        AssocVAEEnsemble.from_members([])
+    with pytest.raises(RuntimeError, match="not fitted"):
+        AssocVAEEnsemble(model).predict(np.zeros((1, 28, 28), np.float32))

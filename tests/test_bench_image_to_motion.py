@@ -191,6 +191,9 @@ def test_quick_run(quick_run):
     # the occlusion-trained model (option occlusion_weight, default 3) has its error, ratio and class-kept rows
     occ = {r["metric"] for r in result.rows if r["method"].startswith("assoc-vae, occlusion-trained encoder (weight 3)")}
     assert {"test motion error", "error ratio", "class kept (fraction)"} <= occ
+    # and the mean of that model and one more seed (option occlusion_members, quick 2)
+    ens = {r["metric"] for r in result.rows if r["method"] == "assoc-vae, occlusion-trained encoder (weight 3), mean of 2 seeds"}
+    assert {"test motion error", "error ratio", "class kept (fraction)", "fit time (s)"} <= ens
 
 
 def test_bad_options(tmp_path):
@@ -202,6 +205,9 @@ def test_bad_options(tmp_path):
     for bad in ("-1", "lots"):
         with pytest.raises(ValueError, match="occlusion_weight must be a number >= 0"):
             module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"occlusion_weight": bad}))
+    for bad in (0, "two", 1.5, True):
+        with pytest.raises(ValueError, match="occlusion_members must be an integer >= 1"):
+            module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"occlusion_members": bad}))
     with pytest.raises(ValueError, match="ImageToMotion"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["assoc-vae", "svr"]))
 

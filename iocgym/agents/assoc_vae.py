@@ -29,6 +29,9 @@ cross-entropy method for ``argmin -log p_0(z) + eta ||x_v^{obs}(z) - x~_v^{obs}|
 the encoder's guess. Posterior trajectory optimization in the latent space (5.5) uses
 :meth:`decode_motions` (see :mod:`iocgym.agents.posterior_optimization`).
 
+Beyond the thesis, :class:`AssocVAEEnsemble` averages several such models that differ only in
+their seed: their motions, and for occluded input their recovered images.
+
 torch is imported only by this module (float32, CPU).
 """
 
@@ -47,7 +50,7 @@ from torch import nn
 
 from iocgym.datasets.image_motion import quadrant_masks
 
-__all__ = ["AssocVAE", "OcclusionResult", "symmetric_kl", "kl_divergence", "kl_to_standard_normal"]
+__all__ = ["AssocVAE", "AssocVAEEnsemble", "OcclusionResult", "symmetric_kl", "kl_divergence", "kl_to_standard_normal"]
 
 IMAGE_SIDE = 28
 IMAGE_DIM = IMAGE_SIDE * IMAGE_SIDE
@@ -125,8 +128,9 @@ class OcclusionResult:
         completed: ``(28, 28)`` the input with only its unobserved pixels filled in from ``image``
             (inpainting: what was seen is kept as seen).
         motion: ``(147,)`` the motion decoded from ``z`` (raw coefficients, eq. 5.13).
-        z: ``(k,)`` the latent found by CEM (the final proposal mean, or the best sample if better).
-        z0: ``(k,)`` the encoder's guess from the occluded image.
+        z: ``(k,)`` the latent found by CEM (the final proposal mean, or the best sample if better);
+            ``(n_members, k)`` from :meth:`AssocVAEEnsemble.infer_occluded`, each member's own.
+        z0: ``(k,)`` the encoder's guess from the occluded image (``(n_members, k)`` likewise).
         cost: the objective of eq. 5.14 at ``z``.
         history_images: ``(n_iter + 1, 28, 28)`` decoded proposal means, ``[0]`` = the encoder's
             guess, ``[i]`` = after iteration ``i``.
@@ -660,6 +664,102 @@ class AssocVAE:
         model.best_epoch_, model.n_epochs_ = meta["best_epoch"], meta["n_epochs"]
         model.fit_time_s_, model.n_train_, model.n_val_ = meta["fit_time_s"], meta["n_train"], meta["n_val"]
         return model
+
+
+class AssocVAEEnsemble:
+    """The mean of ``n_members`` :class:`AssocVAE` models that differ only in ``random_state``
+    (beyond the thesis).
+
+    Each member is ``estimator``'s hyperparameters with ``random_state = base + k`` for
+    ``k = 0 .. n_members - 1`` (``base`` = the estimator's seed, 0 if ``None``), so every member has
+    its own initialization, minibatches and early-stopping split. :meth:`predict` averages the
+    members' motions. :meth:`infer_occluded` runs eq. 5.14 in every member's own latent space
+    (member ``k`` with CEM seed ``random_state + k``) and averages the recovered images and motions.
+    A latent is not shared across members, so there is no ensemble latent.
+
+    Why: the occlusion result of a single model varies with its seed by more than the search
+    changes it. On the group-wise validation split of the UJI training letters (829 letters x 4
+    quadrants, 2,800 clean-correct cases; latent 16, lambda 1, ``occlusion_weight=3``; members
+    fitted without the validation letters), five seeds kept the class in 82.4-84.0 % of the cases
+    (mean 83.3 %). The mean of 3 / 5 members' recovered images kept it in 84.4 / 84.8 %, and a
+    majority vote of the recognizer over the members in 84.0 / 84.6 %. The validation motion
+    error went from 0.454-0.474 (mean 0.463) to 0.445 / 0.441
+    (``docs/image-to-motion/occlusion_ensemble_study.py``). On the ``image-to-motion`` test split
+    (``--set occlusion_members=5``) the gain did not carry over: the mean of 5 kept 81.6 % against
+    81.9 % for its first member alone, at motion error 0.434 against 0.441.
+
+    Args:
+        estimator: the hyperparameters of the members (an unfitted or fitted :class:`AssocVAE`;
+            only :meth:`AssocVAE.get_params` is used). ``None``: ``AssocVAE()``.
+        n_members: how many models (>= 1).
+
+    Attributes (after :meth:`fit` or :meth:`from_members`):
+        members_: the fitted :class:`AssocVAE` models; fit_time_s_: their total fit time (s).
+    """
+
+    def __init__(self, estimator: AssocVAE | None = None, n_members: int = 5) -> None:
+        self.estimator = estimator
+        self.n_members = n_members
+
+    def get_params(self, deep: bool = True) -> dict[str, Any]:
+        return {"estimator": self.estimator, "n_members": self.n_members}
+
+    def _member_params(self) -> list[dict[str, Any]]:
+        n = self.n_members
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n_members must be an integer >= 1, got {n!r}")
+        est = AssocVAE() if self.estimator is None else self.estimator
+        if not isinstance(est, AssocVAE):
+            raise ValueError(f"estimator must be an AssocVAE or None, got {type(est).__name__}")
+        params = est.get_params()
+        base = 0 if params["random_state"] is None else int(params["random_state"])
+        return [{**params, "random_state": base + k} for k in range(int(n))]
+
+    def fit(self, images: np.ndarray, motions: np.ndarray, groups: np.ndarray | None = None) -> "AssocVAEEnsemble":
+        """Fit every member on the same data (see :meth:`AssocVAE.fit`); returns ``self``."""
+        members = [AssocVAE(**params).fit(images, motions, groups=groups) for params in self._member_params()]
+        return self._set_members(members)
+
+    @classmethod
+    def from_members(cls, members: list[AssocVAE]) -> "AssocVAEEnsemble":
+        """An ensemble of already fitted models (e.g. one fitted before, plus more seeds)."""
+        members = list(members)
+        if not members or not all(isinstance(m, AssocVAE) and hasattr(m, "net_") for m in members):
+            raise ValueError("members must be a non-empty list of fitted AssocVAE models")
+        return cls(members[0], len(members))._set_members(members)
+
+    def _set_members(self, members: list[AssocVAE]) -> "AssocVAEEnsemble":
+        self.members_ = members
+        self.fit_time_s_ = float(sum(m.fit_time_s_ for m in members))
+        return self
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "members_"):
+            raise RuntimeError("AssocVAEEnsemble is not fitted; call fit() or from_members() first")
+
+    def predict(self, images: np.ndarray) -> np.ndarray:
+        """``(n, 147)`` the mean of the members' :meth:`AssocVAE.predict` (eq. 5.13)."""
+        self._check_fitted()
+        return np.mean([m.predict(images) for m in self.members_], axis=0)
+
+    def infer_occluded(self, image: np.ndarray, mask: np.ndarray, random_state: int | None = 0,
+                       **kwargs: Any) -> OcclusionResult:
+        """Eq. 5.14 in every member (:meth:`AssocVAE.infer_occluded`, the same keyword arguments; member
+        ``k`` with seed ``random_state + k``), averaged: ``image``, ``motion``, ``cost``,
+        ``history_images`` (``[0]``: the mean of the members' guesses) and ``history_cost`` are the
+        members' means, ``completed`` is the input with its unobserved pixels taken from the mean
+        ``image``, and ``z`` / ``z0`` are ``(n_members, k)``: the members' own latents."""
+        self._check_fitted()
+        results = [m.infer_occluded(image, mask, random_state=None if random_state is None else int(random_state) + k,
+                                    **kwargs) for k, m in enumerate(self.members_)]
+        recovered = np.mean([r.image for r in results], axis=0).astype(np.float32)
+        obs = np.asarray(mask)
+        return OcclusionResult(
+            image=recovered, completed=np.where(obs, np.asarray(image, dtype=np.float32), recovered).astype(np.float32),
+            motion=np.mean([r.motion for r in results], axis=0), z=np.stack([r.z for r in results]),
+            z0=np.stack([r.z0 for r in results]), cost=float(np.mean([r.cost for r in results])),
+            history_images=np.mean([r.history_images for r in results], axis=0),
+            history_cost=np.mean([r.history_cost for r in results], axis=0))
 
 
 class _Threads:

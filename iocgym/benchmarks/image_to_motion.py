@@ -70,7 +70,15 @@ with latent 8 / 16, lambda 1, validation image BCE 203 / 197 at 0.1, 186 / 183 a
 on quadrant-occluded training images, beyond the thesis - is scored on the same test letters, the
 same occlusions and the same CEM seeds: its Fig. 5.9 error and its Fig. 5.10 class kept, the
 trade-off between the two; weight 3 was the best of 1 / 3 / 10 / 30 on the validation split of the
-training letters, ``docs/image-to-motion/occlusion_encoder_study.py``), ``posterior_iter`` (20; quick 6), ``symbols``
+training letters, ``docs/image-to-motion/occlusion_encoder_study.py``), ``occlusion_members`` (1 = off, quick 2:
+with ``occlusion_weight`` > 0, that model and ``occlusion_members - 1`` more that differ only in
+``random_state`` (+1, +2, ...) are also scored as their mean, :class:`~iocgym.agents.assoc_vae.AssocVAEEnsemble`,
+beyond the thesis: the mean motion for Fig. 5.9 and the mean recovered image for Fig. 5.10. 5 was the
+best of 1-5 on the validation split (84.8 % against 83.3 % for one model on average,
+``docs/image-to-motion/occlusion_ensemble_study.py``), but on the test split 5 kept 81.6 % against
+81.9 % for its first member, at error 0.434 against 0.441 and +4.7 min, so it is off by default;
+``docs/image-to-motion/occlusion-ensemble/table.md`` is the run with 5),
+``posterior_iter`` (20; quick 6), ``symbols``
 (comma list of novel symbols; quick ``square``), ``posterior_gmms`` (also seed the posterior
 optimization with every GMM; true, quick false), ``torch_threads`` (1).
 """
@@ -90,7 +98,8 @@ DESCRIPTION = "Ch. 5.6: associative VAE vs GMMs: image -> Baxter motion, occlude
 PROTOCOL = "ImageToMotion"
 DEFAULT_AGENTS = ["assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag-pca"]
 OPTIONS = ("dataset", "redraw", "refit_ridge", "n_per_char", "chars", "data_home", "latent_grid", "lambda_grid", "lr", "max_epochs", "n_occluded",
-           "recognizer_epochs", "early_stopping", "patience", "motion_std", "occlusion_weight", "posterior_iter", "symbols",
+           "recognizer_epochs", "early_stopping", "patience", "motion_std", "occlusion_weight", "occlusion_members",
+           "posterior_iter", "symbols",
            "posterior_gmms", "torch_threads")
 COLUMNS = ["figure", "method", "case", "metric", "value", "sd", "n"]
 QUICK_CHARS = "aos2"
@@ -556,6 +565,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     if not (np.isfinite(occ_weight) and occ_weight >= 0):
         raise ValueError(f"occlusion_weight must be a number >= 0 (0 skips the occlusion-trained model), "
                          f"got {o['occlusion_weight']!r}")
+    n_members = o.get("occlusion_members", 2 if quick else 1)
+    if isinstance(n_members, str) and n_members.strip().isdigit():
+        n_members = int(n_members)
+    if isinstance(n_members, bool) or not isinstance(n_members, (int, np.integer)) or n_members < 1:
+        raise ValueError(f"occlusion_members must be an integer >= 1 (1 = no ensemble), got {n_members!r}")
     patience = int(o["patience"]) if "patience" in o else (None if quick else 30)
     post_iter = int(o.get("posterior_iter", 6 if quick else 20))
     threads = int(o.get("torch_threads", 1))
@@ -745,8 +759,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                           "nearest neighbour" if case_name.startswith("nearest") else "assoc-vae")
                 rows.append(_class_kept_row(method, case_name, pred, truth, ok_clean))
         if occ_weight > 0:
-            rows += _occlusion_trained_rows(vae, occ_weight, train, test, test_joints, clean, masks, truth, ok_clean,
-                                            recognizer, seed, errors[best_gmm].mean() if gmm_names else None)
+            rows += _occlusion_trained_rows(vae, occ_weight, int(n_members), train, test, test_joints, clean, masks, truth,
+                                            ok_clean, recognizer, seed, errors[best_gmm].mean() if gmm_names else None,
+                                            config)
         ok_ceiling = pred_ceiling == truth
         if ok_ceiling.any():
             rows.append({"figure": "5.10", "method": "assoc-vae", "case": "recovered, among clean-reconstruction-correct",
@@ -833,7 +848,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         "regression on the image-encoder means of the unoccluded training images, applied to the latents."
         + (f" 'occlusion-trained encoder' rows (beyond the thesis): a second AssocVAE with the selected latent size "
            f"and lambda and AssocVAE(occlusion_weight={occ_weight:g}), its image encoder also trained on training "
-           "images with a random quadrant blanked, scored on the same letters, occlusions and CEM seeds."
+           "images with a random quadrant blanked, scored on the same letters, occlusions and CEM seeds"
+           + (f"; 'mean of {n_members} seeds' rows: that model and {n_members - 1} more differing only in random_state, "
+              "averaged (AssocVAEEnsemble: mean motion; for Fig. 5.10 eq. 5.14 in each member's latent, mean recovered "
+              "image; fit time = all members)" if n_members > 1 else "") + "."
            if occ_weight > 0 else ""),
         f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "
         "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
@@ -870,29 +888,52 @@ def _class_kept_row(method: str, case: str, pred: np.ndarray, truth: np.ndarray,
             "metric": "class kept (fraction)", "value": kept / n_ok, "sd": "", "n": n_ok}
 
 
-def _occlusion_trained_rows(vae: Any, weight: float, train: Any, test: Any, test_joints: np.ndarray, clean: np.ndarray,
-                            masks: np.ndarray, truth: np.ndarray, ok_clean: np.ndarray, recognizer: Any, seed: int,
-                            best_gmm_error: float | None) -> list[dict[str, Any]]:
-    """Fig. 5.9 / 5.10 rows of an AssocVAE like ``vae`` but trained with ``occlusion_weight=weight``."""
-    model = type(vae)(**{**vae.get_params(), "occlusion_weight": weight}).fit(train.images, train.motions,
-                                                                             groups=train.groups)
+def _occlusion_trained_rows(vae: Any, weight: float, n_members: int, train: Any, test: Any, test_joints: np.ndarray,
+                            clean: np.ndarray, masks: np.ndarray, truth: np.ndarray, ok_clean: np.ndarray,
+                            recognizer: Any, seed: int, best_gmm_error: float | None,
+                            config: BenchmarkConfig) -> list[dict[str, Any]]:
+    """Fig. 5.9 / 5.10 rows of an AssocVAE like ``vae`` but trained with ``occlusion_weight=weight``, and
+    (``n_members`` > 1) of the mean of it and ``n_members - 1`` more seeds (:class:`AssocVAEEnsemble`)."""
+    from iocgym.agents.assoc_vae import AssocVAEEnsemble
+
+    estimator = type(vae)(**{**vae.get_params(), "occlusion_weight": weight})
+    ensemble = AssocVAEEnsemble(estimator, n_members).fit(train.images, train.motions, groups=train.groups)
     method = f"assoc-vae, occlusion-trained encoder (weight {weight:g})"
-    err, rows = _motion_error_rows(method, f"latent {model.latent_dim}, lambda {model.assoc_weight:g}",
+    rows = _scored_occlusion_model(ensemble.members_[0], method, train, test, test_joints, clean, masks, truth, ok_clean,
+                                   recognizer, seed, best_gmm_error, config)
+    if n_members > 1:
+        rows += _scored_occlusion_model(ensemble, f"{method}, mean of {n_members} seeds", train, test, test_joints,
+                                        clean, masks, truth, ok_clean, recognizer, seed, best_gmm_error, config)
+    return rows
+
+
+def _scored_occlusion_model(model: Any, method: str, train: Any, test: Any, test_joints: np.ndarray, clean: np.ndarray,
+                            masks: np.ndarray, truth: np.ndarray, ok_clean: np.ndarray, recognizer: Any, seed: int,
+                            best_gmm_error: float | None, config: BenchmarkConfig) -> list[dict[str, Any]]:
+    """Fig. 5.9 error (and ratio, fit time) and Fig. 5.10 class kept (from the guess, after the CEM) of a
+    fitted AssocVAE or AssocVAEEnsemble, on the same letters, occlusions and CEM seeds as the main rows."""
+    members = getattr(model, "members_", [model])
+    latent = f"latent {members[0].latent_dim}, lambda {members[0].assoc_weight:g}"
+    err, rows = _motion_error_rows(method, latent if len(members) == 1 else f"{latent}, {len(members)} seeds",
                                    model.predict(test.images), test.motions, test_joints)
-    rows.append({"figure": "5.9", "method": method, "case": "", "metric": "fit time (s)", "value": model.fit_time_s_,
-                 "sd": "", "n": len(train)})
+    rows.append({"figure": "5.9", "method": method, "case": "" if len(members) == 1 else "all members",
+                 "metric": "fit time (s)", "value": model.fit_time_s_, "sd": "", "n": len(train)})
     if best_gmm_error is not None:
         rows.append({"figure": "5.9", "method": method, "case": "vs best GMM", "metric": "error ratio",
                      "value": float(err.mean() / best_gmm_error), "sd": "", "n": len(test)})
     if not ok_clean.any():
         return rows
-    results = [model.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, random_state=seed + j)
-               for j in range(len(clean))]
-    guess_fill = np.where(masks, clean, model.decode_images(np.asarray([r.z0 for r in results])).reshape(clean.shape))
+    with Timer() as t_occ:
+        results = [model.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, random_state=seed + j)
+                   for j in progress(range(len(clean)), config, f"occluded inference ({len(members)} model(s))")]
+    guess_fill = np.where(masks, clean, np.asarray([r.history_images[0] for r in results]))
     for case, images in (("encoder guess, observed pixels kept, among clean-correct", guess_fill),
                          ("recovered by latent CEM, observed pixels kept, among clean-correct",
                           np.asarray([r.completed for r in results]))):
         rows.append(_class_kept_row(method, case, recognizer.predict(images), truth, ok_clean))
+    rows.append({"figure": "5.10", "method": method, "case": "20 x 20 latent CEM per model",
+                 "metric": "latency (ms/image)", "value": t_occ.seconds / max(len(clean), 1) * 1e3, "sd": "",
+                 "n": len(clean)})
     return rows
 
 
