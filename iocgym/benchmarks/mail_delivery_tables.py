@@ -93,6 +93,15 @@ make the hand chase itself), and the time.
   Table 4.1 11/15 on both seeds; projected, w = 60 s/m gave 77 / 78, the hold R1 H0 falling to 4 / 5
   of 10. A pull towards mailbox 0 after the orange area points where mode 1 would go from mode 2's
   path, so a direction cue cannot tell that hold from the yield R2 H1.
+  The policy's own settings were re-checked the same way (tuning seeds 1 / 2, 10 trials per cell,
+  Table 4.1 15/15 in every row, 10 more layouts per mode 1.00 except 0.97 with phase_tolerance 5):
+  ``transition_steps`` (T applied
+  per that many steps; default 100) 50 / 200 / 400 / 1000 gave 78+81 / 84+83 / 85+83 / 84+83 of
+  180 against 80+82, ``evidence_scale`` 0.05 / 0.2 (default 0.1) 84+82 / 76+82, 200 steps with
+  0.05 83+82, ``phase_tolerance`` 5 75+77. The stickier filter helps the hold R2 H0 on the tuning
+  layouts, but not held out: on seeds 0 and 3-7 (5 trials per cell, ``trials_50=50``, the same
+  layouts for both) 400 steps gave 225/270 against 232/270 for the default, losing the yield
+  R1 H2 (12 against 20 of 30). So the defaults stay.
 
 Figures: ``fig_4_25_belief.png`` (belief over time of the proposed approach, and the mode the
 cloner follows, Fig. 4.24-4.25), ``fig_4_28_cost.png`` (the learned cost over the workspace with
