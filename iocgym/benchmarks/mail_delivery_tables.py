@@ -93,14 +93,15 @@ make the hand chase itself), and the time.
   Table 4.1 11/15 on both seeds; projected, w = 60 s/m gave 77 / 78, the hold R1 H0 falling to 4 / 5
   of 10. A pull towards mailbox 0 after the orange area points where mode 1 would go from mode 2's
   path, so a direction cue cannot tell that hold from the yield R2 H1.
-  The policy's own settings were re-checked the same way (tuning seeds 1 / 2, 10 trials per cell,
+  ``transition_steps`` (default 100, the policy's) applies the thesis's ``T`` once per that many
+  control steps. The policy's own settings were re-checked the same way (tuning seeds 1 / 2, 10 trials per cell,
   Table 4.1 15/15 in every row, 10 more layouts per mode 1.00 except 0.97 with phase_tolerance 5):
   ``transition_steps`` (T applied
   per that many steps; default 100) 50 / 200 / 400 / 1000 gave 78+81 / 84+83 / 85+83 / 84+83 of
   180 against 80+82, ``evidence_scale`` 0.05 / 0.2 (default 0.1) 84+82 / 76+82, 200 steps with
   0.05 83+82, ``phase_tolerance`` 5 75+77. The stickier filter helps the hold R2 H0 on the tuning
   layouts, but not held out: on seeds 0 and 3-7 (5 trials per cell, ``trials_50=50``, the same
-  layouts for both) 400 steps gave 225/270 against 232/270 for the default, losing the yield
+  layouts for both; ``--set transition_steps=400``) 400 steps gave 225/270 against 232/270 for the default, losing the yield
   R1 H2 (12 against 20 of 30). So the defaults stay.
 
 Figures: ``fig_4_25_belief.png`` (belief over time of the proposed approach, and the mode the
@@ -149,7 +150,7 @@ _FULL = {"trials": 5, "trials_50": 50, "trials_42": 5, "motor_noise": 0.02, "n_t
          "train_horizon": 200, "n_per_mode": 4, "move_phase": 0.75, "move_dist": 0.05, "person": "gives-up",
          **PERSONS["gives-up"], "human_duration": 2.0, "human_lookahead": 0.1, "evidence_outlier": 4.0,
          "gif": True, "baseline_42": True, "robot_stiffness_42": 900.0, "evidence_velocity_weight": 0.0,
-         "evidence_velocity_deadzone": 0.0, "evidence_velocity_project": False}
+         "evidence_velocity_deadzone": 0.0, "evidence_velocity_project": False, "transition_steps": 100.0}
 _QUICK = {**_FULL, "trials": 1, "trials_50": 0, "trials_42": 1, "n_trees": 100, "kmeans_init": 50,
           "gif": False, "baseline_42": False}
 
@@ -195,6 +196,8 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     ko = opts["evidence_outlier"]
     if ko is not None and not (np.isfinite(float(ko)) and float(ko) > 0):
         raise ValueError(f"evidence_outlier must be None or a positive cost (nats), got {ko!r}")
+    if not (np.isfinite(float(opts["transition_steps"])) and float(opts["transition_steps"]) > 0):
+        raise ValueError(f"transition_steps must be a positive number of control steps, got {opts['transition_steps']!r}")
     k42 = opts["robot_stiffness_42"]
     if k42 is not None and not (np.isfinite(float(k42)) and float(k42) > 0):
         raise ValueError(f"robot_stiffness_42 must be None or a positive stiffness (N/m), got {k42!r}")
@@ -341,6 +344,7 @@ def _fit(config: BenchmarkConfig, opts: dict[str, Any], methods: list[str]):
     events = demonstration_events(demos.states, demos.frames, demos.extras["events"])
     with Timer() as t_p:
         prop = AdaptiveModePolicy(n_trees=int(opts["n_trees"]), random_state=config.seed, evidence_velocity="direction",
+                                  transition_steps=float(opts["transition_steps"]),
                                   evidence_velocity_weight=float(opts["evidence_velocity_weight"]),
                                   evidence_velocity_deadzone=float(opts["evidence_velocity_deadzone"]),
                                   evidence_velocity_project=bool(opts["evidence_velocity_project"]),
