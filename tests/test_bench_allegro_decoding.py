@@ -26,8 +26,8 @@ def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
     result = run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                                  options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80, "word_steps": 150,
                                           "decode_preconditioner": "gauss-newton", "decode_pre_refresh": 20}))
-    row, pre, seeds = result.rows[:3]
-    words = result.rows[3:]
+    row, pre, sub, seeds = result.rows[:4]
+    words = result.rows[4:]
     assert [w["task"] for w in words] == ["KUKA + Allegro, board fixed", "KUKA + Allegro, board tilted"]
     assert all(w["contact_ratio"] > 0.8 for w in words)
     assert row["decode_iters"] == 60 and row["n_demos"] >= 15
@@ -40,6 +40,11 @@ def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
     p_dim = 12 * 9  # tripod joints x nullspace RBF coordinates
     assert pre["precond_rollouts"] == 1 + 3 * (p_dim + 1)  # start cost + Jacobians at 0, 20, 40
     assert pre["iters_to_5pct_incl_precond"] > pre["iters_to_5pct"]
+    # the subspace decoder (on by default): the stiff directions only, one Jacobian, never refreshed
+    assert sub["task"].endswith("(Gauss-Newton subspace CEM)") and 0 < sub["search_dims"] < p_dim
+    assert row["search_dims"] == pre["search_dims"] == p_dim
+    assert sub["precond_rollouts"] == 1 + (p_dim + 1)
+    assert np.isfinite(sub["final_cost"]) and sub["exec_rmse_mm"] < 10.0 and sub["contact_ratio"] > 0.5
     # quick size: the executed decode and one more decoder seed; the row holds their medians
     assert seeds["task"] == "Allegro hand, decoded: median of 2 decoder seeds"
     other = next(n for n in result.notes if n.startswith("decoder seeds"))
@@ -60,6 +65,10 @@ def test_decoder_options_reach_the_optimizer(uji_v1_dir, tmp_path):
     with pytest.raises(ValueError, match="decode_preconditioner"):
         run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                             options={"decode_iters": 2, "encode_iters": 2, "decode_preconditioner": "newton"}))
+    for bad in ({"decode_sub_rank": 0}, {"decode_sub_rank": 1.5}, {"decode_subspace": "yes"}):
+        with pytest.raises(ValueError, match="decode_sub"):
+            run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
+                                options={"decode_iters": 2, "encode_iters": 2, **bad}))
     with pytest.raises(ValueError, match="decoder_seeds"):
         run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                             options={"decode_iters": 2, "encode_iters": 2, "decoder_seeds": 0}))

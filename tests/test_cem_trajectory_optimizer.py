@@ -204,6 +204,65 @@ def test_refresh_carries_the_proposal_over_exactly():
     assert np.isfinite(b.cost_) and b.cost_ < b.history_["cost_at_mean"][0]
 
 
+def _linear_residual_map(opt, t, target):
+    """r(theta) = B theta + b of the _ill_quadratic residuals over the stacked nullspace coordinates."""
+    Phi = opt.basis_.features(t)
+    U, Wp = opt.constraints_.nullspace, opt.constraints_.particular
+    k, n = U.shape[1], target.shape[1]
+
+    def r(theta):
+        return (np.sqrt(W_ILL) * (Phi @ (Wp + U @ theta.reshape(k, n)) - target)).reshape(-1)
+
+    b = r(np.zeros(k * n))
+    B = np.stack([r(e) - b for e in np.eye(k * n)], axis=1)
+    return B, b
+
+
+@pytest.mark.parametrize("rank", [5, 9])
+def test_subspace_search_stays_in_and_minimizes_over_the_top_eigendirections(rank):
+    t, target, cost, residuals = _ill_quadratic()
+    damping, init_var = 1e-3, 0.05
+    opt = CEMTrajectoryOptimizer(n_iter=150, n_samples=15, init_var=init_var, eta=30.0, eig_floor=0.1,
+                                 eig_floor_decay=0.93, preconditioner="gauss-newton", preconditioner_damping=damping,
+                                 preconditioner_rank=rank, random_state=0)
+    opt.optimize(cost, start=target[0], horizon=30, residuals=residuals)
+    B, b = _linear_residual_map(opt, t, target)
+    # the top-d eigendirections of M = 2 B^T B + damping / init_var, computed here independently
+    lam, V = np.linalg.eigh(2 * B.T @ B + damping / init_var * np.eye(B.shape[1]))
+    Vd = V[:, ::-1][:, :rank]
+    theta0 = opt.whitening_centre_
+    theta = opt.constraints_.coordinates(opt.coef_).reshape(-1)
+    step = theta - theta0
+    assert opt.preconditioner_rank_ == rank and opt.result_.proposal.dim == rank
+    assert np.linalg.norm(step - Vd @ (Vd.T @ step)) < 1e-8 * np.linalg.norm(step)  # nothing outside the span
+    # closed-form minimum over theta0 + span(V_d): linear least squares in d unknowns
+    u_star = np.linalg.lstsq(B @ Vd, -(B @ theta0 + b), rcond=None)[0]
+    j_sub = float(np.sum((B @ (theta0 + Vd @ u_star) + b) ** 2))
+    j_full = float(np.sum((B @ np.linalg.lstsq(B, -b, rcond=None)[0] + b) ** 2))
+    j_init = opt.history_["cost_at_mean"][0]
+    assert j_sub - 1e-9 * j_init <= opt.cost_ <= j_sub + 1e-4 * (j_init - j_sub)
+    assert j_sub > j_full  # the subspace minimum is above the full one: the rest was left alone
+
+
+def test_subspace_rank_from_a_relative_eigenvalue_tolerance():
+    rng = np.random.default_rng(3)
+    p = 18
+    Q = np.linalg.qr(rng.standard_normal((p, p)))[0]
+    spectrum = np.array([1e6, 3e5, 8e4, 2e4, 5e3, 1e3] + [1.0] * (p - 6))
+    G = (Q * spectrum) @ Q.T
+    t, target, cost, _ = _ill_quadratic()
+    for tol, expected in [(1e-4, 6), (2e-3, 5), (0.05, 3), (1e-7, p)]:  # count of eigenvalues > tol * 1e6
+        opt = CEMTrajectoryOptimizer(n_iter=3, eig_floor=0.1, preconditioner=G, preconditioner_rank=tol,
+                                     random_state=0).optimize(cost, start=target[0], horizon=30)
+        assert opt.preconditioner_rank_ == expected and opt.whitening_.shape == (p, expected)
+        if expected < p:  # the searched directions are G's top eigenvectors (damping adds a multiple of I here)
+            top = Q[:, :expected]
+            unit = opt.whitening_ / np.linalg.norm(opt.whitening_, axis=0)
+            np.testing.assert_allclose(np.abs(top.T @ unit), np.eye(expected), atol=1e-6)
+    plain = CEMTrajectoryOptimizer(n_iter=2).optimize(cost, start=target[0], horizon=30)
+    assert plain.preconditioner_rank_ == p
+
+
 def test_preconditioner_bad_options():
     t, target, cost, residuals = _ill_quadratic()
     s = target[0]
@@ -220,6 +279,15 @@ def test_preconditioner_bad_options():
         CEMTrajectoryOptimizer(n_iter=2, preconditioner=np.eye(3)).optimize(cost, start=s, horizon=30)
     with pytest.raises(ValueError, match="fixed"):
         CEMTrajectoryOptimizer(preconditioner=np.eye(18), preconditioner_refresh=5).optimize(cost, start=s, horizon=30)
+    for rank in (0, -2, 1.0, 1.5, True, "24"):
+        with pytest.raises(ValueError, match="preconditioner_rank"):
+            CEMTrajectoryOptimizer(preconditioner="gauss-newton", preconditioner_rank=rank).optimize(
+                cost, start=s, horizon=30, residuals=residuals)
+    with pytest.raises(ValueError, match="at most the 18"):
+        CEMTrajectoryOptimizer(preconditioner="gauss-newton", preconditioner_rank=19).optimize(
+            cost, start=s, horizon=30, residuals=residuals)
+    with pytest.raises(ValueError, match="needs a preconditioner"):
+        CEMTrajectoryOptimizer(preconditioner_rank=4).optimize(cost, start=s, horizon=30)
     with pytest.raises(ValueError, match="residuals must return"):
         CEMTrajectoryOptimizer(n_iter=2, preconditioner="gauss-newton").optimize(
             cost, start=s, horizon=30, residuals=lambda X, Y: np.zeros(3))

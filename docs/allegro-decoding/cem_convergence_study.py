@@ -430,6 +430,37 @@ def csa_runs(P, seeds):
         print(name, "|", " | ".join(cells), f"| metric rollouts {nev}", flush=True)
 
 
+def subspace_runs(P, seeds, grid=False):
+    """The rows of convergence.md's section "Subspace search": the spectrum of the residuals'
+    Gauss-Newton matrix at the start, then the package's subspace decoder (the benchmark's settings,
+    ``decode_sub_*``) per decoder seed; with ``grid`` the tuning grid on seeds 1 and 2."""
+    from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer
+    from iocgym.benchmarks.allegro_decoding import FULL as F
+    res = residuals_fn(P)
+    probe = CEMTrajectoryOptimizer(n_basis=9, n_iter=1, init_var=F["decode_init_var"], preconditioner="gauss-newton",
+                                   preconditioner_damping=1e-12)
+    probe.optimize(P["task_cost"], start=P["start"], kappa=P["kappa"], horizon=50, joint_cost=P["joint_cost"], residuals=res)
+    g = np.linalg.eigvalsh(probe.metric_)[::-1]
+    print("eigenvalues of 2 J^T J at the start, 1-30:", " ".join(f"{x:.3g}" for x in g[:30]), flush=True)
+    base = dict(n_basis=9, n_samples=15, n_iter=1000, init_var=F["decode_init_var"], preconditioner="gauss-newton",
+                eig_floor=F["decode_sub_eig_floor"])
+    settings = [dict(preconditioner_rank=F["decode_sub_rank"], preconditioner_damping=F["decode_sub_damping"],
+                     eig_floor_decay=F["decode_sub_eig_floor_decay"], eta=F["decode_eta"])]
+    if grid:
+        seeds = (1, 2)
+        settings = [dict(preconditioner_rank=r, preconditioner_damping=dm, eig_floor_decay=dec, eta=F["decode_eta"])
+                    for r in (20, 23, 24, 25, 27, 30) for dm in (0.02, 0.2, 2.0) for dec in (0.96, 0.965, 0.97, 0.975)]
+    for kw in settings:
+        cells = []
+        for seed in seeds:
+            opt = CEMTrajectoryOptimizer(**base, **kw, random_state=seed)
+            opt.optimize(P["task_cost"], start=P["start"], kappa=P["kappa"], horizon=50, joint_cost=P["joint_cost"],
+                         residuals=res)
+            c = opt.history_["cost_at_mean"]
+            cells.append(f"d {opt.preconditioner_rank_} c300 {c[300]:.4g} final {c[-1]:.4g} it5 {iters_to_within(c)}")
+        print(kw, "|", " | ".join(cells), flush=True)
+
+
 def _drop(c, fr=0.95):
     lvl = c[0] - fr * (c[0] - c[-1]); o = np.flatnonzero(c > lvl); return int(o[-1] + 1) if o.size else 0
 
@@ -442,6 +473,9 @@ if __name__ == "__main__":
         sys.exit(0)
     if "--preconditioned" in sys.argv:
         preconditioned_runs(P, (P["dec_seed"], 1, 2))
+        sys.exit(0)
+    if "--subspace" in sys.argv:  # ~20 s; with --grid (the tuning grid, seeds 1 and 2) ~8 minutes
+        subspace_runs(P, (P["dec_seed"], 1, 2, 3, 4), grid="--grid" in sys.argv)
         sys.exit(0)
     if "--csa" in sys.argv:  # ~1 minute
         csa_runs(P, (P["dec_seed"], 1, 2, 3, 4))

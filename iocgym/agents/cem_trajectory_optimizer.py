@@ -19,7 +19,9 @@ faster decay converges earlier but stalls higher. docs/allegro-decoding/converge
 this and the variants that were tried (smoothing, elite sets, diagonal and whitened bases,
 success-adapted floors, mirrored samples); none of them reliably beats the defaults used there.
 The preconditioned variant below ends 50-90x lower on that problem (within 2x of the least-squares optimum),
-but it too is still descending at iteration 300.
+but it too is still descending at iteration 300. Restricted to the metric's stiff directions
+(``preconditioner_rank``) it converges there within ~240 iterations, to the best decode in that
+24-dimensional subspace (13x below the plain decoder's final cost, ~8x above the full optimum).
 
 Preconditioned variant (opt-in, ``preconditioner="gauss-newton"`` or a given metric): not the
 thesis's plain Alg. 2 but Alg. 2 run in whitened coordinates. With a metric ``M = L L^T`` (by
@@ -110,6 +112,19 @@ class CEMTrajectoryOptimizer:
         preconditioner_scale: the factor of ``s0`` above (``> 0``).
         preconditioner_step: forward-difference step of the Gauss-Newton Jacobian, in
             coefficient units.
+        preconditioner_rank: ``None`` (default: whiten all ``p`` coordinates), an integer
+            ``d < p`` or a float ``tol`` in ``(0, 1)`` (like scikit-learn PCA's ``n_components``:
+            ``d`` is the number of eigenvalues of the Gauss-Newton part ``G`` (or of the given
+            metric) above ``tol`` times the largest, counted at the start). Subspace search:
+            the CEM then runs in ``d`` dimensions, ``theta = theta_c + V_d Lambda_d^{-1/2} u``
+            with ``V_d, Lambda_d`` the top-``d`` eigenpairs of ``M`` (the directions the cost
+            sees most); the other ``p - d`` directions stay at the centre (until a refresh
+            re-estimates the top-``d`` directions there). ``s0`` is then ``2 J(theta_0) / d``.
+            On the Allegro "e" the residuals' ``G`` has 24 eigenvalues from 3e5 down to 22 and
+            then a cliff to 0.36 (the smoothness term alone): with ``tol`` in ``[1.1e-6,
+            6.6e-5]`` the search keeps those 24 and converges within ~250 iterations to the
+            best decode in that subspace, 6x below the plain decoder's 1000-iteration cost but
+            ~8x above the least-squares optimum (docs/allegro-decoding/convergence.md).
         random_state: seed or ``numpy.random.Generator``.
 
     Attributes (after :meth:`optimize`):
@@ -124,13 +139,15 @@ class CEMTrajectoryOptimizer:
         n_iter_: iterations run; result_: the :class:`iocgym.core.cem.CEMResult` (with a
             preconditioner its proposal and ``mean`` history are in the whitened coordinates).
         metric_: ``(p, p)`` the last sampling metric ``M`` (None without a preconditioner).
-        whitening_: ``(p, p)`` ``L^{-T}`` of the last metric and ``whitening_centre_`` ``(p,)``
-            ``theta_c``: ``theta = theta_c + u @ whitening_.T``.
+        whitening_: ``(p, p)`` ``L^{-T}`` of the last metric (``(p, d)`` with
+            ``preconditioner_rank=d``) and ``whitening_centre_`` ``(p,)`` ``theta_c``:
+            ``theta = theta_c + u @ whitening_.T``.
         sampling_covariance_: ``(p, p)`` the final proposal's covariance in the nullspace
             coordinates (``L^{-T} Sigma_u L^{-1}`` when preconditioned).
         n_preconditioner_evals_: rollouts spent on the metric (0 without a preconditioner);
             divide by ``n_samples + 1`` for the equivalent number of CEM iterations.
         preconditioner_refreshes_: the iterations after which the metric was re-estimated.
+        preconditioner_rank_: the searched dimension ``d`` (``p`` without ``preconditioner_rank``).
     """
 
     def __init__(
@@ -159,6 +176,7 @@ class CEMTrajectoryOptimizer:
         preconditioner_damping_min: float = 0.0,
         preconditioner_scale: float = 1.0,
         preconditioner_step: float = 1e-6,
+        preconditioner_rank: int | float | None = None,
         random_state: np.random.Generator | int | None = None,
     ) -> None:
         self.n_basis = n_basis
@@ -185,6 +203,7 @@ class CEMTrajectoryOptimizer:
         self.preconditioner_damping_min = preconditioner_damping_min
         self.preconditioner_scale = preconditioner_scale
         self.preconditioner_step = preconditioner_step
+        self.preconditioner_rank = preconditioner_rank
         self.random_state = random_state
 
     def rollout(self, coef: np.ndarray, kappa: Callable[[np.ndarray], np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -297,11 +316,16 @@ class CEMTrajectoryOptimizer:
         theta0 = z0.reshape(-1)
         if self.preconditioner is None:
             floor_scale = float(np.mean(var))
+            self.preconditioner_rank_ = theta0.size
             proposal = GaussianProposal(theta0, cov0, self.covariance_type)
             run_objective, run_callback = objective, callback
         else:
             prior = 1.0 / cov0
             p = theta0.size
+            rank_spec = self.preconditioner_rank
+            if isinstance(rank_spec, (int, np.integer)) and rank_spec > p:
+                raise ValueError(f"preconditioner_rank must be at most the {p} searched coordinates, got {rank_spec}")
+            rank: int | None = int(rank_spec) if isinstance(rank_spec, (int, np.integer)) else None
             state: dict[str, Any] = {"damping": float(self.preconditioner_damping), "refreshed": []}
 
             def metric(theta_c: np.ndarray) -> np.ndarray:
@@ -312,17 +336,29 @@ class CEMTrajectoryOptimizer:
                 return G + np.diag(state["damping"] * prior)
 
             def set_metric(theta_c: np.ndarray) -> None:
+                nonlocal rank
                 M = metric(theta_c)
-                L = np.linalg.cholesky(0.5 * (M + M.T))
-                state["centre"], state["W"], state["L"], state["M"] = theta_c, np.linalg.inv(L).T, L, M
+                if rank is None and isinstance(rank_spec, float):  # counted once, on the start's G
+                    g = np.linalg.eigvalsh(0.5 * (M + M.T) - np.diag(state["damping"] * prior))
+                    rank = max(1, int(np.sum(g > rank_spec * g.max())))
+                if rank is None:
+                    L = np.linalg.cholesky(0.5 * (M + M.T))
+                    W = np.linalg.inv(L).T
+                else:  # the top-d eigendirections: L = V_d Lambda_d^{1/2} (p, d), W = V_d Lambda_d^{-1/2}
+                    lam, V = np.linalg.eigh(0.5 * (M + M.T))
+                    lam, V = lam[::-1][:rank], V[:, ::-1][:, :rank]
+                    L, W = V * np.sqrt(lam), V / np.sqrt(lam)
+                state["centre"], state["W"], state["L"], state["M"] = theta_c, W, L, M
 
             set_metric(theta0)
+            d = p if rank is None else rank
+            self.preconditioner_rank_ = d
             # initial whitened variance: samples raise the quadratic model's cost by about the
             # start's cost (p * s0 / 2 = J0), so the search scale follows the problem's
             j0 = float(objective(theta0[None])[0])
             self.n_preconditioner_evals_ += 1
-            floor_scale = float(self.preconditioner_scale) * (2.0 * j0 / p if np.isfinite(j0) and j0 > 0 else 1.0)
-            proposal = GaussianProposal(np.zeros(p), np.full(p, floor_scale), self.covariance_type)
+            floor_scale = float(self.preconditioner_scale) * (2.0 * j0 / d if np.isfinite(j0) and j0 > 0 else 1.0)
+            proposal = GaussianProposal(np.zeros(d), np.full(d, floor_scale), self.covariance_type)
 
             def run_objective(U: np.ndarray) -> np.ndarray:
                 return objective(state["centre"] + U @ state["W"].T)
@@ -380,6 +416,8 @@ class CEMTrajectoryOptimizer:
     def _check_preconditioner(self, residuals: Callable | None) -> None:
         pre = self.preconditioner
         if pre is None:
+            if self.preconditioner_rank is not None:
+                raise ValueError("preconditioner_rank needs a preconditioner ('gauss-newton' or a metric)")
             return
         if isinstance(pre, str):
             if pre not in PRECONDITIONERS:
@@ -388,6 +426,11 @@ class CEMTrajectoryOptimizer:
                 raise ValueError("preconditioner='gauss-newton' needs residuals=(X, Y) -> (n, m) in optimize")
         elif self.preconditioner_refresh is not None:
             raise ValueError("preconditioner_refresh needs preconditioner='gauss-newton' (a given metric is fixed)")
+        rank = self.preconditioner_rank
+        is_int = isinstance(rank, (int, np.integer)) and not isinstance(rank, bool)
+        if rank is not None and not ((is_int and rank >= 1) or (isinstance(rank, float) and 0 < rank < 1)):
+            raise ValueError(f"preconditioner_rank must be None, a positive integer or a float tolerance in (0, 1), "
+                             f"got {rank!r}")
         for name in ("preconditioner_damping", "preconditioner_scale", "preconditioner_step"):
             v = getattr(self, name)
             if not (np.isscalar(v) and np.isfinite(v) and v > 0):

@@ -14,12 +14,16 @@ The pipeline of Fig. 3.10-3.13:
    the pen-tip path ``kappa(y_t)`` in the paper plane, plus a pen-height term that keeps the
    tip pressed ``press_depth`` into the paper, a joint-limit penalty and a smoothness
    (squared second difference) term. kappa is only evaluated, as in the thesis.
-   Opt-in (``--set decode_preconditioner=gauss-newton``): a second row decodes with the
-   Gauss-Newton-preconditioned variant of Alg. 2 (``CEMTrajectoryOptimizer(preconditioner=
-   "gauss-newton")``: the same 15-sample CEM in the whitened coordinates of the residuals'
-   finite-difference Gauss-Newton metric, re-estimated every 50 iterations), with the metric's
-   rollouts counted as iterations; Fig. 3.12 then shows both curves. It is not the thesis's
-   plain decoder, so it is off by default (docs/allegro-decoding/convergence.md).
+   By default a second row decodes with the Gauss-Newton subspace CEM (beyond the thesis;
+   ``CEMTrajectoryOptimizer(preconditioner="gauss-newton", preconditioner_rank=1e-5)``): the
+   same 15-sample CEM run only in the span of the 24 stiff eigendirections of the residuals'
+   finite-difference Gauss-Newton metric at the start (the pen-tip and pen-height terms; the 84
+   directions only the smoothness term sees stay on the straight line). It converges within
+   ~240 iterations, to the best decode in that subspace (``decode_subspace=false`` drops it).
+   Opt-in (``--set decode_preconditioner=gauss-newton``): another row decodes with the
+   full-dimensional preconditioned variant (the metric re-estimated every 50 iterations).
+   Neither is the thesis's plain decoder (docs/allegro-decoding/convergence.md); metric
+   rollouts are counted as iterations in their extra columns, and Fig. 3.12 shows every curve.
    The decode of 1000 iterations is chaotic under floating-point differences (near-argmax
    weights), so ``decoder_seeds`` (5; quick 2) plain decodes of the same learned cost are run
    and a row gives their medians (a note lists each); the first seed's is the executed one.
@@ -54,7 +58,9 @@ COLUMNS = [
     "iters_to_5pct", "iters_to_95pct_drop", "ms_per_iter", "decoded_vs_learned_rmse_mm", "exec_rmse_mm", "contact_ratio",
 ]
 # extra columns of the preconditioned decoder (--set decode_preconditioner=gauss-newton)
-PRECOND_COLUMNS = ["cost_at_300", "precond_rollouts", "iters_to_5pct_incl_precond", "iters_to_plain_final_incl_precond"]
+PRECOND_COLUMNS = ["search_dims", "cost_at_300", "precond_rollouts", "iters_to_5pct_incl_precond",
+                   "iters_to_plain_final_incl_precond"]
+SUBSPACE_TASK = "Allegro hand, decoded (Gauss-Newton subspace CEM)"
 
 FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000, "n_samples": 15,
         "n_basis": 9, "exec_steps": 200, "press_depth": 0.0005, "word": "allegro", "word_steps": 700,
@@ -71,7 +77,12 @@ FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000,
         # docs/allegro-decoding/convergence.md, "Preconditioned CEM"); "none" keeps plain Alg. 2 only
         "decode_preconditioner": "none", "decode_pre_damping": 20.0, "decode_pre_refresh": 50,
         "decode_pre_damping_shrink": 0.3, "decode_pre_damping_min": 0.02, "decode_pre_eig_floor": 0.017,
-        "decode_pre_eig_floor_decay": 0.975}
+        "decode_pre_eig_floor_decay": 0.975,
+        # on by default: also decode with the Gauss-Newton subspace CEM (the preconditioned CEM
+        # restricted to the metric's stiff directions, no refresh; a row and a curve of their own;
+        # convergence.md, "Subspace search"); false keeps the other rows only
+        "decode_subspace": True, "decode_sub_rank": 1e-5, "decode_sub_damping": 0.2,
+        "decode_sub_eig_floor": 0.017, "decode_sub_eig_floor_decay": 0.965}
 QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120, "word": "heee", "word_steps": 150,
          "decoder_seeds": 2}
 
@@ -162,6 +173,12 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         raise ValueError(f"unknown allegro-decoding option(s) {sorted(unknown)}; allowed: {sorted(FULL)}")
     if p["decode_preconditioner"] not in ("none", "gauss-newton"):
         raise ValueError(f"decode_preconditioner must be 'none' or 'gauss-newton', got {p['decode_preconditioner']!r}")
+    if not isinstance(p["decode_subspace"], bool):
+        raise ValueError(f"decode_subspace must be true or false, got {p['decode_subspace']!r}")
+    rank = p["decode_sub_rank"]
+    if isinstance(rank, bool) or not ((isinstance(rank, int) and rank >= 1) or (isinstance(rank, float) and 0 < rank < 1)):
+        raise ValueError(f"decode_sub_rank must be a positive integer (dimensions) or a float tolerance in (0, 1), "
+                         f"got {rank!r}")
     if int(p["decoder_seeds"]) != p["decoder_seeds"] or p["decoder_seeds"] < 1:
         raise ValueError(f"decoder_seeds must be a positive integer, got {p['decoder_seeds']!r}")
     rng = np.random.default_rng(config.seed)
@@ -238,6 +255,17 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
             pre.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost,
                          residuals=residuals)
         decoders.append(("Allegro hand, decoded (Gauss-Newton-preconditioned CEM)", pre, t_pre.seconds))
+    if p["decode_subspace"]:
+        # the same preconditioned CEM in the span of the metric's stiff directions only (those the
+        # task residuals see; the smoothness-only ones stay on the straight line), metric kept
+        sub = CEMTrajectoryOptimizer(
+            **common, eig_floor=p["decode_sub_eig_floor"], eig_floor_decay=p["decode_sub_eig_floor_decay"],
+            preconditioner="gauss-newton", preconditioner_damping=p["decode_sub_damping"],
+            preconditioner_rank=p["decode_sub_rank"])
+        with Timer() as t_sub:
+            sub.optimize(task_cost, start=start, kappa=kappa, horizon=p["horizon"], joint_cost=joint_cost,
+                         residuals=residuals)
+        decoders.append((SUBSPACE_TASK, sub, t_sub.seconds))
 
     rows, curves, executed = [], [], []
     plain_final = float(optimizer.history_["cost_at_mean"][-1])
@@ -255,6 +283,8 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
             "decoded_vs_learned_rmse_mm": 1000 * learned_rmse, "exec_rmse_mm": 1000 * exec_rmse,
             "contact_ratio": float(np.mean(contact)),
         }
+        if len(decoders) > 1:
+            row["search_dims"] = int(opt.preconditioner_rank_)
         if opt.preconditioner is not None:
             row.update(_precond_counts(opt, curve, plain_final, p))
         rows.append(row)
@@ -293,6 +323,18 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     columns = list(COLUMNS)
     if len(decoders) > 1:
         columns += PRECOND_COLUMNS
+    if p["decode_subspace"]:
+        notes.insert(-1, (
+            "Gauss-Newton subspace CEM row: the preconditioned variant of Alg. 2 (15 samples, eq. 3.15 weights, "
+            "eq. 3.16 refit, eigenvalue floor) run only in the span of the top search_dims eigendirections of "
+            "M = 2 J^T J + damping / init_var at the straight-line start, J the forward-difference Jacobian of the "
+            f"cost's residuals through kappa: the eigenvalues of 2 J^T J above {p['decode_sub_rank']:g} x the largest "
+            "(the directions the pen-tip, pen-height and limit terms see; below them only the smoothness term acts, "
+            "and those directions stay on the straight line). Metric never re-estimated; damping "
+            f"{p['decode_sub_damping']:g}, floor {p['decode_sub_eig_floor']:g} x s0 decaying "
+            f"{p['decode_sub_eig_floor_decay']:g}/iteration. Its final cost is the best decode in that subspace, "
+            "not the full problem's optimum (~0.005)"))
+    if p["decode_preconditioner"] == "gauss-newton":
         notes.insert(-1, (
             "Gauss-Newton-preconditioned CEM row: a preconditioned variant of Alg. 2, not the thesis's plain one: "
             "the same 15 samples, eq. 3.15 weights, eq. 3.16 refit and eigenvalue floor, run in the whitened "
@@ -301,8 +343,12 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
             f"re-estimated at the proposal mean every {p['decode_pre_refresh']} iterations with the damping "
             f"x{p['decode_pre_damping_shrink']:g} each time (damping {p['decode_pre_damping']:g} down to "
             f"{p['decode_pre_damping_min']:g}, floor "
-            f"{p['decode_pre_eig_floor']:g} x s0 decaying {p['decode_pre_eig_floor_decay']:g}/iteration). "
-            "precond_rollouts: rollouts spent on the metric (109 per Jacobian + the start's cost); "
+            f"{p['decode_pre_eig_floor']:g} x s0 decaying {p['decode_pre_eig_floor_decay']:g}/iteration)"))
+    if len(decoders) > 1:
+        notes.insert(-1, (
+            f"search_dims: dimensions the CEM searches (all {optimizer.preconditioner_rank_} nullspace coordinates "
+            f"for the plain decoder); precond_rollouts: rollouts spent on the metric "
+            f"({optimizer.preconditioner_rank_ + 1} per Jacobian + the start's cost); "
             "iters_to_5pct_incl_precond adds those spent before that iteration, in units of one CEM iteration "
             f"({p['n_samples']} samples + the mean); iters_to_plain_final_incl_precond: first iteration (same "
             "units) after which the cost stays below the plain decoder's final cost"))
@@ -352,7 +398,7 @@ def _execute(env: Any, am: Any, tripod: Any, start: np.ndarray, opt: Any, n_exec
 def _precond_counts(opt: Any, curve: np.ndarray, plain_final: float, p: dict[str, Any]) -> dict[str, Any]:
     """Convergence of the preconditioned decoder with the metric's rollouts counted as iterations."""
     per_iter = p["n_samples"] + 1  # rollouts of one CEM iteration (samples + the mean)
-    jac = opt.result_.proposal.dim + 1  # rollouts of one forward-difference Jacobian
+    jac = opt.whitening_.shape[0] + 1  # rollouts of one forward-difference Jacobian (all p coordinates)
     refreshes = np.asarray(opt.preconditioner_refreshes_, dtype=int)
 
     def incl(it: int) -> float:  # iteration index plus the metric rollouts spent up to it
@@ -414,6 +460,11 @@ def _word_plot(out, traces: dict[str, np.ndarray]):
     return path
 
 
+def _variant_style(task: str) -> tuple[str, str]:
+    """Legend name and colour of a decoder variant's curves."""
+    return ("Gauss-Newton subspace", "tab:purple") if task == SUBSPACE_TASK else ("Gauss-Newton-preconditioned", "tab:red")
+
+
 def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, curves=(), extra=(), others=()) -> list:
     import matplotlib
 
@@ -434,11 +485,12 @@ def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, cur
                 label=f"proposal mean, {len(others)} other decoder seeds" if k == 0 else None)
     ax.plot(np.arange(len(mean)), np.log(mean), "k", lw=2, label="proposal mean (plain Alg. 2)")
     for task, opt in list(curves)[1:]:
+        name, color = _variant_style(task)
         m = np.asarray(opt.history_["cost_at_mean"], dtype=np.float64)
         s = np.asarray(opt.history_["cost_samples"], dtype=np.float64)
         ax.plot(np.arange(1, len(s) + 1), np.log(np.nanmin(np.where(np.isfinite(s), s, np.nan), axis=1)),
-                color="tab:red", lw=0.5, alpha=0.5)
-        ax.plot(np.arange(len(m)), np.log(m), color="tab:red", lw=2, label="proposal mean (Gauss-Newton-preconditioned)")
+                color=color, lw=0.5, alpha=0.5)
+        ax.plot(np.arange(len(m)), np.log(m), color=color, lw=2, label=f"proposal mean ({name})")
     ax.set_xlabel("iteration")
     ax.set_ylabel("log cost")
     ax.set_title(f"Fig. 3.12: decoding the 'e' cost ({finite.shape[1]} samples per iteration)")
@@ -467,9 +519,10 @@ def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, cur
     ax.plot(1000 * reference[:, 0], 1000 * reference[:, 1], "b--", label="learned reference")
     ax.plot(1000 * decoded[:, 0], 1000 * decoded[:, 1], "g", label="decoded kappa(y)")
     ax.plot(1000 * trace[:, 0], 1000 * trace[:, 1], "r", lw=1, label="written (simulated)")
-    for dec_x, trace_x, _, _ in extra:  # the preconditioned decoder, if run
-        ax.plot(1000 * dec_x[:, 0], 1000 * dec_x[:, 1], color="tab:orange", ls=":", label="decoded, preconditioned CEM")
-        ax.plot(1000 * trace_x[:, 0], 1000 * trace_x[:, 1], color="tab:purple", lw=1, label="written, preconditioned CEM")
+    for (task, _), (dec_x, trace_x, _, _) in zip(list(curves)[1:], extra):  # the other decoders, if run
+        name, color = _variant_style(task)
+        ax.plot(1000 * dec_x[:, 0], 1000 * dec_x[:, 1], color=color, ls=":", label=f"decoded, {name}")
+        ax.plot(1000 * trace_x[:, 0], 1000 * trace_x[:, 1], color=color, lw=1, alpha=0.7, label=f"written, {name}")
     ax.set_aspect("equal")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
