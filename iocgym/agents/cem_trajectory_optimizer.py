@@ -21,7 +21,7 @@ success-adapted floors, mirrored samples); none of them reliably beats the defau
 The preconditioned variant below ends 50-90x lower on that problem (within 2x of the least-squares optimum),
 but it too is still descending at iteration 300. Restricted to the metric's stiff directions
 (``preconditioner_rank``) it converges there within ~240 iterations, to the best decode in that
-24-dimensional subspace (13x below the plain decoder's final cost, ~8x above the full optimum).
+24-dimensional subspace (6-13x below the plain decoder's final cost, ~8x above the full optimum).
 
 Preconditioned variant (opt-in, ``preconditioner="gauss-newton"`` or a given metric): not the
 thesis's plain Alg. 2 but Alg. 2 run in whitened coordinates. With a metric ``M = L L^T`` (by
@@ -123,7 +123,7 @@ class CEMTrajectoryOptimizer:
             On the Allegro "e" the residuals' ``G`` has 24 eigenvalues from 3e5 down to 22 and
             then a cliff to 0.36 (the smoothness term alone): with ``tol`` in ``[1.1e-6,
             6.6e-5]`` the search keeps those 24 and converges within ~250 iterations to the
-            best decode in that subspace, 6x below the plain decoder's 1000-iteration cost but
+            best decode in that subspace, 6-13x below the plain decoder's 1000-iteration cost but
             ~8x above the least-squares optimum (docs/allegro-decoding/convergence.md).
         random_state: seed or ``numpy.random.Generator``.
 
@@ -338,7 +338,7 @@ class CEMTrajectoryOptimizer:
             def set_metric(theta_c: np.ndarray) -> None:
                 nonlocal rank
                 M = metric(theta_c)
-                if rank is None and isinstance(rank_spec, float):  # counted once, on the start's G
+                if rank is None and isinstance(rank_spec, (float, np.floating)):  # counted once, on the start's G
                     g = np.linalg.eigvalsh(0.5 * (M + M.T) - np.diag(state["damping"] * prior))
                     rank = max(1, int(np.sum(g > rank_spec * g.max())))
                 if rank is None:
@@ -428,7 +428,8 @@ class CEMTrajectoryOptimizer:
             raise ValueError("preconditioner_refresh needs preconditioner='gauss-newton' (a given metric is fixed)")
         rank = self.preconditioner_rank
         is_int = isinstance(rank, (int, np.integer)) and not isinstance(rank, bool)
-        if rank is not None and not ((is_int and rank >= 1) or (isinstance(rank, float) and 0 < rank < 1)):
+        is_float = isinstance(rank, (float, np.floating))
+        if rank is not None and not ((is_int and rank >= 1) or (is_float and 0 < rank < 1)):
             raise ValueError(f"preconditioner_rank must be None, a positive integer or a float tolerance in (0, 1), "
                              f"got {rank!r}")
         for name in ("preconditioner_damping", "preconditioner_scale", "preconditioner_step"):
