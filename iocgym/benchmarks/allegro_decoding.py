@@ -57,7 +57,7 @@ COLUMNS = [
     "task", "letter", "n_demos", "encode_iters", "encode_s", "decode_iters", "samples", "final_cost",
     "iters_to_5pct", "iters_to_95pct_drop", "ms_per_iter", "decoded_vs_learned_rmse_mm", "exec_rmse_mm", "contact_ratio",
 ]
-# extra columns of the preconditioned decoder (--set decode_preconditioner=gauss-newton)
+# extra columns when a preconditioned decoder runs (the subspace one by default, or decode_preconditioner)
 PRECOND_COLUMNS = ["search_dims", "cost_at_300", "precond_rollouts", "iters_to_5pct_incl_precond",
                    "iters_to_plain_final_incl_precond"]
 SUBSPACE_TASK = "Allegro hand, decoded (Gauss-Newton subspace CEM)"
