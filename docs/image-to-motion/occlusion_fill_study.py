@@ -25,8 +25,7 @@ import time
 import numpy as np
 import torch
 from iocgym.agents import assoc_vae as av
-from iocgym.benchmarks.image_to_motion import LetterRecognizer, merge_same_shape
-from iocgym.datasets.image_motion import load_image_motion, quadrant_masks
+from validation_cases import validation_cases
 
 torch.set_num_threads(2)
 SETTINGS = dict(latent_dim=16, assoc_weight=1.0, lr=1e-3, max_epochs=300, n_threads=2, random_state=0,
@@ -49,16 +48,10 @@ def sigmoid_map(k: float, t: float):
 
 
 t0 = time.time()
-data = load_image_motion(n_per_char=200, seed=0, progress=True, n_jobs=2)
-train, _ = data.split(test_fraction=0.2, seed=0)
-val_idx, tr_idx = av._split_indices(len(train), 0.1, np.random.default_rng(0), train.groups)
-rec = LetterRecognizer(n_epochs=30, n_threads=2, random_state=0).fit(train.images[tr_idx], train.labels[tr_idx])
-ok_letter = rec.predict(train.images[val_idx]) == merge_same_shape(train.labels[val_idx])
-cases = np.repeat(val_idx, 4)
-masks = quadrant_masks()[np.tile(np.arange(4), len(val_idx))]
-clean, truth, ok = train.images[cases], merge_same_shape(train.labels[cases]), np.repeat(ok_letter, 4)
-print(f"validation letters {len(val_idx)}, clean-correct {int(ok_letter.sum())}, cases {int(ok.sum())}, "
-      f"{time.time() - t0:.0f} s", flush=True)
+V = validation_cases()
+train, val_idx, tr_idx, rec, ok_letter = V.train, V.val_idx, V.tr_idx, V.rec, V.ok_letter
+cases, masks, clean, truth, ok = V.cases, V.masks, V.clean, V.truth, V.ok
+print(f"validation set up, {time.time() - t0:.0f} s", flush=True)
 
 for weight in (0.0, 3.0):
     vae = av.AssocVAE(**SETTINGS, occlusion_weight=weight).fit(train.images, train.motions, groups=train.groups)

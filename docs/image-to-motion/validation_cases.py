@@ -1,0 +1,28 @@
+"""The validation protocol shared by the occlusion studies of this folder (imported by them).
+
+Only the training split of the image-to-motion data (200 per character, seed 0) is used: the
+validation letters are the AssocVAE's own group-wise early-stopping split (10 %, seed 0), the
+recognizer is trained without them, and every validation letter is scored with each of its four
+quadrants blanked. ``ok`` marks the cases whose clean letter the recognizer reads correctly.
+"""
+from types import SimpleNamespace
+
+import numpy as np
+from iocgym.agents import assoc_vae as av
+from iocgym.benchmarks.image_to_motion import LetterRecognizer, merge_same_shape
+from iocgym.datasets.image_motion import load_image_motion, quadrant_masks
+
+
+def validation_cases() -> SimpleNamespace:
+    """train, val_idx, tr_idx, rec, ok_letter, cases, masks, clean, truth, ok (one case per letter and quadrant)."""
+    data = load_image_motion(n_per_char=200, seed=0, progress=True, n_jobs=2)
+    train, _ = data.split(test_fraction=0.2, seed=0)
+    val_idx, tr_idx = av._split_indices(len(train), 0.1, np.random.default_rng(0), train.groups)
+    rec = LetterRecognizer(n_epochs=30, n_threads=2, random_state=0).fit(train.images[tr_idx], train.labels[tr_idx])
+    ok_letter = rec.predict(train.images[val_idx]) == merge_same_shape(train.labels[val_idx])
+    cases = np.repeat(val_idx, 4)
+    masks = quadrant_masks()[np.tile(np.arange(4), len(val_idx))]
+    clean, truth, ok = train.images[cases], merge_same_shape(train.labels[cases]), np.repeat(ok_letter, 4)
+    print(f"validation letters {len(val_idx)}, clean-correct {int(ok_letter.sum())}, cases {int(ok.sum())}", flush=True)
+    return SimpleNamespace(train=train, val_idx=val_idx, tr_idx=tr_idx, rec=rec, ok_letter=ok_letter, cases=cases,
+                           masks=masks, clean=clean, truth=truth, ok=ok)
