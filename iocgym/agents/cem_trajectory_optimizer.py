@@ -47,7 +47,17 @@ from iocgym.core.rbf import RBFBasis, ViaPointConstraints, as_phase, straight_li
 
 PRECONDITIONERS = ("gauss-newton",)
 
-__all__ = ["CEMTrajectoryOptimizer", "rewhiten"]
+__all__ = ["CEMTrajectoryOptimizer", "check_preconditioner_rank", "rewhiten"]
+
+
+def check_preconditioner_rank(rank: Any, name: str = "preconditioner_rank", allow_none: bool = True) -> None:
+    """Raise a ValueError unless ``rank`` is a positive integer, a float tolerance in (0, 1) or (if allowed) None."""
+    is_int = isinstance(rank, (int, np.integer)) and not isinstance(rank, bool)
+    is_float = isinstance(rank, (float, np.floating))
+    if not ((rank is None and allow_none) or (is_int and rank >= 1) or (is_float and 0 < rank < 1)):
+        allowed = "None, a positive integer or a float tolerance in (0, 1)" if allow_none else \
+            "a positive integer (dimensions) or a float tolerance in (0, 1)"
+        raise ValueError(f"{name} must be {allowed}, got {rank!r}")
 
 
 def rewhiten(
@@ -338,14 +348,15 @@ class CEMTrajectoryOptimizer:
             def set_metric(theta_c: np.ndarray) -> None:
                 nonlocal rank
                 M = metric(theta_c)
+                M_sym = 0.5 * (M + M.T)
                 if rank is None and isinstance(rank_spec, (float, np.floating)):  # counted once, on the start's G
-                    g = np.linalg.eigvalsh(0.5 * (M + M.T) - np.diag(state["damping"] * prior))
+                    g = np.linalg.eigvalsh(M_sym - np.diag(state["damping"] * prior))
                     rank = max(1, int(np.sum(g > rank_spec * g.max())))
                 if rank is None:
-                    L = np.linalg.cholesky(0.5 * (M + M.T))
+                    L = np.linalg.cholesky(M_sym)
                     W = np.linalg.inv(L).T
                 else:  # the top-d eigendirections: L = V_d Lambda_d^{1/2} (p, d), W = V_d Lambda_d^{-1/2}
-                    lam, V = np.linalg.eigh(0.5 * (M + M.T))
+                    lam, V = np.linalg.eigh(M_sym)
                     lam, V = lam[::-1][:rank], V[:, ::-1][:, :rank]
                     L, W = V * np.sqrt(lam), V / np.sqrt(lam)
                 state["centre"], state["W"], state["L"], state["M"] = theta_c, W, L, M
@@ -426,12 +437,7 @@ class CEMTrajectoryOptimizer:
                 raise ValueError("preconditioner='gauss-newton' needs residuals=(X, Y) -> (n, m) in optimize")
         elif self.preconditioner_refresh is not None:
             raise ValueError("preconditioner_refresh needs preconditioner='gauss-newton' (a given metric is fixed)")
-        rank = self.preconditioner_rank
-        is_int = isinstance(rank, (int, np.integer)) and not isinstance(rank, bool)
-        is_float = isinstance(rank, (float, np.floating))
-        if rank is not None and not ((is_int and rank >= 1) or (is_float and 0 < rank < 1)):
-            raise ValueError(f"preconditioner_rank must be None, a positive integer or a float tolerance in (0, 1), "
-                             f"got {rank!r}")
+        check_preconditioner_rank(self.preconditioner_rank)
         for name in ("preconditioner_damping", "preconditioner_scale", "preconditioner_step"):
             v = getattr(self, name)
             if not (np.isscalar(v) and np.isfinite(v) and v > 0):

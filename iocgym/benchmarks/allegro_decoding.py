@@ -162,7 +162,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
 
 
 def _run(config: BenchmarkConfig) -> BenchmarkResult:
-    from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer
+    from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer, check_preconditioner_rank
     from iocgym.agents.structured_cost_ioc import StructuredCostIOC
     from iocgym.envs import allegro_model as am
     from iocgym.envs.allegro_pen_writing import _TRIPOD_JOINTS, AllegroPenWritingEnv
@@ -175,10 +175,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         raise ValueError(f"decode_preconditioner must be 'none' or 'gauss-newton', got {p['decode_preconditioner']!r}")
     if not isinstance(p["decode_subspace"], bool):
         raise ValueError(f"decode_subspace must be true or false, got {p['decode_subspace']!r}")
-    rank = p["decode_sub_rank"]
-    if isinstance(rank, bool) or not ((isinstance(rank, int) and rank >= 1) or (isinstance(rank, float) and 0 < rank < 1)):
-        raise ValueError(f"decode_sub_rank must be a positive integer (dimensions) or a float tolerance in (0, 1), "
-                         f"got {rank!r}")
+    check_preconditioner_rank(p["decode_sub_rank"], "decode_sub_rank", allow_none=False)  # before the decodes
     if int(p["decoder_seeds"]) != p["decoder_seeds"] or p["decoder_seeds"] < 1:
         raise ValueError(f"decoder_seeds must be a positive integer, got {p['decoder_seeds']!r}")
     rng = np.random.default_rng(config.seed)
