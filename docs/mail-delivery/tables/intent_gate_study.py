@@ -9,7 +9,8 @@ with an ergodic T_h = (1 - eps) I + eps / 3 (per 100 steps, uniform start) stand
 intent, and the robot leaves its mode for the filter's most probable mode only while the intent
 filter's most probable mode is that same mode. ``INTENT_AHEAD=s`` makes the intent evidence the soft
 minimum of each mode's cost over its schedule from now to ``s`` seconds ahead (a person arriving
-early at their mailbox; ``INTENT_NAHEAD`` times).
+early at their mailbox; ``INTENT_NAHEAD`` times). ``INTENT_RULE=admit`` blocks a switch only while the
+intent filter's most probable mode is inadmissible (robot-filter belief below ``INTENT_ADMIT``, 0.01).
 
 It patches :class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy` for this process and runs
 the CLI, e.g. (tuning seeds 1-2, 10 trials per cell, ~2.5 min each on 2 cores)::
@@ -21,8 +22,9 @@ the CLI, e.g. (tuning seeds 1-2, 10 trials per cell, ~2.5 min each on 2 cores)::
 Measured 2026-12-23 (Table 4.2 totals; the unpatched policy in the same session in brackets):
 tuning seeds 1 / 2, 10 trials per cell: eps 0.2: 86 [85] / 84 [83] of 90; eps 0.5: 85 / 83;
 eps 0.2 with a 1.5 s look-ahead: 82 / 79 (the hold R2 H0 9 and 8 of 10, but the yields fall to 5-8
-of 10). Held out, 5 trials per cell, ``--set trials_42=5``: seeds 0 / 4 / 6: 36 [40] / 38 [41] /
-37 [36] of 45, 111 against 117. Not adopted: the intent filter sees the same costs, and while the
+of 10); the admit rule with the look-ahead: 85 / 83, the unpatched numbers (the intent filter never
+favours mode 0 when the robot's filter switches to mode 1). Held out, the agree rule, eps 0.2, 5 trials
+per cell (``--set trials_42=5``): seeds 0 / 4 / 6: 36 [40] / 38 [41] / 37 [36] of 45, 111 against 117. Not adopted: the intent filter sees the same costs, and while the
 hand is pulled towards mailbox 0 mode 0's cost sits at the outlier cap (its schedule expects the
 hand there only later), so the intent filter favours mode 1 too; the gate mostly delays yields.
 """
@@ -36,6 +38,8 @@ from iocgym.agents.mode_filter import ModeFilter
 EPS = float(os.environ.get("INTENT_EPS", "0.2"))
 AHEAD = float(os.environ.get("INTENT_AHEAD", "0"))
 NAHEAD = int(os.environ.get("INTENT_NAHEAD", "6"))
+RULE = os.environ.get("INTENT_RULE", "agree")
+ADMIT = float(os.environ.get("INTENT_ADMIT", "0.01"))
 _reset, _step = amp.AdaptiveModePolicy.reset, amp.AdaptiveModePolicy.step
 
 
@@ -58,8 +62,11 @@ def step(self, ee_pos, frames, time, dt):
             cs = np.array([c] + [self.mode_costs(p, F, time + a) for a in np.linspace(AHEAD / NAHEAD, AHEAD, NAHEAD)])
             c = -np.log(np.mean(np.exp(-(cs - cs.min(axis=0))), axis=0)) + cs.min(axis=0)  # soft minimum over times
         self.intent_.update(c)
-    if g != self.held_ and self.intent_.mode_ == g:
-        self.held_ = g
+    if RULE == "agree":
+        if g != self.held_ and self.intent_.mode_ == g:
+            self.held_ = g
+    elif g != self.held_ and self.filter_.belief_[self.intent_.mode_] >= ADMIT:
+        self.held_ = g  # the person's intent is admissible: follow the robot's filter
     if g != self.held_:  # the switch is blocked: command the held mode
         self.mode_ = g = self.held_
         p, F = np.asarray(ee_pos, float), np.asarray(frames, float)
@@ -70,6 +77,8 @@ def step(self, ee_pos, frames, time, dt):
 
 
 amp.AdaptiveModePolicy.reset, amp.AdaptiveModePolicy.step = reset, step
+if RULE not in ("agree", "admit"):
+    raise SystemExit(f"INTENT_RULE must be 'agree' or 'admit', got {RULE!r}")
 if __name__ == "__main__":
     from iocgym.cli import main
 
