@@ -24,9 +24,10 @@ tuning seeds 1 / 2, 10 trials per cell: eps 0.2: 86 [85] / 84 [83] of 90; eps 0.
 eps 0.2 with a 1.5 s look-ahead: 82 / 79 (the hold R2 H0 9 and 8 of 10, but the yields fall to 5-8
 of 10); the admit rule with the look-ahead: 85 / 83, the unpatched numbers (the intent filter never
 favours mode 0 when the robot's filter switches to mode 1). Held out, the agree rule, eps 0.2, 5 trials
-per cell (``--set trials_42=5``): seeds 0 / 4 / 6: 36 [40] / 38 [41] / 37 [36] of 45, 111 against 117. Not adopted: the intent filter sees the same costs, and while the
-hand is pulled towards mailbox 0 mode 0's cost sits at the outlier cap (its schedule expects the
-hand there only later), so the intent filter favours mode 1 too; the gate mostly delays yields.
+per cell (``--set trials_42=5``): seeds 0 / 4 / 6: 36 [40] / 38 [41] / 37 [36] of 45, 111 against 117.
+Not adopted: the intent filter sees the same costs, and while the hand is pulled towards mailbox 0
+mode 0's cost sits at the outlier cap (its schedule expects the hand there only later), so the
+intent filter favours mode 1 too; the gate mostly delays yields.
 """
 import os
 import sys
