@@ -56,10 +56,10 @@ def reset(self, mode):
 def step(self, ee_pos, frames, time, dt):
     n0 = len(self.cost_history_)
     target, grasp, g = _step(self, ee_pos, frames, time, dt)
+    p, F = np.asarray(ee_pos, float), np.asarray(frames, float)
     if len(self.cost_history_) > n0:
         c = self.cost_history_[-1]
         if AHEAD > 0:
-            p, F = np.asarray(ee_pos, float), np.asarray(frames, float)
             cs = np.array([c] + [self.mode_costs(p, F, time + a) for a in np.linspace(AHEAD / NAHEAD, AHEAD, NAHEAD)])
             c = -np.log(np.mean(np.exp(-(cs - cs.min(axis=0))), axis=0)) + cs.min(axis=0)  # soft minimum over times
         self.intent_.update(c)
@@ -70,7 +70,6 @@ def step(self, ee_pos, frames, time, dt):
         self.held_ = g  # the person's intent is admissible: follow the robot's filter
     if g != self.held_:  # the switch is blocked: command the held mode
         self.mode_ = g = self.held_
-        p, F = np.asarray(ee_pos, float), np.asarray(frames, float)
         target = p + self.command(g, p, F, time + dt)
         on, off = self.grasp_window_[g]
         grasp = bool(on <= min((time + dt) / self.durations_[g], 1.0) < off)
