@@ -236,6 +236,40 @@ def test_save_load_roundtrip_and_seed(model, data, tmp_path):
     np.testing.assert_array_equal(a, b)
 
 
+def test_conv_image_encoder_learns_saves_and_loads(data, tmp_path):
+    (X, M, _), (Xt, Mt, _) = data
+    vae = AssocVAE(latent_dim=4, image_encoder="conv", image_hidden=(64, 32), motion_hidden=(64, 32), lr=2e-3,
+                   max_epochs=25, patience=8, n_threads=1, random_state=0).fit(X, M)
+    assert any(isinstance(m, torch.nn.Conv2d) for m in vae.net_.image_encoder.modules())
+    # the association term reaches every conv weight; it learns the held-out motions well beyond their mean
+    net = vae.net_
+    net.zero_grad()
+    symmetric_kl(*net.encode_image(torch.from_numpy(X[:16].reshape(16, -1))),
+                 *net.encode_motion(torch.from_numpy(vae._scale(M[:16])))).mean().backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in net.image_encoder.parameters())
+    err = np.linalg.norm(vae.predict(Xt) - Mt, axis=1).mean()
+    err_mean = np.linalg.norm(M.mean(axis=0) - Mt, axis=1).mean()
+    assert err < 0.7 * err_mean, (err, err_mean)
+    back = AssocVAE.load(vae.save(tmp_path / "conv.pt"))
+    assert back.image_encoder == "conv"
+    np.testing.assert_array_equal(back.predict(Xt[:5]), vae.predict(Xt[:5]))
+    res = back.infer_occluded(Xt[0], np.arange(784).reshape(28, 28) % 28 < 14, n_iter=3, n_samples=8)
+    assert res.completed.shape == (28, 28) and np.isfinite(res.cost)
+    with pytest.raises(ValueError, match="image_encoder must be one of"):
+        AssocVAE(image_encoder="resnet", max_epochs=1).fit(X[:10], M[:10])
+
+
+def test_checkpoint_without_image_encoder_loads_as_mlp(model, data, tmp_path):
+    # checkpoints written before the image_encoder option have no such parameter: they are MLPs
+    _, (Xt, _, _) = data
+    state = torch.load(model.save(tmp_path / "vae.pt"), weights_only=False)
+    del state["params"]["image_encoder"]
+    torch.save(state, tmp_path / "old.pt")
+    old = AssocVAE.load(tmp_path / "old.pt")
+    assert old.image_encoder == "mlp"
+    np.testing.assert_array_equal(old.predict(Xt[:3]), model.predict(Xt[:3]))
+
+
 def test_registry_and_bad_input(data):
     (X, M, _), _ = data
     vae = make("assoc-vae", latent_dim=2)

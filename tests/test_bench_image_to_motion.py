@@ -194,6 +194,9 @@ def test_quick_run(quick_run):
     # and the mean of that model and one more seed (option occlusion_members, quick 2)
     ens = {r["metric"] for r in result.rows if r["method"] == "assoc-vae, occlusion-trained encoder (weight 3), mean of 2 seeds"}
     assert {"test motion error", "error ratio", "class kept (fraction)", "fit time (s)"} <= ens
+    # the conv-image-encoder model (option conv_encoder, default true) is scored the same way
+    conv = {r["metric"] for r in result.rows if r["method"] == "assoc-vae, conv image encoder"}
+    assert {"test motion error", "error ratio", "class kept (fraction)", "fit time (s)"} <= conv
 
 
 def test_bad_options(tmp_path):
@@ -208,6 +211,11 @@ def test_bad_options(tmp_path):
     for bad in (0, "two", 1.5, True):
         with pytest.raises(ValueError, match="occlusion_members must be an integer >= 1"):
             module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"occlusion_members": bad}))
+    with pytest.raises(ValueError, match="image_encoder must be one of mlp, conv"):
+        module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"image_encoder": "cnn"}))
+    for key in ("conv_encoder", "posterior_gmms"):
+        with pytest.raises(ValueError, match=f"{key} must be true or false"):
+            module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={key: "maybe"}))
     with pytest.raises(ValueError, match="ImageToMotion"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["assoc-vae", "svr"]))
 

@@ -97,14 +97,32 @@ def _mlp(sizes: list[int]) -> nn.Sequential:
 _QUADRANT_KEEP = quadrant_keep_masks()
 
 
+class _ConvImageEncoder(nn.Module):
+    """Flat ``(n, 784)`` images -> three 3x3 conv layers (32, 64, 64 channels, ReLU, 2x2 max
+    pooling: 28 -> 14 -> 7 -> 3) -> ``hidden`` ReLU -> ``out`` (the recognizer's trunk)."""
+
+    def __init__(self, hidden: int, out: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Conv2d(1, 32, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(32, 64, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Flatten(), nn.Linear(64 * 3 * 3, hidden), nn.ReLU(), nn.Linear(hidden, out))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x.reshape(-1, 1, IMAGE_SIDE, IMAGE_SIDE))
+
+
 class _AssocNet(nn.Module):
     """The four networks of Fig. 5.5: two encoders to ``(mu, logvar)``, two decoders."""
 
-    def __init__(self, latent_dim: int, image_hidden: tuple[int, int], motion_hidden: tuple[int, int]) -> None:
+    def __init__(self, latent_dim: int, image_hidden: tuple[int, int], motion_hidden: tuple[int, int],
+                 image_encoder: str = "mlp") -> None:
         super().__init__()
         h1, h2 = image_hidden
         g1, g2 = motion_hidden
-        self.image_encoder = _mlp([IMAGE_DIM, h1, h2, 2 * latent_dim])
+        self.image_encoder = (_mlp([IMAGE_DIM, h1, h2, 2 * latent_dim]) if image_encoder == "mlp"
+                              else _ConvImageEncoder(h1, 2 * latent_dim))
         self.image_decoder = _mlp([latent_dim, h2, h1, IMAGE_DIM])  # logits; sigmoid = Bernoulli mean
         self.motion_encoder = _mlp([MOTION_DIM, g1, g2, 2 * latent_dim])
         self.motion_decoder = _mlp([latent_dim, g2, g1, MOTION_DIM])
@@ -149,6 +167,8 @@ class OcclusionResult:
 
 EARLY_STOPPING = ("loss", "reconstruction", "reconstruction+cross")
 """Validation scores :class:`AssocVAE` can early-stop on."""
+IMAGE_ENCODERS = ("mlp", "conv")
+"""Image encoders of :class:`AssocVAE` (``"mlp"``: the thesis's Fig. 5.5)."""
 
 
 class AssocVAE:
@@ -161,6 +181,13 @@ class AssocVAE:
         latent_dim: size of ``z`` (4 in Fig. 5.7).
         assoc_weight: ``lambda`` of eq. 5.12.
         image_hidden: widths of the two ReLU layers of the image encoder (mirrored in its decoder).
+        image_encoder: ``"mlp"`` (default, Fig. 5.5: 784 -> ``image_hidden`` -> ``z``) or, beyond
+            the thesis, ``"conv"``: three 3x3 conv layers (32, 64, 64 channels, 2x2 max pooling)
+            -> ``image_hidden[0]`` ReLU -> ``z``; the decoders are unchanged. A conv trunk reads
+            strokes wherever they lie: on the group-wise validation split of the UJI training
+            letters (latent 16, lambda 1) the image -> motion error fell from 0.425 to 0.357 and
+            the class kept by eq. 5.14 rose from 79.7 % to 81.3 %
+            (``docs/image-to-motion/conv_encoder_study.py``), for about 8x the fit time.
         motion_hidden: widths of the two ReLU layers of the motion encoder (mirrored in its decoder).
         motion_std: ``sigma_m`` of the Gaussian motion decoder, in scaled coefficient units.
         motion_scaling: how motions are normalized inside the model (the scaler is stored):
@@ -210,6 +237,7 @@ class AssocVAE:
         assoc_weight: float = 1.0,
         image_hidden: tuple[int, int] = (256, 128),
         motion_hidden: tuple[int, int] = (128, 64),
+        image_encoder: str = "mlp",
         motion_std: float = 0.1,
         motion_scaling: str = "global",
         lr: float = 1e-4,
@@ -227,6 +255,7 @@ class AssocVAE:
         self.latent_dim = latent_dim
         self.assoc_weight = assoc_weight
         self.image_hidden = image_hidden
+        self.image_encoder = image_encoder
         self.motion_hidden = motion_hidden
         self.motion_std = motion_std
         self.motion_scaling = motion_scaling
@@ -243,7 +272,7 @@ class AssocVAE:
         self.random_state = random_state
 
     # ------------------------------------------------------------------ parameters
-    _PARAMS = ("latent_dim", "assoc_weight", "image_hidden", "motion_hidden", "motion_std", "motion_scaling", "lr", "batch_size",
+    _PARAMS = ("latent_dim", "assoc_weight", "image_hidden", "motion_hidden", "image_encoder", "motion_std", "motion_scaling", "lr", "batch_size",
                "max_epochs", "patience", "early_stopping", "validation_fraction", "weight_decay", "occlusion_weight",
                "n_threads", "progress", "random_state")
 
@@ -267,6 +296,8 @@ class AssocVAE:
             h = tuple(getattr(self, name))
             if len(h) != 2 or any(int(x) != x or x < 1 for x in h):
                 raise ValueError(f"{name} must be two positive layer widths, got {h!r}")
+        if self.image_encoder not in IMAGE_ENCODERS:
+            raise ValueError(f"image_encoder must be one of {IMAGE_ENCODERS}, got {self.image_encoder!r}")
         if not (self.motion_std > 0 and np.isfinite(self.motion_std)):
             raise ValueError(f"motion_std must be positive, got {self.motion_std!r}")
         if self.motion_scaling not in ("global", "standard"):
@@ -389,7 +420,7 @@ class AssocVAE:
         with self._threads(), torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
             net = _AssocNet(int(self.latent_dim), tuple(int(h) for h in self.image_hidden),
-                            tuple(int(h) for h in self.motion_hidden))
+                            tuple(int(h) for h in self.motion_hidden), self.image_encoder)
             gen = torch.Generator().manual_seed(seed + 1)
             opt = torch.optim.Adam(net.parameters(), lr=float(self.lr), weight_decay=float(self.weight_decay))
             Xv, Xm = torch.from_numpy(xv_all), torch.from_numpy(xm_all)
@@ -653,7 +684,7 @@ class AssocVAE:
         if not isinstance(state, dict) or state.get("format") != "iocgym.AssocVAE/1":
             raise ValueError(f"{path} is not an iocgym AssocVAE checkpoint")
         model = cls(**state["params"])
-        net = _AssocNet(int(model.latent_dim), tuple(model.image_hidden), tuple(model.motion_hidden))
+        net = _AssocNet(int(model.latent_dim), tuple(model.image_hidden), tuple(model.motion_hidden), model.image_encoder)
         net.load_state_dict(state["state_dict"])
         net.eval()
         model.net_ = net

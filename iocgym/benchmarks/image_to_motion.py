@@ -78,7 +78,13 @@ best of 1-5 on the validation split (84.8 % against 83.3 % for one model on aver
 ``docs/image-to-motion/occlusion_ensemble_study.py``), but on the test split 5 kept 81.6 % against
 81.9 % for its first member, at error 0.434 against 0.441 and +4.7 min, so it is off by default;
 ``docs/image-to-motion/occlusion-ensemble/table.md`` is the run with 5),
-``posterior_iter`` (20; quick 6), ``symbols``
+``image_encoder`` (the grid's image encoder: ``mlp``, the thesis's Fig. 5.5, default; or ``conv``,
+see :class:`~iocgym.agents.assoc_vae.AssocVAE`), ``conv_encoder`` (true; false skips it: with the
+``mlp`` grid, a further AssocVAE with the selected latent size and lambda but
+``image_encoder="conv"`` - beyond the thesis, a convolutional image encoder; validation image ->
+motion error 0.357 against 0.425 with the MLP, ``docs/image-to-motion/conv_encoder_study.py`` -
+is scored like the occlusion-trained one: its Fig. 5.9 error and ratio and its Fig. 5.10 class
+kept), ``posterior_iter`` (20; quick 6), ``symbols``
 (comma list of novel symbols; quick ``square``), ``posterior_gmms`` (also seed the posterior
 optimization with every GMM; true, quick false), ``torch_threads`` (1).
 """
@@ -99,7 +105,7 @@ PROTOCOL = "ImageToMotion"
 DEFAULT_AGENTS = ["assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag-pca"]
 OPTIONS = ("dataset", "redraw", "refit_ridge", "n_per_char", "chars", "data_home", "latent_grid", "lambda_grid", "lr", "max_epochs", "n_occluded",
            "recognizer_epochs", "early_stopping", "patience", "motion_std", "occlusion_weight", "occlusion_members",
-           "posterior_iter", "symbols", "posterior_gmms", "torch_threads")
+           "posterior_iter", "symbols", "posterior_gmms", "torch_threads", "image_encoder", "conv_encoder")
 COLUMNS = ["figure", "method", "case", "metric", "value", "sd", "n"]
 QUICK_CHARS = "aos2"
 CHECKPOINTS = (3, 8, 13, 18)
@@ -111,6 +117,18 @@ def _limit_threads() -> Any:
     except ImportError:  # pragma: no cover
         return None
     return threadpool_limits(1)
+
+
+def _flag(value: Any, name: str) -> bool:
+    """A boolean option: a bool or one of true/false/yes/no/1/0."""
+    if isinstance(value, bool):
+        return value
+    text = str(value).strip().lower()
+    if text in ("1", "true", "yes"):
+        return True
+    if text in ("0", "false", "no"):
+        return False
+    raise ValueError(f"{name} must be true or false, got {value!r}")
 
 
 def _floats(value: Any) -> list[float]:
@@ -292,7 +310,8 @@ def nearest_neighbour_fill(images: np.ndarray, masks: np.ndarray, library: np.nd
 
 def _fit_vae_grid(train: Any, latents: list[int], lambdas: list[float], lr: float, max_epochs: int,
                   threads: int, seed: int, quick: bool, config: BenchmarkConfig, early_stopping: str = "loss",
-                  patience: int | None = None, motion_std: float = 0.3) -> tuple[Any, list[dict]]:
+                  patience: int | None = None, motion_std: float = 0.3,
+                  image_encoder: str = "mlp") -> tuple[Any, list[dict]]:
     from iocgym.agents import make
 
     grid_rows, best, best_score = [], None, np.inf
@@ -300,7 +319,7 @@ def _fit_vae_grid(train: Any, latents: list[int], lambdas: list[float], lr: floa
     for i, (k, lam) in enumerate(progress(combos, config, "AssocVAE grid")):
         model = make("assoc-vae", quick=quick, latent_dim=int(k), assoc_weight=float(lam), lr=lr,
                      max_epochs=max_epochs, n_threads=threads, random_state=seed, early_stopping=early_stopping,
-                     motion_std=float(motion_std),
+                     motion_std=float(motion_std), image_encoder=image_encoder,
                      **({} if patience is None else {"patience": int(patience)}),
                      progress=config.progress).fit(train.images, train.motions, groups=train.groups)
         h, b = model.history_, model.best_epoch_
@@ -570,9 +589,13 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     if isinstance(n_members, bool) or not isinstance(n_members, (int, np.integer)) or n_members < 1:
         raise ValueError(f"occlusion_members must be an integer >= 1 (1 = no ensemble), got {n_members!r}")
     patience = int(o["patience"]) if "patience" in o else (None if quick else 30)
+    image_encoder = str(o.get("image_encoder", "mlp"))
+    if image_encoder not in _assoc_vae.IMAGE_ENCODERS:
+        raise ValueError(f"image_encoder must be one of {', '.join(_assoc_vae.IMAGE_ENCODERS)}, got {image_encoder!r}")
+    conv_row = _flag(o.get("conv_encoder", True), "conv_encoder") and image_encoder != "conv"
     post_iter = int(o.get("posterior_iter", 6 if quick else 20))
     threads = int(o.get("torch_threads", 1))
-    post_gmms = str(o.get("posterior_gmms", not quick)).lower() in ("1", "true", "yes")
+    post_gmms = _flag(o.get("posterior_gmms", not quick), "posterior_gmms")
     all_symbols = novel_symbols()
     symbols = [s.strip() for s in str(o.get("symbols", "square" if quick else ",".join(all_symbols))).split(",") if s.strip()]
     bad = [s for s in symbols if s not in all_symbols]
@@ -616,7 +639,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
 
         # ---- model selection and fits
         vae, grid_rows = _fit_vae_grid(train, latents, lambdas, lr, max_epochs, threads, seed, quick, config,
-                                       early_stopping=stop_on, patience=patience, motion_std=motion_std)
+                                       early_stopping=stop_on, patience=patience, motion_std=motion_std,
+                                       image_encoder=image_encoder)
         grid_md = markdown_table(grid_rows, list(grid_rows[0]), [
             "every fit early-stops on the same group-wise 10 % validation split of the training data; selection: lowest "
             "val_image_to_motion_mse (image -> latent mean -> motion decoder; mean squared error per coefficient in the model's scaled units: centred, one global scale)"])
@@ -761,6 +785,12 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
             rows += _occlusion_trained_rows(vae, occ_weight, int(n_members), train, test, test_joints, clean, masks, truth,
                                             ok_clean, recognizer, seed, errors[best_gmm].mean() if gmm_names else None,
                                             config)
+        if conv_row:
+            conv = type(vae)(**{**vae.get_params(), "image_encoder": "conv", "progress": config.progress}).fit(
+                train.images, train.motions, groups=train.groups)
+            rows += _scored_occlusion_model(conv, "assoc-vae, conv image encoder", train, test, test_joints, clean, masks,
+                                            truth, ok_clean, recognizer, seed,
+                                            errors[best_gmm].mean() if gmm_names else None, config)
         ok_ceiling = pred_ceiling == truth
         if ok_ceiling.any():
             rows.append({"figure": "5.10", "method": "assoc-vae", "case": "recovered, among clean-reconstruction-correct",
