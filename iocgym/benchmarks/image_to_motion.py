@@ -855,7 +855,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         + (f"coefficients re-fitted with ridge {ridge:g} (joint trajectories moved by {refit_rms:.2e} rad RMS)" if ridge > 0
            else f"generator version {data.meta.get('generator_version', '?')}, coefficients as generated")
         + ("; images and paths re-drawn from the motions with the current draw_images." if redraw else "."),
-        f"AssocVAE: Adam lr {lr:g} (thesis 1e-4), batch 64, image 784-256-128-z, motion 147-128-64-z, motion decoder "
+        f"AssocVAE: Adam lr {lr:g} (thesis 1e-4), batch 64, image "
+        f"{'784-256-128-z' if image_encoder == 'mlp' else 'conv 32-64-64 (3x3, 2x2 max pooling)-256-z (beyond the thesis)'}, "
+        "motion 147-128-64-z, motion decoder "
         f"sigma {motion_std:g} (coefficients centred and divided by one global scale), early stopping on the validation '{stop_on}' (patience {vae.patience}, max {max_epochs} epochs); grid latent "
         f"{latents} x lambda {lambdas} -> latent {vae.latent_dim}, lambda {vae.assoc_weight:g} (grid.md); "
         f"{threads} torch thread(s).",
@@ -881,7 +883,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
            + (f"; 'mean of {n_members} seeds' rows: that model and {n_members - 1} more differing only in random_state, "
               "averaged (AssocVAEEnsemble: mean motion; for Fig. 5.10 eq. 5.14 in each member's latent, mean recovered "
               "image; fit time = all members)" if n_members > 1 else "") + "."
-           if occ_weight > 0 else ""),
+           if occ_weight > 0 else "")
+        + (" 'conv image encoder' rows (beyond the thesis): an AssocVAE with the selected latent size and lambda and "
+           "image_encoder='conv' (3x3 conv layers of 32, 64, 64 channels with 2x2 max pooling, then 256 ReLU units, in "
+           "place of the 784-256-128 MLP), scored on the same letters, occlusions and CEM seeds." if conv_row else ""),
         f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "
         "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
         "latent encoding for 'assoc-vae latent' (20 samples); cost = sum of squared pixel errors of the kinematically drawn "
