@@ -197,6 +197,9 @@ def test_quick_run(quick_run):
     # the conv-image-encoder model (option conv_encoder, default true) is scored the same way
     conv = {r["metric"] for r in result.rows if r["method"] == "assoc-vae, conv image encoder"}
     assert {"test motion error", "error ratio", "class kept (fraction)", "fit time (s)"} <= conv
+    conv_occ = {r["metric"] for r in result.rows
+                if r["method"] == "assoc-vae, conv image encoder, occlusion-trained (weight 3)"}
+    assert {"test motion error", "error ratio", "class kept (fraction)", "fit time (s)"} <= conv_occ
 
 
 def test_bad_options(tmp_path):

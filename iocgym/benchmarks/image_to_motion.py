@@ -84,7 +84,9 @@ see :class:`~iocgym.agents.assoc_vae.AssocVAE`), ``conv_encoder`` (true; false s
 ``image_encoder="conv"`` - beyond the thesis, a convolutional image encoder; validation image ->
 motion error 0.357 against 0.425 with the MLP, ``docs/image-to-motion/conv_encoder_study.py`` -
 is scored like the occlusion-trained one: its Fig. 5.9 error and ratio and its Fig. 5.10 class
-kept), ``posterior_iter`` (20; quick 6), ``symbols``
+kept; with ``occlusion_weight`` > 0 a conv model trained with that weight too, the best setting on
+the validation letters, 83.1 % kept at error 0.367, ``docs/image-to-motion/conv_occlusion_study.py``),
+``posterior_iter`` (20; quick 6), ``symbols``
 (comma list of novel symbols; quick ``square``), ``posterior_gmms`` (also seed the posterior
 optimization with every GMM; true, quick false), ``torch_threads`` (1).
 """
@@ -786,11 +788,15 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                                             ok_clean, recognizer, seed, errors[best_gmm].mean() if gmm_names else None,
                                             config)
         if conv_row:
-            conv = type(vae)(**{**vae.get_params(), "image_encoder": "conv", "progress": config.progress}).fit(
-                train.images, train.motions, groups=train.groups)
-            rows += _scored_occlusion_model(conv, "assoc-vae, conv image encoder", train, test, test_joints, clean, masks,
-                                            truth, ok_clean, recognizer, seed,
-                                            errors[best_gmm].mean() if gmm_names else None, config)
+            variants = [({}, "assoc-vae, conv image encoder")]
+            if occ_weight > 0:
+                variants.append(({"occlusion_weight": occ_weight},
+                                 f"assoc-vae, conv image encoder, occlusion-trained (weight {occ_weight:g})"))
+            for extra, method in variants:
+                conv = type(vae)(**{**vae.get_params(), "image_encoder": "conv", "progress": config.progress,
+                                    **extra}).fit(train.images, train.motions, groups=train.groups)
+                rows += _scored_occlusion_model(conv, method, train, test, test_joints, clean, masks, truth, ok_clean,
+                                                recognizer, seed, errors[best_gmm].mean() if gmm_names else None, config)
         ok_ceiling = pred_ceiling == truth
         if ok_ceiling.any():
             rows.append({"figure": "5.10", "method": "assoc-vae", "case": "recovered, among clean-reconstruction-correct",
@@ -886,7 +892,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
            if occ_weight > 0 else "")
         + (" 'conv image encoder' rows (beyond the thesis): an AssocVAE with the selected latent size and lambda and "
            "image_encoder='conv' (3x3 conv layers of 32, 64, 64 channels with 2x2 max pooling, then 256 ReLU units, in "
-           "place of the 784-256-128 MLP), scored on the same letters, occlusions and CEM seeds." if conv_row else ""),
+           "place of the 784-256-128 MLP), scored on the same letters, occlusions and CEM seeds"
+           + (f", once as it is and once also with occlusion_weight={occ_weight:g}" if occ_weight > 0 else "") + "."
+           if conv_row else ""),
         f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "
         "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
         "latent encoding for 'assoc-vae latent' (20 samples); cost = sum of squared pixel errors of the kinematically drawn "
