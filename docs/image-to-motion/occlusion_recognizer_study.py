@@ -20,8 +20,11 @@ clean letter (the benchmark's ceiling). About 20 min on 2 cores once the data se
 
     IOCGYM_DATA=../shared/datasets python docs/image-to-motion/occlusion_recognizer_study.py
 
-It writes ``occlusion_recognizer.md`` beside this file.
+It writes ``occlusion_recognizer.md`` beside this file. With ``MODEL=conv-occlusion`` in the
+environment it scores ``AssocVAE(image_encoder="conv", occlusion_weight=3)`` instead (the row of
+``conv_occlusion_study.py``) and writes ``occlusion_recognizer_conv_occlusion.md``.
 """
+import os
 import time
 from pathlib import Path
 
@@ -34,7 +37,11 @@ from sklearn.neighbors import KNeighborsClassifier
 from sklearn.svm import SVC
 
 SEED = 0
-OUT = Path(__file__).with_name("occlusion_recognizer.md")
+MODEL = os.environ.get("MODEL", "mlp")
+if MODEL not in ("mlp", "conv-occlusion"):
+    raise SystemExit(f"MODEL must be mlp or conv-occlusion, got {MODEL!r}")
+EXTRA = {} if MODEL == "mlp" else {"image_encoder": "conv", "occlusion_weight": 3.0}
+OUT = Path(__file__).with_name("occlusion_recognizer.md" if MODEL == "mlp" else "occlusion_recognizer_conv_occlusion.md")
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -53,7 +60,7 @@ t0 = time.time()
 data = load_image_motion(n_per_char=200, seed=SEED, progress=True, n_jobs=2)
 train, test = data.split(test_fraction=0.2, seed=SEED)
 vae = make("assoc-vae", latent_dim=16, assoc_weight=1.0, lr=1e-3, max_epochs=300, n_threads=1, random_state=SEED,
-           early_stopping="loss", motion_std=0.3, patience=30, occlusion_weight=0.0,
+           early_stopping="loss", motion_std=0.3, patience=30, **{"occlusion_weight": 0.0, **EXTRA},
            progress=False).fit(train.images, train.motions, groups=train.groups)
 print(f"AssocVAE fitted in {vae.fit_time_s_:.0f} s", flush=True)
 
@@ -96,8 +103,10 @@ for name, clf in (("RBF SVM on pixels", SVC(kernel="rbf", C=10.0, gamma="scale")
     print(f"{name}: fitted in {fit_s[name]:.0f} s", flush=True)
 
 lines = ["# Fig. 5.10 class kept, scored by other recognizers (test split)", "",
-         f"All {len(idx)} test letters, one random quadrant blanked each; the benchmark's model (AssocVAE, latent 16, "
-         f"lambda 1, `occlusion_weight=0`, fitted in {vae.fit_time_s_:.0f} s), occlusions and 20 x 20 CEM seeds. "
+         f"All {len(idx)} test letters, one random quadrant blanked each; the benchmark's "
+         + ("model (AssocVAE, latent 16, lambda 1, `occlusion_weight=0`" if MODEL == "mlp" else
+            "conv + occlusion-trained model (AssocVAE, latent 16, lambda 1, `image_encoder='conv'`, `occlusion_weight=3`")
+         + f", fitted in {vae.fit_time_s_:.0f} s), occlusions and 20 x 20 CEM seeds. "
          "'kept' = among the letters a recognizer reads correctly clean, the fraction it still reads; 'completed' = "
          "eq. 5.14's fill (the benchmark's number), 'blank' = the quadrant left empty, 'ceiling' = filled from the "
          "model's reconstruction of the clean letter. Every recognizer is trained on the unoccluded training images "
