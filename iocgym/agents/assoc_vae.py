@@ -189,7 +189,8 @@ class AssocVAE:
             the class kept by eq. 5.14 rose from 79.7 % to 81.3 %
             (``docs/image-to-motion/conv_encoder_study.py``), for about 8x the fit time; with
             ``occlusion_weight=3`` as well, 83.1 % at error 0.367, and 85.7 % of the
-            ``image-to-motion`` test letters (``docs/image-to-motion/conv_occlusion_study.py``).
+            ``image-to-motion`` test letters with the benchmark's recognizer, 83.1-85.7 % over
+            five recognizer seeds (``docs/image-to-motion/conv_occlusion_study.py``).
         motion_hidden: widths of the two ReLU layers of the motion encoder (mirrored in its decoder).
         motion_std: ``sigma_m`` of the Gaussian motion decoder, in scaled coefficient units.
         motion_scaling: how motions are normalized inside the model (the scaler is stored):
