@@ -19,10 +19,9 @@ It writes ``conv_encoder.md`` beside this file.
 import time
 from pathlib import Path
 
-import numpy as np
 import torch
 from iocgym.agents import assoc_vae as av
-from validation_cases import validation_cases
+from validation_cases import validation_cases, validation_scores
 
 torch.set_num_threads(2)
 OUT = Path(__file__).with_name("conv_encoder.md")
@@ -32,7 +31,7 @@ CONFIGS = [("mlp", 16, 1.0), ("conv", 16, 1.0)]  # the selected latent 16, lambd
 
 t0 = time.time()
 V = validation_cases()
-train, rec = V.train, V.rec
+train = V.train
 val, tr = V.val_idx, V.tr_idx
 lines = ["# AssocVAE with a convolutional image encoder (validation letters)", "",
          f"Fitted on the training split without its {len(val)} validation letters (group-wise, seed 0); scored on the "
@@ -44,13 +43,7 @@ lines = ["# AssocVAE with a convolutional image encoder (validation letters)", "
 for kind, latent, lam in CONFIGS:
     m = av.AssocVAE(latent_dim=latent, assoc_weight=lam, image_encoder=kind, **SETTINGS).fit(
         train.images[tr], train.motions[tr], groups=train.groups[tr])
-    err = np.linalg.norm(m.predict(train.images[val]) - train.motions[val], axis=1).mean()
-    res = [m.infer_occluded(V.clean[j], V.masks[j], n_iter=20, n_samples=20, random_state=j)
-           for j in np.flatnonzero(V.ok)]
-    ok_truth = V.truth[V.ok]
-    kept = np.mean(rec.predict(np.asarray([r.completed for r in res])) == ok_truth)
-    guess = np.where(V.masks[V.ok], V.clean[V.ok], np.asarray([r.history_images[0] for r in res]))
-    kept_guess = np.mean(rec.predict(guess) == ok_truth)
+    err, kept, kept_guess = validation_scores(m, V)
     lines.append(f"| {kind} | {latent} | {lam:g} | {err:.3f} | {100 * kept:.1f}% | {100 * kept_guess:.1f}% | "
                  f"{m.n_epochs_} (best {m.best_epoch_ + 1}) | {m.fit_time_s_:.0f} |")
     print(lines[-1], f"[{time.time() - t0:.0f} s]", flush=True)

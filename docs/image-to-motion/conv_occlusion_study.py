@@ -21,7 +21,7 @@ from iocgym.agents import assoc_vae as av
 from iocgym.benchmarks.common import wilson_interval
 from iocgym.benchmarks.image_to_motion import LetterRecognizer, merge_same_shape, occlusion_masks
 from iocgym.datasets.image_motion import load_image_motion
-from validation_cases import validation_cases
+from validation_cases import validation_cases, validation_scores
 
 torch.set_num_threads(2)
 OUT = Path(__file__).with_name("conv_occlusion.md")
@@ -37,12 +37,7 @@ lines = ["# Conv image encoder + occlusion-trained encoder (weight 3)", "",
 V = validation_cases()
 m = av.AssocVAE(**SETTINGS, n_threads=2).fit(V.train.images[V.tr_idx], V.train.motions[V.tr_idx],
                                               groups=V.train.groups[V.tr_idx])
-err = np.linalg.norm(m.predict(V.train.images[V.val_idx]) - V.train.motions[V.val_idx], axis=1).mean()
-res = [m.infer_occluded(V.clean[j], V.masks[j], n_iter=20, n_samples=20, random_state=j) for j in np.flatnonzero(V.ok)]
-truth = V.truth[V.ok]
-kept = np.mean(V.rec.predict(np.asarray([r.completed for r in res])) == truth)
-guess = np.mean(V.rec.predict(np.where(V.masks[V.ok], V.clean[V.ok], np.asarray([r.history_images[0] for r in res])))
-                == truth)
+err, kept, guess = validation_scores(m, V)
 lines += ["## Validation letters", "", "| image encoder | occlusion weight | val motion error | class kept, completed | "
           "class kept, encoder guess | epochs | fit (s) |", "|---|---|---|---|---|---|---|",
           f"| conv | 3 | {err:.3f} | {100 * kept:.1f}% | {100 * guess:.1f}% | {m.n_epochs_} (best {m.best_epoch_ + 1}) | "

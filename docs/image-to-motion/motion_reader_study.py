@@ -44,20 +44,12 @@ def errors(pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return np.linalg.norm(pred - truth, axis=1)
 
 
-def cnn_regressor(n_out: int) -> nn.Module:
-    return nn.Sequential(
-        nn.Conv2d(1, 32, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-        nn.Conv2d(32, 64, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-        nn.Conv2d(64, 64, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-        nn.Flatten(), nn.Linear(64 * 3 * 3, 256), nn.ReLU(), nn.Linear(256, n_out))
-
-
 def fit_cnn(x: np.ndarray, y: np.ndarray, xv: np.ndarray, yv: np.ndarray, max_epochs: int = 200,
             patience: int = 10) -> tuple[nn.Module, int, list[float]]:
     """Early-stopped on the validation error (the metric of Fig. 5.9); returns the best weights."""
     torch.manual_seed(SEED)
     gen = torch.Generator().manual_seed(SEED + 1)
-    net = cnn_regressor(y.shape[1])
+    net = av._ConvImageEncoder(256, y.shape[1])  # the AssocVAE's conv trunk, here a regressor
     opt = torch.optim.Adam(net.parameters(), lr=1e-3)
     X, Y = torch.from_numpy(x[:, None].astype(np.float32)), torch.from_numpy(y.astype(np.float32))
     Xv = torch.from_numpy(xv[:, None].astype(np.float32))

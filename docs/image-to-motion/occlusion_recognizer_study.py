@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from iocgym.agents import make
+from iocgym.benchmarks.common import wilson_interval
 from iocgym.benchmarks.image_to_motion import LetterRecognizer, merge_same_shape, occlusion_masks
 from iocgym.datasets.image_motion import load_image_motion
 from sklearn.neighbors import KNeighborsClassifier
@@ -42,12 +43,6 @@ if MODEL not in ("mlp", "conv-occlusion"):
     raise SystemExit(f"MODEL must be mlp or conv-occlusion, got {MODEL!r}")
 EXTRA = {} if MODEL == "mlp" else {"image_encoder": "conv", "occlusion_weight": 3.0}
 OUT = Path(__file__).with_name("occlusion_recognizer.md" if MODEL == "mlp" else "occlusion_recognizer_conv_occlusion.md")
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    p = k / n
-    centre, half = p + z * z / (2 * n), z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    return (centre - half) / (1 + z * z / n), (centre + half) / (1 + z * z / n)
 
 
 def cnn_probabilities(rec: LetterRecognizer, images: np.ndarray) -> np.ndarray:
@@ -116,14 +111,14 @@ lines = ["# Fig. 5.10 class kept, scored by other recognizers (test split)", "",
 for name, pred in predictions.items():
     ok = pred["clean"] == truth
     k = int(np.sum(pred["completed"][ok] == truth[ok]))
-    lo, hi = wilson(k, int(ok.sum()))
+    lo, hi = wilson_interval(k, int(ok.sum()))
     lines.append(f"| {name} | {100 * ok.mean():.1f}% | {100 * k / ok.sum():.1f}% [{100 * lo:.1f}, {100 * hi:.1f}] | "
                  f"{100 * np.mean(pred['blank'][ok] == truth[ok]):.1f}% | "
                  f"{100 * np.mean(pred['ceiling'][ok] == truth[ok]):.1f}% | {fit_s[name]:.0f} |")
-all_cnn_ok = np.all([predictions[f"CNN seed {s}" + (" (the benchmark's)" if s == 0 else "")]["clean"] == truth
-                     for s in range(5)], axis=0)
-kept_all = np.all([p["completed"] == truth for n, p in predictions.items() if n.startswith("CNN")], axis=0)
-kept_any = np.any([p["completed"] == truth for n, p in predictions.items() if n.startswith("CNN")], axis=0)
+cnn = [p for n, p in predictions.items() if n.startswith("CNN")]
+all_cnn_ok = np.all([p["clean"] == truth for p in cnn], axis=0)
+kept_all = np.all([p["completed"] == truth for p in cnn], axis=0)
+kept_any = np.any([p["completed"] == truth for p in cnn], axis=0)
 lines += ["", f"Letters all five CNNs read clean: {int(all_cnn_ok.sum())}; of them, the completed image is read by all five "
           f"in {100 * kept_all[all_cnn_ok].mean():.1f}% and by at least one in {100 * kept_any[all_cnn_ok].mean():.1f}%.",
           "", f"Total time {time.time() - t0:.0f} s on 2 cores."]

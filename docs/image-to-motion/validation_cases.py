@@ -26,3 +26,16 @@ def validation_cases() -> SimpleNamespace:
     print(f"validation letters {len(val_idx)}, clean-correct {int(ok_letter.sum())}, cases {int(ok.sum())}", flush=True)
     return SimpleNamespace(train=train, val_idx=val_idx, tr_idx=tr_idx, rec=rec, ok_letter=ok_letter, cases=cases,
                            masks=masks, clean=clean, truth=truth, ok=ok)
+
+
+def validation_scores(model: av.AssocVAE, V: SimpleNamespace) -> tuple[float, float, float]:
+    """(motion error on the validation letters, class kept by the completed image, class kept by
+    the encoder's guess pasted the same way) of a model fitted on ``V.tr_idx``; eq. 5.14 with the
+    benchmark's 20 x 20 CEM, seed = case index among the clean-correct cases."""
+    err = np.linalg.norm(model.predict(V.train.images[V.val_idx]) - V.train.motions[V.val_idx], axis=1).mean()
+    res = [model.infer_occluded(V.clean[j], V.masks[j], n_iter=20, n_samples=20, random_state=j)
+           for j in np.flatnonzero(V.ok)]
+    truth = V.truth[V.ok]
+    kept = np.mean(V.rec.predict(np.asarray([r.completed for r in res])) == truth)
+    guess = np.where(V.masks[V.ok], V.clean[V.ok], np.asarray([r.history_images[0] for r in res]))
+    return float(err), float(kept), float(np.mean(V.rec.predict(guess) == truth))

@@ -598,6 +598,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     post_iter = int(o.get("posterior_iter", 6 if quick else 20))
     threads = int(o.get("torch_threads", 1))
     post_gmms = _flag(o.get("posterior_gmms", not quick), "posterior_gmms")
+    redraw = _flag(o.get("redraw", False), "redraw")
     all_symbols = novel_symbols()
     symbols = [s.strip() for s in str(o.get("symbols", "square" if quick else ",".join(all_symbols))).split(",") if s.strip()]
     bad = [s for s in symbols if s not in all_symbols]
@@ -622,7 +623,6 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
             else:
                 data = load_image_motion(n_per_char=n_per_char, chars=chars, seed=seed, data_home=o.get("data_home"),
                                          progress=config.progress, n_jobs=max(1, config.n_jobs))
-        redraw = str(o.get("redraw", False)).lower() in ("1", "true", "yes")
         if redraw:
             data.paths = motions_to_paths(data.motions)
             data.images = draw_images(data.motions)
