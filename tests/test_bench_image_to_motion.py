@@ -56,6 +56,21 @@ def test_pixel_cost_and_cem_on_a_known_optimum():
     assert lat.motion.shape == (147,) and lat.cost < 0.05 * lat.initial_cost
 
 
+def test_posterior_win_rows_count_means_and_seed_pairs():
+    from types import SimpleNamespace
+
+    from iocgym.benchmarks.image_to_motion import _posterior_win_rows
+
+    def results(costs):
+        return [SimpleNamespace(cost=c) for c in costs]
+
+    # symbol a: lower mean (2 < 3) and 2 of 3 runs lower; symbol b: higher mean, 1 of 3 runs lower
+    runs = {"a": {"vae": results([1.0, 4.0, 1.0]), "line": results([2.0, 3.0, 4.0])},
+            "b": {"vae": results([9.0, 9.0, 0.5]), "line": results([1.0, 1.0, 1.0])}}
+    rows = {r["metric"]: (r["value"], r["n"]) for r in _posterior_win_rows(runs, "vae", "line")}
+    assert rows == {"symbols with lower final cost": (1.0, 2), "seed-paired runs with lower final cost": (3.0, 6)}
+
+
 def test_arc_length_resample_removes_timing():
     # a half circle walked with two speed profiles resamples to the same equal-angle points
     t = np.linspace(0, 1, 2000)
@@ -186,6 +201,9 @@ def test_quick_run(quick_run):
     assert initial and initial.keys() == final.keys()
     # CEM keeps the best sample: the final cost never exceeds the cost of the initial guess
     assert all(final[k] <= initial[k] + 1e-9 for k in final)
+    wins = {(r["method"], r["metric"]): r["n"] for r in result.rows if r["case"] == "vs straight-line"}
+    assert wins == {(m, w): n for m in ("assoc-vae full", "assoc-vae latent")
+                    for w, n in (("symbols with lower final cost", 1), ("seed-paired runs with lower final cost", 1))}
     fractions = [r["value"] for r in result.rows if "fraction" in r["metric"]]
     assert fractions and all(0.0 <= f <= 1.0 for f in fractions)
     # the occlusion-trained model (option occlusion_weight, default 3) has its error, ratio and class-kept rows
@@ -216,6 +234,9 @@ def test_bad_options(tmp_path):
             module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"occlusion_members": bad}))
     with pytest.raises(ValueError, match="image_encoder must be one of mlp, conv"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"image_encoder": "cnn"}))
+    for bad in (0, "all", "two", 1.5):
+        with pytest.raises(ValueError, match="posterior_seeds must be a positive integer"):
+            module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"posterior_seeds": bad}))
     for key in ("conv_encoder", "posterior_gmms"):
         with pytest.raises(ValueError, match=f"{key} must be true or false"):
             module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={key: "maybe"}))

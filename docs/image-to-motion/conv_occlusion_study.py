@@ -61,7 +61,7 @@ lo, hi = wilson_interval(k, int(ok.sum()))
 guess = np.mean(rec.predict(np.where(masks, clean, np.asarray([r.history_images[0] for r in res])))[ok] == truth[ok])
 lines += ["## Test split (report only)", "",
           f"All {len(idx)} test letters, the benchmark's occlusions and CEM seeds, its recognizer (seed 0: "
-          f"{100 * ok.mean():.1f}% of the clean letters read). Compare with `conv-encoder/table.md` (the same machine): "
+          f"{100 * ok.mean():.1f}% of the clean letters read). Compare with `table.md`, the full benchmark run on the same machine: "
           "MLP 0.434 / 81.8%, MLP with weight 3 0.437 / 83.6%, conv 0.367 / 82.9%; GMM diag 0.563.", "",
           "| model | test motion error | ratio to GMM diag (0.563) | class kept [95% CI] | guess | fit (s) |",
           "|---|---|---|---|---|---|",

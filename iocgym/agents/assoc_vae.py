@@ -220,7 +220,7 @@ class AssocVAE:
             latent 16, lambda 1) weight 3 raised the class kept by the completed image from 81.4 %
             to 84.4 % and the validation motion error from 0.428 to 0.457: the one image encoder
             serves both inputs (``docs/image-to-motion/occlusion_encoder_study.py``); on the
-            ``image-to-motion`` test split 81.9 % against 80.0 %, at error 0.441 against 0.427. The
+            ``image-to-motion`` test split 83.6 % against 81.8 %, at error 0.437 against 0.434. The
             term is part of the ``"loss"`` early-stopping score.
         n_threads: torch intra-op threads during fit/predict (``None``: leave torch's setting).
         progress: show a tqdm bar over epochs with the losses.
@@ -588,7 +588,7 @@ class AssocVAE:
         eq. 5.14 found by gradient descent with restarts, i.e. the diagonal search reaches the
         objective's own optimum within the 20 iterations. ``covariance="full"`` gives eq. 3.16's
         full refit. The decoder is not what limits it: on the ``image-to-motion`` test split the
-        quadrant filled from the reconstruction of the *clean* letter keeps 88.2 % against 80.0 %
+        quadrant filled from the reconstruction of the *clean* letter keeps 89.6 % against 81.8 %
         for this search; the observed three quarters leave the hidden one ambiguous. Priors fitted
         to the training encodings instead of ``N(0, I)`` did worse on validation
         (``docs/image-to-motion/occlusion_prior_study.py``). The start matters more than the prior:

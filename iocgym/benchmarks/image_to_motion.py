@@ -86,7 +86,12 @@ motion error 0.357 against 0.425 with the MLP, ``docs/image-to-motion/conv_encod
 is scored like the occlusion-trained one: its Fig. 5.9 error and ratio and its Fig. 5.10 class
 kept; with ``occlusion_weight`` > 0 a conv model trained with that weight too, the best setting on
 the validation letters, 83.1 % kept at error 0.367, ``docs/image-to-motion/conv_occlusion_study.py``),
-``posterior_iter`` (20; quick 6), ``symbols``
+``posterior_iter`` (20; quick 6), ``posterior_seeds`` (CEM runs per symbol and initializer, each
+with its own seed; 5, quick 1: one CEM run is a noisy score - in two full runs the same settings
+gave the moon 36.9 and 95.6 from the AssocVAE's guess - so the final cost is reported as the mean
++- sd over the runs, an initializer "wins" a symbol when its mean is lower, and the runs are also
+counted pairwise, run r of one initializer against run r of the other; run 0 has the seed of
+the single-run protocol), ``symbols``
 (comma list of novel symbols; quick ``square``), ``posterior_gmms`` (also seed the posterior
 optimization with every GMM; true, quick false), ``torch_threads`` (1).
 """
@@ -107,7 +112,7 @@ PROTOCOL = "ImageToMotion"
 DEFAULT_AGENTS = ["assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag-pca"]
 OPTIONS = ("dataset", "redraw", "refit_ridge", "n_per_char", "chars", "data_home", "latent_grid", "lambda_grid", "lr", "max_epochs", "n_occluded",
            "recognizer_epochs", "early_stopping", "patience", "motion_std", "occlusion_weight", "occlusion_members",
-           "posterior_iter", "symbols", "posterior_gmms", "torch_threads", "image_encoder", "conv_encoder")
+           "posterior_iter", "posterior_seeds", "symbols", "posterior_gmms", "torch_threads", "image_encoder", "conv_encoder")
 COLUMNS = ["figure", "method", "case", "metric", "value", "sd", "n"]
 QUICK_CHARS = "aos2"
 CHECKPOINTS = (3, 8, 13, 18)
@@ -141,9 +146,9 @@ def _floats(value: Any) -> list[float]:
         raise ValueError(f"expected a comma list of numbers, got {value!r}") from None
 
 
-def _count_or_all(value: Any, name: str) -> int | None:
-    """A positive integer option, or ``None`` for ``"all"``."""
-    if value == "all":
+def _count_or_all(value: Any, name: str, allow_all: bool = True) -> int | None:
+    """A positive integer option, or ``None`` for ``"all"`` (when ``allow_all``)."""
+    if allow_all and value == "all":
         return None
     try:
         n = int(value)
@@ -151,7 +156,8 @@ def _count_or_all(value: Any, name: str) -> int | None:
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise ValueError(f"{name} must be a positive integer or 'all', got {value!r}")
+        allowed = "a positive integer or 'all'" if allow_all else "a positive integer"
+        raise ValueError(f"{name} must be {allowed}, got {value!r}")
     return n
 
 
@@ -499,7 +505,20 @@ def _plot_occlusion(path: Any, cases: list[dict], paths_fn: Any) -> None:
     plt.close(fig)
 
 
-def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str, Any]], targets: dict[str, np.ndarray],
+def _posterior_win_rows(runs: dict[str, dict[str, list[Any]]], method: str, reference: str) -> list[dict[str, Any]]:
+    """Fig. 5.12 summary rows: on how many symbols ``method`` ends below ``reference`` (mean final
+    cost over the CEM seeds), and in how many seed-paired runs (run r against run r)."""
+    symbols = list(runs)
+    final = {m: np.array([[res.cost for res in runs[s][m]] for s in symbols]) for m in (method, reference)}
+    lower = final[method] < final[reference]  # (symbols, seeds)
+    wins = int(np.sum(final[method].mean(axis=1) < final[reference].mean(axis=1)))
+    return [{"figure": "5.12", "method": method, "case": f"vs {reference}", "metric": "symbols with lower final cost",
+             "value": float(wins), "sd": "", "n": len(symbols)},
+            {"figure": "5.12", "method": method, "case": f"vs {reference}",
+             "metric": "seed-paired runs with lower final cost", "value": float(lower.sum()), "sd": "", "n": lower.size}]
+
+
+def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str, list[Any]]], targets: dict[str, np.ndarray],
                     draw: Any, paths_fn: Any) -> None:
     plt = _plt()
     symbols = list(runs)
@@ -508,8 +527,8 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
     fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 3.0 * rows), squeeze=False)
     for i, sym in enumerate(symbols):
         ax = axes.ravel()[i]
-        for method, res in runs[sym].items():
-            c = res.cost_samples
+        for method, results in runs[sym].items():
+            c = np.concatenate([res.cost_samples for res in results], axis=1)  # samples of every CEM seed
             it = np.arange(1, len(c) + 1)
             line, = ax.plot(it, c.mean(axis=1), label=method, lw=1.2)
             ax.fill_between(it, c.mean(axis=1) - c.std(axis=1), c.mean(axis=1) + c.std(axis=1),
@@ -520,7 +539,8 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
     for ax in axes.ravel()[len(symbols):]:
         ax.axis("off")
     axes.ravel()[0].legend(fontsize=7)
-    fig.suptitle("Fig. 5.12: sample cost (mean +- sd) of CEM posterior trajectory optimization per initializer", fontsize=9)
+    fig.suptitle("Fig. 5.12: sample cost (mean +- sd over the samples of every CEM seed) of posterior trajectory "
+                 "optimization per initializer", fontsize=9)
     fig.tight_layout()
     fig.savefig(path_curves, dpi=100)
     plt.close(fig)
@@ -532,7 +552,7 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
     r = 0
     for sym in symbols:
         for method in methods:
-            res = runs[sym][method]
+            res = runs[sym][method][0]  # the first CEM seed's run
             axes[r, 0].imshow(targets[sym], cmap="gray", vmin=0, vmax=1)
             axes[r, 0].set_ylabel(f"{sym}\n{method}", fontsize=6)
             imgs = draw(res.mean_motions[[min(i, len(res.mean_motions) - 1) for i in CHECKPOINTS]])
@@ -548,7 +568,8 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle("Fig. 5.11: images drawn by the proposal mean over CEM iterations, and the final pen path", fontsize=8)
+    fig.suptitle("Fig. 5.11: images drawn by the proposal mean over CEM iterations, and the final pen path "
+                 "(the first CEM seed)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path_images, dpi=90)
     plt.close(fig)
@@ -595,7 +616,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     if image_encoder not in _assoc_vae.IMAGE_ENCODERS:
         raise ValueError(f"image_encoder must be one of {', '.join(_assoc_vae.IMAGE_ENCODERS)}, got {image_encoder!r}")
     conv_row = _flag(o.get("conv_encoder", True), "conv_encoder") and image_encoder != "conv"
-    post_iter = int(o.get("posterior_iter", 6 if quick else 20))
+    post_iter = _count_or_all(o.get("posterior_iter", 6 if quick else 20), "posterior_iter", allow_all=False)
+    post_seeds = _count_or_all(o.get("posterior_seeds", 1 if quick else 5), "posterior_seeds", allow_all=False)
     threads = int(o.get("torch_threads", 1))
     post_gmms = _flag(o.get("posterior_gmms", not quick), "posterior_gmms")
     redraw = _flag(o.get("redraw", False), "redraw")
@@ -822,35 +844,35 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
         scale = train.motions.std(axis=0)
         scale = np.maximum(scale, 1e-3 * scale.max())
-        runs: dict[str, dict[str, Any]] = {}
+        runs: dict[str, dict[str, list[Any]]] = {}  # symbol -> initializer -> one result per CEM seed
         targets = {s: all_symbols[s] for s in symbols}
         tasks = [(s, m) for s in symbols for m in ["straight-line", "assoc-vae full", "assoc-vae latent"]
                  + (gmm_names if post_gmms else [])]
         with Timer() as t_post:
             for k, (sym, method) in enumerate(progress(tasks, config, "posterior optimization")):
                 cost = pixel_cost(draw_images, targets[sym])
-                common = dict(n_iter=post_iter, init_std=0.5, random_state=[seed, 11, k])
-                if method == "assoc-vae latent":
-                    z0 = vae.encode_images(targets[sym][None])[0][0]
-                    res = optimize_motion(cost, z0, 1.0, decode=vae.decode_motions, n_samples=20, **common)
-                else:
-                    init = line if method == "straight-line" else (
-                        vae.predict(targets[sym][None])[0] if method == "assoc-vae full" else models[method].predict(targets[sym][None])[0])
-                    res = optimize_motion(cost, init, scale, n_samples=50, **common)
-                runs.setdefault(sym, {})[method] = res
+                for r in range(post_seeds):
+                    # run 0 keeps the seed of the single-run protocol
+                    common = dict(n_iter=post_iter, init_std=0.5, random_state=[seed, 11, k] + ([r] if r else []))
+                    if method == "assoc-vae latent":
+                        z0 = vae.encode_images(targets[sym][None])[0][0]
+                        res = optimize_motion(cost, z0, 1.0, decode=vae.decode_motions, n_samples=20, **common)
+                    else:
+                        init = line if method == "straight-line" else (
+                            vae.predict(targets[sym][None])[0] if method == "assoc-vae full" else models[method].predict(targets[sym][None])[0])
+                        res = optimize_motion(cost, init, scale, n_samples=50, **common)
+                    runs.setdefault(sym, {}).setdefault(method, []).append(res)
+                finals = np.array([res.cost for res in runs[sym][method]])
                 rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "pixel SSE of the initial guess",
-                             "value": res.initial_cost, "sd": "", "n": post_iter})
+                             "value": runs[sym][method][0].initial_cost, "sd": "", "n": 1})
                 rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "pixel SSE after CEM (final)",
-                             "value": res.cost, "sd": "", "n": post_iter})
+                             "value": float(finals.mean()), "sd": float(finals.std(ddof=1)) if post_seeds > 1 else "",
+                             "n": post_seeds})
         p1, p2 = config.out / "fig5_12_posterior_costs.png", config.out / "fig5_11_posterior_images.png"
         _plot_posterior(p1, p2, runs, targets, draw_images, motions_to_paths)
         files += [p1, p2]
-        wins = sum(runs[s]["assoc-vae full"].cost < runs[s]["straight-line"].cost for s in symbols)
-        wins_lat = sum(runs[s]["assoc-vae latent"].cost < runs[s]["straight-line"].cost for s in symbols)
-        rows.append({"figure": "5.12", "method": "assoc-vae full", "case": "vs straight-line",
-                     "metric": "symbols with lower final cost", "value": float(wins), "sd": "", "n": len(symbols)})
-        rows.append({"figure": "5.12", "method": "assoc-vae latent", "case": "vs straight-line",
-                     "metric": "symbols with lower final cost", "value": float(wins_lat), "sd": "", "n": len(symbols)})
+        for method in ("assoc-vae full", "assoc-vae latent"):
+            rows += _posterior_win_rows(runs, method, "straight-line")
     finally:
         if limiter is not None:
             limiter.unregister()
@@ -898,7 +920,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "
         "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
         "latent encoding for 'assoc-vae latent' (20 samples); cost = sum of squared pixel errors of the kinematically drawn "
-        f"image; value = best cost found, sd column = cost of the initial guess; {t_post.seconds:.1f} s in all.",
+        f"image; {post_seeds} CEM run(s) per symbol and initializer, each with its own seed: 'after CEM (final)' value = "
+        "mean over the runs of the best cost found, sd = their standard deviation, n = runs; 'symbols with lower final "
+        "cost' compares those means, 'seed-paired runs' run r against run r; "
+        f"{t_post.seconds:.1f} s in all.",
         machine_note() + "; BLAS limited to 1 thread; the machine was shared with other jobs, so wall times are inflated.",
     ]
     if quick:
