@@ -195,14 +195,15 @@ def test_quick_run(quick_run):
     assert f"latent {vae.latent_dim}," in row["case"]
     assert vae.predict(np.zeros((1, 28, 28), np.float32)).shape == (1, 147)
     post = [r for r in result.rows if r["figure"] == "5.12" and r["metric"].startswith("pixel SSE")]
-    assert {r["method"] for r in post} == {"straight-line", "assoc-vae full", "assoc-vae latent"}
+    searches = ("assoc-vae full", "assoc-vae latent", "assoc-vae conv full", "assoc-vae conv latent")
+    assert {r["method"] for r in post} == {"straight-line", *searches}
     initial = {(r["method"], r["case"]): r["value"] for r in post if "initial" in r["metric"]}
     final = {(r["method"], r["case"]): r["value"] for r in post if "final" in r["metric"]}
     assert initial and initial.keys() == final.keys()
     # CEM keeps the best sample: the final cost never exceeds the cost of the initial guess
     assert all(final[k] <= initial[k] + 1e-9 for k in final)
     wins = {(r["method"], r["metric"]): r["n"] for r in result.rows if r["case"] == "vs straight-line"}
-    assert wins == {(m, w): n for m in ("assoc-vae full", "assoc-vae latent")
+    assert wins == {(m, w): n for m in searches
                     for w, n in (("symbols with lower final cost", 1), ("seed-paired runs with lower final cost", 1))}
     fractions = [r["value"] for r in result.rows if "fraction" in r["metric"]]
     assert fractions and all(0.0 <= f <= 1.0 for f in fractions)

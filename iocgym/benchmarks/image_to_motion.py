@@ -38,8 +38,10 @@ on the other side of its original) into train and a held-out test split.
    error of the image the motion draws (the fast kinematic :func:`draw_images`), seeded by each
    initializer: ``straight-line`` (joint-space line between the mean start and end poses of the
    training motions), ``assoc-vae full`` (50 samples over the coefficients), ``assoc-vae latent``
-   (20 samples over the latent) and every GMM (50 samples over the coefficients). Same CEM
-   settings (iterations, initial spread, temperature) for all.
+   (20 samples over the latent) and every GMM (50 samples over the coefficients); with
+   ``conv_encoder``, also ``assoc-vae conv full`` / ``latent``, the same two searches seeded by the
+   conv-encoder model (beyond the thesis). Same CEM settings (iterations, initial spread,
+   temperature) for all.
 
 **Coefficient conditioning.** The 20 normalized RBFs plus the linear feature are nearly collinear
 (condition ~9,300); since generator version 3 the data set's coefficients are a small ridge fit
@@ -84,7 +86,8 @@ see :class:`~iocgym.agents.assoc_vae.AssocVAE`), ``conv_encoder`` (true; false s
 ``image_encoder="conv"`` - beyond the thesis, a convolutional image encoder; validation image ->
 motion error 0.357 against 0.425 with the MLP, ``docs/image-to-motion/conv_encoder_study.py`` -
 is scored like the occlusion-trained one: its Fig. 5.9 error and ratio and its Fig. 5.10 class
-kept; with ``occlusion_weight`` > 0 a conv model trained with that weight too, the best setting on
+kept, and it seeds the posterior search too (``assoc-vae conv full`` / ``latent``); with
+``occlusion_weight`` > 0 a conv model trained with that weight too, the best setting on
 the validation letters, 83.1 % kept at error 0.367, ``docs/image-to-motion/conv_occlusion_study.py``),
 ``posterior_iter`` (20; quick 6), ``posterior_seeds`` (CEM runs per symbol and initializer, each
 with its own seed; 5, quick 1: one CEM run is a noisy score - in two full runs the same settings
@@ -809,6 +812,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
             rows += _occlusion_trained_rows(vae, occ_weight, int(n_members), train, test, test_joints, clean, masks, truth,
                                             ok_clean, recognizer, seed, errors[best_gmm].mean() if gmm_names else None,
                                             config)
+        posterior_models = {"assoc-vae": vae}  # the AssocVAEs that seed the posterior search
         if conv_row:
             variants = [({}, "assoc-vae, conv image encoder")]
             if occ_weight > 0:
@@ -817,6 +821,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
             for extra, method in variants:
                 conv = type(vae)(**{**vae.get_params(), "image_encoder": "conv", "progress": config.progress,
                                     **extra}).fit(train.images, train.motions, groups=train.groups)
+                if not extra:
+                    posterior_models["assoc-vae conv"] = conv
                 rows += _scored_occlusion_model(conv, method, train, test, test_joints, clean, masks, truth, ok_clean,
                                                 recognizer, seed, errors[best_gmm].mean() if gmm_names else None, config)
         ok_ceiling = pred_ceiling == truth
@@ -848,18 +854,23 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         targets = {s: all_symbols[s] for s in symbols}
         tasks = [(s, m) for s in symbols for m in ["straight-line", "assoc-vae full", "assoc-vae latent"]
                  + (gmm_names if post_gmms else [])]
+        # the conv model's searches come last, so that the other tasks keep their seeds (task index k)
+        tasks += [(s, f"assoc-vae conv {space}") for s in symbols for space in ("full", "latent")
+                  if "assoc-vae conv" in posterior_models]
         with Timer() as t_post:
             for k, (sym, method) in enumerate(progress(tasks, config, "posterior optimization")):
                 cost = pixel_cost(draw_images, targets[sym])
+                model_name, _, space = method.rpartition(" ")
+                prior = posterior_models.get(model_name)
                 for r in range(post_seeds):
                     # run 0 keeps the seed of the single-run protocol
                     common = dict(n_iter=post_iter, init_std=0.5, random_state=[seed, 11, k] + ([r] if r else []))
-                    if method == "assoc-vae latent":
-                        z0 = vae.encode_images(targets[sym][None])[0][0]
-                        res = optimize_motion(cost, z0, 1.0, decode=vae.decode_motions, n_samples=20, **common)
+                    if prior is not None and space == "latent":
+                        z0 = prior.encode_images(targets[sym][None])[0][0]
+                        res = optimize_motion(cost, z0, 1.0, decode=prior.decode_motions, n_samples=20, **common)
                     else:
                         init = line if method == "straight-line" else (
-                            vae.predict(targets[sym][None])[0] if method == "assoc-vae full" else models[method].predict(targets[sym][None])[0])
+                            prior.predict(targets[sym][None])[0] if prior is not None else models[method].predict(targets[sym][None])[0])
                         res = optimize_motion(cost, init, scale, n_samples=50, **common)
                     runs.setdefault(sym, {}).setdefault(method, []).append(res)
                 finals = np.array([res.cost for res in runs[sym][method]])
@@ -871,8 +882,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         p1, p2 = config.out / "fig5_12_posterior_costs.png", config.out / "fig5_11_posterior_images.png"
         _plot_posterior(p1, p2, runs, targets, draw_images, motions_to_paths)
         files += [p1, p2]
-        for method in ("assoc-vae full", "assoc-vae latent"):
-            rows += _posterior_win_rows(runs, method, "straight-line")
+        for method in ("assoc-vae full", "assoc-vae latent", "assoc-vae conv full", "assoc-vae conv latent"):
+            if method in runs[symbols[0]]:
+                rows += _posterior_win_rows(runs, method, "straight-line")
     finally:
         if limiter is not None:
             limiter.unregister()
