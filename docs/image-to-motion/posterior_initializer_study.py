@@ -8,9 +8,13 @@ same model settings (both fits reproduce the benchmark's rows), the same CEM set
 per symbol and initializer. The straight-line and MLP rows use the benchmark's seeds; the conv
 rows use other seeds than the benchmark's own ``assoc-vae conv`` rows (added after this study),
 so the two are independent measurements. Nothing is chosen on it.
-About 8 min on 2 cores once the data set is cached:
+About 10 min on 2 cores once the data set is cached:
 
     IOCGYM_DATA=../shared/datasets python docs/image-to-motion/posterior_initializer_study.py
+
+Part 2 asks whether the thesis model's result depends on its own seed: the MLP AssocVAE refitted
+with ``random_state`` 1 and 2 (everything else the same) seeds the same searches, with the same CEM
+seeds as the benchmark's MLP rows.
 
 It writes ``posterior_initializer.md`` beside this file.
 """
@@ -32,21 +36,26 @@ BENCH_METHODS = 7  # the benchmark's initializers per symbol (line, full, latent
 t0 = time.time()
 
 data = load_image_motion(n_per_char=200, seed=0, progress=False, n_jobs=2)
-train, _ = data.split(test_fraction=0.2, seed=0)
+train, test = data.split(test_fraction=0.2, seed=0)
 models = {enc: av.AssocVAE(**SETTINGS, image_encoder=enc).fit(train.images, train.motions, groups=train.groups)
           for enc in ("mlp", "conv")}
+for model_seed in (1, 2):  # part 2: the thesis's model with other seeds
+    models[f"mlp-seed{model_seed}"] = av.AssocVAE(**{**SETTINGS, "random_state": model_seed}).fit(
+        train.images, train.motions, groups=train.groups)
 joints = motions_to_joints(train.motions)
 line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
 scale = train.motions.std(axis=0)
 scale = np.maximum(scale, 1e-3 * scale.max())
 symbols = novel_symbols()
 methods = ["straight-line", "mlp full", "mlp latent", "conv full", "conv latent"]
+seed_methods = [f"mlp-seed{s} {space}" for s in (1, 2) for space in ("full", "latent")]
 bench_offset = {"straight-line": 0, "mlp full": 1, "mlp latent": 2}  # the benchmark's seeds for its rows
+bench_offset.update({m: 1 if m.endswith("full") else 2 for m in seed_methods})  # the MLP rows' CEM seeds
 
 initial, final = {}, {}
 for i, (sym, target) in enumerate(symbols.items()):
     cost = pixel_cost(draw_images, target)
-    for j, method in enumerate(methods):
+    for j, method in enumerate(methods + seed_methods):
         k = i * BENCH_METHODS + bench_offset[method] if method in bench_offset else 1000 + i * len(methods) + j
         enc, _, space = method.partition(" ")
         runs = []
@@ -61,7 +70,8 @@ for i, (sym, target) in enumerate(symbols.items()):
             runs.append(res)
         initial[sym, method] = runs[0].initial_cost
         final[sym, method] = np.array([res.cost for res in runs])
-    print(sym, {m: round(float(final[sym, m].mean()), 1) for m in methods}, f"[{time.time() - t0:.0f} s]", flush=True)
+    print(sym, {m: round(float(final[sym, m].mean()), 1) for m in methods + seed_methods}, f"[{time.time() - t0:.0f} s]",
+          flush=True)
 
 lines = ["# Posterior search (Fig. 5.12) seeded by the conv-encoder AssocVAE", "",
          "Written by `posterior_initializer_study.py`. Cost = pixel SSE of the drawn image; CEM 20 iterations, "
@@ -78,7 +88,22 @@ for m in methods[1:]:
     paired = sum(int(np.sum(final[s, m] < final[s, "straight-line"])) for s in symbols)
     lines.append(f"- {m}: lower mean final cost than the straight line on {wins} of {len(symbols)} symbols, "
                  f"{paired} of {len(symbols) * N_SEEDS} seed-paired runs.")
-lines += ["", "Test motion error of the two models (for reference, benchmark table): MLP 0.434, conv 0.367.", "",
+lines += ["", "## The thesis's model with other seeds", "",
+          "The MLP AssocVAE refitted with `random_state` 1 and 2; the same CEM seeds as the benchmark's MLP rows "
+          "(seed 0 is the table above).", "",
+          "| symbol | straight-line | " + " | ".join(seed_methods) + " |", "|---|" + "---|" * (1 + len(seed_methods))]
+for sym in symbols:
+    lines.append(f"| {sym} | {final[sym, 'straight-line'].mean():.1f} | " + " | ".join(
+        f"{final[sym, m].mean():.1f} +- {final[sym, m].std(ddof=1):.1f} ({initial[sym, m]:.1f})" for m in seed_methods) + " |")
+lines.append("")
+for m in seed_methods:
+    wins = sum(final[s, m].mean() < final[s, "straight-line"].mean() for s in symbols)
+    paired = sum(int(np.sum(final[s, m] < final[s, "straight-line"])) for s in symbols)
+    lines.append(f"- {m}: lower mean final cost than the straight line on {wins} of {len(symbols)} symbols, "
+                 f"{paired} of {len(symbols) * N_SEEDS} seed-paired runs.")
+test_err = {name: float(np.linalg.norm(m.predict(test.images) - test.motions, axis=1).mean()) for name, m in models.items()}
+lines += ["", "Test motion error of the models: " + ", ".join(f"{k} {v:.3f}" for k, v in test_err.items())
+          + " (benchmark table: MLP 0.434, conv 0.367).", "",
           f"Fits {models['mlp'].fit_time_s_:.0f} s and {models['conv'].fit_time_s_:.0f} s; total {time.time() - t0:.0f} s "
           "on 2 cores."]
 OUT.write_text("\n".join(lines) + "\n")
