@@ -8,13 +8,13 @@ same model settings (both fits reproduce the benchmark's rows), the same CEM set
 per symbol and initializer. The straight-line and MLP rows use the benchmark's seeds; the conv
 rows use other seeds than the benchmark's own ``assoc-vae conv`` rows (added after this study),
 so the two are independent measurements. Nothing is chosen on it.
-About 10 min on 2 cores once the data set is cached:
+About 25 min on 2 cores once the data set is cached:
 
     IOCGYM_DATA=../shared/datasets python docs/image-to-motion/posterior_initializer_study.py
 
-Part 2 asks whether the thesis model's result depends on its own seed: the MLP AssocVAE refitted
-with ``random_state`` 1 and 2 (everything else the same) seeds the same searches, with the same CEM
-seeds as the benchmark's MLP rows.
+Part 2 asks whether the result depends on the model's own seed: the MLP and the conv AssocVAE
+refitted with ``random_state`` 1 and 2 (everything else the same) seed the same searches, with the
+same CEM seeds as the benchmark's MLP rows.
 
 It writes ``posterior_initializer.md`` beside this file.
 """
@@ -39,16 +39,17 @@ data = load_image_motion(n_per_char=200, seed=0, progress=False, n_jobs=2)
 train, test = data.split(test_fraction=0.2, seed=0)
 models = {enc: av.AssocVAE(**SETTINGS, image_encoder=enc).fit(train.images, train.motions, groups=train.groups)
           for enc in ("mlp", "conv")}
-for model_seed in (1, 2):  # part 2: the thesis's model with other seeds
-    models[f"mlp-seed{model_seed}"] = av.AssocVAE(**{**SETTINGS, "random_state": model_seed}).fit(
-        train.images, train.motions, groups=train.groups)
+for enc in ("mlp", "conv"):  # part 2: the same models with other seeds
+    for model_seed in (1, 2):
+        models[f"{enc}-seed{model_seed}"] = av.AssocVAE(**{**SETTINGS, "random_state": model_seed}, image_encoder=enc).fit(
+            train.images, train.motions, groups=train.groups)
 joints = motions_to_joints(train.motions)
 line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
 scale = train.motions.std(axis=0)
 scale = np.maximum(scale, 1e-3 * scale.max())
 symbols = novel_symbols()
 methods = ["straight-line", "mlp full", "mlp latent", "conv full", "conv latent"]
-seed_methods = [f"mlp-seed{s} {space}" for s in (1, 2) for space in ("full", "latent")]
+seed_methods = [f"{enc}-seed{s} {space}" for enc in ("mlp", "conv") for s in (1, 2) for space in ("full", "latent")]
 bench_offset = {"straight-line": 0, "mlp full": 1, "mlp latent": 2}  # the benchmark's seeds for its rows
 bench_offset.update({m: 1 if m.endswith("full") else 2 for m in seed_methods})  # the MLP rows' CEM seeds
 
@@ -88,9 +89,9 @@ for m in methods[1:]:
     paired = sum(int(np.sum(final[s, m] < final[s, "straight-line"])) for s in symbols)
     lines.append(f"- {m}: lower mean final cost than the straight line on {wins} of {len(symbols)} symbols, "
                  f"{paired} of {len(symbols) * N_SEEDS} seed-paired runs.")
-lines += ["", "## The thesis's model with other seeds", "",
-          "The MLP AssocVAE refitted with `random_state` 1 and 2; the same CEM seeds as the benchmark's MLP rows "
-          "(seed 0 is the table above).", "",
+lines += ["", "## The models with other seeds", "",
+          "The MLP and conv AssocVAEs refitted with `random_state` 1 and 2; the same CEM seeds as the benchmark's MLP "
+          "rows (seed 0 is the table above).", "",
           "| symbol | straight-line | " + " | ".join(seed_methods) + " |", "|---|" + "---|" * (1 + len(seed_methods))]
 for sym in symbols:
     lines.append(f"| {sym} | {final[sym, 'straight-line'].mean():.1f} | " + " | ".join(
