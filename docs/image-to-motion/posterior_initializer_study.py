@@ -8,7 +8,7 @@ same model settings (both fits reproduce the benchmark's rows), the same CEM set
 per symbol and initializer. The straight-line and MLP rows use the benchmark's seeds; the conv
 rows use other seeds than the benchmark's own ``assoc-vae conv`` rows (added after this study),
 so the two are independent measurements. Nothing is chosen on it.
-About 25 min on 2 cores once the data set is cached:
+About 30 min on 2 cores once the data set is cached:
 
     IOCGYM_DATA=../shared/datasets python docs/image-to-motion/posterior_initializer_study.py
 
