@@ -862,16 +862,19 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                 cost = pixel_cost(draw_images, targets[sym])
                 model_name, _, space = method.rpartition(" ")
                 prior = posterior_models.get(model_name)
+                latent = prior is not None and space == "latent"
+                # the start, once per task: a latent encoding (latent search) or a motion (full-space search)
+                if latent:
+                    start, search = prior.encode_images(targets[sym][None])[0][0], dict(
+                        scale=1.0, decode=prior.decode_motions, n_samples=20)
+                else:
+                    start = line if method == "straight-line" else (prior if prior is not None else models[method]).predict(
+                        targets[sym][None])[0]
+                    search = dict(scale=scale, n_samples=50)
                 for r in range(post_seeds):
                     # run 0 keeps the seed of the single-run protocol
-                    common = dict(n_iter=post_iter, init_std=0.5, random_state=[seed, 11, k] + ([r] if r else []))
-                    if prior is not None and space == "latent":
-                        z0 = prior.encode_images(targets[sym][None])[0][0]
-                        res = optimize_motion(cost, z0, 1.0, decode=prior.decode_motions, n_samples=20, **common)
-                    else:
-                        init = line if method == "straight-line" else (
-                            prior.predict(targets[sym][None])[0] if prior is not None else models[method].predict(targets[sym][None])[0])
-                        res = optimize_motion(cost, init, scale, n_samples=50, **common)
+                    res = optimize_motion(cost, start, n_iter=post_iter, init_std=0.5,
+                                          random_state=[seed, 11, k] + ([r] if r else []), **search)
                     runs.setdefault(sym, {}).setdefault(method, []).append(res)
                 finals = np.array([res.cost for res in runs[sym][method]])
                 rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "pixel SSE of the initial guess",
