@@ -36,7 +36,7 @@ choice; it also absorbs the demonstrations' sensor noise).
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 

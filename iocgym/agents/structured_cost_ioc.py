@@ -437,7 +437,6 @@ class StructuredCostIOC(_FittedTrajectoryModel):
         self.offset_, self.scale_ = offset, scale
         Xn = (X - offset) / scale
         self._X = Xn
-        T = Xn.shape[1]
         self.phase_ = phase
         self.basis_ = RBFBasis(self.n_basis, self.gamma)
         self._Phi = self.basis_.features(phase)
@@ -488,7 +487,6 @@ class StructuredCostIOC(_FittedTrajectoryModel):
         self._proposal = FactorizedProposal(factors)
         self._refresh_r(self._proposal)
 
-        hist_ref: list[np.ndarray] = []
         hist_samples: list[np.ndarray] = []
 
         def callback(it: int, proposal: FactorizedProposal, samples: np.ndarray, costs: np.ndarray) -> bool:

@@ -315,7 +315,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
         machine_note(),
     ]
     if seed_stats:
-        notes.insert(-1, f"decoder seeds (plain Alg. 2, the same learned cost and settings; the first is the executed row's): "
+        notes.insert(-1, "decoder seeds (plain Alg. 2, the same learned cost and settings; the first is the executed row's): "
                      + "; ".join(f"{k} " + " / ".join(f"{x:.4g}" for x in v) for k, v in seed_stats.items()))
     columns = list(COLUMNS)
     if len(decoders) > 1:

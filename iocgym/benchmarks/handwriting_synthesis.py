@@ -245,7 +245,6 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     """
     from sklearn.svm import SVC
 
-    from iocgym.agents import make
     from iocgym.agents.registry import get_spec
     from iocgym.benchmarks._handwriting_features import features, shape_features
     from iocgym.benchmarks.parallel import run_tasks

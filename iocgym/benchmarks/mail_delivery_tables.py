@@ -228,10 +228,13 @@ def demonstration_events(states: np.ndarray, frames: np.ndarray, events: np.ndar
     return np.column_stack([events[:, 0], events[:, 1], dip, events[:, 2]])
 
 
-def filter_timing(n_local: int = 240, n_modes: int = 3, repeats: int = 2000, seed: int = 0) -> dict[str, float]:
+def filter_timing(n_local: int = 240, n_modes: int = 3, repeats: int = 100, batches: int = 21,
+                  seed: int = 0) -> dict[str, float]:
     """Micro-benchmark (microseconds per call) of one eq. 4.16 update over ``n_local`` local models:
     ``"grouped"``: ``n_local`` models in ``n_modes`` modes (eq. 4.9 soft minimum per mode, then the
-    update with the thesis ``T``); ``"per-model"``: every local model a mode, dense random ``T``."""
+    update with the thesis ``T``); ``"per-model"``: every local model a mode, dense random ``T``.
+    The median over ``batches`` batches of the mean time of ``repeats`` calls (a batch keeps the
+    timer's resolution out of the number; the median keeps a stray scheduler pause out)."""
     import time
 
     from iocgym.agents.mode_filter import ModeFilter, mode_costs
@@ -244,10 +247,13 @@ def filter_timing(n_local: int = 240, n_modes: int = 3, repeats: int = 2000, see
     out = {}
     for name, fn in (("grouped", lambda: f3.update(mode_costs(J, groups, n_modes=n_modes))), ("per-model", lambda: fk.update(J))):
         fn()
-        t0 = time.perf_counter()
-        for _ in range(repeats):
-            fn()
-        out[name] = (time.perf_counter() - t0) / repeats * 1e6
+        per_call = []
+        for _ in range(batches):
+            t0 = time.perf_counter()
+            for _ in range(repeats):
+                fn()
+            per_call.append((time.perf_counter() - t0) / repeats)
+        out[name] = float(np.median(per_call)) * 1e6
     return out
 
 
@@ -547,7 +553,7 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
     ft = filter_timing()
     notes.append(f"mode filter (eq. 4.16) one update over 240 local models: {ft['grouped']:.0f} us (3 modes x 80 models, "
                  f"soft minimum per mode + update), {ft['per-model']:.0f} us (240 modes, dense 240 x 240 T); "
-                 "single process, measured in this run.")
+                 "median of 21 batches of 100 calls, single process, measured in this run.")
     notes.append(machine_note())
     columns = ["part", "method", "row", "col 0", "col 1", "col 2", "total", "s / rollout"]
     return BenchmarkResult(name="mail-delivery-tables", rows=rows, columns=columns, notes=notes, files=files)

@@ -364,7 +364,6 @@ def joint_ilqr(
             du = kff[:, t] + (Kfb[:, t] @ dX[:, t, :, None])[..., 0]
             dU[:, t] = du
             dX[:, t + 1] = dX[:, t] @ A.T + du @ Bm.T
-        na = alphas.size
         cn = np.stack([cost_of(Xa + a * dX, Ua + a * dU, tg, q_ik[idx]) for a in alphas], axis=1)
         best = np.argmin(cn, axis=1)
         cbest = cn[np.arange(b), best]

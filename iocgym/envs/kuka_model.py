@@ -187,7 +187,7 @@ def build_mjcf(robot: str = "iiwa14") -> str:
         '    <light directional="true" pos="0 0 3" dir="0 0 -1" castshadow="false"/>',
         '    <geom name="floor" type="plane" size="2 2 0.1" rgba="0.8 0.8 0.8 1"/>',
         '    <camera name="writing_cam" pos="1.05 -0.75 0.75" mode="targetbody" target="board" fovy="40"/>',
-        f'    <body name="link0" pos="0 0 0">',
+        '    <body name="link0" pos="0 0 0">',
         f'      <inertial pos="{_f(spec.base_com)}" mass="{spec.base_mass}" diaginertia="{_f(spec.base_inertia)}"/>',
         f'      <geom type="cylinder" size="0.1 {spec.base_height / 2:.6g}" pos="0 0 {spec.base_height / 2:.6g}" rgba="0.3 0.3 0.3 1"/>',
     ]
