@@ -35,7 +35,6 @@ def test_moved_box_keeps_distance_and_separation():
 
 def test_demonstration_events_find_the_dip():
     from iocgym.datasets.mail_delivery import demonstrate, sample_layout
-    from iocgym.core.frames import yaw_frames
 
     rng = np.random.default_rng(0)
     states, frames, events, truth = [], [], [], []
@@ -76,6 +75,11 @@ def test_small_run(tmp_path):
     with open(tmp_path / "rollouts.csv") as fh:
         rollouts = list(csv.DictReader(fh))
     assert len(rollouts) == 3 + 9  # quick: one layout per Table 4.1 mode, one trial per Table 4.2 cell
+    for x in rollouts:  # the time of the first switch is there exactly when the robot switched
+        assert (x["first_switch_s"] == "") == (x["switches"] == "0")
+        assert x["first_switch_s"] == "" or 0 < float(x["first_switch_s"]) <= 10.0
+        # Table 4.1 has no person; in Table 4.2 the person lets go during their pull window or not at all
+        assert x["person_let_go_s"] == "" or (x["part"] == "Table 4.2" and 0 < float(x["person_let_go_s"]) <= 10.0)
     for r in own:
         H = int(r["row"].split()[-1])
         for R in range(3):

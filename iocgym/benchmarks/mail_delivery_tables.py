@@ -76,7 +76,10 @@ make the hand chase itself), and the time.
   kappa 2 gave 40+43 against 42+42 for kappa 4; kappa 2 trades the R2 H0 hold for the yields, so
   4 stays. Held out (never tuned on): seed 0 (the reported run) 38/45, seeds 3 / 4 / 5 / 6 / 7
   38 / 41 / 42 / 36 / 38 (``docs/mail-delivery/tables/held-out-seeds/``), 233/270 pooled; the
-  weak cells are R2 H0 (15/30), R1 H2 and R2 H1 (21/30 each), the others 29-30/30. The persistent person stays at 35/45 on seed 0 with or without kappa; with a 500 N/m
+  weak cells are R2 H0 (15/30), R1 H2 and R2 H1 (21/30 each), the others 29-30/30. The rollouts'
+  switch and let-go times show why: in R2 H0 the robot switches to mode 1 before the person lets
+  go (13 of the 15 misses), in R1 H2 the person lets go before the robot switches (all 9 misses,
+  the long layouts). The persistent person stays at 35/45 on seed 0 with or without kappa; with a 500 N/m
   arm its pull raised the yield cells only from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5:
   a person who never lets go drags the mail to the wrong box).
   ``robot_stiffness_42`` (N/m, ``None`` = the env's 1500 N/m) sets the Table 4.2 arm.
@@ -111,7 +114,8 @@ offscreen rendering). Success rates of the 50-layout version come with Wilson 95
 ``rollouts.csv`` has one row per rollout (:data:`ROLLOUT_COLUMNS`: the table part, method, robot
 and person mode, trial, layout seed, expected and executed mode, success, the first and last mode
 the robot followed and how often it switched), so that misses can be told apart (a yield that
-kept the robot's mode, a hold that switched, a delivery into no box; executed ``-1``).
+kept the robot's mode, a hold that switched, a delivery into no box; executed ``-1``), with the time
+of the first switch and of the person letting go.
 """
 
 from __future__ import annotations
@@ -328,8 +332,9 @@ class _Controller:
             done = term or trunc
             if record and len(followed) % 5 == 0:
                 frames_png.append(env.render())
+        gave_up = getattr(env.unwrapped, "human_gave_up_step", None)
         out = {"executed": int(info["executed_mode"]), "followed": followed, "frames": frames_png,
-               "layout": info["layout"]}
+               "layout": info["layout"], "dt": dt, "let_go_step": gave_up}
         hist = getattr(self.policy, "belief_history_", None)
         if hist is not None:
             # columns in the order of the true modes
@@ -560,18 +565,24 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
 
 
 ROLLOUT_COLUMNS = ["part", "method", "robot_mode", "person_mode", "trial", "seed", "expected", "executed", "success",
-                   "followed_first", "followed_last", "switches"]
+                   "followed_first", "followed_last", "switches", "first_switch_s", "person_let_go_s"]
+"""Columns of ``rollouts.csv``; ``first_switch_s`` is the time (s) of the first change of the followed
+mode and ``person_let_go_s`` the time the simulated person let go (the give-up rule), blank when
+it never happened."""
 
 
 def _record(part: str, method: str, robot_mode: int, person_mode: int | None, trial: int, seed: int, expected: int,
             r: dict[str, Any]) -> dict[str, Any]:
     """One row of ``rollouts.csv``: the rollout's setting, outcome and the modes the robot followed."""
     followed = np.asarray(r["followed"], dtype=int)
+    changes = np.flatnonzero(np.diff(followed))
+    first_switch = f"{(changes[0] + 1) * r['dt']:.2f}" if changes.size else ""
+    let_go = "" if r.get("let_go_step") is None else f"{r['let_go_step'] * r['dt']:.2f}"
     return {"part": part, "method": method, "robot_mode": robot_mode,
             "person_mode": "" if person_mode is None else person_mode, "trial": trial, "seed": seed,
             "expected": expected, "executed": r["executed"], "success": int(r["executed"] == expected),
             "followed_first": int(followed[0]), "followed_last": int(followed[-1]),
-            "switches": int(np.count_nonzero(np.diff(followed)))}
+            "switches": int(changes.size), "first_switch_s": first_switch, "person_let_go_s": let_go}
 
 
 def _write_records(config: BenchmarkConfig, records: list[dict[str, Any]]):
