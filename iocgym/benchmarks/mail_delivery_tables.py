@@ -69,8 +69,8 @@ make the hand chase itself), and the time.
   R2 H0 and R1 H0 fall to 3-5 and 6 of 10); then the arm (5 trials per cell, 45 per seed, the
   same layouts): 1500 N/m 43 and 39 of 45, 900 N/m 43 and 42, 600 N/m 43 and 40 (on other
   layouts 1500 N/m gave 41 and 41). At 900 N/m every yield cell was 5/5 and the weak cell was the
-  hold R2 H0 (3/5, 2/5: the pull towards mailbox 0 passes over mailbox 1, and the robot follows
-  mode 1). 900 N/m in both tables gave 42 and 42 with Table 4.1 at 15/15 and 20 more layouts per
+  hold R2 H0 (3/5, 2/5: mailbox 0 lies on the way from the orange area to mailbox 1, so a mode-2
+  delivery pulled to mailbox 0 and held there looks like mode 1, and the robot follows mode 1). 900 N/m in both tables gave 42 and 42 with Table 4.1 at 15/15 and 20 more layouts per
   mode at 0.97 / 1.00, no better, so only Table 4.2 is compliant. Re-checking kappa on the
   900 N/m arm: 2 / 3 / 4 / 6 gave 43+45 / 43+42 / 43+42 / 42+42 (seeds 1+2), and on other layouts
   kappa 2 gave 40+43 against 42+42 for kappa 4; kappa 2 trades the R2 H0 hold for the yields, so
