@@ -13,11 +13,22 @@ from iocgym.benchmarks.image_to_motion import LetterRecognizer, merge_same_shape
 from iocgym.datasets.image_motion import load_image_motion, quadrant_masks
 
 
-def validation_cases() -> SimpleNamespace:
-    """train, val_idx, tr_idx, rec, ok_letter, cases, masks, clean, truth, ok (one case per letter and quadrant)."""
+STUDY_SETTINGS = dict(lr=1e-3, max_epochs=300, n_threads=2, random_state=0, early_stopping="loss", motion_std=0.3,
+                      patience=30)
+"""The benchmark's AssocVAE training settings, as the studies fit it."""
+
+
+def training_split():
+    """``(train, val_idx, tr_idx)``: the training split of the data set and its validation letters."""
     data = load_image_motion(n_per_char=200, seed=0, progress=True, n_jobs=2)
     train, _ = data.split(test_fraction=0.2, seed=0)
     val_idx, tr_idx = av._split_indices(len(train), 0.1, np.random.default_rng(0), train.groups)
+    return train, val_idx, tr_idx
+
+
+def validation_cases() -> SimpleNamespace:
+    """train, val_idx, tr_idx, rec, ok_letter, cases, masks, clean, truth, ok (one case per letter and quadrant)."""
+    train, val_idx, tr_idx = training_split()
     rec = LetterRecognizer(n_epochs=30, n_threads=2, random_state=0).fit(train.images[tr_idx], train.labels[tr_idx])
     ok_letter = rec.predict(train.images[val_idx]) == merge_same_shape(train.labels[val_idx])
     cases = np.repeat(val_idx, 4)
