@@ -80,12 +80,13 @@ make the hand chase itself), and the time.
   weak cells are R2 H0 (15/30), R1 H2 and R2 H1 (21/30 each), the others 29-30/30. The rollouts'
   switch and let-go times show why: in R2 H0 the robot switches to mode 1 before the person lets
   go (13 of the 15 misses), in R1 H2 the person lets go before the robot switches (all 9 misses,
-  the long layouts). Conditioned on the layout (``docs/mail-delivery/tables/layout_strata_study.py``,
-  10 trials per cell on each held-out seed): R2 H0 holds in 25/60 where mailbox 0 lies within
-  4 cm of the way orange area - mailbox 1 and in 50/60 where it lies 10 cm or more off it, the other
-  cells unchanged; the far layouts give 485/540 = 0.90 in all. The persistent person stays at 35/45 on seed 0 with or without kappa; with a
-  500 N/m arm its pull raised the yield cells only from 0-1/10 to 0-2/10 and broke the hold cells (0-3/5:
-  a person who never lets go drags the mail to the wrong box).
+  the long layouts). Conditioned on the layout
+  (``docs/mail-delivery/tables/layout_strata_study.py``, 10 trials per cell on each held-out
+  seed): R2 H0 holds in 25/60 where mailbox 0 lies within 4 cm of the way orange area - mailbox 1
+  and in 50/60 where it lies 10 cm or more off it, the other cells unchanged; the far layouts give
+  485/540 = 0.90 in all. The persistent person stays at 35/45 on seed 0 with or without kappa;
+  with a 500 N/m arm its pull raised the yield cells only from 0-1/10 to 0-2/10 and broke the hold
+  cells (0-3/5: a person who never lets go drags the mail to the wrong box).
   ``robot_stiffness_42`` (N/m, ``None`` = the env's 1500 N/m) sets the Table 4.2 arm.
   ``evidence_velocity_weight`` / ``_deadzone`` / ``_project`` (default 0 / 0 / off) add the
   ``"direction"`` velocity evidence of
