@@ -25,7 +25,9 @@ about 3 min on 2 cores)::
 
 ``python docs/mail-delivery/tables/layout_strata_study.py summarize DIR [DIR ...]`` prints the
 Table 4.2 cells of the runs with the strata's layout features (the folders are named
-``*_near_*`` / ``*_far_*``). Results: ``layout-strata/table.md``.
+``*_near_*`` / ``*_far_*``); ``... yield-geometry DIR [DIR ...] ROLLOUTS.csv [...]`` relates the yield
+R1 H2's outcome to the carry length over the strata runs and unpatched runs together (about 10 s).
+Results: ``layout-strata/table.md``.
 """
 import csv
 import os
@@ -112,6 +114,50 @@ def summarize(dirs: list[str]) -> None:
             print(f"| R{R} H{H} | {n[0]}/{n[1]} | {f[0]}/{f[1]} | {p:.2g} |")
 
 
+def yield_geometry(paths: list[str]) -> None:
+    """The R1 H2 layouts of strata runs (folders) and of unpatched runs (``rollouts.csv`` files):
+    does the carry length orange -> box 1 or the ratio of the carries (box 2 / box 1) go with the
+    misses? Mann-Whitney U per feature, and nested logistic fits (likelihood-ratio tests)."""
+    global STRATUM
+    import gymnasium as gym
+    from scipy.optimize import minimize
+    from scipy.stats import chi2, mannwhitneyu
+
+    import iocgym  # noqa: F401 (registers the environments)
+
+    env = gym.make("iocgym/BaxterMailDelivery-v0").unwrapped
+    X, ok = [], []
+    for path in paths:
+        folder = Path(path).is_dir()
+        if folder:
+            STRATUM = "near" if "_near_" in Path(path).name else "far"
+        env_module.sample_layout = stratified_sample_layout if folder else _sample_layout
+        with open(Path(path) / "rollouts.csv" if folder else path) as fh:
+            for r in csv.DictReader(fh):
+                if (r["part"], r["method"], r["robot_mode"], r["person_mode"]) != ("Table 4.2", "Proposed Approach", "1", "2"):
+                    continue
+                env.reset(seed=int(r["seed"]), options={"mode": 1})
+                o, b1, b2 = env.layout.positions[[2, 4, 5], :2]
+                X.append([100 * np.linalg.norm(b1 - o), np.linalg.norm(b2 - o) / np.linalg.norm(b1 - o)])
+                ok.append(r["success"] == "1")
+    X, y = np.array(X), np.array(ok, dtype=float)
+    print(f"\nR1 H2 over {len(y)} layouts ({int(y.sum())} successes; {len(paths)} runs):\n")
+    print("| feature | successes: mean | misses: mean | Mann-Whitney p |")
+    print("|---|---|---|---|")
+    for j, name in enumerate(["carry orange -> box 1 (cm)", "carry ratio box 2 / box 1"]):
+        p = mannwhitneyu(X[y == 1, j], X[y == 0, j]).pvalue
+        print(f"| {name} | {X[y == 1, j].mean():.2f} | {X[y == 0, j].mean():.2f} | {p:.2g} |")
+
+    def loglik(cols: list[int]) -> float:
+        A = np.column_stack([np.ones(len(y))] + [(X[:, c] - X[:, c].mean()) / X[:, c].std() for c in cols])
+        return -minimize(lambda w: np.sum(np.logaddexp(0, A @ w) - y * (A @ w)), np.zeros(A.shape[1])).fun
+
+    both, carry, ratio = loglik([0, 1]), loglik([0]), loglik([1])
+    print(f"\nLogistic fits of success (likelihood-ratio tests, 1 df; correlation of the two features "
+          f"{np.corrcoef(X.T)[0, 1]:.2f}): the ratio beyond the carry p = {chi2.sf(2 * (both - carry), 1):.2g}, "
+          f"the carry beyond the ratio p = {chi2.sf(2 * (both - ratio), 1):.2g}.")
+
+
 def _row(stratum: str, name: str, grid: np.ndarray, off: list[float], carry: list[float]) -> str:
     def cell(R: int, H: int) -> str:
         return f"{grid[R, H, 0]}/{grid[R, H, 1]}"
@@ -128,6 +174,8 @@ env_module.sample_layout = stratified_sample_layout  # the env's resets only: th
 if __name__ == "__main__":
     if sys.argv[1:2] == ["summarize"]:
         summarize(sys.argv[2:])
+    elif sys.argv[1:2] == ["yield-geometry"]:
+        yield_geometry(sys.argv[2:])
     else:
         from iocgym.cli import main
 
