@@ -74,6 +74,15 @@ for i, (sym, target) in enumerate(symbols.items()):
     print(sym, {m: round(float(final[sym, m].mean()), 1) for m in methods + seed_methods}, f"[{time.time() - t0:.0f} s]",
           flush=True)
 
+
+def win_line(m: str) -> str:
+    """How often ``m`` ends below the straight line: by the mean per symbol, and seed-paired."""
+    wins = sum(final[s, m].mean() < final[s, "straight-line"].mean() for s in symbols)
+    paired = sum(int(np.sum(final[s, m] < final[s, "straight-line"])) for s in symbols)
+    return (f"- {m}: lower mean final cost than the straight line on {wins} of {len(symbols)} symbols, "
+            f"{paired} of {len(symbols) * N_SEEDS} seed-paired runs.")
+
+
 lines = ["# Posterior search (Fig. 5.12) seeded by the conv-encoder AssocVAE", "",
          "Written by `posterior_initializer_study.py`. Cost = pixel SSE of the drawn image; CEM 20 iterations, "
          "initial sd 0.5 (x training sd per coefficient, 50 samples; or around the latent encoding, 20 samples); "
@@ -83,12 +92,7 @@ lines = ["# Posterior search (Fig. 5.12) seeded by the conv-encoder AssocVAE", "
 for sym in symbols:
     lines.append(f"| {sym} | " + " | ".join(f"{final[sym, m].mean():.1f} +- {final[sym, m].std(ddof=1):.1f} "
                                             f"({initial[sym, m]:.1f})" for m in methods) + " |")
-lines.append("")
-for m in methods[1:]:
-    wins = sum(final[s, m].mean() < final[s, "straight-line"].mean() for s in symbols)
-    paired = sum(int(np.sum(final[s, m] < final[s, "straight-line"])) for s in symbols)
-    lines.append(f"- {m}: lower mean final cost than the straight line on {wins} of {len(symbols)} symbols, "
-                 f"{paired} of {len(symbols) * N_SEEDS} seed-paired runs.")
+lines += [""] + [win_line(m) for m in methods[1:]]
 lines += ["", "## The models with other seeds", "",
           "The MLP and conv AssocVAEs refitted with `random_state` 1 and 2; the same CEM seeds as the benchmark's MLP "
           "rows (seed 0 is the table above).", "",
@@ -96,12 +100,7 @@ lines += ["", "## The models with other seeds", "",
 for sym in symbols:
     lines.append(f"| {sym} | {final[sym, 'straight-line'].mean():.1f} | " + " | ".join(
         f"{final[sym, m].mean():.1f} +- {final[sym, m].std(ddof=1):.1f} ({initial[sym, m]:.1f})" for m in seed_methods) + " |")
-lines.append("")
-for m in seed_methods:
-    wins = sum(final[s, m].mean() < final[s, "straight-line"].mean() for s in symbols)
-    paired = sum(int(np.sum(final[s, m] < final[s, "straight-line"])) for s in symbols)
-    lines.append(f"- {m}: lower mean final cost than the straight line on {wins} of {len(symbols)} symbols, "
-                 f"{paired} of {len(symbols) * N_SEEDS} seed-paired runs.")
+lines += [""] + [win_line(m) for m in seed_methods]
 test_err = {name: float(np.linalg.norm(m.predict(test.images) - test.motions, axis=1).mean()) for name, m in models.items()}
 lines += ["", "Test motion error of the models: " + ", ".join(f"{k} {v:.3f}" for k, v in test_err.items())
           + " (benchmark table: MLP 0.434, conv 0.367).", "",

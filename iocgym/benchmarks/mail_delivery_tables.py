@@ -347,14 +347,20 @@ class _Controller:
         return out
 
 
+def training_demonstrations(seed: int, n_per_mode: int = 4, horizon: int = 200):
+    """The training demonstrations of the run with master seed ``seed`` (4.7.3.2 A; the full
+    run's ``n_per_mode`` and ``train_horizon``)."""
+    from iocgym.datasets.mail_delivery import mail_delivery_demonstrations
+
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 4101]))
+    return mail_delivery_demonstrations(n_per_mode=int(n_per_mode), seed=rng, horizon=int(horizon))
+
+
 def _fit(config: BenchmarkConfig, opts: dict[str, Any], methods: list[str]):
     from iocgym.agents.adaptive_mode_policy import AdaptiveModePolicy
     from iocgym.agents.baselines.tpgmm import MultiModeCloner
-    from iocgym.datasets.mail_delivery import mail_delivery_demonstrations
 
-    ss = np.random.SeedSequence([config.seed, 4101])
-    demos = mail_delivery_demonstrations(n_per_mode=int(opts["n_per_mode"]), seed=np.random.default_rng(ss),
-                                         horizon=int(opts["train_horizon"]))
+    demos = training_demonstrations(config.seed, opts["n_per_mode"], opts["train_horizon"])
     labels = demos.labels["mode"]
     window = demos.extras["events"][:, [0, 2]]
     events = demonstration_events(demos.states, demos.frames, demos.extras["events"])

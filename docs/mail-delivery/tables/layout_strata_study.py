@@ -39,18 +39,15 @@ import numpy as np
 from iocgym.datasets import mail_delivery as md
 from iocgym.envs import baxter_mail_delivery as env_module
 
+sys.path.insert(0, str(Path(__file__).with_name("held-out-seeds")))
+from geometry import segment_distance  # noqa: E402 (the held-out runs' layout analysis)
+
 STRATUM = os.environ.get("LAYOUT_STRATUM", "far")
 NEAR_MAX = float(os.environ.get("NEAR_MAX_CM", "4")) / 100
 FAR_MIN = float(os.environ.get("FAR_MIN_CM", "10")) / 100
 _sample_layout = md.sample_layout
 NAMED = ((2, 0), (2, 1), (1, 2), (1, 0))
 """The cells reported one by one (R, H): the weak three and the other hold after the orange area."""
-
-
-def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    """Planar distance (m) of ``p`` from the segment ``a``-``b``."""
-    t = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
-    return float(np.linalg.norm(p - (a + t * (b - a))))
 
 
 def box0_off_path(layout: md.Layout) -> float:

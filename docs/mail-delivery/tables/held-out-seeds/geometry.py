@@ -29,31 +29,30 @@ import numpy as np
 from scipy.stats import mannwhitneyu
 
 import iocgym  # noqa: F401  (registers the environments)
-from iocgym.benchmarks.mail_delivery_tables import PERSONS, demonstration_events, person_plan
-from iocgym.datasets.mail_delivery import mail_delivery_demonstrations
+from iocgym.benchmarks.mail_delivery_tables import PERSONS, demonstration_events, person_plan, training_demonstrations
 
 CELLS = ((2, 0), (2, 1), (1, 2))
 FEATURES = {
     "carry orange -> box 1 (cm)": lambda o, b0, b1, b2: np.linalg.norm(b1 - o),
     "carry orange -> box 2 (cm)": lambda o, b0, b1, b2: np.linalg.norm(b2 - o),
-    "box 0 from the segment orange - box 1 (cm)": lambda o, b0, b1, b2: _segment_distance(b0, o, b1),
-    "box 0 from the segment orange - box 2 (cm)": lambda o, b0, b1, b2: _segment_distance(b0, o, b2),
+    "box 0 from the segment orange - box 1 (cm)": lambda o, b0, b1, b2: segment_distance(b0, o, b1),
+    "box 0 from the segment orange - box 2 (cm)": lambda o, b0, b1, b2: segment_distance(b0, o, b2),
     "carry ratio box 2 / box 1 (x 100)": lambda o, b0, b1, b2: np.linalg.norm(b2 - o) / np.linalg.norm(b1 - o),
 }
 PLAN_GAP = "plans of modes 1 and 2 apart, 0.5 s into the pull (cm)"
 
 
-def _segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Planar distance of ``p`` from the segment ``a``-``b``."""
     t = np.clip(np.dot(p - a, b - a) / np.dot(b - a, b - a), 0.0, 1.0)
     return float(np.linalg.norm(p - (a + t * (b - a))))
 
 
 def _plan_timing(seed: int) -> tuple[np.ndarray, float]:
     """The Table 4.2 person's event times (s) and duration for the fit of ``seed`` (as the benchmark's ``_fit``)."""
-    demos = mail_delivery_demonstrations(n_per_mode=4, seed=np.random.default_rng(np.random.SeedSequence([seed, 4101])),
-                                         horizon=200)
+    demos = training_demonstrations(seed)
     ev = demonstration_events(demos.states, demos.frames, demos.extras["events"]).mean(axis=0)
-    D = float(np.mean([demos.extras["duration"][demos.labels["mode"] == m].mean() for m in range(3)]))
+    D = float(demos.extras["duration"].mean())  # the policy's shared time base (align="global")
     return ev * D, D
 
 
