@@ -40,7 +40,11 @@ for name in "${NAMES[@]}"; do
   mkdir -p "$out"
   echo "== $name -> $out"
   start=$(date +%s)
-  if "$IOCGYM" bench "$name" --out "$out" --seed "$SEED" --jobs "$JOBS" --quiet "${QUICK_FLAG[@]}" >"$out/log.txt" 2>&1; then
+  extra=()
+  # mail-delivery's tables part is the mail-delivery-tables benchmark, which has its own step
+  [ "$name" = "mail-delivery" ] && extra=(--part clustering,cloner)
+  if "$IOCGYM" bench "$name" --out "$out" --seed "$SEED" --jobs "$JOBS" --quiet "${QUICK_FLAG[@]}" "${extra[@]}" \
+      >"$out/log.txt" 2>&1; then
     rc=0
   else
     rc=$?

@@ -1,4 +1,4 @@
-"""Quick run of ``iocgym bench mail-delivery`` (both parts) and its option checks."""
+"""Quick run of ``iocgym bench mail-delivery`` (all parts) and its option checks."""
 
 import csv
 
@@ -29,6 +29,30 @@ def test_quick_run(tmp_path):
             assert 0 <= int(won) <= int(total)
     assert (tmp_path / "fig_4_22.png").stat().st_size > 0 and (tmp_path / "fig_4_24.png").stat().st_size > 0
     _check_sb3_row(tmp_path, clon[-1])
+    # the tables part: Tables 4.1 and 4.2 of mail-delivery-tables in the same table.csv
+    proposed_42 = [r for r in rows if r["part"] == "Table 4.2" and r["method"] == "Proposed Approach"]
+    assert [r["row"] for r in proposed_42] == ["H mode 0", "H mode 1", "H mode 2", "all"]
+    assert any(r["part"] == "Table 4.1" and r["method"] == "Baseline" for r in rows)
+    assert (tmp_path / "rollouts.csv").stat().st_size > 0 and (tmp_path / "fig_4_25_belief.png").stat().st_size > 0
+
+
+def test_tables_part_is_mail_delivery_tables(tmp_path):
+    """``--part tables`` gives the rows and rollouts of ``mail-delivery-tables`` itself for the same
+    seed and options (the options of that benchmark are passed on)."""
+    from iocgym.benchmarks import mail_delivery, mail_delivery_tables
+
+    options = {"trials_42": 1, "person": "persistent", "evidence_outlier": None, "part": "tables"}
+    merged = mail_delivery.run(BenchmarkConfig(out=tmp_path / "a", quick=True, seed=3, progress=False,
+                                               agents=["multimode-cloner"], options=options))
+    own = mail_delivery_tables.run(BenchmarkConfig(out=tmp_path / "b", quick=True, seed=3, progress=False,
+                                                   options={k: v for k, v in options.items() if k != "part"}))
+
+    def untimed(rows):
+        return [{k: v for k, v in r.items() if k != "s / rollout"} for r in rows]
+
+    assert untimed(merged.rows) == untimed(own.rows)
+    assert (tmp_path / "a" / "rollouts.csv").read_text() == (tmp_path / "b" / "rollouts.csv").read_text()
+    assert "Table 4.2 person ('persistent' preset)" in " ".join(merged.notes)
 
 
 def _check_sb3_row(out, row):
@@ -61,7 +85,14 @@ def test_options_are_checked(tmp_path):
     with pytest.raises(ValueError, match="unknown mail-delivery option"):
         mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"trees": 3}))
     with pytest.raises(ValueError, match="part"):
-        mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"part": "tables"}))
+        mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"part": "table"}))
+    with pytest.raises(ValueError, match="part"):
+        mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"part": "cloner,,"}))
+    assert mail_delivery._options(BenchmarkConfig(out=tmp_path, quick=True, options={"part": "tables, clustering"}))[
+        "parts"] == ("clustering", "tables")
+    with pytest.raises(ValueError, match="person"):  # a tables option, checked before any part runs
+        mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"person": "stubborn"}))
+    assert not (tmp_path / "table.csv").exists()
     with pytest.raises(ValueError, match="sb3_env"):
         mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"sb3_env": "both"}))
     with pytest.raises(ValueError, match="sb3_timesteps"):

@@ -1,7 +1,9 @@
-"""Benchmark ``mail-delivery`` (thesis 4.7.3.2): demonstration clustering (Fig. 4.22) and the
-multi-mode cloner baseline of Table 4.1, on ``iocgym/BaxterMailDelivery-v0``.
+"""Benchmark ``mail-delivery`` (thesis 4.7.3.2): demonstration clustering (Fig. 4.22), the
+multi-mode cloner baseline of Table 4.1, and Tables 4.1-4.2 of the mode filter, on
+``iocgym/BaxterMailDelivery-v0``.
 
-The benchmark is organised in parts, chosen with ``--set part=NAME`` (default ``all``):
+The benchmark is organised in parts, chosen with ``--part NAME`` or a comma list such as
+``--part clustering,cloner`` (default ``all``):
 
 * ``clustering`` - Fig. 4.22: over ``n_sets`` independent demonstration sets (12 demonstrations,
   4 per mode, a new layout each; :func:`iocgym.datasets.mail_delivery.mail_delivery_demonstrations`)
@@ -24,6 +26,15 @@ The benchmark is organised in parts, chosen with ``--set part=NAME`` (default ``
   labels are used for this evaluation mapping only). ``fig_4_24.png`` plots the mode followed over
   time (Fig. 4.24).
 
+* ``tables`` - Tables 4.1 and 4.2 of the proposed approach against the multi-mode cloner, with
+  the belief and cost figures (Fig. 4.24-4.25, 4.28), the GIFs and ``rollouts.csv``: the
+  ``mail-delivery-tables`` benchmark (:mod:`iocgym.benchmarks.mail_delivery_tables`, where its
+  protocol and options are documented) run with the same seed and merged into this table, so that
+  ``iocgym bench mail-delivery`` gives every table of 4.7.3.2. Its ``--set`` options are passed
+  on (``trials``, ``motor_noise``, ``n_trees``, ``kmeans_init``, ``train_horizon`` and
+  ``n_per_mode`` set both parts when given; each part keeps its own defaults otherwise); it runs
+  both of its methods whatever ``--agents`` names.
+
 ``--quick`` shrinks every size (stated in the notes).
 
 **RL rows (opt-in).** Stable-Baselines3 agents named in ``--agents`` (``sb3-ppo``, ``sb3-sac``,
@@ -43,6 +54,7 @@ demonstrations. The training units run on ``--jobs`` / ``--backend``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import warnings
 from typing import Any
 
@@ -50,10 +62,11 @@ import numpy as np
 
 from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
 
-DESCRIPTION = "Mail delivery (4.7.3.2): trajectory clustering ARI (Fig. 4.22) and the multi-mode cloner baseline (Table 4.1)"
+DESCRIPTION = ("Mail delivery (4.7.3.2): trajectory clustering ARI (Fig. 4.22), the multi-mode cloner baseline and "
+               "Tables 4.1 / 4.2 of the mode filter")
 PROTOCOL = None
 DEFAULT_AGENTS = ["multimode-cloner"]
-PARTS = ("clustering", "cloner")
+PARTS = ("clustering", "cloner", "tables")
 PARALLEL_UNITS = "SB3 training runs (SB3 agent x env variant; only with SB3 agents)"
 SB3_ENVS = {"base": "iocgym/BaxterMailDelivery-v0", "goal": "iocgym/BaxterMailDeliveryGoal-v0"}
 THESIS_BASELINE = ("1/5", "0/5", "0/5")
@@ -69,12 +82,19 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     opts["part"] = "all"
     opts["sb3_env"] = "base,goal"
     opts["sb3_timesteps"] = None
-    unknown = set(config.options) - set(opts)
+    from iocgym.benchmarks import mail_delivery_tables
+
+    unknown = set(config.options) - set(opts) - mail_delivery_tables.OPTION_NAMES
     if unknown:
-        raise ValueError(f"unknown mail-delivery option(s) {sorted(unknown)}; allowed: {sorted(opts)}")
-    opts.update(config.options)
-    if opts["part"] not in PARTS + ("all",):
-        raise ValueError(f"part must be one of {PARTS + ('all',)}, got {opts['part']!r}")
+        allowed = sorted(set(opts) | mail_delivery_tables.OPTION_NAMES)
+        raise ValueError(f"unknown mail-delivery option(s) {sorted(unknown)}; allowed: {allowed}")
+    opts.update({k: v for k, v in config.options.items() if k in opts})
+    names = [n.strip() for n in str(opts["part"]).split(",")]
+    if set(names) - set(PARTS + ("all",)):
+        raise ValueError(f"part must be one of {PARTS + ('all',)} or a comma list of parts, got {opts['part']!r}")
+    opts["parts"] = PARTS if "all" in names else tuple(p for p in PARTS if p in names)
+    if "tables" in opts["parts"]:
+        mail_delivery_tables._options(_tables_config(config))  # a bad tables option fails before any part runs
     for k in ("n_sets", "n_trees", "kmeans_init", "horizon", "trials", "train_horizon", "n_per_mode"):
         if int(opts[k]) != opts[k] or opts[k] < 1:
             raise ValueError(f"{k} must be a positive integer, got {opts[k]!r}")
@@ -88,6 +108,15 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     if t is not None and (int(t) != float(t) or int(t) < 1):
         raise ValueError(f"sb3_timesteps must be a positive integer, got {t!r}")
     return opts
+
+
+def _tables_config(config: BenchmarkConfig) -> BenchmarkConfig:
+    """The ``mail-delivery-tables`` configuration of the ``tables`` part: this run's seed, sizes and
+    output folder, its own default methods, and the options it takes."""
+    from iocgym.benchmarks.mail_delivery_tables import OPTION_NAMES
+
+    options = {k: v for k, v in config.options.items() if k in OPTION_NAMES}
+    return dataclasses.replace(config, agents=None, options=options)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -385,7 +414,7 @@ def _plot_modes(config: BenchmarkConfig, histories: dict[str, list[list[int]]], 
 def run(config: BenchmarkConfig) -> BenchmarkResult:
     """Run the selected part(s) and write ``table.md`` / ``table.csv`` and the figures."""
     opts = _options(config)
-    parts = PARTS if opts["part"] == "all" else (opts["part"],)
+    parts = opts["parts"]
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
     files: list = []
@@ -402,7 +431,15 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         notes += n
         files += f
         columns += ["mode 0", "mode 1", "mode 2", "consistent delivery", "s / trial"]
-    if config.quick:
+    if "tables" in parts:
+        from iocgym.benchmarks.mail_delivery_tables import run_tables
+
+        tables = run_tables(_tables_config(config))
+        rows += tables.rows
+        notes += [n for n in tables.notes if n != machine_note()]
+        files += tables.files
+        columns += [c for c in tables.columns if c not in columns]
+    if config.quick and {"clustering", "cloner"} & set(parts):
         notes.append(f"--quick: n_sets={opts['n_sets']}, n_trees={opts['n_trees']}, kmeans_init={opts['kmeans_init']}, "
                      f"trials={opts['trials']}, train_horizon={opts['train_horizon']} (full: 20, 1000, 500, 5, 200)")
     notes.append(machine_note())

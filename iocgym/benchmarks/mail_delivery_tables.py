@@ -62,55 +62,19 @@ make the hand chase itself), and the time.
     pulls *forward* along H's path, which is evidence for the faster mode 2, so R2 H1 does not
     yield even with 80-120 N (tuning seeds).
 
-  How the default was chosen (tuning seeds 1 and 2 only, never the reported seed 0): for the
-  giving-up person, person forces 40-120 N, pursuit vs key point vs the two timed guides,
-  ``human_delay`` 0 / 0.15 / 0.3 s, give-up times 0.2-1.0 s and an impulse rule, kappa 3-8 and
-  off (10 trials per cell; this setting was the best; without kappa the yields stay but the holds
-  R2 H0 and R1 H0 fall to 3-5 and 6 of 10); then the arm (5 trials per cell, 45 per seed, the
-  same layouts): 1500 N/m 43 and 39 of 45, 900 N/m 43 and 42, 600 N/m 43 and 40 (on other
-  layouts 1500 N/m gave 41 and 41). At 900 N/m every yield cell was 5/5 and the weak cell was the
-  hold R2 H0 (3/5, 2/5: mailbox 0 lies on the way from the orange area to mailbox 1, so a mode-2
-  delivery pulled to mailbox 0 and held there looks like mode 1, and the robot follows mode 1).
-  900 N/m in both tables gave 42 and 42 with Table 4.1 at 15/15 and 20 more layouts per mode at
-  0.97 / 1.00, no better, so only Table 4.2 is compliant. Re-checking kappa on the
-  900 N/m arm: 2 / 3 / 4 / 6 gave 43+45 / 43+42 / 43+42 / 42+42 (seeds 1+2), and on other layouts
-  kappa 2 gave 40+43 against 42+42 for kappa 4; kappa 2 trades the R2 H0 hold for the yields, so
-  4 stays. Held out (never tuned on): seed 0 (the reported run) 38/45, seeds 3 / 4 / 5 / 6 / 7
-  38 / 41 / 42 / 36 / 38 (``docs/mail-delivery/tables/held-out-seeds/``), 233/270 pooled; the
-  weak cells are R2 H0 (15/30), R1 H2 and R2 H1 (21/30 each), the others 29-30/30. The rollouts'
-  switch and let-go times show why: in R2 H0 the robot switches to mode 1 before the person lets
-  go (13 of the 15 misses), in R1 H2 the person lets go before the robot switches (all 9 misses,
-  the long layouts). Conditioned on the layout
-  (``docs/mail-delivery/tables/layout_strata_study.py``, 10 trials per cell on each held-out
-  seed): R2 H0 holds in 25/60 where mailbox 0 lies within 4 cm of the way orange area - mailbox 1
-  and in 50/60 where it lies 10 cm or more off it, the other cells unchanged; the far layouts give
-  485/540 = 0.90 in all. The persistent person stays at 35/45 on seed 0 with or without kappa;
-  with a 500 N/m arm its pull raised the yield cells only from 0-1/10 to 0-2/10 and broke the hold
-  cells (0-3/5: a person who never lets go drags the mail to the wrong box).
   ``robot_stiffness_42`` (N/m, ``None`` = the env's 1500 N/m) sets the Table 4.2 arm.
   ``evidence_velocity_weight`` / ``_deadzone`` / ``_project`` (default 0 / 0 / off) add the
   ``"direction"`` velocity evidence of
   :class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy` (the footnote of 4.6: the push
-  of the person seen as observed-minus-commanded velocity). On the same tuning cases (persistent
-  person, 10 / 5 trials, seeds 1 / 2) w = 60 s/m with a 0.6 m/s deadzone made the robot yield in
-  8-10/10 of both yield cells but lost Table 4.1 (mode 2: 2-5/10) and the hold cell R2 H0 (0/5:
-  the pull towards box 0 points where mode 1 would go); projected off the command, the holds and
-  Table 4.1 stay 10/10 but the yields fall back to 0-6/10; no setting kept both, so it stays off.
-  Re-measured with the giving-up person (10 trials per cell, seeds 1 / 2; without it 80 / 82 of 90,
-  the hold R2 H0 5 / 4 of 10): w = 20 s/m, deadzone 0.6 m/s gave 78 / 79 with R2 H0 0 / 0 of 10 and
-  Table 4.1 11/15 on both seeds; projected, w = 60 s/m gave 77 / 78, the hold R1 H0 falling to 4 / 5
-  of 10. A pull towards mailbox 0 after the orange area points where mode 1 would go from mode 2's
-  path, so a direction cue cannot tell that hold from the yield R2 H1.
-  ``transition_steps`` (default 100, the policy's) applies the thesis's ``T`` once per that many
-  control steps. The policy's own settings were re-checked the same way (tuning seeds 1 / 2, 10
-  trials per cell, Table 4.1 15/15 in every row, 10 more layouts per mode 1.00 except 0.97 with
-  phase_tolerance 5): ``transition_steps`` (T applied per that many steps; default 100) 50 / 200 /
-  400 / 1000 gave 78+81 / 84+83 / 85+83 / 84+83 of 180 against 80+82, ``evidence_scale`` 0.05 /
-  0.2 (default 0.1) 84+82 / 76+82, 200 steps with 0.05 83+82, ``phase_tolerance`` 5 75+77. The
-  stickier filter helps the hold R2 H0 on the tuning layouts, but not held out: on seeds 0 and
-  3-7 (5 trials per cell, ``trials_50=50``, the same layouts for both; ``--set
-  transition_steps=400``) 400 steps gave 225/270 against 232/270 for the default, losing the
-  yield R1 H2 (12 against 20 of 30). So the defaults stay.
+  of the person seen as observed-minus-commanded velocity); it is off because no setting kept
+  both the yields and the holds (a pull towards mailbox 0 after the orange area points where
+  mode 1 would go from mode 2's path). ``transition_steps`` (default 100, the policy's) applies
+  the thesis's ``T`` once per that many control steps.
+
+  Every default was chosen on the tuning seeds 1 and 2 only, never on the reported seed 0 or the
+  held-out seeds 3-7 (seed 0: 38/45; seeds 3-7: 38 / 41 / 42 / 36 / 38; 233/270 pooled); the
+  settings tried, what each gave, and why the misses happen are in
+  ``docs/mail-delivery/tables/README.md``.
 
 Figures: ``fig_4_25_belief.png`` (belief over time of the proposed approach, and the mode the
 cloner follows, Fig. 4.24-4.25), ``fig_4_28_cost.png`` (the learned cost over the workspace with
@@ -162,6 +126,8 @@ _FULL = {"trials": 5, "trials_50": 50, "trials_42": 5, "motor_noise": 0.02, "n_t
          "evidence_velocity_deadzone": 0.0, "evidence_velocity_project": False, "transition_steps": 100.0}
 _QUICK = {**_FULL, "trials": 1, "trials_50": 0, "trials_42": 1, "n_trees": 100, "kmeans_init": 50,
           "gif": False, "baseline_42": False}
+OPTION_NAMES = frozenset(_FULL)
+"""The ``--set`` options this benchmark takes (also taken by ``mail-delivery``'s ``tables`` part)."""
 
 
 def _options(config: BenchmarkConfig) -> dict[str, Any]:
