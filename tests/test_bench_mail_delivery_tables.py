@@ -134,6 +134,15 @@ def test_robot_stiffness_42_option_is_validated():
             bench._options(BenchmarkConfig(out=".", quick=True, options={"robot_stiffness_42": bad}))
 
 
+def test_fit_options_reach_the_policy_and_are_validated():
+    config = BenchmarkConfig(out=".", quick=True, options={"shrinkage": 0.3, "time_window": 1})
+    _, prop, _ = bench._fit(config, bench._options(config), ["Proposed Approach"])
+    assert prop.shrinkage == 0.3 and prop.time_window == 1
+    for bad in ({"shrinkage": 1.5}, {"shrinkage": -0.1}, {"time_window": -1}, {"time_window": 1.5}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            bench._options(BenchmarkConfig(out=".", quick=True, options=bad))
+
+
 def _tiny_policy(**kw):
     from iocgym.agents.adaptive_mode_policy import AdaptiveModePolicy
     from iocgym.core.frames import yaw_frames

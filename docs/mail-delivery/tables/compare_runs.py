@@ -1,14 +1,19 @@
-"""Table 4.2 fitted on 8 demonstrations per mode against the benchmark's 4, on the same layouts.
+"""Table 4.2 of a variant of the benchmark's fit against the benchmark itself, on the same layouts.
 
-Reads this folder's ``seedS/`` runs (``--set n_per_mode=8``) and the committed 4-per-mode runs of
-the same seeds (``../rollouts.csv`` for seed 0, ``../held-out-seeds/seedS_rollouts.csv``), and
-prints per seed the clustering ARI of the fit, Table 4.1, Table 4.2 and its weak cells, then the
-totals over all seeds and over the seeds whose 8-per-mode fit clustered the modes perfectly.
+Reads the ``DIR/seedS/`` runs of a variant (``table.md`` and ``rollouts.csv`` of ``iocgym bench
+mail-delivery-tables --seed S ...``, the held-out seeds' options) and the committed runs of the same
+seeds (``rollouts.csv`` for seed 0, ``held-out-seeds/seedS_rollouts.csv``), and prints per seed
+the clustering ARI of the fit, Table 4.1, Table 4.2 and its weak cells, then the totals over all
+seeds and over the seeds whose variant fit clustered the modes perfectly.
 
-    python docs/mail-delivery/tables/more-demos/compare.py > docs/mail-delivery/tables/more-demos/table.md
+    python docs/mail-delivery/tables/compare_runs.py docs/mail-delivery/tables/more-demos \
+        "8 demonstrations per mode" > docs/mail-delivery/tables/more-demos/table.md
+    python docs/mail-delivery/tables/compare_runs.py docs/mail-delivery/tables/fit-window0-shrinkage05 \
+        "time_window 0, shrinkage 0.5" > docs/mail-delivery/tables/fit-window0-shrinkage05/table.md
 """
 import csv
 import re
+import sys
 from pathlib import Path
 
 HERE = Path(__file__).parent
@@ -17,10 +22,10 @@ CELLS = {"yields R1 H2 + R2 H1": ((1, 2), (2, 1)), "hold R2 H0": ((2, 0),)}
 
 
 def committed(seed: int) -> tuple[Path, Path]:
-    """(rollouts.csv, table.md) of the benchmark's 4-per-mode run of ``seed``."""
+    """(rollouts.csv, table.md) of the benchmark's committed run of ``seed``."""
     if seed == 0:
-        return HERE.parent / "rollouts.csv", HERE.parent / "table.md"
-    return HERE.parent / "held-out-seeds" / f"seed{seed}_rollouts.csv", HERE.parent / "held-out-seeds" / f"seed{seed}.md"
+        return HERE / "rollouts.csv", HERE / "table.md"
+    return HERE / "held-out-seeds" / f"seed{seed}_rollouts.csv", HERE / "held-out-seeds" / f"seed{seed}.md"
 
 
 def scores(rollouts: Path, table: Path) -> dict[str, tuple[int, int] | float]:
@@ -38,19 +43,18 @@ def scores(rollouts: Path, table: Path) -> dict[str, tuple[int, int] | float]:
     return out
 
 
-def main() -> None:
-    runs = {s: (scores(*committed(s)), scores(HERE / f"seed{s}" / "rollouts.csv", HERE / f"seed{s}" / "table.md"))
+def main(variant: Path, label: str) -> None:
+    runs = {s: (scores(*committed(s)), scores(variant / f"seed{s}" / "rollouts.csv", variant / f"seed{s}" / "table.md"))
             for s in SEEDS}
     keys = ["Table 4.1", "Table 4.2", *CELLS]
-    print("Table 4.2 of the proposed approach fitted on 4 (the benchmark, the thesis's 12 demonstrations) and on 8 "
-          "demonstrations per mode, the same layouts; held-out seeds 0 and 3-7 (`compare.py`). Cells: 4 per mode -> "
-          "8 per mode.\n")
+    print(f"The proposed approach as the benchmark fits it and with {label} (`{variant.name}/`), the same layouts; "
+          "held-out seeds 0 and 3-7 (`compare_runs.py`). Cells: benchmark -> variant.\n")
     print("| seed | clustering ARI | " + " | ".join(keys) + " |")
     print("|---|---|" + "---|" * len(keys))
     for s, (a, b) in runs.items():
         print(f"| {s} | {a['ARI']:.2f} -> {b['ARI']:.2f} | "
               + " | ".join(f"{a[k][0]}/{a[k][1]} -> {b[k][0]}/{b[k][1]}" for k in keys) + " |")
-    for label, seeds in (("all seeds", SEEDS), ("seeds with ARI 1.00 at 8 per mode",
+    for label, seeds in (("all seeds", SEEDS), ("seeds whose variant fit has ARI 1.00",
                                                 tuple(s for s in SEEDS if runs[s][1]["ARI"] == 1.0))):
         tot = {k: [sum(runs[s][i][k][j] for s in seeds) for i in (0, 1) for j in (0, 1)] for k in keys}
         print(f"| {label} ({', '.join(map(str, seeds))}) | | "
@@ -58,4 +62,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) != 3:
+        sys.exit("usage: compare_runs.py VARIANT_DIR LABEL")
+    main(Path(sys.argv[1]), sys.argv[2])
