@@ -20,7 +20,9 @@ person's pull to the robot's first switch or the person letting go, whichever co
   Mahalanobis part is about zero), i.e. how much tighter mode H's observation model is than R's.
 
 Successes and misses are compared with a two-sided Mann-Whitney U test, and every feature is
-correlated (Spearman) with the carry length orange -> mailbox 1 over the yield rollouts.
+correlated (Spearman) with the carry length orange -> mailbox 1 over the yield rollouts. A second
+table gives per seed the fit's clustering ARI, the yields and the person's target's distance
+from the prediction of H.
 
     python docs/mail-delivery/tables/held-out-seeds/yield_evidence.py > yield_evidence.md
     N_PER_MODE=8 python docs/mail-delivery/tables/held-out-seeds/yield_evidence.py > yield_evidence_8.md
@@ -28,8 +30,8 @@ correlated (Spearman) with the carry length orange -> mailbox 1 over the yield r
 (``N_PER_MODE=8``: the fits from 8 demonstrations per mode of ``../more-demos``, the same
 layouts.)
 
-About 6 min on 2 cores (six fits, 60 Table 4.1 rollouts per seed and 300 more for seed 0, whose
-committed run had ``trials_50 = 50``: its Table 4.2 layouts depend on it).
+About 6 min on 2 cores (six fits, the 60 Table 4.1 and 4.2 rollouts of each seed and 150 more
+for seed 0, whose committed run had ``trials_50 = 50``: its Table 4.2 layouts depend on it).
 """
 import csv
 import os
