@@ -135,10 +135,13 @@ def test_robot_stiffness_42_option_is_validated():
 
 
 def test_fit_options_reach_the_policy_and_are_validated():
-    config = BenchmarkConfig(out=".", quick=True, options={"shrinkage": 0.3, "time_window": 1})
-    _, prop, _ = bench._fit(config, bench._options(config), ["Proposed Approach"])
-    assert prop.shrinkage == 0.3 and prop.time_window == 1
-    for bad in ({"shrinkage": 1.5}, {"shrinkage": -0.1}, {"time_window": -1}, {"time_window": 1.5}):
+    config = BenchmarkConfig(out=".", quick=True, options={"shrinkage": 0.3, "time_window": 1,
+                                                           "cluster_min_samples_leaf": 4})
+    _, prop, info = bench._fit(config, bench._options(config), ["Proposed Approach"])
+    assert prop.shrinkage == 0.3 and prop.time_window == 1 and prop.cluster_min_samples_leaf == 4
+    assert info["ari_proposed"] == 1.0  # N_D^min = 4 still finds the three modes of the quick demonstrations
+    for bad in ({"shrinkage": 1.5}, {"shrinkage": -0.1}, {"time_window": -1}, {"time_window": 1.5},
+                {"cluster_min_samples_leaf": 0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
             bench._options(BenchmarkConfig(out=".", quick=True, options=bad))
 

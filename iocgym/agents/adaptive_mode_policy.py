@@ -151,7 +151,11 @@ class AdaptiveModePolicy:
     ``beta = 0.1`` keeps modes 1 and 2 in 40/40 tuning layouts (seed 2; 39/40 on seed 1, where the
     miss was not delivered) - as many as ``beta = 0.01``, with ten times the responsiveness.
         n_trees: trees of the random-trees clustering; cluster_horizon: phase steps of the
-            trajectories it clusters.
+            trajectories it clusters; cluster_min_samples_leaf: its ``N_D^min`` (Algorithm 3; 3 by
+            default. On the mail task 4 clusters more sets perfectly: 16 of 20 against 12 of 20 in
+            ``iocgym bench mail-delivery``'s clustering part, and every one of the 8 training sets
+            of ``mail-delivery-tables`` seeds 0-7 at 4 and at 8 demonstrations per mode, where 3
+            misses 1 and 3).
         random_state: seed (bootstrap weights, clustering).
 
     Attributes:
@@ -167,7 +171,7 @@ class AdaptiveModePolicy:
                  reg_covar: float = 4e-6, time_window: int = 2, control_cost: float = 100.0,
                  evidence_reg: float | None = None, align: str = "global", max_step: float | None = None,
                  transition_steps: float = 100.0, phase_tolerance: int = 0, n_trees: int = 1000, cluster_horizon: int = 20,
-                 random_state: int | None = None, shrinkage: float = 0.1, evidence_velocity_weight: float = 0.0,
+                 cluster_min_samples_leaf: int = 3, random_state: int | None = None, shrinkage: float = 0.1, evidence_velocity_weight: float = 0.0,
                  evidence_velocity: str = "command", evidence_velocity_steps: int = 1,
                  evidence_velocity_deadzone: float = 0.0, evidence_velocity_project: bool = False,
                  evidence_outlier: float | None = None) -> None:
@@ -187,6 +191,7 @@ class AdaptiveModePolicy:
         self.phase_tolerance = phase_tolerance
         self.n_trees = n_trees
         self.cluster_horizon = cluster_horizon
+        self.cluster_min_samples_leaf = cluster_min_samples_leaf
         self.random_state = random_state
         self.shrinkage = shrinkage
         self.evidence_velocity_weight = evidence_velocity_weight
@@ -198,7 +203,7 @@ class AdaptiveModePolicy:
 
     # ------------------------------------------------------------------ fitting
     def _validate(self, n: int) -> None:
-        for name in ("n_modes", "n_models", "n_trees", "cluster_horizon"):
+        for name in ("n_modes", "n_models", "n_trees", "cluster_horizon", "cluster_min_samples_leaf"):
             v = getattr(self, name)
             if int(v) != v or v < 1:
                 raise ValueError(f"{name} must be a positive integer, got {v!r}")
@@ -249,7 +254,9 @@ class AdaptiveModePolicy:
         X = task_parameterized_state(positions[:, idx], frames, phase[idx])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # disconnected affinity graphs are expected
-            return RandomTreesClustering(int(self.n_modes), n_estimators=int(self.n_trees), random_state=seed).fit_predict(X)
+            return RandomTreesClustering(int(self.n_modes), n_estimators=int(self.n_trees),
+                                         min_samples_leaf=int(getattr(self, "cluster_min_samples_leaf", 3)),
+                                         random_state=seed).fit_predict(X)
 
     def fit(self, positions: np.ndarray, frames: np.ndarray, durations: np.ndarray, grasp_window: np.ndarray,
             phase: np.ndarray | None = None, labels: np.ndarray | None = None,

@@ -73,6 +73,7 @@ make the hand chase itself), and the time.
   ``time_window`` (default 2 phase steps) are the fit's covariance shrinkage and pooling window
   (:class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy`); 0.5 and 0 generalize better
   to new layouts but gave no better Table 4.2 held out and a worse Table 4.1.
+  ``cluster_min_samples_leaf`` (default 3) is the ``N_D^min`` of the fit's random-trees clustering.
 
   Every default was chosen on the tuning seeds 1 and 2 only, never on the reported seed 0 or the
   held-out seeds 3-7 (seed 0: 38/45; seeds 3-7: 38 / 41 / 42 / 36 / 38; 233/270 pooled); the
@@ -127,7 +128,7 @@ _FULL = {"trials": 5, "trials_50": 50, "trials_42": 5, "motor_noise": 0.02, "n_t
          **PERSONS["gives-up"], "human_duration": 2.0, "human_lookahead": 0.1, "evidence_outlier": 4.0,
          "gif": True, "baseline_42": True, "robot_stiffness_42": 900.0, "evidence_velocity_weight": 0.0,
          "evidence_velocity_deadzone": 0.0, "evidence_velocity_project": False, "transition_steps": 100.0,
-         "shrinkage": 0.1, "time_window": 2}
+         "shrinkage": 0.1, "time_window": 2, "cluster_min_samples_leaf": 3}
 _QUICK = {**_FULL, "trials": 1, "trials_50": 0, "trials_42": 1, "n_trees": 100, "kmeans_init": 50,
           "gif": False, "baseline_42": False}
 OPTION_NAMES = frozenset(_FULL)
@@ -147,7 +148,7 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     for k in ("evidence_outlier", "robot_stiffness_42", "human_give_up_force", "human_redirect"):
         if isinstance(opts[k], str) and opts[k].lower() in ("none", "null", "off"):
             opts[k] = None  # --set key=None (the CLI passes JSON null already as None)
-    for k in ("trials", "trials_42", "n_trees", "kmeans_init", "train_horizon", "n_per_mode"):
+    for k in ("trials", "trials_42", "n_trees", "kmeans_init", "train_horizon", "n_per_mode", "cluster_min_samples_leaf"):
         if int(opts[k]) != opts[k] or opts[k] < 1:
             raise ValueError(f"{k} must be a positive integer, got {opts[k]!r}")
     if int(opts["trials_50"]) != opts["trials_50"] or opts["trials_50"] < 0:
@@ -342,6 +343,7 @@ def _fit(config: BenchmarkConfig, opts: dict[str, Any], methods: list[str]):
         prop = AdaptiveModePolicy(n_trees=int(opts["n_trees"]), random_state=config.seed, evidence_velocity="direction",
                                   transition_steps=float(opts["transition_steps"]),
                                   shrinkage=float(opts["shrinkage"]), time_window=int(opts["time_window"]),
+                                  cluster_min_samples_leaf=int(opts["cluster_min_samples_leaf"]),
                                   evidence_velocity_weight=float(opts["evidence_velocity_weight"]),
                                   evidence_velocity_deadzone=float(opts["evidence_velocity_deadzone"]),
                                   evidence_velocity_project=bool(opts["evidence_velocity_project"]),
