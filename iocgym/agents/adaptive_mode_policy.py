@@ -155,7 +155,7 @@ class AdaptiveModePolicy:
             default. On the mail task 4 clusters more sets perfectly: 16 of 20 against 12 of 20 in
             ``iocgym bench mail-delivery``'s clustering part, and every one of the 8 training sets
             of ``mail-delivery-tables`` seeds 0-7 at 4 and at 8 demonstrations per mode, where 3
-            misses 1 and 3).
+            misses one set of 8 at 4 per mode and three at 8 per mode).
         random_state: seed (bootstrap weights, clustering).
 
     Attributes:
