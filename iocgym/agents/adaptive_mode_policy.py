@@ -255,7 +255,7 @@ class AdaptiveModePolicy:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)  # disconnected affinity graphs are expected
             return RandomTreesClustering(int(self.n_modes), n_estimators=int(self.n_trees),
-                                         min_samples_leaf=int(getattr(self, "cluster_min_samples_leaf", 3)),
+                                         min_samples_leaf=int(self.cluster_min_samples_leaf),
                                          random_state=seed).fit_predict(X)
 
     def fit(self, positions: np.ndarray, frames: np.ndarray, durations: np.ndarray, grasp_window: np.ndarray,

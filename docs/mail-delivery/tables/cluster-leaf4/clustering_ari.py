@@ -1,22 +1,20 @@
 """How well the policy's random-trees clustering (Algorithm 3) finds the three modes of the
 ``mail-delivery-tables`` training demonstrations of seeds 0-7, by its ``N_D^min``.
 
-The demonstrations, the clustered states (``cluster_horizon`` = 20 phase steps, eq. 2.23) and the
-clustering seed are the ones :class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy` uses in
-the benchmark's fit; the score is the adjusted Rand index against the true modes.
+The demonstrations, the clustering (the policy's own ``_cluster``: 1,000 trees over ``cluster_horizon``
+= 20 phase steps, eq. 2.23) and its seed are the ones
+:class:`~iocgym.agents.adaptive_mode_policy.AdaptiveModePolicy` uses in the benchmark's fit; the score is the adjusted Rand index against the true modes.
 
     python docs/mail-delivery/tables/cluster-leaf4/clustering_ari.py 4 3,4,5,6 > ari_4.md   # 40 s
     python docs/mail-delivery/tables/cluster-leaf4/clustering_ari.py 8 3,4 > ari_8.md       # 3 min
 """
 import sys
-import warnings
 
 import numpy as np
 from sklearn.metrics import adjusted_rand_score
 
-from iocgym.agents.trajectory_clustering import RandomTreesClustering
+from iocgym.agents.adaptive_mode_policy import AdaptiveModePolicy
 from iocgym.benchmarks.mail_delivery_tables import training_demonstrations
-from iocgym.core.frames import task_parameterized_state
 
 
 def main(n_per_mode: int, leaves: tuple[int, ...], seeds: range = range(8)) -> None:
@@ -26,15 +24,11 @@ def main(n_per_mode: int, leaves: tuple[int, ...], seeds: range = range(8)) -> N
     print("|---|" + "---|" * len(leaves))
     for seed in seeds:
         demos = training_demonstrations(seed, n_per_mode=n_per_mode)
-        idx = np.unique(np.round(np.linspace(0, demos.states.shape[1] - 1, 20)).astype(int))
-        X = task_parameterized_state(demos.states[:, idx], demos.frames, demos.phase[idx])
         cluster_seed = int(np.random.default_rng(seed).integers(2**31))  # as AdaptiveModePolicy.fit draws it
         aris = []
         for leaf in leaves:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                labels = RandomTreesClustering(3, n_estimators=1000, min_samples_leaf=leaf,
-                                               random_state=cluster_seed).fit_predict(X)
+            labels = AdaptiveModePolicy(cluster_min_samples_leaf=leaf)._cluster(
+                demos.states, demos.frames, demos.phase, cluster_seed)
             aris.append(adjusted_rand_score(demos.labels["mode"], labels))
         print(f"| {seed} | " + " | ".join(f"{a:.2f}" for a in aris) + " |", flush=True)
 
