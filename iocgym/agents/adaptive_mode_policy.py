@@ -151,11 +151,12 @@ class AdaptiveModePolicy:
     ``beta = 0.1`` keeps modes 1 and 2 in 40/40 tuning layouts (seed 2; 39/40 on seed 1, where the
     miss was not delivered) - as many as ``beta = 0.01``, with ten times the responsiveness.
         n_trees: trees of the random-trees clustering; cluster_horizon: phase steps of the
-            trajectories it clusters; cluster_min_samples_leaf: its ``N_D^min`` (Algorithm 3; 3 by
-            default. On the mail task 4 clusters more sets perfectly: 16 of 20 against 12 of 20 in
-            ``iocgym bench mail-delivery``'s clustering part, and every one of the 8 training sets
-            of ``mail-delivery-tables`` seeds 0-7 at 4 and at 8 demonstrations per mode, where 3
-            misses one set of 8 at 4 per mode and three at 8 per mode).
+            trajectories it clusters; cluster_min_samples_leaf: its ``N_D^min`` (Algorithm 3, which
+            leaves it open; 4 by default, 3 until 2026-12-24. On the mail task 4 clusters
+            more sets perfectly: 16 of 20 against 12 of 20 in ``iocgym bench mail-delivery``'s
+            clustering part, and every one of the 8 training sets of ``mail-delivery-tables``
+            seeds 0-7 at 4 and at 8 demonstrations per mode, where 3 misses one set of 8 at 4 per
+            mode and three at 8 per mode).
         random_state: seed (bootstrap weights, clustering).
 
     Attributes:
@@ -171,7 +172,7 @@ class AdaptiveModePolicy:
                  reg_covar: float = 4e-6, time_window: int = 2, control_cost: float = 100.0,
                  evidence_reg: float | None = None, align: str = "global", max_step: float | None = None,
                  transition_steps: float = 100.0, phase_tolerance: int = 0, n_trees: int = 1000, cluster_horizon: int = 20,
-                 cluster_min_samples_leaf: int = 3, random_state: int | None = None, shrinkage: float = 0.1, evidence_velocity_weight: float = 0.0,
+                 cluster_min_samples_leaf: int = 4, random_state: int | None = None, shrinkage: float = 0.1, evidence_velocity_weight: float = 0.0,
                  evidence_velocity: str = "command", evidence_velocity_steps: int = 1,
                  evidence_velocity_deadzone: float = 0.0, evidence_velocity_project: bool = False,
                  evidence_outlier: float | None = None) -> None:

@@ -2,7 +2,7 @@
 # Rerun every Table 4.2 run and generated table of this folder with the current defaults, e.g. after
 # a default of the fit changes (see README.md, "The clustering's N_D^min").
 #
-#   bash docs/mail-delivery/tables/rerun_held_out.sh            # in place (about 50 min on 2 cores)
+#   bash docs/mail-delivery/tables/rerun_held_out.sh            # in place (about 30 min on 2 cores)
 #   OUT=/tmp/rerun QUICK=1 bash docs/mail-delivery/tables/rerun_held_out.sh   # the CI sizes, elsewhere
 #
 # Runs, two at a time: seed 0 (the reported run) and the held-out seeds 3-7 with the committed
