@@ -135,11 +135,15 @@ def test_robot_stiffness_42_option_is_validated():
 
 
 def test_fit_options_reach_the_policy_and_are_validated():
+    from iocgym.agents.adaptive_mode_policy import AdaptiveModePolicy
+
+    assert bench._options(BenchmarkConfig(out=".", quick=True))["cluster_min_samples_leaf"] == \
+        AdaptiveModePolicy().cluster_min_samples_leaf == 4  # the benchmark's default is the policy's
     config = BenchmarkConfig(out=".", quick=True, options={"shrinkage": 0.3, "time_window": 1,
-                                                           "cluster_min_samples_leaf": 4})
+                                                           "cluster_min_samples_leaf": 3})
     _, prop, info = bench._fit(config, bench._options(config), ["Proposed Approach"])
-    assert prop.shrinkage == 0.3 and prop.time_window == 1 and prop.cluster_min_samples_leaf == 4
-    assert info["ari_proposed"] == 1.0  # N_D^min = 4 still finds the three modes of the quick demonstrations
+    assert prop.shrinkage == 0.3 and prop.time_window == 1 and prop.cluster_min_samples_leaf == 3
+    assert info["ari_proposed"] == 1.0  # N_D^min = 3 also finds the three modes of the quick demonstrations
     for bad in ({"shrinkage": 1.5}, {"shrinkage": -0.1}, {"time_window": -1}, {"time_window": 1.5},
                 {"cluster_min_samples_leaf": 0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
