@@ -3,6 +3,7 @@
 # a default of the fit changes (see README.md, "The clustering's N_D^min").
 #
 #   bash docs/mail-delivery/tables/rerun_held_out.sh            # in place (about 30 min on 2 cores)
+#   RAW=DIR ...   # where the full runs of seeds 0 and 3-7 and the logs go (default: a new temporary folder)
 #   OUT=/tmp/rerun QUICK=1 bash docs/mail-delivery/tables/rerun_held_out.sh   # the CI sizes, elsewhere
 #
 # Runs, two at a time: seed 0 (the reported run) and the held-out seeds 3-7 with the committed
@@ -21,6 +22,7 @@ PYTHON="${PYTHON:-python}"
 Q=()
 [ "${QUICK:-0}" != "0" ] && Q=(--quick)
 HELD=(3 4 5 6 7)
+RAW="${RAW:-$(mktemp -d)}"  # the full-size runs whose files are copied into the committed layout below
 mkdir -p "$OUT/held-out-seeds" "$OUT/layout-strata" "$OUT/more-demos" "$OUT/fit-window0-shrinkage05"
 
 bench() {  # bench OUTDIR SEED [--set ...]: one mail-delivery-tables run, its log beside it
@@ -51,8 +53,8 @@ pairwise() {  # run the queued commands two at a time
 }
 
 {
-  echo "bench $OUT/seed0-run 0"
-  for s in "${HELD[@]}"; do echo "bench $OUT/held-out-seeds/run-seed$s $s $(held_out_options "$s")"; done
+  echo "bench $RAW/seed0-run 0"
+  for s in "${HELD[@]}"; do echo "bench $RAW/run-seed$s $s $(held_out_options "$s")"; done
   for s in 0 "${HELD[@]}"; do
     for stratum in near far; do echo "strata_bench $OUT/layout-strata/s${s}_${stratum}_10 $s $stratum"; done
     echo "bench $OUT/more-demos/seed$s $s --agents adaptive-mode-policy --set n_per_mode=8 --set baseline_42=false" \
@@ -63,11 +65,16 @@ pairwise() {  # run the queued commands two at a time
 
 # The committed layout: seed 0's run at the top of the folder, the held-out runs as seedS.md + seedS_rollouts.csv.
 for f in table.md table.csv rollouts.csv fig_4_25_belief.png fig_4_28_cost.png; do
-  cp "$OUT/seed0-run/$f" "$OUT/$f"
+  cp "$RAW/seed0-run/$f" "$OUT/$f"
 done
 for s in "${HELD[@]}"; do
-  cp "$OUT/held-out-seeds/run-seed$s/table.md" "$OUT/held-out-seeds/seed$s.md"
-  cp "$OUT/held-out-seeds/run-seed$s/rollouts.csv" "$OUT/held-out-seeds/seed${s}_rollouts.csv"
+  cp "$RAW/run-seed$s/table.md" "$OUT/held-out-seeds/seed$s.md"
+  cp "$RAW/run-seed$s/rollouts.csv" "$OUT/held-out-seeds/seed${s}_rollouts.csv"
+done
+# The other runs keep only what is committed of them: table.md and rollouts.csv.
+for d in "$OUT"/layout-strata/s*_10 "$OUT"/more-demos/seed* "$OUT"/fit-window0-shrinkage05/seed*; do
+  mv "$d/log.txt" "$RAW/$(basename "$(dirname "$d")")_$(basename "$d").log"
+  rm -f "$d"/*.png "$d/table.csv"
 done
 ROLLOUTS=("$OUT/rollouts.csv" "$OUT"/held-out-seeds/seed*_rollouts.csv)
 "$PYTHON" "$HERE/held-out-seeds/summarize.py" "${ROLLOUTS[@]}" > "$OUT/held-out-seeds/summary.md"
@@ -83,4 +90,5 @@ fi
 "$PYTHON" "$HERE/compare_runs.py" "$OUT/more-demos" "8 demonstrations per mode" > "$OUT/more-demos/table.md"
 "$PYTHON" "$HERE/compare_runs.py" "$OUT/fit-window0-shrinkage05" "time_window 0, shrinkage 0.5" \
   > "$OUT/fit-window0-shrinkage05/table.md"
-echo "done: update README.md here, layout-strata/table.md (from summary.generated.md) and the repository README"
+echo "done (logs and the full runs of seed 0 and 3-7 in $RAW): update README.md here," \
+  "layout-strata/table.md (from summary.generated.md) and the repository README"
