@@ -167,8 +167,10 @@ def _row(stratum: str, name: str, grid: np.ndarray, off: list[float], carry: lis
 
 if STRATUM not in ("near", "far"):
     raise SystemExit(f"LAYOUT_STRATUM must be 'near' or 'far', got {STRATUM!r}")
-env_module.sample_layout = stratified_sample_layout  # the env's resets only: the demonstrations keep theirs
 if __name__ == "__main__":
+    # the env's resets only: the demonstrations keep theirs (patched here, not on import, so that
+    # other studies can import this module's helpers without drawing strata layouts)
+    env_module.sample_layout = stratified_sample_layout
     if sys.argv[1:2] == ["summarize"]:
         summarize(sys.argv[2:])
     elif sys.argv[1:2] == ["yield-geometry"]:

@@ -2,16 +2,16 @@
 # Rerun every Table 4.2 run and generated table of this folder with the current defaults, e.g. after
 # a default of the fit changes (see README.md, "The clustering's N_D^min").
 #
-#   bash docs/mail-delivery/tables/rerun_held_out.sh            # in place (about 30 min on 2 cores)
+#   bash docs/mail-delivery/tables/rerun_held_out.sh            # in place (about 40 min on 2 cores)
 #   RAW=DIR ...   # where the full runs of seeds 0 and 3-7 and the logs go (default: a new temporary folder)
 #   OUT=/tmp/rerun QUICK=1 bash docs/mail-delivery/tables/rerun_held_out.sh   # the CI sizes, elsewhere
 #
 # Runs, two at a time: seed 0 (the reported run) and the held-out seeds 3-7 with the committed
 # runs' options; the layout-strata runs; the 8-demonstrations-per-mode runs; the
 # time_window 0 / shrinkage 0.5 variant. Then the generated tables: held-out-seeds/summary.md,
-# geometry.md, yield_evidence{,_8}.md, the strata table's generated parts, and the two
-# compare_runs.py tables (which compare against the runs committed here, also when OUT is
-# elsewhere; yield_evidence.py runs only in place). The prose around the numbers (README.md here and the repository's
+# geometry.md, yield_evidence{,_8}.md, hold_evidence.md, the strata table's generated parts, and
+# the two compare_runs.py tables (which compare against the runs committed here, also when OUT is
+# elsewhere; yield_evidence.py and hold_evidence.py run only in place). The prose around the numbers (README.md here and the repository's
 # README) is not rewritten: update it from the new tables by hand.
 set -euo pipefail
 cd "$(dirname "$0")/../../.."
@@ -83,9 +83,10 @@ ROLLOUTS=("$OUT/rollouts.csv" "$OUT"/held-out-seeds/seed*_rollouts.csv)
   > "$OUT/layout-strata/summary.generated.md"
 "$PYTHON" "$HERE/layout_strata_study.py" yield-geometry "$OUT"/layout-strata/s*_10 "${ROLLOUTS[@]}" \
   >> "$OUT/layout-strata/summary.generated.md"
-if [ "$OUT" = "$HERE" ]; then  # these two read the committed runs in place
+if [ "$OUT" = "$HERE" ]; then  # these three read the committed runs in place
   "$PYTHON" "$HERE/held-out-seeds/yield_evidence.py" > "$HERE/held-out-seeds/yield_evidence.md"
   N_PER_MODE=8 "$PYTHON" "$HERE/held-out-seeds/yield_evidence.py" > "$HERE/held-out-seeds/yield_evidence_8.md"
+  "$PYTHON" "$HERE/held-out-seeds/hold_evidence.py" > "$HERE/held-out-seeds/hold_evidence.md"
 fi
 "$PYTHON" "$HERE/compare_runs.py" "$OUT/more-demos" "8 demonstrations per mode" > "$OUT/more-demos/table.md"
 "$PYTHON" "$HERE/compare_runs.py" "$OUT/fit-window0-shrinkage05" "time_window 0, shrinkage 0.5" \

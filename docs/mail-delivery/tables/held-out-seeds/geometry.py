@@ -48,9 +48,9 @@ def segment_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(p - (a + t * (b - a))))
 
 
-def _plan_timing(seed: int) -> tuple[np.ndarray, float]:
+def _plan_timing(seed: int, n_per_mode: int = 4) -> tuple[np.ndarray, float]:
     """The Table 4.2 person's event times (s) and duration for the fit of ``seed`` (as the benchmark's ``_fit``)."""
-    demos = training_demonstrations(seed)
+    demos = training_demonstrations(seed, n_per_mode)
     ev = demonstration_events(demos.states, demos.frames, demos.extras["events"]).mean(axis=0)
     D = float(demos.extras["duration"].mean())  # the policy's shared time base (align="global")
     return ev * D, D

@@ -49,13 +49,23 @@ HERE = Path(__file__).parent
 N_PER_MODE = int(os.environ.get("N_PER_MODE", "4"))
 """Demonstrations per mode of the fit (4, the benchmark's, checks against the committed held-out
 runs; 8 against the ``../more-demos`` runs)."""
-_OPTS = {"trials_50": 0, "gif": False, "baseline_42": False, "n_per_mode": N_PER_MODE}
-if N_PER_MODE == 4:
-    RUNS = {0: (HERE.parent / "rollouts.csv", {**_OPTS, "trials_50": 50}),
-            **{s: (HERE / f"seed{s}_rollouts.csv", _OPTS) for s in (3, 4, 5, 6, 7)}}
-else:
-    RUNS = {s: (HERE.parent / "more-demos" / f"seed{s}" / "rollouts.csv", {**_OPTS, "trials_50": 50 if s == 0 else 0})
-            for s in (0, 3, 4, 5, 6, 7)}
+
+
+def runs(n_per_mode: int) -> dict[int, tuple[Path, dict]]:
+    """Per held-out seed, the committed ``rollouts.csv`` and the options that reproduce it: the
+    benchmark's runs for 4 demonstrations per mode, ``../more-demos`` for 8. Seed 0's committed run
+    had ``trials_50 = 50``, which its Table 4.2 layouts depend on."""
+    opts = {"trials_50": 0, "gif": False, "baseline_42": False, "n_per_mode": n_per_mode}
+    if n_per_mode == 4:
+        return {0: (HERE.parent / "rollouts.csv", {**opts, "trials_50": 50}),
+                **{s: (HERE / f"seed{s}_rollouts.csv", opts) for s in (3, 4, 5, 6, 7)}}
+    if n_per_mode == 8:
+        return {s: (HERE.parent / "more-demos" / f"seed{s}" / "rollouts.csv", {**opts, "trials_50": 50 if s == 0 else 0})
+                for s in (0, 3, 4, 5, 6, 7)}
+    raise ValueError(f"no committed runs for {n_per_mode} demonstrations per mode; 4 or 8 are")
+
+
+RUNS = runs(N_PER_MODE)
 CELLS = ((1, 2), (2, 1))
 TRACES: list[dict] = []
 
