@@ -21,7 +21,7 @@ from pathlib import Path
 
 import torch
 from iocgym.agents import assoc_vae as av
-from validation_cases import validation_cases, validation_scores
+from validation_cases import protocol_sentence, validation_cases, validation_scores
 
 torch.set_num_threads(2)
 OUT = Path(__file__).with_name("conv_encoder.md")
@@ -32,12 +32,9 @@ CONFIGS = [("mlp", 16, 1.0), ("conv", 16, 1.0)]  # the selected latent 16, lambd
 t0 = time.time()
 V = validation_cases()
 train = V.train
-val, tr = V.val_idx, V.tr_idx
+tr = V.tr_idx
 lines = ["# AssocVAE with a convolutional image encoder (validation letters)", "",
-         f"Fitted on the training split without its {len(val)} validation letters (group-wise, seed 0); scored on the "
-         f"validation letters only. Motion error = Euclidean distance in coefficient space (Fig. 5.9's metric). Class kept "
-         f"= of the {int(V.ok.sum())} (letter, quadrant) cases whose clean letter the recognizer reads, the fraction still "
-         "read after eq. 5.14 (20 x 20 diagonal CEM, observed pixels kept). Written by `conv_encoder_study.py`.", "",
+         protocol_sentence(V) + " Written by `conv_encoder_study.py`.", "",
          "| image encoder | latent | lambda | val motion error | class kept, completed | class kept, encoder guess | "
          "epochs | fit (s) |", "|---|---|---|---|---|---|---|---|"]
 for kind, latent, lam in CONFIGS:

@@ -27,7 +27,7 @@ from pathlib import Path
 import torch
 from torch import nn
 from iocgym.agents import assoc_vae as av
-from validation_cases import STUDY_SETTINGS, validation_cases, validation_scores
+from validation_cases import STUDY_SETTINGS, protocol_sentence, validation_cases, validation_scores
 
 torch.set_num_threads(2)
 OUT = Path(__file__).with_name("dropout.md")
@@ -59,13 +59,11 @@ def network_with_dropout(where: str, p: float) -> type:
 t0 = time.time()
 V = validation_cases()
 train = V.train
-val, tr = V.val_idx, V.tr_idx
+tr = V.tr_idx
 lines = ["# Dropout in the AssocVAE's image encoder (validation letters)", "",
-         f"Fitted on the training split without its {len(val)} validation letters (group-wise, seed 0); scored on the "
-         f"validation letters only. Motion error = Euclidean distance in coefficient space (Fig. 5.9's metric). Class kept "
-         f"= of the {int(V.ok.sum())} (letter, quadrant) cases whose clean letter the recognizer reads, the fraction still "
-         "read after eq. 5.14 (20 x 20 diagonal CEM, observed pixels kept). MLP image encoder, latent 16, lambda 1 (the "
-         "benchmark's selection). Written by `dropout_study.py`.", "",
+         protocol_sentence(V) + " MLP image encoder, latent 16, lambda 1 (the benchmark's selection); "
+         "`occlusion_weight` 3 adds the occluded-letter training term (`occlusion_encoder_study.py`). Written by "
+         "`dropout_study.py`.", "",
          "| dropout | p | occlusion_weight | val motion error | class kept, completed | class kept, encoder guess | "
          "epochs | fit (s) |", "|---|---|---|---|---|---|---|---|"]
 chosen = [int(a) for a in sys.argv[1:]] or range(len(CONFIGS))  # indices of CONFIGS (default: all)

@@ -50,3 +50,11 @@ def validation_scores(model: av.AssocVAE, V: SimpleNamespace) -> tuple[float, fl
     kept = np.mean(V.rec.predict(np.asarray([r.completed for r in res])) == truth)
     guess = np.where(V.masks[V.ok], V.clean[V.ok], np.asarray([r.history_images[0] for r in res]))
     return float(err), float(kept), float(np.mean(V.rec.predict(guess) == truth))
+
+
+def protocol_sentence(V: SimpleNamespace) -> str:
+    """The protocol line of the validation-study tables: what was fitted on what and what is scored."""
+    return (f"Fitted on the training split without its {len(V.val_idx)} validation letters (group-wise, seed 0); scored "
+            "on the validation letters only. Motion error = Euclidean distance in coefficient space (Fig. 5.9's metric). "
+            f"Class kept = of the {int(V.ok.sum())} (letter, quadrant) cases whose clean letter the recognizer reads, the "
+            "fraction still read after eq. 5.14 (20 x 20 diagonal CEM, observed pixels kept).")
