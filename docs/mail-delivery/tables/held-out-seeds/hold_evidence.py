@@ -26,7 +26,9 @@ fits are compared rollout by rollout on the same layouts with a two-sided Wilcox
 
     python docs/mail-delivery/tables/held-out-seeds/hold_evidence.py > docs/mail-delivery/tables/held-out-seeds/hold_evidence.md
 
-About 9 min on 2 cores (twelve fits and their Table 4.1 and 4.2 rollouts).
+It also draws ``hold_evidence.png`` beside itself: the evidence for mode 1 summed from the start of
+the pull, every R2 H0 rollout of both fits. About 9 min on 2 cores (twelve fits and their Table 4.1
+and 4.2 rollouts).
 """
 import re
 import sys
@@ -47,6 +49,8 @@ from iocgym.benchmarks.mail_delivery_tables import person_plan  # noqa: E402
 from iocgym.benchmarks.common import BenchmarkConfig  # noqa: E402
 
 ROBOT, PERSON, RIVAL = 2, 0, 1
+PLOT_S = 1.5
+"""Seconds of the pull shown in ``hold_evidence.png``."""
 ye.CELLS = ((ROBOT, PERSON),)
 
 
@@ -85,6 +89,38 @@ def window_features(tr: dict, event_times: np.ndarray, duration: float) -> dict[
     }
 
 
+def _gap_series(tr: dict) -> np.ndarray:
+    """``J_2 - J_1`` summed from the start of the pull, per step over the first ``PLOT_S`` seconds."""
+    k = int(round(PLOT_S / tr["r"]["dt"]))
+    c = tr["costs"][tr["start"] - 1: tr["start"] - 1 + k]
+    return np.cumsum(c[:, ROBOT] - c[:, RIVAL])
+
+
+def plot(fits: dict[int, tuple[list[dict], int]], path: Path) -> None:
+    """The summed evidence for mode 1 over the pull, every R2 H0 rollout, one panel per fit."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(fits), figsize=(5 * len(fits), 3.6), sharey=True)
+    for ax, (n, (rows, _)) in zip(np.atleast_1d(axes), fits.items()):
+        for r in rows:
+            t = np.arange(1, len(r["_gap"]) + 1) * r["_dt"]
+            ax.plot(t, r["_gap"], color="tab:blue" if r["held"] else "tab:red", alpha=0.5, lw=1)
+        held = sum(r["held"] for r in rows)
+        ax.plot([], [], color="tab:blue", label=f"held ({held})")
+        ax.plot([], [], color="tab:red", label=f"missed ({len(rows) - held})")
+        ax.axhline(0, color="k", lw=0.5)
+        ax.set(title=f"{n} demonstrations per mode", xlabel="time since the pull started (s)")
+        ax.legend(loc="upper left", fontsize=8)
+    np.atleast_1d(axes)[0].set_ylabel("summed $J_2 - J_1$ (evidence for mode 1)")
+    fig.suptitle("Hold R2 H0, held-out seeds 0 and 3-7: the person pulls toward mailbox 0", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def trace(n_per_mode: int, out_root: Path) -> tuple[list[dict], int]:
     """Every R2 H0 rollout of the six held-out runs fitted on ``n_per_mode`` with its features, and how
     many traced outcomes differ from the committed runs."""
@@ -99,7 +135,8 @@ def trace(n_per_mode: int, out_root: Path) -> tuple[list[dict], int]:
         for tr in ye.TRACES:
             mismatch += committed[(ROBOT, PERSON, tr["seed"])] != tr["r"]["executed"]
             rows.append({"seed": seed, "rollout": tr["seed"], "held": tr["r"]["executed"] == ROBOT,
-                         "to mode 1": tr["r"]["executed"] == RIVAL, **window_features(tr, event_times, duration)})
+                         "to mode 1": tr["r"]["executed"] == RIVAL, **window_features(tr, event_times, duration),
+                         "_gap": _gap_series(tr), "_dt": tr["r"]["dt"]})
         ari = float(re.search(r"random trees ([0-9.]+)", notes).group(1))
         print(f"{n_per_mode} per mode, seed {seed} (ARI {ari:.2f}): {len(ye.TRACES)} R2 H0 rollouts traced",
               file=sys.stderr, flush=True)
@@ -111,7 +148,8 @@ def trace(n_per_mode: int, out_root: Path) -> tuple[list[dict], int]:
 def main(out_root: Path) -> None:
     bench._Controller.rollout = ye._traced_rollout
     fits = {n: trace(n, out_root) for n in (4, 8)}
-    names = [k for k in fits[4][0][0] if k not in ("seed", "rollout", "held", "to mode 1")]
+    plot(fits, HERE / "hold_evidence.png")
+    names = [k for k in fits[4][0][0] if k not in ("seed", "rollout", "held", "to mode 1") and not k.startswith("_")]
     print("Evidence during the hold R2 H0 (robot on mode 2, the person pulling toward mailbox 0), the proposed "
           "approach fitted on 4 and on 8 demonstrations per mode, held-out seeds 0 and 3-7 "
           "(`hold_evidence.py`). "
