@@ -30,7 +30,6 @@ It also draws ``hold_evidence.png`` beside itself: the evidence for mode 1 summe
 the pull, every R2 H0 rollout of both fits. About 9 min on 2 cores (twelve fits and their Table 4.1
 and 4.2 rollouts).
 """
-import re
 import sys
 from pathlib import Path
 
@@ -44,9 +43,7 @@ import yield_evidence as ye  # noqa: E402 (the traced rollout of the sibling stu
 from geometry import _plan_timing  # noqa: E402
 from layout_strata_study import box0_off_path  # noqa: E402
 
-from iocgym.benchmarks import mail_delivery_tables as bench  # noqa: E402
 from iocgym.benchmarks.mail_delivery_tables import person_plan  # noqa: E402
-from iocgym.benchmarks.common import BenchmarkConfig  # noqa: E402
 
 ROBOT, PERSON, RIVAL = 2, 0, 1
 PLOT_S = 1.5
@@ -58,11 +55,7 @@ def window_features(tr: dict, event_times: np.ndarray, duration: float) -> dict[
     """The evidence features of one traced R2 H0 rollout (see the module docstring); the person's
     event times and duration (s) time the demonstrator's plans of modes 1 and 2."""
     r = tr["r"]
-    followed = np.asarray(r["followed"])
-    switched = np.flatnonzero(followed != ROBOT)
-    end = min([len(followed)] + ([int(switched[0])] if switched.size else [])
-              + ([int(r["let_go_step"])] if r["let_go_step"] is not None else []))
-    steps = np.arange(tr["start"], max(end, tr["start"] + 1))
+    steps = ye.pull_window(tr)
     c = tr["costs"][steps - 1]  # cost_history_ starts at step 1
     policy = tr["policy"]
     ref = np.array([policy.reference_position(tr["states"][k][1], tr["states"][k][2]) for k in steps])
@@ -125,20 +118,14 @@ def trace(n_per_mode: int, out_root: Path) -> tuple[list[dict], int]:
     """Every R2 H0 rollout of the six held-out runs fitted on ``n_per_mode`` with its features, and how
     many traced outcomes differ from the committed runs."""
     rows, mismatch = [], 0
-    for seed, (path, options) in ye.runs(n_per_mode).items():
-        ye.TRACES.clear()
-        config = BenchmarkConfig(out=out_root / f"n{n_per_mode}_seed{seed}", seed=seed,
-                                 agents=["adaptive-mode-policy"], progress=False, options=options)
-        notes = " ".join(bench.run_tables(config).notes)
-        committed = ye._committed(path)
+    for seed, traces, wrong, ari in ye.traced_runs(n_per_mode, out_root):
+        mismatch += wrong
         event_times, duration = _plan_timing(seed, n_per_mode)
-        for tr in ye.TRACES:
-            mismatch += committed[(ROBOT, PERSON, tr["seed"])] != tr["r"]["executed"]
+        for tr in traces:
             rows.append({"seed": seed, "rollout": tr["seed"], "held": tr["r"]["executed"] == ROBOT,
                          "to mode 1": tr["r"]["executed"] == RIVAL, **window_features(tr, event_times, duration),
                          "_gap": _gap_series(tr), "_dt": tr["r"]["dt"]})
-        ari = float(re.search(r"random trees ([0-9.]+)", notes).group(1))
-        print(f"{n_per_mode} per mode, seed {seed} (ARI {ari:.2f}): {len(ye.TRACES)} R2 H0 rollouts traced",
+        print(f"{n_per_mode} per mode, seed {seed} (ARI {ari:.2f}): {len(traces)} R2 H0 rollouts traced",
               file=sys.stderr, flush=True)
     if mismatch:
         print(f"WARNING: {mismatch} traced outcomes differ from the committed rollouts.csv", file=sys.stderr)
@@ -146,7 +133,6 @@ def trace(n_per_mode: int, out_root: Path) -> tuple[list[dict], int]:
 
 
 def main(out_root: Path) -> None:
-    bench._Controller.rollout = ye._traced_rollout
     fits = {n: trace(n, out_root) for n in (4, 8)}
     plot(fits, HERE / "hold_evidence.png")
     names = [k for k in fits[4][0][0] if k not in ("seed", "rollout", "held", "to mode 1") and not k.startswith("_")]

@@ -65,7 +65,6 @@ def runs(n_per_mode: int) -> dict[int, tuple[Path, dict]]:
     raise ValueError(f"no committed runs for {n_per_mode} demonstrations per mode; 4 or 8 are")
 
 
-RUNS = runs(N_PER_MODE)
 CELLS = ((1, 2), (2, 1))
 TRACES: list[dict] = []
 
@@ -94,14 +93,21 @@ def _traced_rollout(self, env, reset_options, seed, initial_group, record=False)
     return r
 
 
+def pull_window(tr: dict) -> np.ndarray:
+    """The control steps of a traced rollout from the start of the person's pull to the robot's first
+    switch away from its mode R or the person letting go, whichever comes first (at least one)."""
+    r = tr["r"]
+    followed = np.asarray(r["followed"])
+    switched = np.flatnonzero(followed != tr["R"])
+    end = min([len(followed)] + ([int(switched[0])] if switched.size else [])
+              + ([int(r["let_go_step"])] if r["let_go_step"] is not None else []))
+    return np.arange(tr["start"], max(end, tr["start"] + 1))
+
+
 def window_features(tr: dict) -> dict[str, float]:
     """The evidence features of one traced yield rollout (see the module docstring)."""
     R, H, policy, r = tr["R"], tr["H"], tr["policy"], tr["r"]
-    followed = np.asarray(r["followed"])
-    switched = np.flatnonzero(followed != R)
-    end = min([len(followed)] + ([int(switched[0])] if switched.size else [])
-              + ([int(r["let_go_step"])] if r["let_go_step"] is not None else []))
-    steps = np.arange(tr["start"], max(end, tr["start"] + 1))
+    steps = pull_window(tr)
     # cost_history_ starts at the first step with time > 0 (step 1)
     c = tr["costs"][steps - 1]
     kappa = policy.evidence_outlier
@@ -136,22 +142,30 @@ def _committed(path: Path) -> dict[tuple[int, int, int], int]:
                 for row in csv.DictReader(fh) if row["part"] == "Table 4.2" and row["method"] == "Proposed Approach"}
 
 
-def main(out_root: Path) -> None:
+def traced_runs(n_per_mode: int, out_root: Path):
+    """Rerun the committed held-out runs of ``n_per_mode`` (:func:`runs`) with the rollouts of
+    ``CELLS`` traced; yield per seed ``(seed, traces, mismatches, ari)``: the traced rollouts, how many
+    of their outcomes differ from the committed ``rollouts.csv``, and the fit's clustering ARI."""
     bench._Controller.rollout = _traced_rollout
-    feats, ok, mismatch, per_seed = [], [], 0, []
-    for seed, (path, options) in RUNS.items():
+    for seed, (path, options) in runs(n_per_mode).items():
         TRACES.clear()
-        config = BenchmarkConfig(out=out_root / f"seed{seed}", seed=seed, agents=["adaptive-mode-policy"],
-                                 progress=False, options=options)
+        config = BenchmarkConfig(out=out_root / f"n{n_per_mode}_seed{seed}", seed=seed,
+                                 agents=["adaptive-mode-policy"], progress=False, options=options)
         notes = " ".join(bench.run_tables(config).notes)
         committed = _committed(path)
-        for tr in TRACES:
-            key = (tr["R"], tr["H"], tr["seed"])
-            mismatch += committed[key] != tr["r"]["executed"]
+        mismatch = sum(committed[(tr["R"], tr["H"], tr["seed"])] != tr["r"]["executed"] for tr in TRACES)
+        yield seed, list(TRACES), mismatch, float(re.search(r"random trees ([0-9.]+)", notes).group(1))
+
+
+def main(out_root: Path) -> None:
+    feats, ok, mismatch, per_seed = [], [], 0, []
+    for seed, traces, wrong, ari in traced_runs(N_PER_MODE, out_root):
+        mismatch += wrong
+        for tr in traces:
             feats.append({"cell": f"R{tr['R']} H{tr['H']}", "seed": seed, **window_features(tr)})
             ok.append(tr["r"]["executed"] == tr["H"])
-        per_seed.append((seed, float(re.search(r"random trees ([0-9.]+)", notes).group(1))))
-        print(f"seed {seed}: {len(TRACES)} yield rollouts traced", file=sys.stderr, flush=True)
+        per_seed.append((seed, ari))
+        print(f"seed {seed}: {len(traces)} yield rollouts traced", file=sys.stderr, flush=True)
     ok = np.array(ok)
     names = [k for k in feats[0] if k not in ("cell", "seed")]
     print(f"Evidence during the yields R1 H2 and R2 H1, proposed approach fitted on {N_PER_MODE} demonstrations per "
