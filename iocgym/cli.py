@@ -16,6 +16,17 @@ class CLIError(Exception):
     """A user mistake reported as one line with exit code 2."""
 
 
+def _seed(text: str) -> int:
+    """argparse type of ``--seed``: numpy seeds are non-negative integers."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+    return value
+
+
 def _parse_set(items: Sequence[str]) -> dict[str, Any]:
     import json
 
@@ -241,8 +252,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     """Run a benchmark over agents x seeds x settings, serially, on processes or on Ray."""
     from iocgym.benchmarks import parallel
 
-    module = parallel.benchmark_module(args.name)
-    agents = _csv_list(args.agents) or list(getattr(module, "DEFAULT_AGENTS", []))
+    parallel.benchmark_module(args.name)  # an unknown name fails before any work
+    agents = _csv_list(args.agents) or None  # None: parallel.sweep_agents, the benchmark's defaults
     seeds = _csv_list(args.seeds, int) or [0]
     settings = {}
     for item in args.grid or []:
@@ -342,7 +353,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("dataset", choices=["image-motion"], help="image-motion: letter images + Baxter joint motions (5.6.1)")
     p.add_argument("--n-per-char", type=int, default=1000, help="pairs per character (default 1000, as the thesis)")
     p.add_argument("--chars", help="characters to include (default: every single-stroke UJI v1 label)")
-    p.add_argument("--seed", type=int, default=0, help="augmentation seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="augmentation seed (default 0)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; -1 = all cores)")
     p.add_argument("--augmenter", choices=["perturbation", "ensemble"], default="perturbation",
                    help="perturbation: sigma-lognormal perturbation of each original (default); ensemble: the "
@@ -357,9 +368,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", help="comma-separated agent names (default: the benchmark's)")
     p.add_argument("--list-agents", action="store_true", help="list agents usable in this benchmark")
     p.add_argument("--quick", action="store_true", help="the small CI size")
-    p.add_argument("--seed", type=int, default=0, help="master seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="master seed (default 0)")
     p.add_argument("--out", help="output folder (default results/NAME)")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; -1 = one per core)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="benchmark option override")
     p.add_argument("--part", help="run one part of a benchmark that has parts (same as --set part=NAME)")
     p.add_argument("--backend", choices=["serial", "loky", "ray"],
@@ -376,13 +387,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--timesteps", type=int, help="training budget for an SB3 --agent (default: its quick budget)")
     p.add_argument("--out", required=True, help="output file, .gif or .mp4")
     p.add_argument("--steps", type=int, default=200, help="at most this many steps (default 200)")
-    p.add_argument("--seed", type=int, default=0, help="reset seed (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="reset seed (default 0)")
     p.add_argument("--fps", type=int, default=20, help="frames per second (default 20)")
     p.set_defaults(func=cmd_demo)
 
     p = sub.add_parser("sweep", help="run a benchmark over agents x seeds x settings in parallel")
     p.add_argument("name", help="benchmark name")
-    p.add_argument("--agents", help="comma-separated agent names (default: the benchmark's)")
+    p.add_argument("--agents", help="comma-separated agent names, a cell each (default: a cell per default "
+                                    "agent of the benchmark, or one run of its defaults)")
     p.add_argument("--seeds", default="0", help="comma-separated master seeds (default 0)")
     p.add_argument("--grid", action="append", metavar="KEY=V1,V2", help="sweep a benchmark option over values")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="option common to every run")

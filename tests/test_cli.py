@@ -29,6 +29,8 @@ def test_user_mistakes_are_one_line_with_exit_2():
     for args, needle in [
         (("bench", "no-such-benchmark"), "unknown benchmark 'no-such-benchmark'"),
         (("agents", "--protocol", "Nope"), "unknown protocol 'Nope'; allowed:"),
+        (("bench", "pendulum", "--jobs", "0"), "n_jobs must be a positive integer or -1"),
+        (("sweep", "pendulum", "--seeds", "0,-3"), "seeds must be non-negative integers, got [-3]"),
     ]:
         out = _run(*args)
         assert out.returncode == 2
@@ -36,6 +38,10 @@ def test_user_mistakes_are_one_line_with_exit_2():
         assert "Traceback" not in out.stderr
     out = _run("data", "download", "uji", "--version", "3")
     assert out.returncode == 2 and "invalid choice" in out.stderr
+    for command in (("bench", "pendulum"), ("demo", "iocgym/InvertedPendulum-v0", "--out", "x.gif"),
+                    ("data", "generate", "image-motion")):
+        out = _run(*command, "--seed", "-1")  # argparse's own usage error, before any work
+        assert out.returncode == 2 and "argument --seed: must be a non-negative integer, got '-1'" in out.stderr
 
 
 def test_version_and_help():

@@ -62,12 +62,30 @@ FAKE_UNITS = textwrap.dedent('''
 ''')
 
 
+# a benchmark without agents (as env-speed / allegro-decoding): config.agents stays None
+FAKE_NO_AGENTS = textwrap.dedent('''
+    """A tiny benchmark that runs no agents."""
+    import numpy as np
+    from iocgym.benchmarks.common import BenchmarkResult, finish
+
+    DESCRIPTION = "fake without agents"
+    PROTOCOL = None
+    DEFAULT_AGENTS = []
+
+    def run(config):
+        assert config.agents is None
+        rows = [{"stage": "only", "score": float(np.random.default_rng(config.seed).normal())}]
+        return finish(BenchmarkResult("fake-no-agents", rows, ["stage", "score"]), config.out, echo=False)
+''')
+
+
 @pytest.fixture
 def fake_benchmark(tmp_path, monkeypatch):
     (tmp_path / "iocgym_fake").mkdir()
     (tmp_path / "iocgym_fake" / "__init__.py").write_text("")
     (tmp_path / "iocgym_fake" / "bench.py").write_text(FAKE)
     (tmp_path / "iocgym_fake" / "units.py").write_text(FAKE_UNITS)
+    (tmp_path / "iocgym_fake" / "no_agents.py").write_text(FAKE_NO_AGENTS)
     monkeypatch.syspath_prepend(str(tmp_path))
     import os
 
@@ -77,7 +95,7 @@ def fake_benchmark(tmp_path, monkeypatch):
 
     get_reusable_executor().shutdown(wait=True)  # workers started earlier did not see PYTHONPATH
     yield "iocgym_fake.bench"
-    for name in ("iocgym_fake.bench", "iocgym_fake.units", "iocgym_fake"):
+    for name in ("iocgym_fake.bench", "iocgym_fake.units", "iocgym_fake.no_agents", "iocgym_fake"):
         sys.modules.pop(name, None)
 
 
@@ -123,6 +141,42 @@ def test_sweep_stacks_cells_and_parallel_equals_serial(fake_benchmark, tmp_path)
     assert parallel.same_numbers(serial, other)
     other.rows[0]["score"] += 1e-12
     assert not parallel.same_numbers(serial, other)
+
+
+def test_sweep_without_agents_runs_the_benchmarks_defaults(fake_benchmark, tmp_path):
+    from types import SimpleNamespace
+
+    from iocgym.benchmarks import get_benchmark
+
+    pendulum = parallel.sweep_agents(get_benchmark("pendulum"))  # DEFAULT_AGENTS None: every learner of its protocol
+    assert {"ensemble-ioc", "maxent-rbf", "gpirl", "optv", "svr"} <= set(pendulum) and "assoc-vae" not in pendulum
+    assert parallel.sweep_agents(get_benchmark("kuka-impedance")) == ["impedance-learned", "constant-low",
+                                                                      "constant-high"]
+    assert parallel.sweep_agents(get_benchmark("handwriting-adaptation")) == [None]  # its own variants, not agents
+    assert parallel.sweep_agents(SimpleNamespace(DEFAULT_AGENTS=[])) == [None]
+    # a sweep of an agent-less benchmark: one default run per seed, no agent column
+    result = parallel.run_sweep("iocgym_fake.no_agents", agents=None, seeds=[4, 5], out=tmp_path / "n",
+                                progress_bar=False, echo=False)
+    assert result.columns == ["seed", "stage", "score"]
+    assert [r["score"] for r in result.rows] == [float(np.random.default_rng(s).normal()) for s in (4, 5)]
+    assert "the benchmark's default agents x 2 seeds" in result.notes[0]
+    with pytest.raises(ValueError, match="non-negative"):
+        parallel.run_sweep(fake_benchmark, agents=["a"], seeds=[-1], out=tmp_path / "x")
+
+
+def test_benchmark_config_rejects_bad_seeds_and_jobs(tmp_path):
+    import os
+
+    from iocgym.benchmarks.common import BenchmarkConfig
+
+    for seed in (-1, 1.5, "0", True):
+        with pytest.raises(ValueError, match="seed must be a non-negative integer"):
+            BenchmarkConfig(out=tmp_path, seed=seed)
+    for n_jobs in (0, -2, 2.0):
+        with pytest.raises(ValueError, match="n_jobs must be a positive integer or -1"):
+            BenchmarkConfig(out=tmp_path, n_jobs=n_jobs)
+    assert BenchmarkConfig(out=tmp_path, n_jobs=-1).n_jobs == (os.cpu_count() or 1)
+    assert BenchmarkConfig(out=tmp_path, seed=np.int64(7)).seed == 7
 
 
 def _units_config(out, n_jobs=1):

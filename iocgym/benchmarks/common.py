@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
 
+import numpy as np
 from tqdm.auto import tqdm
 
 
@@ -34,8 +35,13 @@ class BenchmarkConfig:
         seed: the master seed; every random draw derives from it.
         agents: agent names to run, or ``None`` for the benchmark's defaults.
         progress: show tqdm progress bars.
-        n_jobs: worker processes for benchmarks that parallelize (1 = serial).
+        n_jobs: worker processes for benchmarks that parallelize (1 = serial, -1 = one per core;
+            stored as the core count).
         options: benchmark-specific ``--set key=value`` overrides.
+
+    Raises:
+        ValueError: a negative or non-integer ``seed`` (numpy seeds are non-negative), or an
+            ``n_jobs`` other than -1 or a positive integer.
     """
 
     out: Path
@@ -45,6 +51,15 @@ class BenchmarkConfig:
     progress: bool = True
     n_jobs: int = 1
     options: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, (int, np.integer)) or not (
+                self.n_jobs == -1 or self.n_jobs >= 1):
+            raise ValueError(f"n_jobs must be a positive integer or -1 (one per core), got {self.n_jobs!r}")
+        self.seed = int(self.seed)
+        self.n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else int(self.n_jobs)
 
 
 @dataclass

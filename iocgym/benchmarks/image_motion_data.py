@@ -48,7 +48,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     chars = str(config.options.get("chars", "eo2" if config.quick else "aeoS2"))
     n_aug = int(config.options.get("n_per_char", 30 if config.quick else 100))
     writers = str(config.options.get("writers", "w01" if config.quick else "w01,w02")).split(",")
-    workers = max(2, int(config.n_jobs)) if config.n_jobs != -1 else (os.cpu_count() or 2)
+    workers = max(2, config.n_jobs)  # BenchmarkConfig stores -1 as the core count
     characters = load_uji(1, root=config.options.get("uji_root"))
     singles = im.single_stroke_characters(characters, chars)
     n_orig = {c: sum(1 for s in singles if s.label == c) for c in chars}

@@ -15,7 +15,9 @@ apart from timing columns.
 
 :func:`run_sweep` runs one benchmark per (agent, seed, setting) cell, each through the
 benchmark's own ``run(config)`` with ``agents=[agent]``, and stacks the rows with ``seed`` and
-the setting's keys as extra columns; ``iocgym sweep NAME ...`` is its command line.
+the setting's keys as extra columns; ``iocgym sweep NAME ...`` is its command line. Without
+agents, :func:`sweep_agents` gives the cells: one per default agent, or one run of the
+benchmark's defaults for a benchmark that has no agents.
 
 :func:`run_benchmark` runs *one* benchmark with its work units on a backend: a benchmark that
 distributes its work through :func:`run_tasks` (``sb3``: one unit per (environment, agent);
@@ -39,6 +41,8 @@ import itertools
 import re
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
+
+import numpy as np
 
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, atomic_write_text, finish,
                                       machine_note)
@@ -236,16 +240,39 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
     import iocgym  # noqa: F401  (registers environments in a fresh worker)
 
     module = benchmark_module(task["benchmark"])
-    config = BenchmarkConfig(out=Path(task["out"]), quick=task["quick"], seed=task["seed"], agents=[task["agent"]],
+    agents = None if task["agent"] is None else [task["agent"]]
+    config = BenchmarkConfig(out=Path(task["out"]), quick=task["quick"], seed=task["seed"], agents=agents,
                              progress=False, n_jobs=1, options=dict(task["options"]))
     with contextlib.redirect_stdout(io.StringIO()):
         result = module.run(config)
     return {"columns": list(result.columns), "rows": [dict(r) for r in result.rows]}
 
 
+def sweep_agents(module: Any) -> list[str | None]:
+    """The cells of a sweep without ``agents``: one per default agent, else one default run.
+
+    A benchmark's ``DEFAULT_AGENTS`` that are all registered agents give one cell each; ``None``
+    (as in ``pendulum``) means every registered agent implementing its ``PROTOCOL``, as ``iocgym
+    bench`` does. A benchmark without agents (``[]``) or whose defaults are its own variants rather
+    than registered agents (``handwriting-adaptation``) gives one cell, ``[None]``: the benchmark
+    run with ``config.agents = None``.
+    """
+    from iocgym.agents import agent_specs
+
+    specs = agent_specs()
+    default = getattr(module, "DEFAULT_AGENTS", None)
+    if default is None:
+        protocol = getattr(module, "PROTOCOL", None)
+        protocols = {protocol} if isinstance(protocol, str) else set(protocol or ())
+        default = [s.name for s in specs if protocols & set(s.protocols)]
+    default = list(default)
+    registered = {s.name for s in specs}
+    return default if default and set(default) <= registered else [None]
+
+
 def run_sweep(
     benchmark: str,
-    agents: Sequence[str],
+    agents: Sequence[str] | None,
     seeds: Sequence[int],
     settings: dict[str, Sequence[Any]] | None = None,
     out: str | Path = "results/sweep",
@@ -262,8 +289,8 @@ def run_sweep(
     Args:
         benchmark: a name in :data:`iocgym.benchmarks.BENCHMARKS`, or the dotted path of a module
             that follows the benchmark-module convention (a third-party benchmark).
-        agents: agent names (each cell runs one).
-        seeds: master seeds (each cell's ``config.seed``).
+        agents: agent names (each cell runs one), or ``None`` for :func:`sweep_agents`.
+        seeds: master seeds (each cell's ``config.seed``), non-negative integers.
         settings: ``{option: [values]}``; their product is swept, each passed as ``--set``.
         out: folder of the stacked table; each cell writes under ``out/cells/``.
         options: ``--set`` options common to every cell.
@@ -273,17 +300,21 @@ def run_sweep(
         The stacked :class:`BenchmarkResult` (columns ``agent``, ``seed``, the setting keys, then
         the benchmark's); it is also written to ``out`` by :func:`finish`.
     """
-    benchmark_module(benchmark)  # a ValueError lists the known names
-    agents, seeds = list(agents), [int(s) for s in seeds]
-    if not agents or not seeds:
+    module = benchmark_module(benchmark)  # a ValueError lists the known names
+    cells: list[str | None] = sweep_agents(module) if agents is None else list(agents)
+    bad_seeds = [s for s in seeds if isinstance(s, bool) or not isinstance(s, (int, np.integer)) or s < 0]
+    if bad_seeds:
+        raise ValueError(f"seeds must be non-negative integers, got {bad_seeds}")
+    seeds = [int(s) for s in seeds]
+    if not cells or not seeds:
         raise ValueError("a sweep needs at least one agent and one seed")
     out = Path(out)
     combos = grid(settings)
     tasks = []
     for setting in combos:
-        for agent in agents:
+        for agent in cells:
             for seed in seeds:
-                tag = f"{agent}_seed{seed}_{_setting_tag(setting)}"
+                tag = f"{agent or 'default'}_seed{seed}_{_setting_tag(setting)}"
                 tasks.append({"benchmark": benchmark, "agent": agent, "seed": seed, "quick": quick,
                               "options": {**(options or {}), **setting}, "setting": setting,
                               "out": str(out / "cells" / tag)})
@@ -291,16 +322,19 @@ def run_sweep(
         results = run_tasks(_run_cell, tasks, n_jobs=n_jobs, backend=backend, address=address,
                             progress=progress_bar, desc=f"sweep {benchmark}")
     setting_keys = list((settings or {}).keys())
-    columns = ["agent", "seed", *setting_keys]
+    per_agent = cells != [None]
+    columns = [*(["agent"] if per_agent else []), "seed", *setting_keys]
     rows = []
     for task, res in zip(tasks, results):
         for c in res["columns"]:
             if c not in columns:
                 columns.append(c)
         for row in res["rows"]:
-            rows.append({"agent": task["agent"], "seed": task["seed"], **task["setting"], **row})
+            rows.append({**({"agent": task["agent"]} if per_agent else {}), "seed": task["seed"], **task["setting"],
+                         **row})
+    agents_text = f"{len(cells)} agents" if per_agent else "the benchmark's default agents"
     notes = [f"{len(tasks)} runs of `iocgym bench {benchmark}{' --quick' if quick else ''}` "
-             f"({len(agents)} agents x {len(seeds)} seeds x {len(combos)} settings), backend "
+             f"({agents_text} x {len(seeds)} seeds x {len(combos)} settings), backend "
              f"{backend or ('serial' if n_jobs == 1 else 'loky')}, {n_jobs} worker(s), wall time {t.seconds:.1f} s; "
              f"{machine_note()}."]
     result = BenchmarkResult(f"sweep-{benchmark}", rows, columns, notes)
