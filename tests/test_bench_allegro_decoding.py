@@ -65,7 +65,7 @@ def test_decoder_options_reach_the_optimizer(uji_v1_dir, tmp_path):
     with pytest.raises(ValueError, match="decode_preconditioner"):
         run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                             options={"decode_iters": 2, "encode_iters": 2, "decode_preconditioner": "newton"}))
-    for bad in ({"decode_sub_rank": 0}, {"decode_sub_rank": 1.5}, {"decode_subspace": "yes"}):
+    for bad in ({"decode_sub_rank": 0}, {"decode_sub_rank": 1.5}, {"decode_subspace": "maybe"}):
         with pytest.raises(ValueError, match="decode_sub"):
             run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                                 options={"decode_iters": 2, "encode_iters": 2, **bad}))

@@ -219,7 +219,7 @@ def test_person_plan_keeps_the_mean_pace():
 
 def test_person_options_are_validated():
     for bad in ({"human_give_up_force": -1.0}, {"human_give_up_time": float("nan")}, {"human_redirect": "box"},
-                {"human_redirect": "approach", "human_guide": "path"}, {"human_after_visit": "yes"},
+                {"human_redirect": "approach", "human_guide": "path"}, {"human_after_visit": "maybe"},
                 {"evidence_outlier": 0.0}, {"human_guide": "bogus"}, {"transition_steps": 0.0},
                 {"transition_steps": float("inf")}):
         with pytest.raises(ValueError):

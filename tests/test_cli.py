@@ -31,6 +31,8 @@ def test_user_mistakes_are_one_line_with_exit_2():
         (("agents", "--protocol", "Nope"), "unknown protocol 'Nope'; allowed:"),
         (("bench", "pendulum", "--jobs", "0"), "n_jobs must be a positive integer or -1"),
         (("sweep", "pendulum", "--seeds", "0,-3"), "seeds must be non-negative integers, got [-3]"),
+        (("bench", "pendulum", "--set", "discount=abc"), "pendulum option discount must be a finite number, got 'abc'"),
+        (("bench", "mail-delivery-tables", "--set", "gif=maybe"), "option gif must be true or false, got 'maybe'"),
     ]:
         out = _run(*args)
         assert out.returncode == 2

@@ -47,7 +47,7 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, typed_options
 
 DESCRIPTION = "Fig. 3.12-3.13: decode the learned 'e' cost into Allegro tripod finger motion (Alg. 2) and write it"
 PROTOCOL = None
@@ -167,10 +167,20 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     from iocgym.envs import allegro_model as am
     from iocgym.envs.allegro_pen_writing import _TRIPOD_JOINTS, AllegroPenWritingEnv
 
-    p = {**(QUICK if config.quick else FULL), **config.options}
     unknown = set(config.options) - set(FULL)
     if unknown:
         raise ValueError(f"unknown allegro-decoding option(s) {sorted(unknown)}; allowed: {sorted(FULL)}")
+    # a refresh may be a list of iterations, a rank an int (count) or a float (threshold): not typed by default
+    schema = {k: v for k, v in FULL.items() if k not in ("decode_pre_refresh", "decode_sub_rank")}
+    p = {**(QUICK if config.quick else FULL), **typed_options("allegro-decoding", config.options, schema)}
+    for key in ("horizon", "exec_steps"):
+        if p[key] < 2:
+            raise ValueError(f"{key} must be an integer >= 2, got {p[key]}")
+    for key in ("word_steps", "n_samples", "n_basis"):
+        if p[key] < 1:
+            raise ValueError(f"{key} must be a positive integer, got {p[key]}")
+    if p["scale"] <= 0 or p["press_depth"] < 0:
+        raise ValueError(f"scale (m) must be positive and press_depth (m) >= 0, got {p['scale']}, {p['press_depth']}")
     if p["decode_preconditioner"] not in ("none", "gauss-newton"):
         raise ValueError(f"decode_preconditioner must be 'none' or 'gauss-newton', got {p['decode_preconditioner']!r}")
     if not isinstance(p["decode_subspace"], bool):

@@ -8,7 +8,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence
+from typing import Any, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -60,6 +60,78 @@ class BenchmarkConfig:
             raise ValueError(f"n_jobs must be a positive integer or -1 (one per core), got {self.n_jobs!r}")
         self.seed = int(self.seed)
         self.n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else int(self.n_jobs)
+
+
+_TRUE, _FALSE = ("true", "yes", "on", "1"), ("false", "no", "off", "0")
+_NONE = ("none", "null", "off")
+
+
+def typed_options(benchmark: str, options: Mapping[str, Any], schema: Mapping[str, Any],
+                  nullable: Iterable[str] = ()) -> dict[str, Any]:
+    """``--set`` options checked and converted to the types their benchmark reads them as.
+
+    ``schema`` maps an option to its type (``int``, ``float``, ``bool`` or ``str``) or to its
+    default value, whose type is then the option's (``None``, lists and other defaults are left
+    unchecked). An ``int`` option takes an integral number, a ``float`` option a finite number, a
+    ``bool`` option ``true/false`` (also ``yes/no``, ``on/off``, ``1/0``); a ``str`` option gets
+    ``str(value)``, so ``--set chars=2`` reads as ``"2"``. Options in ``nullable`` also take
+    ``None`` (JSON ``null``) or the strings ``none``/``null``/``off``, returned as ``None``. Options
+    not in ``schema`` pass unchanged (the benchmark rejects unknown names itself). Range checks stay
+    with each benchmark; this catches what would otherwise surface as ``int('abc')`` or a
+    ``TypeError`` deep inside a run.
+
+    Raises:
+        ValueError: naming the option, the expected type and the value given.
+    """
+    out = dict(options)
+    nullable = set(nullable)
+    for key, value in options.items():
+        if key not in schema:
+            continue
+        kind = schema[key] if isinstance(schema[key], type) else type(schema[key])
+        if key in nullable and (value is None or (isinstance(value, str) and value.lower() in _NONE)):
+            out[key] = None
+        elif kind is bool:
+            out[key] = _as_bool(benchmark, key, value)
+        elif kind in (int, float):
+            out[key] = _as_number(benchmark, key, value, integer=kind is int)
+        elif kind is str:
+            if isinstance(value, (list, tuple)):
+                value = ",".join(str(v) for v in value)
+            out[key] = str(value)
+    return out
+
+
+def number_list(benchmark: str, key: str, value: Any, integer: bool = False) -> list[int] | list[float]:
+    """A list option given as a JSON list, one number, or ``"5,10,20"``, checked item by item."""
+    items = value.split(",") if isinstance(value, str) else value if isinstance(value, (list, tuple)) else [value]
+    numbers = []
+    for item in items:
+        if isinstance(item, str):
+            try:
+                item = float(item) if item.strip().lower() not in ("nan", "inf", "-inf") else item
+            except ValueError:
+                pass
+        numbers.append(_as_number(benchmark, key, item, integer))
+    return numbers
+
+
+def _as_bool(benchmark: str, key: str, value: Any) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    text = str(value).lower()
+    if isinstance(value, (str, int, np.integer)) and text in _TRUE + _FALSE:
+        return text in _TRUE
+    raise ValueError(f"{benchmark} option {key} must be true or false, got {value!r}")
+
+
+def _as_number(benchmark: str, key: str, value: Any, integer: bool) -> int | float:
+    what = "an integer" if integer else "a finite number"
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ValueError(f"{benchmark} option {key} must be {what}, got {value!r}")
+    if not np.isfinite(value) or (integer and float(value) != int(value)):
+        raise ValueError(f"{benchmark} option {key} must be {what}, got {value!r}")
+    return int(value) if integer else float(value)
 
 
 @dataclass

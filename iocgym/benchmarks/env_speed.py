@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, finish, machine_note, progress
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, finish, machine_note, progress, typed_options
 
 DESCRIPTION = "steps per second of every iocgym environment and of Gymnasium's Pusher-v5 (same frame skip), as a ratio"
 PROTOCOL = None
@@ -69,13 +69,14 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     unknown = sorted(set(config.options) - _OPTIONS)
     if unknown:
         raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
-    steps = int(config.options.get("steps", 500 if config.quick else 3000))
-    repeats = int(config.options.get("repeats", 2 if config.quick else 5))
+    options = typed_options("env-speed", config.options, {"steps": int, "repeats": int, "envs": str})
+    steps = options.get("steps", 500 if config.quick else 3000)
+    repeats = options.get("repeats", 2 if config.quick else 5)
     if steps < 1 or repeats < 1:
         raise ValueError(f"steps and repeats must be >= 1, got {steps}, {repeats}")
     ids = [s.id for s in ENV_SPECS]
-    if "envs" in config.options:
-        wanted = [e for e in str(config.options["envs"]).split(",") if e]
+    if "envs" in options:
+        wanted = [e for e in options["envs"].split(",") if e]
         bad = [e for e in wanted if e not in ids]
         if bad:
             raise ValueError(f"unknown env id(s) {bad}; registered: {ids}")

@@ -72,7 +72,8 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, number_list, progress,
+                                      typed_options)
 
 DESCRIPTION = "Handwriting adaptation (4.7.3.1, Fig. 4.18): a push switches the written 'D' to another plausible style"
 PROTOCOL = None
@@ -96,15 +97,17 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     unknown = sorted(set(config.options) - set(o))
     if unknown:
         raise ValueError(f"unknown handwriting-adaptation option(s) {unknown}; allowed: {sorted(o)}")
-    for k, v in config.options.items():
-        o[k] = type(_FULL[k])(v) if not isinstance(_FULL[k], str) else str(v)
+    o.update(typed_options("handwriting-adaptation", config.options, _FULL))
+    if o["n_candidates"] < 0 or not 0 <= o["switch_prob"] <= 1 or o["push_force"] <= 0:
+        raise ValueError(f"n_candidates must be >= 0, switch_prob in [0, 1] and push_force (N) > 0, got "
+                         f"{o['n_candidates']}, {o['switch_prob']}, {o['push_force']}")
     for k in ("horizon", "n_estimators", "min_samples_leaf", "n_styles"):
         if int(o[k]) != o[k] or o[k] < 1:
             raise ValueError(f"{k} must be a positive integer, got {o[k]!r}")
     for k in ("scale", "duration", "evidence_noise", "evidence_scale", "stiffness", "push_duration", "toward_history"):
         if not (np.isfinite(o[k]) and o[k] > 0):
             raise ValueError(f"{k} must be positive, got {o[k]!r}")
-    o["phases"] = [float(p) for p in str(o["phases"]).split(",") if p]
+    o["phases"] = number_list("handwriting-adaptation", "phases", o["phases"])
     if not o["phases"] or any(not 0.0 < p < 1.0 for p in o["phases"]):
         raise ValueError(f"phases must be a comma list of numbers in (0, 1), got {config.options.get('phases')!r}")
     o["directions"] = [d for d in str(o["directions"]).split(",") if d]

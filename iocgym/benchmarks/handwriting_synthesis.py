@@ -33,7 +33,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from iocgym.benchmarks.common import (
-    BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, wilson_interval,
+    BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, typed_options, wilson_interval,
 )
 
 DESCRIPTION = "4.7.2: lognormal handwriting synthesis on UJI: extraction SNR, classifier two-sample test, recognizability"
@@ -251,14 +251,23 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     from iocgym.datasets import load_uji
     from iocgym.datasets.letters import normalize_character, render_image
 
-    opts = dict(config.options)
+    strokes = config.options.get("snr_strokes")
+    opts = typed_options("handwriting-synthesis", config.options,
+                         {"version": int, "n_test_writers": int, "labels": str, "naive_sd": float, "block_variant": bool,
+                          **({} if strokes == "all" else {"snr_strokes": int})})
     quick = config.quick
-    version = int(opts.pop("version", 1))
-    n_test = int(opts.pop("n_test_writers", 4))
+    version = opts.pop("version", 1)
+    if version not in (1, 2):
+        raise ValueError(f"version must be 1 or 2 (UJI Pen Characters), got {version}")
+    n_test = opts.pop("n_test_writers", 4)
     labels_opt = opts.pop("labels", None)
     snr_strokes = opts.pop("snr_strokes", 60 if quick else "all")
-    naive_sd = float(opts.pop("naive_sd", 0.03))
-    block_variant = bool(opts.pop("block_variant", not quick))
+    if snr_strokes != "all" and snr_strokes < 1:
+        raise ValueError(f"snr_strokes must be 'all' or a positive integer, got {snr_strokes}")
+    naive_sd = opts.pop("naive_sd", 0.03)
+    if naive_sd <= 0:
+        raise ValueError(f"naive_sd must be positive (character heights), got {naive_sd}")
+    block_variant = opts.pop("block_variant", not quick)
     agent_kw = {k.split(".", 1)[1]: v for k, v in opts.items() if k.startswith("agent.")}
     unknown = [k for k in opts if not k.startswith("agent.")]
     if unknown:

@@ -25,7 +25,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, typed_options
 
 DESCRIPTION = "pairs/s of the 5.6.1 letter-image / Baxter joint-motion generator (1 vs N workers) and the full-size projection"
 PROTOCOL = None
@@ -45,11 +45,13 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     unknown = sorted(set(config.options) - _OPTIONS)
     if unknown:
         raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
-    chars = str(config.options.get("chars", "eo2" if config.quick else "aeoS2"))
-    n_aug = int(config.options.get("n_per_char", 30 if config.quick else 100))
-    writers = str(config.options.get("writers", "w01" if config.quick else "w01,w02")).split(",")
+    options = typed_options("image-motion-data", config.options,
+                            {"chars": str, "n_per_char": int, "writers": str, "uji_root": str})
+    chars = options.get("chars", "eo2" if config.quick else "aeoS2")
+    n_aug = options.get("n_per_char", 30 if config.quick else 100)
+    writers = options.get("writers", "w01" if config.quick else "w01,w02").split(",")
     workers = max(2, config.n_jobs)  # BenchmarkConfig stores -1 as the core count
-    characters = load_uji(1, root=config.options.get("uji_root"))
+    characters = load_uji(1, root=options.get("uji_root"))
     singles = im.single_stroke_characters(characters, chars)
     n_orig = {c: sum(1 for s in singles if s.label == c) for c in chars}
     n_orig_per_char = min(n_orig.values())

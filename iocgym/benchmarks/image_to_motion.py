@@ -107,7 +107,8 @@ from typing import Any
 import numpy as np
 
 from iocgym.benchmarks.common import (
-    BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, wilson_interval,
+    BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, number_list, progress, typed_options,
+    wilson_interval,
 )
 
 DESCRIPTION = "Ch. 5.6: associative VAE vs GMMs: image -> Baxter motion, occluded input, posterior CEM (Fig. 5.6-5.12)"
@@ -139,14 +140,6 @@ def _flag(value: Any, name: str) -> bool:
     if text in ("0", "false", "no"):
         return False
     raise ValueError(f"{name} must be true or false, got {value!r}")
-
-
-def _floats(value: Any) -> list[float]:
-    items = value.split(",") if isinstance(value, str) else list(np.atleast_1d(value))
-    try:
-        return [float(v) for v in items if str(v).strip()]
-    except ValueError:
-        raise ValueError(f"expected a comma list of numbers, got {value!r}") from None
 
 
 def _count_or_all(value: Any, name: str, allow_all: bool = True) -> int | None:
@@ -591,15 +584,23 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     unknown = sorted(set(config.options) - set(OPTIONS))
     if unknown:
         raise ValueError(f"unknown option(s) {unknown} for image-to-motion; allowed: {', '.join(OPTIONS)}")
-    o, quick = config.options, config.quick
+    o = typed_options("image-to-motion", config.options,
+                      {"n_per_char": int, "lr": float, "max_epochs": int, "recognizer_epochs": int, "motion_std": float,
+                       "patience": int, "torch_threads": int, "early_stopping": str, "image_encoder": str,
+                       "refit_ridge": float, "dataset": str, "chars": str, "data_home": str})
+    quick = config.quick
     n_per_char = int(o.get("n_per_char", 8 if quick else 200))
     chars = o.get("chars", QUICK_CHARS if quick else None)
-    latents = [int(v) for v in _floats(o.get("latent_grid", "2,4" if quick else "8,16"))]
-    lambdas = _floats(o.get("lambda_grid", "1" if quick else "1,10"))
+    latents = number_list("image-to-motion", "latent_grid", o.get("latent_grid", "2,4" if quick else "8,16"), integer=True)
+    lambdas = number_list("image-to-motion", "lambda_grid", o.get("lambda_grid", "1" if quick else "1,10"))
+    if not latents or min(latents) < 1 or not lambdas or min(lambdas) < 0:
+        raise ValueError(f"latent_grid needs positive integers and lambda_grid numbers >= 0, got {latents}, {lambdas}")
     lr = float(o.get("lr", 2e-3 if quick else 1e-3))
     max_epochs = int(o.get("max_epochs", 25 if quick else 300))
     n_occ = _count_or_all(o.get("n_occluded", 10 if quick else "all"), "n_occluded")
     rec_epochs = int(o.get("recognizer_epochs", 4 if quick else 30))
+    if max_epochs < 1 or rec_epochs < 1:
+        raise ValueError(f"max_epochs and recognizer_epochs must be positive integers, got {max_epochs}, {rec_epochs}")
     stop_on = str(o.get("early_stopping", "loss"))
     motion_std = float(o.get("motion_std", 0.3))
     try:
@@ -622,6 +623,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     post_iter = _count_or_all(o.get("posterior_iter", 6 if quick else 20), "posterior_iter", allow_all=False)
     post_seeds = _count_or_all(o.get("posterior_seeds", 1 if quick else 5), "posterior_seeds", allow_all=False)
     threads = int(o.get("torch_threads", 1))
+    if threads < 1:
+        raise ValueError(f"torch_threads must be a positive integer, got {threads}")
     post_gmms = _flag(o.get("posterior_gmms", not quick), "posterior_gmms")
     redraw = _flag(o.get("redraw", False), "redraw")
     all_symbols = novel_symbols()

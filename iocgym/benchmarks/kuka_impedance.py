@@ -56,14 +56,16 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, typed_options
 
 DESCRIPTION = "KUKA letter writing with learned vs constant stiffness under standardized pushes (3.6.3, Fig. 3.15-3.16)"
 PROTOCOL = "Policy"
 DEFAULT_AGENTS = ["impedance-learned", "constant-low", "constant-high"]
 COLUMNS = ["letter", "policy", "push", "phase", "k push (N/m)", "rmse (mm)", "ref rmse (mm)", "peak dev (mm)", "settle (s)", "contact"]
-_OPTIONS = {"robot", "letters", "learner", "k_low", "k_high", "push_force", "push_duration", "settle_tol",
-            "duration", "scale", "n_iter", "render", "sb3_timesteps"}
+_OPTION_TYPES = {"robot": str, "letters": str, "learner": str, "k_low": float, "k_high": float, "push_force": float,
+                 "push_duration": float, "settle_tol": float, "duration": float, "scale": float, "n_iter": int,
+                 "render": bool, "sb3_timesteps": int}
+_OPTIONS = set(_OPTION_TYPES)
 PARALLEL_UNITS = "SB3 training runs (letter x SB3 agent; only with SB3 agents)"
 SOURCE_LETTER = "GShape"
 
@@ -187,7 +189,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     unknown = sorted(set(config.options) - _OPTIONS)
     if unknown:
         raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
-    o = config.options
+    o = typed_options("kuka-impedance", config.options, _OPTION_TYPES)
     quick = config.quick
     robot = str(o.get("robot", "iiwa14"))
     letters = [_letter_name(s) for s in str(o.get("letters", "G" if quick else "G,N,W")).split(",") if s]
@@ -195,9 +197,13 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     k_low, k_high = float(o.get("k_low", 150.0)), float(o.get("k_high", 2000.0))
     push_force, push_duration = float(o.get("push_force", 5.0)), float(o.get("push_duration", 0.2))
     settle_tol = float(o.get("settle_tol", 1e-3))
+    if o.get("sb3_timesteps", 1) < 1:
+        raise ValueError(f"sb3_timesteps must be a positive integer, got {o['sb3_timesteps']}")
+    if push_force <= 0 or settle_tol <= 0:
+        raise ValueError(f"push_force (N) and settle_tol (m) must be positive, got {push_force}, {settle_tol}")
     duration, scale = float(o.get("duration", 4.0)), float(o.get("scale", 0.12))
     n_iter = int(o.get("n_iter", 100))
-    render = str(o.get("render", "true")).lower() in ("1", "true", "yes")
+    render = bool(o.get("render", True))
     agents = config.agents or DEFAULT_AGENTS
     directions = ["radial"] if quick else ["radial", "tangential"]
     from iocgym.benchmarks.sb3 import is_sb3_agent

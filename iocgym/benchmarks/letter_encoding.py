@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, typed_options
 
 DESCRIPTION = "Ch. 3.6.1: structured cost-to-go IOC (Alg. 1) vs unstructured Gaussian on LASA letters; Fig. 3.8, 3.9"
 PROTOCOL = "TrajectoryLearner"
@@ -243,7 +243,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     unknown = sorted(set(config.options) - set(OPTIONS))
     if unknown:
         raise ValueError(f"unknown option(s) {unknown} for letter-encoding; allowed: {', '.join(OPTIONS)}")
-    opts = config.options
+    opts = typed_options("letter-encoding", config.options,
+                         {"letters": str, "horizon": int, "folds": int, "n_iter": int, "dt": float})
     letters = _parse_letters(opts.get("letters", QUICK_LETTERS if config.quick else LETTERS))
     T = int(opts.get("horizon", 50 if config.quick else 100))
     if T < 10:
@@ -253,7 +254,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         raise ValueError(f"folds must be in 1..7 (LASA has 7 demonstrations), got {n_folds}")
     overrides: dict[str, Any] = {}
     if "n_iter" in opts:
-        overrides["n_iter"] = int(opts["n_iter"])
+        if opts["n_iter"] < 1:
+            raise ValueError(f"n_iter must be a positive integer, got {opts['n_iter']}")
+        overrides["n_iter"] = opts["n_iter"]
     elif config.quick:
         overrides["n_iter"] = 60
     agents = config.agents or list(DEFAULT_AGENTS)
@@ -284,6 +287,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                 row["axis_angle_deg"], row["major_axis_normal_frac"] = axis_alignment(model.reference_, model.covariances_, X)
             if hasattr(model, "precisions_"):
                 dt = float(opts.get("dt", dt_default))
+                if dt <= 0:
+                    raise ValueError(f"dt must be positive (s), got {dt}")
                 K, D = _gains_in_metres(model, dt)  # eq. 3.5, positions in metres (LASA is in mm), R = 1
                 st = impedance_stability(K, D, dt)
                 row["gains_stable"] = "yes" if (np.all(st["spectral_radius"] < 1.0) and np.all(st["max_real_part"] < 0)

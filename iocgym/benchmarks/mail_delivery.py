@@ -60,7 +60,7 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, typed_options
 
 DESCRIPTION = ("Mail delivery (4.7.3.2): trajectory clustering ARI (Fig. 4.22), the multi-mode cloner baseline and "
                "Tables 4.1 / 4.2 of the mode filter")
@@ -88,7 +88,8 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     if unknown:
         allowed = sorted(set(opts) | mail_delivery_tables.OPTION_NAMES)
         raise ValueError(f"unknown mail-delivery option(s) {sorted(unknown)}; allowed: {allowed}")
-    opts.update({k: v for k, v in config.options.items() if k in opts})
+    opts.update(typed_options("mail-delivery", {k: v for k, v in config.options.items() if k in opts},
+                              {**_FULL, "part": str, "sb3_env": str, "sb3_timesteps": int}))
     names = [n.strip() for n in str(opts["part"]).split(",")]
     if set(names) - set(PARTS + ("all",)):
         raise ValueError(f"part must be one of {PARTS + ('all',)} or a comma list of parts, got {opts['part']!r}")

@@ -102,7 +102,8 @@ from typing import Any
 import numpy as np
 
 from iocgym.benchmarks.common import (
-    BenchmarkConfig, BenchmarkResult, Timer, atomic_write_csv, finish, machine_note, progress, wilson_interval,
+    BenchmarkConfig, BenchmarkResult, Timer, atomic_write_csv, finish, machine_note, progress, typed_options,
+    wilson_interval,
 )
 from iocgym.benchmarks.mail_delivery import _match_groups
 
@@ -135,6 +136,7 @@ _FULL = {"trials": 5, "trials_50": 50, "trials_42": 5, "motor_noise": 0.02, "n_t
 _QUICK = {**_FULL, "trials": 1, "trials_50": 0, "trials_42": 1, "n_trees": 100, "kmeans_init": 50,
           "gif": False, "baseline_42": False}
 OPTION_NAMES = frozenset(_FULL)
+_NULLABLE = ("evidence_outlier", "robot_stiffness_42", "human_give_up_force", "human_redirect")
 """The ``--set`` options this benchmark takes (also taken by ``mail-delivery``'s ``tables`` part)."""
 
 
@@ -147,8 +149,8 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     if person not in PERSONS:
         raise ValueError(f"person must be one of {sorted(PERSONS)}, got {person!r}")
     opts.update(PERSONS[person])  # the preset first: explicit human_* options override it
-    opts.update(config.options)
-    for k in ("evidence_outlier", "robot_stiffness_42", "human_give_up_force", "human_redirect"):
+    opts.update(typed_options("mail-delivery-tables", config.options, _FULL, nullable=_NULLABLE))
+    for k in _NULLABLE:
         if isinstance(opts[k], str) and opts[k].lower() in ("none", "null", "off"):
             opts[k] = None  # --set key=None (the CLI passes JSON null already as None)
     for k in ("trials", "trials_42", "n_trees", "kmeans_init", "train_horizon", "n_per_mode", "cluster_min_samples_leaf"):

@@ -41,7 +41,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, number_list, progress,
+                                      typed_options)
 
 DESCRIPTION = "inverted pendulum (4.7.1): cost-to-go error/time (Fig. 4.10), heat maps (4.8/4.9), trajectory prediction (4.12) and true cost (4.13)"
 PROTOCOL = ("CostToGoLearner", "CostLearner", "TrajectoryPredictor")
@@ -134,7 +135,7 @@ def _settings(cfg: dict[str, Any], config: BenchmarkConfig) -> dict[str, Any]:
     unknown = set(config.options) - set(FULL)
     if unknown:
         raise ValueError(f"unknown pendulum option(s) {sorted(unknown)}; allowed: {sorted(FULL)}")
-    out = {**cfg, **config.options}
+    out = {**cfg, **typed_options("pendulum", config.options, FULL)}
     for key in ("n_demos", "n_train", "n_fit", "n_steps", "n_test_traj", "test_grid", "vi_angle", "vi_velocity",
                 "vi_actions", "greedy_actions"):
         if int(out[key]) != out[key] or out[key] < 1:
@@ -144,12 +145,14 @@ def _settings(cfg: dict[str, Any], config: BenchmarkConfig) -> dict[str, Any]:
         raise ValueError("options must satisfy n_fit <= n_train < n_demos")
     if out["n_test_traj"] > out["n_demos"] - out["n_train"]:
         raise ValueError(f"n_test_traj must be at most the {out['n_demos'] - out['n_train']} held-out demonstrations")
-    sizes = out["ensemble_sizes"]
-    if isinstance(sizes, (int, float)):
-        sizes = [sizes]
-    if not sizes or any(int(m) != m or m < 1 for m in sizes):
-        raise ValueError(f"ensemble_sizes must be a list of positive integers, got {sizes!r}")
-    out["ensemble_sizes"] = [int(m) for m in sizes]
+    if not 0 < out["discount"] < 1:
+        raise ValueError(f"option discount must lie in (0, 1), got {out['discount']!r}")
+    if out["sensor_noise"] < 0:
+        raise ValueError(f"option sensor_noise must be >= 0, got {out['sensor_noise']!r}")
+    sizes = number_list("pendulum", "ensemble_sizes", out["ensemble_sizes"], integer=True)
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"option ensemble_sizes must be a list of positive integers, got {out['ensemble_sizes']!r}")
+    out["ensemble_sizes"] = sizes
     return out
 
 

@@ -41,7 +41,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note
+from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, typed_options
 
 DESCRIPTION = "Stable-Baselines3 PPO/SAC/TD3 on every iocgym environment's own reward (rl-zoo3-style table)"
 PROTOCOL = "Policy"
@@ -270,7 +270,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     unknown = sorted(set(config.options) - _OPTIONS)
     if unknown:
         raise ValueError(f"unknown sb3 option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
-    opts = config.options
+    opts = typed_options("sb3", config.options, {"envs": str, "timesteps": int, "scale": float, "n_eval": int,
+                                                  "eval_points": int, "threads": int, "resume": bool})
+    if opts.get("threads", 1) < 1 or opts.get("scale", 1.0) <= 0:
+        raise ValueError(f"threads must be >= 1 and scale > 0, got {opts.get('threads', 1)}, {opts.get('scale', 1.0)}")
     agents = config.agents or DEFAULT_AGENTS
     from iocgym.agents.baselines.sb3 import SB3Agent
 
@@ -297,7 +300,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     ]
     for t in tasks:
         t["cell_file"] = str(config.out / "cells" / f"{t['env_id'].split('/')[-1]}__{t['agent']}.json")
-    resume = str(opts.get("resume", "false")).lower() in ("1", "true", "yes")
+    resume = bool(opts.get("resume", False))
     cells: list[Any] = [_read_cell(Path(t["cell_file"]), t) if resume else None for t in tasks]
     # the long reference cells first, so that parallel workers finish together; rows keep their order
     order = sorted((i for i in range(len(tasks)) if cells[i] is None),

@@ -1,0 +1,55 @@
+"""Shared benchmark plumbing (iocgym.benchmarks.common): typed ``--set`` options."""
+
+import math
+
+import numpy as np
+import pytest
+
+from iocgym.benchmarks.common import number_list, typed_options
+
+SCHEMA = {"n": 10, "rate": 0.5, "gif": True, "name": "plan", "grid": [1, 2], "k": float}
+
+
+def test_typed_options_convert_to_the_defaults_types():
+    got = typed_options("demo", {"n": 4.0, "rate": 2, "gif": "false", "name": 3, "grid": "x", "k": np.int64(7),
+                                 "other": "kept"}, SCHEMA)
+    assert got == {"n": 4, "rate": 2.0, "gif": False, "name": "3", "grid": "x", "k": 7.0, "other": "kept"}
+    assert type(got["n"]) is int and type(got["rate"]) is float and type(got["k"]) is float
+    assert typed_options("demo", {"gif": "Yes"}, SCHEMA)["gif"] is True
+    assert typed_options("demo", {"gif": 0}, SCHEMA)["gif"] is False
+    assert typed_options("demo", {"name": ["a", "b"]}, SCHEMA)["name"] == "a,b"
+
+
+@pytest.mark.parametrize("key, value, expected", [
+    ("n", "abc", "demo option n must be an integer, got 'abc'"),
+    ("n", 2.5, "demo option n must be an integer, got 2.5"),
+    ("n", float("nan"), "demo option n must be an integer, got nan"),
+    ("n", True, "demo option n must be an integer, got True"),
+    ("rate", "abc", "demo option rate must be a finite number, got 'abc'"),
+    ("rate", math.inf, "demo option rate must be a finite number, got inf"),
+    ("rate", None, "demo option rate must be a finite number, got None"),
+    ("gif", "maybe", "demo option gif must be true or false, got 'maybe'"),
+    ("gif", 2, "demo option gif must be true or false, got 2"),
+])
+def test_typed_options_name_the_option_and_the_value(key, value, expected):
+    options = {key: value}
+    with pytest.raises(ValueError) as err:
+        typed_options("demo", options, SCHEMA)
+    assert str(err.value) == expected
+    assert options == {key: value}  # the caller's dict is untouched
+
+
+def test_nullable_options_take_none():
+    assert typed_options("demo", {"rate": "None"}, SCHEMA, nullable=["rate"]) == {"rate": None}
+    assert typed_options("demo", {"rate": None}, SCHEMA, nullable=["rate"]) == {"rate": None}
+    with pytest.raises(ValueError, match="rate must be a finite number"):
+        typed_options("demo", {"rate": "none"}, SCHEMA)
+
+
+def test_number_list_reads_lists_strings_and_scalars():
+    assert number_list("demo", "grid", "5, 10,20", integer=True) == [5, 10, 20]
+    assert number_list("demo", "grid", [0.25, "0.5"]) == [0.25, 0.5]
+    assert number_list("demo", "grid", 3) == [3.0]
+    for bad in ("5,x", "1,nan", [1, None]):
+        with pytest.raises(ValueError, match="demo option grid must be"):
+            number_list("demo", "grid", bad, integer=True)
