@@ -346,3 +346,16 @@ def test_velocity_evidence_enters_the_filter_and_is_off_by_default():
         _fit(rng, evidence_velocity_deadzone=-0.1)
     with pytest.raises(ValueError, match="evidence_velocity_steps"):
         _fit(rng, evidence_velocity="reference", evidence_velocity_steps=0)
+
+
+def test_step_before_fit_and_non_finite_time():
+    with pytest.raises(ValueError, match="not fitted yet; call fit first"):
+        AdaptiveModePolicy().step(np.zeros(3), np.broadcast_to(np.eye(4), (2, 4, 4)), 0.0, 0.02)
+    with pytest.raises(ValueError, match="not fitted yet; call fit first"):
+        AdaptiveModePolicy().phase_index(0.5)
+    pol, pos, frames, _ = _fit(np.random.default_rng(8))
+    for t in (np.nan, np.inf):
+        with pytest.raises(ValueError, match="time must be finite"):
+            pol.step(pos[0, 0], frames[0], t, 0.02)
+        with pytest.raises(ValueError, match="time must be finite"):
+            pol.command(0, pos[0, 0], frames[0], t)

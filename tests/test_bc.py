@@ -81,3 +81,9 @@ def test_bad_input():
 
     with pytest.raises(ValueError, match="observation_space"):
         BehaviorCloning(n_epochs=1).fit(demos, gym.spaces.Box(-1, 1, (5,)))
+
+
+def test_act_rejects_non_finite_observations():
+    bc = BehaviorCloning(n_epochs=1).fit(_linear_demos(n=2, t=3)[0])
+    with pytest.raises(ValueError, match="observations must be finite"):
+        bc.act(np.array([np.nan, 0.0, 0.0]))

@@ -201,3 +201,30 @@ def test_bad_input():
         agent.cost_to_go(np.zeros((3, 3)))
     with pytest.raises(ValueError):
         MEIOC(min_samples_leaf=1).fit((X, Y))
+
+
+def test_integer_parameters_and_passive_dynamics_are_validated():
+    rng = np.random.default_rng(9)
+    X, Y, passive = _toy_transitions(rng, n=100)
+    for bad in (2.0, "3", True):
+        with pytest.raises(ValueError, match="n_estimators must be a positive integer"):
+            EnsembleIOC(n_estimators=bad).fit((X, Y), passive=passive)
+    with pytest.raises(ValueError, match="n_candidates must be a positive integer or None"):
+        EnsembleIOC(n_estimators=1, n_candidates=2.0).fit((X, Y), passive=passive)
+    for bad in (-1, 2.5):
+        with pytest.raises(ValueError, match="map_iter must be a non-negative integer"):
+            EnsembleIOC(n_estimators=1, map_iter=bad).fit((X, Y), passive=passive)
+    assert EnsembleIOC(n_estimators=np.int64(1)).fit((X, Y), passive=passive).n_leaves_.shape == (1,)
+    A = np.array([[0.95, 0.05], [0.0, 0.95]])
+    wrong_cov = PassiveDynamics(f=lambda Z: Z @ A.T, B=np.eye(2), noise_cov=np.eye(3))
+    with pytest.raises(ValueError, match=r"passive.noise_cov must be a finite \(2, 2\) matrix"):
+        EnsembleIOC(n_estimators=1).fit((X, Y), passive=wrong_cov)
+    nan_f = PassiveDynamics(f=lambda Z: Z * np.nan, B=np.eye(2), noise_cov=0.05 * np.eye(2))
+    with pytest.raises(ValueError, match="passive.f must be finite"):
+        EnsembleIOC(n_estimators=1).fit((X, Y), passive=nan_f)
+    rank_one = PassiveDynamics(f=lambda Z: Z @ A.T, B=np.array([[0.0], [0.3]]), noise_cov=np.eye(1))
+    with pytest.raises(ValueError, match="noise_reg must be > 0"):
+        EnsembleIOC(n_estimators=1, noise_reg=0.0).fit((X, Y), passive=rank_one)
+    agent = EnsembleIOC(n_estimators=1, n_em_iter=0, noise_reg=0.0, map_space="state").fit((X, Y), passive=rank_one)
+    with pytest.raises(ValueError, match="noise_reg must be > 0"):
+        agent.next_state(X[:2])

@@ -99,3 +99,28 @@ def test_bic_selection_pca_and_registry():
         GMMImageToMotion("spherical").fit(Xv, Xm)
     with pytest.raises(ValueError, match="motions"):
         GMMImageToMotion().fit(Xv, Xm[:, :10])
+
+
+def test_set_params_and_parameter_validation():
+    m = GMMImageToMotion("diag")
+    assert m.set_params(n_init=3, random_state=5) is m
+    assert m.get_params()["n_init"] == 3 and m.random_state == 5
+    with pytest.raises(ValueError, match="unknown parameter 'bogus'"):
+        m.set_params(bogus=1)
+    rng = np.random.default_rng(4)
+    Xv, Xm = rng.uniform(0, 1, size=(12, 784)), rng.normal(size=(12, 147))
+    for bad in ((1.7,), (0,), (2, -1), (True,)):
+        with pytest.raises(ValueError, match="n_components_grid must hold positive integers"):
+            GMMImageToMotion("diag", n_components_grid=bad).fit(Xv, Xm)
+    for bad in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="max_fit_samples must be a positive integer or None"):
+            GMMImageToMotion("diag", n_components_grid=(1,), max_fit_samples=bad).fit(Xv, Xm)
+
+
+@pytest.mark.parametrize("pca_variance", [None, 0.9])
+def test_predict_on_an_empty_batch(pca_variance):
+    rng = np.random.default_rng(5)
+    Xv, Xm = rng.uniform(0, 1, size=(20, 784)), rng.normal(size=(20, 147))
+    m = GMMImageToMotion("diag", pca_variance=pca_variance, n_components_grid=(1,), n_init=1).fit(Xv, Xm)
+    assert m.predict(np.zeros((0, 784))).shape == (0, 147)
+    assert m.predict(np.zeros((0, 28, 28))).shape == (0, 147)

@@ -93,3 +93,16 @@ def test_gpirl_input_errors():
         GPIRL(random_fraction=1.5).fit(None, linear_passive(), traj)
     with pytest.raises(ValueError, match="not fitted"):
         GPIRL().cost(np.zeros((1, 2)))
+
+
+def test_gpirl_optimizer_settings_and_empty_demonstrations():
+    traj = lq_demos(3, 4, seed=4)
+    for param, bad, message in [("max_iter", -1, "max_iter must be a positive integer"),
+                                ("max_outer", 0, "max_outer must be a positive integer"),
+                                ("tol", -1.0, "tol must be a finite number >= 0"),
+                                ("reg_init", -1.0, "reg_init must be a finite number >= 0"),
+                                ("mu_init", 0.0, "mu_init must be a finite number > 0")]:
+        with pytest.raises(ValueError, match=message):
+            GPIRL(n_inducing=4, n_restarts=0, **{param: bad}).fit(None, linear_passive(), traj)
+    with pytest.raises(ValueError, match="at least one demonstration"):
+        GPIRL().fit(None, linear_passive(), traj[:0])

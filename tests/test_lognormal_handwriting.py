@@ -225,3 +225,9 @@ def test_fitting_labels_apart_equals_joint_fit(uji_model):
     a_part.models_ = {k: v for k, v in model.models_.items() if k[0] == "a"}
     a_part.group_counts_ = {k: model.group_counts_[k] for k in a_part.models_}
     assert a_part.combine(t_only).labels_ == ["a", "t"]
+
+
+def test_time_model_is_validated_for_array_fits():
+    X, _, _, _ = _two_styles(n_per=3)
+    with pytest.raises(ValueError, match="time_model must be 'constant_rate', 'dedup_constant_rate' or a callable"):
+        LognormalHandwritingModel(n_estimators=1, time_model="foo").fit(X)

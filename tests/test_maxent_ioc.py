@@ -299,3 +299,23 @@ def test_registered_baselines_build_with_their_protocols():
             assert isinstance(agent, proto), name
             assert proto.__name__ in get_spec(name).protocols
     assert make("maxent-quad").features == "quadratic" and make("maxent-rbf").features == "rbf"
+
+
+@pytest.mark.parametrize("param, bad, message", [
+    ("max_iter", 0, "max_iter must be a positive integer"),
+    ("max_iter", 2.5, "max_iter must be a positive integer"),
+    ("max_outer", -1, "max_outer must be a positive integer"),
+    ("tol", -1.0, "tol must be a finite number >= 0"),
+    ("reg_init", -0.1, "reg_init must be a finite number >= 0"),
+    ("mu_init", 0.0, "mu_init must be a finite number > 0"),
+    ("mu_init", np.nan, "mu_init must be a finite number > 0"),
+])
+def test_maxent_optimizer_settings_are_validated(param, bad, message):
+    traj = lq_demos(3, 4, seed=10)
+    with pytest.raises(ValueError, match=message):
+        MaxEntIOC(features="quadratic", **{param: bad}).fit(None, linear_passive(), traj)
+
+
+def test_maxent_needs_a_demonstration():
+    with pytest.raises(ValueError, match="at least one demonstration"):
+        MaxEntIOC().fit(None, linear_passive(), np.zeros((0, 4, 2)))

@@ -147,3 +147,24 @@ def test_bad_input():
         f.update([np.inf, np.inf])
     with pytest.raises(ValueError, match="not set"):
         ModeFilter("uniform").update([0.0, 1.0])
+
+
+def test_parameters_are_revalidated_when_used():
+    # filter and fit re-check (update, the real-time per-step call, does not)
+    c = np.array([[0.0, 1.0], [1.0, 0.0]])
+    f = ModeFilter("uniform", n_modes=2)
+    f.evidence_scale = -5.0
+    with pytest.raises(ValueError, match="evidence_scale must be positive"):
+        f.filter(c)
+    f = ModeFilter("uniform", n_modes=2)
+    f.transition = "foo"
+    with pytest.raises(ValueError, match="transition must be 'uniform', 'identity', 'thesis'"):
+        f.filter(c)
+    seqs = [np.array([[0.0, 1.0], [0.0, 1.0], [1.0, 0.0]])]
+    with pytest.raises(ValueError, match="transition must be 'uniform', 'identity', 'thesis'"):
+        ModeFilter("foo").fit(seqs)
+    with pytest.raises(ValueError, match="counting must be"):
+        ModeFilter(counting="x").fit(seqs)
+    with pytest.raises(ValueError, match="cost_sequences have 2 modes but n_modes = 3"):
+        ModeFilter(n_modes=3).fit(seqs)
+    assert ModeFilter(n_modes=2).fit(seqs).n_modes_ == 2

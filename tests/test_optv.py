@@ -103,3 +103,15 @@ def test_optv_chooses_the_ridge_by_held_out_likelihood():
         OptV(l2=()).fit((X0, X1), passive())
     with pytest.raises(ValueError, match="cv"):
         OptV(l2=(1e-3, 1e-2), cv=1).fit((X0, X1), passive())
+
+
+def test_optv_solver_settings_are_validated():
+    X0, X1 = optimal_transitions(20, seed=5)
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="max_iter must be a positive integer"):
+            OptV(quadrature=4, max_iter=bad).fit((X0, X1), passive())
+    for bad in (-1.0, np.inf):
+        with pytest.raises(ValueError, match="tol must be a finite number >= 0"):
+            OptV(quadrature=4, tol=bad).fit((X0, X1), passive())
+    with pytest.raises(ValueError, match="non-empty"):
+        OptV(quadrature=4).fit((X0[:0], X1[:0]), passive())

@@ -152,3 +152,19 @@ def test_bad_input():
         StructuredCostIOC().log_likelihood(X)
     with pytest.raises(ValueError, match="steps"):
         GaussianTrajectoryModel().fit(X).log_likelihood(X[:, :10])
+
+
+@pytest.mark.parametrize("smoothing_basis", [None, 9])
+def test_gaussian_model_without_ridge_on_coinciding_demos(smoothing_basis):
+    X, _, _ = _synthetic(n=1)
+    with pytest.raises(ValueError, match="use reg_covar > 0"):
+        GaussianTrajectoryModel(reg_covar=0.0, smoothing_basis=smoothing_basis).fit(np.repeat(X, 4, axis=0))
+
+
+def test_sample_count_must_be_a_non_negative_integer():
+    X, _, _ = _synthetic(n=10, seed=3)
+    g = GaussianTrajectoryModel().fit(X)
+    for bad in (2.7, -1, True):
+        with pytest.raises(ValueError, match="n must be a non-negative integer"):
+            g.sample(bad)
+    assert g.sample(0, rng=0).shape == (0, T, 2)

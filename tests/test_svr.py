@@ -54,3 +54,21 @@ def test_bad_input():
         agent.predict_next(np.zeros((2, 3)))
     with pytest.raises(ValueError):
         agent.predict_trajectory(X[:2], 0)
+
+
+def test_sample_limits_and_start_states_are_validated():
+    rng = np.random.default_rng(2)
+    X, Y, _ = _data(rng, n=40)
+    for name in ("max_cv_samples", "max_fit_samples"):
+        for bad in (0, -5, 2.5, True):
+            with pytest.raises(ValueError, match=f"{name} must be a positive integer or None"):
+                SVRCloner(C_grid=(1.0,), gamma_grid=(1.0,), **{name: bad}).fit((X, Y))
+    agent = SVRCloner(C_grid=(1.0,), gamma_grid=(1.0,), max_cv_samples=None, max_fit_samples=None,
+                      random_state=0).fit((X, Y))
+    with pytest.raises(ValueError, match="not fitted"):
+        SVRCloner().predict_trajectory(X[:2], 3)
+    with pytest.raises(ValueError, match=r"x0 must have shape \(n, 2\)"):
+        agent.predict_trajectory(X[0], 3)
+    with pytest.raises(ValueError, match=r"x0 must have shape \(n, 2\)"):
+        agent.predict_trajectory(np.zeros((2, 3)), 3)
+    assert agent.predict_trajectory(np.zeros((0, 2)), 3).shape == (0, 4, 2)

@@ -99,3 +99,41 @@ def test_multimode_cloner_groups_and_follows():
     assert np.linalg.norm(target - frames[0, 1, :3, 3] * 0.81) < 0.05
     with pytest.raises(ValueError, match="labels"):
         MultiModeCloner(2).fit(pos, frames, dur, win, phase, labels=np.zeros(8))
+
+
+def test_tpgmm_rejects_bad_em_settings_and_non_finite_phase():
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(3, 20, 3))
+    F = np.broadcast_to(np.eye(4), (3, 1, 4, 4))
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="max_iter must be a positive integer"):
+            TPGMM(n_components=2, max_iter=bad).fit(x, F)
+    for bad in (-1.0, np.nan):
+        with pytest.raises(ValueError, match="tol must be"):
+            TPGMM(n_components=2, tol=bad).fit(x, F)
+    g = TPGMM(n_components=2, max_iter=5).fit(x, F)
+    with pytest.raises(ValueError, match="phase must be finite"):
+        g.predict(np.eye(4)[None], [np.nan])
+    with pytest.raises(ValueError, match="phase must be finite"):
+        g.score_samples(np.zeros((1, 3)), [np.inf], np.eye(4)[None])
+
+
+def test_multimode_cloner_checks_fit_state_and_finite_inputs():
+    rng = np.random.default_rng(5)
+    phase = np.linspace(0, 1, 20)
+    frames = np.stack([yaw_frames(np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]]), np.zeros(2)) for _ in range(4)])
+    pos = np.stack([phase[:, None] * frames[k, k % 2, :3, 3] + rng.normal(0, 0.003, (20, 3)) for k in range(4)])
+    dur, win = np.full(4, 2.0), np.tile([0.1, 0.9], (4, 1))
+    with pytest.raises(ValueError, match="not fitted yet; call fit first"):
+        MultiModeCloner(2).step(np.zeros(3), frames[0], 0.0, 0.02)
+    with pytest.raises(ValueError, match="not fitted yet; call fit first"):
+        MultiModeCloner(2).reset(0)
+    with pytest.raises(ValueError, match="grasp_window must be finite"):
+        MultiModeCloner(2, n_init=2, n_components=2).fit(pos, frames, dur, np.full((4, 2), np.nan), phase)
+    c = MultiModeCloner(2, n_init=2, n_components=2, random_state=0).fit(pos, frames, dur, win, phase)
+    with pytest.raises(ValueError, match="ee_pos must be a finite 3-vector"):
+        c.step(np.array([np.nan, 0.0, 0.0]), frames[0], 0.5, 0.02)
+    with pytest.raises(ValueError, match="time and dt must be finite"):
+        c.step(np.zeros(3), frames[0], np.nan, 0.02)
+    with pytest.raises(ValueError, match="ee_pos must be finite"):
+        c.mode_log_likelihood(np.full(3, np.inf), frames[0], 0.5)

@@ -401,6 +401,9 @@ class AdaptiveModePolicy:
 
     def phase_index(self, time: float) -> np.ndarray:
         """``(M,)`` model index of every mode at ``time`` (s): ``round(min(time / D_i, 1) (H - 1))``."""
+        self._check_fitted()
+        if not np.isfinite(time):
+            raise ValueError(f"time must be finite, got {time!r}")
         ph = np.clip(float(time) / self.durations_, 0.0, 1.0)
         return np.round(ph * (self.horizon_ - 1)).astype(int)
 
@@ -595,8 +598,11 @@ class AdaptiveModePolicy:
     def step(self, ee_pos: np.ndarray, frames: np.ndarray, time: float, dt: float) -> tuple[np.ndarray, bool, int]:
         """Update the belief with the state at ``time`` (eq. 4.16), then command the most probable
         mode: ``(reference position at time + dt, suction on, mode)``."""
+        self._check_fitted()
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be positive, got {dt!r}")
+        if not np.isfinite(time):
+            raise ValueError(f"time must be finite, got {time!r}")
         p, F = self._check_state(ee_pos, frames)
         if time > 0:
             c = self.mode_costs(p, F, time)

@@ -36,6 +36,7 @@ choice; it also absorbs the demonstrations' sensor noise).
 
 from __future__ import annotations
 
+from numbers import Integral
 from typing import Sequence
 
 import numpy as np
@@ -45,6 +46,10 @@ from iocgym.core.gaussian import LOG_2PI, batched_weighted_mean_cov, logsumexp, 
 from iocgym.core.pendulum import wrap_periodic
 
 
+
+
+def _is_integer(v: object) -> bool:
+    return isinstance(v, Integral) and not isinstance(v, bool)
 
 
 def _gaussian_entropy_batch(cov: np.ndarray) -> np.ndarray:
@@ -185,12 +190,12 @@ class EnsembleIOC:
 
     # ------------------------------------------------------------------ validation
     def _validate(self) -> None:
-        if int(self.n_estimators) != self.n_estimators or self.n_estimators < 1:
-            raise ValueError(f"n_estimators must be a positive integer, got {self.n_estimators}")
+        if not _is_integer(self.n_estimators) or self.n_estimators < 1:
+            raise ValueError(f"n_estimators must be a positive integer, got {self.n_estimators!r}")
         if int(self.min_samples_leaf) != self.min_samples_leaf or self.min_samples_leaf < 2:
             raise ValueError(f"min_samples_leaf must be an integer >= 2, got {self.min_samples_leaf}")
-        if self.n_candidates is not None and (int(self.n_candidates) != self.n_candidates or self.n_candidates < 1):
-            raise ValueError(f"n_candidates must be a positive integer or None, got {self.n_candidates}")
+        if self.n_candidates is not None and (not _is_integer(self.n_candidates) or self.n_candidates < 1):
+            raise ValueError(f"n_candidates must be a positive integer or None, got {self.n_candidates!r}")
         if self.max_depth is not None and (int(self.max_depth) != self.max_depth or self.max_depth < 0):
             raise ValueError(f"max_depth must be a non-negative integer or None, got {self.max_depth}")
         if self.split not in ("entropy", "random"):
@@ -203,6 +208,8 @@ class EnsembleIOC:
             raise ValueError(f"rollout must be 'map' or 'control', got {self.rollout!r}")
         if int(self.n_em_iter) != self.n_em_iter or self.n_em_iter < 0:
             raise ValueError(f"n_em_iter must be a non-negative integer, got {self.n_em_iter}")
+        if not _is_integer(self.map_iter) or self.map_iter < 0:
+            raise ValueError(f"map_iter must be a non-negative integer, got {self.map_iter!r}")
         for name in ("reg_covar", "noise_reg", "min_precision"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -225,9 +232,15 @@ class EnsembleIOC:
             B = np.asarray(passive.B, dtype=np.float64)
             if B.ndim != 2 or B.shape[0] != d:
                 raise ValueError(f"passive.B must have shape ({d}, m), got {B.shape}")
+            m = B.shape[1]
+            S0 = np.asarray(passive.noise_cov, dtype=np.float64)
+            if S0.shape != (m, m) or not np.all(np.isfinite(S0)):
+                raise ValueError(f"passive.noise_cov must be a finite ({m}, {m}) matrix, got shape {S0.shape}")
             F = np.asarray(passive.f(X), dtype=np.float64)
             if F.shape != X.shape:
                 raise ValueError(f"passive.f must map (n, {d}) to (n, {d}), got {F.shape}")
+            if not np.all(np.isfinite(F)):
+                raise ValueError("passive.f must be finite on the transitions, got NaN or infinite values")
             self.noise_cov_ = passive.state_noise_cov + self.noise_reg * np.eye(d)
         else:
             F = None
@@ -277,7 +290,7 @@ class EnsembleIOC:
         # (K, n) Mahalanobis distances come from two GEMMs.
         n = len(Y)
         if F is not None:
-            S0inv = np.linalg.inv(self.noise_cov_)
+            S0inv = self._noise_precision()
             prec = S0inv[None] + lam  # (K, d, d) posterior precisions, eq. 4.4
             Sigma = np.linalg.inv(prec)
             Z = np.concatenate([Y, F], axis=1)
@@ -298,6 +311,15 @@ class EnsembleIOC:
         logr = np.log(np.maximum(w, 1e-300))[:, None] - 0.5 * (maha + d * LOG_2PI) + 0.5 * logdet[:, None]
         logr -= logsumexp(logr, axis=0)[None]
         return np.exp(logr)
+
+    def _noise_precision(self) -> np.ndarray:
+        try:
+            return np.linalg.inv(self.noise_cov_)
+        except np.linalg.LinAlgError:
+            raise ValueError(
+                f"the state-space passive noise B Sigma_0 B^T + noise_reg I is singular (noise_reg={self.noise_reg!r}): "
+                "noise_reg must be > 0 when B Sigma_0 B^T is singular (e.g. a rank-deficient B)"
+            ) from None
 
     # ------------------------------------------------------------------ prediction
     def _check_fitted(self) -> None:
@@ -378,7 +400,7 @@ class EnsembleIOC:
         lam_mu = np.einsum("kij,kj->ki", lam, mu)
         diff = F[:, None, :] - mu[None]  # (n, K, d)
         if self.map_space == "state":
-            S0inv = np.linalg.inv(self.noise_cov_)
+            S0inv = self._noise_precision()
             M = np.eye(X.shape[1])[None] + self.noise_cov_[None] @ lam
             _, logdetM = np.linalg.slogdet(M)
             G = lam @ np.linalg.inv(M)

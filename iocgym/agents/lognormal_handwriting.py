@@ -565,6 +565,8 @@ class LognormalHandwritingModel:
         """Fit one ensemble per (label, stroke count); ``labels`` optionally restricts the labels."""
         if self.n_points < 3 or self.dt <= 0 or self.min_group_size < 1:
             raise ValueError(f"need n_points >= 3, dt > 0, min_group_size >= 1; got {self.n_points}, {self.dt}, {self.min_group_size}")
+        if not callable(self.time_model) and self.time_model not in ("constant_rate", "dedup_constant_rate"):
+            raise ValueError(f"time_model must be 'constant_rate', 'dedup_constant_rate' or a callable, got {self.time_model!r}")
         rng = np.random.default_rng(self.random_state)
         base = int(rng.integers(2**62))  # each group gets its own stream: fitting labels apart gives the same models
         self.models_: dict[tuple[str, int], LognormalTrajectoryEnsemble] = {}

@@ -146,6 +146,23 @@ class ModeFilter:
             self.reset()
 
     # ------------------------------------------------------------------ set-up
+    def _validate_params(self) -> None:
+        tr = self.transition
+        if isinstance(tr, str) and tr not in ("uniform", "identity", "thesis"):
+            raise ValueError(f"transition must be 'uniform', 'identity', 'thesis' or an (M, M) array, got {tr!r}")
+        m = self.n_modes
+        if m is not None and (isinstance(m, bool) or int(m) != m or m < 1):
+            raise ValueError(f"n_modes must be None or a positive integer, got {m!r}")
+        if not (np.isfinite(self.evidence_scale) and self.evidence_scale > 0):
+            raise ValueError(f"evidence_scale must be positive, got {self.evidence_scale!r}")
+        ts = self.transition_steps
+        if not (np.isfinite(ts) and ts >= 1):
+            raise ValueError(f"transition_steps must be >= 1, got {ts!r}")
+        if self.counting not in ("hard", "soft"):
+            raise ValueError(f"counting must be 'hard' or 'soft', got {self.counting!r}")
+        if not (np.isfinite(self.pseudo_count) and self.pseudo_count >= 0):
+            raise ValueError(f"pseudo_count must be >= 0, got {self.pseudo_count!r}")
+
     def _resolve_transition(self) -> np.ndarray:
         tr = self.transition
         if isinstance(tr, str):
@@ -170,11 +187,8 @@ class ModeFilter:
         return T
 
     def _set_transition(self, T: np.ndarray) -> None:
-        if not (np.isfinite(self.evidence_scale) and self.evidence_scale > 0):
-            raise ValueError(f"evidence_scale must be positive, got {self.evidence_scale!r}")
+        self._validate_params()
         ts = self.transition_steps
-        if not (np.isfinite(ts) and ts >= 1):
-            raise ValueError(f"transition_steps must be >= 1, got {ts!r}")
         self.transition_ = T / T.sum(axis=1, keepdims=True)
         self.n_modes_ = T.shape[0]
         if ts == 1:
@@ -229,7 +243,7 @@ class ModeFilter:
 
     def update(self, costs: np.ndarray) -> np.ndarray:
         """One step of eq. 4.16 with the per-mode costs ``J_i(x_{t+1})`` ``(M,)``; returns ``z_{t+1}``."""
-        self._check_ready()
+        self._check_ready()  # no parameter re-check here: this is the real-time per-step call
         c = _check_costs(costs, self.n_modes_)
         if c.ndim != 1:
             raise ValueError(f"update takes one (M,) cost vector, got shape {c.shape}; use filter for sequences")
@@ -244,6 +258,7 @@ class ModeFilter:
         """Beliefs ``(n, M)`` after each of ``n`` cost vectors ``(n, M)``, from ``belief`` (default the
         initial belief); leaves the filter at the last belief."""
         self._check_ready()
+        self._validate_params()
         c = _check_costs(costs, self.n_modes_)
         if c.ndim != 2:
             raise ValueError(f"costs must have shape (n, {self.n_modes_}), got {c.shape}")
@@ -284,15 +299,14 @@ class ModeFilter:
         forward-backward pairwise posteriors under the current ``T`` (uniform if none was given).
         Each count row gets ``pseudo_count`` per entry and is normalized.
         """
+        self._validate_params()
         seqs = [np.asarray(s, dtype=np.float64) for s in cost_sequences]
         if not seqs or any(s.ndim != 2 or len(s) < 2 for s in seqs):
             raise ValueError("cost_sequences must be a non-empty list of (n, M) arrays with n >= 2")
         m = seqs[0].shape[1]
         seqs = [_check_costs(s, m, "cost_sequences") for s in seqs]
-        if self.counting not in ("hard", "soft"):
-            raise ValueError(f"counting must be 'hard' or 'soft', got {self.counting!r}")
-        if not (np.isfinite(self.pseudo_count) and self.pseudo_count >= 0):
-            raise ValueError(f"pseudo_count must be >= 0, got {self.pseudo_count!r}")
+        if self.n_modes is not None and int(self.n_modes) != m:
+            raise ValueError(f"cost_sequences have {m} modes but n_modes = {self.n_modes}")
         counts = np.full((m, m), float(self.pseudo_count))
         if self.counting == "hard":
             for s in seqs:

@@ -141,6 +141,8 @@ class _FittedTrajectoryModel:
     def sample(self, n: int, rng: np.random.Generator | int | None = None) -> np.ndarray:
         """``(n, T, 2)`` trajectories from ``p(x | theta) = prod_t N(x^r_t, Lambda_t^{-1})``."""
         self._check_fitted()
+        if isinstance(n, bool) or int(n) != n or n < 0:
+            raise ValueError(f"n must be a non-negative integer, got {n!r}")
         rng = np.random.default_rng(rng)
         chol = np.linalg.cholesky(self.covariances_)
         eps = rng.standard_normal((int(n), *self.reference_.shape))
@@ -579,11 +581,17 @@ class GaussianTrajectoryModel(_FittedTrajectoryModel):
             vals, vecs = np.linalg.eigh(cov)
             cov = np.einsum("tij,tj,tkj->tik", vecs, np.clip(vals, 0.0, None), vecs)
         cov = cov + self.reg_covar * scale**2 * np.eye(2)
+        try:
+            prec = np.linalg.inv(cov)
+        except np.linalg.LinAlgError:
+            raise ValueError(
+                f"a per-step covariance is singular (the demonstrations coincide there) with reg_covar={self.reg_covar!r}: "
+                "use reg_covar > 0"
+            ) from None
         self.scale_ = scale
         self.phase_ = phase
         self.reference_ = mean
-        self.precisions_ = np.linalg.inv(cov)
-        self.precisions_ = 0.5 * (self.precisions_ + np.swapaxes(self.precisions_, 1, 2))
+        self.precisions_ = 0.5 * (prec + np.swapaxes(prec, 1, 2))
         vals, vecs = np.linalg.eigh(self.precisions_)
         self.principal_precisions_ = vals
         self.frame_angles_ = np.arctan2(vecs[:, 1, 0], vecs[:, 0, 0])

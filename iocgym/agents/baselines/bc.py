@@ -177,6 +177,8 @@ class BehaviorCloning:
         batch = obs[None] if single else obs
         if batch.ndim != 2 or batch.shape[1] != len(self.obs_mean_):
             raise ValueError(f"observations must have shape ({len(self.obs_mean_)},) or (n, {len(self.obs_mean_)}), got {obs.shape}")
+        if not np.all(np.isfinite(batch)):
+            raise ValueError("observations must be finite (no NaN or inf)")
         action, _ = self.policy_.predict((batch - self.obs_mean_) / self.obs_std_, deterministic=True)
         return action[0] if single else action
 

@@ -126,6 +126,9 @@ class GMMImageToMotion:
         n_motion_features_.
     """
 
+    _PARAMS = ("covariance_type", "pca_variance", "n_components_grid", "n_init", "reg_covar", "max_iter",
+               "max_fit_samples", "random_state")
+
     def __init__(
         self,
         covariance_type: str = "full",
@@ -147,8 +150,15 @@ class GMMImageToMotion:
         self.random_state = random_state
 
     def get_params(self, deep: bool = True) -> dict[str, Any]:
-        return {k: getattr(self, k) for k in ("covariance_type", "pca_variance", "n_components_grid", "n_init",
-                                              "reg_covar", "max_iter", "max_fit_samples", "random_state")}
+        """The constructor arguments (scikit-learn convention)."""
+        return {k: getattr(self, k) for k in self._PARAMS}
+
+    def set_params(self, **params: Any) -> "GMMImageToMotion":
+        for k, v in params.items():
+            if k not in self._PARAMS:
+                raise ValueError(f"unknown parameter {k!r}; allowed: {', '.join(self._PARAMS)}")
+            setattr(self, k, v)
+        return self
 
     @staticmethod
     def _images(images: Any) -> np.ndarray:
@@ -166,11 +176,15 @@ class GMMImageToMotion:
             raise ValueError(f"unknown covariance_type {self.covariance_type!r}; allowed: ('full', 'diag')")
         if self.pca_variance is not None and not 0 < self.pca_variance < 1:
             raise ValueError(f"pca_variance must be None or in (0, 1), got {self.pca_variance!r}")
-        grid = sorted({int(k) for k in self.n_components_grid})
-        if not grid or grid[0] < 1:
+        ks = list(self.n_components_grid)
+        if not ks or any(isinstance(k, bool) or int(k) != k or k < 1 for k in ks):
             raise ValueError(f"n_components_grid must hold positive integers, got {self.n_components_grid!r}")
+        grid = sorted({int(k) for k in ks})
         if int(self.n_init) != self.n_init or self.n_init < 1:
             raise ValueError(f"n_init must be a positive integer, got {self.n_init!r}")
+        m = self.max_fit_samples
+        if m is not None and (isinstance(m, bool) or int(m) != m or m < 1):
+            raise ValueError(f"max_fit_samples must be a positive integer or None, got {m!r}")
         if not self.reg_covar > 0:
             raise ValueError(f"reg_covar must be positive, got {self.reg_covar!r}")
         return grid
@@ -229,7 +243,10 @@ class GMMImageToMotion:
         """``(n, 147)`` motion coefficients by GMR from the image part."""
         if not hasattr(self, "gmm_"):
             raise RuntimeError("this GMMImageToMotion is not fitted yet; call fit(images, motions) first")
-        Fv, _ = self._features(self._images(images))
+        Xv = self._images(images)
+        if Xv.shape[0] == 0:
+            return np.zeros((0, MOTION_DIM))
+        Fv, _ = self._features(Xv)
         g = self.gmm_
         out = []
         for s in range(0, Fv.shape[0], 512):

@@ -115,6 +115,8 @@ def _check_trajectories(trajectories: np.ndarray | None, who: str) -> np.ndarray
     Xs = np.asarray(getattr(trajectories, "states", trajectories), dtype=np.float64)
     if Xs.ndim != 3 or Xs.shape[1] < 2:
         raise ValueError(f"trajectories must have shape (N, T, d) with T >= 2; got {Xs.shape}")
+    if Xs.shape[0] == 0:
+        raise ValueError(f"{who} needs at least one demonstration; got 0 trajectories")
     if not np.all(np.isfinite(Xs)):
         raise ValueError("trajectories contain NaN or inf")
     return Xs
@@ -424,7 +426,20 @@ class LaplaceIOCBase(ABC):
     control_weight_: float
     cost_units: str
 
+    def _check_optimizer(self) -> None:
+        for name in ("max_iter", "max_outer"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ValueError(f"{name} must be a positive integer; got {v!r}")
+        for name in ("tol", "reg_init"):
+            v = getattr(self, name)
+            if not (np.isscalar(v) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0; got {v!r}")
+        if not (np.isscalar(self.mu_init) and np.isfinite(self.mu_init) and self.mu_init > 0):
+            raise ValueError(f"mu_init must be a finite number > 0; got {self.mu_init!r}")
+
     def _prepare(self, transitions, passive, trajectories, who: str):
+        self._check_optimizer()
         states = _check_trajectories(trajectories, who)
         d = states.shape[2]
         if transitions is not None:

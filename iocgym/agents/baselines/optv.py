@@ -186,6 +186,10 @@ class OptV:
         B, S0 = _check_passive(passive, d, "OptV")
         self.periods_ = _check_periods(self.periods, d)
         self._l2_grid()
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 1:
+            raise ValueError(f"max_iter must be a positive integer; got {self.max_iter!r}")
+        if not (np.isscalar(self.tol) and np.isfinite(self.tol) and self.tol >= 0):
+            raise ValueError(f"tol must be a finite number >= 0; got {self.tol!r}")
         m = B.shape[1]
         if m <= 3:
             if not (isinstance(self.quadrature, (int, np.integer)) and self.quadrature >= 1):

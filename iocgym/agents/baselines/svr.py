@@ -27,8 +27,8 @@ class SVRCloner:
         C_grid, gamma_grid, epsilon_grid: hyperparameter grids of the cross-validation
             (``gamma`` in units of the standardized inputs).
         cv: number of folds.
-        max_cv_samples: transitions used for the search (random subsample).
-        max_fit_samples: transitions used for the final fit (random subsample).
+        max_cv_samples: transitions used for the search (random subsample; ``None`` = all).
+        max_fit_samples: transitions used for the final fit (random subsample; ``None`` = all).
         periods: optional period per state dimension (``None`` = not periodic); predicted
             coordinates with a period are wrapped into ``[0, period)``, as the demonstrations'
             angles are (a benchmark passes e.g. ``(2 pi, None)`` for the pendulum).
@@ -45,8 +45,8 @@ class SVRCloner:
         gamma_grid: Sequence[float] = (0.3, 1.0, 3.0),
         epsilon_grid: Sequence[float] = (0.01,),
         cv: int = 3,
-        max_cv_samples: int = 1500,
-        max_fit_samples: int = 4000,
+        max_cv_samples: int | None = 1500,
+        max_fit_samples: int | None = 4000,
         periods: Sequence[float | None] | None = None,
         random_state: int | np.random.Generator | None = None,
     ):
@@ -77,13 +77,17 @@ class SVRCloner:
                 raise ValueError(f"{name} must be a non-empty list of {kind} numbers, got {getattr(self, name)}")
         if int(self.cv) != self.cv or self.cv < 2:
             raise ValueError(f"cv must be an integer >= 2, got {self.cv}")
+        for name in ("max_cv_samples", "max_fit_samples"):
+            v = getattr(self, name)
+            if v is not None and (isinstance(v, bool) or int(v) != v or v < 1):
+                raise ValueError(f"{name} must be a positive integer or None, got {v!r}")
         X, Y = check_transitions(transitions)
         if len(X) < 2 * self.cv:
             raise ValueError(f"need at least {2 * self.cv} transitions for {self.cv}-fold cross-validation, got {len(X)}")
         rng = np.random.default_rng(self.random_state)
         T = Y - X if self.target == "increment" else Y
-        cv_idx = rng.permutation(len(X))[: int(self.max_cv_samples)]
-        fit_idx = rng.permutation(len(X))[: int(self.max_fit_samples)]
+        cv_idx = rng.permutation(len(X))[: None if self.max_cv_samples is None else int(self.max_cv_samples)]
+        fit_idx = rng.permutation(len(X))[: None if self.max_fit_samples is None else int(self.max_fit_samples)]
         grid = {"svr__C": list(self.C_grid), "svr__gamma": list(self.gamma_grid), "svr__epsilon": list(self.epsilon_grid)}
         folds = KFold(n_splits=int(self.cv), shuffle=True, random_state=int(rng.integers(2**31)))
         self.models_: list[Any] = []
@@ -99,24 +103,32 @@ class SVRCloner:
         self.n_features_in_ = X.shape[1]
         return self
 
-    def predict_next(self, X: np.ndarray) -> np.ndarray:
-        """Predicted ``x_{t+1}`` for ``(n, d)`` states."""
+    def _check_fitted(self) -> None:
         if not hasattr(self, "models_"):
             raise ValueError("this SVRCloner is not fitted yet; call fit first")
+
+    def predict_next(self, X: np.ndarray) -> np.ndarray:
+        """Predicted ``x_{t+1}`` for ``(n, d)`` states."""
+        self._check_fitted()
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.n_features_in_:
             raise ValueError(f"X must have shape (n, {self.n_features_in_}), got {X.shape}")
         if not np.all(np.isfinite(X)):
             raise ValueError("X contains NaN or infinite values")
+        if len(X) == 0:
+            return X.copy()
         out = np.stack([m.predict(X) for m in self.models_], axis=1)
         out = X + out if self.target == "increment" else out
         return wrap_periodic(out, self.periods)
 
     def predict_trajectory(self, x0: np.ndarray, n_steps: int) -> np.ndarray:
         """Recursive prediction ``(n, n_steps + 1, d)`` from ``(n, d)`` initial states."""
+        self._check_fitted()
         if int(n_steps) != n_steps or n_steps < 1:
             raise ValueError(f"n_steps must be a positive integer, got {n_steps}")
         x = np.asarray(x0, dtype=np.float64)
+        if x.ndim != 2 or x.shape[1] != self.n_features_in_:
+            raise ValueError(f"x0 must have shape (n, {self.n_features_in_}), got {x.shape}")
         out = np.empty((len(x), int(n_steps) + 1, x.shape[1]))
         out[:, 0] = x
         for t in range(int(n_steps)):

@@ -120,6 +120,10 @@ class TPGMM:
             raise ValueError(f"reg_covar must be positive, got {self.reg_covar!r}")
         if self.init not in ("time", "kmeans"):
             raise ValueError(f"init must be 'time' or 'kmeans', got {self.init!r}")
+        if isinstance(self.max_iter, bool) or int(self.max_iter) != self.max_iter or self.max_iter < 1:
+            raise ValueError(f"max_iter must be a positive integer, got {self.max_iter!r}")
+        if not (np.isfinite(self.tol) and self.tol >= 0):
+            raise ValueError(f"tol must be a finite number >= 0, got {self.tol!r}")
         Z = self.local_data(positions, frames, phase)
         if len(Z) < 2 * k:
             raise ValueError(f"{len(Z)} samples are too few for {k} components")
@@ -165,6 +169,8 @@ class TPGMM:
     def _conditional(self, frames: np.ndarray, phase: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         w, mu, cov = self.world_gaussians(frames)
         t = np.asarray(phase, dtype=float).reshape(-1)
+        if not np.all(np.isfinite(t)):
+            raise ValueError("phase must be finite")
         stt = cov[:, 0, 0]  # (K,)
         sxt = cov[:, 1:, 0]  # (K, 3)
         log_h = np.log(w)[None] - 0.5 * ((t[:, None] - mu[None, :, 0]) ** 2 / stt[None] + np.log(2 * np.pi * stt)[None])
@@ -255,8 +261,8 @@ class MultiModeCloner:
         grasp_window = np.asarray(grasp_window, dtype=float)
         if durations.shape != (n,) or not np.all(durations > 0):
             raise ValueError(f"durations must be {n} positive values, got {durations.shape}")
-        if grasp_window.shape != (n, 2):
-            raise ValueError(f"grasp_window must have shape ({n}, 2), got {grasp_window.shape}")
+        if grasp_window.shape != (n, 2) or not np.all(np.isfinite(grasp_window)):
+            raise ValueError(f"grasp_window must be finite with shape ({n}, 2), got {grasp_window.shape}")
         if int(self.n_modes) != self.n_modes or not 1 <= self.n_modes <= n:
             raise ValueError(f"n_modes must be an integer in [1, {n}], got {self.n_modes!r}")
         if labels is None:
@@ -285,8 +291,13 @@ class MultiModeCloner:
         self.reset(0)
         return self
 
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "models_"):
+            raise ValueError("this MultiModeCloner is not fitted yet; call fit first")
+
     def reset(self, mode: int) -> None:
         """Start an episode intending group ``mode``."""
+        self._check_fitted()
         if int(mode) != mode or not 0 <= mode < self.n_modes:
             raise ValueError(f"mode must be an integer in [0, {self.n_modes}), got {mode!r}")
         self.mode_ = int(mode)
@@ -294,12 +305,21 @@ class MultiModeCloner:
 
     def mode_log_likelihood(self, ee_pos: np.ndarray, frames: np.ndarray, time: float) -> np.ndarray:
         """``log p(x_t | phase_t, group)`` for every group ``(n_modes,)``."""
+        self._check_fitted()
         x = np.asarray(ee_pos, dtype=float).reshape(1, 3)
+        if not np.all(np.isfinite(x)):
+            raise ValueError(f"ee_pos must be finite, got {ee_pos!r}")
         return np.array([m.score_samples(x, [min(time / d, 1.0)], frames)[0]
                          for m, d in zip(self.models_, self.durations_)])
 
     def step(self, ee_pos: np.ndarray, frames: np.ndarray, time: float, dt: float) -> tuple[np.ndarray, bool, int]:
         """Follow the most likely group: ``(reference position at time + dt, suction on, group)``."""
+        self._check_fitted()
+        p = np.asarray(ee_pos, dtype=float)
+        if p.shape != (3,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"ee_pos must be a finite 3-vector, got {p!r}")
+        if not (np.isfinite(time) and np.isfinite(dt)):
+            raise ValueError(f"time and dt must be finite, got time={time!r}, dt={dt!r}")
         if time > 0 and self.switching:
             ll = self.mode_log_likelihood(ee_pos, frames, time)
             self.history_.append(ll)
