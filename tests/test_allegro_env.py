@@ -136,3 +136,60 @@ def test_bad_actions_and_options():
     b = env.step(np.ones(12))[0]
     np.testing.assert_array_equal(a, b)  # out-of-range actions are clipped to [-1, 1]
     env.close()
+
+
+def _first_step(env):
+    obs, info = env.reset(seed=0)
+    out = env.step(np.full(12, 0.2))
+    return obs, info["reference"], out[0], out[1]
+
+
+def test_rejected_reset_options_change_nothing():
+    fresh = _first_step(AllegroPenWritingEnv())
+    env = AllegroPenWritingEnv()
+    env.reset(seed=0)
+    bad = [({"scale": np.nan}, "scale must be a finite number > 0"), ({"scale": 0}, "scale"),
+           ({"scale": None}, "scale must be a finite number > 0, got None"), ({"letter": "Zzz"}, "available"),
+           ({"scale": 0.03, "qpos": np.zeros(15)}, "qpos")]
+    for options, match in bad:
+        with pytest.raises(ValueError, match=match):
+            env.reset(options=options)
+        assert env.scale == 0.025 and env.letter == "GShape"
+    with pytest.raises(ValueError, match="options must be a dict"):
+        env.reset(options="abc")
+    for x, y in zip(_first_step(env), fresh):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_frame_skip_sets_render_fps():
+    assert AllegroPenWritingEnv().metadata["render_fps"] == 100
+    env = AllegroPenWritingEnv(frame_skip=5, horizon=4)
+    assert env.metadata["render_fps"] == 200 and env.dt == pytest.approx(0.005)
+    env.reset(seed=0)
+    env.step(np.zeros(12))
+    for frame_skip in (0, -1, 2.5):
+        with pytest.raises(ValueError, match="frame_skip must be a positive integer"):
+            AllegroPenWritingEnv(frame_skip=frame_skip)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"grasp_stiffness": np.nan}, "grasp_stiffness"),
+    ({"grasp_rot_stiffness": 0.0}, "grasp_rot_stiffness"),
+    ({"lift_penalty": np.nan}, "lift_penalty"),
+    ({"effort": -1.0}, "effort"),
+    ({"init_noise": np.inf}, "init_noise"),
+    ({"scale": None}, "scale must be a finite number"),
+    ({"render_mode": "bogus"}, "render_mode must be one of"),
+    ({"width": 0}, "width must be a whole number of pixels >= 1"),
+])
+def test_bad_constructor_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        AllegroPenWritingEnv(**kwargs)
+
+
+def test_render_without_render_mode_warns_and_returns_none():
+    env = AllegroPenWritingEnv()
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+    env.close()

@@ -251,3 +251,41 @@ def test_bad_human_keys():
         t.reset(seed=0, options={"human": {"mode": 1, "give_up_force": 10.0}})
     t.reset(seed=0, options={"human": {"mode": 1}})  # without the give-up rule torque control is fine
     t.close()
+
+
+def _first_steps(e, options=None):
+    obs, info = e.reset(seed=0, options=options)
+    out = [obs, info["mode"]]
+    for _ in range(3):
+        out += e.step(np.array([0.3, 0.3, -0.5, 1.0]))[:2]
+    return out
+
+
+def test_rejected_reset_options_change_nothing():
+    opts = {"human": {"mode": 1}}
+    fresh = _first_steps(BaxterMailDeliveryEnv(), opts)
+    e = BaxterMailDeliveryEnv()
+    _first_steps(e, opts)
+    bad = [({"mode": 5}, "mode must be an integer 0, 1 or 2"), ({"mode": 1.7}, "mode must be an integer"),
+           ({"mode": "2"}, "mode must be an integer"), ({"mode": True}, "mode must be an integer"),
+           ({"human": {"mode": 1, "stiffness": np.nan}}, "human 'stiffness' must be a finite number >= 0"),
+           ({"human": {"mode": 1, "stiffness": np.inf}}, "stiffness"),
+           ({"human": {"mode": 1, "max_force": np.nan}}, "human 'max_force' must be a finite number >= 0"),
+           ({"human": {"mode": 1.5}}, "human 'mode' must be an integer"),
+           ({"mode": 0, "move_box": 5}, "move_box must be a dict or a list"),
+           ({"mode": 0, "layout": {"mail": [np.nan, 0.0]}}, "layout"),
+           ({"mode": 0, "motor_noise": None}, "motor_noise must be a finite number >= 0, got None")]
+    for options, match in bad:
+        with pytest.raises(ValueError, match=match):
+            e.reset(options=options)
+    with pytest.raises(ValueError, match="options must be a dict"):
+        e.reset(options="abc")
+    for x, y in zip(_first_steps(e, opts), fresh):
+        np.testing.assert_array_equal(x, y)
+    assert e.reset(seed=0, options={"mode": np.int64(2)})[1]["mode"] == 2  # numpy integers are integers
+
+
+@pytest.mark.parametrize("kwargs", [{"width": 0}, {"height": -1}, {"render_mode": "bogus"}])
+def test_bad_render_arguments(kwargs):
+    with pytest.raises(ValueError, match="pixels >= 1|render_mode must be one of"):
+        BaxterMailDeliveryEnv(**kwargs)

@@ -119,3 +119,33 @@ def test_compute_reward_accepts_the_empty_info_slots_of_sb3_buffers():
     r = env.compute_reward(a, d, np.array([{}, {}], dtype=object))  # HER pre-fills infos with {}
     np.testing.assert_allclose(r, [0.0, -env.tracking_weight * 1e-4])
     env.close()
+
+
+def test_rejected_mode_leaves_the_goal_env_usable():
+    def first_step(env):
+        obs, _ = env.reset(seed=0)
+        return obs, env.step(np.zeros(4))[:2]
+
+    fresh = first_step(gym.make("iocgym/BaxterMailDeliveryGoal-v0").unwrapped)
+    env = gym.make("iocgym/BaxterMailDeliveryGoal-v0").unwrapped
+    env.reset(seed=0)
+    for mode in (5, -1, 1.7):
+        with pytest.raises(ValueError, match="mode must be an integer 0, 1 or 2"):
+            env.reset(options={"mode": mode})
+    assert env.mode in (0, 1, 2)
+    env.step(np.zeros(4))  # the intended mode's goal is still defined
+    (obs, (nxt, r)), (obs0, (nxt0, r0)) = first_step(env), fresh
+    assert r == r0
+    for k in obs:
+        np.testing.assert_array_equal(obs[k], obs0[k])
+        np.testing.assert_array_equal(nxt[k], nxt0[k])
+
+
+def test_kuka_goal_env_render_without_mode_and_bad_render_mode():
+    env = gym.make("iocgym/KukaLetterWritingGoal-v0", duration=0.5).unwrapped
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+    env.close()
+    with pytest.raises(ValueError, match="render_mode must be one of"):
+        gym.make("iocgym/KukaLetterWritingGoal-v0", render_mode="bogus")

@@ -164,3 +164,41 @@ def test_steps_are_deterministic_and_render_shows_the_drawing():
     assert before.shape == after.shape == (360, 480, 3) and before.dtype == np.uint8
     assert np.any(before != after)
     env.close()
+
+
+def test_rejected_reset_options_change_nothing():
+    def first_step(env):
+        obs, info = env.reset(seed=0)
+        return obs, info["index"], env.step(np.zeros(147, dtype=np.float32))[1]
+
+    fresh = first_step(ImageToMotionWritingEnv())
+    env = ImageToMotionWritingEnv()
+    env.reset(seed=0)
+    bad = [({"symbols": "greek"}, "symbols must be one of"), ({"symbols": ["letters"]}, "symbols must be one of"),
+           ({"symbols": "digits", "index": 10**6}, "index"), ({"symbols": "novel", "occlusion": 7}, "occlusion")]
+    for options, match in bad:
+        with pytest.raises(ValueError, match=match):
+            env.reset(options=options)
+        assert env._set == "letters"
+    with pytest.raises(ValueError, match="options must be a dict"):
+        env.reset(options="abc")
+    env.step(np.zeros(147, dtype=np.float32))
+    obs, index, reward = first_step(env)
+    np.testing.assert_array_equal(obs, fresh[0])
+    assert (index, reward) == fresh[1:]
+
+
+def test_render_arguments():
+    with pytest.raises(ValueError, match="render_mode must be one of"):
+        ImageToMotionWritingEnv(render_mode="bogus")
+    for kwargs in ({"width": 0}, {"height": -2}):
+        with pytest.raises(ValueError, match="pixels >= 1"):
+            ImageToMotionWritingEnv(render_mode="rgb_array", **kwargs)
+    env = ImageToMotionWritingEnv(symbols="novel")
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+    env = ImageToMotionWritingEnv(symbols="novel", render_mode="rgb_array", width=1024, height=96)
+    env.reset(seed=0)
+    assert env.render().shape == (96, 1024, 3)  # wider than MuJoCo's default 640-pixel framebuffer
+    env.close()

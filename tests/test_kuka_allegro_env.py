@@ -63,3 +63,52 @@ def test_bad_input():
     with pytest.raises(ValueError, match="unknown reset option"):
         env.reset(options={"letter": "e"})
     env.close()
+
+
+def _first_step(env):
+    obs, _ = env.reset(seed=0)
+    return obs, *env.step(np.array([0.3, -0.2, 0.1]))[:2]
+
+
+def test_rejected_reset_options_change_nothing():
+    fresh = _first_step(KukaAllegroWritingEnv(horizon=20))
+    env = KukaAllegroWritingEnv(horizon=20)
+    env.reset(seed=0)
+    bad = [({"height": np.nan}, "height must be a finite number"), ({"height": 0.0}, "positive word height"),
+           ({"height": None}, "height must be a finite number, got None"), ({"height": 5.0}, "out of reach"),
+           ({"word": "hello", "tilt": {"amplitude_deg": 5.0}}, "unknown word"),
+           ({"tilt": {"axis": [np.inf, 0, 0]}}, "finite non-zero 3-vector axis"), ({"tilt": "abc"}, "tilt must be None or a dict")]
+    for options, match in bad:
+        with pytest.raises(ValueError, match=match):
+            env.reset(options=options)
+        assert env.height == 0.03 and env.word_name == "heee" and env._tilt is None
+    with pytest.raises(ValueError, match="options must be a dict"):
+        env.reset(options="abc")
+    for x, y in zip(_first_step(env), fresh):
+        np.testing.assert_array_equal(x, y)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"horizon": 0}, "horizon must be at least 2"),
+    ({"horizon": 1}, "horizon must be at least 2"),
+    ({"horizon": -5}, "horizon must be at least 2"),
+    ({"arm_stiffness": np.nan}, "arm_stiffness"),
+    ({"normal_stiffness": -1.0}, "normal_stiffness"),
+    ({"press_depth": np.inf}, "press_depth"),
+    ({"action_scale": np.nan}, "action_scale"),
+    ({"height": 5.0}, "out of reach"),
+    ({"tilt": {"axis": [np.inf, 0.0, 0.0]}}, "finite non-zero 3-vector axis"),
+    ({"render_mode": "bogus"}, "render_mode must be one of"),
+    ({"height_px": 0}, "height_px must be a whole number of pixels >= 1"),
+])
+def test_bad_constructor_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        KukaAllegroWritingEnv(**kwargs)
+
+
+def test_render_without_render_mode_warns_and_returns_none():
+    env = KukaAllegroWritingEnv(horizon=20)
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+    env.close()

@@ -200,3 +200,77 @@ def test_joint_damping_compensation_removes_most_lag():
             errs.append(info["tracking_error"])
         rmse[comp] = np.sqrt(np.mean(np.square(errs)))
     assert rmse[True] < 0.6 * rmse[False], rmse
+
+
+def _first_step(env):
+    obs, info = env.reset(seed=0)
+    out = env.step(np.full(env.action_space.shape, 0.3, dtype=np.float32))
+    return obs, info["target_path"], out[0], out[1]
+
+
+def _assert_same_steps(a, b):
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_step_after_the_episode_is_over_asks_for_reset():
+    for env_id in (ENV_ID, "iocgym/KukaLetterWritingGoal-v0"):
+        env = gym.make(env_id, duration=0.05).unwrapped
+        env.reset(seed=0)
+        for _ in range(env.n_steps):
+            terminated = env.step(np.zeros(7))[2]
+        assert terminated
+        with pytest.raises(RuntimeError, match=r"episode is over \(phase 1 reached\); call reset\(\)"):
+            env.step(np.zeros(7))
+        env.reset(seed=0)
+        env.step(np.zeros(7))
+        env.close()
+
+
+def test_rejected_reset_options_change_nothing():
+    fresh = _first_step(gym.make(ENV_ID, duration=0.5).unwrapped)
+    env = gym.make(ENV_ID, duration=0.5).unwrapped
+    env.reset(seed=0)
+    path = env.target_path
+    bad = [
+        ({"letter": "N", "board": "bad"}, "board must be a dict"),
+        ({"letter": "N", "board_tilt": {"amplitude": 0.1, "axis": [0, np.inf, 0]}}, "finite non-zero axis"),
+        ({"letter": "N", "perturbation": 5}, "perturbation must be a dict or a list"),
+        ({"scale": None}, "scale must be a finite number, got None"),
+        ({"board_tilt": {"amplitude": None}}, "amplitude must be a finite number"),
+    ]
+    for options, match in bad:
+        with pytest.raises(ValueError, match=match):
+            env.reset(options=options)
+        np.testing.assert_array_equal(env.target_path, path)
+    for options in ("abc", ["letter"]):
+        with pytest.raises(ValueError, match="options must be a dict"):
+            env.reset(options=options)
+    _assert_same_steps(_first_step(env), fresh)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"tracking_weight": np.nan}, "tracking_weight"),
+    ({"effort_weight": -1.0}, "effort_weight"),
+    ({"max_reference_acceleration": -1.0}, "max_reference_acceleration"),
+    ({"max_reference_acceleration": np.nan}, "max_reference_acceleration"),
+    ({"action_type": "cartesian", "cartesian_stiffness": (1000.0,)}, "cartesian_stiffness"),
+    ({"action_type": "cartesian", "cartesian_stiffness": (np.nan, 1000.0)}, "cartesian_stiffness"),
+    ({"cartesian_normal_force": np.nan}, "cartesian_normal_force"),
+    ({"board_friction": -0.1}, "board_friction"),
+    ({"reset_noise_scale": np.nan}, "reset_noise_scale"),
+    ({"render_mode": "bogus"}, "render_mode must be one of"),
+    ({"render_mode": "rgb_array", "width": 0}, "width must be a whole number of pixels >= 1"),
+    ({"height": -5}, "height must be a whole number of pixels >= 1"),
+])
+def test_bad_constructor_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(ENV_ID, **kwargs)
+
+
+def test_render_without_render_mode_warns_and_returns_none():
+    env = gym.make(ENV_ID, duration=0.5).unwrapped
+    env.reset(seed=0)
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.render() is None
+    env.close()

@@ -141,3 +141,27 @@ def test_demonstrations():
     np.testing.assert_array_equal(again.states, train.states)
     with pytest.raises(ValueError):
         pendulum_demonstrations(n_demos=5, n_train=5, expert=expert)
+
+
+def test_render_and_model_arguments():
+    env = gym.make(ID, render_mode="rgb_array", width=1024, height=64)
+    env.reset(seed=0)
+    assert env.render().shape == (64, 1024, 3)  # wider than MuJoCo's default 640-pixel framebuffer
+    env.close()
+    for kwargs in ({"width": 0}, {"height": -1}):
+        with pytest.raises(ValueError, match="pixels >= 1"):
+            gym.make(ID, render_mode="rgb_array", **kwargs)
+    with pytest.raises(ValueError, match="pendulum option dt must be a number, got None"):
+        gym.make(ID, dt=None)
+    with pytest.raises(ValueError, match="pendulum option mass must be a number, got '1'"):
+        gym.make(ID, mass="1")
+    with pytest.raises(ValueError, match=r"unknown pendulum option\(s\) \['state_dim'\]; allowed: \['control_weight'"):
+        gym.make(ID, state_dim=3)
+    with pytest.raises(ValueError, match="init_speed must be a finite number >= 0, got None"):
+        gym.make(ID, init_speed=None)
+    env = gym.make(ID, max_speed=None, dt=np.float64(0.05))
+    with pytest.raises(ValueError, match="options must be a dict"):
+        env.reset(options="abc")
+    with pytest.warns(UserWarning, match="render_mode"):
+        assert env.unwrapped.render() is None
+    env.close()

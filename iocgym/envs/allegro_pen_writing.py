@@ -9,12 +9,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from typing import Any
 
+import gymnasium
 import mujoco
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.mujoco import MujocoEnv
 
 from iocgym.envs import allegro_model as am
+from iocgym.envs._checks import check_render_args, finite_float, reset_options
 from iocgym.envs.letters import letter_path
 
 _TRIPOD_JOINTS = np.array([am.JOINT_NAMES.index(f"{f}_j{k}") for f in am.TRIPOD for k in range(4)])
@@ -65,8 +67,8 @@ class TripodGrasp:
 
     def __init__(self, model: mujoco.MjModel, tip_sites: list[int], tip_bodies: list[int], pen_body: int,
                  pen_dof: int, stiffness: float, rot_stiffness: float) -> None:
-        if min(stiffness, rot_stiffness) <= 0:
-            raise ValueError("grasp stiffnesses must be positive")
+        if not (math.isfinite(stiffness) and math.isfinite(rot_stiffness) and min(stiffness, rot_stiffness) > 0):
+            raise ValueError(f"grasp stiffnesses must be positive finite numbers, got {stiffness!r}, {rot_stiffness!r}")
         self.model, self.tip_sites, self.tip_bodies = model, tip_sites, tip_bodies
         self.pen_body, self.pen_dof, self.stiffness = pen_body, pen_dof, float(stiffness)
         inertia = model.body_inertia[pen_body].copy()
@@ -275,9 +277,10 @@ class AllegroPenWritingEnv(MujocoEnv):
     - v0: initial version (iocgym 0.1). The grasp's arithmetic was later rewritten for speed
       (:class:`~iocgym.envs.allegro_pen_writing.TripodGrasp`); trajectories agree with the earlier
       code to rounding (joint angles within 2e-9 rad over 60 random steps), so the id is unchanged.
+      Stricter argument checks since (valid input behaves as before); ``render_fps`` follows ``frame_skip``.
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array"]}  # render_fps = 1 / dt, set per instance
     N_PREVIEW = 6
 
     def __init__(
@@ -298,9 +301,14 @@ class AllegroPenWritingEnv(MujocoEnv):
     ) -> None:
         if horizon < 2:
             raise ValueError(f"horizon must be at least 2, got {horizon}")
-        if min(grasp_stiffness, grasp_rot_stiffness) <= 0:
-            raise ValueError("grasp stiffnesses must be positive")
-        self.letter, self.source, self.scale = letter, source, float(scale)
+        if int(frame_skip) != frame_skip or frame_skip < 1:
+            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
+        for name, value in (("grasp_stiffness", grasp_stiffness), ("grasp_rot_stiffness", grasp_rot_stiffness)):
+            finite_float(name, value, minimum=0.0, strict=True)
+        for name, value in (("lift_penalty", lift_penalty), ("effort", effort), ("init_noise", init_noise)):
+            finite_float(name, value, minimum=0.0)
+        check_render_args(render_mode, self.metadata["render_modes"], width, height)
+        self.letter, self.source, self.scale = letter, source, finite_float("scale", scale)
         self.horizon = int(horizon)
         self.grasp_stiffness, self.grasp_rot_stiffness = float(grasp_stiffness), float(grasp_rot_stiffness)
         self.lift_penalty, self.effort, self.init_noise = float(lift_penalty), float(effort), float(init_noise)
@@ -310,6 +318,7 @@ class AllegroPenWritingEnv(MujocoEnv):
             str(am.MODEL_FILE), frame_skip, obs_space, render_mode=render_mode, width=width, height=height,
             camera_name="paper_cam",
         )
+        self.metadata = {**self.metadata, "render_fps": int(np.round(1.0 / self.dt))}
         self.action_space = spaces.Box(-1.0, 1.0, (len(_TRIPOD_JOINTS),), np.float32)
         m = self.model
         self._tip_sites = [m.site(f"{f}_tip").id for f in am.TRIPOD]
@@ -328,6 +337,12 @@ class AllegroPenWritingEnv(MujocoEnv):
         self._t = 0
         self._prev_action = np.zeros(len(_TRIPOD_JOINTS))
         self._offset = np.zeros(2)
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode (pass render_mode='rgb_array')")
+            return None
+        return super().render()
 
     # ------------------------------------------------------------------ kinematics for learners
     def kappa(self, q: np.ndarray) -> np.ndarray:
@@ -401,22 +416,25 @@ class AllegroPenWritingEnv(MujocoEnv):
         raise RuntimeError("AllegroPenWritingEnv resets through reset(seed, options)")
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super(MujocoEnv, self).reset(seed=seed)
-        options = dict(options or {})
+        options = reset_options(options)
         unknown = set(options) - {"letter", "source", "scale", "qpos"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: letter, source, scale, qpos")
+        # check every option before anything is changed: a rejected reset leaves the env as it was
         if {"letter", "source", "scale"} & set(options):
-            self.letter = options.get("letter", self.letter)
-            self.source = options.get("source", self.source)
-            self.scale = float(options.get("scale", self.scale))
-            self._reference = letter_path(self.letter, self.source, self.scale, self.horizon + 1)
-        mujoco.mj_resetData(self.model, self.data)
+            letter = options.get("letter", self.letter)
+            source = options.get("source", self.source)
+            scale = finite_float("scale", options.get("scale", self.scale), minimum=0.0, strict=True)
+            reference = letter_path(letter, source, scale, self.horizon + 1)
         if "qpos" in options:
             q = np.asarray(options["qpos"], dtype=np.float64)
             if q.shape != (16,) or not np.all(np.isfinite(q)):
                 raise ValueError(f"options['qpos'] must be 16 finite joint angles, got shape {q.shape}")
-        else:
+        super(MujocoEnv, self).reset(seed=seed)
+        if {"letter", "source", "scale"} & set(options):
+            self.letter, self.source, self.scale, self._reference = letter, source, scale, reference
+        mujoco.mj_resetData(self.model, self.data)
+        if "qpos" not in options:
             q = am.reference_qpos() + self.np_random.normal(0.0, self.init_noise, 16)
         q = np.clip(q, self._lo, self._hi)
         self.data.qpos[self._qadr] = q

@@ -37,6 +37,7 @@ from iocgym.datasets.mail_delivery import (
     layout_from_options,
     sample_layout,
 )
+from iocgym.envs._checks import check_render_args, finite_float, reset_options
 from iocgym.envs.baxter_model import ARM_JOINTS, TORQUE_LIMIT, baxter_xml, solve_ik
 from iocgym.envs.controllers import OperationalSpaceImpedance
 
@@ -68,6 +69,13 @@ OBS_INDEX: dict[str, slice] = {
 OBS_DIM = 74
 _HUMAN_PATH_DT = 0.01
 """Sampling step (s) of the simulated person's own demonstration of their mode (``human`` option)."""
+
+
+def _mode_index(name: str, value: Any) -> int:
+    """A mode given as an integer (Python or numpy) 0, 1 or 2; anything else is a ValueError."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 0 <= value <= 2:
+        raise ValueError(f"{name} must be an integer 0, 1 or 2, got {value!r}")
+    return int(value)
 
 
 def _yaw_quat(yaw: np.ndarray) -> np.ndarray:
@@ -234,7 +242,8 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
       and off by default, so earlier episodes repeat exactly: the ``human`` option's ``guide="path"``
       (then ``"trajectory"`` and ``"plan"`` with ``plan_redirect``), and its ``after_visit`` and
       ``give_up_force`` / ``give_up_time`` / ``give_up_impulse`` keys (a person who lets go when the
-      arm resists); :attr:`human_resistance` and :attr:`human_gave_up_step`.
+      arm resists); :attr:`human_resistance` and :attr:`human_gave_up_step`. Stricter argument checks
+      (valid input behaves as before): integer modes only, all reset options checked before any is set.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}
@@ -276,8 +285,7 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         K = np.broadcast_to(np.asarray(stiffness, dtype=float), (3,)).copy()
         if not np.all(np.isfinite(K)) or np.any(K <= 0):
             raise ValueError(f"stiffness must be positive (scalar or 3 values), got {stiffness!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        check_render_args(render_mode, self.metadata["render_modes"], width, height)
         self.action_type = action_type
         self.frame_skip = int(frame_skip)
         self.max_step = float(max_step)
@@ -352,32 +360,36 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         self.data.mocap_pos[self._mocap[0]] = self._mail_pos
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
-        options = dict(options or {})
+        options = reset_options(options)
         known = {"layout", "mode", "qpos", "motor_noise", "move_box", "human"}
         unknown = set(options) - known
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: {sorted(known)}")
-        self._reset_state()
-        rng = self.np_random
-        self.layout = layout_from_options(options["layout"], rng) if "layout" in options else sample_layout(rng)
+        # check every option before anything is changed: a rejected reset leaves the env as it was
+        if "layout" in options:  # a dry run (a dict layout draws its other objects from a throwaway generator)
+            layout_from_options(options["layout"], np.random.default_rng(0))
         mode = options.get("mode", None)
-        self.mode = int(rng.integers(3)) if mode is None else int(mode)
-        if self.mode not in (0, 1, 2):
-            raise ValueError(f"mode must be 0, 1 or 2, got {mode!r}")
+        if mode is not None:
+            mode = _mode_index("mode", mode)
+        motor_noise = self.motor_noise
         if "motor_noise" in options:
-            v = float(options["motor_noise"])
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"motor_noise must be finite and >= 0, got {v!r}")
-            self._motor_noise = v
-        self._moves = self._parse_moves(options.get("move_box"))
-        self._human = self._parse_human(options.get("human"))
-        mujoco.mj_resetData(self.model, self.data)
+            motor_noise = finite_float("motor_noise", options["motor_noise"], minimum=0.0)
+        moves = self._parse_moves(options.get("move_box"))
+        human = self._parse_human(options.get("human"))
         if "qpos" in options:
             q = np.asarray(options["qpos"], dtype=float)
             if q.shape != (7,) or not np.all(np.isfinite(q)):
                 raise ValueError(f"qpos must be 7 finite joint angles, got {options['qpos']!r}")
-        else:
+        super().reset(seed=seed)
+        self._reset_state()
+        rng = self.np_random
+        self.layout = layout_from_options(options["layout"], rng) if "layout" in options else sample_layout(rng)
+        self.mode = int(rng.integers(3)) if mode is None else mode
+        self._motor_noise = motor_noise
+        self._moves = moves
+        self._human = human
+        mujoco.mj_resetData(self.model, self.data)
+        if "qpos" not in options:
             q = self.home_qpos + rng.uniform(-self.reset_noise_scale, self.reset_noise_scale, size=7)
         self.data.qpos[self._qadr] = q
         self._mail_pos = self.layout.positions[0].copy()
@@ -392,6 +404,8 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
     def _parse_moves(self, spec: Any) -> list[dict[str, Any]]:
         if spec is None:
             return []
+        if not isinstance(spec, (dict, list, tuple)):
+            raise ValueError(f"move_box must be a dict or a list of dicts, got {type(spec).__name__} {spec!r}")
         items = [spec] if isinstance(spec, dict) else list(spec)
         out = []
         for it in items:
@@ -415,8 +429,10 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
                    "give_up_time", "give_up_impulse", "plan", "plan_redirect", "after_visit"}
         if set(spec) - allowed:
             raise ValueError(f"unknown human keys {sorted(set(spec) - allowed)}; allowed: {sorted(allowed)}")
-        h = {"mode": int(spec["mode"]), "start": int(spec.get("start", 0)), "stop": int(spec.get("stop", 10**9)),
-             "stiffness": float(spec.get("stiffness", 300.0)), "max_force": float(spec.get("max_force", 40.0)),
+        h = {"mode": _mode_index("human 'mode'", spec["mode"]), "start": int(spec.get("start", 0)),
+             "stop": int(spec.get("stop", 10**9)),
+             "stiffness": finite_float("human 'stiffness'", spec.get("stiffness", 300.0), minimum=0.0),
+             "max_force": finite_float("human 'max_force'", spec.get("max_force", 40.0), minimum=0.0),
              "guide": spec.get("guide", "key_point"), "lookahead": float(spec.get("lookahead", 0.10)),
              "give_up_force": spec.get("give_up_force", None), "give_up_time": float(spec.get("give_up_time", 0.5)),
              "give_up_impulse": spec.get("give_up_impulse", None), "after_visit": spec.get("after_visit", False)}

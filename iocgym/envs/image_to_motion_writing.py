@@ -15,6 +15,7 @@ import numpy as np
 from gymnasium import spaces, utils
 
 from iocgym.datasets import image_motion as im
+from iocgym.envs._checks import check_render_args, reset_options
 from iocgym.envs.baxter_model import ARM_JOINTS, JOINT_RANGE, baxter_xml
 
 __all__ = ["ImageToMotionWritingEnv", "MOTION_CENTER", "MOTION_SCALE", "SYMBOL_SETS", "target_set",
@@ -249,8 +250,7 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         for name, v in (("off_surface_weight", off_surface_weight), ("ink_threshold", ink_threshold), ("kp", kp)):
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']} or None, got {render_mode!r}")
+        check_render_args(render_mode, self.metadata["render_modes"], width, height)
         if pairs is not None and not isinstance(pairs, im.ImageMotionPairs):
             raise ValueError(f"pairs must be an ImageMotionPairs, got {type(pairs).__name__}")
         self._parse_occlusion(occlusion)
@@ -311,6 +311,8 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         raise ValueError(f"occlusion must be None, False, True, 'random' or a quadrant 0-3, got {occlusion!r}")
 
     def _load_targets(self, symbols: str) -> tuple:
+        if not isinstance(symbols, str) or symbols not in SYMBOL_SETS:
+            raise ValueError(f"symbols must be one of {SYMBOL_SETS}, got {symbols!r}")
         if symbols not in self._targets:
             self._targets[symbols] = target_set(symbols, self.pairs)
         return self._targets[symbols]
@@ -331,23 +333,22 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         return img
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super().reset(seed=seed)
-        options = dict(options or {})
+        options = reset_options(options)
         known = {"symbols", "index", "occlusion"}
         unknown = set(options) - known
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: {sorted(known)}")
-        self._set = options.get("symbols", self.symbols)
-        images, labels, _, _ = self._load_targets(self._set)
-        if options.get("index") is not None:
-            idx = options["index"]
-            if not isinstance(idx, (int, np.integer)) or not 0 <= int(idx) < len(images):
-                raise ValueError(f"index must be an integer in [0, {len(images)}), got {idx!r}")
-            self._index = int(idx)
-        else:
-            self._index = int(self.np_random.integers(len(images)))
+        # check every option before anything is changed: a rejected reset leaves the env as it was
+        symbols = options.get("symbols", self.symbols)
+        images, labels, _, _ = self._load_targets(symbols)
+        idx = options.get("index")
+        if idx is not None and (not isinstance(idx, (int, np.integer)) or not 0 <= int(idx) < len(images)):
+            raise ValueError(f"index must be an integer in [0, {len(images)}), got {idx!r}")
         occ = options.get("occlusion", self.occlusion)
         self._parse_occlusion(occ)
+        super().reset(seed=seed)
+        self._set = symbols
+        self._index = int(idx) if idx is not None else int(self.np_random.integers(len(images)))
         if occ is True or occ == "random":
             self._quadrant = int(self.np_random.integers(4))
         elif occ is None or occ is False:
@@ -448,6 +449,7 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
     # ------------------------------------------------------------------------------------------
     def render(self):
         if self.render_mode != "rgb_array":
+            gymnasium.logger.warn("render() called without a render_mode (pass render_mode='rgb_array')")
             return None
         return self._render_scene(self._ink or [], insets=True)
 
@@ -474,6 +476,8 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
 
     def _render_scene(self, ink: list[np.ndarray], insets: bool, preview: bool = False) -> np.ndarray:
         if self._renderer is None:
+            vis = self.model.vis.global_  # the offscreen framebuffer must hold the frame
+            vis.offwidth, vis.offheight = max(vis.offwidth, self.width), max(vis.offheight, self.height)
             self._renderer = mujoco.Renderer(self.model, height=self.height, width=self.width)
         r = self._renderer
         r.update_scene(self.data, camera="writing")

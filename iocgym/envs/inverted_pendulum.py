@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import os
+from numbers import Real
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -14,6 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from iocgym.core.pendulum import TWO_PI, PendulumModel, wrap_angle
+from iocgym.envs._checks import check_render_args, finite_float, reset_options
 
 ASSET = Path(__file__).parent / "assets" / "inverted_pendulum.xml"
 
@@ -64,14 +67,19 @@ class InvertedPendulumEnv(gym.Env):
     ):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
-        if not (np.isfinite(init_speed) and init_speed >= 0):
-            raise ValueError(f"init_speed must be a non-negative number, got {init_speed}")
-        if not (np.isfinite(control_noise) and control_noise >= 0):
-            raise ValueError(f"control_noise must be a non-negative number, got {control_noise}")
-        try:
-            self.dynamics = PendulumModel(**model_kwargs)
-        except TypeError as exc:
-            raise ValueError(f"unknown pendulum option: {exc}; allowed: {sorted(PendulumModel.__dataclass_fields__)}") from None
+        check_render_args(render_mode, self.metadata["render_modes"], width, height)
+        finite_float("init_speed", init_speed, minimum=0.0)
+        finite_float("control_noise", control_noise, minimum=0.0)
+        allowed = sorted(f.name for f in dataclasses.fields(PendulumModel))
+        unknown = sorted(set(model_kwargs) - set(allowed))
+        if unknown:
+            raise ValueError(f"unknown pendulum option(s) {unknown}; allowed: {allowed}")
+        for name, value in model_kwargs.items():
+            if name == "integrator" or (name == "max_speed" and value is None):
+                continue
+            if isinstance(value, bool) or not isinstance(value, Real):
+                raise ValueError(f"pendulum option {name} must be a number, got {value!r}")
+        self.dynamics = PendulumModel(**model_kwargs)
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
         self.init_speed = float(init_speed)
@@ -113,8 +121,8 @@ class InvertedPendulumEnv(gym.Env):
 
     # ------------------------------------------------------------------ gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = reset_options(options)
         super().reset(seed=seed)
-        options = dict(options or {})
         unknown = set(options) - {"state"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: ['state']")
@@ -154,11 +162,14 @@ class InvertedPendulumEnv(gym.Env):
 
     def render(self):
         if self.render_mode != "rgb_array":
+            gym.logger.warn("render() called without a render_mode (pass render_mode='rgb_array')")
             return None
         import mujoco
 
         if self._renderer is None:
             self._mj_model = mujoco.MjModel.from_xml_path(str(ASSET))
+            vis = self._mj_model.vis.global_  # the offscreen framebuffer must hold the frame
+            vis.offwidth, vis.offheight = max(vis.offwidth, self.width), max(vis.offheight, self.height)
             self._mj_data = mujoco.MjData(self._mj_model)
             self._renderer = mujoco.Renderer(self._mj_model, height=self.height, width=self.width)
         self._mj_data.qpos[0] = self._state[0]

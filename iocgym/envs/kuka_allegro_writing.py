@@ -9,12 +9,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 from functools import lru_cache
 from typing import Any
 
+import gymnasium
 import mujoco
 import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.mujoco import MujocoEnv
 
 from iocgym.envs import allegro_model as am
+from iocgym.envs._checks import check_render_args, finite_float, reset_options
 from iocgym.envs.allegro_pen_writing import TripodGrasp, _cross, _rotvec
 from iocgym.envs.controllers import OperationalSpaceImpedance
 from iocgym.envs.kuka_model import asset_path
@@ -106,6 +108,7 @@ class KukaAllegroWritingEnv(MujocoEnv):
     - v0: initial version (iocgym 0.1). The grasp's arithmetic was later rewritten for speed
       (:class:`~iocgym.envs.allegro_pen_writing.TripodGrasp`); trajectories agree with the earlier
       code to rounding (joint angles within 2e-9 rad over 60 random steps), so the id is unchanged.
+      Stricter argument checks since (valid input behaves as before), e.g. an out-of-reach word height.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}
@@ -128,7 +131,14 @@ class KukaAllegroWritingEnv(MujocoEnv):
         width: int = 480,
         height_px: int = 360,
     ) -> None:
-        self.word_name, self.height, self.horizon = word, float(height), int(horizon)
+        if horizon < 2:
+            raise ValueError(f"horizon must be at least 2, got {horizon}")
+        for name, value in (("arm_stiffness", arm_stiffness), ("normal_stiffness", normal_stiffness)):
+            finite_float(name, value, minimum=0.0, strict=True)
+        for name, value in (("press_depth", press_depth), ("action_scale", action_scale), ("lift_penalty", lift_penalty)):
+            finite_float(name, value, minimum=0.0)
+        check_render_args(render_mode, self.metadata["render_modes"], width, height_px, height_name="height_px")
+        self.word_name, self.height, self.horizon = word, finite_float("height", height), int(horizon)
         self.press_depth, self.action_scale, self.lift_penalty = float(press_depth), float(action_scale), float(lift_penalty)
         self.arm_stiffness, self.normal_stiffness = float(arm_stiffness), float(normal_stiffness)
         self.grasp_stiffness, self.grasp_rot_stiffness = float(grasp_stiffness), float(grasp_rot_stiffness)
@@ -193,13 +203,18 @@ class KukaAllegroWritingEnv(MujocoEnv):
     def _parse_tilt(tilt: dict[str, Any] | None) -> tuple[float, float, np.ndarray] | None:
         if tilt is None:
             return None
+        if not isinstance(tilt, dict):
+            raise ValueError(f"tilt must be None or a dict with keys amplitude_deg, period, axis, got {tilt!r}")
         unknown = set(tilt) - {"amplitude_deg", "period", "axis"}
         if unknown:
             raise ValueError(f"unknown tilt key(s) {sorted(unknown)}; allowed: amplitude_deg, period, axis")
-        amp, period = float(tilt.get("amplitude_deg", 10.0)), float(tilt.get("period", 4.0))
+        amp = finite_float("tilt amplitude_deg", tilt.get("amplitude_deg", 10.0))
+        period = finite_float("tilt period", tilt.get("period", 4.0))
         axis = np.asarray(tilt.get("axis", [1.0, 0.0, 0.0]), dtype=np.float64)
-        if not (np.isfinite(amp) and np.isfinite(period) and period > 0 and axis.shape == (3,) and np.linalg.norm(axis) > 0):
-            raise ValueError("tilt needs a finite amplitude_deg, a positive period and a non-zero 3-vector axis")
+        if not (np.isfinite(amp) and np.isfinite(period) and period > 0 and axis.shape == (3,)
+                and np.all(np.isfinite(axis)) and np.linalg.norm(axis) > 0):
+            raise ValueError(f"tilt needs a finite amplitude_deg, a positive period and a finite non-zero 3-vector axis, "
+                             f"got {tilt!r}")
         return np.deg2rad(amp), period, axis / np.linalg.norm(axis)
 
     @staticmethod
@@ -223,9 +238,13 @@ class KukaAllegroWritingEnv(MujocoEnv):
 
     def _word_board(self, k: int | np.ndarray) -> np.ndarray:
         """The word point(s) at step(s) ``k`` (linear interpolation along the path's samples)."""
-        s = np.clip(np.asarray(k, dtype=np.float64) / self.horizon, 0.0, 1.0) * (len(self._word) - 1)
-        grid = np.arange(len(self._word))
-        return np.stack([np.interp(s, grid, self._word[:, j]) for j in range(2)], axis=-1)
+        return self._word_point(self._word, k)
+
+    def _word_point(self, word: np.ndarray, k: int | np.ndarray) -> np.ndarray:
+        """The point(s) of the word path ``word`` at step(s) ``k``."""
+        s = np.clip(np.asarray(k, dtype=np.float64) / self.horizon, 0.0, 1.0) * (len(word) - 1)
+        grid = np.arange(len(word))
+        return np.stack([np.interp(s, grid, word[:, j]) for j in range(2)], axis=-1)
 
     def _word_world(self, k: int) -> np.ndarray:
         p = self._word_board(k)
@@ -260,6 +279,13 @@ class KukaAllegroWritingEnv(MujocoEnv):
             J = np.vstack([jp, jr])[:, self._arm_vadr]
             e = np.concatenate([err_p, err_r])
             q = q + J.T @ np.linalg.solve(J @ J.T + 1e-6 * np.eye(6), e)
+        d.qpos[self._arm_qadr] = q
+        mujoco.mj_kinematics(m, d)
+        residual = max(np.linalg.norm(target - d.site_xpos[site]),
+                       np.linalg.norm(_rotvec(self._R_palm_nominal @ d.xmat[palm].reshape(3, 3).T)))
+        if residual > 1e-5:
+            raise ValueError(f"the word start {target} is out of reach of the arm (IK residual {residual:.2e}); "
+                             f"use a smaller word height")
         return q
 
     # ------------------------------------------------------------------ simulation
@@ -312,17 +338,22 @@ class KukaAllegroWritingEnv(MujocoEnv):
         raise RuntimeError("KukaAllegroWritingEnv resets through reset(seed, options)")
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        super(MujocoEnv, self).reset(seed=seed)
-        options = dict(options or {})
+        options = reset_options(options)
         unknown = set(options) - {"word", "height", "tilt"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: word, height, tilt")
-        if "tilt" in options:
-            self._tilt = self._parse_tilt(options["tilt"])
-        if "word" in options or "height" in options:
-            self.word_name, self.height = options.get("word", self.word_name), float(options.get("height", self.height))
-            self._word = self._word_path(self.word_name, self.height)
-            self._q_start = self._solve_ik(self._word_world(0))
+        # check every option before anything is changed: a rejected reset leaves the env as it was
+        tilt = self._parse_tilt(options["tilt"]) if "tilt" in options else self._tilt
+        new_word = "word" in options or "height" in options
+        if new_word:
+            word_name = options.get("word", self.word_name)
+            height = finite_float("height", options.get("height", self.height))
+            word = self._word_path(word_name, height)
+            q_start = self._solve_ik(self._board_pos0 + self._board_R0 @ np.array([*self._word_point(word, 0), 0.0]))
+        super(MujocoEnv, self).reset(seed=seed)
+        self._tilt = tilt
+        if new_word:
+            self.word_name, self.height, self._word, self._q_start = word_name, height, word, q_start
         mujoco.mj_resetData(self.model, self.data)
         q_hand = am.reference_qpos()
         self.data.qpos[self._arm_qadr] = self._q_start
@@ -365,6 +396,12 @@ class KukaAllegroWritingEnv(MujocoEnv):
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), not finite, self._t >= self.horizon and finite, info
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode (pass render_mode='rgb_array')")
+            return None
+        return super().render()
 
     def do_simulation(self, ctrl, n_frames) -> None:
         self._step_mujoco_simulation(np.asarray(ctrl, dtype=np.float64), n_frames)

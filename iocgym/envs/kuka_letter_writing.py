@@ -9,12 +9,14 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from typing import Any, Sequence
 
+import gymnasium
 import mujoco
 import numpy as np
 from gymnasium import utils
 from gymnasium.envs.mujoco import MujocoEnv
 from gymnasium.spaces import Box
 
+from iocgym.envs._checks import check_render_args, finite_float, reset_options
 from iocgym.envs.controllers import MujocoCartesianImpedance, OperationalSpaceImpedance
 from iocgym.envs.kuka_model import ROBOTS, asset_path
 from iocgym.envs.letters import SOURCES, letter_path
@@ -207,7 +209,8 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     * v0: initial version (iocgym 0.1). Since then (development, before any release): the joint
       damping is compensated in the impedance modes (``joint_damping_compensation=False``
       restores the first dynamics); a faster step (same physics and observations to ~1e-11,
-      scalar code instead of small numpy arrays).
+      scalar code instead of small numpy arrays). Stricter argument checks (valid input behaves as
+      before): a rejected reset option leaves the task unchanged, ``step`` after phase 1 raises.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
@@ -282,9 +285,19 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         if not (0 <= f_lo <= f_hi < np.inf) or f_lo != 0.0:
             raise ValueError(f"normal_force_range must be (0, f_max) with f_max >= 0, got {normal_force_range}")
         for name, value in (("duration", duration), ("scale", scale), ("workspace_half_size", workspace_half_size),
-                            ("lift_timeout", lift_timeout), ("max_reference_speed", max_reference_speed)):
+                            ("lift_timeout", lift_timeout), ("max_reference_speed", max_reference_speed),
+                            ("max_reference_acceleration", max_reference_acceleration),
+                            ("cartesian_normal_stiffness", cartesian_normal_stiffness)):
             if not np.isfinite(value) or value <= 0:
                 raise ValueError(f"{name} must be a positive number, got {value}")
+        for name, value in (("tracking_weight", tracking_weight), ("lift_weight", lift_weight),
+                            ("effort_weight", effort_weight), ("cartesian_normal_force", cartesian_normal_force),
+                            ("board_friction", board_friction), ("reset_noise_scale", reset_noise_scale)):
+            finite_float(name, value, minimum=0.0)
+        k_cart = np.asarray(cartesian_stiffness, dtype=np.float64)
+        if k_cart.shape != (2,) or not np.all(np.isfinite(k_cart)) or np.any(k_cart <= 0):
+            raise ValueError(f"cartesian_stiffness must be two positive finite stiffnesses (N/m), got {cartesian_stiffness!r}")
+        check_render_args(kwargs.get("render_mode"), self.metadata["render_modes"], width, height)
         if int(frame_skip) != frame_skip or frame_skip < 1:
             raise ValueError(f"frame_skip must be a positive integer, got {frame_skip}")
         if n_lookahead < 0 or lookahead_stride < 1:
@@ -452,11 +465,14 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         return np.clip(out, -1.0, 1.0).astype(np.float32)
 
     # ------------------------------------------------------------------ task set-up
-    def _parse_pushes(self, pushes: Any) -> list[dict[str, Any]]:
+    def _parse_pushes(self, pushes: Any, target: np.ndarray) -> list[dict[str, Any]]:
+        """The scheduled pushes of the ``perturbation`` option for the target path ``target``."""
         if pushes is None:
             return []
         if isinstance(pushes, dict):
             pushes = [pushes]
+        if not isinstance(pushes, (list, tuple)):
+            raise ValueError(f"perturbation must be a dict or a list of dicts, got {type(pushes).__name__} {pushes!r}")
         out = []
         for i, p in enumerate(pushes):
             if not isinstance(p, dict):
@@ -481,7 +497,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
                     raise ValueError(f"perturbation {i}: unknown direction {direction!r}; allowed: {PUSH_DIRECTIONS}")
                 if force.ndim != 0:
                     raise ValueError(f"perturbation {i}: with a direction, force is a scalar magnitude in N")
-                tangent = self._target[min(k0 + 1, self.n_steps)] - self._target[max(k0 - 1, 0)]
+                tangent = target[min(k0 + 1, self.n_steps)] - target[max(k0 - 1, 0)]
                 nrm = np.linalg.norm(tangent)
                 tangent = tangent / nrm if nrm > 1e-12 else np.array([1.0, 0.0])
                 d2 = tangent if direction == "tangential" else np.array([-tangent[1], tangent[0]])
@@ -497,10 +513,11 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         return out
 
     def _set_task(self, task: dict[str, Any], perturbation: Any, board: Any, board_tilt: Any) -> None:
+        """Check all task options, then set them (a rejected option leaves the previous task)."""
         source = task["source"]
         if source not in SOURCES:
             raise ValueError(f"unknown source {source!r}; allowed: {SOURCES}")
-        scale = float(task["scale"])
+        scale = finite_float("scale", task["scale"])
         key = (str(task["letter"]), source, scale)
         cached = self._path_cache.get(key)
         if cached is None:  # letter look-up and resampling are done once per task, not at every reset
@@ -511,10 +528,6 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
             # row t: the next n_lookahead target points seen from step t (observation entries 22-...)
             look = ext[np.arange(n_rows)[:, None] + self._look_idx[None, :]].reshape(n_rows, 2 * self.n_lookahead)
             cached = self._path_cache[key] = (path, ext, look, [tuple(r) for r in path.tolist()])
-        self._letter = str(task["letter"])
-        self._source = source
-        self._scale = scale
-        self._target, self._target_ext, self._look_table, self._target_rows = cached
         pos, R = self._board_pos_preset.copy(), self._board_R_preset.copy()
         if board is not None:
             if not isinstance(board, dict) or set(board) - {"position", "rpy"}:
@@ -528,18 +541,25 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
                 R = _rpy_matrix(rpy) @ R
             if pos.shape != (3,) or not np.all(np.isfinite(pos)):
                 raise ValueError(f"board position must be 3 finite numbers, got {board.get('position')}")
-        self._board_pos0, self._board_R0 = pos, R
-        self._tilt = None
+        tilt = None
         if board_tilt is not None:
             if not isinstance(board_tilt, dict) or set(board_tilt) - {"amplitude", "period", "axis"}:
                 raise ValueError("board_tilt must be a dict with keys amplitude (rad), period (s), axis (3,)")
-            amp = float(board_tilt.get("amplitude", 0.0))
-            period = float(board_tilt.get("period", 2.0))
+            amp = finite_float("board_tilt amplitude", board_tilt.get("amplitude", 0.0))
+            period = finite_float("board_tilt period", board_tilt.get("period", 2.0))
             axis = np.asarray(board_tilt.get("axis", (1.0, 0.0, 0.0)), dtype=np.float64)
-            if not (np.isfinite(amp) and np.isfinite(period) and period > 0 and axis.shape == (3,) and np.linalg.norm(axis) > 0):
-                raise ValueError(f"board_tilt needs a finite amplitude, a period > 0 and a non-zero axis, got {board_tilt}")
-            self._tilt = (amp, period, axis / np.linalg.norm(axis))
-        self._pushes = self._parse_pushes(perturbation)
+            if not (period > 0 and axis.shape == (3,) and np.all(np.isfinite(axis)) and np.linalg.norm(axis) > 0):
+                raise ValueError(f"board_tilt needs a finite amplitude, a period > 0 and a finite non-zero axis (3,), "
+                                 f"got {board_tilt}")
+            tilt = (amp, period, axis / np.linalg.norm(axis))
+        pushes = self._parse_pushes(perturbation, cached[0])
+        self._letter = str(task["letter"])
+        self._source = source
+        self._scale = scale
+        self._target, self._target_ext, self._look_table, self._target_rows = cached
+        self._board_pos0, self._board_R0 = pos, R
+        self._tilt = tilt
+        self._pushes = pushes
 
     def _board_pose(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         if self._tilt is None:
@@ -589,7 +609,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
 
     # ------------------------------------------------------------------ gymnasium API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        options = dict(options or {})
+        options = reset_options(options)
         unknown = set(options) - {"letter", "source", "scale", "perturbation", "board", "board_tilt"}
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: letter, source, scale, perturbation, board, board_tilt")
@@ -661,6 +681,8 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     def step(self, action: np.ndarray):
         # Scalar code for the 2-7 action entries and 3-vectors: numpy's per-call overhead on tiny
         # arrays is what an env step of this size spends its time on (see iocgym bench env-speed).
+        if self._t >= self.n_steps:
+            raise RuntimeError("the episode is over (phase 1 reached); call reset()")
         a = action
         if type(a) is not np.ndarray or a.dtype.char not in "fd":
             a = np.asarray(action, dtype=np.float64)
@@ -798,6 +820,12 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, False, info
+
+    def render(self):
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() called without a render_mode (pass render_mode='rgb_array')")
+            return None
+        return super().render()
 
     def _get_reset_info(self) -> dict[str, Any]:
         return {

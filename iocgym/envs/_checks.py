@@ -1,0 +1,41 @@
+"""Argument checks shared by the iocgym environments (each raises a ``ValueError`` that names the
+argument, what it got and what is allowed)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from numbers import Integral
+from typing import Any
+
+
+def finite_float(name: str, value: Any, minimum: float | None = None, strict: bool = False) -> float:
+    """``float(value)`` if it is a finite number (``>= minimum``, or ``> minimum`` with ``strict``),
+    else a ``ValueError`` such as ``"scale must be a finite number > 0, got None"``."""
+    bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        x = math.nan
+    if not math.isfinite(x) or (minimum is not None and (x <= minimum if strict else x < minimum)):
+        raise ValueError(f"{name} must be a finite number{bound}, got {value!r}")
+    return x
+
+
+def reset_options(options: Any) -> dict[str, Any]:
+    """A copy of ``reset``'s ``options`` (``None``: no options); anything but a dict is a ``ValueError``."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise ValueError(f"options must be a dict (or None), got {type(options).__name__} {options!r}")
+    return dict(options)
+
+
+def check_render_args(render_mode: str | None, render_modes: Sequence[str], width: Any, height: Any,
+                      height_name: str = "height") -> None:
+    """``render_mode`` is None or one of ``render_modes``; the frame size is positive whole pixels."""
+    if render_mode is not None and render_mode not in render_modes:
+        raise ValueError(f"render_mode must be one of {list(render_modes)} or None, got {render_mode!r}")
+    for name, v in (("width", width), (height_name, height)):
+        if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
+            raise ValueError(f"{name} must be a whole number of pixels >= 1, got {v!r}")
