@@ -194,3 +194,24 @@ def test_analyze_a_database_filled_by_scripted_participants(tmp_path, capsys, uj
     assert main(["study", "analyze", str(tmp_path / "missing.sqlite")]) == 2
     assert "no studio database" in capsys.readouterr().err
     assert main(["study", "analyze", str(tmp_path / "chance.sqlite"), "--study", "99"]) == 2
+
+
+def test_a_file_that_is_no_studio_database_is_refused_and_left_alone(tmp_path, capsys):
+    import sqlite3
+
+    corrupt = tmp_path / "corrupt.sqlite"
+    corrupt.write_bytes(b"not a database at all")
+    other = tmp_path / "other.sqlite"
+    con = sqlite3.connect(other)
+    con.execute("CREATE TABLE notes (body TEXT)")
+    con.commit()
+    con.close()
+    before = {p: p.read_bytes() for p in (corrupt, other)}
+    with pytest.raises(ValueError, match="is not an SQLite database"):
+        StudioDB(corrupt)
+    with pytest.raises(ValueError, match=r"of something else \(tables \['notes'\]\)"):
+        StudioDB(other)
+    assert main(["study", "analyze", str(corrupt)]) == 2
+    assert "is not an SQLite database" in capsys.readouterr().err
+    assert {p: p.read_bytes() for p in (corrupt, other)} == before  # no WAL switch, no studio tables
+    assert sorted(q.name for q in tmp_path.iterdir()) == ["corrupt.sqlite", "other.sqlite"]

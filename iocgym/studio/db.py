@@ -109,16 +109,43 @@ def transaction(con: sqlite3.Connection, immediate: bool = True) -> Iterator[sql
         con.execute("COMMIT")
 
 
+def _check_studio_file(path: Path) -> None:
+    """Refuse, before anything writes to it, a file that is not a studio database.
+
+    An empty or missing file becomes one; an existing file is read (read-only) first, so a
+    corrupt file or another application's SQLite database gets a ValueError and is left as it was
+    (opening it for the studio would switch it to WAL and add the studio's tables).
+    """
+    if not path.is_file() or path.stat().st_size == 0:
+        return
+    try:
+        con = sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+        try:
+            tables = {row[0] for row in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        finally:
+            con.close()
+    except sqlite3.DatabaseError as exc:
+        raise ValueError(f"{path} is not an SQLite database ({exc}); nothing was changed") from None
+    if tables and "meta" not in tables:
+        raise ValueError(f"{path} is an SQLite database of something else (tables {sorted(tables)}), not a studio "
+                         "database; nothing was changed")
+
+
 class StudioDB:
     """The studio database at ``path`` (created with its schema on first use).
 
     Every thread gets its own connection, so one instance is shared by all server threads.
+
+    Raises:
+        ValueError: ``path`` exists but is not a studio database (corrupt, or another
+            application's SQLite file); the file is not touched.
     """
 
     def __init__(self, path: str | Path | None = None) -> None:
         self.path = Path(path) if path is not None else default_db_path()
         if str(self.path) == ":memory:":
             raise ValueError("the studio database must be a file (WAL needs one), not ':memory:'")
+        _check_studio_file(self.path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._local = threading.local()
         self._cons: list[sqlite3.Connection] = []
