@@ -351,3 +351,49 @@ def test_cli_generate_prints_throughput_and_reuses_the_cache(uji_v1_dir, tmp_pat
     assert "reused the cache" in capsys.readouterr().out
     assert main(["data", "generate", "image-motion", "--n-per-char", "0"]) == 2
     assert "--n-per-char" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated", "nan"])
+def test_corrupt_cache_next_to_a_valid_manifest_is_regenerated(uji_v1_dir, tmp_path, monkeypatch, damage):
+    kw = dict(n_per_char=1, chars="o", seed=0, data_home=tmp_path, uji_root=uji_v1_dir)
+    first = im.load_image_motion(**kw)
+    path = im.cache_path(1, "o", 0, tmp_path)
+    if damage == "garbage":
+        path.write_bytes(b"PK\x03\x04garbage")
+    elif damage == "truncated":
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) // 2])
+    else:
+        motions = first.motions.copy()
+        motions[0, 0] = np.nan  # written around the constructor check, as a damaged file would be
+        np.savez(path, images=first.images, motions=motions, labels=first.labels, writers=first.writers,
+                 groups=first.groups, paths=first.paths)
+    calls = []
+    real = im.build_image_motion
+    monkeypatch.setattr(im, "build_image_motion", lambda *a, **k: calls.append(1) or real(*a, **k))
+    again = im.load_image_motion(**kw)
+    assert calls == [1] and again.meta["from_cache"] is False
+    np.testing.assert_array_equal(again.motions, first.motions)
+    third = im.load_image_motion(**kw)  # the regenerated cache is valid again
+    assert calls == [1] and third.meta["from_cache"] is True
+
+
+def test_non_object_manifest_is_treated_as_stale(uji_v1_dir, tmp_path):
+    kw = dict(n_per_char=1, chars="o", seed=0, data_home=tmp_path, uji_root=uji_v1_dir)
+    im.load_image_motion(**kw)
+    im.cache_path(1, "o", 0, tmp_path).with_suffix(".json").write_text("[1, 2]")
+    assert im.load_image_motion(**kw).meta["from_cache"] is False
+
+
+def test_pairs_reject_non_finite_images_and_motions():
+    rng = np.random.default_rng(0)
+    args = [rng.random((2, 28, 28)), rng.normal(size=(2, 147)), ["a", "b"], ["w", "w"], [0, 1], np.zeros((2, 5, 2))]
+    assert len(im.ImageMotionPairs(*args)) == 2
+    bad = list(args)
+    bad[0] = np.full((2, 28, 28), np.nan)
+    with pytest.raises(ValueError, match="images contain NaN or inf"):
+        im.ImageMotionPairs(*bad)
+    bad = list(args)
+    bad[1] = np.full((2, 147), np.inf)
+    with pytest.raises(ValueError, match="motions contain NaN or inf"):
+        im.ImageMotionPairs(*bad)

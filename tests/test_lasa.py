@@ -29,3 +29,9 @@ def test_short_names_and_alignment():
 def test_unknown_shape_lists_what_exists():
     with pytest.raises(ValueError, match="available: .*GShape"):
         load_lasa("Omega")
+
+
+@pytest.mark.parametrize("name", [None, 7, b"GShape", ["G"]])
+def test_non_string_shape_name_is_a_clear_error(name):
+    with pytest.raises(ValueError, match="must be a LASA shape name"):
+        load_lasa(name)

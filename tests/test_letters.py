@@ -60,3 +60,16 @@ def test_resample_strokes_fixed_length(uji_v1_dir):
     for s in out:
         seg = np.linalg.norm(np.diff(s, axis=0), axis=1)
         assert seg.std() / seg.mean() < 0.15
+
+
+@pytest.mark.parametrize("size", [0, -1.0, np.nan, np.inf, "1", None, True])
+def test_normalize_size_must_be_finite_and_positive(size):
+    with pytest.raises(ValueError, match="size must be a finite number > 0"):
+        normalize_character([np.array([[0.0, 0.0], [1.0, 1.0]])], size=size)
+
+
+def test_normalize_accepts_numpy_and_int_sizes():
+    s = [np.array([[0.0, 0.0], [1.0, 2.0]])]
+    ref = normalize_character(s, size=2.0)
+    for size in (2, np.float64(2.0), np.int64(2), np.float32(2.0)):
+        np.testing.assert_array_equal(normalize_character(s, size=size)[0], ref[0])

@@ -158,3 +158,19 @@ def test_bad_input():
         impedance_gains(-np.eye(2)[None], 0.1)
     with pytest.raises(ValueError, match="shape"):
         impedance_gains(np.eye(2), 0.1)
+
+
+@pytest.mark.parametrize("horizon", [2.7, None, "5", np.nan, True])
+def test_lqr_horizon_must_be_an_integer(horizon):
+    A, B = point_mass_dynamics(0.1, 1)
+    with pytest.raises(ValueError, match="horizon must be an integer"):
+        lqr(A, B, np.eye(2), np.eye(1), horizon)
+
+
+def test_lqr_accepts_whole_number_horizons():
+    A, B = point_mass_dynamics(0.1, 1)
+    ref = lqr(A, B, np.eye(2), np.eye(1), 5)
+    for horizon in (5.0, np.int64(5), np.float64(5.0)):
+        np.testing.assert_array_equal(lqr(A, B, np.eye(2), np.eye(1), horizon).K, ref.K)
+    with pytest.raises(ValueError, match=">= 1"):
+        lqr(A, B, np.eye(2), np.eye(1), 0)

@@ -76,3 +76,21 @@ def test_layout_options_and_errors():
         md.demonstrate(L, 3)
     with pytest.raises(ValueError, match="n_per_mode"):
         md.mail_delivery_demonstrations(n_per_mode=0)
+
+
+@pytest.mark.parametrize("mode", [1.0, np.float64(2.0), "1", None])
+def test_demonstrate_mode_must_be_an_integer(mode):
+    with pytest.raises(ValueError, match="mode must be the integer 0, 1 or 2"):
+        md.demonstrate(md.sample_layout(0), mode, 0)
+
+
+def test_demonstrate_accepts_numpy_integer_modes():
+    L = md.sample_layout(0)
+    a, b = md.demonstrate(L, 1, 0), md.demonstrate(L, np.int64(1), 0)
+    np.testing.assert_array_equal(a.pos, b.pos)
+
+
+@pytest.mark.parametrize("shape", [(3, 4), (6, 2), (12,), (2, 2, 3)])
+def test_visited_areas_needs_n_by_3_positions(shape):
+    with pytest.raises(ValueError, match=r"mail_positions must have shape \(n, 3\)"):
+        md.visited_areas(np.zeros(shape), np.ones(4, bool), md.sample_layout(0))

@@ -88,3 +88,114 @@ def test_character_rejects_bad_strokes():
         Character("a", "w01", 1, [])
     with pytest.raises(ValueError, match="NaN"):
         Character("a", "w01", 1, [np.array([[0.0, np.inf]])])
+
+
+def test_resample_keeps_per_demonstration_extras_and_drops_per_step_ones():
+    traj, _ = _circle(n_demo=3, t=20)
+    traj = Trajectories(states=traj.states, labels=traj.labels, dt=0.1,
+                        extras={"speed": np.array([1.0, 2.0, 3.0]), "goal": np.arange(6.0).reshape(3, 2),
+                                "layout": np.ones((3, 4, 2)), "vel": traj.states * 2, "t": np.ones((3, 20))})
+    for by in ("phase", "arclength"):
+        out = traj.resample(30, by=by)
+        assert sorted(out.extras) == ["goal", "layout", "speed"]
+        for key in ("speed", "goal", "layout"):
+            np.testing.assert_array_equal(out.extras[key], traj.extras[key])
+            assert out.extras[key].dtype == traj.extras[key].dtype
+        np.testing.assert_array_equal(out.labels["id"], [0, 1, 2])
+        assert out.actions is None
+
+
+def test_resample_states_are_unchanged_by_the_extras_fix():
+    traj, _ = _circle(n_demo=2, t=25)
+    with_extras = Trajectories(states=traj.states, extras={"k": np.array([4, 5]), "v": traj.states.copy()})
+    np.testing.assert_array_equal(with_extras.resample(40).states, traj.resample(40).states)
+
+
+def test_resample_lasa_keeps_its_non_per_step_extras():
+    from iocgym.datasets import load_lasa
+
+    g = load_lasa("G")
+    out = g.resample(100)
+    assert sorted(out.extras) == ["dt"]  # vel, acc and t are per step (7, 1000, ...)
+    np.testing.assert_array_equal(out.extras["dt"], g.extras["dt"])
+    np.testing.assert_array_equal(out.labels["shape"], g.labels["shape"])
+    assert out.states.shape == (7, 100, 2)
+
+
+@pytest.mark.parametrize(
+    "phase, message",
+    [
+        (np.linspace(0.2, 0.8, 5), r"must span \[0, 1\]"),
+        (np.linspace(0.0, 0.5, 5), r"must span \[0, 1\]"),
+        (np.linspace(0.5, 1.0, 5), r"must span \[0, 1\]"),
+        (np.zeros(5), "two distinct phase values"),
+        (np.full(5, 0.5), "two distinct phase values"),
+    ],
+)
+def test_resample_by_phase_refuses_to_extrapolate(phase, message):
+    traj = Trajectories(np.random.default_rng(0).normal(size=(3, 5, 2)), phase=phase)
+    with pytest.raises(ValueError, match=message):
+        traj.resample(9)
+    assert traj.resample(9, by="arclength").horizon == 9  # the phase plays no part there
+
+
+def test_resample_single_step_and_horizon_type():
+    one = Trajectories(np.zeros((2, 1, 2)))
+    with pytest.raises(ValueError, match="two distinct phase values"):
+        one.resample(5)
+    traj, _ = _circle()
+    for bad in (10.0, None, "10", True):
+        with pytest.raises(ValueError, match="horizon must be an integer"):
+            traj.resample(bad)
+    with pytest.raises(ValueError, match="at least 2"):
+        traj.resample(1)
+    assert traj.resample(np.int64(7)).horizon == 7
+
+
+def test_save_appends_npz_like_numpy(tmp_path):
+    traj, _ = _circle()
+    other = tmp_path / "tr.npz"
+    other.write_bytes(b"someone else's file")
+    path = traj.save(tmp_path / "tr.v1")
+    assert path == tmp_path / "tr.v1.npz" and path.is_file()
+    assert other.read_bytes() == b"someone else's file"
+    np.testing.assert_array_equal(Trajectories.load(tmp_path / "tr.v1").states, traj.states)
+    np.testing.assert_array_equal(Trajectories.load(path).states, traj.states)
+    assert traj.save(tmp_path / "plain") == tmp_path / "plain.npz"
+    np.testing.assert_array_equal(Trajectories.load(tmp_path / "plain").states, traj.states)
+    with pytest.raises(FileNotFoundError):
+        Trajectories.load(tmp_path / "missing")
+
+
+def test_save_refuses_object_arrays_before_writing(tmp_path):
+    traj, _ = _circle()
+    bad = Trajectories(traj.states, labels={"o": np.array([1, "a", None], dtype=object)})
+    with pytest.raises(ValueError, match=r"labels\['o'\] is an object array"):
+        bad.save(tmp_path / "obj.npz")
+    bad = Trajectories(traj.states, extras={"o": np.array([{}, {}, {}], dtype=object)})
+    with pytest.raises(ValueError, match=r"extras\['o'\] is an object array"):
+        bad.save(tmp_path / "obj.npz")
+    assert not list(tmp_path.iterdir())
+    ok = Trajectories(traj.states, labels={"c": np.array(["a", "bb", "c"])})
+    np.testing.assert_array_equal(Trajectories.load(ok.save(tmp_path / "ok.npz")).labels["c"], ["a", "bb", "c"])
+
+
+def test_constructor_and_helpers_give_clear_errors():
+    states = np.zeros((3, 4, 2))
+    with pytest.raises(ValueError, match="states is required"):
+        Trajectories(None)
+    with pytest.raises(ValueError, match="dt must be a positive finite number"):
+        Trajectories(states, dt="0.1")
+    assert Trajectories(states, dt=np.float32(0.5)).dt == np.float32(0.5)
+    with pytest.raises(ValueError, match="at least one point"):
+        resample_curve(np.zeros((0, 2)), 5)
+    with pytest.raises(ValueError, match="n must be an integer"):
+        resample_curve(np.zeros((3, 2)), 2.5)
+    with pytest.raises(ValueError, match="n must be an integer"):
+        resample_curve(np.zeros((3, 2)), 10.0)
+    traj, _ = _circle(n_demo=4)
+    with pytest.raises(ValueError, match=r"boolean mask must have shape \(4,\)"):
+        traj.subset(np.array([True, False]))
+    np.testing.assert_array_equal(traj.subset(np.array([True, False, True, False])).labels["id"], [0, 2])
+    np.testing.assert_array_equal(traj.subset([3, 1]).labels["id"], [3, 1])
+    np.testing.assert_array_equal(traj.subset(slice(1, 3)).labels["id"], [1, 2])

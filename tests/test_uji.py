@@ -92,3 +92,57 @@ def test_unknown_letter_and_writer_list_what_exists(uji_v1_dir):
 def test_missing_files_say_how_to_get_them(tmp_path):
     with pytest.raises(FileNotFoundError, match="iocgym data download uji --version 1"):
         load_uji(1, root=tmp_path)
+
+
+def _v1_lines(uji_v1_dir):
+    return (uji_v1_dir / "UJIpenchars-w01").read_text().splitlines()
+
+
+def test_v1_file_cut_at_a_segment_boundary_is_reported(uji_v1_dir, tmp_path):
+    lines = _v1_lines(uji_v1_dir)
+    seg = [i for i, l in enumerate(lines) if l.startswith(".SEGMENT")]
+    cut = tmp_path / "UJIpenchars-w01"
+    cut.write_text("\n".join(lines[: seg[100]]) + "\n")  # 100 whole characters, then nothing
+    with pytest.raises(ValueError, match=r"UJIpenchars-w01: 100 segments, but its \.LEXICON of 62 labels implies 124"):
+        parse_v1(cut)
+
+
+@pytest.mark.parametrize("keep", ["nothing", "header"])
+def test_empty_or_header_only_v1_file_is_reported(uji_v1_dir, tmp_path, keep):
+    lines = _v1_lines(uji_v1_dir)
+    first = next(i for i, l in enumerate(lines) if l.startswith(".SEGMENT"))
+    bad = tmp_path / "UJIpenchars-w01"
+    bad.write_text("" if keep == "nothing" else "\n".join(lines[:first]) + "\n")
+    with pytest.raises(ValueError, match="UJIpenchars-w01: no .SEGMENT line"):
+        parse_v1(bad)
+
+
+def test_v1_file_with_a_broken_folder_copy_does_not_lose_a_writer(uji_v1_dir, tmp_path):
+    import shutil
+
+    for name in sorted(p.name for p in uji_v1_dir.glob("UJIpenchars-w*")):
+        shutil.copyfile(uji_v1_dir / name, tmp_path / name)
+    (tmp_path / "UJIpenchars-w05").write_text("")
+    with pytest.raises(ValueError, match="UJIpenchars-w05"):
+        load_uji(1, root=tmp_path)
+
+
+def test_v1_segment_order_and_lexicon_are_checked(uji_v1_dir, tmp_path):
+    lines = _v1_lines(uji_v1_dir)
+    bad = tmp_path / "UJIpenchars-w01"
+    bad.write_text("\n".join(l for l in lines if not l.startswith(".LEXICON")))
+    with pytest.raises(ValueError, match="UJIpenchars-w01: no .LEXICON line"):
+        parse_v1(bad)
+    seg = [i for i, l in enumerate(lines) if l.startswith(".SEGMENT")]
+    relabelled = list(lines)
+    relabelled[seg[3]] = relabelled[seg[3]].replace('"d"', '"x"')
+    bad.write_text("\n".join(relabelled))
+    with pytest.raises(ValueError, match=rf"UJIpenchars-w01, line {seg[3] + 1}: segment 3 is labelled 'x'"):
+        parse_v1(bad)
+
+
+def test_intact_v1_file_parses_two_sessions_in_lexicon_order(uji_v1_dir):
+    chars = parse_v1(uji_v1_dir / "UJIpenchars-w01")
+    assert len(chars) == 124
+    assert [c.session for c in chars] == [1] * 62 + [2] * 62
+    assert [c.label for c in chars[:62]] == [c.label for c in chars[62:]]

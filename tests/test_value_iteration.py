@@ -110,3 +110,61 @@ def test_bad_inputs():
         mdp.solve(np.zeros(4))
     with pytest.raises(ValueError):
         mdp.solve(np.array([0.0, np.inf, 0.0]))
+
+
+def test_grid_axis_node_count_must_be_an_integer():
+    with pytest.raises(ValueError, match="integer number of nodes"):
+        GridAxis(0.0, 1.0, 2.5)
+    with pytest.raises(ValueError, match="integer number of nodes"):
+        GridAxis(0.0, 1.0, "5")
+    with pytest.raises(ValueError, match="integer number of nodes"):
+        GridAxis(0.0, 1.0, np.nan)
+    with pytest.raises(ValueError, match="at least 2 nodes"):
+        GridAxis(0.0, 1.0, 1)
+    axis = GridAxis(0.0, 1.0, 5.0)  # a whole number is accepted, as an int
+    assert axis.n == 5 and type(axis.n) is int
+    np.testing.assert_array_equal(axis.nodes, GridAxis(0.0, 1.0, 5).nodes)
+    assert GridAxis(0.0, 1.0, np.int64(4), periodic=True) == GridAxis(0.0, 1.0, 4, periodic=True)
+
+
+@pytest.fixture(scope="module")
+def tiny_pendulum_expert():
+    from iocgym.datasets.pendulum import solve_pendulum
+
+    return solve_pendulum(n_angle=12, n_velocity=11, n_actions=3, tol=1e-5)
+
+
+def test_pendulum_demonstrations_accept_whole_number_floats(tiny_pendulum_expert):
+    from iocgym.datasets.pendulum import pendulum_demonstrations
+
+    ref = pendulum_demonstrations(6, 5, 4, expert=tiny_pendulum_expert, rng=0)
+    got = pendulum_demonstrations(6.0, np.float64(5.0), 4.0, expert=tiny_pendulum_expert, rng=0)
+    for a, b in zip(ref, got):
+        np.testing.assert_array_equal(a.states, b.states)
+        np.testing.assert_array_equal(a.actions, b.actions)
+    assert got[0].states.shape == (4, 6, 2) and got[1].states.shape == (2, 6, 2)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        (dict(n_demos=6.5), "n_demos must be an integer"),
+        (dict(n_demos=np.nan), "n_demos must be an integer"),
+        (dict(n_demos="6"), "n_demos must be an integer"),
+        (dict(n_steps=2.5), "n_steps must be an integer"),
+        (dict(n_train=None), "n_train must be an integer"),
+        (dict(sensor_noise=None), "sensor_noise must be a non-negative number"),
+        (dict(velocity_range=np.nan), "velocity_range must be a non-negative number"),
+        (dict(velocity_range="1"), "velocity_range must be a non-negative number"),
+    ],
+)
+def test_pendulum_demonstrations_validate_before_solving(monkeypatch, kwargs, message):
+    from iocgym.datasets import pendulum as pd
+
+    def no_solve(*a, **k):
+        raise AssertionError("solve_pendulum must not run for invalid arguments")
+
+    monkeypatch.setattr(pd, "solve_pendulum", no_solve)
+    args = {"n_demos": 6, "n_steps": 5, "n_train": 4, **kwargs}
+    with pytest.raises(ValueError, match=message):
+        pd.pendulum_demonstrations(**args)

@@ -46,12 +46,17 @@ def gaussian_entropy(cov: np.ndarray) -> np.ndarray:
 
 
 def gaussian_log_density(X: np.ndarray, mean: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """``log N(x; mean, cov)`` for ``(n, d)`` samples; ``mean`` may be ``(d,)`` or ``(n, d)``."""
+    """``log N(x; mean, cov)`` for ``(n, d)`` samples; ``mean`` may be ``(d,)`` or ``(n, d)``.
+
+    ``cov`` must be symmetric (up to ``1e-10`` of its largest entry) and positive definite.
+    """
     X = np.asarray(X, dtype=np.float64)
     if X.ndim != 2:
         raise ValueError(f"samples must have shape (n, d), got {X.shape}")
     d = X.shape[1]
     cov = _spd_check("cov", cov, d)
+    if np.abs(cov - cov.T).max(initial=0.0) > 1e-10 * np.abs(cov).max(initial=0.0):
+        raise ValueError("cov must be symmetric (the Cholesky factor would silently use only its lower triangle)")
     L = np.linalg.cholesky(cov)
     diff = X - np.asarray(mean, dtype=np.float64)
     z = np.linalg.solve(L, diff.T)

@@ -121,6 +121,9 @@ def lqr(
     Returns:
         :class:`LQRSolution`.
     """
+    if isinstance(horizon, (str, bytes, bool, np.bool_)) or np.ndim(horizon) != 0 \
+            or np.asarray(horizon).dtype.kind not in "iuf" or not np.isfinite(horizon) or int(horizon) != horizon:
+        raise ValueError(f"horizon must be an integer (the number of control steps), got {horizon!r}")
     T = int(horizon)
     if T < 1:
         raise ValueError(f"horizon must be >= 1, got {horizon!r}")

@@ -44,8 +44,14 @@ class GridAxis:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.low) and np.isfinite(self.high) and self.high > self.low):
             raise ValueError(f"a grid axis needs finite low < high, got [{self.low}, {self.high}]")
-        if int(self.n) != self.n or self.n < 2:
-            raise ValueError(f"a grid axis needs at least 2 nodes, got {self.n}")
+        n = self.n
+        if isinstance(n, (bool, np.bool_)) or np.asarray(n).ndim != 0 or np.asarray(n).dtype.kind not in "iuf" \
+                or not np.isfinite(n) or int(n) != n:
+            raise ValueError(f"a grid axis needs an integer number of nodes, got {n!r}")
+        if n < 2:
+            raise ValueError(f"a grid axis needs at least 2 nodes, got {n}")
+        if type(n) is not int:
+            object.__setattr__(self, "n", int(n))  # 5.0 or np.int64(5) -> 5, as linspace/arange need
 
     @property
     def nodes(self) -> np.ndarray:

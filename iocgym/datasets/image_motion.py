@@ -624,6 +624,9 @@ class ImageMotionPairs:
             raise ValueError(f"images must have shape (N, 28, 28), got {self.images.shape}")
         if self.motions.shape != (N, MOTION_DIM):
             raise ValueError(f"motions must have shape ({N}, {MOTION_DIM}), got {self.motions.shape}")
+        for name in ("images", "motions"):
+            if not np.all(np.isfinite(getattr(self, name))):
+                raise ValueError(f"{name} contain NaN or inf; only finite values are allowed")
         for name in ("labels", "writers", "groups", "augmented"):
             if getattr(self, name).shape != (N,):
                 raise ValueError(f"{name} must have shape ({N},), got {getattr(self, name).shape}")
@@ -945,11 +948,16 @@ def load_image_motion(
     if not refresh and path.is_file() and manifest_path.is_file():
         try:
             manifest = json.loads(manifest_path.read_text())
-        except json.JSONDecodeError:
+        except (OSError, ValueError):  # unreadable or not JSON (JSONDecodeError, UnicodeDecodeError)
+            manifest = {}
+        if not isinstance(manifest, dict):
             manifest = {}
         if manifest.get("generator_version") == GENERATOR_VERSION:
-            pairs = ImageMotionPairs.load(path)
-            if len(pairs) == manifest.get("n_pairs"):
+            try:
+                pairs = ImageMotionPairs.load(path)
+            except (OSError, ValueError):  # truncated / corrupt cache: like a missing one, generate again
+                pairs = None
+            if pairs is not None and len(pairs) == manifest.get("n_pairs"):
                 pairs.meta = {**manifest, "from_cache": True, "path": str(path)}
                 return pairs
     characters = load_uji(1, root=uji_root)

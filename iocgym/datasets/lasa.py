@@ -73,6 +73,8 @@ def load_lasa(name: str, align_end: bool = False) -> Trajectories:
         ``states`` = positions ``(7, 1000, 2)``, ``extras`` ``vel`` ``(7, 1000, 2)``, ``acc``,
         ``t`` ``(7, 1000)`` and ``dt`` ``(7,)``; ``labels["shape"]``; ``dt`` the mean step.
     """
+    if not isinstance(name, str):
+        raise ValueError(f"name must be a LASA shape name (a string such as 'GShape'), got {name!r}")
     names = lasa_names()
     lookup = {n.lower(): n for n in names}
     key = name.lower()

@@ -33,7 +33,11 @@ def normalize_character(strokes: Strokes, size: float = 1.0, keep_aspect: bool =
     With ``keep_aspect`` (default) both axes share one scale, chosen from the larger of the
     width and height so the character fits a ``size`` x ``size`` box; otherwise each axis is
     scaled to ``size`` independently. A character without extent (a dot) is only centred.
+    ``size`` must be a finite number > 0.
     """
+    if isinstance(size, (str, bytes, bool, np.bool_)) or np.ndim(size) != 0 \
+            or np.asarray(size).dtype.kind not in "iuf" or not (np.isfinite(size) and size > 0):
+        raise ValueError(f"size must be a finite number > 0, got {size!r}")
     strokes = _check_strokes(strokes)
     pts = np.concatenate(strokes)
     lo, hi = pts.min(axis=0), pts.max(axis=0)

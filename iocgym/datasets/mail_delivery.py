@@ -37,6 +37,7 @@ phase grid, task frames of the 6 AR tags, the mode as a label).
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -257,8 +258,8 @@ def demonstrate(
             of the dwells at the grasp and at the release.
         jitter, height_jitter: key point perturbations (m), uniform in +-value.
     """
-    if mode not in (0, 1, 2):
-        raise ValueError(f"mode must be 0, 1 or 2, got {mode!r}")
+    if not isinstance(mode, numbers.Integral) or mode not in (0, 1, 2):
+        raise ValueError(f"mode must be the integer 0, 1 or 2, got {mode!r}")
     for name, rngs in (("reach_time", reach_time), ("carry_time", carry_time), ("dwell_time", dwell_time)):
         if len(rngs) != 2 or not 0 < rngs[0] <= rngs[1]:
             raise ValueError(f"{name} must be a range (low, high) with 0 < low <= high, got {rngs!r}")
@@ -367,7 +368,9 @@ def visited_areas(mail_positions: np.ndarray, held: np.ndarray, layout: Layout) 
     :data:`VIA_RADIUS` of the area centre in the plane and its bottom is below :data:`VIA_HEIGHT`
     above the table. ``mail_positions (n, 3)`` are mail bottom positions, ``held (n,)`` bool.
     """
-    p = np.asarray(mail_positions, dtype=float).reshape(-1, 3)
+    p = np.asarray(mail_positions, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"mail_positions must have shape (n, 3), got {p.shape}")
     held = np.asarray(held, dtype=bool).reshape(-1)
     if len(held) != len(p):
         raise ValueError(f"held has {len(held)} entries, mail_positions {len(p)}")

@@ -9,6 +9,7 @@ the training states only.
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
 import numpy as np
@@ -71,14 +72,20 @@ def pendulum_demonstrations(
     the held-out ones are noise-free. ``extras["clean_states"]`` keeps the noise-free states of
     the training set; ``actions`` holds the expert torques.
     """
-    if int(n_demos) != n_demos or n_demos < 2:
+    n_demos = _whole("n_demos", n_demos)
+    if n_demos < 2:
         raise ValueError(f"n_demos must be an integer >= 2, got {n_demos}")
-    if int(n_train) != n_train or not 1 <= n_train < n_demos:
+    n_train = _whole("n_train", n_train)
+    if not 1 <= n_train < n_demos:
         raise ValueError(f"n_train must be between 1 and n_demos - 1 = {n_demos - 1}, got {n_train}")
-    if int(n_steps) != n_steps or n_steps < 1:
+    n_steps = _whole("n_steps", n_steps)
+    if n_steps < 1:
         raise ValueError(f"n_steps must be a positive integer, got {n_steps}")
-    if not (np.isfinite(sensor_noise) and sensor_noise >= 0):
-        raise ValueError(f"sensor_noise must be a non-negative number, got {sensor_noise}")
+    if not (_is_real(sensor_noise) and np.isfinite(sensor_noise) and sensor_noise >= 0):
+        raise ValueError(f"sensor_noise must be a non-negative number, got {sensor_noise!r}")
+    if velocity_range is not None and not (_is_real(velocity_range) and np.isfinite(velocity_range)
+                                           and velocity_range >= 0):
+        raise ValueError(f"velocity_range must be a non-negative number, got {velocity_range!r}")
     rng = np.random.default_rng(rng)
     expert = expert or solve_pendulum()
     model = expert.model
@@ -95,6 +102,23 @@ def pendulum_demonstrations(
     train = Trajectories(states=noisy, actions=actions[train_idx], extras={"clean_states": clean}, **common)
     test = Trajectories(states=states[test_idx], actions=actions[test_idx], **common)
     return train, test
+
+
+def _is_real(value) -> bool:
+    """A real number (Python, numpy scalar or 0-d array), not a bool, string or None."""
+    if value is None or isinstance(value, (str, bytes, bool, np.bool_)):
+        return False
+    arr = np.asarray(value)
+    return arr.ndim == 0 and arr.dtype.kind in "iuf"
+
+
+def _whole(name: str, value) -> int:
+    """An integer count, also given as a whole-number float (``6.0``); else a ValueError."""
+    if isinstance(value, numbers.Integral) and not isinstance(value, (bool, np.bool_)):
+        return int(value)
+    if _is_real(value) and np.isfinite(value) and float(value).is_integer():
+        return int(value)
+    raise ValueError(f"{name} must be an integer, got {value!r}")
 
 
 def wrapped_transitions(traj: Trajectories, max_jump: float = np.pi) -> tuple[np.ndarray, np.ndarray]:

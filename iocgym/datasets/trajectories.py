@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -15,7 +16,18 @@ from iocgym.datasets._home import save_npz_atomic
 _PER_SAMPLE = ("actions", "images", "frames")
 
 
+def _count(name: str, value: Any, minimum: int) -> int:
+    """``value`` as an int, or a ValueError if it is not an integer >= ``minimum``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    if value < minimum:
+        raise ValueError(f"{name} must be at least {minimum}, got {value}")
+    return int(value)
+
+
 def _finite_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
+    if value is None:
+        raise ValueError(f"{name} is required (an array), got None")
     arr = np.asarray(value, dtype=np.float64)
     if ndim is not None and arr.ndim != ndim:
         raise ValueError(f"{name} must be a {ndim}-D array, got shape {arr.shape}")
@@ -84,8 +96,11 @@ class Trajectories:
             for key, value in mapping.items():
                 if value.ndim == 0 or value.shape[0] != n:
                     raise ValueError(f"{kind}[{key!r}] must have leading dimension {n}, got shape {value.shape}")
-        if self.dt is not None and not (np.isfinite(self.dt) and self.dt > 0):
-            raise ValueError(f"dt must be a positive finite number, got {self.dt}")
+        if self.dt is not None:
+            if isinstance(self.dt, (str, bytes)) or np.asarray(self.dt).dtype.kind not in "biuf":
+                raise ValueError(f"dt must be a positive finite number (s) or None, got {self.dt!r}")
+            if not (np.isfinite(self.dt) and self.dt > 0):
+                raise ValueError(f"dt must be a positive finite number, got {self.dt}")
 
     @property
     def n(self) -> int:
@@ -107,6 +122,10 @@ class Trajectories:
 
     def subset(self, index: np.ndarray | list[int] | slice) -> "Trajectories":
         """The demonstrations selected by ``index`` (an index array, mask or slice)."""
+        if not isinstance(index, slice):
+            mask = np.asarray(index)
+            if mask.dtype == bool and mask.shape != (self.n,):
+                raise ValueError(f"a boolean mask must have shape ({self.n},), got {mask.shape}")
         idx = np.arange(self.n)[index]
         pick = lambda a: None if a is None else a[idx]  # noqa: E731
         return Trajectories(
@@ -141,12 +160,21 @@ class Trajectories:
         ``by="phase"`` fits each coordinate as a function of the phase (time alignment, as the
         thesis aligns letters to one horizon); ``by="arclength"`` re-parameterizes each
         demonstration by its cumulative arc length, so the new points are equally spaced along
-        the curve. Actions and per-step extras are dropped (they are not resampled).
+        the curve. Actions and per-step extras (shape ``(N, T, ...)``, the rule of
+        :func:`~iocgym.datasets.episodes.to_episodes`) are dropped (they are not resampled);
+        labels, images, frames and the other extras are kept. ``by="phase"`` needs a phase that
+        spans [0, 1] (first value 0, last 1), so the new grid is not extrapolated.
         """
-        if horizon < 2:
-            raise ValueError(f"horizon must be at least 2, got {horizon}")
+        horizon = _count("horizon", horizon, 2)
         if by not in ("phase", "arclength"):
             raise ValueError(f"by must be 'phase' or 'arclength', got {by!r}")
+        if by == "phase":
+            if self.horizon < 2 or self.phase[-1] <= self.phase[0]:
+                raise ValueError(f"resampling by phase needs at least two distinct phase values, got "
+                                 f"T={self.horizon} with phase in [{self.phase[0]}, {self.phase[-1]}]")
+            if abs(self.phase[0]) > 1e-9 or abs(self.phase[-1] - 1.0) > 1e-9:
+                raise ValueError(f"the phase must span [0, 1] for resampling (it runs from {self.phase[0]} to "
+                                 f"{self.phase[-1]}; the new grid would be extrapolated)")
         new_phase = np.linspace(0.0, 1.0, horizon)
         if by == "phase":
             keep = np.concatenate([[True], np.diff(self.phase) > 0])
@@ -155,21 +183,32 @@ class Trajectories:
         else:
             states = np.stack([resample_curve(s, horizon) for s in self.states])
         dt = None if self.dt is None else self.dt * (self.horizon - 1) / (horizon - 1)
+        t = self.horizon
+        extras = {k: v for k, v in self.extras.items() if not (v.ndim >= 2 and v.shape[1] == t)}
         return Trajectories(
             states=states, phase=new_phase, images=self.images, frames=self.frames,
-            labels=dict(self.labels), dt=dt,
+            labels=dict(self.labels), extras=extras, dt=dt,
         )
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write to ``.npz`` atomically (temporary file, then rename)."""
+        """Write to ``.npz`` atomically (temporary file, then rename); returns the path written.
+
+        As :func:`numpy.savez`, ``.npz`` is appended to a name that does not end in ``.npz``
+        (``"demo"`` -> ``demo.npz``, ``"demo.v1"`` -> ``demo.v1.npz``).
+        """
         path = Path(path)
-        if path.suffix != ".npz":
-            path = path.with_suffix(".npz")
+        if not path.name.endswith(".npz"):
+            path = path.with_name(path.name + ".npz")
         arrays: dict[str, np.ndarray] = {"states": self.states, "phase": self.phase}
         for name in _PER_SAMPLE:
             value = getattr(self, name)
             if value is not None:
                 arrays[name] = value
+        for kind, mapping in (("labels", self.labels), ("extras", self.extras)):
+            for key, value in mapping.items():
+                if np.asarray(value).dtype.hasobject:
+                    raise ValueError(f"{kind}[{key!r}] is an object array, which {type(self).__name__}.load cannot "
+                                     "read back (no pickles); use a numeric, bool or string array")
         arrays.update({f"label__{k}": v for k, v in self.labels.items()})
         arrays.update({f"extra__{k}": v for k, v in self.extras.items()})
         if self.dt is not None:
@@ -178,8 +217,14 @@ class Trajectories:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Trajectories":
-        """Read a file written by :meth:`save`; a ValueError names a corrupt or foreign file."""
+        """Read a file written by :meth:`save`; a ValueError names a corrupt or foreign file.
+
+        A name without ``.npz`` that does not exist is looked up with ``.npz`` appended, the
+        file :meth:`save` writes for that name.
+        """
         path = Path(path)
+        if not path.name.endswith(".npz") and not path.exists() and path.with_name(path.name + ".npz").is_file():
+            path = path.with_name(path.name + ".npz")
         try:
             with np.load(path, allow_pickle=False) as data:
                 content = {k: data[k] for k in data.files}
@@ -205,8 +250,9 @@ def resample_curve(points: np.ndarray, n: int) -> np.ndarray:
     points are merged first. A single (or fully repeated) point is repeated ``n`` times.
     """
     points = _finite_array("points", points, ndim=2)
-    if n < 2:
-        raise ValueError(f"n must be at least 2, got {n}")
+    n = _count("n", n, 2)
+    if len(points) == 0:
+        raise ValueError("points must hold at least one point, got shape (0, d)")
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
     keep = np.concatenate([[True], seg > 1e-12])
     pts = points[keep]

@@ -26,6 +26,7 @@ from iocgym.datasets.trajectories import Character
 V1_FILES = tuple(f"UJIpenchars-w{i:02d}" for i in range(1, 12))
 V2_FILE = "ujipenchars2.txt"
 _SEGMENT = re.compile(r'^\.SEGMENT\s+CHARACTER\s+(\d+)(?:-(\d+))?\s+\?\s+"(.*)"\s*$')
+_LEXICON_LABEL = re.compile(r'"([^"]*)"')
 _WORD = re.compile(r"^WORD\s+(\S+)\s+(trn|tst)_(UJI|UPV)_W(\d+)-(\d+)\s*$")
 
 
@@ -37,12 +38,18 @@ def uji_dir(version: int, root: str | Path | None = None) -> Path:
 
 
 def parse_v1(path: str | Path) -> list[Character]:
-    """Parse one v1 writer file into its characters (124 for an original file)."""
+    """Parse one v1 writer file into its characters (124 for an original file).
+
+    The file's ``.LEXICON`` line fixes what it must hold: two sessions of one sample per
+    label, each in ``.LEXICON`` order; an empty, truncated or foreign file (no segment, no
+    ``.LEXICON``, or another number or order of segments) raises a ValueError naming it.
+    """
     path = Path(path)
     writer = re.sub(r"^UJIpenchars-", "", path.name)
     strokes: list[np.ndarray] = []
     segments: list[tuple[int, int, str, int]] = []
     current: list[tuple[int, int]] | None = None
+    lexicon: list[str] | None = None
     with open(path, encoding="ascii", errors="strict") as fh:
         try:
             lines = fh.read().splitlines()
@@ -71,8 +78,14 @@ def parse_v1(path: str | Path) -> list[Character]:
                 raise ValueError(f"{where}: empty stroke")
             strokes.append(np.array(current, dtype=np.float64))
             current = None
+        elif line.startswith(".LEXICON"):
+            if lexicon is not None:
+                raise ValueError(f"{where}: a second .LEXICON line")
+            lexicon = _LEXICON_LABEL.findall(line)
+            if not lexicon:
+                raise ValueError(f"{where}: .LEXICON line without any quoted label: {raw!r}")
         elif line.startswith("."):
-            continue  # .LEXICON, .COMMENT, .HIERARCHY, .DT
+            continue  # .COMMENT, .HIERARCHY, .DT
         else:
             parts = line.split()
             if current is None or len(parts) != 2:
@@ -83,6 +96,17 @@ def parse_v1(path: str | Path) -> list[Character]:
                 raise ValueError(f"{where}: non-integer coordinate in {raw!r}") from exc
     if current is not None:
         raise ValueError(f"{path}, line {len(lines)}: file ends inside a stroke (truncated?)")
+    if not segments:
+        raise ValueError(f"{path}: no .SEGMENT line, so no character (empty or truncated file?)")
+    if lexicon is None:
+        raise ValueError(f"{path}: no .LEXICON line (not a UJI v1 writer file?)")
+    if len(segments) != 2 * len(lexicon):
+        raise ValueError(f"{path}: {len(segments)} segments, but its .LEXICON of {len(lexicon)} labels implies "
+                         f"{2 * len(lexicon)} (two sessions; truncated file?)")
+    for k, (_, _, label, lineno) in enumerate(segments):
+        if label != lexicon[k % len(lexicon)]:
+            raise ValueError(f"{path}, line {lineno}: segment {k} is labelled {label!r}, but .LEXICON order "
+                             f"expects {lexicon[k % len(lexicon)]!r}")
     chars: list[Character] = []
     expected = 0
     n_per_session = len(segments) // 2 if len(segments) >= 2 else len(segments)
