@@ -160,6 +160,94 @@ def test_invitations_export_results(app, client):
     assert client.post("/admin/api/study", json={"bogus": 1}, headers=H).status_code == 400
 
 
+def test_demographics_reject_lists_and_objects(client):
+    tok = _join(client)
+    for key, value in (("gender", ["female"]), ("handedness", {"a": 1}), ("robotics_experience", 3)):
+        r = client.post(f"/api/study/{tok}/demographics", json=dict(DEMO, **{key: value}))
+        assert r.status_code == 400, (key, value)
+        msg = r.get_json()["error"]["message"]
+        assert msg.startswith(f"{key} must be one of") and "undisclosed" in msg
+    assert client.get(f"/api/study/{tok}").get_json()["stage"] == "demographics"
+
+
+def test_new_study_and_invitations_reject_wrong_types(app, client):
+    H = {"X-Admin-Token": ADMIN}
+    db: StudioDB = app.extensions["iocgym_studio"].db
+    n_studies = len(db.studies())
+    huge = "9" * 400
+    bad = [
+        ("models", '{"models": [["auto"]]}'),
+        ("human_writers", '{"human_writers": 5}'),
+        ("human_writers", '{"human_writers": null}'),
+        ("human_writers", '{"human_writers": [["w01"]]}'),
+        ("sample_rate_hz", '{"sample_rate_hz": %s}' % huge),
+        ("warp", '{"warp": %s}' % huge),
+        ("sample_rate_hz", '{"sample_rate_hz": true}'),
+        ("n_options", '{"n_options": true}'),
+        ("characters", '{"characters": [1, 2]}'),
+        # the string "false" used to enable enrollment
+        ("open_enrollment", '{"characters": ["a"], "models": ["perturbation"], "open_enrollment": "false"}'),
+        ("open_enrollment", '{"characters": ["a"], "models": ["perturbation"], "open_enrollment": 0}'),
+        ("seed", '{"characters": ["a"], "models": ["perturbation"], "seed": true}'),
+        ("seed", '{"characters": ["a"], "models": ["perturbation"], "seed": -1}'),
+    ]
+    for field, raw in bad:
+        r = client.post("/admin/api/study", data=raw, headers=H, content_type="application/json")
+        assert r.status_code == 400, raw
+        assert r.get_json()["error"]["message"].startswith(f"{field} must"), raw
+    assert len(db.studies()) == n_studies
+    r = client.post("/admin/api/invitations", json={"n": 1, "x": 2}, headers=H)
+    assert r.status_code == 400 and "unknown fields ['x']" in r.get_json()["error"]["message"]
+
+
+def test_replaced_study_answers_stay_readable(tmp_path, uji_v1_dir, capsys):
+    H = {"X-Admin-Token": ADMIN}
+    path = tmp_path / "studio.sqlite"
+    app = create_app(path, admin_token=ADMIN, study_config={"characters": list("ab"), "models": ["perturbation"], "seed": 1})
+    client = app.test_client()
+    try:
+        toks = [_join(client) for _ in range(2)]
+        for tok in toks:
+            assert client.post(f"/api/study/{tok}/demographics", json=DEMO).status_code == 200
+        assert _answer(client, toks[0], 0, choice=1).status_code == 200
+        # too few responses: results has report null, the figure 409 with the same explanation
+        res = client.get("/admin/api/results", headers=H)
+        assert res.status_code == 200 and res.get_json()["report"] is None
+        fig = client.get("/admin/api/figure.png", headers=H)
+        assert fig.status_code == 409 and fig.get_json()["error"]["message"].endswith(res.get_json()["message"])
+        r = client.post("/admin/api/study", json={"characters": list("cd"), "models": ["perturbation"], "seed": 2}, headers=H)
+        assert r.status_code == 201 and r.get_json()["study"]["id"] == 2
+        # the replaced study's participants finish it; every answer is stored under study 1
+        assert _answer(client, toks[0], 1, choice=2).get_json()["status"] == "stored"
+        for pos in range(2):
+            assert _answer(client, toks[1], pos, choice=pos).get_json()["status"] == "stored"
+        # default: the active study (no answers yet)
+        assert client.get("/admin/api/export", headers=H).get_json()["responses"] == []
+        assert client.get("/admin/api/study", headers=H).get_json()["study"]["id"] == 2
+        exp = client.get("/admin/api/export?study=1", headers=H).get_json()
+        assert exp["study"]["id"] == 1 and len(exp["responses"]) == 4 and {x["token"] for x in exp["responses"]} == set(toks)
+        csv_rows = client.get("/admin/api/export?study=1&format=csv", headers=H).get_data(as_text=True).splitlines()
+        assert len(csv_rows) == 5
+        st = client.get("/admin/api/study?study=1", headers=H).get_json()
+        assert st["study"]["id"] == 1 and st["responses"] == 4 and st["completed"] == 2
+        rep = client.get("/admin/api/results?study=1", headers=H).get_json()
+        assert rep["study"] == 1 and rep["report"]["n_participants"] == 2
+        png = client.get("/admin/api/figure.png?study=1", headers=H)
+        assert png.status_code == 200 and png.data[:4] == b"\x89PNG"
+        for q, status in (("3", 404), ("-1", 404), ("9" * 40, 404), ("x", 400), ("1.0", 400), ("", 400)):
+            for ep in ("study", "results", "export", "figure.png"):
+                r = client.get(f"/admin/api/{ep}?study={q}", headers=H)
+                assert r.status_code == status, (ep, q)
+                assert r.get_json()["error"]["status"] == status
+    finally:
+        app.extensions["iocgym_studio"].close()
+        app.extensions["iocgym_studio"].db.close()
+    from iocgym.cli import main
+
+    assert main(["study", "analyze", str(path), "--study", "1", "--no-machine"]) == 0
+    assert "2 participants x 2 pages" in capsys.readouterr().out  # `iocgym study analyze --study 1`
+
+
 def test_draw_kinematic_returns_the_dataset_image_and_a_motion(client):
     char = [c for c in load_uji(1) if c.label == "b"][0]
     canvas = [(s * np.array([0.2, -0.2])).tolist() for s in char.strokes]  # tablet units -> "pixels", y down
@@ -199,13 +287,32 @@ def test_draw_occlusion_and_validation(client):
         {"strokes": [[[0, 0], [1, 1]]], "erased": [[0, 0, -1]]},
         {"strokes": [[[0, 0], [1, 1]]], "backend": "nope"},
         {"strokes": [[[0, 0], [1, 1]]], "colour": "red"},
+        # coordinates are JSON numbers: strings and booleans are not converted
+        {"strokes": [[["0", "0"], ["10", "5"]]]},
+        {"strokes": [[[False, False], [True, True]]]},
+        {"strokes": [[[0, 0], [None, 1]]]},
+        {"strokes": [[[0, 0], [10, 5]]], "erased": [["1", 1, 1]]},
+        {"strokes": [[[0, 0], [10, 5]]], "erased": [[1, 1, True]]},
     ]
     for body in bad:
         resp = client.post("/api/draw", json=body)
         assert resp.status_code == 400, body
         assert "message" in resp.get_json()["error"]
+    assert "JSON numbers" in client.post("/api/draw", json=bad[-4]).get_json()["error"]["message"]
     nan = client.post("/api/draw", data='{"strokes": [[[0, 0], [NaN, 1]]]}', content_type="application/json")
     assert nan.status_code == 400
+    # a 400-digit integer overflows float64: 400, not 500
+    huge = "9" * 400
+    for raw in ('{"strokes": [[[0, 0], [%s, 1]]]}' % huge, '{"strokes": [[[0, 0], [10, 1]]], "erased": [[0, 0, %s]]}' % huge):
+        resp = client.post("/api/draw", data=raw, content_type="application/json")
+        assert resp.status_code == 400 and "out-of-range" in resp.get_json()["error"]["message"], raw
+    # a drawing of (denormal) size 5e-324 has an infinite scale to the image: rejected as a dot
+    for tiny in (5e-324, 1e-300, 1e-12):
+        resp = client.post("/api/draw", json={"strokes": [[[0, 0], [tiny, tiny]]], "backend": "kinematic"})
+        assert resp.status_code == 400, tiny
+        assert "no extent" in resp.get_json()["error"]["message"]
+        assert "NaN" not in resp.get_json()["error"]["message"]
+    assert client.post("/api/draw", json={"strokes": [[[0, 0], [1e-3, 0]]], "backend": "kinematic"}).status_code == 200
 
 
 def test_reference_path_time_law():

@@ -20,14 +20,25 @@ the matching status code):
                                             answer to a later page (skipping) get 409
 ``GET  /admin/api/study``                   researcher: configuration and counts
 ``POST /admin/api/study``                   researcher: a new study from a configuration
+                                            (it replaces the active one, see below)
 ``POST /admin/api/invitations``             researcher: ``{n}`` participant tokens
 ``GET  /admin/api/results``                 researcher: the 4.7.2.2 statistics
 ``GET  /admin/api/export?format=csv|json``  researcher: every response with its answer key
-``GET  /admin/api/figure.png``              researcher: the Fig. 4.17-style plot
+``GET  /admin/api/figure.png``              researcher: the Fig. 4.17-style plot (409 until
+                                            the statistics can be computed)
 =========================================  ===================================================
 
 Researcher endpoints and the ``/admin`` page need the admin token (header ``X-Admin-Token``
 or ``?token=``), compared in constant time; without it they answer 403.
+
+Replaced studies: a new study (``POST /admin/api/study``) becomes the active one, which new
+participants join and invitations are issued for. Participants of a replaced study keep their
+tokens and can finish it: their answers are still stored (a participant's answer is never
+lost), under the study they joined. The researcher endpoints that read one study (``GET
+/admin/api/study``, ``/admin/api/results``, ``/admin/api/export``, ``/admin/api/figure.png``)
+read the active study by default and any other with ``?study=<id>`` (the ids are listed by ``GET
+/admin/api/study`` under ``studies``); an unknown id answers 404, one that is not an integer 400.
+``iocgym study analyze --study <id>`` does the same from the command line.
 """
 
 from __future__ import annotations
@@ -36,6 +47,7 @@ import base64
 import csv
 import hmac
 import io
+import re
 import secrets
 import threading
 import time
@@ -210,6 +222,19 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
         if not is_admin():
             raise APIError(403, "this page needs the researcher's admin token (printed when the server started)")
 
+    def selected_study() -> dict[str, Any]:
+        """The study a researcher endpoint reads: ``?study=<id>``, else the active one."""
+        raw = request.args.get("study")
+        if raw is None:
+            return studio.ensure_study()
+        if re.fullmatch(r"-?[0-9]+", raw) is None:
+            raise APIError(400, f"study must be a study id (an integer), got {raw[:40]!r}")
+        known = [s["id"] for s in studio.db.studies()]
+        study_id = int(raw) if len(raw) <= 20 else None  # longer: no SQLite id, and int() may refuse it
+        if study_id not in known:
+            raise APIError(404, f"no study {raw[:40]}; the studies are {known}")
+        return studio.db.study(study_id)
+
     def participant(tok: str) -> dict[str, Any]:
         if not valid_token(tok):
             raise APIError(404, "unknown participant token")
@@ -379,8 +404,10 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
     # ---------------------------------------------------------------- researcher
     @app.get("/admin/api/study")
     def admin_study():
+        """Configuration and counts of the active study, or of ``?study=<id>``; ``studies``
+        lists every study (id, name, created, active)."""
         require_admin()
-        study = studio.ensure_study()
+        study = selected_study()
         parts = studio.db.participants(study["id"])
         return jsonify({
             "study": study,
@@ -392,6 +419,9 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
 
     @app.post("/admin/api/study")
     def admin_new_study():
+        """A new study from a configuration; it becomes the active one. The replaced study's
+        participants can still answer and their answers are stored: read them with
+        ``?study=<id>`` on the researcher endpoints."""
         require_admin()
         cfg = StudyConfig.from_dict(body())
         study_id = studio.create_study(cfg)
@@ -401,6 +431,9 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
     def admin_invitations():
         require_admin()
         data = body()
+        unknown = sorted(set(data) - {"n"}) if isinstance(data, dict) else []
+        if unknown:
+            raise APIError(400, f"unknown fields {unknown}; allowed: n")
         n = data.get("n") if isinstance(data, dict) else None
         if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= 1000:
             raise APIError(400, "n must be an integer in 1..1000")
@@ -410,10 +443,12 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
 
     @app.get("/admin/api/results")
     def admin_results():
+        """The statistics of the active study or ``?study=<id>``; while they cannot be computed
+        (too few responses) ``report`` is null and ``message`` says why."""
         require_admin()
         from iocgym.studio.analysis import analyze_db
 
-        study = studio.ensure_study()
+        study = selected_study()
         try:
             report = analyze_db(studio.db, study_id=study["id"])
         except ValueError as exc:
@@ -422,20 +457,30 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
 
     @app.get("/admin/api/figure.png")
     def admin_figure():
+        """The Fig. 4.17-style PNG of the active study or ``?study=<id>``.
+
+        While the statistics cannot be computed (too few responses; ``/admin/api/results``
+        then has ``report: null``) there is no figure yet: 409 with the same explanation as
+        the results' ``message``, as JSON. The request was fine; the study's state is not.
+        """
         require_admin()
         from iocgym.studio.analysis import analyze_db, figure_png
 
-        study = studio.ensure_study()
-        report = analyze_db(studio.db, study_id=study["id"])
+        study = selected_study()
+        try:
+            report = analyze_db(studio.db, study_id=study["id"])
+        except ValueError as exc:
+            raise APIError(409, f"no figure yet for study {study['id']}: {exc}") from None
         return Response(figure_png(report), mimetype="image/png")
 
     @app.get("/admin/api/export")
     def admin_export():
+        """Every response of the active study or ``?study=<id>``, with the answer key."""
         require_admin()
         fmt = request.args.get("format", "json")
         if fmt not in ("json", "csv"):
             raise APIError(400, f"format must be json or csv, got {fmt!r}")
-        study = studio.ensure_study()
+        study = selected_study()
         rows = studio.db.responses(study["id"])
         demo = {p["token"]: p["demographics"] or {} for p in studio.db.participants(study["id"])}
         for r in rows:

@@ -57,6 +57,35 @@ MAX_STROKES = 64
 MAX_POINTS = 5000
 MAX_COORD = 1e5
 MAX_ERASED = 512
+MIN_EXTENT = 1e-3
+"""Drawings whose bounding box is smaller than this (canvas pixels) on both axes count as a dot:
+scaling one to the 28x28 image would overflow (a 5e-324 extent gives an infinite scale)."""
+
+
+def _is_number(v: Any) -> bool:
+    """A JSON number: int or float, not a boolean (nor a string that looks like one)."""
+    return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, (bool, np.bool_))
+
+
+def _numeric_rows(rows: list, width: int, what: str) -> np.ndarray:
+    """``rows`` (lists of ``width`` JSON numbers, each within ``MAX_COORD``) as a float array.
+
+    Checked before any conversion: a 400-digit integer would overflow float64, and strings or
+    booleans would be converted silently by numpy.
+    """
+    for j, row in enumerate(rows):
+        if not isinstance(row, (list, tuple)) or len(row) != width or not all(_is_number(v) for v in row):
+            shape = "[x, y]" if width == 2 else "[x, y, radius]"
+            raise ValueError(f"{what} must hold {shape} lists of JSON numbers; entry {j} is {_short(row)}")
+        # comparisons, not float(): exact for huge integers, False for NaN and infinities
+        if not all(-MAX_COORD <= v <= MAX_COORD for v in row):
+            raise ValueError(f"{what} has non-finite or out-of-range coordinates (|x|, |y| < {MAX_COORD:g})")
+    return np.array(rows, dtype=np.float64).reshape(len(rows), width)
+
+
+def _short(v: Any, n: int = 60) -> str:
+    text = repr(v)
+    return text if len(text) <= n else text[: n - 3] + "..."
 
 
 @dataclass
@@ -124,8 +153,10 @@ def prepare_request(body: Any, seed: int = 0) -> DrawRequest:
     """Validate a Draw request body and build the :class:`DrawRequest`.
 
     ``body = {"strokes": [[[x, y], ...], ...], "erased": [[x, y, r], ...] (optional)}`` in canvas
-    pixels (y down). Limits: 1..``MAX_STROKES`` strokes, ``MAX_POINTS`` points in all, finite
-    coordinates of magnitude below ``MAX_COORD``, at most ``MAX_ERASED`` erased discs.
+    pixels (y down). Coordinates are JSON numbers (not strings or booleans). Limits:
+    1..``MAX_STROKES`` strokes, ``MAX_POINTS`` points in all, finite coordinates of magnitude
+    below ``MAX_COORD``, a bounding box of at least ``MIN_EXTENT`` on one axis, at most
+    ``MAX_ERASED`` erased discs.
     """
     if not isinstance(body, dict):
         raise ValueError("the request body must be a JSON object with 'strokes'")
@@ -143,28 +174,18 @@ def prepare_request(body: Any, seed: int = 0) -> DrawRequest:
         total += len(s)
         if total > MAX_POINTS:
             raise ValueError(f"too many points: at most {MAX_POINTS} in all")
-        try:
-            arr = np.array(s, dtype=np.float64)
-        except (TypeError, ValueError) as exc:
-            raise ValueError(f"stroke {i} must hold numeric [x, y] pairs ({exc})") from None
-        if arr.ndim != 2 or arr.shape[1] != 2:
-            raise ValueError(f"stroke {i} must have shape (n, 2), got {arr.shape}")
-        if not np.all(np.isfinite(arr)) or np.any(np.abs(arr) > MAX_COORD):
-            raise ValueError(f"stroke {i} has non-finite or out-of-range coordinates (|x|, |y| < {MAX_COORD:g})")
+        arr = _numeric_rows(s, 2, f"stroke {i}")
         strokes.append(arr * np.array([1.0, -1.0]))  # canvas y down -> y up
     pts = np.concatenate(strokes)
-    if float(np.ptp(pts, axis=0).max()) <= 0:
-        raise ValueError("the drawing has no extent (a single dot); draw a symbol")
+    if not float(np.ptp(pts, axis=0).max()) >= MIN_EXTENT:
+        raise ValueError(f"the drawing has no extent (a single dot, or smaller than {MIN_EXTENT:g} canvas pixels); draw a symbol")
     erased = body.get("erased") or []
     if not isinstance(erased, list) or len(erased) > MAX_ERASED:
         raise ValueError(f"erased must be a list of at most {MAX_ERASED} [x, y, radius] discs")
     discs = np.zeros((0, 3))
     if erased:
-        try:
-            discs = np.array(erased, dtype=np.float64)
-        except (TypeError, ValueError):
-            raise ValueError("erased must hold numeric [x, y, radius] triples") from None
-        if discs.ndim != 2 or discs.shape[1] != 3 or not np.all(np.isfinite(discs)) or np.any(np.abs(discs) > MAX_COORD) or np.any(discs[:, 2] <= 0):
+        discs = _numeric_rows(erased, 3, "erased")
+        if np.any(discs[:, 2] <= 0):
             raise ValueError("erased must hold finite [x, y, radius > 0] triples")
         discs = discs * np.array([1.0, -1.0, 1.0])
     image = render_image(strokes)

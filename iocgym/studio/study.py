@@ -69,6 +69,15 @@ def lognormal_available() -> bool:
     return hasattr(module, "LognormalHandwritingModel")
 
 
+_FLOAT_MAX = float(np.finfo(np.float64).max)
+
+
+def _short(v: Any, n: int = 80) -> str:
+    """``repr(v)`` cut to ``n`` characters (a 400-digit number in an error message)."""
+    text = repr(v)
+    return text if len(text) <= n else text[: n - 3] + "..."
+
+
 @dataclass
 class StudyConfig:
     """A researcher's configuration of the 4.7.2.2 study.
@@ -108,33 +117,43 @@ class StudyConfig:
             raise ValueError("name must be a non-empty string of at most 200 characters")
         if not isinstance(self.characters, (list, tuple)) or not 1 <= len(self.characters) <= 62:
             raise ValueError(f"characters must be a list of 1..62 UJI labels, got {self.characters!r}")
-        chars = [str(c) for c in self.characters]
+        if not all(isinstance(c, str) for c in self.characters):
+            raise ValueError(f"characters must be a list of UJI label strings, got {self.characters!r}")
+        chars = list(self.characters)
         if len(set(chars)) != len(chars):
             raise ValueError(f"characters must be distinct, got {chars}")
         if available_labels is not None:
             bad = sorted(set(chars) - set(available_labels))
             if bad:
                 raise ValueError(f"unknown characters {bad}; UJI v1 has {''.join(sorted(available_labels))}")
-        if not isinstance(self.n_options, int) or not 2 <= self.n_options <= 8:
+        if isinstance(self.n_options, bool) or not isinstance(self.n_options, int) or not 2 <= self.n_options <= 8:
             raise ValueError(f"n_options must be an integer in 2..8 (thesis: 5), got {self.n_options!r}")
         allowed = {"auto", THESIS_MODEL, FALLBACK_MODEL}
-        if not isinstance(self.models, (list, tuple)) or not self.models or not set(self.models) <= allowed or len(set(self.models)) != len(self.models):
+        if not isinstance(self.models, (list, tuple)) or not self.models or not all(isinstance(m, str) for m in self.models) \
+                or not set(self.models) <= allowed or len(set(self.models)) != len(self.models):
             raise ValueError(f"models must be a non-empty list of distinct names from {sorted(allowed)}, got {self.models!r}")
         if THESIS_MODEL in self.models and not lognormal_available():
             raise ValueError("model 'lognormal' needs iocgym.agents.lognormal_handwriting, which is not installed; use 'auto' or 'perturbation'")
-        writers = list(self.human_writers)
-        if not writers or not set(writers) <= set(UJI_V1_WRITERS) or len(set(writers)) != len(writers):
-            raise ValueError(f"human_writers must be distinct UJI v1 writers from {UJI_V1_WRITERS}, got {writers}")
+        writers = self.human_writers
+        if not isinstance(writers, (list, tuple)) or not writers or not all(isinstance(w, str) for w in writers) \
+                or not set(writers) <= set(UJI_V1_WRITERS) or len(set(writers)) != len(writers):
+            raise ValueError(f"human_writers must be a list of distinct UJI v1 writers from {UJI_V1_WRITERS}, got {writers!r}")
+        writers = list(writers)
         if len(writers) >= len(UJI_V1_WRITERS):
             raise ValueError("leave at least one UJI v1 writer out of human_writers to train the models on")
         if 2 * len(writers) < self.n_options - 1:
             raise ValueError(f"{len(writers)} held-out writers give {2 * len(writers)} samples per character, need n_options - 1 = {self.n_options - 1}")
         for key in ("sample_rate_hz", "pen_up_s", "warp"):
             v = getattr(self, key)
-            if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0 or (key == "sample_rate_hz" and not 1 <= v <= 1000):
-                raise ValueError(f"{key} must be a finite number >= 0 (sample_rate_hz in 1..1000), got {v!r}")
-        if not isinstance(self.seed, int) or self.seed < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {self.seed!r}")
+            # a JSON number (not a boolean) that a float holds: a 400-digit integer is not one
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not -_FLOAT_MAX <= v <= _FLOAT_MAX \
+                    or v < 0 or (key == "sample_rate_hz" and not 1 <= v <= 1000):
+                allowed = "a number in 1..1000" if key == "sample_rate_hz" else "a finite number >= 0"
+                raise ValueError(f"{key} must be {allowed}, got {_short(v)}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise ValueError(f"seed must be an integer >= 0, got {_short(self.seed)}")
+        if not isinstance(self.open_enrollment, bool):
+            raise ValueError(f"open_enrollment must be true or false (a JSON boolean), got {_short(self.open_enrollment)}")
         return self
 
     def resolved_models(self) -> list[str]:
@@ -347,15 +366,15 @@ def validate_demographics(data: Any) -> dict[str, Any]:
         raise ValueError(f"demographics fields: unknown {unknown}, missing {missing}; expected {DEMOGRAPHIC_FIELDS}")
     age = data["age"]
     if isinstance(age, bool) or not isinstance(age, int) or not 18 <= age <= 120:
-        raise ValueError(f"age must be an integer 18..120, got {age!r}")
+        raise ValueError(f"age must be an integer 18..120, got {_short(age)}")
     choices = {
         "gender": {"female", "male", "other", "undisclosed"},
         "handedness": {"left", "right", "both", "undisclosed"},
         "robotics_experience": {"none", "some", "expert", "undisclosed"},
     }
     for key, allowed in choices.items():
-        if data[key] not in allowed:
-            raise ValueError(f"{key} must be one of {sorted(allowed)}, got {data[key]!r}")
+        if not isinstance(data[key], str) or data[key] not in allowed:  # a list or object is not hashable
+            raise ValueError(f"{key} must be one of {sorted(allowed)}, got {_short(data[key])}")
     return {k: data[k] for k in DEMOGRAPHIC_FIELDS}
 
 
@@ -370,6 +389,6 @@ def validate_answer(data: Any, n_options: int) -> tuple[int, int, int]:
     for key, lo, hi in (("position", 0, 10_000), ("choice", 0, n_options - 1), ("confidence", 1, 5)):
         v = data.get(key)
         if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
-            raise ValueError(f"{key} must be an integer in {lo}..{hi}, got {v!r}")
+            raise ValueError(f"{key} must be an integer in {lo}..{hi}, got {_short(v)}")
         vals.append(v)
     return vals[0], vals[1], vals[2]
