@@ -367,7 +367,7 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
     @app.post("/api/study/join")
     def join():
         study = studio.ensure_study()
-        if not study["config"].get("open_enrollment", True):
+        if study["config"].get("open_enrollment", True) is not True:  # a config stored before the type check may hold "false"
             raise APIError(403, "this study takes invited participants only (ask the researcher for a link)")
         tok = studio.new_participant(study)
         return jsonify({"token": tok, "url": f"/study?t={tok}"}), 201
