@@ -87,3 +87,43 @@ def test_act_rejects_non_finite_observations():
     bc = BehaviorCloning(n_epochs=1).fit(_linear_demos(n=2, t=3)[0])
     with pytest.raises(ValueError, match="observations must be finite"):
         bc.act(np.array([np.nan, 0.0, 0.0]))
+
+
+def test_empty_or_mismatched_demonstrations_are_rejected():
+    one_state = Trajectories(states=np.zeros((2, 1, 3)), actions=np.zeros((2, 0, 2)))
+    with pytest.raises(ValueError, match="no \\(state, action\\) pairs"):  # used to be a ZeroDivisionError
+        BehaviorCloning(n_epochs=1).fit(one_state)
+    with pytest.raises(ValueError, match="at least one dimension"):
+        BehaviorCloning(n_epochs=1).fit(Trajectories(states=np.zeros((2, 3, 3)), actions=np.zeros((2, 2, 0))))
+    # arrays replaced after the Trajectories was built: 5 action rows for 2 demonstrations used to
+    # be paired silently with the wrong states
+    demos = _linear_demos(n=2, t=3)[0]
+    demos.actions = np.zeros((5, 2, 2))
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 3 or 2, m\)"):
+        BehaviorCloning(n_epochs=1).fit(demos)
+    demos.actions = np.zeros((2, 2))
+    with pytest.raises(ValueError, match="states must be"):
+        BehaviorCloning(n_epochs=1).fit(demos)
+    demos.actions = np.full((2, 2, 2), np.nan)
+    with pytest.raises(ValueError, match="finite"):
+        BehaviorCloning(n_epochs=1).fit(demos)
+
+
+def test_bad_settings_and_spaces_are_value_errors():
+    import gymnasium as gym
+
+    demos = _linear_demos(n=2, t=3)[0]
+    bad = [({"net_arch": 64}, "net_arch"), ({"n_epochs": "a"}, "n_epochs must be an integer"),
+           ({"n_epochs": 1.5}, "n_epochs must be an integer"), ({"learning_rate": "x"}, "learning_rate"),
+           ({"ent_weight": None}, "ent_weight"), ({"seed": None}, "seed must be an integer"),
+           ({"log_std_init": float("nan")}, "log_std_init")]
+    for kwargs, message in bad:
+        with pytest.raises(ValueError, match=message):
+            BehaviorCloning(**{"n_epochs": 1, **kwargs}).fit(demos)
+    with pytest.raises(ValueError, match="observation_space must be a gymnasium.spaces.Box"):
+        BehaviorCloning(n_epochs=1).fit(demos, "box")
+    with pytest.raises(ValueError, match="action_space must be a gymnasium.spaces.Box"):
+        BehaviorCloning(n_epochs=1).fit(demos, None, gym.spaces.Discrete(3))
+    bc = BehaviorCloning(n_epochs=1).fit(demos)
+    with pytest.raises(ValueError, match="numeric array"):
+        bc.act("ab")

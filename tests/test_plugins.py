@@ -89,3 +89,132 @@ def test_entry_point_agent_runs_in_the_pendulum_benchmark(plugin_path, tmp_path)
     assert out.returncode == 0, out.stderr[-2000:]
     assert "kde-ctg" in out.stdout
     assert (tmp_path / "table.md").is_file() and "kde-ctg" in (tmp_path / "table.md").read_text()
+
+
+# ---------------------------------------------------------------------------- bad input, in-process
+@pytest.fixture
+def clean_registry():
+    """Restore the registry (and its entry-point bookkeeping) after a test that changes it."""
+    from iocgym.agents import registry
+
+    registry._load_entry_points()
+    saved = (dict(registry._REGISTRY), dict(registry._plugin_added), dict(registry._plugin_errors),
+             registry._entry_points_loaded)
+    yield registry
+    registry._REGISTRY.clear()
+    registry._REGISTRY.update(saved[0])
+    registry._plugin_added.clear()
+    registry._plugin_added.update(saved[1])
+    registry._plugin_errors.clear()
+    registry._plugin_errors.update(saved[2])
+    registry._entry_points_loaded = saved[3]
+
+
+class _Echo:
+    def __init__(self, gain=1.0):
+        self.gain = gain
+
+    def act(self, obs):
+        return self.gain * np.asarray(obs)
+
+
+def test_register_rejects_bad_names_factories_protocols_and_options(clean_registry):
+    from iocgym.agents import register
+
+    for name in ("", "my agent", "a,b", None, 3):
+        with pytest.raises(ValueError, match="agent name"):
+            register(name, _Echo)
+    with pytest.raises(ValueError, match="already registered.*overwrite=True"):
+        register("sb3-ppo", _Echo)
+    with pytest.raises(ValueError, match="factory must be"):
+        register("t-noncallable", 42)
+    with pytest.raises(ValueError, match="'module:attr'"):
+        register("t-nocolon", "no_colon")
+    with pytest.raises(ValueError, match=r"protocols must be a tuple or list.*'Policy'"):
+        register("t-strproto", _Echo, protocols="Policy")
+    with pytest.raises(ValueError, match=r"unknown protocol\(s\) \['Nope'\]; allowed"):
+        register("t-unknown", _Echo, protocols=("Nope",))
+    with pytest.raises(ValueError, match="defaults must be a dict"):
+        register("t-defaults", _Echo, defaults=[1, 2])
+    with pytest.raises(ValueError, match="description must be a string"):
+        register("t-desc", _Echo, description=5)
+    assert not [n for n in clean_registry._REGISTRY if n.startswith("t-")]  # nothing half-registered
+    # valid registrations are unchanged
+    register("t-ok", _Echo, protocols=["Policy"], defaults={"gain": 2.0})
+    assert clean_registry.make("t-ok").gain == 2.0
+
+
+def test_make_reports_unknown_names_bad_kwargs_and_unimportable_factories(clean_registry):
+    from iocgym.agents import AgentImportError, get_spec, make, register
+
+    with pytest.raises(ValueError, match=r"unknown agent 'nope'; registered: .*sb3-ppo"):
+        make("nope")
+    with pytest.raises(ValueError, match="unknown agent"):
+        get_spec(["not", "hashable"])
+    register("t-echo", _Echo)
+    with pytest.raises(ValueError, match=r"cannot make agent 't-echo': .*'bogus'; its parameters: gain"):
+        make("t-echo", bogus=1)
+    register("t-nomod", "no_such_module_xyz:Agent")
+    with pytest.raises(AgentImportError, match="t-nomod.*no_such_module_xyz") as info:
+        make("t-nomod")
+    assert isinstance(info.value, ImportError) and isinstance(info.value, ValueError)
+    register("t-noattr", "iocgym.agents.baselines.bc:NoSuchAgent")
+    with pytest.raises(ValueError, match="has no attribute 'NoSuchAgent'"):
+        make("t-noattr")
+
+
+def _fake_plugin_module(monkeypatch):
+    import types
+
+    from importlib import metadata
+
+    mod = types.ModuleType("fake_iocgym_plugin")
+
+    def good():
+        from iocgym.agents import register
+
+        register("t-plugged", _Echo, protocols=("Policy",), source="fake-plugin")
+
+    def broken():
+        raise RuntimeError("plug-in bug")
+
+    mod.good, mod.broken = good, broken
+    monkeypatch.setitem(sys.modules, "fake_iocgym_plugin", mod)
+    group = "iocgym.agents"
+    eps = [metadata.EntryPoint("missing", "no_such_module_xyz:register_agents", group),
+           metadata.EntryPoint("broken", "fake_iocgym_plugin:broken", group),
+           metadata.EntryPoint("good", "fake_iocgym_plugin:good", group)]
+    return lambda group=None, **_: [ep for ep in eps if ep.group == group]
+
+
+def test_a_broken_plugin_is_skipped_and_reported_and_reloading_works(clean_registry, monkeypatch):
+    from iocgym.agents import PluginLoadWarning, get_spec, load_entry_points, plugin_errors
+
+    monkeypatch.setattr(clean_registry.metadata, "entry_points", _fake_plugin_module(monkeypatch))
+    with pytest.warns(PluginLoadWarning) as record:
+        load_entry_points(force=True)
+    messages = " ".join(str(w.message) for w in record)
+    assert "no_such_module_xyz" in messages and "plug-in bug" in messages
+    assert get_spec("t-plugged").source == "fake-plugin"  # the good plug-in still registered
+    assert get_spec("sb3-ppo").source == "iocgym"
+    errors = plugin_errors()
+    assert set(errors) == {"missing = no_such_module_xyz:register_agents", "broken = fake_iocgym_plugin:broken"}
+    with pytest.raises(ValueError, match="plug-ins that failed to load: .*broken"):
+        get_spec("nope")
+    # a forced reload re-runs the hooks: no 'already registered' from the good plug-in
+    with pytest.warns(PluginLoadWarning):
+        load_entry_points(force=True)
+    assert get_spec("t-plugged").source == "fake-plugin" and len(plugin_errors()) == 2
+
+
+def test_iocgym_agents_survives_a_broken_installed_plugin(plugin_path, tmp_path):
+    dist = tmp_path / "broken_plugin-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-plugin\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[iocgym.agents]\nbroken = no_such_module_xyz:register_agents\n")
+    out = _iocgym(["agents"], Path(os.pathsep.join([str(tmp_path), str(plugin_path)])))
+    assert out.returncode == 0, out.stderr
+    assert any(l.startswith("kde-ctg") for l in out.stdout.splitlines())  # the working plug-in is listed
+    assert any(l.startswith("sb3-ppo") for l in out.stdout.splitlines())
+    assert "broken = no_such_module_xyz:register_agents (from broken-plugin)" in out.stderr
+    assert "Traceback" not in out.stderr

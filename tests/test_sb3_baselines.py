@@ -279,3 +279,149 @@ def test_reward_only_normalization_evaluates(tmp_path):
     np.testing.assert_allclose(res.returns, _manual_returns(agent, lambda: gym.make("Pendulum-v1"), res.seeds), rtol=1e-6)
     loaded = SB3Agent.load(agent.save(tmp_path / "ppo"))
     np.testing.assert_allclose(loaded.evaluate().returns, res.returns, rtol=1e-6)
+
+
+# ---------------------------------------------------------------------------- bad input
+_TINY_PPO = {"n_steps": 64, "batch_size": 32, "n_epochs": 1}
+
+
+@pytest.fixture(scope="module")
+def tiny_agents():
+    """Two 64-step PPO agents on the pendulum (its table adds PeriodicFeatures): plain and with VecNormalize."""
+    import iocgym  # noqa: F401
+
+    plain = SB3Agent("ppo", env_id="iocgym/InvertedPendulum-v0", total_timesteps=64, n_eval_episodes=1,
+                     hyperparams={**_TINY_PPO, "normalize": False}).fit()
+    normed = SB3Agent("ppo", env_id="iocgym/InvertedPendulum-v0", total_timesteps=64, n_eval_episodes=1,
+                      hyperparams={**_TINY_PPO, "normalize": True}).fit()
+    return plain, normed
+
+
+@pytest.mark.parametrize("budget", [0, -1, 2.5, "abc", "64", True, float("nan")])
+def test_bad_training_budgets_are_rejected(budget):
+    with pytest.raises(ValueError, match="total_timesteps must be an integer >= 1"):
+        SB3Agent("ppo", env_id="Pendulum-v1", total_timesteps=budget).fit()
+    # fit(total_timesteps=0) used to fall back silently to the table's budget
+    with pytest.raises(ValueError, match="total_timesteps must be an integer >= 1"):
+        SB3Agent("ppo", env_id="Pendulum-v1").fit(total_timesteps=budget)
+
+
+def test_bad_settings_hyperparams_and_env_ids_are_value_errors():
+    env = "Pendulum-v1"
+    with pytest.raises(ValueError, match=r"unknown ppo hyperparameter\(s\) \['bogus'\]; allowed: .*'n_steps'"):
+        SB3Agent("ppo", env_id=env, total_timesteps=64, hyperparams={"bogus": 1}).fit()
+    with pytest.raises(ValueError, match=r"\['tau'\]"):  # a SAC argument given to PPO
+        SB3Agent("ppo", env_id=env, total_timesteps=64, hyperparams={"tau": 0.1}).fit()
+    with pytest.raises(ValueError, match="set on SB3Agent itself"):
+        SB3Agent("ppo", env_id=env, total_timesteps=64, hyperparams={"seed": 3}).fit()
+    with pytest.raises(ValueError, match="hyperparams must be a dict"):
+        SB3Agent("ppo", env_id=env, total_timesteps=64, hyperparams=[1]).fit()
+    with pytest.raises(ValueError, match="unknown algorithm 'dqn'; allowed: ppo, sac, td3"):
+        SB3Agent("dqn", env_id=env, total_timesteps=64).fit()
+    with pytest.raises(ValueError, match="n_threads must be an integer >= 1"):
+        SB3Agent("ppo", env_id=env, n_threads="x").fit()
+    with pytest.raises(ValueError, match="seed must be an integer"):
+        SB3Agent("ppo", env_id=env, total_timesteps=64, seed="x").fit()
+    with pytest.raises(ValueError, match="n_envs must be an integer >= 1"):
+        SB3Agent("ppo", env_id=env, total_timesteps=64, hyperparams={"n_envs": "abc"}).fit()
+    with pytest.raises(ValueError, match="'lin_X'"):
+        SB3Agent("ppo", env_id=env, total_timesteps=64, hyperparams={"learning_rate": "lin_abc"}).fit()
+    with pytest.raises(ValueError, match="unknown environment id 'iocgym/Nope-v0'"):
+        SB3Agent("ppo", env_id="iocgym/Nope-v0", total_timesteps=64, hyperparams=_TINY_PPO).fit()
+    with pytest.raises(ValueError, match="env_wrapper 'no_such_module_xyz:W' cannot be imported"):
+        SB3Agent("ppo", env_id=env, total_timesteps=64, hyperparams={"env_wrapper": "no_such_module_xyz:W"}).fit()
+    with pytest.raises(ValueError, match="not fitted"):
+        SB3Agent().act(np.zeros(2))
+
+
+def test_act_checks_the_base_observation_shape_and_values(tiny_agents):
+    agent = tiny_agents[0]
+    assert agent.model_.observation_space.shape == (3,)  # PeriodicFeatures: (cos q, sin q, qdot)
+    assert agent.act(np.zeros(2)).shape == (1,) and agent.act(np.zeros((4, 2))).shape == (4, 1)
+    # a 3-vector used to pass the wrapper silently (its last entry dropped)
+    for bad in (np.zeros(3), np.zeros((4, 3)), 0.0, "abc"):
+        with pytest.raises(ValueError, match=r"observations must have shape \(2,\) or \(n, 2\)"):
+            agent.act(bad)
+    with pytest.raises(ValueError, match="finite"):
+        agent.act(np.array([np.nan, 0.0]))
+    with pytest.raises(ValueError, match="n_episodes must be an integer >= 1"):
+        agent.evaluate(n_episodes="abc")
+
+
+def test_same_seed_same_parameters_at_a_tiny_budget():
+    import iocgym  # noqa: F401
+
+    def params(seed):
+        agent = SB3Agent("ppo", env_id="iocgym/InvertedPendulum-v0", total_timesteps=64, seed=seed,
+                         hyperparams=_TINY_PPO).fit()
+        return np.concatenate([p.detach().numpy().ravel() for p in agent.model_.policy.parameters()])
+
+    a = params(4)
+    np.testing.assert_array_equal(a, params(4))
+    assert not np.array_equal(a, params(5))
+
+
+def test_save_refuses_a_file_and_a_resave_leaves_no_stale_normalizer(tiny_agents, tmp_path):
+    plain, normed = tiny_agents
+    assert plain.normalizer_ is None and normed.normalizer_ is not None
+    target = tmp_path / "precious.txt"
+    target.write_text("keep me")
+    with pytest.raises(ValueError, match="is a file, not a folder"):
+        plain.save(target)
+    assert target.read_text() == "keep me"
+    folder = tmp_path / "agent"
+    normed.save(folder)
+    plain.save(folder)  # the normalized agent's vecnormalize.pkl used to survive and be loaded
+    assert SB3Agent.load(folder).normalizer_ is None
+    assert not (folder / "vecnormalize.pkl").exists()
+    assert not [p.name for p in folder.iterdir() if p.name.endswith(".tmp")]
+    normed.save(folder)
+    loaded = SB3Agent.load(folder)
+    assert loaded.normalizer_ is not None
+    obs = np.array([0.3, -0.2])
+    np.testing.assert_allclose(loaded.act(obs), normed.act(obs), rtol=1e-6)
+
+
+def test_load_gives_clear_errors_for_corrupt_missing_or_mixed_files(tiny_agents, tmp_path):
+    import json
+    import shutil
+
+    plain, normed = tiny_agents
+    good = plain.save(tmp_path / "good")
+    meta = json.loads((good / "agent.json").read_text())
+
+    def variant(name, **files):
+        folder = tmp_path / name
+        shutil.copytree(good, folder)
+        for fname, content in files.items():
+            path = folder / fname.replace("_", ".")
+            path.unlink() if content is None else path.write_bytes(content)
+        return folder
+
+    cases = {
+        "not json": (dict(agent_json=b"{not json"), "is not valid JSON"),
+        "not utf-8": (dict(agent_json=b"\xff\xfe\x00"), "is not valid JSON"),
+        "a list": (dict(agent_json=b"[1, 2]"), "holds a JSON list"),
+        "foreign": (dict(agent_json=b'{"algo": "ppo"}'), r"lacks key\(s\)"),
+        "bad algo": (dict(agent_json=json.dumps({**meta, "algo": "dqn"}).encode()), "unknown algorithm 'dqn'"),
+        "bad type": (dict(agent_json=json.dumps({**meta, "seed": "x"}).encode()), "'seed' has the wrong type"),
+        "unknown env": (dict(agent_json=json.dumps({**meta, "env_id": "iocgym/Nope-v0"}).encode()),
+                        "unknown environment id"),
+        "corrupt zip": (dict(model_zip=b"garbage"), "does not match agent.json"),
+    }
+    for name, (files, message) in cases.items():
+        with pytest.raises(ValueError, match=message):
+            SB3Agent.load(variant(name.replace(" ", "-"), **files))
+    with pytest.raises(FileNotFoundError, match="no model.zip") as info:
+        SB3Agent.load(variant("no-zip", model_zip=None))
+    assert isinstance(info.value, ValueError)
+    with pytest.raises(ValueError, match="holds no agent.json"):
+        SB3Agent.load(variant("no-json", agent_json=None))
+    with pytest.raises(ValueError, match="folder path"):
+        SB3Agent.load(None)
+    # a folder written before agent.json listed its files: the algorithm must still match the zip
+    legacy = {k: v for k, v in meta.items() if k != "files"}
+    with pytest.raises(ValueError, match="cannot be loaded as the SAC model"):
+        SB3Agent.load(variant("old-sac", agent_json=json.dumps({**legacy, "algo": "sac"}).encode()))
+    old = variant("old-ok", agent_json=json.dumps(legacy).encode())
+    np.testing.assert_allclose(SB3Agent.load(old).act(np.zeros(2)), plain.act(np.zeros(2)), rtol=1e-6)

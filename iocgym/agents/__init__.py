@@ -14,23 +14,36 @@ from iocgym.agents.protocols import (
     TrajectoryLearner,
     TrajectoryPredictor,
 )
-from iocgym.agents.registry import AgentSpec, agent_specs, get_spec, load_entry_points, make, register
+from iocgym.agents.registry import (
+    AgentImportError,
+    AgentSpec,
+    PluginLoadWarning,
+    agent_specs,
+    get_spec,
+    load_entry_points,
+    make,
+    plugin_errors,
+    register,
+)
 from iocgym.agents import _builtin  # noqa: F401  (registers the built-in agents)
 
 __all__ = [
     "PROTOCOLS",
+    "AgentImportError",
     "AgentSpec",
     "CostLearner",
     "CostToGoLearner",
     "ImageToMotion",
     "PassiveDynamics",
     "Policy",
+    "PluginLoadWarning",
     "TrajectoryLearner",
     "TrajectoryPredictor",
     "agent_specs",
     "get_spec",
     "load_entry_points",
     "make",
+    "plugin_errors",
     "register",
     "CEMTrajectoryOptimizer",
 ]

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from iocgym.agents.baselines.sb3 import _as_int
 from iocgym.datasets import Trajectories
 
 
@@ -32,10 +33,32 @@ def _pairs(demos: Trajectories) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"demonstrations must be a Trajectories, got {type(demos).__name__}")
     if demos.actions is None:
         raise ValueError("behaviour cloning needs demonstrated actions: Trajectories.actions is None")
-    n_act = demos.actions.shape[1]
-    obs = demos.states[:, :n_act].reshape(-1, demos.dim)
-    act = demos.actions.reshape(-1, demos.actions.shape[2])
+    # checked again here: a Trajectories' arrays may have been replaced after construction
+    states = np.asarray(demos.states, dtype=np.float64)
+    actions = np.asarray(demos.actions, dtype=np.float64)
+    if states.ndim != 3 or actions.ndim != 3:
+        raise ValueError(f"states must be (N, T, d) and actions (N, T or T - 1, m), got {states.shape} and {actions.shape}")
+    n, t, d = states.shape
+    if actions.shape[0] != n or actions.shape[1] not in (t, t - 1):
+        raise ValueError(f"actions must have shape ({n}, {t} or {t - 1}, m) to match states {states.shape}, got {actions.shape}")
+    if d < 1 or actions.shape[2] < 1:
+        raise ValueError(f"states and actions need at least one dimension, got shapes {states.shape} and {actions.shape}")
+    if actions.shape[1] < 1:
+        raise ValueError(f"no (state, action) pairs to clone: states {states.shape}, actions {actions.shape} "
+                         "(demonstrations of one state and no action)")
+    if not (np.all(np.isfinite(states)) and np.all(np.isfinite(actions))):
+        raise ValueError("demonstrated states and actions must be finite (no NaN or inf)")
+    n_act = actions.shape[1]
+    obs = states[:, :n_act].reshape(-1, d)
+    act = actions.reshape(-1, actions.shape[2])
     return obs, act
+
+
+def _check_box(name: str, space: Any) -> None:
+    import gymnasium
+
+    if not isinstance(space, gymnasium.spaces.Box):
+        raise ValueError(f"{name} must be a gymnasium.spaces.Box (or None), got {space!r}")
 
 
 class BehaviorCloning:
@@ -88,14 +111,20 @@ class BehaviorCloning:
         if self.activation not in ("tanh", "relu"):
             raise ValueError(f"activation must be 'tanh' or 'relu', got {self.activation!r}")
         for name in ("n_epochs", "batch_size", "n_threads"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+            _as_int(name, getattr(self, name), 1)
+        _as_int("seed", self.seed)
+        for name in ("learning_rate", "ent_weight", "l2_weight", "log_std_init"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)) or not np.isfinite(value):
+                raise ValueError(f"{name} must be a finite number, got {value!r}")
         if not self.learning_rate > 0:
             raise ValueError(f"learning_rate must be positive, got {self.learning_rate}")
         if self.ent_weight < 0 or self.l2_weight < 0:
             raise ValueError("ent_weight and l2_weight must be non-negative")
-        if any(int(h) < 1 for h in self.net_arch):
-            raise ValueError(f"net_arch must hold positive layer sizes, got {self.net_arch}")
+        if isinstance(self.net_arch, (str, bytes)) or not isinstance(self.net_arch, (tuple, list)):
+            raise ValueError(f"net_arch must be a tuple or list of layer sizes, got {self.net_arch!r}")
+        for h in self.net_arch:
+            _as_int("each net_arch layer size", h, 1)
 
     def _policy_kwargs(self) -> dict[str, Any]:
         import torch
@@ -120,6 +149,8 @@ class BehaviorCloning:
             observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (d,), np.float32)
         if action_space is None:
             action_space = gymnasium.spaces.Box(-np.inf, np.inf, (m,), np.float32)
+        _check_box("observation_space", observation_space)
+        _check_box("action_space", action_space)
         if tuple(observation_space.shape) != (d,):
             raise ValueError(f"observation_space has shape {observation_space.shape}, the states have dimension {d}")
         if tuple(action_space.shape) != (m,):
@@ -172,7 +203,11 @@ class BehaviorCloning:
     def act(self, obs: np.ndarray) -> np.ndarray:
         """:class:`~iocgym.agents.protocols.Policy`: the mean action (clipped to a bounded box)."""
         self._check_fitted()
-        obs = np.asarray(obs, dtype=np.float64)
+        try:
+            obs = np.asarray(obs, dtype=np.float64)
+        except (TypeError, ValueError):
+            raise ValueError(f"observations must be a numeric array of shape ({len(self.obs_mean_)},) or "
+                             f"(n, {len(self.obs_mean_)}), got {obs!r:.80}") from None
         single = obs.ndim == 1
         batch = obs[None] if single else obs
         if batch.ndim != 2 or batch.shape[1] != len(self.obs_mean_):

@@ -26,13 +26,19 @@ builds environments with ``gymnasium.make``.
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import inspect
+import io
 import json
 import os
+import pickle
+import tempfile
 import time
 try:  # Python >= 3.11
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI
     import tomli as tomllib
+from collections.abc import Mapping
 from copy import deepcopy
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +55,50 @@ META_KEYS = frozenset(
 )
 _ACTIVATIONS = ("tanh", "relu", "elu", "leaky_relu")
 _NORMALIZE_KEYS = frozenset({"norm_obs", "norm_reward", "gamma", "clip_obs", "clip_reward", "norm_obs_keys"})
+
+
+class MissingSaveFileError(FileNotFoundError, ValueError):
+    """A folder given to :meth:`SB3Agent.load` lacks a file :meth:`SB3Agent.save` writes."""
+
+
+def _as_int(name: str, value: Any, minimum: int | None = None) -> int:
+    """``value`` as an int: integers and integral floats (``1e5``) pass; bools, strings, NaN, 2.5 do not."""
+    ok = isinstance(value, (int, np.integer, float, np.floating)) and not isinstance(value, (bool, np.bool_))
+    if ok:
+        ok = bool(np.isfinite(value)) and float(value) == int(value)
+    if not ok or (minimum is not None and int(value) < minimum):
+        bound = f" >= {minimum}" if minimum is not None else ""
+        raise ValueError(f"{name} must be an integer{bound}, got {value!r}")
+    return int(value)
+
+
+def _check_seed(seed: Any) -> int | None:
+    return None if seed is None else _as_int("seed", seed)
+
+
+def _check_path(path: Any, what: str) -> Path:
+    if not isinstance(path, (str, os.PathLike)) or str(path) == "":
+        raise ValueError(f"{what} must be a folder path (str or os.PathLike), got {path!r}")
+    return Path(path)
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
 
 
 def _import_torch():
@@ -181,7 +231,12 @@ def _wrapper_from(spec: Any) -> Callable[[Any], Any] | None:
     if not isinstance(path, str) or ":" not in path:
         raise ValueError(f"env_wrapper must be 'module:attr' or {{class = 'module:attr', kwargs = {{...}}}}, got {spec!r}")
     module, _, attr = path.partition(":")
-    wrapper = getattr(import_module(module), attr)
+    try:
+        wrapper = getattr(import_module(module), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"env_wrapper {path!r} cannot be imported: {type(exc).__name__}: {exc}") from exc
+    if not callable(wrapper):
+        raise ValueError(f"env_wrapper {path!r} is not a class or callable")
     return lambda env: wrapper(env, **kwargs)
 
 
@@ -191,15 +246,34 @@ def _algo_class(algo: str):
     return {"ppo": sb3.PPO, "sac": sb3.SAC, "td3": sb3.TD3}[algo]
 
 
+#: SB3 constructor arguments the agent sets itself
+_OWN_ARGS = frozenset({"self", "policy", "env", "seed", "device", "verbose"})
+
+
+def _check_hyperparam_keys(algo: str, params: dict[str, Any]) -> None:
+    """Unknown keys would reach the SB3 constructor as a TypeError: name them and what is allowed."""
+    own = set(inspect.signature(_algo_class(algo).__init__).parameters)
+    allowed = {k for k in own - _OWN_ARGS if not k.startswith("_")} | META_KEYS
+    unknown = sorted(k for k in params if k not in allowed)
+    if unknown:
+        own = sorted(k for k in unknown if k in _OWN_ARGS)
+        hint = f" ({', '.join(own)}: set on SB3Agent itself)" if own else ""
+        raise ValueError(f"unknown {algo} hyperparameter(s) {unknown}{hint}; allowed: {sorted(allowed)}")
+
+
 def _build_kwargs(algo: str, params: dict[str, Any], action_space) -> dict[str, Any]:
     """Turn the TOML's plain values into SB3 constructor arguments (schedules, classes, noise)."""
     kwargs = {k: v for k, v in params.items() if k not in META_KEYS}
     for key in ("learning_rate", "clip_range"):
         value = kwargs.get(key)
         if isinstance(value, str):
-            if not value.startswith("lin_"):
-                raise ValueError(f"{key} must be a number or 'lin_X', got {value!r}")
-            kwargs[key] = linear_schedule(float(value[4:]))
+            try:
+                initial = float(value[4:]) if value.startswith("lin_") else None
+            except ValueError:
+                initial = None
+            if initial is None:
+                raise ValueError(f"{key} must be a number or 'lin_X' (X a number, e.g. 'lin_3e-4'), got {value!r}")
+            kwargs[key] = linear_schedule(initial)
     policy_kwargs = dict(kwargs.get("policy_kwargs", {}))
     if "activation_fn" in policy_kwargs:
         name = policy_kwargs["activation_fn"]
@@ -297,13 +371,31 @@ class SB3Policy:
     """
 
     def __init__(self, model: Any, normalizer: Any | None = None, deterministic: bool = True,
-                 obs_transform: Callable[[Any], Any] | None = None):
+                 obs_transform: Callable[[Any], Any] | None = None, observation_space: Any | None = None):
         self.model = model
         self.normalizer = normalizer
         self.deterministic = deterministic
         self.obs_transform = obs_transform
+        #: the base environment's observation space; a ``Box`` is checked (shape, finite values)
+        self.observation_space = observation_space
+
+    def _check_obs(self, obs):
+        space = self.observation_space
+        if space is None or type(space).__name__ != "Box":
+            return
+        shape = tuple(space.shape)
+        try:
+            arr = np.asarray(obs, dtype=np.float64)
+        except (TypeError, ValueError):
+            arr = None
+        if arr is None or (arr.shape != shape and arr.shape[1:] != shape) or arr.ndim not in (len(shape), len(shape) + 1):
+            got = arr.shape if arr is not None else repr(obs)[:80]
+            raise ValueError(f"observations must have shape {shape} or (n, {', '.join(map(str, shape))}), got {got}")
+        if not np.all(np.isfinite(arr)):
+            raise ValueError("observations must be finite (no NaN or inf)")
 
     def _prepare(self, obs):
+        self._check_obs(obs)
         if self.obs_transform is not None:
             obs = self.obs_transform(obs)
         if self.normalizer is not None:
@@ -414,6 +506,10 @@ class SB3Agent:
         env_id = env_id or self.env_id
         if env_id is None:
             raise ValueError("no environment id: pass env_id to SB3Agent(...) or fit(...)")
+        if not isinstance(env_id, str):
+            raise ValueError(f"env_id must be a gymnasium id string, got {env_id!r}")
+        if self.hyperparams is not None and not isinstance(self.hyperparams, Mapping):
+            raise ValueError(f"hyperparams must be a dict of overrides (the TOML's keys) or None, got {self.hyperparams!r}")
         params, version = load_hyperparams(self.algo, env_id, self.hyperparams_path)
         quick_overrides = params.pop("quick", {})
         if self.quick:
@@ -423,14 +519,13 @@ class SB3Agent:
 
     def _check(self) -> None:
         _check_algo(self.algo)
-        if int(self.n_threads) < 1:
-            raise ValueError(f"n_threads must be >= 1, got {self.n_threads}")
-        if int(self.n_eval_episodes) < 1:
-            raise ValueError(f"n_eval_episodes must be >= 1, got {self.n_eval_episodes}")
-        if int(self.eval_points) < 0:
-            raise ValueError(f"eval_points must be >= 0, got {self.eval_points}")
-        if self.total_timesteps is not None and int(self.total_timesteps) < 1:
-            raise ValueError(f"total_timesteps must be >= 1, got {self.total_timesteps}")
+        _as_int("n_threads", self.n_threads, 1)
+        _as_int("n_eval_episodes", self.n_eval_episodes, 1)
+        _as_int("eval_points", self.eval_points, 0)
+        _as_int("eval_seed", self.eval_seed)
+        _check_seed(self.seed)
+        if self.total_timesteps is not None:
+            _as_int("total_timesteps", self.total_timesteps, 1)
 
     def _env_fn(self, env_kwargs: dict[str, Any]) -> Callable[[], Any]:
         import gymnasium
@@ -439,7 +534,14 @@ class SB3Agent:
         wrap = _wrapper_from(getattr(self, "_env_wrapper", None))
 
         def make():
-            env = factory(**env_kwargs) if factory is not None else gymnasium.make(env_id, **env_kwargs)
+            if factory is not None:
+                env = factory(**env_kwargs)
+            else:
+                try:
+                    env = gymnasium.make(env_id, **env_kwargs)
+                except (gymnasium.error.UnregisteredEnv, gymnasium.error.DeprecatedEnv) as exc:
+                    raise ValueError(f"unknown environment id {env_id!r} (import the package that registers it, "
+                                     f"or pass env_factory): {exc}") from None
             return wrap(env) if wrap is not None else env
 
         return make
@@ -464,15 +566,21 @@ class SB3Agent:
         algo = _check_algo(self.algo)
         self._env_id = env_id or self.env_id
         params, version = self.resolved_hyperparams(self._env_id)
-        budget = total_timesteps or self.total_timesteps
-        if budget is None:
-            budget = params.get("quick_timesteps" if self.quick else "n_timesteps")
-        if budget is None or int(budget) < 1:
-            raise ValueError(f"no positive training budget for {algo} on {self._env_id}: set total_timesteps")
-        budget = int(budget)
-        n_envs = int(params.get("n_envs", 1))
-        if n_envs < 1:
-            raise ValueError(f"n_envs must be >= 1, got {n_envs}")
+        _check_hyperparam_keys(algo, params)
+        if total_timesteps is not None:
+            budget = _as_int("total_timesteps", total_timesteps, 1)
+        elif self.total_timesteps is not None:
+            budget = _as_int("total_timesteps", self.total_timesteps, 1)
+        else:
+            key = "quick_timesteps" if self.quick else "n_timesteps"
+            if params.get(key) is None:
+                raise ValueError(f"no training budget for {algo} on {self._env_id}: set total_timesteps "
+                                 f"(the hyperparameter table has no {key})")
+            budget = _as_int(f"the table's {key}", params[key], 1)
+        n_envs = _as_int("n_envs", params.get("n_envs", 1), 1)
+        env_kwargs = params.get("env_kwargs", {})
+        if not isinstance(env_kwargs, Mapping):
+            raise ValueError(f"env_kwargs must be a table of keyword arguments, got {env_kwargs!r}")
         self._env_kwargs = dict(params.get("env_kwargs", {}))
         self._env_wrapper = params.get("env_wrapper")
         previous_threads = torch.get_num_threads()
@@ -525,7 +633,10 @@ class SB3Agent:
                 if transform is None:
                     raise ValueError(f"env_wrapper {self._env_wrapper!r} is no ObservationWrapper: "
                                      "act() cannot map base-env observations through it")
-            self._policy = SB3Policy(self.model_, self.normalizer_, obs_transform=transform)
+            space = self.model_.observation_space
+            if transform is not None:  # the wrapper's own space is the transformed one
+                space = getattr(getattr(probe, "env", None), "observation_space", None)
+            self._policy = SB3Policy(self.model_, self.normalizer_, obs_transform=transform, observation_space=space)
         return self._policy
 
     def act(self, obs: np.ndarray | dict[str, np.ndarray]) -> np.ndarray:
@@ -549,10 +660,8 @@ class SB3Agent:
         torch = _import_torch()
         from stable_baselines3.common.vec_env import VecNormalize
 
-        n = int(n_episodes if n_episodes is not None else self.n_eval_episodes)
-        if n < 1:
-            raise ValueError(f"n_episodes must be >= 1, got {n}")
-        base = int(self.eval_seed if seed is None else seed)
+        n = _as_int("n_episodes", n_episodes if n_episodes is not None else self.n_eval_episodes, 1)
+        base = _as_int("seed" if seed is not None else "eval_seed", self.eval_seed if seed is None else seed)
 
         def make_venv(k: int, first_seed: int):
             venv = self._make_vec(k, first_seed, self._env_kwargs)
@@ -572,31 +681,58 @@ class SB3Agent:
 
     # ------------------------------------------------------------------ persistence
     def save(self, path: str | os.PathLike) -> Path:
-        """Write ``model.zip``, ``vecnormalize.pkl`` (if any) and ``agent.json`` into folder ``path``."""
+        """Write ``model.zip``, ``vecnormalize.pkl`` (if any) and ``agent.json`` into folder ``path``.
+
+        Each file is written atomically (a temporary file, then ``os.replace``), ``agent.json``
+        last with the SHA-256 of the others, so :meth:`load` detects a folder left half-written
+        or mixed from two saves. Other files in the folder are left alone; a ``vecnormalize.pkl``
+        of an earlier save is removed when this agent has no normalization.
+        """
         self._check_fitted()
-        folder = Path(path)
+        folder = _check_path(path, "path")
+        if folder.exists() and not folder.is_dir():
+            raise ValueError(f"cannot save into {folder}: it is a file, not a folder (SB3Agent.save writes a folder)")
         folder.mkdir(parents=True, exist_ok=True)
-        self.model_.save(folder / "model.zip")
+        files: dict[str, str] = {}
+        buffer = io.BytesIO()
+        self.model_.save(buffer)
+        data = buffer.getvalue()
+        _atomic_write(folder / "model.zip", data)
+        files["model.zip"] = _sha256(data)
         if self.normalizer_ is not None:
-            self.normalizer_.save(str(folder / "vecnormalize.pkl"))
+            data = pickle.dumps(self.normalizer_)  # what VecNormalize.save writes
+            _atomic_write(folder / "vecnormalize.pkl", data)
+            files["vecnormalize.pkl"] = _sha256(data)
         meta = {
             "algo": _check_algo(self.algo), "env_id": self._env_id, "seed": self.seed,
             "hyperparams_version": self.hyperparams_version_, "timesteps": self.timesteps_,
             "hyperparams": _jsonable(self.hyperparams_), "env_kwargs": self._env_kwargs,
             "env_wrapper": self._env_wrapper,
             "n_threads": self.n_threads, "n_eval_episodes": self.n_eval_episodes, "eval_seed": self.eval_seed,
+            "files": files,
         }
-        (folder / "agent.json").write_text(json.dumps(meta, indent=2))
+        _atomic_write(folder / "agent.json", json.dumps(meta, indent=2).encode("utf-8"))
+        if self.normalizer_ is None:
+            with contextlib.suppress(FileNotFoundError):
+                (folder / "vecnormalize.pkl").unlink()
         return folder
 
     @classmethod
     def load(cls, path: str | os.PathLike, env_factory: Callable[..., Any] | None = None, device: str = "cpu") -> "SB3Agent":
         """Read a folder written by :meth:`save` (the environment is rebuilt from its id or ``env_factory``)."""
-        folder = Path(path)
+        folder = _check_path(path, "path")
         meta_path = folder / "agent.json"
         if not meta_path.is_file():
-            raise FileNotFoundError(f"{folder} holds no agent.json: not a folder written by SB3Agent.save")
-        meta = json.loads(meta_path.read_text())
+            raise MissingSaveFileError(f"{folder} holds no agent.json: not a folder written by SB3Agent.save")
+        meta = _read_meta(meta_path)
+        files = meta.get("files")
+        for name in ("model.zip", *(files or {})):
+            if not (folder / name).is_file():
+                raise MissingSaveFileError(f"{folder} holds agent.json but no {name}: the folder is incomplete")
+        for name, digest in (files or {}).items():
+            if _sha256((folder / name).read_bytes()) != digest:
+                raise ValueError(f"{folder / name} does not match agent.json (its SHA-256 differs): the folder "
+                                 "was changed after SB3Agent.save, or mixes files of two saves")
         agent = cls(
             algo=meta["algo"], env_id=meta["env_id"], seed=meta["seed"], n_threads=meta["n_threads"],
             n_eval_episodes=meta["n_eval_episodes"], eval_seed=meta["eval_seed"], device=device,
@@ -607,21 +743,62 @@ class SB3Agent:
         agent._env_wrapper = meta.get("env_wrapper")
         venv = agent._make_vec(1, 0, agent._env_kwargs)
         norm_path = folder / "vecnormalize.pkl"
-        if norm_path.is_file():
+        if ("vecnormalize.pkl" in files) if files is not None else norm_path.is_file():
             from stable_baselines3.common.vec_env import VecNormalize
 
-            venv = VecNormalize.load(str(norm_path), venv)
+            try:
+                venv = VecNormalize.load(str(norm_path), venv)
+            except Exception as exc:
+                raise ValueError(f"{norm_path} is not a VecNormalize pickle written by SB3Agent.save: "
+                                 f"{type(exc).__name__}: {exc}") from None
             venv.training = False
             agent.normalizer_ = venv
         else:
             agent.normalizer_ = None
-        agent.model_ = _algo_class(meta["algo"]).load(folder / "model.zip", env=venv, device=device)
+        try:
+            agent.model_ = _algo_class(meta["algo"]).load(folder / "model.zip", env=venv, device=device)
+        except Exception as exc:
+            raise ValueError(f"{folder / 'model.zip'} cannot be loaded as the {meta['algo'].upper()} model agent.json "
+                             f"names (corrupt, or saved by another algorithm): {type(exc).__name__}: {exc}") from None
         agent._policy = None
         agent.timesteps_ = int(meta["timesteps"])
         agent.hyperparams_ = meta["hyperparams"]
         agent.hyperparams_version_ = meta["hyperparams_version"]
         agent.curve_ = LearningCurve()
         return agent
+
+
+#: agent.json keys and their types (None allowed where listed)
+_META_TYPES: dict[str, tuple[type, ...]] = {
+    "algo": (str,), "env_id": (str,), "seed": (int, type(None)), "n_threads": (int,), "n_eval_episodes": (int,),
+    "eval_seed": (int,), "timesteps": (int,), "hyperparams": (dict,), "hyperparams_version": (str,),
+}
+
+
+def _read_meta(meta_path: Path) -> dict[str, Any]:
+    """Parse and check an ``agent.json``: a clear ValueError for a corrupt or foreign file."""
+    try:
+        meta = json.loads(meta_path.read_bytes().decode("utf-8"))
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ValueError(f"{meta_path} is not valid JSON ({exc}): not an agent.json written by SB3Agent.save") from None
+    if not isinstance(meta, dict):
+        raise ValueError(f"{meta_path} holds a JSON {type(meta).__name__}, not the object SB3Agent.save writes")
+    missing = [k for k in _META_TYPES if k not in meta]
+    if missing:
+        raise ValueError(f"{meta_path} lacks key(s) {missing}: not an agent.json written by SB3Agent.save")
+    for key, types in _META_TYPES.items():
+        if not isinstance(meta[key], types) or isinstance(meta[key], bool):
+            raise ValueError(f"{meta_path}: {key!r} has the wrong type ({type(meta[key]).__name__}: {meta[key]!r})")
+    if meta["algo"] not in ALGOS:
+        raise ValueError(f"{meta_path}: unknown algorithm {meta['algo']!r}; allowed: {', '.join(ALGOS)}")
+    if not isinstance(meta.get("env_kwargs", {}), dict):
+        raise ValueError(f"{meta_path}: 'env_kwargs' must be an object, got {meta['env_kwargs']!r}")
+    files = meta.get("files")
+    if files is not None and (not isinstance(files, dict) or "model.zip" not in files
+                              or not all(isinstance(k, str) and k in ("model.zip", "vecnormalize.pkl")
+                                         and isinstance(v, str) for k, v in files.items())):
+        raise ValueError(f"{meta_path}: 'files' must map model.zip (and vecnormalize.pkl) to SHA-256 digests, got {files!r}")
+    return meta
 
 
 def _norm_opts(normalizer: Any) -> dict[str, Any]:
