@@ -397,3 +397,13 @@ def test_pairs_reject_non_finite_images_and_motions():
     bad[1] = np.full((2, 147), np.inf)
     with pytest.raises(ValueError, match="motions contain NaN or inf"):
         im.ImageMotionPairs(*bad)
+
+
+def test_the_throughput_benchmark_names_unknown_writers(uji_v1_dir, tmp_path):
+    from iocgym.benchmarks import image_motion_data
+    from iocgym.benchmarks.common import BenchmarkConfig
+
+    with pytest.raises(ValueError, match=r"unknown UJI v1 writer\(s\) \['w99'\]; available: w01, w02"):
+        image_motion_data.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False,
+                                              options={"writers": "w01,w99", "uji_root": str(uji_v1_dir)}))
+    assert not any(tmp_path.iterdir())  # refused before any work

@@ -55,6 +55,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     singles = im.single_stroke_characters(characters, chars)
     n_orig = {c: sum(1 for s in singles if s.label == c) for c in chars}
     n_orig_per_char = min(n_orig.values())
+    known = sorted({c.writer for c in characters})
+    if not writers or set(writers) - set(known):
+        raise ValueError(f"unknown UJI v1 writer(s) {sorted(set(writers) - set(known))}; available: {', '.join(known)}")
     few = [c for c in characters if c.writer in set(writers)]
     n_few = len(im.single_stroke_characters(few, chars))
     rows: list[dict[str, Any]] = []
