@@ -48,6 +48,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from iocgym.agents._params import ParamsMixin
 from iocgym.datasets.image_motion import quadrant_masks
 
 __all__ = ["AssocVAE", "AssocVAEEnsemble", "OcclusionResult", "symmetric_kl", "kl_divergence", "kl_to_standard_normal"]
@@ -171,7 +172,7 @@ IMAGE_ENCODERS = ("mlp", "conv")
 """Image encoders of :class:`AssocVAE` (``"mlp"``: the thesis's Fig. 5.5)."""
 
 
-class AssocVAE:
+class AssocVAE(ParamsMixin):
     """Associative VAE (thesis 5.4, eq. 5.11-5.13, Fig. 5.5): image <-> motion through one latent.
 
     scikit-learn style: hyperparameters here, :meth:`fit` learns and returns ``self``, learned
@@ -278,17 +279,6 @@ class AssocVAE:
     _PARAMS = ("latent_dim", "assoc_weight", "image_hidden", "motion_hidden", "image_encoder", "motion_std", "motion_scaling", "lr", "batch_size",
                "max_epochs", "patience", "early_stopping", "validation_fraction", "weight_decay", "occlusion_weight",
                "n_threads", "progress", "random_state")
-
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """The constructor arguments (scikit-learn convention)."""
-        return {k: getattr(self, k) for k in self._PARAMS}
-
-    def set_params(self, **params: Any) -> "AssocVAE":
-        for k, v in params.items():
-            if k not in self._PARAMS:
-                raise ValueError(f"unknown parameter {k!r}; allowed: {', '.join(self._PARAMS)}")
-            setattr(self, k, v)
-        return self
 
     def _validate_params(self) -> None:
         if int(self.latent_dim) != self.latent_dim or self.latent_dim < 1:

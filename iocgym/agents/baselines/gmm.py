@@ -22,6 +22,8 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.special import logsumexp
 
+from iocgym.agents._params import ParamsMixin
+
 __all__ = ["GMMImageToMotion", "gmr_predict"]
 
 IMAGE_DIM = 784
@@ -101,7 +103,7 @@ class _PCA:
         return int(self.pca_.n_components_)
 
 
-class GMMImageToMotion:
+class GMMImageToMotion(ParamsMixin):
     """GMM on ``[image, motion]`` + Gaussian mixture regression image -> motion (5.6.2, Fig. 5.6).
 
     Implements the ``ImageToMotion`` protocol.
@@ -149,16 +151,6 @@ class GMMImageToMotion:
         self.max_fit_samples = max_fit_samples
         self.random_state = random_state
 
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        """The constructor arguments (scikit-learn convention)."""
-        return {k: getattr(self, k) for k in self._PARAMS}
-
-    def set_params(self, **params: Any) -> "GMMImageToMotion":
-        for k, v in params.items():
-            if k not in self._PARAMS:
-                raise ValueError(f"unknown parameter {k!r}; allowed: {', '.join(self._PARAMS)}")
-            setattr(self, k, v)
-        return self
 
     @staticmethod
     def _images(images: Any) -> np.ndarray:
