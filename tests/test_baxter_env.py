@@ -289,3 +289,12 @@ def test_rejected_reset_options_change_nothing():
 def test_bad_render_arguments(kwargs):
     with pytest.raises(ValueError, match="pixels >= 1|render_mode must be one of"):
         BaxterMailDeliveryEnv(**kwargs)
+
+
+def test_the_persons_schedule_takes_whole_control_steps():
+    env = gym.make("iocgym/BaxterMailDelivery-v0").unwrapped
+    for key, bad in (("start", None), ("stop", "10"), ("start", 2.5)):
+        with pytest.raises(ValueError, match=f"human '{key}' must be a whole number of control steps"):
+            env.reset(seed=0, options={"human": {"mode": 1, key: bad}})
+    env.reset(seed=0, options={"human": {"mode": 1, "start": 5.0, "stop": 50}})  # 5.0 is step 5
+    env.close()

@@ -228,3 +228,14 @@ def test_integer_parameters_and_passive_dynamics_are_validated():
     agent = EnsembleIOC(n_estimators=1, n_em_iter=0, noise_reg=0.0, map_space="state").fit((X, Y), passive=rank_one)
     with pytest.raises(ValueError, match="noise_reg must be > 0"):
         agent.next_state(X[:2])
+
+
+def test_counts_of_the_wrong_type_and_a_wrong_periods_fail_before_the_fit():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(60, 2))
+    Y = X + 0.1 * rng.normal(size=X.shape)
+    for bad in ({"min_samples_leaf": None}, {"max_depth": "3"}, {"n_em_iter": 1.5}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            EnsembleIOC(n_estimators=2, **bad).fit((X, Y))
+    with pytest.raises(ValueError, match="periods must name one period"):
+        EnsembleIOC(n_estimators=2, min_samples_leaf=10, periods=(1.0,)).fit((X, Y))

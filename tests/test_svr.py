@@ -72,3 +72,10 @@ def test_sample_limits_and_start_states_are_validated():
     with pytest.raises(ValueError, match=r"x0 must have shape \(n, 2\)"):
         agent.predict_trajectory(np.zeros((2, 3)), 3)
     assert agent.predict_trajectory(np.zeros((0, 2)), 3).shape == (0, 4, 2)
+
+
+def test_a_wrong_periods_fails_before_the_search():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(40, 2))
+    with pytest.raises(ValueError, match="periods must name one period"):
+        SVRCloner(C_grid=(1.0,), gamma_grid=(1.0,), periods=(1.0, None, None)).fit((X, X + 0.1))

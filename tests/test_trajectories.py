@@ -199,3 +199,10 @@ def test_constructor_and_helpers_give_clear_errors():
     np.testing.assert_array_equal(traj.subset(np.array([True, False, True, False])).labels["id"], [0, 2])
     np.testing.assert_array_equal(traj.subset([3, 1]).labels["id"], [3, 1])
     np.testing.assert_array_equal(traj.subset(slice(1, 3)).labels["id"], [1, 2])
+
+
+def test_split_needs_a_count_or_a_fraction():
+    tr = Trajectories(np.zeros((4, 3, 2)))
+    for bad in (None, "2", True):
+        with pytest.raises(ValueError, match="n_train must be a number of demonstrations or a fraction"):
+            tr.split(bad)

@@ -192,11 +192,11 @@ class EnsembleIOC:
     def _validate(self) -> None:
         if not _is_integer(self.n_estimators) or self.n_estimators < 1:
             raise ValueError(f"n_estimators must be a positive integer, got {self.n_estimators!r}")
-        if int(self.min_samples_leaf) != self.min_samples_leaf or self.min_samples_leaf < 2:
-            raise ValueError(f"min_samples_leaf must be an integer >= 2, got {self.min_samples_leaf}")
+        if not _is_integer(self.min_samples_leaf) or self.min_samples_leaf < 2:
+            raise ValueError(f"min_samples_leaf must be an integer >= 2, got {self.min_samples_leaf!r}")
         if self.n_candidates is not None and (not _is_integer(self.n_candidates) or self.n_candidates < 1):
             raise ValueError(f"n_candidates must be a positive integer or None, got {self.n_candidates!r}")
-        if self.max_depth is not None and (int(self.max_depth) != self.max_depth or self.max_depth < 0):
+        if self.max_depth is not None and (not _is_integer(self.max_depth) or self.max_depth < 0):
             raise ValueError(f"max_depth must be a non-negative integer or None, got {self.max_depth}")
         if self.split not in ("entropy", "random"):
             raise ValueError(f"split must be 'entropy' or 'random', got {self.split!r}")
@@ -206,7 +206,7 @@ class EnsembleIOC:
             raise ValueError(f"map_space must be 'control' or 'state', got {self.map_space!r}")
         if self.rollout not in ("map", "control"):
             raise ValueError(f"rollout must be 'map' or 'control', got {self.rollout!r}")
-        if int(self.n_em_iter) != self.n_em_iter or self.n_em_iter < 0:
+        if not _is_integer(self.n_em_iter) or self.n_em_iter < 0:
             raise ValueError(f"n_em_iter must be a non-negative integer, got {self.n_em_iter}")
         if not _is_integer(self.map_iter) or self.map_iter < 0:
             raise ValueError(f"map_iter must be a non-negative integer, got {self.map_iter!r}")
@@ -222,6 +222,7 @@ class EnsembleIOC:
         """Learn the ensemble from ``(x_t, x_{t+1})`` pairs (Alg. 4) and optional passive dynamics."""
         self._validate()
         X, Y = check_transitions(transitions)
+        wrap_periodic(X[:1], self.periods)  # a wrong periods fails here, not after the fit
         n, d = X.shape
         if n < self.min_samples_leaf:
             raise ValueError(f"need at least min_samples_leaf={self.min_samples_leaf} transitions, got {n}")

@@ -139,6 +139,8 @@ class Trajectories:
         self, n_train: int | float, rng: np.random.Generator | int | None = None, shuffle: bool = True
     ) -> tuple["Trajectories", "Trajectories"]:
         """Split into (train, test): ``n_train`` demonstrations, or that fraction if a float in (0, 1)."""
+        if isinstance(n_train, (bool, np.bool_)) or not isinstance(n_train, numbers.Real):
+            raise ValueError(f"n_train must be a number of demonstrations or a fraction in (0, 1), got {n_train!r}")
         if isinstance(n_train, float):
             if not 0.0 < n_train < 1.0:
                 raise ValueError(f"a fractional n_train must lie in (0, 1), got {n_train}")

@@ -78,6 +78,14 @@ def _mode_index(name: str, value: Any) -> int:
     return int(value)
 
 
+def _step_index(name: str, value: Any) -> int:
+    """A control-step index: a whole number (``3`` or ``3.0``); anything else is a ValueError."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(value) or value != int(value):
+        raise ValueError(f"{name} must be a whole number of control steps, got {value!r}")
+    return int(value)
+
+
 def _yaw_quat(yaw: np.ndarray) -> np.ndarray:
     yaw = np.asarray(yaw, dtype=float)
     return np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], axis=-1)
@@ -429,8 +437,8 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
                    "give_up_time", "give_up_impulse", "plan", "plan_redirect", "after_visit"}
         if set(spec) - allowed:
             raise ValueError(f"unknown human keys {sorted(set(spec) - allowed)}; allowed: {sorted(allowed)}")
-        h = {"mode": _mode_index("human 'mode'", spec["mode"]), "start": int(spec.get("start", 0)),
-             "stop": int(spec.get("stop", 10**9)),
+        h = {"mode": _mode_index("human 'mode'", spec["mode"]), "start": _step_index("human 'start'", spec.get("start", 0)),
+             "stop": _step_index("human 'stop'", spec.get("stop", 10**9)),
              "stiffness": finite_float("human 'stiffness'", spec.get("stiffness", 300.0), minimum=0.0),
              "max_force": finite_float("human 'max_force'", spec.get("max_force", 40.0), minimum=0.0),
              "guide": spec.get("guide", "key_point"), "lookahead": float(spec.get("lookahead", 0.10)),

@@ -82,6 +82,7 @@ class SVRCloner:
             if v is not None and (isinstance(v, bool) or int(v) != v or v < 1):
                 raise ValueError(f"{name} must be a positive integer or None, got {v!r}")
         X, Y = check_transitions(transitions)
+        wrap_periodic(X[:1], self.periods)  # a wrong periods fails here, not after the search
         if len(X) < 2 * self.cv:
             raise ValueError(f"need at least {2 * self.cv} transitions for {self.cv}-fold cross-validation, got {len(X)}")
         rng = np.random.default_rng(self.random_state)
