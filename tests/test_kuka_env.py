@@ -220,7 +220,7 @@ def test_step_after_the_episode_is_over_asks_for_reset():
         for _ in range(env.n_steps):
             terminated = env.step(np.zeros(7))[2]
         assert terminated
-        with pytest.raises(RuntimeError, match=r"episode is over \(phase 1 reached\); call reset\(\)"):
+        with pytest.raises(RuntimeError, match=r"episode is over \(phase 1 reached, or the last reset failed\); call reset\(\)"):
             env.step(np.zeros(7))
         env.reset(seed=0)
         env.step(np.zeros(7))
@@ -246,6 +246,13 @@ def test_rejected_reset_options_change_nothing():
     for options in ("abc", ["letter"]):
         with pytest.raises(ValueError, match="options must be a dict"):
             env.reset(options=options)
+    _assert_same_steps(_first_step(env), fresh)
+    # out of reach is found only by the reset's IK: the task stays the previous one, step asks for a reset
+    with pytest.raises(ValueError, match="out of reach"):
+        env.reset(options={"letter": "N", "board": {"position": [3.0, 0.0, 0.5]}})
+    np.testing.assert_array_equal(env.target_path, path)
+    with pytest.raises(RuntimeError, match="the last reset failed"):
+        env.step(np.zeros(env.action_space.shape, dtype=np.float32))
     _assert_same_steps(_first_step(env), fresh)
 
 

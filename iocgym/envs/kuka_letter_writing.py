@@ -60,6 +60,11 @@ def _axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
     return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
 
 
+_TASK_ATTRS = ("_letter", "_source", "_scale", "_target", "_target_ext", "_look_table", "_target_rows",
+               "_board_pos0", "_board_R0", "_tilt", "_pushes")
+"""What ``_set_task`` sets: restored when a reset fails after it (the task stays the previous one)."""
+
+
 class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     r"""
     ## Description
@@ -614,8 +619,15 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: letter, source, scale, perturbation, board, board_tilt")
         task = {**self._default_task, **{k: options[k] for k in ("letter", "source", "scale") if k in options}}
+        previous = {k: getattr(self, k) for k in _TASK_ATTRS if hasattr(self, k)}
         self._set_task(task, options.get("perturbation"), options.get("board"), options.get("board_tilt"))
-        return super().reset(seed=seed)
+        try:
+            return super().reset(seed=seed)
+        except ValueError:  # e.g. the letter's start out of reach: found only by the IK of reset_model
+            for k, v in previous.items():
+                setattr(self, k, v)
+            self._t = self.n_steps  # the simulation was reset half-way: step() asks for a reset
+            raise
 
     def reset_model(self) -> np.ndarray:
         self._t = 0
@@ -682,7 +694,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         # Scalar code for the 2-7 action entries and 3-vectors: numpy's per-call overhead on tiny
         # arrays is what an env step of this size spends its time on (see iocgym bench env-speed).
         if self._t >= self.n_steps:
-            raise RuntimeError("the episode is over (phase 1 reached); call reset()")
+            raise RuntimeError("the episode is over (phase 1 reached, or the last reset failed); call reset()")
         a = action
         if type(a) is not np.ndarray or a.dtype.char not in "fd":
             a = np.asarray(action, dtype=np.float64)
