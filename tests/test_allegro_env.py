@@ -193,3 +193,12 @@ def test_render_without_render_mode_warns_and_returns_none():
     with pytest.warns(UserWarning, match="render_mode"):
         assert env.render() is None
     env.close()
+
+
+def test_horizon_is_a_whole_number_of_steps():
+    for bad in (2.7, 1, "200", None):
+        with pytest.raises(ValueError, match="horizon must be a whole number >= 2"):
+            AllegroPenWritingEnv(horizon=bad)
+    env = AllegroPenWritingEnv(horizon=50.0)
+    assert env.horizon == 50 and type(env.horizon) is int
+    env.close()

@@ -89,9 +89,9 @@ def test_rejected_reset_options_change_nothing():
 
 
 @pytest.mark.parametrize("kwargs, match", [
-    ({"horizon": 0}, "horizon must be at least 2"),
-    ({"horizon": 1}, "horizon must be at least 2"),
-    ({"horizon": -5}, "horizon must be at least 2"),
+    ({"horizon": 0}, "horizon must be a whole number >= 2"),
+    ({"horizon": 1}, "horizon must be a whole number >= 2"),
+    ({"horizon": -5}, "horizon must be a whole number >= 2"),
     ({"arm_stiffness": np.nan}, "arm_stiffness"),
     ({"normal_stiffness": -1.0}, "normal_stiffness"),
     ({"press_depth": np.inf}, "press_depth"),
@@ -112,3 +112,9 @@ def test_render_without_render_mode_warns_and_returns_none():
     with pytest.warns(UserWarning, match="render_mode"):
         assert env.render() is None
     env.close()
+
+
+def test_horizon_is_a_whole_number_of_steps():
+    for bad in (2.7, 0, True):
+        with pytest.raises(ValueError, match="horizon must be a whole number >= 2"):
+            KukaAllegroWritingEnv(horizon=bad)

@@ -165,3 +165,10 @@ def test_render_and_model_arguments():
     with pytest.warns(UserWarning, match="render_mode"):
         assert env.unwrapped.render() is None
     env.close()
+
+
+def test_render_fps_stays_positive_for_coarse_steps():
+    env = gym.make("iocgym/InvertedPendulum-v0", dt=10.0)
+    assert env.unwrapped.metadata["render_fps"] == 1
+    assert gym.make("iocgym/InvertedPendulum-v0").unwrapped.metadata["render_fps"] == 20
+    env.close()

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from numbers import Integral
+from numbers import Integral, Real
 from typing import Any
 
 
@@ -20,6 +20,14 @@ def finite_float(name: str, value: Any, minimum: float | None = None, strict: bo
     if not math.isfinite(x) or (minimum is not None and (x <= minimum if strict else x < minimum)):
         raise ValueError(f"{name} must be a finite number{bound}, got {value!r}")
     return x
+
+
+def whole_number(name: str, value: Any, minimum: int) -> int:
+    """``int(value)`` if it is a whole number ``>= minimum`` (``200`` or ``200.0``), else a ``ValueError``."""
+    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value) \
+            or value != int(value) or value < minimum:
+        raise ValueError(f"{name} must be a whole number >= {minimum}, got {value!r}")
+    return int(value)
 
 
 def reset_options(options: Any) -> dict[str, Any]:

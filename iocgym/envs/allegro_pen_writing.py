@@ -16,7 +16,7 @@ from gymnasium import spaces
 from gymnasium.envs.mujoco import MujocoEnv
 
 from iocgym.envs import allegro_model as am
-from iocgym.envs._checks import check_render_args, finite_float, reset_options
+from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
 from iocgym.envs.letters import letter_path
 
 _TRIPOD_JOINTS = np.array([am.JOINT_NAMES.index(f"{f}_j{k}") for f in am.TRIPOD for k in range(4)])
@@ -299,8 +299,7 @@ class AllegroPenWritingEnv(MujocoEnv):
         width: int = 480,
         height: int = 360,
     ) -> None:
-        if horizon < 2:
-            raise ValueError(f"horizon must be at least 2, got {horizon}")
+        horizon = whole_number("horizon", horizon, 2)
         if int(frame_skip) != frame_skip or frame_skip < 1:
             raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
         for name, value in (("grasp_stiffness", grasp_stiffness), ("grasp_rot_stiffness", grasp_rot_stiffness)):

@@ -84,7 +84,7 @@ class InvertedPendulumEnv(gym.Env):
         self.width, self.height = int(width), int(height)
         self.init_speed = float(init_speed)
         self.control_noise = float(control_noise)
-        self.metadata = {**self.metadata, "render_fps": int(round(1.0 / self.dynamics.dt))}
+        self.metadata = {**self.metadata, "render_fps": max(1, int(round(1.0 / self.dynamics.dt)))}
         vmax = self.dynamics.max_speed if self.dynamics.max_speed is not None else np.inf
         self.observation_space = spaces.Box(
             low=np.array([0.0, -vmax]), high=np.array([TWO_PI, vmax]), dtype=np.float64

@@ -16,7 +16,7 @@ from gymnasium import spaces
 from gymnasium.envs.mujoco import MujocoEnv
 
 from iocgym.envs import allegro_model as am
-from iocgym.envs._checks import check_render_args, finite_float, reset_options
+from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
 from iocgym.envs.allegro_pen_writing import TripodGrasp, _cross, _rotvec
 from iocgym.envs.controllers import OperationalSpaceImpedance
 from iocgym.envs.kuka_model import asset_path
@@ -131,8 +131,7 @@ class KukaAllegroWritingEnv(MujocoEnv):
         width: int = 480,
         height_px: int = 360,
     ) -> None:
-        if horizon < 2:
-            raise ValueError(f"horizon must be at least 2, got {horizon}")
+        horizon = whole_number("horizon", horizon, 2)
         for name, value in (("arm_stiffness", arm_stiffness), ("normal_stiffness", normal_stiffness)):
             finite_float(name, value, minimum=0.0, strict=True)
         for name, value in (("press_depth", press_depth), ("action_scale", action_scale), ("lift_penalty", lift_penalty)):
