@@ -13,6 +13,8 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
+from iocgym.datasets._home import write_bytes_atomic
+
 
 def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     """Wilson score interval (95 % by default) of a binomial proportion ``k / n``; NaNs for ``n = 0``."""
@@ -105,15 +107,17 @@ def typed_options(benchmark: str, options: Mapping[str, Any], schema: Mapping[st
 def number_list(benchmark: str, key: str, value: Any, integer: bool = False) -> list[int] | list[float]:
     """A list option given as a JSON list, one number, or ``"5,10,20"``, checked item by item."""
     items = value.split(",") if isinstance(value, str) else value if isinstance(value, (list, tuple)) else [value]
-    numbers = []
-    for item in items:
-        if isinstance(item, str):
-            try:
-                item = float(item) if item.strip().lower() not in ("nan", "inf", "-inf") else item
-            except ValueError:
-                pass
-        numbers.append(_as_number(benchmark, key, item, integer))
-    return numbers
+    return [_as_number(benchmark, key, _number_text(item) if isinstance(item, str) else item, integer)
+            for item in items]
+
+
+def _number_text(text: str) -> float | str:
+    """``float(text)`` for a finite number written out, else ``text`` itself (which is then refused)."""
+    try:
+        value = float(text)
+    except ValueError:
+        return text
+    return value if np.isfinite(value) else text
 
 
 def _as_bool(benchmark: str, key: str, value: Any) -> bool:
@@ -172,10 +176,7 @@ def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str], notes
 
 def atomic_write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and an atomic rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_bytes_atomic(path, text.encode("utf-8"))
 
 
 def atomic_write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> None:

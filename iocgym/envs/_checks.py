@@ -22,11 +22,14 @@ def finite_float(name: str, value: Any, minimum: float | None = None, strict: bo
     return x
 
 
-def whole_number(name: str, value: Any, minimum: int) -> int:
-    """``int(value)`` if it is a whole number ``>= minimum`` (``200`` or ``200.0``), else a ``ValueError``."""
+def whole_number(name: str, value: Any, minimum: int | None = None, unit: str = "") -> int:
+    """``int(value)`` if it is a whole number (``200`` or ``200.0``; ``>= minimum`` if given), else a
+    ``ValueError`` such as ``"horizon must be a whole number >= 2, got 2.7"`` (``unit`` follows
+    "a whole number" in the message)."""
     if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value) \
-            or value != int(value) or value < minimum:
-        raise ValueError(f"{name} must be a whole number >= {minimum}, got {value!r}")
+            or value != int(value) or (minimum is not None and value < minimum):
+        bound = "" if minimum is None else f" >= {minimum}"
+        raise ValueError(f"{name} must be a whole number{unit}{bound}, got {value!r}")
     return int(value)
 
 

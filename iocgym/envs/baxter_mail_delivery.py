@@ -37,7 +37,7 @@ from iocgym.datasets.mail_delivery import (
     layout_from_options,
     sample_layout,
 )
-from iocgym.envs._checks import check_render_args, finite_float, reset_options
+from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
 from iocgym.envs.baxter_model import ARM_JOINTS, TORQUE_LIMIT, baxter_xml, solve_ik
 from iocgym.envs.controllers import OperationalSpaceImpedance
 
@@ -75,14 +75,6 @@ def _mode_index(name: str, value: Any) -> int:
     """A mode given as an integer (Python or numpy) 0, 1 or 2; anything else is a ValueError."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) or not 0 <= value <= 2:
         raise ValueError(f"{name} must be an integer 0, 1 or 2, got {value!r}")
-    return int(value)
-
-
-def _step_index(name: str, value: Any) -> int:
-    """A control-step index: a whole number (``3`` or ``3.0``); anything else is a ValueError."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(value) or value != int(value):
-        raise ValueError(f"{name} must be a whole number of control steps, got {value!r}")
     return int(value)
 
 
@@ -437,8 +429,8 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
                    "give_up_time", "give_up_impulse", "plan", "plan_redirect", "after_visit"}
         if set(spec) - allowed:
             raise ValueError(f"unknown human keys {sorted(set(spec) - allowed)}; allowed: {sorted(allowed)}")
-        h = {"mode": _mode_index("human 'mode'", spec["mode"]), "start": _step_index("human 'start'", spec.get("start", 0)),
-             "stop": _step_index("human 'stop'", spec.get("stop", 10**9)),
+        h = {"mode": _mode_index("human 'mode'", spec["mode"]), "start": whole_number("human 'start'", spec.get("start", 0), unit=" of control steps"),
+             "stop": whole_number("human 'stop'", spec.get("stop", 10**9), unit=" of control steps"),
              "stiffness": finite_float("human 'stiffness'", spec.get("stiffness", 300.0), minimum=0.0),
              "max_force": finite_float("human 'max_force'", spec.get("max_force", 40.0), minimum=0.0),
              "guide": spec.get("guide", "key_point"), "lookahead": float(spec.get("lookahead", 0.10)),

@@ -32,7 +32,6 @@ import io
 import json
 import os
 import pickle
-import tempfile
 import time
 try:  # Python >= 3.11
     import tomllib
@@ -45,6 +44,8 @@ from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
+
+from iocgym.datasets._home import write_bytes_atomic
 
 HYPERPARAMS_PATH = Path(__file__).with_name("sb3_hyperparams.toml")
 ALGOS = ("ppo", "sac", "td3")
@@ -80,21 +81,6 @@ def _check_path(path: Any, what: str) -> Path:
     if not isinstance(path, (str, os.PathLike)) or str(path) == "":
         raise ValueError(f"{what} must be a folder path (str or os.PathLike), got {path!r}")
     return Path(path)
-
-
-def _atomic_write(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder and ``os.replace``."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def _sha256(data: bytes) -> str:
@@ -697,11 +683,11 @@ class SB3Agent:
         buffer = io.BytesIO()
         self.model_.save(buffer)
         data = buffer.getvalue()
-        _atomic_write(folder / "model.zip", data)
+        write_bytes_atomic(folder / "model.zip", data)
         files["model.zip"] = _sha256(data)
         if self.normalizer_ is not None:
             data = pickle.dumps(self.normalizer_)  # what VecNormalize.save writes
-            _atomic_write(folder / "vecnormalize.pkl", data)
+            write_bytes_atomic(folder / "vecnormalize.pkl", data)
             files["vecnormalize.pkl"] = _sha256(data)
         meta = {
             "algo": _check_algo(self.algo), "env_id": self._env_id, "seed": self.seed,
@@ -711,7 +697,7 @@ class SB3Agent:
             "n_threads": self.n_threads, "n_eval_episodes": self.n_eval_episodes, "eval_seed": self.eval_seed,
             "files": files,
         }
-        _atomic_write(folder / "agent.json", json.dumps(meta, indent=2).encode("utf-8"))
+        write_bytes_atomic(folder / "agent.json", json.dumps(meta, indent=2).encode("utf-8"))
         if self.normalizer_ is None:
             with contextlib.suppress(FileNotFoundError):
                 (folder / "vecnormalize.pkl").unlink()
