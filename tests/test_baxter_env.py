@@ -118,6 +118,8 @@ def test_demonstrator_always_succeeds(env):
                 break
         assert term and info["is_success"] and info["executed_mode"] == mode
         assert total > env.success_bonus  # progress is positive along the demonstration
+        with pytest.raises(RuntimeError, match=r"episode is over \(the mail was delivered into box \d\)"):
+            env.step(pol.act(obs))  # the bonus is paid once
 
 
 def test_frames_observation_matches_truth(env):

@@ -160,7 +160,8 @@ def test_steps_are_deterministic_and_render_shows_the_drawing():
     after = env.render()
     env.reset(seed=4)
     r2 = env.step(action.astype(np.float32))[1]
-    assert r1 == r2
+    r3 = env.step(action.astype(np.float32))[1]  # again without a reset: a fresh attempt, same target
+    assert r1 == r2 == r3
     assert before.shape == after.shape == (360, 480, 3) and before.dtype == np.uint8
     assert np.any(before != after)
     env.close()

@@ -220,11 +220,28 @@ def test_step_after_the_episode_is_over_asks_for_reset():
         for _ in range(env.n_steps):
             terminated = env.step(np.zeros(7))[2]
         assert terminated
-        with pytest.raises(RuntimeError, match=r"episode is over \(phase 1 reached, or the last reset failed\); call reset\(\)"):
+        with pytest.raises(RuntimeError, match=r"episode is over \(phase 1 reached, .*\); call reset\(\)"):
             env.step(np.zeros(7))
         env.reset(seed=0)
         env.step(np.zeros(7))
         env.close()
+
+
+def test_step_after_a_pen_lift_termination_asks_for_reset():
+    env = gym.make(ENV_ID, action_type="torque", lift_timeout=0.02).unwrapped
+    env.reset(seed=0)
+    lift = np.zeros(7)
+    lift[1] = -0.3  # a shoulder torque that lifts the pen off the board
+    for k in range(env.n_steps - 1):
+        _, _, terminated, _, info = env.step(lift)
+        if terminated:
+            break
+    assert terminated and info["pen_lift_time"] > env.lift_timeout and info["phase"] < 1.0
+    with pytest.raises(RuntimeError, match="lift_timeout"):
+        env.step(lift)
+    env.reset(seed=0)
+    assert not env.step(np.zeros(7))[2]
+    env.close()
 
 
 def test_rejected_reset_options_change_nothing():

@@ -190,7 +190,8 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
     consistent any more). Components are in ``info``.
 
     **Termination** when the mail is delivered into a box (right or wrong); truncation by the
-    registered ``max_episode_steps`` (500 steps = 10 s).
+    registered ``max_episode_steps`` (500 steps = 10 s). ``step`` after termination raises a
+    ``RuntimeError`` (call ``reset``); after truncation the episode may go on.
 
     **Reset options.** ``layout`` (a :class:`~iocgym.datasets.mail_delivery.Layout`, ``(6, 2)`` /
     ``(6, 3)`` array or ``{name: [x, y(, yaw)]}``), ``mode`` (intended mode), ``qpos`` (7 initial
@@ -243,7 +244,8 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
       (then ``"trajectory"`` and ``"plan"`` with ``plan_redirect``), and its ``after_visit`` and
       ``give_up_force`` / ``give_up_time`` / ``give_up_impulse`` keys (a person who lets go when the
       arm resists); :attr:`human_resistance` and :attr:`human_gave_up_step`. Stricter argument checks
-      (valid input behaves as before): integer modes only, all reset options checked before any is set.
+      (valid input behaves as before): integer modes only, all reset options checked before any is set;
+      ``step`` after termination raises (it had paid the delivery bonus again on every step).
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}
@@ -571,6 +573,9 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         return np.clip(action[:3], WORKSPACE_LOW, WORKSPACE_HIGH)
 
     def step(self, action: np.ndarray):
+        if self.delivered_box >= 0:
+            raise RuntimeError(f"the episode is over (the mail was delivered into box {self.delivered_box}); "
+                               "call reset()")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != self.action_space.shape or not np.all(np.isfinite(action)):
             raise ValueError(f"action must be a finite array of shape {self.action_space.shape}, got {action.shape}")

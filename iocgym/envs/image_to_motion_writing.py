@@ -196,7 +196,9 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
     decoded motions).
 
     ## Episode end
-    Terminated after the single step. No truncation.
+    Terminated after the single step. No truncation. Unlike the multi-step envs, ``step`` again
+    without a ``reset`` is allowed: a fresh attempt at the same target, from the same start posture
+    (a black-box cost for trajectory search).
 
     ## Info
     ``drawn_image`` (28, 28) float32, ``target_image`` (28, 28) float32, ``path`` (T, 2) pen path in the

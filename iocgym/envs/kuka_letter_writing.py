@@ -215,7 +215,8 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
       damping is compensated in the impedance modes (``joint_damping_compensation=False``
       restores the first dynamics); a faster step (same physics and observations to ~1e-11,
       scalar code instead of small numpy arrays). Stricter argument checks (valid input behaves as
-      before): a rejected reset option leaves the task unchanged, ``step`` after phase 1 raises.
+      before): a rejected reset option leaves the task unchanged, ``step`` after termination (phase
+      1, or the pen lifted for longer than ``lift_timeout``) raises a ``RuntimeError``.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
@@ -693,8 +694,9 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     def step(self, action: np.ndarray):
         # Scalar code for the 2-7 action entries and 3-vectors: numpy's per-call overhead on tiny
         # arrays is what an env step of this size spends its time on (see iocgym bench env-speed).
-        if self._t >= self.n_steps:
-            raise RuntimeError("the episode is over (phase 1 reached, or the last reset failed); call reset()")
+        if self._t >= self.n_steps or self._lift_time > self.lift_timeout:
+            raise RuntimeError("the episode is over (phase 1 reached, the pen off the board for longer than "
+                               "lift_timeout, or the last reset failed); call reset()")
         a = action
         if type(a) is not np.ndarray or a.dtype.char not in "fd":
             a = np.asarray(action, dtype=np.float64)
