@@ -368,3 +368,27 @@ def test_kuka_frames_are_the_same_from_any_request_thread(frames_from_two_thread
     backend.close()
     arm = [f[:, : f.shape[1] // 2].astype(float) for f in frames]
     assert arm[0].std() > 10 and np.array_equal(arm[0], arm[1])
+
+
+def test_an_oversized_body_through_the_real_server_gets_the_json_error(tmp_path, uji_v1_dir):
+    """waitress's own limit lies above the app's, so a body just over ``MAX_BODY`` gets the API's
+    JSON 413 (with or without a Content-Length) rather than waitress's plain-text page."""
+    import http.client
+    import urllib.parse
+
+    from iocgym.studio.app import MAX_BODY, ServerThread
+
+    payload = b"[" + b"0," * (MAX_BODY // 2) + b"0]"
+    app = create_app(tmp_path / "studio.sqlite", admin_token=ADMIN,
+                     study_config={"characters": CHARS, "models": ["perturbation"], "seed": 3})
+    with ServerThread(app, threads=2) as server:  # closes the app when done
+        url = urllib.parse.urlsplit(server.url)
+        for chunked in (False, True):
+            conn = http.client.HTTPConnection(url.hostname, url.port, timeout=30)
+            body = iter([payload[i:i + 65536] for i in range(0, len(payload), 65536)]) if chunked else payload
+            conn.request("POST", "/api/draw", body=body, headers={"Content-Type": "application/json"},
+                         encode_chunked=chunked)
+            r = conn.getresponse()
+            assert r.status == 413 and r.getheader("Content-Type", "").startswith("application/json")
+            assert json.loads(r.read())["error"]["status"] == 413
+            conn.close()

@@ -75,6 +75,9 @@ from iocgym.studio.study import (
 
 STATIC = Path(__file__).resolve().parent / "static"
 MAX_BODY = 1 << 20
+TRANSPORT_MAX_BODY = 16 * MAX_BODY
+"""waitress's own body limit: above :data:`MAX_BODY`, so a body just over the API's limit reaches
+the app and gets its JSON 413 (waitress answers larger ones with a plain-text 413 without buffering them)."""
 NEIGHBOUR_NOTE = ("nearest UJI v1 characters by 28x28 image distance (the assoc-vae backend lists its "
                   "AssocVAE latent-space neighbours instead)")
 
@@ -525,7 +528,7 @@ def serve(host: str = "127.0.0.1", port: int = 8000, db_path: str | Path | None 
         studio.create_study(studio.default_config, progress=progress)
     if warm:
         threading.Thread(target=studio.neighbours.load, daemon=True).start()
-    server = create_server(app, host=host, port=port, threads=threads, max_request_body_size=MAX_BODY)
+    server = create_server(app, host=host, port=port, threads=threads, max_request_body_size=TRANSPORT_MAX_BODY)
     shown = f"[{host}]" if ":" in host else host
     base = f"http://{shown}:{server.effective_port}"
     print(f"iocgym studio on {base}  (database {studio.db.path})")
@@ -554,9 +557,18 @@ class ServerThread:
 
         self.app = app
         trust_loopback(app, host)
-        self.server = create_server(app, host=host, port=port, threads=threads, max_request_body_size=MAX_BODY)
+        self.server = create_server(app, host=host, port=port, threads=threads, max_request_body_size=TRANSPORT_MAX_BODY)
         self.url = f"http://{host}:{self.server.effective_port}"
-        self._thread = threading.Thread(target=self.server.run, name="iocgym-studio", daemon=True)
+        self._closing = threading.Event()
+        self._thread = threading.Thread(target=self._serve, name="iocgym-studio", daemon=True)
+
+    def _serve(self) -> None:
+        try:
+            self.server.run()
+        except OSError:
+            # close() from another thread can shut the sockets during the loop's select (EBADF)
+            if not self._closing.is_set():
+                raise
 
     def __enter__(self) -> "ServerThread":
         self._thread.start()
@@ -567,6 +579,7 @@ class ServerThread:
 
     def close(self) -> None:
         """Stop serving, wait for the thread, close the app's backends and database connections."""
+        self._closing.set()
         self.server.close()
         self.server.task_dispatcher.shutdown()
         self._thread.join(timeout=10)
