@@ -69,6 +69,13 @@ def test_decoder_options_reach_the_optimizer(uji_v1_dir, tmp_path):
         with pytest.raises(ValueError, match="decode_sub"):
             run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                                 options={"decode_iters": 2, "encode_iters": 2, **bad}))
+    # the preconditioner's settings are checked with the preconditioner off too (the default)
+    for bad in ({"decode_pre_damping": -1.0}, {"decode_pre_refresh": -3}, {"decode_pre_refresh": [0, 5]},
+                {"decode_pre_damping_shrink": 1.5}, {"decode_pre_damping_min": -0.1},
+                {"decode_pre_eig_floor": 0.0}, {"decode_pre_eig_floor_decay": 2.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
+                                options={"decode_iters": 2, "encode_iters": 2, **bad}))
     with pytest.raises(ValueError, match="decoder_seeds"):
         run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                             options={"decode_iters": 2, "encode_iters": 2, "decoder_seeds": 0}))

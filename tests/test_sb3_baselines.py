@@ -200,6 +200,13 @@ def test_quick_sb3_benchmark_on_the_pendulum(tmp_path):
         run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"envs": "iocgym/Nope-v0"}))
     with pytest.raises(ValueError, match="not an SB3Agent"):
         run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["sb3-bc"]))
+    # refused before any training starts
+    for bad, match in (({"timesteps": -5}, "timesteps must be a positive integer"),
+                       ({"scale_envs": {"iocgym/InvertedPendulum-v0": -1}}, "scale_envs needs a positive number"),
+                       ({"scale_envs": {"iocgym/InvertedPendulum-v0": "x"}}, "scale_envs needs a positive number")):
+        with pytest.raises(ValueError, match=match):
+            run(BenchmarkConfig(out=tmp_path / "bad", quick=True, progress=False, options=bad))
+        assert not (tmp_path / "bad").exists()
 
 
 def test_periodic_features_wrapper_and_act_on_base_observations():

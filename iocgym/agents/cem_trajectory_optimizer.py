@@ -38,6 +38,7 @@ Jacobian, through kappa and the residuals only) are counted in ``n_preconditione
 
 from __future__ import annotations
 
+from numbers import Real
 from typing import Any, Callable
 
 import numpy as np
@@ -58,6 +59,38 @@ def check_preconditioner_rank(rank: Any, name: str = "preconditioner_rank", allo
         allowed = "None, a positive integer or a float tolerance in (0, 1)" if allow_none else \
             "a positive integer (dimensions) or a float tolerance in (0, 1)"
         raise ValueError(f"{name} must be {allowed}, got {rank!r}")
+
+
+def _is_real(value: Any) -> bool:
+    return isinstance(value, Real) and not isinstance(value, (bool, np.bool_)) and bool(np.isfinite(value))
+
+
+def _check_positive(name: str, value: Any) -> None:
+    if not (_is_real(value) and value > 0):
+        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+
+
+def check_gauss_newton_settings(damping: Any, refresh: Any, damping_shrink: Any, damping_min: Any,
+                                prefix: str = "preconditioner_") -> None:
+    """Raise a ValueError unless the Gauss-Newton preconditioner's settings are valid: ``damping`` a
+    positive finite number, ``refresh`` None, a positive integer period or a list of positive
+    iteration numbers, ``damping_shrink`` in (0, 1], ``damping_min`` a non-negative finite number.
+    The messages name each setting as ``prefix + "damping"`` and so on (a benchmark passes its own
+    option prefix, to check them even when the preconditioner is off)."""
+    _check_positive(f"{prefix}damping", damping)
+    if refresh is not None:
+        try:
+            ks = np.atleast_1d(np.asarray(refresh, dtype=np.float64))
+        except (TypeError, ValueError):
+            ks = np.array([np.nan])
+        if isinstance(refresh, (bool, np.bool_)) or ks.ndim != 1 or ks.size == 0 or not np.all(np.isfinite(ks)) \
+                or np.any(ks != np.round(ks)) or np.any(ks < 1):
+            raise ValueError(f"{prefix}refresh must be None, a positive integer period or a list of "
+                             f"positive iteration numbers, got {refresh!r}")
+    if not (_is_real(damping_shrink) and 0 < damping_shrink <= 1):
+        raise ValueError(f"{prefix}damping_shrink must be in (0, 1], got {damping_shrink!r}")
+    if not (_is_real(damping_min) and damping_min >= 0):
+        raise ValueError(f"{prefix}damping_min must be a non-negative finite number, got {damping_min!r}")
 
 
 def rewhiten(
@@ -438,22 +471,10 @@ class CEMTrajectoryOptimizer:
         elif self.preconditioner_refresh is not None:
             raise ValueError("preconditioner_refresh needs preconditioner='gauss-newton' (a given metric is fixed)")
         check_preconditioner_rank(self.preconditioner_rank)
-        for name in ("preconditioner_damping", "preconditioner_scale", "preconditioner_step"):
-            v = getattr(self, name)
-            if not (np.isscalar(v) and np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be a positive finite number, got {v!r}")
-        K = self.preconditioner_refresh
-        if K is not None:
-            ks = np.atleast_1d(np.asarray(K, dtype=np.float64))
-            if ks.ndim != 1 or ks.size == 0 or np.any(ks != np.round(ks)) or np.any(ks < 1):
-                raise ValueError(f"preconditioner_refresh must be None, a positive integer period or a list of "
-                                 f"positive iteration numbers, got {K!r}")
-        shrink = self.preconditioner_damping_shrink
-        if not (np.isscalar(shrink) and 0 < shrink <= 1):
-            raise ValueError(f"preconditioner_damping_shrink must be in (0, 1], got {shrink!r}")
-        dmin = self.preconditioner_damping_min
-        if not (np.isscalar(dmin) and np.isfinite(dmin) and dmin >= 0):
-            raise ValueError(f"preconditioner_damping_min must be a non-negative finite number, got {dmin!r}")
+        for name in ("preconditioner_scale", "preconditioner_step"):
+            _check_positive(name, getattr(self, name))
+        check_gauss_newton_settings(self.preconditioner_damping, self.preconditioner_refresh,
+                                    self.preconditioner_damping_shrink, self.preconditioner_damping_min)
 
     def _given_metric(self, p: int) -> np.ndarray:
         G = np.asarray(self.preconditioner, dtype=np.float64)

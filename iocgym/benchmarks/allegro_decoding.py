@@ -162,7 +162,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
 
 
 def _run(config: BenchmarkConfig) -> BenchmarkResult:
-    from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer, check_preconditioner_rank
+    from iocgym.agents.cem_trajectory_optimizer import (CEMTrajectoryOptimizer, check_gauss_newton_settings,
+                                                         check_preconditioner_rank)
     from iocgym.agents.structured_cost_ioc import StructuredCostIOC
     from iocgym.envs import allegro_model as am
     from iocgym.envs.allegro_pen_writing import _TRIPOD_JOINTS, AllegroPenWritingEnv
@@ -186,6 +187,12 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     if not isinstance(p["decode_subspace"], bool):
         raise ValueError(f"decode_subspace must be true or false, got {p['decode_subspace']!r}")
     check_preconditioner_rank(p["decode_sub_rank"], "decode_sub_rank", allow_none=False)  # before the decodes
+    # checked even with the preconditioner off, so a typo is not silently ignored
+    check_gauss_newton_settings(p["decode_pre_damping"], p["decode_pre_refresh"] or None, p["decode_pre_damping_shrink"],
+                                p["decode_pre_damping_min"], prefix="decode_pre_")
+    if not p["decode_pre_eig_floor"] > 0 or not 0 < p["decode_pre_eig_floor_decay"] <= 1:
+        raise ValueError("decode_pre_eig_floor must be > 0 and decode_pre_eig_floor_decay in (0, 1], got "
+                         f"{p['decode_pre_eig_floor']!r} and {p['decode_pre_eig_floor_decay']!r}")
     if int(p["decoder_seeds"]) != p["decoder_seeds"] or p["decoder_seeds"] < 1:
         raise ValueError(f"decoder_seeds must be a positive integer, got {p['decoder_seeds']!r}")
     rng = np.random.default_rng(config.seed)

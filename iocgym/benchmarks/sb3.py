@@ -274,6 +274,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                                                   "eval_points": int, "threads": int, "resume": bool})
     if opts.get("threads", 1) < 1 or opts.get("scale", 1.0) <= 0:
         raise ValueError(f"threads must be >= 1 and scale > 0, got {opts.get('threads', 1)}, {opts.get('scale', 1.0)}")
+    if opts.get("timesteps", 1) < 1:
+        raise ValueError(f"sb3 option timesteps must be a positive integer, got {opts['timesteps']}")
     agents = config.agents or DEFAULT_AGENTS
     from iocgym.agents.baselines.sb3 import SB3Agent
 
@@ -292,6 +294,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         raise ValueError(f"scale_envs must be a JSON object {{env_id: factor}}, got {scale_envs!r}")
     if scale_envs:
         _env_ids(",".join(scale_envs))  # a ValueError names unknown ids
+        bad = {e: f for e, f in scale_envs.items()
+               if isinstance(f, bool) or not isinstance(f, (int, float)) or not np.isfinite(f) or f <= 0}
+        if bad:
+            raise ValueError(f"sb3 option scale_envs needs a positive number per env, got {bad}")
     tasks = [
         {"agent": a, "env_id": e, "quick": config.quick, "seed": config.seed, "threads": int(opts.get("threads", 1)),
          "n_eval": n_eval, "eval_points": eval_points, "timesteps": opts.get("timesteps"),
