@@ -147,7 +147,7 @@ def test_resample_single_step_and_horizon_type():
     for bad in (10.0, None, "10", True):
         with pytest.raises(ValueError, match="horizon must be an integer"):
             traj.resample(bad)
-    with pytest.raises(ValueError, match="at least 2"):
+    with pytest.raises(ValueError, match="horizon must be an integer >= 2, got 1"):
         traj.resample(1)
     assert traj.resample(np.int64(7)).horizon == 7
 

@@ -13,6 +13,7 @@ from typing import Any, Iterable, Iterator, Mapping, Sequence
 import numpy as np
 from tqdm.auto import tqdm
 
+from iocgym.core import checks
 from iocgym.datasets._home import write_bytes_atomic
 
 
@@ -130,12 +131,12 @@ def _as_bool(benchmark: str, key: str, value: Any) -> bool:
 
 
 def _as_number(benchmark: str, key: str, value: Any, integer: bool) -> int | float:
-    what = "an integer" if integer else "a finite number"
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise ValueError(f"{benchmark} option {key} must be {what}, got {value!r}")
-    if not np.isfinite(value) or (integer and float(value) != int(value)):
-        raise ValueError(f"{benchmark} option {key} must be {what}, got {value!r}")
-    return int(value) if integer else float(value)
+    if integer:
+        return checks.integer(f"{benchmark} option {key}", value)
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
+            or not np.isfinite(value):
+        raise ValueError(f"{benchmark} option {key} must be a finite number, got {value!r}")
+    return float(value)
 
 
 @dataclass

@@ -11,18 +11,10 @@ from typing import Any
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from iocgym.core.checks import integer
 from iocgym.datasets._home import save_npz_atomic
 
 _PER_SAMPLE = ("actions", "images", "frames")
-
-
-def _count(name: str, value: Any, minimum: int) -> int:
-    """``value`` as an int, or a ValueError if it is not an integer >= ``minimum``."""
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be at least {minimum}, got {value}")
-    return int(value)
 
 
 def _finite_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
@@ -167,7 +159,7 @@ class Trajectories:
         labels, images, frames and the other extras are kept. ``by="phase"`` needs a phase that
         spans [0, 1] (first value 0, last 1), so the new grid is not extrapolated.
         """
-        horizon = _count("horizon", horizon, 2)
+        horizon = integer("horizon", horizon, 2, allow_float=False)
         if by not in ("phase", "arclength"):
             raise ValueError(f"by must be 'phase' or 'arclength', got {by!r}")
         if by == "phase":
@@ -252,7 +244,7 @@ def resample_curve(points: np.ndarray, n: int) -> np.ndarray:
     points are merged first. A single (or fully repeated) point is repeated ``n`` times.
     """
     points = _finite_array("points", points, ndim=2)
-    n = _count("n", n, 2)
+    n = integer("n", n, 2, allow_float=False)
     if len(points) == 0:
         raise ValueError("points must hold at least one point, got shape (0, d)")
     seg = np.linalg.norm(np.diff(points, axis=0), axis=1)

@@ -3,34 +3,20 @@ argument, what it got and what is allowed)."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
-from numbers import Integral, Real
+from numbers import Integral
 from typing import Any
 
+from iocgym.core.checks import finite_float, integer
 
-def finite_float(name: str, value: Any, minimum: float | None = None, strict: bool = False) -> float:
-    """``float(value)`` if it is a finite number (``>= minimum``, or ``> minimum`` with ``strict``),
-    else a ``ValueError`` such as ``"scale must be a finite number > 0, got None"``."""
-    bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        x = math.nan
-    if not math.isfinite(x) or (minimum is not None and (x <= minimum if strict else x < minimum)):
-        raise ValueError(f"{name} must be a finite number{bound}, got {value!r}")
-    return x
+__all__ = ["check_render_args", "finite_float", "reset_options", "whole_number"]
 
 
 def whole_number(name: str, value: Any, minimum: int | None = None, unit: str = "") -> int:
     """``int(value)`` if it is a whole number (``200`` or ``200.0``; ``>= minimum`` if given), else a
     ``ValueError`` such as ``"horizon must be a whole number >= 2, got 2.7"`` (``unit`` follows
     "a whole number" in the message)."""
-    if isinstance(value, bool) or not isinstance(value, Real) or not math.isfinite(value) \
-            or value != int(value) or (minimum is not None and value < minimum):
-        bound = "" if minimum is None else f" >= {minimum}"
-        raise ValueError(f"{name} must be a whole number{unit}{bound}, got {value!r}")
-    return int(value)
+    return integer(name, value, minimum, noun=f"a whole number{unit}")
 
 
 def reset_options(options: Any) -> dict[str, Any]:

@@ -45,6 +45,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+from iocgym.core.checks import integer
 from iocgym.datasets._home import write_bytes_atomic
 
 HYPERPARAMS_PATH = Path(__file__).with_name("sb3_hyperparams.toml")
@@ -64,13 +65,7 @@ class MissingSaveFileError(FileNotFoundError, ValueError):
 
 def _as_int(name: str, value: Any, minimum: int | None = None) -> int:
     """``value`` as an int: integers and integral floats (``1e5``) pass; bools, strings, NaN, 2.5 do not."""
-    ok = isinstance(value, (int, np.integer, float, np.floating)) and not isinstance(value, (bool, np.bool_))
-    if ok:
-        ok = bool(np.isfinite(value)) and float(value) == int(value)
-    if not ok or (minimum is not None and int(value) < minimum):
-        bound = f" >= {minimum}" if minimum is not None else ""
-        raise ValueError(f"{name} must be an integer{bound}, got {value!r}")
-    return int(value)
+    return integer(name, value, minimum)
 
 
 def _check_seed(seed: Any) -> int | None:
