@@ -50,3 +50,23 @@ def test_npz_cache_round_trip_and_damage(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
     assert write_cache_npz(blocker / "x.npz", a=np.arange(3)) is False  # unwritable: nothing, no error
+
+
+def test_atomic_writes_get_the_usual_permissions_and_leave_no_temporary_file(tmp_path):
+    import os
+
+    from iocgym.benchmarks.common import atomic_write_csv
+    from iocgym.datasets._home import save_npz_atomic, write_bytes_atomic
+
+    umask = os.umask(0o022)
+    try:
+        write_bytes_atomic(tmp_path / "a.bin", b"abc")
+        atomic_write_csv(tmp_path / "t.csv", [{"x": 1}], ["x"])
+        save_npz_atomic(tmp_path / "c.npz", x=[1.0])
+        write_bytes_atomic(tmp_path / "a.bin", b"new")  # replacing an existing file
+    finally:
+        os.umask(umask)
+    for name in ("a.bin", "t.csv", "c.npz"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644, name  # as open() would make it (mkstemp: 0600)
+    assert (tmp_path / "a.bin").read_bytes() == b"new"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bin", "c.npz", "t.csv"]
