@@ -8,6 +8,7 @@ a 50-step random rollout, a pickle round trip, the ``rgb_array`` frame shape, an
 from __future__ import annotations
 
 import pickle
+import sys
 import warnings
 
 import gymnasium as gym
@@ -122,3 +123,18 @@ def test_render_rgb_array_shape_and_close(env_id):
     assert frame.std() > 0  # not a blank image
     env.close()
     env.close()  # closing twice is harmless
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_human_render_mode_without_a_display_is_a_clear_error(env_id, monkeypatch):
+    # without a display GLFW would abort the whole process in C (an assertion in glfwGetVideoMode)
+    monkeypatch.setattr(sys, "platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    env = gym.make(env_id).unwrapped
+    declared = env.metadata["render_modes"]
+    env.close()
+    if "human" not in declared:
+        pytest.skip("no human mode of its own (gymnasium.make wraps rgb_array in HumanRendering)")
+    with pytest.raises(RuntimeError, match=r"render_mode='human' opens a window and needs a display"):
+        gym.make(env_id, render_mode="human")

@@ -3,13 +3,15 @@ argument, what it got and what is allowed)."""
 
 from __future__ import annotations
 
+import os
+import sys
 from collections.abc import Mapping, Sequence
 from numbers import Integral
 from typing import Any
 
 from iocgym.core.checks import finite_float, integer
 
-__all__ = ["check_render_args", "finite_float", "reset_options", "whole_number"]
+__all__ = ["check_render_args", "finite_float", "has_display", "reset_options", "whole_number"]
 
 
 def whole_number(name: str, value: Any, minimum: int | None = None, unit: str = "") -> int:
@@ -17,6 +19,11 @@ def whole_number(name: str, value: Any, minimum: int | None = None, unit: str = 
     ``ValueError`` such as ``"horizon must be a whole number >= 2, got 2.7"`` (``unit`` follows
     "a whole number" in the message)."""
     return integer(name, value, minimum, noun=f"a whole number{unit}")
+
+
+def has_display() -> bool:
+    """Whether a window can be opened: always off Linux, else when ``DISPLAY`` or ``WAYLAND_DISPLAY`` is set."""
+    return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def reset_options(options: Any) -> dict[str, Any]:
@@ -30,9 +37,14 @@ def reset_options(options: Any) -> dict[str, Any]:
 
 def check_render_args(render_mode: str | None, render_modes: Sequence[str], width: Any, height: Any,
                       height_name: str = "height") -> None:
-    """``render_mode`` is None or one of ``render_modes``; the frame size is positive whole pixels."""
+    """``render_mode`` is None or one of ``render_modes``; the frame size is positive whole pixels;
+    ``"human"`` (a GLFW window) needs a display: without one GLFW aborts the process in C, so this
+    raises a ``RuntimeError`` first."""
     if render_mode is not None and render_mode not in render_modes:
         raise ValueError(f"render_mode must be one of {list(render_modes)} or None, got {render_mode!r}")
+    if render_mode == "human" and not has_display():
+        raise RuntimeError("render_mode='human' opens a window and needs a display (DISPLAY and WAYLAND_DISPLAY "
+                           "are unset); render offscreen with render_mode='rgb_array'")
     for name, v in (("width", width), (height_name, height)):
         if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
             raise ValueError(f"{name} must be a whole number of pixels >= 1, got {v!r}")
