@@ -298,3 +298,28 @@ def test_render_without_render_mode_warns_and_returns_none():
     with pytest.warns(UserWarning, match="render_mode"):
         assert env.render() is None
     env.close()
+
+
+@pytest.mark.parametrize("robot", ["iiwa14", "lwr4"])
+def test_the_default_camera_sees_the_pen_tip(robot):
+    """A ray from the default camera to the pen tip meets no arm link first (``board_cam``, the
+    default until 2026-12-24, looked down through the arm)."""
+    import mujoco
+
+    env = gym.make(ENV_ID, robot=robot, render_mode="rgb_array", width=64, height=64).unwrapped
+    env.reset(seed=0)
+    m, d = env.model, env.data
+    cam = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, env.camera_name)
+    tip_site = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, "pen_tip")
+    pen_body = m.site_bodyid[tip_site]
+    for k in range(3):
+        mujoco.mj_forward(m, d)
+        origin, tip = d.cam_xpos[cam].copy(), d.site_xpos[tip_site].copy()
+        geom = np.zeros(1, dtype=np.int32)
+        dist = mujoco.mj_ray(m, d, origin, (tip - origin) / np.linalg.norm(tip - origin), None, 1, -1, geom)
+        assert m.geom_bodyid[geom[0]] == pen_body or dist >= np.linalg.norm(tip - origin) - 0.005, \
+            (env.camera_name, k, mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, geom[0]))
+        for _ in range(100):
+            env.step(np.zeros(7, dtype=np.float32))
+    assert env.render().shape == (64, 64, 3)
+    env.close()

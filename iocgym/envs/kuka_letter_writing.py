@@ -208,7 +208,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     | ``n_lookahead``, ``lookahead_stride`` | 5, 10 | preview of the target in the observation |
     | ``tracking_weight``, ``lift_weight``, ``effort_weight`` | 1e4, 1.0, 0.1 | reward weights |
     | ``lift_timeout`` | 0.5 | s |
-    | ``render_mode``, ``width``, ``height``, ``camera_name`` | None, 480, 480, ``"board_cam"`` | rendering (``"rgb_array"`` offscreen, shadows off) |
+    | ``render_mode``, ``width``, ``height``, ``camera_name`` | None, 480, 480, ``"writing_cam"`` | rendering (``"rgb_array"`` offscreen, shadows off; ``"board_cam"`` looks down the board normal, behind the arm; None: the free camera) |
 
     ## Version History
     * v0: initial version (iocgym 0.1). Since then (development, before any release): the joint
@@ -216,7 +216,8 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
       restores the first dynamics); a faster step (same physics and observations to ~1e-11,
       scalar code instead of small numpy arrays). Stricter argument checks (valid input behaves as
       before): a rejected reset option leaves the task unchanged, ``step`` after termination (phase
-      1, or the pen lifted for longer than ``lift_timeout``) raises a ``RuntimeError``.
+      1, or the pen lifted for longer than ``lift_timeout``) raises a ``RuntimeError``. The default
+      camera is ``writing_cam`` (the board from the side): ``board_cam`` had shown only the arm.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
@@ -257,7 +258,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         lift_timeout: float = 0.5,
         reset_noise_scale: float = 1e-3,
         default_camera_config: dict[str, Any] | None = None,
-        camera_name: str | None = "board_cam",
+        camera_name: str | None = "writing_cam",
         width: int = 480,
         height: int = 480,
         joint_damping_compensation: bool = True,
