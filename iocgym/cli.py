@@ -7,6 +7,7 @@ on stderr and exit with code 2, never a traceback.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -14,6 +15,25 @@ from typing import Any, Sequence
 
 class CLIError(Exception):
     """A user mistake reported as one line with exit code 2."""
+
+
+def _out_folder(text: str | None, default: Path) -> Path:
+    """The ``--out`` folder: ``default`` when not given; an existing file is a CLIError."""
+    out = Path(text) if text else default
+    if out.exists() and not out.is_dir():
+        raise CLIError(f"--out {out} is an existing file; give a folder (it is created if missing)")
+    return out
+
+
+def _positive(text: str) -> int:
+    """argparse type of a count: a positive integer."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
 
 
 def _seed(text: str) -> int:
@@ -60,9 +80,11 @@ def cmd_agents(args: argparse.Namespace) -> int:
     if not specs:
         print("no agents registered" + (f" for protocol {args.protocol}" if args.protocol else ""))
     width = max((len(s.name) for s in specs), default=0)
+    protocols = {s.name: ", ".join(s.protocols) or "—" for s in specs}
+    pwidth = max((len(p) for p in protocols.values()), default=0)
     for s in specs:
         origin = "" if s.source == "iocgym" else f" (from {s.source})"
-        print(f"{s.name:<{width}}  {', '.join(s.protocols):<28} {s.description}{origin}")
+        print(f"{s.name:<{width}}  {protocols[s.name]:<{pwidth}}  {s.description}{origin}")
     return 0
 
 
@@ -84,7 +106,6 @@ def cmd_data_download(args: argparse.Namespace) -> int:
 
 def cmd_data_generate(args: argparse.Namespace) -> int:
     """Generate (or reuse) a cached generated dataset and print its size and the throughput."""
-    import os
     import time
 
     from iocgym.datasets import image_motion as im
@@ -121,6 +142,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from iocgym.benchmarks.common import BenchmarkConfig
 
     if args.name is None:
+        if args.list_agents:
+            raise CLIError("--list-agents needs a benchmark NAME: iocgym bench NAME --list-agents")
         from importlib import import_module
 
         for name, module in sorted(BENCHMARKS.items()):
@@ -147,7 +170,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 raise CLIError(
                     f"agent {a!r} implements none of {', '.join(protocols)}, which benchmark {args.name!r} needs"
                 )
-    out = Path(args.out) if args.out else Path("results") / args.name
+    out = _out_folder(args.out, Path("results") / args.name)
     options = _parse_set(args.set or [])
     if args.part is not None:
         options["part"] = args.part
@@ -171,22 +194,24 @@ def _demo_policy(args: argparse.Namespace, env_id: str):
         return None, "random actions"
     from iocgym.agents import get_spec, make
 
-    spec = get_spec(args.agent)
-    if "Policy" not in spec.protocols:
-        raise CLIError(f"agent {args.agent!r} is no Policy (it implements {', '.join(spec.protocols) or 'nothing'}); "
-                       "a demo needs one: see `iocgym agents --protocol Policy`")
-    agent = make(args.agent, quick=True)
-    from iocgym.agents.baselines.sb3 import SB3Agent
+    from iocgym.agents import agent_specs
+    from iocgym.benchmarks.sb3 import is_sb3_agent
 
-    if isinstance(agent, SB3Agent):
-        print(f"training {args.agent} on {env_id} for {args.timesteps or 'its quick budget of'} steps ...", file=sys.stderr)
-        agent.fit(env_id, total_timesteps=args.timesteps)
+    spec = get_spec(args.agent)
+    if not is_sb3_agent(spec.name):
+        usable = ", ".join(s.name for s in agent_specs() if is_sb3_agent(s.name))
+        why = ("is no Policy" if "Policy" not in spec.protocols else
+               "needs demonstrations or a reference from its benchmark, which a demo cannot give it")
+        raise CLIError(f"agent {args.agent!r} {why}; --agent trains a reinforcement-learning agent on the env "
+                       f"({usable}), or --load a saved one")
+    agent = make(args.agent, quick=True)
+    print(f"training {args.agent} on {env_id} for {args.timesteps or 'its quick budget of'} steps ...", file=sys.stderr)
+    agent.fit(env_id, total_timesteps=args.timesteps)
     return agent.act, f"agent {args.agent}"
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Render one rollout of ``ENV_ID`` to a GIF or MP4 with imageio."""
-    import os
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     out = Path(args.out)
@@ -240,12 +265,14 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _csv_list(text: str | None, kind: type = str) -> list:
+def _csv_list(text: str | None, kind: type = str, flag: str = "") -> list:
     items = [t.strip() for t in (text or "").split(",") if t.strip()]
     try:
         return [kind(t) for t in items]
     except ValueError as exc:
-        raise CLIError(f"bad list {text!r}: {exc}") from exc
+        bad = [t for t in items if not t.lstrip("-").isdigit()] if kind is int else []
+        raise CLIError(f"{flag or 'the list'} must be comma-separated integers, got {', '.join(map(repr, bad))} "
+                       f"in {text!r}" if bad else f"bad list {text!r}: {exc}") from exc
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
@@ -254,14 +281,14 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
     parallel.benchmark_module(args.name)  # an unknown name fails before any work
     agents = _csv_list(args.agents) or None  # None: parallel.sweep_agents, the benchmark's defaults
-    seeds = _csv_list(args.seeds, int) or [0]
+    seeds = _csv_list(args.seeds, int, "--seeds") or [0]
     settings = {}
     for item in args.grid or []:
         key, sep, raw = item.partition("=")
         if not sep or not key or not raw:
             raise CLIError(f"--grid expects key=v1,v2,..., got {item!r}")
         settings[key] = [_parse_set([f"{key}={v}"])[key] for v in raw.split(",")]
-    out = Path(args.out) if args.out else Path("results") / f"sweep-{args.name}"
+    out = _out_folder(args.out, Path("results") / f"sweep-{args.name}")
     common = dict(agents=agents, seeds=seeds, settings=settings, quick=args.quick,
                   options=_parse_set(args.set or []), address=args.address)
     if args.compare_serial:
@@ -307,11 +334,11 @@ def cmd_study_analyze(args: argparse.Namespace) -> int:
 
     if not Path(args.db).is_file():
         raise CLIError(f"no studio database at {args.db}")
+    out = _out_folder(args.out, Path()) if args.out else None
     report = analyze_db(args.db, study_id=args.study, alpha=args.alpha, delta=args.delta, machine=not args.no_machine)
     text = report.markdown()
     print(text, end="")
-    if args.out:
-        out = Path(args.out)
+    if out is not None:
         out.mkdir(parents=True, exist_ok=True)
         (out / "study.md").write_text(text)
         import json as _json
@@ -382,9 +409,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="render a rollout of an environment to a GIF or MP4")
     p.add_argument("env_id", metavar="ENV_ID", help="environment id, e.g. iocgym/InvertedPendulum-v0")
-    p.add_argument("--agent", help="a registered Policy agent (SB3 agents are trained on the env first, quick budget)")
+    p.add_argument("--agent", help="a reinforcement-learning agent trained on the env first (sb3-ppo, sb3-sac, sb3-td3 "
+                                   "or a plug-in's SB3Agent; quick budget)")
     p.add_argument("--load", metavar="DIR", help="a folder written by SB3Agent.save (instead of --agent)")
-    p.add_argument("--timesteps", type=int, help="training budget for an SB3 --agent (default: its quick budget)")
+    p.add_argument("--timesteps", type=_positive, help="training budget for an SB3 --agent (default: its quick budget)")
     p.add_argument("--out", required=True, help="output file, .gif or .mp4")
     p.add_argument("--steps", type=int, default=200, help="at most this many steps (default 200)")
     p.add_argument("--seed", type=_seed, default=0, help="reset seed (default 0)")
@@ -443,6 +471,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("iocgym: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader went away (`iocgym agents | head`): no traceback, and none at exit either
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":
