@@ -213,6 +213,8 @@ def test_split_keeps_groups_whole_and_save_load_round_trip(tmp_path):
     back = im.ImageMotionPairs.load(path)
     for name in ("images", "motions", "labels", "writers", "groups", "paths", "references", "augmented"):
         np.testing.assert_array_equal(getattr(back, name), getattr(pairs, name))
+    # as numpy.savez: ".npz" is appended to another suffix (it had written an npz named p.txt)
+    assert pairs.save(tmp_path / "p.txt") == tmp_path / "p.txt.npz" and not (tmp_path / "p.txt").exists()
     (tmp_path / "bad.npz").write_bytes(b"not a zip file")
     with pytest.raises(ValueError, match="not a readable"):
         im.ImageMotionPairs.load(tmp_path / "bad.npz")

@@ -671,7 +671,11 @@ class ImageMotionPairs:
         return self.subset(~mask), self.subset(mask)
 
     def save(self, path: str | Path) -> Path:
-        """Write an ``.npz`` (atomic: a temporary file renamed into place)."""
+        """Write an ``.npz`` (atomic: a temporary file renamed into place); returns the path written.
+        As :func:`numpy.savez`, ``.npz`` is appended to a name that does not end in ``.npz``."""
+        path = Path(path)
+        if not path.name.endswith(".npz"):
+            path = path.with_name(path.name + ".npz")
         return save_npz_atomic(path, images=self.images, motions=self.motions, labels=self.labels,
                                writers=self.writers, groups=self.groups, paths=self.paths,
                                references=self.references, augmented=self.augmented,

@@ -802,7 +802,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         mujoco.mj_step(self.model, d, nstep=self.frame_skip)
         self._t += 1
         obs = self._get_obs()
-        target = self._target[self._t]
+        target = self._target[self._t].copy()  # not a view of the cached letter path: infos own their arrays
         g0, g1 = self._target_rows[self._t]
         tu, tv, tn = self._tip_row.tolist()
         e_u, e_v = tu - g0, tv - g1
