@@ -16,16 +16,34 @@ a goal makes it natural, the reward change.
 
 from __future__ import annotations
 
+import contextlib
+import io
+import sys
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from gymnasium_robotics.core import GoalEnv
 
 from iocgym.datasets.mail_delivery import BOX_OPENING, MODE_BOX, MODE_VIA
 from iocgym.envs.baxter_mail_delivery import BaxterMailDeliveryEnv
 from iocgym.envs.kuka_letter_writing import KukaLetterWritingEnv
 
+
+
+def _import_goal_env() -> type:
+    """gymnasium-robotics' ``GoalEnv``. Importing gymnasium-robotics 1.4.2 prints a notice about
+    its AdroitHand envs' rewards to stderr, which concerns no iocgym env: that notice is dropped,
+    anything else it prints is passed on."""
+    captured = io.StringIO()
+    with contextlib.redirect_stderr(captured):
+        from gymnasium_robotics.core import GoalEnv
+    rest = [line for line in captured.getvalue().splitlines() if "AdroitHand" not in line]
+    if rest:
+        print("\n".join(rest), file=sys.stderr)
+    return GoalEnv
+
+
+GoalEnv = _import_goal_env()
 REWARD_TYPES = ("sparse", "dense")
 
 
