@@ -192,9 +192,7 @@ def _demo_policy(args: argparse.Namespace, env_id: str):
         return SB3Agent.load(args.load).act, f"SB3 agent from {args.load}"
     if not args.agent:
         return None, "random actions"
-    from iocgym.agents import get_spec, make
-
-    from iocgym.agents import agent_specs
+    from iocgym.agents import agent_specs, get_spec, make
     from iocgym.benchmarks.sb3 import is_sb3_agent
 
     spec = get_spec(args.agent)
@@ -212,7 +210,6 @@ def _demo_policy(args: argparse.Namespace, env_id: str):
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Render one rollout of ``ENV_ID`` to a GIF or MP4 with imageio."""
-
     os.environ.setdefault("MUJOCO_GL", "egl")
     out = Path(args.out)
     if out.suffix.lower() not in (".gif", ".mp4"):
