@@ -79,6 +79,30 @@ FAKE_NO_AGENTS = textwrap.dedent('''
 ''')
 
 
+# a benchmark that honours config.dry_run (as every built-in one does): its options are checked
+# first, then a dry run returns; LOG records the dry runs
+FAKE_CHECKED = textwrap.dedent('''
+    """A tiny benchmark with an option check and dry-run support."""
+    from iocgym.benchmarks.common import BenchmarkResult, finish
+
+    DESCRIPTION = "fake with checks"
+    PROTOCOL = None
+    DEFAULT_AGENTS = ["a", "b"]
+    SUPPORTS_DRY_RUN = True
+    LOG = []
+
+    def run(config):
+        scale = config.options.get("scale", 1.0)
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+            raise ValueError(f"checked option scale must be a number, got {scale!r}")
+        if config.dry_run:
+            LOG.append((config.agents, dict(config.options), config.seed, config.quick))
+            return None
+        rows = [{"agent": config.agents[0], "score": float(scale) * (config.seed + 1)}]
+        return finish(BenchmarkResult("checked", rows, ["agent", "score"]), config.out, echo=False)
+''')
+
+
 @pytest.fixture
 def fake_benchmark(tmp_path, monkeypatch):
     (tmp_path / "iocgym_fake").mkdir()
@@ -86,6 +110,7 @@ def fake_benchmark(tmp_path, monkeypatch):
     (tmp_path / "iocgym_fake" / "bench.py").write_text(FAKE)
     (tmp_path / "iocgym_fake" / "units.py").write_text(FAKE_UNITS)
     (tmp_path / "iocgym_fake" / "no_agents.py").write_text(FAKE_NO_AGENTS)
+    (tmp_path / "iocgym_fake" / "checked.py").write_text(FAKE_CHECKED)
     monkeypatch.syspath_prepend(str(tmp_path))
     import os
 
@@ -95,7 +120,7 @@ def fake_benchmark(tmp_path, monkeypatch):
 
     get_reusable_executor().shutdown(wait=True)  # workers started earlier did not see PYTHONPATH
     yield "iocgym_fake.bench"
-    for name in ("iocgym_fake.bench", "iocgym_fake.units", "iocgym_fake.no_agents", "iocgym_fake"):
+    for name in ("iocgym_fake.bench", "iocgym_fake.units", "iocgym_fake.no_agents", "iocgym_fake.checked", "iocgym_fake"):
         sys.modules.pop(name, None)
 
 
@@ -164,6 +189,58 @@ def test_sweep_without_agents_runs_the_benchmarks_defaults(fake_benchmark, tmp_p
         parallel.run_sweep(fake_benchmark, agents=["a"], seeds=[-1], out=tmp_path / "x")
 
 
+def test_sweep_prechecks_every_cell_before_running_any(fake_benchmark, tmp_path):
+    import importlib
+
+    checked = importlib.import_module("iocgym_fake.checked")
+    # a bad value in the second setting: refused before the first cell runs (nothing written)
+    with pytest.raises(ValueError, match="checked option scale must be a number, got 'x'"):
+        parallel.run_sweep("iocgym_fake.checked", agents=["a", "b"], seeds=[3, 4], settings={"scale": [1.0, "x"]},
+                           out=tmp_path / "bad", progress_bar=False, echo=False)
+    assert not (tmp_path / "bad").exists()
+    # valid: one dry run per (agent, setting), with the cell's options and quick and the first seed
+    checked.LOG.clear()
+    result = parallel.run_sweep("iocgym_fake.checked", agents=["a", "b"], seeds=[3, 4], settings={"scale": [1.0, 2.0]},
+                                options={"extra": 1}, quick=True, out=tmp_path / "ok", progress_bar=False, echo=False)
+    assert checked.LOG == [(["a"], {"extra": 1, "scale": 1.0}, 3, True), (["b"], {"extra": 1, "scale": 1.0}, 3, True),
+                           (["a"], {"extra": 1, "scale": 2.0}, 3, True), (["b"], {"extra": 1, "scale": 2.0}, 3, True)]
+    assert [r["score"] for r in result.rows] == [4.0, 5.0, 4.0, 5.0, 8.0, 10.0, 8.0, 10.0]
+    assert parallel.precheck(checked, []) == 0
+    # a module without SUPPORTS_DRY_RUN is not pre-checked: the cells before the bad one ran
+    with pytest.raises(ValueError):
+        parallel.run_sweep(fake_benchmark, agents=["a"], seeds=[0], settings={"scale": [1.0, "x"]},
+                           out=tmp_path / "third-party", progress_bar=False, echo=False)
+    assert (tmp_path / "third-party" / "cells").is_dir()
+
+
+def test_sweep_of_a_builtin_benchmark_refuses_a_bad_grid_value_before_any_cell(tmp_path):
+    """``iocgym sweep pendulum --quick --grid discount=0.9,abc``: the option's error, no cell run."""
+    out = tmp_path / "sweep"
+    with pytest.raises(ValueError, match="^pendulum option discount must be a finite number, got 'abc'$"):
+        parallel.run_sweep("pendulum", agents=None, seeds=[0, 1], settings={"discount": [0.9, "abc"]}, quick=True,
+                           out=out, progress_bar=False, echo=False)
+    assert not out.exists()  # not even out/cells: no cell ran
+    with pytest.raises(ValueError, match="^pendulum option n_fit must satisfy"):
+        parallel.compare_serial_parallel("pendulum", agents=["svr"], seeds=[0], settings={"n_fit": [10, 100]},
+                                         quick=True, out=tmp_path / "compare", progress_bar=False, echo=False)
+    assert not (tmp_path / "compare").exists()
+
+
+def test_run_benchmark_dry_run_starts_no_backend(fake_benchmark, tmp_path):
+    import importlib
+
+    from iocgym.benchmarks.common import BenchmarkConfig
+
+    checked = importlib.import_module("iocgym_fake.checked")
+    config = BenchmarkConfig(out=tmp_path / "d", agents=["a"], n_jobs=2, dry_run=True)
+    assert parallel.run_benchmark(checked, config, backend="loky") is None
+    assert not (tmp_path / "d").exists()
+    with pytest.raises(ValueError, match="ray backend only"):
+        parallel.run_benchmark(checked, config, backend="loky", address="127.0.0.1:6379")
+    with pytest.raises(ValueError, match="unknown backend"):
+        parallel.run_benchmark(checked, config, backend="dask")
+
+
 def test_benchmark_config_rejects_bad_seeds_and_jobs(tmp_path):
     import os
 
@@ -177,6 +254,9 @@ def test_benchmark_config_rejects_bad_seeds_and_jobs(tmp_path):
             BenchmarkConfig(out=tmp_path, n_jobs=n_jobs)
     assert BenchmarkConfig(out=tmp_path, n_jobs=-1).n_jobs == (os.cpu_count() or 1)
     assert BenchmarkConfig(out=tmp_path, seed=np.int64(7)).seed == 7
+    assert BenchmarkConfig(out=tmp_path).dry_run is False and BenchmarkConfig(out=tmp_path, dry_run=True).dry_run
+    with pytest.raises(ValueError, match="dry_run must be True or False"):
+        BenchmarkConfig(out=tmp_path, dry_run="false")
 
 
 def _units_config(out, n_jobs=1):

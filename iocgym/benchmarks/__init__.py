@@ -6,7 +6,15 @@ its module. A benchmark module defines:
 - ``DESCRIPTION``: one line;
 - ``PROTOCOL``: the agent protocol name (or a tuple of names) its agents implement, or ``None``;
 - ``DEFAULT_AGENTS``: agent names run when ``--agents`` is not given;
-- ``run(config: BenchmarkConfig) -> BenchmarkResult``.
+- ``run(config: BenchmarkConfig) -> BenchmarkResult``;
+- optionally ``SUPPORTS_DRY_RUN = True``: ``run`` honours ``config.dry_run``
+  (:class:`~iocgym.benchmarks.common.BenchmarkConfig`): it checks the whole configuration
+  (options, agents, ...) exactly as a real run would, raising the same ``ValueError``, and
+  returns ``None`` before any work (no training, nothing written, not even ``config.out``; data
+  loaded only where a check needs it). :func:`iocgym.benchmarks.parallel.run_sweep` dry-runs every
+  (agent, setting) cell of such a module before it starts any, so a bad grid value is reported
+  first; a module without the constant (e.g. a third-party benchmark) is simply not pre-checked.
+  Every built-in benchmark sets it.
 
 :func:`iocgym.benchmarks.common.finish` writes ``table.md``, ``table.csv`` and prints the table.
 """

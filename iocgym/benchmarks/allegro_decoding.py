@@ -47,11 +47,13 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, typed_options
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, refuse_agents,
+                                      typed_options)
 
 DESCRIPTION = "Fig. 3.12-3.13: decode the learned 'e' cost into Allegro tripod finger motion (Alg. 2) and write it"
 PROTOCOL = None
 DEFAULT_AGENTS: list[str] = []
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 
 COLUMNS = [
     "task", "letter", "n_demos", "encode_iters", "encode_s", "decode_iters", "samples", "final_cost",
@@ -61,6 +63,7 @@ COLUMNS = [
 PRECOND_COLUMNS = ["search_dims", "cost_at_300", "precond_rollouts", "iters_to_5pct_incl_precond",
                    "iters_to_plain_final_incl_precond"]
 SUBSPACE_TASK = "Allegro hand, decoded (Gauss-Newton subspace CEM)"
+WORDS = ("heee", "allegro")  # the words KukaAllegroWritingEnv writes (option ``word``)
 
 FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000, "n_samples": 15,
         "n_basis": 9, "exec_steps": 200, "press_depth": 0.0005, "word": "allegro", "word_steps": 700,
@@ -152,7 +155,9 @@ def _iters_to_drop(curve: np.ndarray, fraction: float = 0.95) -> int:
     return int(outside[-1] + 1) if outside.size else 0
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Run the pipeline (see the module docstring); with ``config.dry_run`` the options are
+    checked, then ``None`` before the UJI samples are read."""
     from threadpoolctl import threadpool_limits
 
     # The CEM's covariance updates are small (~100 x 100) eigendecompositions, which a
@@ -161,7 +166,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         return _run(config)
 
 
-def _run(config: BenchmarkConfig) -> BenchmarkResult:
+def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
     from iocgym.agents.cem_trajectory_optimizer import (CEMTrajectoryOptimizer, check_gauss_newton_settings,
                                                          check_preconditioner_rank)
     from iocgym.agents.structured_cost_ioc import StructuredCostIOC
@@ -174,27 +179,52 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     # a refresh may be a list of iterations, a rank an int (count) or a float (threshold): not typed by default
     schema = {k: v for k, v in FULL.items() if k not in ("decode_pre_refresh", "decode_sub_rank")}
     p = {**(QUICK if config.quick else FULL), **typed_options("allegro-decoding", config.options, schema)}
-    for key in ("horizon", "exec_steps"):
+    refuse_agents("allegro-decoding", config, "it decodes a learned cost with its own CEM optimizers")
+    opt = "allegro-decoding option"
+    # the Kuka word env needs >= 2 steps (word_steps); CEM needs >= 2 samples and >= 1 iteration
+    for key in ("horizon", "exec_steps", "word_steps", "n_samples"):
         if p[key] < 2:
-            raise ValueError(f"{key} must be an integer >= 2, got {p[key]}")
-    for key in ("word_steps", "n_samples", "n_basis"):
+            raise ValueError(f"{opt} {key} must be an integer >= 2, got {p[key]}")
+    for key in ("n_basis", "encode_iters", "decode_iters"):
         if p[key] < 1:
-            raise ValueError(f"{key} must be a positive integer, got {p[key]}")
-    if p["scale"] <= 0 or p["press_depth"] < 0:
-        raise ValueError(f"scale (m) must be positive and press_depth (m) >= 0, got {p['scale']}, {p['press_depth']}")
+            raise ValueError(f"{opt} {key} must be a positive integer, got {p[key]}")
+    if p["scale"] <= 0:
+        raise ValueError(f"{opt} scale must be positive (m), got {p['scale']}")
+    if p["press_depth"] < 0:
+        raise ValueError(f"{opt} press_depth must be >= 0 (m), got {p['press_depth']}")
+    if p["word"] not in WORDS:  # KukaAllegroWritingEnv's words, else refused there after the decodes
+        raise ValueError(f"{opt} word must be one of {', '.join(WORDS)}, got {p['word']!r}")
+    if p["decode_covariance"] not in ("full", "diag"):
+        raise ValueError(f"{opt} decode_covariance must be 'full' or 'diag' (the optimizer's covariance_type), "
+                         f"got {p['decode_covariance']!r}")
+    if p["decode_eta"] < 0:
+        raise ValueError(f"{opt} decode_eta must be a number >= 0, got {p['decode_eta']!r}")
+    if p["decode_init_var"] <= 0:
+        raise ValueError(f"{opt} decode_init_var must be positive, got {p['decode_init_var']!r}")
+    if not p["decode_eig_floor"] > 0 or not 0 < p["decode_eig_floor_decay"] <= 1:
+        raise ValueError(f"{opt} decode_eig_floor must be > 0 and decode_eig_floor_decay in (0, 1], got "
+                         f"{p['decode_eig_floor']!r} and {p['decode_eig_floor_decay']!r}")
     if p["decode_preconditioner"] not in ("none", "gauss-newton"):
-        raise ValueError(f"decode_preconditioner must be 'none' or 'gauss-newton', got {p['decode_preconditioner']!r}")
+        raise ValueError(f"{opt} decode_preconditioner must be 'none' or 'gauss-newton', got {p['decode_preconditioner']!r}")
     if not isinstance(p["decode_subspace"], bool):
-        raise ValueError(f"decode_subspace must be true or false, got {p['decode_subspace']!r}")
-    check_preconditioner_rank(p["decode_sub_rank"], "decode_sub_rank", allow_none=False)  # before the decodes
+        raise ValueError(f"{opt} decode_subspace must be true or false, got {p['decode_subspace']!r}")
+    check_preconditioner_rank(p["decode_sub_rank"], f"{opt} decode_sub_rank", allow_none=False)  # before the decodes
+    if p["decode_subspace"]:
+        if not p["decode_sub_damping"] > 0:
+            raise ValueError(f"{opt} decode_sub_damping must be a positive finite number, got {p['decode_sub_damping']!r}")
+        if not p["decode_sub_eig_floor"] > 0 or not 0 < p["decode_sub_eig_floor_decay"] <= 1:
+            raise ValueError(f"{opt} decode_sub_eig_floor must be > 0 and decode_sub_eig_floor_decay in (0, 1], got "
+                             f"{p['decode_sub_eig_floor']!r} and {p['decode_sub_eig_floor_decay']!r}")
     # checked even with the preconditioner off, so a typo is not silently ignored
     check_gauss_newton_settings(p["decode_pre_damping"], p["decode_pre_refresh"] or None, p["decode_pre_damping_shrink"],
-                                p["decode_pre_damping_min"], prefix="decode_pre_")
+                                p["decode_pre_damping_min"], prefix=f"{opt} decode_pre_")
     if not p["decode_pre_eig_floor"] > 0 or not 0 < p["decode_pre_eig_floor_decay"] <= 1:
-        raise ValueError("decode_pre_eig_floor must be > 0 and decode_pre_eig_floor_decay in (0, 1], got "
+        raise ValueError(f"{opt} decode_pre_eig_floor must be > 0 and decode_pre_eig_floor_decay in (0, 1], got "
                          f"{p['decode_pre_eig_floor']!r} and {p['decode_pre_eig_floor_decay']!r}")
     if int(p["decoder_seeds"]) != p["decoder_seeds"] or p["decoder_seeds"] < 1:
-        raise ValueError(f"decoder_seeds must be a positive integer, got {p['decoder_seeds']!r}")
+        raise ValueError(f"{opt} decoder_seeds must be a positive integer, got {p['decoder_seeds']!r}")
+    if config.dry_run:
+        return None
     rng = np.random.default_rng(config.seed)
     demos = uji_letter_demos("e", p["scale"], p["horizon"])
 

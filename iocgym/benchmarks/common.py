@@ -41,10 +41,17 @@ class BenchmarkConfig:
         n_jobs: worker processes for benchmarks that parallelize (1 = serial, -1 = one per core;
             stored as the core count).
         options: benchmark-specific ``--set key=value`` overrides.
+        dry_run: only check the configuration. ``run`` then checks the whole configuration
+            (options, agents, seeds, ...) exactly as a real run would, raising the same
+            ``ValueError`` for a mistake, and returns ``None`` before any work: no data loaded
+            beyond what the checks need, no files or folders written (not even ``out``), no
+            training. Only benchmark modules that set ``SUPPORTS_DRY_RUN = True`` honour it
+            (:mod:`iocgym.benchmarks`); :func:`iocgym.benchmarks.parallel.run_sweep` uses it to
+            refuse a bad grid value before any cell runs.
 
     Raises:
-        ValueError: a negative or non-integer ``seed`` (numpy seeds are non-negative), or an
-            ``n_jobs`` other than -1 or a positive integer.
+        ValueError: a negative or non-integer ``seed`` (numpy seeds are non-negative), an
+            ``n_jobs`` other than -1 or a positive integer, or a ``dry_run`` that is not a bool.
     """
 
     out: Path
@@ -54,6 +61,7 @@ class BenchmarkConfig:
     progress: bool = True
     n_jobs: int = 1
     options: dict[str, Any] = field(default_factory=dict)
+    dry_run: bool = False
 
     def __post_init__(self) -> None:
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
@@ -61,7 +69,10 @@ class BenchmarkConfig:
         if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, (int, np.integer)) or not (
                 self.n_jobs == -1 or self.n_jobs >= 1):
             raise ValueError(f"n_jobs must be a positive integer or -1 (one per core), got {self.n_jobs!r}")
+        if not isinstance(self.dry_run, (bool, np.bool_)):
+            raise ValueError(f"dry_run must be True or False, got {self.dry_run!r}")
         self.seed = int(self.seed)
+        self.dry_run = bool(self.dry_run)
         self.n_jobs = (os.cpu_count() or 1) if self.n_jobs == -1 else int(self.n_jobs)
 
 
@@ -103,6 +114,17 @@ def typed_options(benchmark: str, options: Mapping[str, Any], schema: Mapping[st
                 value = ",".join(str(v) for v in value)
             out[key] = str(value)
     return out
+
+
+def refuse_agents(benchmark: str, config: BenchmarkConfig, reason: str) -> None:
+    """For a benchmark that runs no agents: a ValueError if ``config.agents`` names any.
+
+    ``reason`` says what the benchmark does instead, e.g. ``"it times every registered
+    environment"``; the message reads ``"env-speed takes no agents (it times every registered
+    environment); got ['svr']"``. ``None`` and ``[]`` pass.
+    """
+    if config.agents:
+        raise ValueError(f"{benchmark} takes no agents ({reason}); got {list(config.agents)}")
 
 
 def number_list(benchmark: str, key: str, value: Any, integer: bool = False) -> list[int] | list[float]:

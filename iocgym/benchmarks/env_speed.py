@@ -24,11 +24,13 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, finish, machine_note, progress, typed_options
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, finish, machine_note, progress, refuse_agents,
+                                      typed_options)
 
 DESCRIPTION = "steps per second of every iocgym environment and of Gymnasium's Pusher-v5 (same frame skip), as a ratio"
 PROTOCOL = None
 DEFAULT_AGENTS: list[str] = []
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 COLUMNS = ["env", "frame_skip", "dt (s)", "steps/s", "Pusher-v5 steps/s", "ratio", "ratio range", "rounds"]
 _OPTIONS = {"steps", "repeats", "envs"}
 PUSHER = "Pusher-v5"
@@ -50,15 +52,19 @@ def steps_per_second(env: Any, actions: list[Any], seed: int) -> float:
     return len(actions) / (time.perf_counter() - t0)
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Time every registered environment against Pusher-v5 (see the module docstring)."""
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Time every registered environment against Pusher-v5 (see the module docstring).
+
+    With ``config.dry_run``: the options checked (and that no agents are named), then ``None``
+    before any environment is made.
+    """
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):
         return _run(config)
 
 
-def _run(config: BenchmarkConfig) -> BenchmarkResult:
+def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
     import os
 
     import gymnasium as gym
@@ -70,17 +76,21 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     if unknown:
         raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
     options = typed_options("env-speed", config.options, {"steps": int, "repeats": int, "envs": str})
+    refuse_agents("env-speed", config, "it times every registered environment")
     steps = options.get("steps", 500 if config.quick else 3000)
     repeats = options.get("repeats", 2 if config.quick else 5)
-    if steps < 1 or repeats < 1:
-        raise ValueError(f"steps and repeats must be >= 1, got {steps}, {repeats}")
+    for key, value in (("steps", steps), ("repeats", repeats)):
+        if value < 1:
+            raise ValueError(f"env-speed option {key} must be >= 1, got {value}")
     ids = [s.id for s in ENV_SPECS]
     if "envs" in options:
         wanted = [e for e in options["envs"].split(",") if e]
         bad = [e for e in wanted if e not in ids]
         if bad:
-            raise ValueError(f"unknown env id(s) {bad}; registered: {ids}")
+            raise ValueError(f"env-speed option envs names unknown env id(s) {bad}; registered: {ids}")
         ids = wanted
+    if config.dry_run:
+        return None
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
     pushers: dict[int, Any] = {}

@@ -73,11 +73,12 @@ from typing import Any
 import numpy as np
 
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, number_list, progress,
-                                      typed_options)
+                                      refuse_agents, typed_options)
 
 DESCRIPTION = "Handwriting adaptation (4.7.3.1, Fig. 4.18): a push switches the written 'D' to another plausible style"
 PROTOCOL = None
 DEFAULT_AGENTS = ["adaptive", "fixed", "instantaneous"]
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 COLUMNS = ["initial", "push", "phase", "policy", "style before", "style after", "switches", "d human (mm)", "nearest",
            "d plan (mm)", "recognized", "P(D)", "peak force (N)", "mean force (N)", "peak dev (mm)"]
 _FULL: dict[str, Any] = {"scale": 0.12, "duration": 6.0, "horizon": 201, "n_estimators": 34, "min_samples_leaf": 3,
@@ -98,27 +99,31 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown handwriting-adaptation option(s) {unknown}; allowed: {sorted(o)}")
     o.update(typed_options("handwriting-adaptation", config.options, _FULL))
-    if o["n_candidates"] < 0 or not 0 <= o["switch_prob"] <= 1 or o["push_force"] <= 0:
-        raise ValueError(f"n_candidates must be >= 0, switch_prob in [0, 1] and push_force (N) > 0, got "
-                         f"{o['n_candidates']}, {o['switch_prob']}, {o['push_force']}")
+    opt = "handwriting-adaptation option"
+    if o["n_candidates"] < 0:
+        raise ValueError(f"{opt} n_candidates must be >= 0, got {o['n_candidates']}")
+    if not 0 <= o["switch_prob"] <= 1:
+        raise ValueError(f"{opt} switch_prob must lie in [0, 1], got {o['switch_prob']}")
+    if o["push_force"] <= 0:
+        raise ValueError(f"{opt} push_force must be > 0 (N), got {o['push_force']}")
     for k in ("horizon", "n_estimators", "min_samples_leaf", "n_styles"):
         if int(o[k]) != o[k] or o[k] < 1:
-            raise ValueError(f"{k} must be a positive integer, got {o[k]!r}")
+            raise ValueError(f"{opt} {k} must be a positive integer, got {o[k]!r}")
     for k in ("scale", "duration", "evidence_noise", "evidence_scale", "stiffness", "push_duration", "toward_history"):
         if not (np.isfinite(o[k]) and o[k] > 0):
-            raise ValueError(f"{k} must be positive, got {o[k]!r}")
+            raise ValueError(f"{opt} {k} must be positive, got {o[k]!r}")
     o["phases"] = number_list("handwriting-adaptation", "phases", o["phases"])
     if not o["phases"] or any(not 0.0 < p < 1.0 for p in o["phases"]):
-        raise ValueError(f"phases must be a comma list of numbers in (0, 1), got {config.options.get('phases')!r}")
+        raise ValueError(f"{opt} phases must be a comma list of numbers in (0, 1), got {config.options.get('phases')!r}")
     o["directions"] = [d for d in str(o["directions"]).split(",") if d]
     bad = sorted(set(o["directions"]) - {"toward", "normal+", "normal-"})
     if bad or not o["directions"]:
-        raise ValueError(f"unknown direction(s) {bad}; allowed: toward, normal+, normal-")
+        raise ValueError(f"{opt} directions: unknown direction(s) {bad}; allowed: toward, normal+, normal-")
     o["initial"] = [s for s in str(o["initial"]).split(",") if s]
     o["policies"] = [s for s in str(o["policies"]).split(",") if s]
     bad = sorted(set(o["policies"]) - set(TRANSITIONS))
     if bad or not o["policies"]:
-        raise ValueError(f"unknown polic(ies) {bad}; allowed: {', '.join(TRANSITIONS)}")
+        raise ValueError(f"{opt} policies: unknown polic(ies) {bad}; allowed: {', '.join(TRANSITIONS)}")
     return o
 
 
@@ -235,15 +240,19 @@ def _toward_direction(means: np.ndarray, styles: np.ndarray, k0: int, i0: int, i
     return (d / n if n > 1e-9 else np.array([0.0, 1.0])), j
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Run the benchmark (see the module docstring)."""
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Run the benchmark (see the module docstring).
+
+    With ``config.dry_run``: the options checked (``initial`` against the UJI v1 "D" samples,
+    which are read for that), then ``None`` before any fit.
+    """
     from threadpoolctl import threadpool_limits
 
     with threadpool_limits(1):
         return _run(config)
 
 
-def _run(config: BenchmarkConfig) -> BenchmarkResult:
+def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
     import gymnasium as gym
 
     import iocgym  # noqa: F401  (registers the environments)
@@ -252,13 +261,18 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult:
     from iocgym.datasets import load_uji
 
     o = _options(config)
+    refuse_agents("handwriting-adaptation", config, "its policies are configurations of one agent: --set policies=...")
     notes: list[str] = []
-    chars = sorted(load_uji(1, labels=list(LETTERS)), key=lambda c: (c.label, c.writer, c.session))
+    # a dry run reads only the "D" samples, which the check of ``initial`` needs
+    chars = sorted(load_uji(1, labels=["D"] if config.dry_run else list(LETTERS)),
+                   key=lambda c: (c.label, c.writer, c.session))
     d_chars = [c for c in chars if c.label == "D"]
     names = [f"{c.writer}-{c.session}" for c in d_chars]
     for s in o["initial"]:
         if s not in names:
-            raise ValueError(f"unknown initial sample {s!r}; available: {', '.join(names)}")
+            raise ValueError(f"handwriting-adaptation option initial: unknown sample {s!r}; available: {', '.join(names)}")
+    if config.dry_run:
+        return None
     scale, H = float(o["scale"]), int(o["horizon"])
     demos = np.stack([board_demo(c.strokes, scale, H) for c in d_chars])  # (22, H, 2)
     # the writer's frame: every letter starts where the pen is put down (the env's start point)

@@ -39,6 +39,7 @@ from iocgym.benchmarks.common import (
 DESCRIPTION = "4.7.2: lognormal handwriting synthesis on UJI: extraction SNR, classifier two-sample test, recognizability"
 PROTOCOL = None
 DEFAULT_AGENTS = ["lognormal-handwriting"]
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 
 QUICK_LABELS = ("a", "d", "k", "s", "t", "y", "B", "E", "3")
 SHEET_LABELS = ("a", "d", "g", "k", "s", "t", "y", "A", "B", "E", "M", "R", "3", "8")
@@ -235,17 +236,21 @@ def _writing_gif(model, labels: Sequence[str], path: Path, seed: int, fps: int =
 # ------------------------------------------------------------------------------ run
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     """Run the benchmark (see the module docstring); ``--set`` options:
 
     ``version`` (1), ``n_test_writers`` (4: the last writers are held out), ``labels``
     (comma-separated; quick: 9 labels), ``snr_strokes`` (``"all"``; quick 60), ``naive_sd``
     (0.03 character heights), ``block_variant`` (also run ``covariance="block"``, eq. 4.15 as
     printed; default on in the full run), and any agent keyword via ``agent.<name>=value``.
+
+    With ``config.dry_run``: the options checked (the writers and labels against the UJI files,
+    which are read for that) and every synthesizer made with its keywords (not fitted), then
+    ``None`` before the extraction.
     """
     from sklearn.svm import SVC
 
-    from iocgym.agents.registry import get_spec
+    from iocgym.agents.registry import get_spec, make
     from iocgym.benchmarks._handwriting_features import features, shape_features
     from iocgym.benchmarks.parallel import run_tasks
     from iocgym.datasets import load_uji
@@ -258,15 +263,15 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     quick = config.quick
     version = opts.pop("version", 1)
     if version not in (1, 2):
-        raise ValueError(f"version must be 1 or 2 (UJI Pen Characters), got {version}")
+        raise ValueError(f"handwriting-synthesis option version must be 1 or 2 (UJI Pen Characters), got {version}")
     n_test = opts.pop("n_test_writers", 4)
     labels_opt = opts.pop("labels", None)
     snr_strokes = opts.pop("snr_strokes", 60 if quick else "all")
     if snr_strokes != "all" and snr_strokes < 1:
-        raise ValueError(f"snr_strokes must be 'all' or a positive integer, got {snr_strokes}")
+        raise ValueError(f"handwriting-synthesis option snr_strokes must be 'all' or a positive integer, got {snr_strokes}")
     naive_sd = opts.pop("naive_sd", 0.03)
     if naive_sd <= 0:
-        raise ValueError(f"naive_sd must be positive (character heights), got {naive_sd}")
+        raise ValueError(f"handwriting-synthesis option naive_sd must be positive (character heights), got {naive_sd}")
     block_variant = opts.pop("block_variant", not quick)
     agent_kw = {k.split(".", 1)[1]: v for k, v in opts.items() if k.startswith("agent.")}
     unknown = [k for k in opts if not k.startswith("agent.")]
@@ -276,7 +281,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     chars = load_uji(version)
     writers = sorted({c.writer for c in chars})
     if not 1 <= n_test < len(writers):
-        raise ValueError(f"n_test_writers must be in [1, {len(writers) - 1}], got {n_test}")
+        raise ValueError(f"handwriting-synthesis option n_test_writers must be in [1, {len(writers) - 1}], got {n_test}")
     test_writers = set(writers[-n_test:])
     if labels_opt is not None:
         labels = [l for l in str(labels_opt).split(",") if l]
@@ -286,7 +291,18 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         labels = sorted({c.label for c in chars})
     bad = sorted(set(labels) - {c.label for c in chars})
     if bad:
-        raise ValueError(f"unknown label(s) {bad} for UJI v{version}")
+        raise ValueError(f"handwriting-synthesis option labels: unknown label(s) {bad} for UJI v{version}")
+    # the synthesizers: registered agents, made (not fitted) here so that an unknown name or keyword
+    # fails before any work; the fits build their own
+    agents = list(config.agents or DEFAULT_AGENTS)
+    runs: list[tuple[str, str, dict]] = [(a, a, dict(agent_kw)) for a in agents]
+    if block_variant and "lognormal-handwriting" in agents:
+        runs.append(("lognormal-handwriting", "lognormal-handwriting [covariance=block, eq. 4.15 as printed]", {**agent_kw, "covariance": "block"}))
+    for name, _, kw in runs:
+        get_spec(name)
+        make(name, quick=bool(quick), **{"random_state": seed, **kw})
+    if config.dry_run:
+        return None
     train = [c for c in chars if c.writer not in test_writers and c.label in labels]
     test = [c for c in chars if c.writer in test_writers and c.label in labels]
     n_jobs = max(1, int(config.n_jobs))
@@ -370,14 +386,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     rows[-1]["compared with"] = "held-out writers (recognizer: on the held-out writers)"
     add_row(f"naive: training characters + N(0, {naive_sd:g}^2) noise", naive_gen, human_lab, float("nan"), recog_acc(naive_gen, human_lab))
 
-    # synthesizers
-    agents = list(config.agents or DEFAULT_AGENTS)
-    runs: list[tuple[str, str, dict]] = [(a, a, dict(agent_kw)) for a in agents]
-    if block_variant and "lognormal-handwriting" in agents:
-        runs.append(("lognormal-handwriting", "lognormal-handwriting [covariance=block, eq. 4.15 as printed]", {**agent_kw, "covariance": "block"}))
+    # synthesizers (``runs``: checked above)
     sheet_model = None
     for name, shown, kw in runs:
-        get_spec(name)
         kw = {"random_state": seed, **kw}
         shares = [labels[i::n_jobs] for i in range(n_jobs)]
         with Timer() as t_fit:

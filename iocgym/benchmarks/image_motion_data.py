@@ -25,18 +25,24 @@ from __future__ import annotations
 import os
 from typing import Any
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, typed_options
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, refuse_agents,
+                                      typed_options)
 
 DESCRIPTION = "pairs/s of the 5.6.1 letter-image / Baxter joint-motion generator (1 vs N workers) and the full-size projection"
 PROTOCOL = None
 DEFAULT_AGENTS: list[str] = []
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 COLUMNS = ["stage", "workers", "pairs", "seconds", "pairs/s", "speed-up"]
 _OPTIONS = {"chars", "n_per_char", "uji_root", "writers"}
 FULL_PER_CHAR = 1000
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Time the generator (see the module docstring)."""
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Time the generator (see the module docstring).
+
+    With ``config.dry_run``: the options checked (the writers against the UJI v1 files, which
+    are read for that), then ``None`` before the worker pool starts.
+    """
     from threadpoolctl import threadpool_limits
 
     from iocgym.datasets import image_motion as im
@@ -47,9 +53,14 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
     options = typed_options("image-motion-data", config.options,
                             {"chars": str, "n_per_char": int, "writers": str, "uji_root": str})
+    refuse_agents("image-motion-data", config, "it times the image / joint-motion generator")
     chars = options.get("chars", "eo2" if config.quick else "aeoS2")
     n_aug = options.get("n_per_char", 30 if config.quick else 100)
     writers = options.get("writers", "w01" if config.quick else "w01,w02").split(",")
+    if not chars:
+        raise ValueError("image-motion-data option chars must name at least one character, got ''")
+    if n_aug < 1:  # else build_image_motion refuses it, after the originals stage
+        raise ValueError(f"image-motion-data option n_per_char must be a positive integer, got {n_aug}")
     workers = max(2, config.n_jobs)  # BenchmarkConfig stores -1 as the core count
     characters = load_uji(1, root=options.get("uji_root"))
     singles = im.single_stroke_characters(characters, chars)
@@ -57,9 +68,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     n_orig_per_char = min(n_orig.values())
     known = sorted({c.writer for c in characters})
     if not writers or set(writers) - set(known):
-        raise ValueError(f"unknown UJI v1 writer(s) {sorted(set(writers) - set(known))}; available: {', '.join(known)}")
+        raise ValueError(f"image-motion-data option writers: unknown UJI v1 writer(s) {sorted(set(writers) - set(known))}; available: {', '.join(known)}")
     few = [c for c in characters if c.writer in set(writers)]
     n_few = len(im.single_stroke_characters(few, chars))
+    if config.dry_run:
+        return None
     rows: list[dict[str, Any]] = []
     rates: dict[tuple[str, int], float] = {}
     from joblib import Parallel, delayed

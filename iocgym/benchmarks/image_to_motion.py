@@ -114,6 +114,7 @@ from iocgym.benchmarks.common import (
 DESCRIPTION = "Ch. 5.6: associative VAE vs GMMs: image -> Baxter motion, occluded input, posterior CEM (Fig. 5.6-5.12)"
 PROTOCOL = "ImageToMotion"
 DEFAULT_AGENTS = ["assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag-pca"]
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 OPTIONS = ("dataset", "redraw", "refit_ridge", "n_per_char", "chars", "data_home", "latent_grid", "lambda_grid", "lr", "max_epochs", "n_occluded",
            "recognizer_epochs", "early_stopping", "patience", "motion_std", "occlusion_weight", "occlusion_members",
            "posterior_iter", "posterior_seeds", "symbols", "posterior_gmms", "torch_threads", "image_encoder", "conv_encoder")
@@ -571,8 +572,12 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
     plt.close(fig)
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Run the benchmark (see the module docstring); writes table.md/csv, grid.md, the PNGs and assoc_vae.pt."""
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Run the benchmark (see the module docstring); writes table.md/csv, grid.md, the PNGs and assoc_vae.pt.
+
+    With ``config.dry_run``: the options and agents checked, then ``None`` before the data set is
+    loaded or generated.
+    """
     from iocgym.agents import assoc_vae as _assoc_vae  # noqa: F401  (torch before anything that may render)
     from iocgym.agents import get_spec, make
     from iocgym.agents.posterior_optimization import optimize_motion, pixel_cost, straight_line_motion
@@ -589,55 +594,74 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                        "patience": int, "torch_threads": int, "early_stopping": str, "image_encoder": str,
                        "refit_ridge": float, "dataset": str, "chars": str, "data_home": str})
     quick = config.quick
+    opt = "image-to-motion option"
     n_per_char = int(o.get("n_per_char", 8 if quick else 200))
+    if "dataset" not in o and n_per_char < 1:  # else the generator refuses it
+        raise ValueError(f"{opt} n_per_char must be a positive integer, got {n_per_char}")
     chars = o.get("chars", QUICK_CHARS if quick else None)
     latents = number_list("image-to-motion", "latent_grid", o.get("latent_grid", "2,4" if quick else "8,16"), integer=True)
     lambdas = number_list("image-to-motion", "lambda_grid", o.get("lambda_grid", "1" if quick else "1,10"))
-    if not latents or min(latents) < 1 or not lambdas or min(lambdas) < 0:
-        raise ValueError(f"latent_grid needs positive integers and lambda_grid numbers >= 0, got {latents}, {lambdas}")
+    if not latents or min(latents) < 1:
+        raise ValueError(f"{opt} latent_grid must be a list of positive integers, got {latents}")
+    if not lambdas or min(lambdas) < 0:
+        raise ValueError(f"{opt} lambda_grid must be a list of numbers >= 0, got {lambdas}")
     lr = float(o.get("lr", 2e-3 if quick else 1e-3))
+    if lr <= 0:  # AssocVAE's own check, which comes after the data
+        raise ValueError(f"{opt} lr must be positive, got {lr}")
     max_epochs = int(o.get("max_epochs", 25 if quick else 300))
-    n_occ = _count_or_all(o.get("n_occluded", 10 if quick else "all"), "n_occluded")
+    n_occ = _count_or_all(o.get("n_occluded", 10 if quick else "all"), f"{opt} n_occluded")
     rec_epochs = int(o.get("recognizer_epochs", 4 if quick else 30))
-    if max_epochs < 1 or rec_epochs < 1:
-        raise ValueError(f"max_epochs and recognizer_epochs must be positive integers, got {max_epochs}, {rec_epochs}")
+    for key, value in (("max_epochs", max_epochs), ("recognizer_epochs", rec_epochs)):
+        if value < 1:
+            raise ValueError(f"{opt} {key} must be a positive integer, got {value}")
     stop_on = str(o.get("early_stopping", "loss"))
+    if stop_on not in _assoc_vae.EARLY_STOPPING:
+        raise ValueError(f"{opt} early_stopping must be one of {', '.join(_assoc_vae.EARLY_STOPPING)}, got {stop_on!r}")
     motion_std = float(o.get("motion_std", 0.3))
+    if motion_std <= 0:
+        raise ValueError(f"{opt} motion_std must be positive, got {motion_std}")
     try:
         occ_weight = float(o.get("occlusion_weight", 3.0))
     except (TypeError, ValueError):
         occ_weight = float("nan")
     if not (np.isfinite(occ_weight) and occ_weight >= 0):
-        raise ValueError(f"occlusion_weight must be a number >= 0 (0 skips the occlusion-trained model), "
+        raise ValueError(f"{opt} occlusion_weight must be a number >= 0 (0 skips the occlusion-trained model), "
                          f"got {o['occlusion_weight']!r}")
     n_members = o.get("occlusion_members", 2 if quick else 1)
     if isinstance(n_members, str) and n_members.strip().isdigit():
         n_members = int(n_members)
     if isinstance(n_members, bool) or not isinstance(n_members, (int, np.integer)) or n_members < 1:
-        raise ValueError(f"occlusion_members must be an integer >= 1 (1 = no ensemble), got {n_members!r}")
+        raise ValueError(f"{opt} occlusion_members must be an integer >= 1 (1 = no ensemble), got {n_members!r}")
     patience = int(o["patience"]) if "patience" in o else (None if quick else 30)
+    if patience is not None and patience < 1:
+        raise ValueError(f"{opt} patience must be a positive integer, got {patience}")
     image_encoder = str(o.get("image_encoder", "mlp"))
     if image_encoder not in _assoc_vae.IMAGE_ENCODERS:
-        raise ValueError(f"image_encoder must be one of {', '.join(_assoc_vae.IMAGE_ENCODERS)}, got {image_encoder!r}")
-    conv_row = _flag(o.get("conv_encoder", True), "conv_encoder") and image_encoder != "conv"
-    post_iter = _count_or_all(o.get("posterior_iter", 6 if quick else 20), "posterior_iter", allow_all=False)
-    post_seeds = _count_or_all(o.get("posterior_seeds", 1 if quick else 5), "posterior_seeds", allow_all=False)
+        raise ValueError(f"{opt} image_encoder must be one of {', '.join(_assoc_vae.IMAGE_ENCODERS)}, got {image_encoder!r}")
+    conv_row = _flag(o.get("conv_encoder", True), f"{opt} conv_encoder") and image_encoder != "conv"
+    post_iter = _count_or_all(o.get("posterior_iter", 6 if quick else 20), f"{opt} posterior_iter", allow_all=False)
+    post_seeds = _count_or_all(o.get("posterior_seeds", 1 if quick else 5), f"{opt} posterior_seeds", allow_all=False)
     threads = int(o.get("torch_threads", 1))
     if threads < 1:
-        raise ValueError(f"torch_threads must be a positive integer, got {threads}")
-    post_gmms = _flag(o.get("posterior_gmms", not quick), "posterior_gmms")
-    redraw = _flag(o.get("redraw", False), "redraw")
+        raise ValueError(f"{opt} torch_threads must be a positive integer, got {threads}")
+    post_gmms = _flag(o.get("posterior_gmms", not quick), f"{opt} posterior_gmms")
+    redraw = _flag(o.get("redraw", False), f"{opt} redraw")
+    ridge = float(o.get("refit_ridge", 0.0))
+    if ridge < 0:
+        raise ValueError(f"{opt} refit_ridge must be >= 0, got {ridge}")
     all_symbols = novel_symbols()
     symbols = [s.strip() for s in str(o.get("symbols", "square" if quick else ",".join(all_symbols))).split(",") if s.strip()]
     bad = [s for s in symbols if s not in all_symbols]
     if bad:
-        raise ValueError(f"unknown novel symbol(s) {bad}; available: {', '.join(all_symbols)}")
+        raise ValueError(f"{opt} symbols: unknown novel symbol(s) {bad}; available: {', '.join(all_symbols)}")
     agents = config.agents or list(DEFAULT_AGENTS)
     for a in agents:
         if "ImageToMotion" not in get_spec(a).protocols:
             raise ValueError(f"agent {a!r} does not implement ImageToMotion")
     if "assoc-vae" not in agents:
         raise ValueError("the image-to-motion benchmark needs the assoc-vae agent (figures 5.7, 5.10, 5.11)")
+    if config.dry_run:
+        return None
     seed = int(config.seed)
     rows: list[dict[str, Any]] = []
     files: list[Any] = []
@@ -654,9 +678,6 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         if redraw:
             data.paths = motions_to_paths(data.motions)
             data.images = draw_images(data.motions)
-        ridge = float(o.get("refit_ridge", 0.0))
-        if ridge < 0:
-            raise ValueError(f"refit_ridge must be >= 0, got {ridge}")
         if ridge > 0:
             joints_raw = motions_to_joints(data.motions)
             data.motions = np.ascontiguousarray(np.swapaxes(rbf_basis().fit(joints_raw, ridge=ridge), -1, -2)

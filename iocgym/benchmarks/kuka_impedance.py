@@ -67,6 +67,8 @@ _OPTION_TYPES = {"robot": str, "letters": str, "learner": str, "k_low": float, "
                  "render": bool, "sb3_timesteps": int}
 _OPTIONS = set(_OPTION_TYPES)
 PARALLEL_UNITS = "SB3 training runs (letter x SB3 agent; only with SB3 agents)"
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
+LEARNERS = ("structured", "gaussian")  # option ``learner`` (fit_cost)
 SOURCE_LETTER = "GShape"
 
 
@@ -84,7 +86,7 @@ def fit_cost(demos: np.ndarray, learner: str, n_iter: int, seed: int) -> Any:
         return StructuredCostIOC(n_iter=n_iter, random_state=seed, keep_history=False).fit(demos)
     if learner == "gaussian":
         return GaussianTrajectoryModel(smoothing_basis=9).fit(demos)
-    raise ValueError(f"unknown learner {learner!r}; allowed: structured, gaussian")
+    raise ValueError(f"unknown learner {learner!r}; allowed: {', '.join(LEARNERS)}")
 
 
 def rollout(env: Any, policy: Any, letter: str, scale: float, pushes: list[dict], seed: int, frames_at: tuple = ()) -> dict[str, Any]:
@@ -177,38 +179,62 @@ def _ellipses(ax: Any, reference: np.ndarray, K: np.ndarray, k_high: float, ever
         ax.add_patch(Ellipse(reference[t] * 1e3, h, w, angle=ang, fill=False, color=color, lw=0.7, alpha=0.7))
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Run the benchmark (see the module docstring)."""
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Run the benchmark (see the module docstring).
+
+    With ``config.dry_run``: the options and agents checked, then ``None`` before the environment
+    is made.
+    """
     import gymnasium as gym
 
     import iocgym  # noqa: F401  (registers the environments)
     from iocgym.agents.impedance_policy import ImpedancePolicy
-    from iocgym.agents.registry import make
+    from iocgym.agents.registry import get_spec, make
+    from iocgym.envs.kuka_model import ROBOTS
     from iocgym.envs.letters import lasa_board_demos
 
     unknown = sorted(set(config.options) - _OPTIONS)
     if unknown:
         raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
     o = typed_options("kuka-impedance", config.options, _OPTION_TYPES)
+    opt = "kuka-impedance option"
     quick = config.quick
     robot = str(o.get("robot", "iiwa14"))
+    if robot not in ROBOTS:  # else refused by the environment
+        raise ValueError(f"{opt} robot must be one of {', '.join(sorted(ROBOTS))}, got {robot!r}")
     letters = [_letter_name(s) for s in str(o.get("letters", "G" if quick else "G,N,W")).split(",") if s]
     learner = str(o.get("learner", "structured"))
+    if learner not in LEARNERS:  # else refused by fit_cost
+        raise ValueError(f"{opt} learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
     k_low, k_high = float(o.get("k_low", 150.0)), float(o.get("k_high", 2000.0))
+    if not 0 < k_low <= k_high:  # the stiffness range of the learned schedule (stiffness_from_gains)
+        raise ValueError(f"{opt} k_low must satisfy 0 < k_low <= k_high (N/m), got k_low={k_low:g}, k_high={k_high:g}")
     push_force, push_duration = float(o.get("push_force", 5.0)), float(o.get("push_duration", 0.2))
     settle_tol = float(o.get("settle_tol", 1e-3))
     if o.get("sb3_timesteps", 1) < 1:
-        raise ValueError(f"sb3_timesteps must be a positive integer, got {o['sb3_timesteps']}")
-    if push_force <= 0 or settle_tol <= 0:
-        raise ValueError(f"push_force (N) and settle_tol (m) must be positive, got {push_force}, {settle_tol}")
+        raise ValueError(f"{opt} sb3_timesteps must be a positive integer, got {o['sb3_timesteps']}")
+    for key, value, unit in (("push_force", push_force, "N"), ("push_duration", push_duration, "s"),
+                             ("settle_tol", settle_tol, "m")):
+        if value <= 0:
+            raise ValueError(f"{opt} {key} must be positive ({unit}), got {value}")
     duration, scale = float(o.get("duration", 4.0)), float(o.get("scale", 0.12))
+    for key, value, unit in (("duration", duration, "s"), ("scale", scale, "m")):
+        if value <= 0:  # else refused by the environment
+            raise ValueError(f"{opt} {key} must be positive ({unit}), got {value}")
     n_iter = int(o.get("n_iter", 100))
+    if learner == "structured" and n_iter < 1:  # else refused by StructuredCostIOC's CEM
+        raise ValueError(f"{opt} n_iter must be a positive integer, got {n_iter}")
     render = bool(o.get("render", True))
     agents = config.agents or DEFAULT_AGENTS
+    bad = [a for a in agents if PROTOCOL not in get_spec(a).protocols]  # get_spec: a ValueError names unknown ones
+    if bad:
+        raise ValueError(f"agent(s) {bad} do not implement {PROTOCOL}, which kuka-impedance runs")
     directions = ["radial"] if quick else ["radial", "tangential"]
     from iocgym.benchmarks.sb3 import is_sb3_agent
 
     rl_agents = [a for a in agents if is_sb3_agent(a)]
+    if config.dry_run:
+        return None
     if rl_agents:
         _import_torch_first()
 

@@ -37,6 +37,7 @@ from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, fi
 DESCRIPTION = "Ch. 3.6.1: structured cost-to-go IOC (Alg. 1) vs unstructured Gaussian on LASA letters; Fig. 3.8, 3.9"
 PROTOCOL = "TrajectoryLearner"
 DEFAULT_AGENTS = ["structured-cost-ioc", "structured-cost-ioc-profile", "gaussian-trajectory", "gaussian-trajectory-rbf"]
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 LETTERS = ("GShape", "NShape", "PShape", "WShape", "Sshape")
 QUICK_LETTERS = ("GShape", "NShape")
 OPTIONS = ("letters", "horizon", "folds", "n_iter", "dt")
@@ -230,13 +231,18 @@ def _parse_letters(value: Any) -> list[str]:
         key = str(item).strip().lower()
         key = key if key in names else f"{key}shape"
         if key not in names:
-            raise ValueError(f"unknown LASA letter {item!r}; available: {', '.join(sorted(names.values()))}")
+            raise ValueError(f"letter-encoding option letters: unknown LASA letter {item!r}; available: {', '.join(sorted(names.values()))}")
         out.append(names[key])
     return out
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Run the benchmark (see the module docstring) and write table.md/csv and the PNGs."""
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Run the benchmark (see the module docstring) and write table.md/csv and the PNGs.
+
+    With ``config.dry_run``: the options and agents checked, then ``None`` before any letter is
+    loaded.
+    """
+    from iocgym.agents import get_spec
     from iocgym.core.lqr import impedance_stability
     from iocgym.datasets import load_lasa
 
@@ -248,18 +254,25 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     letters = _parse_letters(opts.get("letters", QUICK_LETTERS if config.quick else LETTERS))
     T = int(opts.get("horizon", 50 if config.quick else 100))
     if T < 10:
-        raise ValueError(f"horizon must be >= 10, got {T}")
+        raise ValueError(f"letter-encoding option horizon must be an integer >= 10, got {T}")
     n_folds = int(opts.get("folds", 3 if config.quick else 7))
     if not 1 <= n_folds <= 7:
-        raise ValueError(f"folds must be in 1..7 (LASA has 7 demonstrations), got {n_folds}")
+        raise ValueError(f"letter-encoding option folds must be in 1..7 (LASA has 7 demonstrations), got {n_folds}")
     overrides: dict[str, Any] = {}
     if "n_iter" in opts:
         if opts["n_iter"] < 1:
-            raise ValueError(f"n_iter must be a positive integer, got {opts['n_iter']}")
+            raise ValueError(f"letter-encoding option n_iter must be a positive integer, got {opts['n_iter']}")
         overrides["n_iter"] = opts["n_iter"]
     elif config.quick:
         overrides["n_iter"] = 60
+    if "dt" in opts and opts["dt"] <= 0:  # used for the gains of the models that have precisions
+        raise ValueError(f"letter-encoding option dt must be positive (s), got {opts['dt']}")
     agents = config.agents or list(DEFAULT_AGENTS)
+    for agent in agents:  # get_spec: a ValueError names an unknown agent
+        if PROTOCOL not in get_spec(agent).protocols:
+            raise ValueError(f"agent {agent!r} does not implement {PROTOCOL}, which letter-encoding fits")
+    if config.dry_run:
+        return None
     limiter = _limit_threads()
     rows: list[dict[str, Any]] = []
     demos: dict[str, np.ndarray] = {}
@@ -287,7 +300,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
                 row["axis_angle_deg"], row["major_axis_normal_frac"] = axis_alignment(model.reference_, model.covariances_, X)
             if hasattr(model, "precisions_"):
                 dt = float(opts.get("dt", dt_default))
-                if dt <= 0:
+                if dt <= 0:  # LASA's own dt
                     raise ValueError(f"dt must be positive (s), got {dt}")
                 K, D = _gains_in_metres(model, dt)  # eq. 3.5, positions in metres (LASA is in mm), R = 1
                 st = impedance_stability(K, D, dt)

@@ -68,6 +68,7 @@ PROTOCOL = None
 DEFAULT_AGENTS = ["multimode-cloner"]
 PARTS = ("clustering", "cloner", "tables")
 PARALLEL_UNITS = "SB3 training runs (SB3 agent x env variant; only with SB3 agents)"
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 SB3_ENVS = {"base": "iocgym/BaxterMailDelivery-v0", "goal": "iocgym/BaxterMailDeliveryGoal-v0"}
 THESIS_BASELINE = ("1/5", "0/5", "0/5")
 
@@ -92,22 +93,22 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
                               {**_FULL, "part": str, "sb3_env": str, "sb3_timesteps": int}))
     names = [n.strip() for n in str(opts["part"]).split(",")]
     if set(names) - set(PARTS + ("all",)):
-        raise ValueError(f"part must be one of {PARTS + ('all',)} or a comma list of parts, got {opts['part']!r}")
+        raise ValueError(f"mail-delivery option part must be one of {PARTS + ('all',)} or a comma list of parts, got {opts['part']!r}")
     opts["parts"] = PARTS if "all" in names else tuple(p for p in PARTS if p in names)
     if "tables" in opts["parts"]:
         mail_delivery_tables._options(_tables_config(config))  # a bad tables option fails before any part runs
     for k in ("n_sets", "n_trees", "kmeans_init", "horizon", "trials", "train_horizon", "n_per_mode"):
         if int(opts[k]) != opts[k] or opts[k] < 1:
-            raise ValueError(f"{k} must be a positive integer, got {opts[k]!r}")
+            raise ValueError(f"mail-delivery option {k} must be a positive integer, got {opts[k]!r}")
     if not (np.isfinite(opts["motor_noise"]) and opts["motor_noise"] >= 0):
-        raise ValueError(f"motor_noise must be >= 0, got {opts['motor_noise']!r}")
+        raise ValueError(f"mail-delivery option motor_noise must be >= 0, got {opts['motor_noise']!r}")
     variants = [v.strip() for v in str(opts["sb3_env"]).split(",") if v.strip()]
     if not variants or set(variants) - set(SB3_ENVS):
-        raise ValueError(f"sb3_env must be a comma list of {sorted(SB3_ENVS)}, got {opts['sb3_env']!r}")
+        raise ValueError(f"mail-delivery option sb3_env must be a comma list of {sorted(SB3_ENVS)}, got {opts['sb3_env']!r}")
     opts["sb3_env"] = variants
     t = opts["sb3_timesteps"]
     if t is not None and (int(t) != float(t) or int(t) < 1):
-        raise ValueError(f"sb3_timesteps must be a positive integer, got {t!r}")
+        raise ValueError(f"mail-delivery option sb3_timesteps must be a positive integer, got {t!r}")
     return opts
 
 
@@ -308,7 +309,7 @@ def run_cloner(config: BenchmarkConfig, opts: dict[str, Any]) -> tuple[list[dict
     from sklearn.metrics import adjusted_rand_score
 
     km_ari = adjusted_rand_score(labels, km.group_labels_)
-    rl_agents = [a for a in (config.agents or []) if _is_sb3(a)]
+    rl_agents = _rl_agents(config)
     rl_trained = _train_rl(config, opts, rl_agents) if rl_agents else []
     env = gymnasium.make("iocgym/BaxterMailDelivery-v0", action_type="target", motor_noise=float(opts["motor_noise"]))
     trials = int(opts["trials"])
@@ -385,6 +386,11 @@ def _is_sb3(name: str) -> bool:
     return is_sb3_agent(name)
 
 
+def _rl_agents(config: BenchmarkConfig) -> list[str]:
+    """The SB3 agents of ``config.agents`` (rows of the cloner part); a ValueError names an unknown agent."""
+    return [a for a in (config.agents or []) if _is_sb3(a)]
+
+
 def _plot_modes(config: BenchmarkConfig, histories: dict[str, list[list[int]]], env_dt: float):
     import matplotlib
 
@@ -412,10 +418,18 @@ def _plot_modes(config: BenchmarkConfig, histories: dict[str, list[list[int]]], 
 
 
 # ---------------------------------------------------------------------------------------------
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Run the selected part(s) and write ``table.md`` / ``table.csv`` and the figures."""
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Run the selected part(s) and write ``table.md`` / ``table.csv`` and the figures.
+
+    With ``config.dry_run``: the options (the tables part's too) and, for the cloner part, the
+    agents checked, then ``None`` before any part runs.
+    """
     opts = _options(config)
     parts = opts["parts"]
+    if "cloner" in parts:
+        _rl_agents(config)  # an unknown agent fails here, not after the clustering part
+    if config.dry_run:
+        return None
     rows: list[dict[str, Any]] = []
     notes: list[str] = []
     files: list = []

@@ -110,6 +110,9 @@ from iocgym.benchmarks.mail_delivery import _match_groups
 DESCRIPTION = "Mail delivery Tables 4.1 / 4.2 (4.7.3.2 D): adaptive mode policy (eq. 4.16) vs multi-mode cloner"
 PROTOCOL = None
 DEFAULT_AGENTS = ["adaptive-mode-policy", "multimode-cloner"]
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
+_OPTION = "mail-delivery-tables option"  # how an option error begins
+METHODS = {"adaptive-mode-policy": "Proposed Approach", "multimode-cloner": "Baseline"}  # agent -> method (table row)
 THESIS_41 = {"Proposed Approach": ("5/5", "5/5", "4/5"), "Baseline": ("1/5", "0/5", "0/5")}
 THESIS_42 = (("5/5", "5/5", "5/5"), ("5/5", "5/5", "4/5"), ("4/5", "5/5", "4/5"))  # rows H, columns R
 
@@ -147,7 +150,7 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
         raise ValueError(f"unknown mail-delivery-tables option(s) {sorted(unknown)}; allowed: {sorted(opts)}")
     person = config.options.get("person", opts["person"])
     if person not in PERSONS:
-        raise ValueError(f"person must be one of {sorted(PERSONS)}, got {person!r}")
+        raise ValueError(f"{_OPTION} person must be one of {sorted(PERSONS)}, got {person!r}")
     opts.update(PERSONS[person])  # the preset first: explicit human_* options override it
     opts.update(typed_options("mail-delivery-tables", config.options, _FULL, nullable=_NULLABLE))
     for k in _NULLABLE:
@@ -155,43 +158,43 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
             opts[k] = None  # --set key=None (the CLI passes JSON null already as None)
     for k in ("trials", "trials_42", "n_trees", "kmeans_init", "train_horizon", "n_per_mode", "cluster_min_samples_leaf"):
         if int(opts[k]) != opts[k] or opts[k] < 1:
-            raise ValueError(f"{k} must be a positive integer, got {opts[k]!r}")
+            raise ValueError(f"{_OPTION} {k} must be a positive integer, got {opts[k]!r}")
     if int(opts["trials_50"]) != opts["trials_50"] or opts["trials_50"] < 0:
-        raise ValueError(f"trials_50 must be a non-negative integer, got {opts['trials_50']!r}")
+        raise ValueError(f"{_OPTION} trials_50 must be a non-negative integer, got {opts['trials_50']!r}")
     if opts["human_guide"] not in ("path", "key_point", "trajectory", "plan"):
-        raise ValueError(f"human_guide must be 'path', 'key_point', 'trajectory' or 'plan', got {opts['human_guide']!r}")
+        raise ValueError(f"{_OPTION} human_guide must be 'path', 'key_point', 'trajectory' or 'plan', got {opts['human_guide']!r}")
     for k in ("motor_noise", "move_dist", "human_stiffness", "human_force", "human_delay", "human_duration",
               "human_lookahead"):
         if not (np.isfinite(float(opts[k])) and float(opts[k]) >= 0):
-            raise ValueError(f"{k} must be finite and >= 0, got {opts[k]!r}")
+            raise ValueError(f"{_OPTION} {k} must be finite and >= 0, got {opts[k]!r}")
     for k in ("evidence_velocity_weight", "evidence_velocity_deadzone"):
         if not (np.isfinite(float(opts[k])) and float(opts[k]) >= 0):
-            raise ValueError(f"{k} must be finite and >= 0, got {opts[k]!r}")
+            raise ValueError(f"{_OPTION} {k} must be finite and >= 0, got {opts[k]!r}")
     gu = opts["human_give_up_force"]
     if gu is not None and not (np.isfinite(float(gu)) and float(gu) >= 0):
-        raise ValueError(f"human_give_up_force must be None or a force >= 0 (N), got {gu!r}")
+        raise ValueError(f"{_OPTION} human_give_up_force must be None or a force >= 0 (N), got {gu!r}")
     if not (np.isfinite(float(opts["human_give_up_time"])) and float(opts["human_give_up_time"]) >= 0):
-        raise ValueError(f"human_give_up_time must be finite and >= 0 (s), got {opts['human_give_up_time']!r}")
+        raise ValueError(f"{_OPTION} human_give_up_time must be finite and >= 0 (s), got {opts['human_give_up_time']!r}")
     if opts["human_redirect"] not in (None, "approach"):
-        raise ValueError(f"human_redirect must be None or 'approach', got {opts['human_redirect']!r}")
+        raise ValueError(f"{_OPTION} human_redirect must be None or 'approach', got {opts['human_redirect']!r}")
     if opts["human_redirect"] is not None and opts["human_guide"] != "plan":
-        raise ValueError("human_redirect goes with human_guide='plan'")
+        raise ValueError(f"{_OPTION} human_redirect goes with human_guide='plan'")
     if not isinstance(opts["human_after_visit"], (bool, np.bool_)):
-        raise ValueError(f"human_after_visit must be a bool, got {opts['human_after_visit']!r}")
+        raise ValueError(f"{_OPTION} human_after_visit must be a bool, got {opts['human_after_visit']!r}")
     ko = opts["evidence_outlier"]
     if ko is not None and not (np.isfinite(float(ko)) and float(ko) > 0):
-        raise ValueError(f"evidence_outlier must be None or a positive cost (nats), got {ko!r}")
+        raise ValueError(f"{_OPTION} evidence_outlier must be None or a positive cost (nats), got {ko!r}")
     if not (np.isfinite(float(opts["transition_steps"])) and float(opts["transition_steps"]) > 0):
-        raise ValueError(f"transition_steps must be a positive number of control steps, got {opts['transition_steps']!r}")
+        raise ValueError(f"{_OPTION} transition_steps must be a positive number of control steps, got {opts['transition_steps']!r}")
     k42 = opts["robot_stiffness_42"]
     if k42 is not None and not (np.isfinite(float(k42)) and float(k42) > 0):
-        raise ValueError(f"robot_stiffness_42 must be None or a positive stiffness (N/m), got {k42!r}")
+        raise ValueError(f"{_OPTION} robot_stiffness_42 must be None or a positive stiffness (N/m), got {k42!r}")
     if not 0.0 < float(opts["move_phase"]) < 1.0:
-        raise ValueError(f"move_phase must lie in (0, 1), got {opts['move_phase']!r}")
+        raise ValueError(f"{_OPTION} move_phase must lie in (0, 1), got {opts['move_phase']!r}")
     if not 0.0 <= float(opts["shrinkage"]) <= 1.0:
-        raise ValueError(f"shrinkage must lie in [0, 1], got {opts['shrinkage']!r}")
+        raise ValueError(f"{_OPTION} shrinkage must lie in [0, 1], got {opts['shrinkage']!r}")
     if int(opts["time_window"]) != opts["time_window"] or opts["time_window"] < 0:
-        raise ValueError(f"time_window must be a non-negative integer (phase steps), got {opts['time_window']!r}")
+        raise ValueError(f"{_OPTION} time_window must be a non-negative integer (phase steps), got {opts['time_window']!r}")
     return opts
 
 
@@ -373,8 +376,24 @@ def _fit(config: BenchmarkConfig, opts: dict[str, Any], methods: list[str]):
     return ctrl, prop, info
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Tables 4.1 and 4.2, the 50-layout version and the figures; writes ``table.md`` / ``table.csv``."""
+def _methods(config: BenchmarkConfig) -> list[str]:
+    """The table's methods for ``config.agents`` (default both); a ValueError names an unknown agent."""
+    agents = DEFAULT_AGENTS if config.agents is None else list(config.agents)
+    for a in agents:
+        if a not in METHODS:
+            raise ValueError(f"unknown agent {a!r} for mail-delivery-tables; allowed: {sorted(METHODS)}")
+    return [METHODS[a] for a in agents]
+
+
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Tables 4.1 and 4.2, the 50-layout version and the figures; writes ``table.md`` / ``table.csv``.
+
+    With ``config.dry_run``: the options and agents checked, then ``None`` before any fit.
+    """
+    if config.dry_run:
+        _options(config)
+        _methods(config)
+        return None
     return finish(run_tables(config), config.out)
 
 
@@ -387,12 +406,7 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
     from iocgym.datasets.mail_delivery import BOX_APPROACH, MODE_BOX, MODE_VIA, layout_from_options, sample_layout
 
     opts = _options(config)
-    names = {"adaptive-mode-policy": "Proposed Approach", "multimode-cloner": "Baseline"}
-    agents = DEFAULT_AGENTS if config.agents is None else list(config.agents)
-    for a in agents:
-        if a not in names:
-            raise ValueError(f"unknown agent {a!r} for mail-delivery-tables; allowed: {sorted(names)}")
-    methods = [names[a] for a in agents]
+    methods = _methods(config)
     ctrl, prop, finfo = _fit(config, opts, methods)
     env = gymnasium.make("iocgym/BaxterMailDelivery-v0", action_type="target", motor_noise=float(opts["motor_noise"]),
                          render_mode="rgb_array" if opts["gif"] else None, width=320, height=240)

@@ -15,7 +15,9 @@ apart from timing columns.
 
 :func:`run_sweep` runs one benchmark per (agent, seed, setting) cell, each through the
 benchmark's own ``run(config)`` with ``agents=[agent]``, and stacks the rows with ``seed`` and
-the setting's keys as extra columns; ``iocgym sweep NAME ...`` is its command line. Without
+the setting's keys as extra columns; ``iocgym sweep NAME ...`` is its command line. Before the
+first cell runs, every (agent, setting) cell of a benchmark with ``SUPPORTS_DRY_RUN`` is
+dry-run (:func:`precheck`), so a bad grid value fails at once with its option's error. Without
 agents, :func:`sweep_agents` gives the cells: one per default agent, or one run of the
 benchmark's defaults for a benchmark that has no agents.
 
@@ -170,7 +172,7 @@ def _run_ray(fn: Callable[[Any], Any], tasks: list[Any], n_jobs: int, address: s
 
 
 def run_benchmark(module: Any, config: BenchmarkConfig, backend: str | None = None,
-                  address: str | None = None) -> BenchmarkResult:
+                  address: str | None = None) -> BenchmarkResult | None:
     """``module.run(config)`` with the benchmark's :func:`run_tasks` work units on ``backend``.
 
     This is ``iocgym bench NAME --backend B [--address A] [--jobs N]``. ``backend=None`` (or
@@ -179,10 +181,17 @@ def run_benchmark(module: Any, config: BenchmarkConfig, backend: str | None = No
     so the table equals the serial run's apart from timing columns. A benchmark that distributes
     nothing (no ``run_tasks`` call; it has no ``PARALLEL_UNITS``) runs serially and a warning
     names ``iocgym sweep``, which parallelizes any benchmark over agents x seeds x settings.
+    With ``config.dry_run`` the backend's arguments are checked and ``module.run(config)`` returns
+    (``None`` for a benchmark that honours it) without starting a backend.
     """
     if backend is None:
         if address:
             raise ValueError("--address needs --backend ray")
+        return module.run(config)
+    if config.dry_run:  # the backend's arguments checked as backend_scope does, no Ray started
+        _check_backend(backend, config.n_jobs)
+        if address and backend != "ray":
+            raise ValueError(f"an address is for the ray backend only (got backend {backend!r})")
         return module.run(config)
     with backend_scope(backend, address=address, n_jobs=config.n_jobs) as scope:
         result = module.run(config)
@@ -248,6 +257,30 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
     return {"columns": list(result.columns), "rows": [dict(r) for r in result.rows]}
 
 
+def precheck(module: Any, tasks: Sequence[dict[str, Any]]) -> int:
+    """Dry-run each distinct (agent, setting) cell of ``tasks`` (:func:`run_sweep`'s) in this process.
+
+    For a module with ``SUPPORTS_DRY_RUN`` (every built-in benchmark), ``module.run`` gets the
+    configuration the cell would (quick, options with the setting, agents) with ``dry_run=True``:
+    it checks it and returns before any work, so a bad value anywhere in the grid raises its
+    ``ValueError`` before any cell has run. Seeds are checked by the sweep itself, so each
+    (agent, setting) is dry-run once, with its first seed. A module without ``SUPPORTS_DRY_RUN``
+    (a third-party benchmark) is not pre-checked. Returns the number of dry runs.
+    """
+    if not getattr(module, "SUPPORTS_DRY_RUN", False):
+        return 0
+    seen: list[tuple[Any, Any]] = []  # settings may hold unhashable values (JSON lists)
+    for task in tasks:
+        key = (task["agent"], task["options"])
+        if key in seen:
+            continue
+        seen.append(key)
+        agents = None if task["agent"] is None else [task["agent"]]
+        module.run(BenchmarkConfig(out=Path(task["out"]), quick=task["quick"], seed=task["seed"], agents=agents,
+                                   progress=False, n_jobs=1, options=dict(task["options"]), dry_run=True))
+    return len(seen)
+
+
 def sweep_agents(module: Any) -> list[str | None]:
     """The cells of a sweep without ``agents``: one per default agent, else one default run.
 
@@ -299,6 +332,10 @@ def run_sweep(
     Returns:
         The stacked :class:`BenchmarkResult` (columns ``agent``, ``seed``, the setting keys, then
         the benchmark's); it is also written to ``out`` by :func:`finish`.
+
+    Raises:
+        ValueError: unknown benchmark, bad seeds or settings, or (before any cell runs, see
+            :func:`precheck`) a cell's configuration that its benchmark refuses.
     """
     module = benchmark_module(benchmark)  # a ValueError lists the known names
     cells: list[str | None] = sweep_agents(module) if agents is None else list(agents)
@@ -318,6 +355,7 @@ def run_sweep(
                 tasks.append({"benchmark": benchmark, "agent": agent, "seed": seed, "quick": quick,
                               "options": {**(options or {}), **setting}, "setting": setting,
                               "out": str(out / "cells" / tag)})
+    precheck(module, tasks)  # a user mistake in any cell fails before the first cell runs
     with Timer() as t:
         results = run_tasks(_run_cell, tasks, n_jobs=n_jobs, backend=backend, address=address,
                             progress=progress_bar, desc=f"sweep {benchmark}")

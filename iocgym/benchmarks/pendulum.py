@@ -47,6 +47,7 @@ from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, f
 DESCRIPTION = "inverted pendulum (4.7.1): cost-to-go error/time (Fig. 4.10), heat maps (4.8/4.9), trajectory prediction (4.12) and true cost (4.13)"
 PROTOCOL = ("CostToGoLearner", "CostLearner", "TrajectoryPredictor")
 DEFAULT_AGENTS = None  # every registered agent implementing one of PROTOCOL
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 
 FULL: dict[str, Any] = {
     "n_demos": 200,          # demonstrations generated (4.7.1)
@@ -139,25 +140,31 @@ def _settings(cfg: dict[str, Any], config: BenchmarkConfig) -> dict[str, Any]:
     for key in ("n_demos", "n_train", "n_fit", "n_steps", "n_test_traj", "test_grid", "vi_angle", "vi_velocity",
                 "vi_actions", "greedy_actions"):
         if int(out[key]) != out[key] or out[key] < 1:
-            raise ValueError(f"option {key} must be a positive integer, got {out[key]!r}")
+            raise ValueError(f"pendulum option {key} must be a positive integer, got {out[key]!r}")
         out[key] = int(out[key])
     if not out["n_fit"] <= out["n_train"] < out["n_demos"]:
-        raise ValueError("options must satisfy n_fit <= n_train < n_demos")
+        raise ValueError(f"pendulum option n_fit must satisfy n_fit <= n_train < n_demos, got n_fit={out['n_fit']}, "
+                         f"n_train={out['n_train']}, n_demos={out['n_demos']}")
     if out["n_test_traj"] > out["n_demos"] - out["n_train"]:
-        raise ValueError(f"n_test_traj must be at most the {out['n_demos'] - out['n_train']} held-out demonstrations")
+        raise ValueError(f"pendulum option n_test_traj must be at most the {out['n_demos'] - out['n_train']} held-out "
+                         f"demonstrations (n_demos - n_train), got {out['n_test_traj']}")
     if not 0 < out["discount"] < 1:
-        raise ValueError(f"option discount must lie in (0, 1), got {out['discount']!r}")
+        raise ValueError(f"pendulum option discount must lie in (0, 1), got {out['discount']!r}")
     if out["sensor_noise"] < 0:
-        raise ValueError(f"option sensor_noise must be >= 0, got {out['sensor_noise']!r}")
+        raise ValueError(f"pendulum option sensor_noise must be >= 0, got {out['sensor_noise']!r}")
     sizes = number_list("pendulum", "ensemble_sizes", out["ensemble_sizes"], integer=True)
     if not sizes or min(sizes) < 1:
-        raise ValueError(f"option ensemble_sizes must be a list of positive integers, got {out['ensemble_sizes']!r}")
+        raise ValueError(f"pendulum option ensemble_sizes must be a list of positive integers, got {out['ensemble_sizes']!r}")
     out["ensemble_sizes"] = sizes
     return out
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Run the benchmark and write ``table.md``, ``table.csv`` and the PNGs to ``config.out``."""
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Run the benchmark and write ``table.md``, ``table.csv`` and the PNGs to ``config.out``.
+
+    With ``config.dry_run``: the options and agents checked (and the agents' factories
+    imported), then ``None``, before the value iteration.
+    """
     from iocgym.agents import PassiveDynamics, agent_specs, get_spec, make
     from iocgym.core.pendulum import PendulumModel
     from iocgym.core.value_iteration import Grid, GridAxis, cost_to_go_from_cost
@@ -171,6 +178,15 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     bad = [sp.name for sp in specs if not set(PROTOCOL) & set(sp.protocols)]
     if bad:
         raise ValueError(f"agent(s) {bad} implement none of {', '.join(PROTOCOL)}")
+    jobs: list[tuple[Any, int | None]] = []  # resolving a factory imports it: a broken plug-in fails here
+    for sp in specs:
+        factory = sp.resolve()
+        if _accepts(factory, "n_estimators"):
+            jobs.extend((sp, m) for m in s["ensemble_sizes"])
+        else:
+            jobs.append((sp, None))
+    if config.dry_run:
+        return None
 
     model = PendulumModel()
     with Timer() as t_vi:
@@ -190,14 +206,6 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     base = float(np.mean(np.abs(v_star - np.median(v_star))))
     held = test.subset(np.arange(s["n_test_traj"]))
     x0, truth = held.states[:, 0], held.states
-
-    jobs: list[tuple[Any, int | None]] = []
-    for sp in specs:
-        factory = sp.resolve()
-        if _accepts(factory, "n_estimators"):
-            jobs.extend((sp, m) for m in s["ensemble_sizes"])
-        else:
-            jobs.append((sp, None))
 
     rows: list[dict[str, Any]] = [{
         "agent": "demonstrations", "M": "", "traj_error": 0.0, "traj_via": "held-out",

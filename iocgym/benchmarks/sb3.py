@@ -47,6 +47,7 @@ DESCRIPTION = "Stable-Baselines3 PPO/SAC/TD3 on every iocgym environment's own r
 PROTOCOL = "Policy"
 DEFAULT_AGENTS = ["sb3-ppo", "sb3-sac"]
 PARALLEL_UNITS = "(environment, agent) cells"
+SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 COLUMNS = ["algo", "env", "mean return", "std return", "success rate", "reference", "vs reference",
            "timesteps", "train time (s)", "eval episodes", "hyperparams"]
 EVAL_SEED = 10_000
@@ -262,8 +263,12 @@ def _plot_curves(env_id: str, cells: list[dict[str, Any]], reference: tuple[str,
     return path
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult:
-    """Train every agent on every environment, evaluate over fixed seeds, tabulate and plot."""
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Train every agent on every environment, evaluate over fixed seeds, tabulate and plot.
+
+    With ``config.dry_run``: the options and agents checked, then ``None`` before any cell is read
+    (``resume``) or trained.
+    """
     from iocgym.agents import get_spec
     from iocgym.benchmarks.parallel import run_tasks
 
@@ -272,8 +277,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
         raise ValueError(f"unknown sb3 option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
     opts = typed_options("sb3", config.options, {"envs": str, "timesteps": int, "scale": float, "n_eval": int,
                                                   "eval_points": int, "threads": int, "resume": bool})
-    if opts.get("threads", 1) < 1 or opts.get("scale", 1.0) <= 0:
-        raise ValueError(f"threads must be >= 1 and scale > 0, got {opts.get('threads', 1)}, {opts.get('scale', 1.0)}")
+    if opts.get("threads", 1) < 1:
+        raise ValueError(f"sb3 option threads must be >= 1, got {opts['threads']}")
+    if opts.get("scale", 1.0) <= 0:
+        raise ValueError(f"sb3 option scale must be > 0, got {opts['scale']}")
     if opts.get("timesteps", 1) < 1:
         raise ValueError(f"sb3 option timesteps must be a positive integer, got {opts['timesteps']}")
     agents = config.agents or DEFAULT_AGENTS
@@ -287,17 +294,21 @@ def run(config: BenchmarkConfig) -> BenchmarkResult:
     envs = _env_ids(opts.get("envs"))
     n_eval = int(opts.get("n_eval", 5 if config.quick else 20))
     eval_points = int(opts.get("eval_points", 0 if config.quick else 5))
-    if n_eval < 1 or eval_points < 0:
-        raise ValueError("n_eval must be >= 1 and eval_points >= 0")
+    if n_eval < 1:
+        raise ValueError(f"sb3 option n_eval must be >= 1, got {n_eval}")
+    if eval_points < 0:
+        raise ValueError(f"sb3 option eval_points must be >= 0, got {eval_points}")
     scale_envs = opts.get("scale_envs") or {}
     if not isinstance(scale_envs, dict):
-        raise ValueError(f"scale_envs must be a JSON object {{env_id: factor}}, got {scale_envs!r}")
+        raise ValueError(f"sb3 option scale_envs must be a JSON object {{env_id: factor}}, got {scale_envs!r}")
     if scale_envs:
         _env_ids(",".join(scale_envs))  # a ValueError names unknown ids
         bad = {e: f for e, f in scale_envs.items()
                if isinstance(f, bool) or not isinstance(f, (int, float)) or not np.isfinite(f) or f <= 0}
         if bad:
             raise ValueError(f"sb3 option scale_envs needs a positive number per env, got {bad}")
+    if config.dry_run:
+        return None
     tasks = [
         {"agent": a, "env_id": e, "quick": config.quick, "seed": config.seed, "threads": int(opts.get("threads", 1)),
          "n_eval": n_eval, "eval_points": eval_points, "timesteps": opts.get("timesteps"),
