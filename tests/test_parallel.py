@@ -38,6 +38,23 @@ FAKE = textwrap.dedent('''
 ''')
 
 
+# a benchmark that adds a reference row to every run (as pendulum's "demonstrations" row)
+FAKE_REFERENCE = textwrap.dedent('''
+    """A tiny benchmark whose every run also reports a reference row that no agent produced."""
+    import time
+    from iocgym.benchmarks.common import BenchmarkResult, finish
+
+    DESCRIPTION = "fake with a reference row"
+    PROTOCOL = None
+    DEFAULT_AGENTS = ["a", "bb"]
+
+    def run(config):
+        rows = [{"agent": "reference", "score": float(config.seed), "train time (s)": time.perf_counter()},
+                {"agent": config.agents[0], "score": float(len(config.agents[0])), "train time (s)": 0.0}]
+        return finish(BenchmarkResult("fake", rows, ["agent", "score", "train time (s)"]), config.out, echo=False)
+''')
+
+
 # a benchmark whose work units go through run_tasks (as sb3 / kuka-impedance / mail-delivery do)
 FAKE_UNITS = textwrap.dedent('''
     """A tiny benchmark that distributes its work units through run_tasks."""
@@ -111,6 +128,7 @@ def fake_benchmark(tmp_path, monkeypatch):
     (tmp_path / "iocgym_fake" / "units.py").write_text(FAKE_UNITS)
     (tmp_path / "iocgym_fake" / "no_agents.py").write_text(FAKE_NO_AGENTS)
     (tmp_path / "iocgym_fake" / "checked.py").write_text(FAKE_CHECKED)
+    (tmp_path / "iocgym_fake" / "reference.py").write_text(FAKE_REFERENCE)
     monkeypatch.syspath_prepend(str(tmp_path))
     import os
 
@@ -120,7 +138,8 @@ def fake_benchmark(tmp_path, monkeypatch):
 
     get_reusable_executor().shutdown(wait=True)  # workers started earlier did not see PYTHONPATH
     yield "iocgym_fake.bench"
-    for name in ("iocgym_fake.bench", "iocgym_fake.units", "iocgym_fake.no_agents", "iocgym_fake.checked", "iocgym_fake"):
+    for name in ("iocgym_fake.bench", "iocgym_fake.units", "iocgym_fake.no_agents", "iocgym_fake.checked",
+                 "iocgym_fake.reference", "iocgym_fake"):
         sys.modules.pop(name, None)
 
 
@@ -166,6 +185,18 @@ def test_sweep_stacks_cells_and_parallel_equals_serial(fake_benchmark, tmp_path)
     assert parallel.same_numbers(serial, other)
     other.rows[0]["score"] += 1e-12
     assert not parallel.same_numbers(serial, other)
+
+
+def test_sweep_keeps_a_reference_row_once_per_seed_and_setting(fake_benchmark, tmp_path):
+    res = parallel.run_sweep("iocgym_fake.reference", agents=["a", "bb", "ccc"], seeds=[0, 1],
+                             settings={"x": [1, 2]}, out=tmp_path / "r", progress_bar=False, echo=False)
+    reference = [(r["seed"], r["x"]) for r in res.rows if r["agent"] == "reference"]
+    assert sorted(reference) == [(0, 1), (0, 2), (1, 1), (1, 2)]  # not once per agent (3x)
+    assert len(res.rows) == 4 + 3 * 2 * 2
+    assert "3 agents x 2 seeds x 2 settings" in res.notes[0]
+    one = parallel.run_sweep("iocgym_fake.reference", agents=["a"], seeds=[0], out=tmp_path / "one",
+                             progress_bar=False, echo=False)
+    assert "1 agent x 1 seed x 1 setting)" in one.notes[0]
 
 
 def test_sweep_without_agents_runs_the_benchmarks_defaults(fake_benchmark, tmp_path):

@@ -363,21 +363,32 @@ def run_sweep(
     per_agent = cells != [None]
     columns = [*(["agent"] if per_agent else []), "seed", *setting_keys]
     rows = []
+    shared: list[Any] = []  # reference rows every cell repeats (pendulum's "demonstrations"): kept once
     for task, res in zip(tasks, results):
         for c in res["columns"]:
             if c not in columns:
                 columns.append(c)
         for row in res["rows"]:
+            if per_agent and row.get("agent", task["agent"]) != task["agent"]:
+                key = (task["seed"], repr(task["setting"]),
+                       repr(sorted((k, v) for k, v in row.items() if not is_timing_column(k))))
+                if key in shared:
+                    continue
+                shared.append(key)
             rows.append({**({"agent": task["agent"]} if per_agent else {}), "seed": task["seed"], **task["setting"],
                          **row})
-    agents_text = f"{len(cells)} agents" if per_agent else "the benchmark's default agents"
+    agents_text = _count(len(cells), "agent") if per_agent else "the benchmark's default agents"
     notes = [f"{len(tasks)} runs of `iocgym bench {benchmark}{' --quick' if quick else ''}` "
-             f"({agents_text} x {len(seeds)} seeds x {len(combos)} settings), backend "
+             f"({agents_text} x {_count(len(seeds), 'seed')} x {_count(len(combos), 'setting')}), backend "
              f"{backend or ('serial' if n_jobs == 1 else 'loky')}, {n_jobs} worker(s), wall time {t.seconds:.1f} s; "
              f"{machine_note()}."]
     result = BenchmarkResult(f"sweep-{benchmark}", rows, columns, notes)
     result.wall_seconds = t.seconds  # type: ignore[attr-defined]
     return finish(result, out, echo=echo)
+
+
+def _count(n: int, noun: str) -> str:
+    return f"{n} {noun}" + ("" if n == 1 else "s")
 
 
 def same_numbers(a: BenchmarkResult, b: BenchmarkResult) -> bool:
