@@ -371,7 +371,8 @@ def run_cloner(config: BenchmarkConfig, opts: dict[str, Any]) -> tuple[list[dict
                         f"motor noise {opts['motor_noise']}, trained in {info['train time (s)']:.0f} s; deterministic policy "
                         "on the cloner's layouts")
     notes = [
-        f"cloner: trained on {len(labels)} demonstrations ({opts['n_per_mode']} per mode), K-means grouping ARI = {km_ari:.2f} "
+        f"cloner part: trained on its own {len(labels)} demonstrations ({opts['n_per_mode']} per mode), K-means grouping "
+        f"ARI = {km_ari:.2f} "
         f"(fit {t_km.seconds:.1f} s incl. {opts['kmeans_init']} K-means inits); {trials} random layouts per intended mode, "
         f"motor noise {opts['motor_noise']} x torque limit per step; success = executed mode == intended mode; "
         "'consistent delivery' = delivered into the box matching the visited area, whatever the mode.",
@@ -451,11 +452,13 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
 
         tables = run_tables(_tables_config(config))
         rows += tables.rows
-        notes += [n for n in tables.notes if n != machine_note()]
+        # the tables part fits on its own demonstrations: its notes say so
+        notes += [f"tables part, {n[0].lower() + n[1:]}" if n.startswith(("--quick", "training:")) else n
+                  for n in tables.notes if n != machine_note()]
         files += tables.files
         columns += [c for c in tables.columns if c not in columns]
     if config.quick and {"clustering", "cloner"} & set(parts):
-        notes.append(f"--quick: n_sets={opts['n_sets']}, n_trees={opts['n_trees']}, kmeans_init={opts['kmeans_init']}, "
+        notes.append(f"--quick (clustering and cloner parts): n_sets={opts['n_sets']}, n_trees={opts['n_trees']}, kmeans_init={opts['kmeans_init']}, "
                      f"trials={opts['trials']}, train_horizon={opts['train_horizon']} (full: 20, 1000, 500, 5, 200)")
     notes.append(machine_note())
     result = BenchmarkResult(name="mail-delivery", rows=rows, columns=columns, notes=notes, files=files)
