@@ -95,7 +95,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         f"characters {chars}; originals stage: {n_orig_per_char} UJI samples per character; augmented stage: "
         f"{n_few} originals of writer(s) {','.join(writers)} augmented to {n_aug} pairs per character",
         f"full size: {len(all_labels)} single-stroke characters x {FULL_PER_CHAR} = {full} pairs; projected "
-        f"{full / rate / 3600:.2f} h with {workers} workers at the augmented rate ({rate:.1f} pairs/s)",
+        f"{full / rate / 3600:.2f} h with {workers} workers at the augmented rate ({rate:.1f} pairs/s)"
+        + (f" (--quick: {len(pairs)} pairs of {len(chars)} characters, too few to project from; the full-size "
+           "run's rate is in the README)" if config.quick else ""),
         f"load average at the end {os.getloadavg()[0]:.1f}: wall times on a shared machine are inflated",
         machine_note(),
     ]
