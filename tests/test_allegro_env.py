@@ -202,3 +202,17 @@ def test_horizon_is_a_whole_number_of_steps():
     env = AllegroPenWritingEnv(horizon=50.0)
     assert env.horizon == 50 and type(env.horizon) is int
     env.close()
+
+
+def test_reset_options_apply_to_their_episode_only():
+    env = AllegroPenWritingEnv(horizon=20)
+    obs0, info0 = env.reset(seed=0)
+    _, info = env.reset(seed=0, options={"scale": 0.04})
+    assert env.scale == 0.04 and not np.allclose(info["reference"], info0["reference"])
+    obs, info = env.reset(seed=0)  # the constructor's letter and size again
+    assert env.scale == 0.025
+    np.testing.assert_array_equal(obs, obs0)
+    np.testing.assert_array_equal(info["reference"], info0["reference"])
+    # the start tip is over the letter's first point (the letter frame's reference[0])
+    np.testing.assert_allclose(obs[32:34], env.reference[0], atol=1e-12)
+    env.close()

@@ -74,14 +74,15 @@ def test_rejected_reset_options_change_nothing():
     fresh = _first_step(KukaAllegroWritingEnv(horizon=20))
     env = KukaAllegroWritingEnv(horizon=20)
     env.reset(seed=0)
-    bad = [({"height": np.nan}, "height must be a finite number"), ({"height": 0.0}, "positive word height"),
-           ({"height": None}, "height must be a finite number, got None"), ({"height": 5.0}, "out of reach"),
+    bad = [({"word_height": np.nan}, "word_height must be a finite number"), ({"word_height": 0.0}, "positive word height"),
+           ({"word_height": None}, "word_height must be a finite number, got None"), ({"word_height": 5.0}, "out of reach"),
+           ({"height": 0.02}, r"unknown reset option\(s\) \['height'\]; allowed: tilt, word, word_height"),
            ({"word": "hello", "tilt": {"amplitude_deg": 5.0}}, "unknown word"),
            ({"tilt": {"axis": [np.inf, 0, 0]}}, "finite non-zero 3-vector axis"), ({"tilt": "abc"}, "tilt must be None or a dict")]
     for options, match in bad:
         with pytest.raises(ValueError, match=match):
             env.reset(options=options)
-        assert env.height == 0.03 and env.word_name == "heee" and env._tilt is None
+        assert env.word_height == 0.03 and env.word_name == "heee" and env._tilt is None
     with pytest.raises(ValueError, match="options must be a dict"):
         env.reset(options="abc")
     for x, y in zip(_first_step(env), fresh):
@@ -96,10 +97,10 @@ def test_rejected_reset_options_change_nothing():
     ({"normal_stiffness": -1.0}, "normal_stiffness"),
     ({"press_depth": np.inf}, "press_depth"),
     ({"action_scale": np.nan}, "action_scale"),
-    ({"height": 5.0}, "out of reach"),
+    ({"word_height": 5.0}, "out of reach"),
     ({"tilt": {"axis": [np.inf, 0.0, 0.0]}}, "finite non-zero 3-vector axis"),
     ({"render_mode": "bogus"}, "render_mode must be one of"),
-    ({"height_px": 0}, "height_px must be a whole number of pixels >= 1"),
+    ({"height": 0}, "height must be a whole number of pixels >= 1"),
 ])
 def test_bad_constructor_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
@@ -118,3 +119,21 @@ def test_horizon_is_a_whole_number_of_steps():
     for bad in (2.7, 0, True):
         with pytest.raises(ValueError, match="horizon must be a whole number >= 2"):
             KukaAllegroWritingEnv(horizon=bad)
+
+
+def test_reset_options_apply_to_their_episode_only():
+    env = KukaAllegroWritingEnv(horizon=20)
+    fresh = _first_step(env)
+    _, info = env.reset(seed=0, options={"word_height": 0.02, "tilt": {"amplitude_deg": 5.0}})
+    assert info["tilt"] and env.word_height == 0.02
+    _, info = env.reset(seed=0)  # the constructor's task again
+    assert not info["tilt"] and env.word_height == 0.03
+    for x, y in zip(_first_step(env), fresh):
+        np.testing.assert_array_equal(x, y)
+
+
+def test_frame_size_is_width_and_height():
+    env = KukaAllegroWritingEnv(horizon=5, render_mode="rgb_array", width=64, height=48)
+    env.reset(seed=0)
+    assert env.render().shape == (48, 64, 3)
+    env.close()

@@ -250,7 +250,7 @@ class AllegroPenWritingEnv(MujocoEnv):
     | --- | --- |
     | 0-15 | joint angles (index, middle, ring, thumb; 4 each) |
     | 16-31 | joint velocities |
-    | 32-34 | pen-tip position in the paper frame (m) |
+    | 32-34 | pen-tip position in the letter frame (m): the paper frame shifted in x-y by ``info["offset"]``, the frame of the reference points and of :meth:`kappa` |
     | 35-37 | pen axis (unit vector from grasp toward tip) in the paper frame |
     | 38 | pen-tip normal contact force (N) |
     | 39 | task phase in [0, 1] |
@@ -268,16 +268,40 @@ class AllegroPenWritingEnv(MujocoEnv):
     ``reset(options={"letter": "e", "source": "uji"|"lasa", "scale": 0.025, "qpos": ...})``:
     the letter to write (:func:`iocgym.envs.letters.letter_path`; unknown letters list the
     available ones), its size in metres, and optionally an initial hand pose (16 joint angles).
+    Options apply to that episode only: a reset without them writes the constructor's letter.
     The default letter is LASA's ``GShape`` (always installed); the thesis's "e" is
     ``letter="e", source="uji"`` (needs UJI v1 in the data home).
     The default start is the reference tripod grasp (robots.md 5.3) with seeded joint noise
-    ``init_noise`` (rad), its pen tip hovering above the letter's centre.
+    ``init_noise`` (rad), its pen tip hovering above the letter's first point.
+
+    ## Info
+    After ``reset``: ``reference`` (2,) the letter's first point and ``offset`` (2,) where the letter
+    frame's origin lies on the paper (the letter is written around the pen tip's start), m.
+    After ``step``: ``tracking_error`` (m, x-y distance of the tip from the reference point),
+    ``reward_tracking`` / ``reward_lift`` / ``reward_effort`` (the three terms of the reward, which
+    they sum to), ``contact`` (bool), ``normal_force`` (N), ``pen_tip`` (3,) and ``kappa`` (3,)
+    (the simulated tip and the kinematic kappa(q), letter frame, m), ``reference`` (2,) the point
+    the tip is scored against, ``phase``.
+
+    ## Arguments
+    | Parameter | Default | Meaning |
+    | --- | --- | --- |
+    | ``letter``, ``source`` | ``"GShape"``, ``"lasa"`` | the letter (:func:`iocgym.envs.letters.letter_path`) |
+    | ``scale`` | 0.025 | letter size (m, > 0) |
+    | ``horizon`` | 200 | steps per episode (the reference has ``horizon + 1`` points) |
+    | ``frame_skip`` | 10 | physics steps of 1 ms per env step |
+    | ``grasp_stiffness``, ``grasp_rot_stiffness`` | 2000 N/m, 4 N m/rad | the object-level impedance grasp |
+    | ``lift_penalty``, ``effort`` | 1.0, 0.01 | reward weights |
+    | ``init_noise`` | 0.01 | joint noise of the start pose (rad) |
+    | ``render_mode``, ``width``, ``height`` | None, 480, 360 | rendering (camera ``paper_cam``) |
 
     ## Version history
     - v0: initial version (iocgym 0.1). The grasp's arithmetic was later rewritten for speed
       (:class:`~iocgym.envs.allegro_pen_writing.TripodGrasp`); trajectories agree with the earlier
       code to rounding (joint angles within 2e-9 rad over 60 random steps), so the id is unchanged.
       Stricter argument checks since (valid input behaves as before); ``render_fps`` follows ``frame_skip``.
+      Reset options apply to their episode only (a letter, source or scale given to one reset had
+      stayed for later plain resets).
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"]}  # render_fps = 1 / dt, set per instance
@@ -307,11 +331,12 @@ class AllegroPenWritingEnv(MujocoEnv):
         for name, value in (("lift_penalty", lift_penalty), ("effort", effort), ("init_noise", init_noise)):
             finite_float(name, value, minimum=0.0)
         check_render_args(render_mode, self.metadata["render_modes"], width, height)
-        self.letter, self.source, self.scale = letter, source, finite_float("scale", scale)
+        self.letter, self.source, self.scale = letter, source, finite_float("scale", scale, minimum=0.0, strict=True)
         self.horizon = int(horizon)
         self.grasp_stiffness, self.grasp_rot_stiffness = float(grasp_stiffness), float(grasp_rot_stiffness)
         self.lift_penalty, self.effort, self.init_noise = float(lift_penalty), float(effort), float(init_noise)
         self._reference = letter_path(letter, source, self.scale, self.horizon + 1)
+        self._task0 = (self.letter, self.source, self.scale, self._reference)  # what a plain reset writes
         obs_space = spaces.Box(-np.inf, np.inf, (40 + 2 * self.N_PREVIEW,), np.float64)
         super().__init__(
             str(am.MODEL_FILE), frame_skip, obs_space, render_mode=render_mode, width=width, height=height,
@@ -420,18 +445,18 @@ class AllegroPenWritingEnv(MujocoEnv):
         if unknown:
             raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: letter, source, scale, qpos")
         # check every option before anything is changed: a rejected reset leaves the env as it was
+        letter, source, scale, reference = self._task0  # options apply to this episode only
         if {"letter", "source", "scale"} & set(options):
-            letter = options.get("letter", self.letter)
-            source = options.get("source", self.source)
-            scale = finite_float("scale", options.get("scale", self.scale), minimum=0.0, strict=True)
+            letter = options.get("letter", letter)
+            source = options.get("source", source)
+            scale = finite_float("scale", options.get("scale", scale), minimum=0.0, strict=True)
             reference = letter_path(letter, source, scale, self.horizon + 1)
         if "qpos" in options:
             q = np.asarray(options["qpos"], dtype=np.float64)
             if q.shape != (16,) or not np.all(np.isfinite(q)):
                 raise ValueError(f"options['qpos'] must be 16 finite joint angles, got shape {q.shape}")
         super(MujocoEnv, self).reset(seed=seed)
-        if {"letter", "source", "scale"} & set(options):
-            self.letter, self.source, self.scale, self._reference = letter, source, scale, reference
+        self.letter, self.source, self.scale, self._reference = letter, source, scale, reference
         mujoco.mj_resetData(self.model, self.data)
         if "qpos" not in options:
             q = am.reference_qpos() + self.np_random.normal(0.0, self.init_noise, 16)

@@ -100,15 +100,38 @@ class KukaAllegroWritingEnv(MujocoEnv):
 
     ## Reset options
     ``word`` ("heee": LASA's cursive shape, always installed; "allegro": UJI v1 letters of one
-    writer joined into a cursive word), ``height`` (word height, m), ``tilt``
+    writer joined into a cursive word), ``word_height`` (m), ``tilt``
     (``{"amplitude_deg": 10, "period": 4.0, "axis": [1, 0, 0]}`` in the board frame, or
-    ``None``): the "human" board rotation schedule.
+    ``None``): the "human" board rotation schedule. Options apply to that episode only: a reset
+    without them writes the constructor's word, height and tilt.
+
+    ## Info
+    After ``reset``: ``word`` (its name) and ``tilt`` (bool: whether the board tilts). After
+    ``step``: ``tracking_error`` (m), ``reward_tracking`` / ``reward_lift`` (the reward's two terms,
+    which it is the sum of), ``contact`` (bool), ``normal_force`` (N), ``pen_tip`` (3,) in the
+    current board frame (m), ``reference`` (2,) the word point the tip is scored against.
+
+    ## Arguments
+    | Parameter | Default | Meaning |
+    | --- | --- | --- |
+    | ``word``, ``word_height`` | ``"heee"``, 0.03 | the word and its height (m) |
+    | ``horizon`` | 600 | steps of 10 ms per episode |
+    | ``tilt`` | None | the board rotation schedule (see Reset options) |
+    | ``press_depth`` | 0.01 | how far the arm's reference lies below the nominal board (m) |
+    | ``arm_stiffness``, ``normal_stiffness`` | 1500, 300 | the arm's tangential and normal stiffness (N/m) |
+    | ``action_scale`` | 0.02 | metres per unit of action |
+    | ``lift_penalty`` | 1.0 | reward weight of the pen off the board |
+    | ``grasp_stiffness``, ``grasp_rot_stiffness`` | 2000 N/m, 4 N m/rad | the object-level impedance grasp |
+    | ``render_mode``, ``width``, ``height`` | None, 480, 360 | rendering (the frame's size in pixels) |
 
     ## Version history
     - v0: initial version (iocgym 0.1). The grasp's arithmetic was later rewritten for speed
       (:class:`~iocgym.envs.allegro_pen_writing.TripodGrasp`); trajectories agree with the earlier
       code to rounding (joint angles within 2e-9 rad over 60 random steps), so the id is unchanged.
       Stricter argument checks since (valid input behaves as before), e.g. an out-of-reach word height.
+      The word height is ``word_height`` (constructor and reset option; it was ``height``, and the
+      frame height ``height_px``: ``width``/``height`` are now the frame size, as in the other envs);
+      reset options apply to their episode only (they had stayed for later plain resets).
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}
@@ -117,7 +140,7 @@ class KukaAllegroWritingEnv(MujocoEnv):
     def __init__(
         self,
         word: str = "heee",
-        height: float = 0.03,
+        word_height: float = 0.03,
         horizon: int = 600,
         tilt: dict[str, Any] | None = None,
         press_depth: float = 0.01,
@@ -129,23 +152,24 @@ class KukaAllegroWritingEnv(MujocoEnv):
         grasp_rot_stiffness: float = 4.0,
         render_mode: str | None = None,
         width: int = 480,
-        height_px: int = 360,
+        height: int = 360,
     ) -> None:
         horizon = whole_number("horizon", horizon, 2)
         for name, value in (("arm_stiffness", arm_stiffness), ("normal_stiffness", normal_stiffness)):
             finite_float(name, value, minimum=0.0, strict=True)
         for name, value in (("press_depth", press_depth), ("action_scale", action_scale), ("lift_penalty", lift_penalty)):
             finite_float(name, value, minimum=0.0)
-        check_render_args(render_mode, self.metadata["render_modes"], width, height_px, height_name="height_px")
-        self.word_name, self.height, self.horizon = word, finite_float("height", height), int(horizon)
+        check_render_args(render_mode, self.metadata["render_modes"], width, height)
+        self.word_name, self.word_height = word, finite_float("word_height", word_height)
+        self.horizon = int(horizon)
         self.press_depth, self.action_scale, self.lift_penalty = float(press_depth), float(action_scale), float(lift_penalty)
         self.arm_stiffness, self.normal_stiffness = float(arm_stiffness), float(normal_stiffness)
         self.grasp_stiffness, self.grasp_rot_stiffness = float(grasp_stiffness), float(grasp_rot_stiffness)
         self._tilt = self._parse_tilt(tilt)
-        self._word = self._word_path(word, self.height)
+        self._word = self._word_path(word, self.word_height)
         self._frame_skip = 10
         self.fullpath = ""  # the model is composed in memory (build_spec), not read from one file
-        self.width, self.height_px = width, height_px
+        self.width, self.height = width, height
         self.model, self.data = self._initialize_simulation()
         self.init_qpos, self.init_qvel = self.data.qpos.copy(), self.data.qvel.copy()
         self.frame_skip = self._frame_skip
@@ -156,7 +180,7 @@ class KukaAllegroWritingEnv(MujocoEnv):
 
         self.mujoco_renderer = MujocoRenderer(
             self.model, self.data, {"distance": 1.1, "azimuth": 150.0, "elevation": -25.0, "lookat": np.array([0.6, 0.0, 0.25])},
-            width, height_px, 1000, None, None, None,
+            width, height, 1000, None, None, None,
         )
         m = self.model
         self._arm_qadr = np.array([m.jnt_qposadr[m.joint(f"joint{i}").id] for i in range(1, 8)])
@@ -189,13 +213,14 @@ class KukaAllegroWritingEnv(MujocoEnv):
         self._K = self._board_R0 @ np.diag([self.arm_stiffness, self.arm_stiffness, self.normal_stiffness]) @ self._board_R0.T
         self._normal0 = n
         self._q_start = self._solve_ik(self._word_world(0))
+        self._task0 = (self.word_name, self.word_height, self._tilt, self._word, self._q_start)  # a plain reset's
         self._t = 0
 
     # ------------------------------------------------------------------ model and task
     def _initialize_simulation(self) -> tuple[mujoco.MjModel, mujoco.MjData]:
         model = build_spec().compile()
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height_px)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
         return model, mujoco.MjData(model)
 
     @staticmethod
@@ -220,7 +245,7 @@ class KukaAllegroWritingEnv(MujocoEnv):
     def _word_path(word: str, height: float, n: int = 400) -> np.ndarray:
         """The word's path (n, 2) in board coordinates (metres), centred, larger side scaled."""
         if not (np.isfinite(height) and height > 0):
-            raise ValueError(f"height must be a positive word height in metres, got {height}")
+            raise ValueError(f"word_height must be a positive word height in metres, got {height}")
         if word == "allegro":
             return _uji_word("allegro", height, n)
         if word == "heee":
@@ -338,21 +363,21 @@ class KukaAllegroWritingEnv(MujocoEnv):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         options = reset_options(options)
-        unknown = set(options) - {"word", "height", "tilt"}
+        unknown = set(options) - {"word", "word_height", "tilt"}
         if unknown:
-            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: word, height, tilt")
-        # check every option before anything is changed: a rejected reset leaves the env as it was
-        tilt = self._parse_tilt(options["tilt"]) if "tilt" in options else self._tilt
-        new_word = "word" in options or "height" in options
-        if new_word:
-            word_name = options.get("word", self.word_name)
-            height = finite_float("height", options.get("height", self.height))
-            word = self._word_path(word_name, height)
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: tilt, word, word_height")
+        # check every option before anything is changed: a rejected reset leaves the env as it was;
+        # options apply to this episode only (a plain reset writes the constructor's task)
+        word_name, word_height, tilt, word, q_start = self._task0
+        if "tilt" in options:
+            tilt = self._parse_tilt(options["tilt"])
+        if "word" in options or "word_height" in options:
+            word_name = options.get("word", word_name)
+            word_height = finite_float("word_height", options.get("word_height", word_height))
+            word = self._word_path(word_name, word_height)
             q_start = self._solve_ik(self._board_pos0 + self._board_R0 @ np.array([*self._word_point(word, 0), 0.0]))
         super(MujocoEnv, self).reset(seed=seed)
-        self._tilt = tilt
-        if new_word:
-            self.word_name, self.height, self._word, self._q_start = word_name, height, word, q_start
+        self.word_name, self.word_height, self._tilt, self._word, self._q_start = word_name, word_height, tilt, word, q_start
         mujoco.mj_resetData(self.model, self.data)
         q_hand = am.reference_qpos()
         self.data.qpos[self._arm_qadr] = self._q_start
@@ -387,11 +412,11 @@ class KukaAllegroWritingEnv(MujocoEnv):
         force = self.contact_force()
         err = float(np.linalg.norm(tip[:2] - target))
         lifted = force <= 0.0
-        reward = -((err / self.height) ** 2 + self.lift_penalty * lifted)
+        reward = -((err / self.word_height) ** 2 + self.lift_penalty * lifted)
         finite = bool(np.all(np.isfinite(self.data.qpos)))
         obs = self._get_obs() if finite else np.zeros(self.observation_space.shape)
         info = {"tracking_error": err, "contact": not lifted, "normal_force": force, "pen_tip": tip,
-                "reference": target.copy(), "reward_tracking": -(err / self.height) ** 2, "reward_lift": -self.lift_penalty * lifted}
+                "reference": target.copy(), "reward_tracking": -(err / self.word_height) ** 2, "reward_lift": -self.lift_penalty * lifted}
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), not finite, self._t >= self.horizon and finite, info
