@@ -300,3 +300,10 @@ def test_the_persons_schedule_takes_whole_control_steps():
             env.reset(seed=0, options={"human": {"mode": 1, key: bad}})
     env.reset(seed=0, options={"human": {"mode": 1, "start": 5.0, "stop": 50}})  # 5.0 is step 5
     env.close()
+
+
+def test_render_fps_follows_the_control_period():
+    assert BaxterMailDeliveryEnv().metadata["render_fps"] == 50  # dt = 5 x 4 ms
+    env = BaxterMailDeliveryEnv(frame_skip=10)
+    assert env.dt == pytest.approx(0.04) and env.metadata["render_fps"] == 25
+    assert BaxterMailDeliveryEnv.metadata["render_fps"] == 50  # the class's default is not changed

@@ -187,15 +187,25 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
     with ``Phi = -d(tip, mail)`` before the grasp, ``1 - min_area d(mail, area dip point)`` while
     carrying before any area is visited, ``2 - min_box d(mail, release point)`` over the boxes
     consistent with the visited area afterwards (``1`` if both areas were visited: nothing is
-    consistent any more). Components are in ``info``.
+    consistent any more). On the delivery step ``Phi`` is held (progress 0), so that step pays the
+    bonus or penalty alone. Components are in ``info``.
+
+    **Info** (after ``reset`` and every ``step``): ``mode`` (the intended mode), ``executed_mode``
+    (the mode the finished episode realized, -1 until the mail is in a consistent box),
+    ``is_success``, ``visited`` (``{"cyan": bool, "orange": bool}``), ``holding``,
+    ``delivered_box`` (-1 until delivered), ``layout`` (``{name: [x, y, yaw]}``), ``frames`` (the
+    true ``(6, 4, 4)`` task frames, the mail's following the cup while held), ``mail_pos`` (3,),
+    ``human_force`` (3,, N, the simulated person's pull this step), ``reward_progress`` and
+    ``reward_bonus`` (the reward's two parts, which it is the sum of), ``time`` (s).
 
     **Termination** when the mail is delivered into a box (right or wrong); truncation by the
     registered ``max_episode_steps`` (500 steps = 10 s). ``step`` after termination raises a
     ``RuntimeError`` (call ``reset``); after truncation the episode may go on.
 
-    **Reset options.** ``layout`` (a :class:`~iocgym.datasets.mail_delivery.Layout`, ``(6, 2)`` /
-    ``(6, 3)`` array or ``{name: [x, y(, yaw)]}``), ``mode`` (intended mode), ``qpos`` (7 initial
-    joint angles), ``motor_noise`` (override), ``move_box`` (a dict or a list of dicts
+    **Reset options.** ``layout`` (a :class:`~iocgym.datasets.mail_delivery.Layout`, a ``(6, 2)``
+    array of (x, y) or ``(6, 3)`` of (x, y, yaw), or ``{name: [x, y(, yaw)]}``), ``mode`` (intended
+    mode), ``qpos`` (7 initial joint angles), ``motor_noise`` (override for this episode; the tag
+    noise and dropout are constructor arguments), ``move_box`` (a dict or a list of dicts
     ``{"box": b, "step": k, "to": [x, y]}`` or ``"delta": [dx, dy]`` - a person relocates a mailbox,
     Fig. 4.23, 4.25), ``human`` (a dict ``{"mode": m, "start": k0, "stop": k1, "stiffness": 300.0,
     "max_force": 40.0, "guide": "key_point", "lookahead": 0.1}``: a simulated person who intends mode
@@ -245,10 +255,11 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
       ``give_up_force`` / ``give_up_time`` / ``give_up_impulse`` keys (a person who lets go when the
       arm resists); :attr:`human_resistance` and :attr:`human_gave_up_step`. Stricter argument checks
       (valid input behaves as before): integer modes only, all reset options checked before any is set;
-      ``step`` after termination raises (it had paid the delivery bonus again on every step).
+      ``step`` after termination raises (it had paid the delivery bonus again on every step);
+      ``render_fps`` follows ``frame_skip`` and ``timestep`` (it was 50 for every ``dt``).
     """
 
-    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}
+    metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}  # per instance: 1 / dt
 
     def __init__(
         self,
@@ -300,6 +311,7 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         assets, world = _scene_xml()
         self.xml = baxter_xml(timestep=timestep, assets=assets, worldbody=world, model_name="baxter_mail_delivery")
         self.model = mujoco.MjModel.from_xml_string(self.xml)
+        self.metadata = {**self.metadata, "render_fps": max(1, int(round(1.0 / self.dt)))}
         self.data = mujoco.MjData(self.model)
         self._jnt = np.array([self.model.joint(f"left_{j}").id for j in ARM_JOINTS])
         self._qadr = self.model.jnt_qposadr[self._jnt]
