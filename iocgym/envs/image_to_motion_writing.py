@@ -183,7 +183,8 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
     ## Action space
     ``Box(-1, 1, (147,), float32)``: ``motion = MOTION_CENTER + MOTION_SCALE * action``
     (:data:`MOTION_CENTER` holds the arm at the centre of the writing area; :data:`MOTION_SCALE` is
-    0.35 rad per unit; :func:`motion_to_action` / :func:`action_to_motion` convert).
+    0.75, 0.6, 0.4, 1.5, 0.5, 0.9 and 1.0 rad per unit for joints 1-7, shared by a joint's 21
+    coefficients; :func:`motion_to_action` / :func:`action_to_motion` convert).
 
     ## Observation space
     ``Box(0, 255, (28, 28), uint8)`` (``observation_dtype="float32"``: ``Box(0, 1, (28, 28), float32)``),

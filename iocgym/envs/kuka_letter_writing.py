@@ -97,7 +97,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
 
     ## Action Space
     All actions are ``Box(-1, 1, (n,), float32)``; out-of-range values are clipped to [-1, 1]
-    before they are mapped (the physical values are in ``info``), NaN or infinite values raise
+    before they are mapped (in the impedance modes the physical values are in ``info``), NaN or infinite values raise
     a ``ValueError``. Log maps are ``k = k_min (k_max / k_min)^((a + 1) / 2)`` with
     ``(k_min, k_max) = stiffness_range`` (default 30-3000 N/m).
 
@@ -174,8 +174,20 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     Terminated when the phase reaches 1 (``duration`` seconds, 4 s by default = 400 steps of
     10 ms) or when the pen has left the board for longer than ``lift_timeout`` (0.5 s).
 
+    ## Info
+    After ``reset``: ``letter``, ``source``, ``scale`` (the episode's task; ``letter`` as given, e.g.
+    "G"), ``target_path`` ``(n_steps + 1, 2)`` (board frame, m), ``n_steps``, ``dt``,
+    ``board_position`` (3,) and ``board_rotation`` (3, 3) (world), ``tracking_error`` (m),
+    ``in_contact``, ``normal_force`` (N), ``perturbation`` (3,).
+    After ``step``: ``tracking_error`` (m), ``in_contact``, ``normal_force`` (N, the touch
+    sensor), ``perturbation`` (3,, the push on the pen tip this step, board frame, N), ``phase``,
+    ``target`` (2,) and ``tip`` (2,) (board frame, m), ``pen_lift_time`` (s), ``reward_tracking``
+    / ``reward_lift`` / ``reward_effort`` (the reward's three terms, negative, which it is the sum
+    of); in the impedance and Cartesian modes also ``x_ref`` (the reference (u, v), m) and
+    ``impedance`` (``(k_1, k_2, theta, f_n, k_n)``: N/m, N/m, rad, N, N/m).
+
     ## Reset options
-    ``reset(options={...})`` with any of:
+    ``reset(options={...})`` with any of (they apply to that episode only):
 
     | Key | Default | Meaning |
     |-----|---------|---------|
@@ -196,12 +208,17 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     | ``frame_skip`` | 5 | 2 ms MuJoCo steps per env step (dt = 10 ms) |
     | ``controller`` | ``"mujoco"`` | ``"mujoco"`` (per-sub-step, default) or ``"python"`` (see Description) |
     | ``reference_velocity``, ``reference_acceleration`` | True, True | feed-forward of the commanded reference motion |
-    | ``dynamics_refresh`` | 5 | env steps between updates of the task inertia / nullspace projector |
+    | ``dynamics_refresh`` | 5 | ``controller="mujoco"``: env steps between updates of the task inertia / nullspace projector |
     | ``joint_damping_compensation`` | True | impedance modes: cancel the joints' viscous damping (0.5 N m s/rad) in the bias compensation, as a torque-controlled arm's friction compensation does (see Description); False = the dynamics before this option existed |
     | ``contact_distance`` | 1e-3 | m, see Rewards |
     | ``board`` | ``"flat"`` | board preset |
     | ``board_friction`` | 0.2 | sliding friction of pen tip and board |
     | ``stiffness_range`` | (30, 3000) | N/m, log-mapped stiffness actions |
+    | ``cartesian_stiffness``, ``cartesian_normal_force``, ``cartesian_normal_stiffness`` | diag(1000, 1000), 3, 300 | the fixed impedance of ``action_type="cartesian"`` (N/m, N, N/m) |
+    | ``torque_gravity_compensation`` | True | ``action_type="torque"``: add ``qfrc_bias`` to the commanded torques |
+    | ``max_reference_speed``, ``max_reference_acceleration`` | 0.5, 5.0 | limits of the reference feed-forward (m/s, m/s^2) |
+    | ``reset_noise_scale`` | 1e-3 | uniform joint noise at reset (rad) |
+    | ``default_camera_config`` | None | the free camera (``camera_name=None``); None: a view of arm and board |
     | ``normal_force_range`` | (0, 10) | N |
     | ``workspace_half_size`` | 0.1 | m |
     | ``orientation_stiffness``, ``posture_stiffness``, ``posture_damping`` | 50, 10, 0.5 | controller gains (N m/rad, N m s/rad) |
