@@ -172,3 +172,13 @@ def test_render_fps_stays_positive_for_coarse_steps():
     assert env.unwrapped.metadata["render_fps"] == 1
     assert gym.make("iocgym/InvertedPendulum-v0").unwrapped.metadata["render_fps"] == 20
     env.close()
+
+
+def test_reset_states_lie_in_the_observation_space():
+    with pytest.raises(ValueError, match=r"init_speed must be at most max_speed \(10 rad/s\), got 20"):
+        gym.make(ID, init_speed=20)
+    env = gym.make(ID, init_speed=10.0)
+    for seed in range(20):
+        obs, info = env.reset(seed=seed)
+        assert env.observation_space.contains(obs) and set(info) == {"state_cost"}
+    assert gym.make(ID, init_speed=20, max_speed=None).unwrapped.init_speed == 20.0  # unbounded velocity

@@ -24,34 +24,59 @@ ASSET = Path(__file__).parent / "assets" / "inverted_pendulum.xml"
 class InvertedPendulumEnv(gym.Env):
     """Swing up and balance a torque-limited pendulum (section 4.7.1, eq. 4.17).
 
-    **Dynamics**: :class:`iocgym.core.pendulum.PendulumModel` (m = 1 kg, l = 0.5 m,
-    b = 0.1 N m s/rad, g = 9.81 m/s^2, semi-implicit Euler with dt = 0.05 s by default; any
-    model field can be overridden by keyword, e.g. ``gym.make(..., dt=0.01,
-    integrator="euler")``).
+    ## Description
+    :class:`iocgym.core.pendulum.PendulumModel` (m = 1 kg, l = 0.5 m, b = 0.1 N m s/rad,
+    g = 9.81 m/s^2, semi-implicit Euler with dt = 0.05 s by default; any model field can be
+    overridden by keyword, e.g. ``gym.make(..., dt=0.01, integrator="euler")``).
 
-    **Observation** ``Box(2)``: ``(theta, omega)``, the angle in ``[0, 2 pi)`` from the hanging
-    position (upright at ``pi``) and the angular velocity in ``[-max_speed, max_speed]``.
+    ## Action space
+    ``Box(-max_torque, max_torque, (1,), float64)``: the torque ``u`` (N m, ``max_torque`` = 5;
+    out-of-range torques are clipped, NaN or infinite ones raise a ``ValueError``).
 
-    **Action** ``Box(1)``: the torque ``u`` in ``[-5, 5]`` N m (clipped).
+    ## Observation space
+    ``Box([0, -max_speed], [2 pi, max_speed], (2,), float64)``:
 
-    **Reward**: ``-(C(x) + 1/2 R u^2)`` with ``C(x) = 1/2 (theta - pi)^2`` (eq. 4.17) and the
-    control penalty of eq. 2.7 (``R = control_weight``, 0.1), evaluated at the state before the
-    step. ``info`` holds ``state_cost``, ``control_cost`` and ``torque``.
+    | index | observation | unit |
+    | --- | --- | --- |
+    | 0 | angle theta from the hanging position (upright at pi), in [0, 2 pi) | rad |
+    | 1 | angular velocity omega, in [-max_speed, max_speed] (``max_speed`` = 10) | rad/s |
 
-    **Noise**: ``control_noise`` (default 0, deterministic) scales torque noise drawn from
+    ## Rewards
+    ``-(C(x) + 1/2 R u^2)`` with ``C(x) = 1/2 (theta - pi)^2`` (eq. 4.17) and the control
+    penalty of eq. 2.7 (``R = control_weight``, 0.1), evaluated at the state before the step.
+
+    ## Noise
+    ``control_noise`` (default 0, deterministic) scales torque noise drawn from
     ``N(0, Sigma_0)``, ``Sigma_0 = R^-1`` (eq. 2.12 / 4.1), from the env's ``np_random``.
 
-    **Episodes** never terminate; the registration truncates at 100 steps (the demonstrations'
-    length in 4.7.1).
+    ## Episode end
+    Never terminates; the registration truncates at 100 steps (the demonstrations' length in 4.7.1).
 
-    **Reset**: uniform over ``[0, 2 pi) x [-init_speed, init_speed]``; ``options={"state":
-    (theta, omega)}`` sets the initial state.
+    ## Starting state and reset options
+    Uniform over ``[0, 2 pi) x [-init_speed, init_speed]``; ``options={"state": (theta, omega)}``
+    sets the initial state (``|omega| <= max_speed``).
 
-    **What an IOC learner may know** (eq. 4.1): :meth:`passive_f` (``f(x)``, ``u = 0``),
-    :attr:`B` and :attr:`noise_cov` (``Sigma_0``, in the input space), :attr:`dt`; a benchmark
-    wraps them in :class:`iocgym.agents.PassiveDynamics`.
+    ## Info
+    After ``reset``: ``state_cost`` (``C(x_0)``). After ``step``: ``state_cost`` and
+    ``control_cost`` (the reward's two terms, of the state and torque before the step: the
+    reward is minus their sum) and ``torque`` (the clipped torque, N m).
 
-    **Rendering**: ``rgb_array`` (a MuJoCo model posed from the state, offscreen).
+    ## What an IOC learner may know (eq. 4.1)
+    :meth:`passive_f` (``f(x)``, ``u = 0``), :attr:`B` and :attr:`noise_cov` (``Sigma_0``, in the
+    input space), :attr:`dt`; a benchmark wraps them in :class:`iocgym.agents.PassiveDynamics`.
+
+    ## Arguments
+    | Parameter | Default | Meaning |
+    | --- | --- | --- |
+    | ``render_mode``, ``width``, ``height`` | None, 240, 240 | ``"rgb_array"``: a MuJoCo model posed from the state, offscreen; ``render_fps`` = 1 / dt |
+    | ``init_speed`` | 1.0 | half-width of the initial velocity range (rad/s, at most ``max_speed``) |
+    | ``control_noise`` | 0.0 | see Noise |
+    | ``**model_kwargs`` | | :class:`~iocgym.core.pendulum.PendulumModel` fields (``dt``, ``max_torque``, ``max_speed``, ``control_weight``, ``integrator``, ...) |
+
+    ## Version history
+    - v0: initial version (iocgym 0.1). Stricter argument checks since (valid input behaves as
+      before): ``init_speed`` above ``max_speed`` is refused (its reset states lay outside the
+      observation space).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
@@ -65,8 +90,6 @@ class InvertedPendulumEnv(gym.Env):
         control_noise: float = 0.0,
         **model_kwargs: Any,
     ):
-        if render_mode not in (None, "rgb_array"):
-            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         check_render_args(render_mode, self.metadata["render_modes"], width, height)
         finite_float("init_speed", init_speed, minimum=0.0)
         finite_float("control_noise", control_noise, minimum=0.0)
@@ -80,6 +103,9 @@ class InvertedPendulumEnv(gym.Env):
             if isinstance(value, bool) or not isinstance(value, Real):
                 raise ValueError(f"pendulum option {name} must be a number, got {value!r}")
         self.dynamics = PendulumModel(**model_kwargs)
+        vmax = self.dynamics.max_speed
+        if vmax is not None and init_speed > vmax:
+            raise ValueError(f"init_speed must be at most max_speed ({vmax:g} rad/s), got {init_speed!r}")
         self.render_mode = render_mode
         self.width, self.height = int(width), int(height)
         self.init_speed = float(init_speed)
