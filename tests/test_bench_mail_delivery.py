@@ -98,3 +98,8 @@ def test_options_are_checked(tmp_path):
     with pytest.raises(ValueError, match="sb3_timesteps"):
         mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, options={"sb3_timesteps": 0}))
 
+    # an agent the benchmark does not run is refused, not silently ignored
+    with pytest.raises(ValueError, match=r"runs the multimode-cloner and SB3 agents .*not \['svr'\]"):
+        mail_delivery.run(BenchmarkConfig(out=tmp_path, quick=True, agents=["multimode-cloner", "svr"], dry_run=True))
+    assert mail_delivery.run(BenchmarkConfig(out=tmp_path / "ok", quick=True, agents=["multimode-cloner", "sb3-sac"],
+                                             dry_run=True)) is None

@@ -388,8 +388,15 @@ def _is_sb3(name: str) -> bool:
 
 
 def _rl_agents(config: BenchmarkConfig) -> list[str]:
-    """The SB3 agents of ``config.agents`` (rows of the cloner part); a ValueError names an unknown agent."""
-    return [a for a in (config.agents or []) if _is_sb3(a)]
+    """The SB3 agents of ``config.agents`` (rows of the cloner part); a ValueError names an unknown
+    agent, or one the benchmark does not run (the cloner part always runs the multi-mode cloner)."""
+    agents = list(config.agents or [])
+    rl = [a for a in agents if _is_sb3(a)]  # is_sb3_agent: get_spec refuses an unknown name
+    other = [a for a in agents if a not in rl and a != "multimode-cloner"]
+    if other:
+        raise ValueError(f"mail-delivery runs the multimode-cloner and SB3 agents (e.g. sb3-ppo, sb3-sac), "
+                         f"not {other}")
+    return rl
 
 
 def _plot_modes(config: BenchmarkConfig, histories: dict[str, list[list[int]]], env_dt: float):
