@@ -57,5 +57,5 @@ def test_quick_run(tmp_path, monkeypatch):
         assert (tmp_path / f).is_file(), f
     with open(tmp_path / "per_character.csv") as fh:
         assert {row["label"] for row in csv.DictReader(fh)} == {"a", "s", "t"}
-    with pytest.raises(ValueError, match="unknown option"):
+    with pytest.raises(ValueError, match="unknown handwriting-synthesis option"):
         bench.run(BenchmarkConfig(out=tmp_path, quick=True, options={"bogus": 1}))

@@ -223,7 +223,7 @@ def test_quick_run(quick_run):
 
 def test_bad_options(tmp_path):
     module = get_benchmark("image-to-motion")
-    with pytest.raises(ValueError, match="unknown option"):
+    with pytest.raises(ValueError, match="unknown image-to-motion option"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"latent": "2"}))
     with pytest.raises(ValueError, match="novel symbol"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"symbols": "circle"}))

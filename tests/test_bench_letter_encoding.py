@@ -44,7 +44,7 @@ def test_quick_run(tmp_path):
 
 def test_bad_options(tmp_path):
     module = get_benchmark("letter-encoding")
-    with pytest.raises(ValueError, match="unknown option"):
+    with pytest.raises(ValueError, match="unknown letter-encoding option"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"letter": "G"}))
     with pytest.raises(ValueError, match="unknown LASA letter"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"letters": "Q"}))

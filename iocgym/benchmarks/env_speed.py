@@ -74,7 +74,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
 
     unknown = sorted(set(config.options) - _OPTIONS)
     if unknown:
-        raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
+        raise ValueError(f"unknown env-speed option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
     options = typed_options("env-speed", config.options, {"steps": int, "repeats": int, "envs": str})
     refuse_agents("env-speed", config, "it times every registered environment")
     steps = options.get("steps", 500 if config.quick else 3000)

@@ -276,7 +276,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     agent_kw = {k.split(".", 1)[1]: v for k, v in opts.items() if k.startswith("agent.")}
     unknown = [k for k in opts if not k.startswith("agent.")]
     if unknown:
-        raise ValueError(f"unknown option(s) {unknown}; allowed: version, n_test_writers, labels, snr_strokes, naive_sd, block_variant, agent.<kw>")
+        raise ValueError(f"unknown handwriting-synthesis option(s) {unknown}; allowed: version, n_test_writers, labels, snr_strokes, naive_sd, block_variant, agent.<kw>")
     seed = config.seed
     chars = load_uji(version)
     writers = sorted({c.writer for c in chars})

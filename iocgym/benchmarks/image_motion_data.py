@@ -50,7 +50,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
 
     unknown = sorted(set(config.options) - _OPTIONS)
     if unknown:
-        raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
+        raise ValueError(f"unknown image-motion-data option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
     options = typed_options("image-motion-data", config.options,
                             {"chars": str, "n_per_char": int, "writers": str, "uji_root": str})
     refuse_agents("image-motion-data", config, "it times the image / joint-motion generator")

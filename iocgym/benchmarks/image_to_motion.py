@@ -588,7 +588,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
 
     unknown = sorted(set(config.options) - set(OPTIONS))
     if unknown:
-        raise ValueError(f"unknown option(s) {unknown} for image-to-motion; allowed: {', '.join(OPTIONS)}")
+        raise ValueError(f"unknown image-to-motion option(s) {unknown}; allowed: {', '.join(OPTIONS)}")
     o = typed_options("image-to-motion", config.options,
                       {"n_per_char": int, "lr": float, "max_epochs": int, "recognizer_epochs": int, "motion_std": float,
                        "patience": int, "torch_threads": int, "early_stopping": str, "image_encoder": str,

@@ -195,7 +195,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
 
     unknown = sorted(set(config.options) - _OPTIONS)
     if unknown:
-        raise ValueError(f"unknown option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
+        raise ValueError(f"unknown kuka-impedance option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
     o = typed_options("kuka-impedance", config.options, _OPTION_TYPES)
     opt = "kuka-impedance option"
     quick = config.quick

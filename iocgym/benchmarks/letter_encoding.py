@@ -248,7 +248,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
 
     unknown = sorted(set(config.options) - set(OPTIONS))
     if unknown:
-        raise ValueError(f"unknown option(s) {unknown} for letter-encoding; allowed: {', '.join(OPTIONS)}")
+        raise ValueError(f"unknown letter-encoding option(s) {unknown}; allowed: {', '.join(OPTIONS)}")
     opts = typed_options("letter-encoding", config.options,
                          {"letters": str, "horizon": int, "folds": int, "n_iter": int, "dt": float})
     letters = _parse_letters(opts.get("letters", QUICK_LETTERS if config.quick else LETTERS))
