@@ -140,7 +140,7 @@ def test_policy_belief_update_is_eq_4_16():
     zu = uni.observe(x, phase)
     assert np.allclose(zu, np.exp(-(J - J.min())) / np.exp(-(J - J.min())).sum())  # eq. 4.10: evidence only
     with pytest.raises(ValueError, match="transition"):
-        StyleAdaptationPolicy(ens, transition="sticky")
+        StyleAdaptationPolicy(ens, transition="sticky").reset()  # checked by reset, not the constructor
     with pytest.raises(ValueError, match="encoder"):
         pol.act(np.zeros(22))
 

@@ -86,7 +86,7 @@ def test_learned_stiffness_is_low_where_demos_vary():
 
 def test_constant_and_registry():
     ref, _ = _circle(11)
-    pol = ConstantImpedancePolicy(ref, 250.0)
+    pol = ConstantImpedancePolicy(ref, 250.0).fit()
     assert np.allclose(pol.stiffness_, 250 * np.eye(2))
     low = make("constant-low", reference=ref)
     high = make("constant-high", reference=ref)
@@ -96,12 +96,17 @@ def test_constant_and_registry():
 
 
 def test_bad_schedules():
+    # refused by fit (or the first command / act), not by the constructor (scikit-learn convention)
     ref, _ = _circle(11)
     with pytest.raises(ValueError, match="shape"):
-        ImpedancePolicy(ref, np.zeros((5, 2, 2)))
+        ImpedancePolicy(ref, np.zeros((5, 2, 2))).fit()
     with pytest.raises(ValueError, match="finite"):
-        ImpedancePolicy(ref * np.nan, np.zeros((11, 2, 2)))
+        ImpedancePolicy(ref * np.nan, np.zeros((11, 2, 2))).command(0.5)
     bad = np.zeros((11, 2, 2))
     bad[:, 0, 0] = -1
     with pytest.raises(ValueError, match="semi-definite"):
-        ImpedancePolicy(ref, bad)
+        ImpedancePolicy(ref, bad).fit()
+    with pytest.raises(ValueError, match="normal_force must be finite and >= 0"):
+        ImpedancePolicy(ref, np.zeros((11, 2, 2)), normal_force=-1.0).fit()
+    with pytest.raises(ValueError, match="stiffness must be finite and >= 0 N/m"):
+        ConstantImpedancePolicy(ref, -5.0).fit()

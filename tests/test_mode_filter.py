@@ -132,12 +132,13 @@ def test_fit_soft_counts_match_brute_force():
 
 
 def test_bad_input():
+    # the parameters are checked when first used (reset / update / filter / fit), not by the constructor
     with pytest.raises(ValueError, match="row-stochastic"):
-        ModeFilter(np.array([[0.5, 0.4], [0.5, 0.5]]))
+        ModeFilter(np.array([[0.5, 0.4], [0.5, 0.5]])).reset()
     with pytest.raises(ValueError, match="n_modes"):
-        ModeFilter("uniform", n_modes=0)
+        ModeFilter("uniform", n_modes=0).update([0.0])
     with pytest.raises(ValueError, match="transition must be"):
-        ModeFilter("bogus", n_modes=2)
+        ModeFilter("bogus", n_modes=2).filter(np.zeros((1, 2)))
     f = ModeFilter("uniform", n_modes=2)
     with pytest.raises(ValueError, match="NaN"):
         f.update([np.nan, 0.0])

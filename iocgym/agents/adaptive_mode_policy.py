@@ -50,6 +50,7 @@ from typing import Sequence
 
 import numpy as np
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.agents.mode_filter import ModeFilter, mode_costs
 from iocgym.core.frames import task_parameterized_state, to_frames
 
@@ -58,7 +59,7 @@ __all__ = ["AdaptiveModePolicy"]
 _LOG2PI = np.log(2.0 * np.pi)
 
 
-class AdaptiveModePolicy:
+class AdaptiveModePolicy(ParamsMixin):
     """Per-mode finite-horizon cost-to-go ensembles + the eq. 4.16 mode filter + LQR tracking.
 
     Args:
@@ -388,7 +389,7 @@ class AdaptiveModePolicy:
     # ------------------------------------------------------------------ evaluation
     def _check_fitted(self) -> None:
         if not hasattr(self, "means_"):
-            raise ValueError("this AdaptiveModePolicy is not fitted yet; call fit first")
+            raise not_fitted("this AdaptiveModePolicy is not fitted yet; call fit first")
 
     def _check_state(self, ee_pos: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         p = np.asarray(ee_pos, dtype=np.float64)

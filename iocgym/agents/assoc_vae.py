@@ -48,7 +48,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from iocgym.agents._params import ParamsMixin
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.datasets.image_motion import quadrant_masks
 
 __all__ = ["AssocVAE", "AssocVAEEnsemble", "OcclusionResult", "symmetric_kl", "kl_divergence", "kl_to_standard_normal"]
@@ -276,9 +276,7 @@ class AssocVAE(ParamsMixin):
         self.random_state = random_state
 
     # ------------------------------------------------------------------ parameters
-    _PARAMS = ("latent_dim", "assoc_weight", "image_hidden", "motion_hidden", "image_encoder", "motion_std", "motion_scaling", "lr", "batch_size",
-               "max_epochs", "patience", "early_stopping", "validation_fraction", "weight_decay", "occlusion_weight",
-               "n_threads", "progress", "random_state")
+    # get_params / set_params: ParamsMixin, from the __init__ signature
 
     def _validate_params(self) -> None:
         if int(self.latent_dim) != self.latent_dim or self.latent_dim < 1:
@@ -337,7 +335,7 @@ class AssocVAE(ParamsMixin):
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "net_"):
-            raise RuntimeError("this AssocVAE is not fitted yet; call fit(images, motions) first")
+            raise not_fitted("this AssocVAE is not fitted yet; call fit(images, motions) first", runtime=True)
 
     def _threads(self) -> "_Threads":
         return _Threads(self.n_threads)
@@ -690,7 +688,7 @@ class AssocVAE(ParamsMixin):
         return model
 
 
-class AssocVAEEnsemble:
+class AssocVAEEnsemble(ParamsMixin):
     """The mean of ``n_members`` :class:`AssocVAE` models that differ only in ``random_state``
     (beyond the thesis).
 
@@ -725,9 +723,6 @@ class AssocVAEEnsemble:
         self.estimator = estimator
         self.n_members = n_members
 
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        return {"estimator": self.estimator, "n_members": self.n_members}
-
     def _member_params(self) -> list[dict[str, Any]]:
         n = self.n_members
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
@@ -759,7 +754,7 @@ class AssocVAEEnsemble:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "members_"):
-            raise RuntimeError("AssocVAEEnsemble is not fitted; call fit() or from_members() first")
+            raise not_fitted("AssocVAEEnsemble is not fitted; call fit() or from_members() first", runtime=True)
 
     def predict(self, images: np.ndarray) -> np.ndarray:
         """``(n, 147)`` the mean of the members' :meth:`AssocVAE.predict` (eq. 5.13)."""

@@ -43,6 +43,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.core.cem import CEMResult, CrossEntropyMethod, GaussianProposal, check_symmetric_psd
 from iocgym.core.rbf import RBFBasis, ViaPointConstraints, as_phase, straight_line_coefficients
 
@@ -107,7 +108,7 @@ def rewhiten(
     return new_L.T @ (mean_theta - new_centre), 0.5 * (cov_new + cov_new.T)
 
 
-class CEMTrajectoryOptimizer:
+class CEMTrajectoryOptimizer(ParamsMixin):
     """Cross-entropy decoding of a trajectory cost through a state map ``kappa`` (Alg. 2).
 
     Args:
@@ -252,7 +253,7 @@ class CEMTrajectoryOptimizer:
     def rollout(self, coef: np.ndarray, kappa: Callable[[np.ndarray], np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Actuated ``(..., T, n_dof)`` and task ``(..., T, dx)`` trajectories of coefficients ``(..., F, n_dof)``."""
         if not hasattr(self, "basis_"):
-            raise ValueError("call optimize first (the basis and phase are set there)")
+            raise not_fitted("call optimize first (the basis and phase are set there)")
         Y = self.basis_.evaluate(coef, self.phase_)
         return Y, self._apply_kappa(Y, kappa)
 

@@ -41,6 +41,7 @@ from typing import Sequence
 
 import numpy as np
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.agents.protocols import PassiveDynamics, check_transitions
 from iocgym.core.gaussian import LOG_2PI, batched_weighted_mean_cov, logsumexp, passive_mle
 from iocgym.core.pendulum import wrap_periodic
@@ -118,7 +119,7 @@ def random_subspace_partition(
     return labels
 
 
-class EnsembleIOC:
+class EnsembleIOC(ParamsMixin):
     """Ensemble IOC (Alg. 3-4, eq. 4.4, 4.9-4.11) for a time-invariant cost-to-go.
 
     Args:
@@ -228,7 +229,7 @@ class EnsembleIOC:
             raise ValueError(f"need at least min_samples_leaf={self.min_samples_leaf} transitions, got {n}")
         rng = np.random.default_rng(self.random_state)
         use_passive = bool(self.use_passive) and passive is not None
-        self.passive_ = passive if use_passive else None
+        # the learned attributes are set together at the end: a refit that fails leaves the previous fit intact
         if use_passive:
             B = np.asarray(passive.B, dtype=np.float64)
             if B.ndim != 2 or B.shape[0] != d:
@@ -242,10 +243,10 @@ class EnsembleIOC:
                 raise ValueError(f"passive.f must map (n, {d}) to (n, {d}), got {F.shape}")
             if not np.all(np.isfinite(F)):
                 raise ValueError("passive.f must be finite on the transitions, got NaN or infinite values")
-            self.noise_cov_ = passive.state_noise_cov + self.noise_reg * np.eye(d)
+            noise_cov = passive.state_noise_cov + self.noise_reg * np.eye(d)
         else:
             F = None
-            self.noise_cov_ = None
+            noise_cov = None
         n_cand = self.n_candidates or max(1, d * d)
         means, precs, weights, owner, n_leaves, all_labels = [], [], [], [], [], []
         for m in range(self.n_estimators):
@@ -259,10 +260,10 @@ class EnsembleIOC:
             mu, cov = batched_weighted_mean_cov(Y, onehot, reg=self.reg_covar)  # MaxEnt start (eq. A.3)
             lam = np.linalg.inv(cov)
             for _ in range(int(self.n_em_iter)):
-                resp = self._responsibilities(X, Y, F, mu, lam, w)  # eq. 4.11, (K, n)
+                resp = self._responsibilities(X, Y, F, mu, lam, w, noise_cov)  # eq. 4.11, (K, n)
                 ok = resp.sum(axis=1) > 1e-8
                 if use_passive and self.reestimate == "passive":
-                    mu_new, lam_new = passive_mle(Y, F, self.noise_cov_, resp[ok], min_precision=self.min_precision)
+                    mu_new, lam_new = passive_mle(Y, F, noise_cov, resp[ok], min_precision=self.min_precision)
                 else:
                     mu_new, cov_new = batched_weighted_mean_cov(Y, resp[ok], reg=self.reg_covar)
                     lam_new = np.linalg.inv(cov_new)
@@ -273,9 +274,11 @@ class EnsembleIOC:
             owner.append(np.full(K, m))
             n_leaves.append(K)
             all_labels.append(labels)
+        self.passive_ = passive if use_passive else None
+        self.noise_cov_ = noise_cov
         self.means_ = np.concatenate(means)
-        self.precisions_ = np.concatenate(precs)
-        self.precisions_ = 0.5 * (self.precisions_ + np.swapaxes(self.precisions_, 1, 2))
+        precisions = np.concatenate(precs)
+        self.precisions_ = 0.5 * (precisions + np.swapaxes(precisions, 1, 2))
         self.weights_ = np.concatenate(weights)
         self.estimator_ = np.concatenate(owner)
         self.n_leaves_ = np.asarray(n_leaves)
@@ -283,7 +286,7 @@ class EnsembleIOC:
         self.n_features_in_ = d
         return self
 
-    def _responsibilities(self, X, Y, F, mu, lam, w) -> np.ndarray:
+    def _responsibilities(self, X, Y, F, mu, lam, w, noise_cov=None) -> np.ndarray:
         """Eq. 4.11 for one tree: ``(K, n)`` memberships of each transition to each leaf."""
         d = X.shape[1]
         # Under eq. 4.4 the mean of leaf k is Sigma_k (S0^-1 f_n + Lambda_k mu_k), affine in f_n;
@@ -291,7 +294,7 @@ class EnsembleIOC:
         # (K, n) Mahalanobis distances come from two GEMMs.
         n = len(Y)
         if F is not None:
-            S0inv = self._noise_precision()
+            S0inv = self._noise_precision(noise_cov)
             prec = S0inv[None] + lam  # (K, d, d) posterior precisions, eq. 4.4
             Sigma = np.linalg.inv(prec)
             Z = np.concatenate([Y, F], axis=1)
@@ -313,9 +316,10 @@ class EnsembleIOC:
         logr -= logsumexp(logr, axis=0)[None]
         return np.exp(logr)
 
-    def _noise_precision(self) -> np.ndarray:
+    def _noise_precision(self, noise_cov: np.ndarray | None = None) -> np.ndarray:
+        """``noise_cov^-1`` (default ``noise_cov_``)."""
         try:
-            return np.linalg.inv(self.noise_cov_)
+            return np.linalg.inv(self.noise_cov_ if noise_cov is None else noise_cov)
         except np.linalg.LinAlgError:
             raise ValueError(
                 f"the state-space passive noise B Sigma_0 B^T + noise_reg I is singular (noise_reg={self.noise_reg!r}): "
@@ -325,7 +329,7 @@ class EnsembleIOC:
     # ------------------------------------------------------------------ prediction
     def _check_fitted(self) -> None:
         if not hasattr(self, "means_"):
-            raise ValueError("this EnsembleIOC is not fitted yet; call fit first")
+            raise not_fitted("this EnsembleIOC is not fitted yet; call fit first")
 
     def _check_X(self, X: np.ndarray) -> np.ndarray:
         X = np.asarray(X, dtype=np.float64)

@@ -24,12 +24,15 @@ from typing import Any, Callable
 
 import numpy as np
 
+from iocgym.agents._params import ParamsMixin
+
 Encoder = Callable[..., np.ndarray]
 
 
 def _check_schedule(reference: Any, stiffness: Any) -> tuple[np.ndarray, np.ndarray]:
-    ref = np.asarray(reference, dtype=np.float64)
-    K = np.asarray(stiffness, dtype=np.float64)
+    """Validated float64 copies (never views of the caller's arrays)."""
+    ref = np.array(reference, dtype=np.float64)
+    K = np.array(stiffness, dtype=np.float64)
     if ref.ndim != 2 or ref.shape[1] != 2 or ref.shape[0] < 2:
         raise ValueError(f"reference must have shape (T >= 2, 2), got {ref.shape}")
     if K.shape != (ref.shape[0], 2, 2):
@@ -105,8 +108,15 @@ def stiffness_from_gains(
     return np.einsum("tij,tj,tkj->tik", vecs, vals, vecs)
 
 
-class ImpedancePolicy:
+class ImpedancePolicy(ParamsMixin):
     """Plays ``x^r_t`` with stiffness ``K_t`` (eq. 3.1) through an impedance action encoder.
+
+    scikit-learn conventions: the constructor stores its arguments unchanged; :meth:`fit` (which
+    needs no data) validates them and copies the schedule into ``reference_`` / ``stiffness_``.
+    :meth:`act`, :meth:`command` and the other methods fit on first use, and again after
+    ``set_params`` or after a parameter attribute was replaced by another object, so a policy
+    made by ``make(...)`` can be run directly; the schedule it plays is a copy taken then,
+    unaffected by later in-place changes of the caller's arrays (call :meth:`fit` to take them).
 
     Args:
         reference: ``(T, 2)`` reference points (board coordinates, m), uniform in phase.
@@ -120,8 +130,8 @@ class ImpedancePolicy:
             tip with the target one step later, so pass ``1 / n_steps``).
         name: label used by benchmarks.
 
-    Attributes:
-        reference_, stiffness_: the schedule (validated copies).
+    Attributes (after :meth:`fit` or the first use):
+        reference_, stiffness_: the schedule (validated float64 copies).
     """
 
     def __init__(
@@ -135,29 +145,64 @@ class ImpedancePolicy:
         phase_lead: float = 0.0,
         name: str = "impedance",
     ) -> None:
-        self.reference_, self.stiffness_ = _check_schedule(reference, stiffness)
-        for label, v in (("normal_force", normal_force), ("normal_stiffness", normal_stiffness), ("phase_lead", phase_lead)):
+        self.reference = reference
+        self.stiffness = stiffness
+        self.encoder = encoder
+        self.normal_force = normal_force
+        self.normal_stiffness = normal_stiffness
+        self.phase_index = phase_index
+        self.phase_lead = phase_lead
+        self.name = name
+
+    # -------------------------------------------------------------- fitting (validation)
+    _SCHEDULE_PARAMS = ("reference", "stiffness", "normal_force", "normal_stiffness", "phase_index", "phase_lead")
+
+    def _schedule(self) -> tuple[np.ndarray, np.ndarray]:
+        """The validated ``(reference, stiffness)`` copies of the parameters."""
+        return _check_schedule(self.reference, self.stiffness)
+
+    def fit(self, X: Any = None, y: Any = None) -> "ImpedancePolicy":
+        """Validate the parameters and copy the schedule (no data needed; ``X``, ``y`` are ignored).
+
+        Raises:
+            ValueError: a schedule of the wrong shape, not finite, not symmetric PSD, or a
+                negative / non-finite ``normal_force``, ``normal_stiffness`` or ``phase_lead``.
+        """
+        ref, K = self._schedule()
+        for label in ("normal_force", "normal_stiffness", "phase_lead"):
+            v = getattr(self, label)
             if not np.isfinite(v) or v < 0:
                 raise ValueError(f"{label} must be finite and >= 0, got {v}")
-        self.encoder = encoder
-        self.normal_force = float(normal_force)
-        self.normal_stiffness = float(normal_stiffness)
-        self.phase_index = int(phase_index)
-        self.phase_lead = float(phase_lead)
-        self.name = name
-        self._T = len(self.reference_)
+        self.reference_, self.stiffness_ = ref, K
+        self._normal_force, self._normal_stiffness = float(self.normal_force), float(self.normal_stiffness)
+        self._phase_index, self._phase_lead = int(self.phase_index), float(self.phase_lead)
+        self._T = len(ref)
+        self._fitted_for = tuple(getattr(self, k) for k in self._SCHEDULE_PARAMS)
+        return self
+
+    def _ensure_fitted(self) -> None:
+        """Fit unless already fitted for the current parameter objects (a cheap identity check)."""
+        key = self.__dict__.get("_fitted_for")
+        if key is None or any(a is not getattr(self, k) for a, k in zip(key, self._SCHEDULE_PARAMS)):
+            self.fit()
+
+    def _params_set(self) -> None:
+        self.__dict__.pop("_fitted_for", None)  # refit at the next use
+
+    def _label(self) -> str:
+        return self.name
 
     # -------------------------------------------------------------- constructors
     @classmethod
     def constant(cls, reference: np.ndarray, stiffness: float | np.ndarray, **kwargs: Any) -> "ImpedancePolicy":
-        """A constant-stiffness baseline: ``K_t = k I`` (scalar) or a fixed ``(2, 2)`` matrix."""
+        """A constant-stiffness baseline: ``K_t = k I`` (scalar) or a fixed ``(2, 2)`` matrix (fitted)."""
         ref = np.asarray(reference, dtype=np.float64)
         k = np.asarray(stiffness, dtype=np.float64)
         K = k * np.eye(2) if k.ndim == 0 else k
         if K.shape != (2, 2):
             raise ValueError(f"stiffness must be a scalar or (2, 2), got shape {k.shape}")
         kwargs.setdefault("name", f"constant-{float(np.trace(K)) / 2:g}")
-        return cls(ref, np.broadcast_to(K, (len(ref), 2, 2)).copy(), **kwargs)
+        return cls(ref, np.broadcast_to(K, (len(ref), 2, 2)).copy(), **kwargs).fit()
 
     @classmethod
     def from_cost_model(
@@ -171,7 +216,7 @@ class ImpedancePolicy:
         n_steps: int | None = None,
         **kwargs: Any,
     ) -> "ImpedancePolicy":
-        """From a fitted cost model with ``reference_`` and ``impedance_gains(dt, R)`` (eq. 3.5).
+        """From a fitted cost model with ``reference_`` and ``impedance_gains(dt, R)`` (eq. 3.5); fitted.
 
         ``StructuredCostIOC`` and ``GaussianTrajectoryModel`` both qualify. The gains are
         computed with the execution period ``dt`` and mapped to N/m by
@@ -185,25 +230,30 @@ class ImpedancePolicy:
         if n_steps is not None:
             ref, K = _resample(ref, int(n_steps)), _resample(K, int(n_steps))
         kwargs.setdefault("name", "learned")
-        return cls(ref, K, **kwargs)
+        return cls(ref, K, **kwargs).fit()
 
     def transfer(self, reference: np.ndarray, **kwargs: Any) -> "ImpedancePolicy":
-        """This policy's local stiffness (tangent/normal, eq. 3.7) laid along another path.
+        """This policy's local stiffness (tangent/normal, eq. 3.7) laid along another path (fitted).
 
         Fig. 3.16: "N" and "W" written with the impedance of "G" — ``K_loc,t = F_t^T K_t F_t``
         from this reference, ``K'_t = F'_t K_loc,t F'_t^T`` along ``reference`` (resampled to
         its length by phase).
         """
+        self._ensure_fitted()
         ref = np.asarray(reference, dtype=np.float64)
         local = _resample(to_local(self.reference_, self.stiffness_), len(ref))
         params = dict(encoder=self.encoder, normal_force=self.normal_force, normal_stiffness=self.normal_stiffness,
-                      phase_index=self.phase_index, phase_lead=self.phase_lead, name=f"{self.name}-transfer")
+                      phase_index=self.phase_index, phase_lead=self.phase_lead, name=f"{self._label()}-transfer")
         params.update(kwargs)
-        return ImpedancePolicy(ref, from_local(ref, local), **params)
+        return ImpedancePolicy(ref, from_local(ref, local), **params).fit()
 
     # -------------------------------------------------------------- execution
     def command(self, phase: float) -> tuple[np.ndarray, np.ndarray]:
         """Reference ``(2,)`` and stiffness ``(2, 2)`` at ``phase`` (linear interpolation)."""
+        self._ensure_fitted()
+        return self._command(phase)
+
+    def _command(self, phase: float) -> tuple[np.ndarray, np.ndarray]:
         if not np.isfinite(phase):
             raise ValueError(f"phase must be finite, got {phase}")
         s = min(max(float(phase), 0.0), 1.0) * (self._T - 1)
@@ -215,8 +265,9 @@ class ImpedancePolicy:
         """The encoded action for observation ``obs`` (uses ``obs[phase_index]``)."""
         if self.encoder is None:
             raise ValueError("this ImpedancePolicy has no encoder; pass encoder=env.unwrapped.encode_impedance_action")
-        x_ref, K = self.command(float(obs[self.phase_index]) + self.phase_lead)
-        return self.encoder(x_ref, K, self.normal_force, self.normal_stiffness)
+        self._ensure_fitted()
+        x_ref, K = self._command(float(obs[self._phase_index]) + self._phase_lead)
+        return self.encoder(x_ref, K, self._normal_force, self._normal_stiffness)
 
     def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         """Stable-Baselines3-style ``predict`` (returns ``(action, None)``)."""
@@ -224,28 +275,64 @@ class ImpedancePolicy:
 
     def radial_stiffness(self) -> np.ndarray:
         """``n_t^T K_t n_t`` ``(T,)`` along the reference's normal (the radial direction of 3.6.3)."""
+        self._ensure_fitted()
         return to_local(self.reference_, self.stiffness_)[:, 1, 1]
 
     def tangential_stiffness(self) -> np.ndarray:
         """``t_t^T K_t t_t`` ``(T,)`` along the reference's tangent."""
+        self._ensure_fitted()
         return to_local(self.reference_, self.stiffness_)[:, 0, 0]
 
 
 class ConstantImpedancePolicy(ImpedancePolicy):
-    """Constant stiffness ``k I`` along ``reference`` (the low/high baselines of 3.6.3)."""
+    """Constant stiffness ``k I`` along ``reference`` (the low/high baselines of 3.6.3).
 
-    def __init__(self, reference: np.ndarray, stiffness: float = 100.0, **kwargs: Any) -> None:
-        ref = np.asarray(reference, dtype=np.float64)
-        if not np.isfinite(stiffness) or stiffness < 0:
-            raise ValueError(f"stiffness must be finite and >= 0 N/m, got {stiffness}")
-        kwargs.setdefault("name", f"constant-{stiffness:g}")
+    Args:
+        reference: ``(T, 2)`` reference points.
+        stiffness: the scalar ``k`` (N/m, finite and >= 0).
+        name: label; ``None``: ``"constant-{k:g}"``.
+        encoder, normal_force, normal_stiffness, phase_index, phase_lead: as :class:`ImpedancePolicy`.
+
+    Attributes (after :meth:`fit` or the first use): reference_, stiffness_ ``(T, 2, 2)`` = ``k I``.
+    """
+
+    def __init__(
+        self,
+        reference: np.ndarray,
+        stiffness: float = 100.0,
+        encoder: Encoder | None = None,
+        normal_force: float = 3.0,
+        normal_stiffness: float = 300.0,
+        phase_index: int = 21,
+        phase_lead: float = 0.0,
+        name: str | None = None,
+    ) -> None:
+        super().__init__(reference, stiffness, encoder=encoder, normal_force=normal_force,
+                         normal_stiffness=normal_stiffness, phase_index=phase_index, phase_lead=phase_lead, name=name)
+
+    def _schedule(self) -> tuple[np.ndarray, np.ndarray]:
+        ref = np.asarray(self.reference, dtype=np.float64)
+        k = self.stiffness
+        if not np.isfinite(k) or k < 0:
+            raise ValueError(f"stiffness must be finite and >= 0 N/m, got {k}")
         if ref.ndim != 2:
             raise ValueError(f"reference must have shape (T, 2), got {ref.shape}")
-        super().__init__(ref, np.broadcast_to(float(stiffness) * np.eye(2), (len(ref), 2, 2)).copy(), **kwargs)
-        self.stiffness = float(stiffness)
+        return _check_schedule(ref, np.broadcast_to(float(k) * np.eye(2), (len(ref), 2, 2)).copy())
+
+    def _label(self) -> str:
+        return f"constant-{self.stiffness:g}" if self.name is None else self.name
 
 
-def learned_impedance_policy(reference: np.ndarray, stiffness: np.ndarray, **kwargs: Any) -> ImpedancePolicy:
+def learned_impedance_policy(
+    reference: np.ndarray,
+    stiffness: np.ndarray,
+    encoder: Encoder | None = None,
+    normal_force: float = 3.0,
+    normal_stiffness: float = 300.0,
+    phase_index: int = 21,
+    phase_lead: float = 0.0,
+    name: str = "learned",
+) -> ImpedancePolicy:
     """Registry factory: an :class:`ImpedancePolicy` from a ``(T, 2)`` reference and ``(T, 2, 2)`` K."""
-    kwargs.setdefault("name", "learned")
-    return ImpedancePolicy(reference, stiffness, **kwargs)
+    return ImpedancePolicy(reference, stiffness, encoder=encoder, normal_force=normal_force,
+                           normal_stiffness=normal_stiffness, phase_index=phase_index, phase_lead=phase_lead, name=name)

@@ -53,6 +53,7 @@ import numpy as np
 from scipy.linalg import solve_triangular
 from threadpoolctl import threadpool_limits
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.core import lognormal as ln
 from iocgym.datasets import Character
 from iocgym.datasets.letters import normalize_character, smooth_strokes
@@ -222,7 +223,7 @@ def stroke_jacobian(t: np.ndarray, theta: np.ndarray) -> np.ndarray:
     return J.reshape(2 * T, -1)
 
 
-class LognormalTrajectoryEnsemble:
+class LognormalTrajectoryEnsemble(ParamsMixin):
     """Trajectory-level random-partition ensemble with leaf costs in sigma-lognormal space (4.4-4.5).
 
     A :class:`~iocgym.agents.protocols.TrajectoryLearner` on ``(N, T, 2 S)`` aligned
@@ -370,7 +371,7 @@ class LognormalTrajectoryEnsemble:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "leaves_"):
-            raise ValueError("this ensemble is not fitted yet; call fit(trajectories) first")
+            raise not_fitted("this ensemble is not fitted yet; call fit(trajectories) first")
 
     def sample_parameters(
         self,
@@ -493,7 +494,7 @@ class SyntheticCharacter:
         return Character(self.label, writer, session, [s.copy() for s in self.strokes])
 
 
-class LognormalHandwritingModel:
+class LognormalHandwritingModel(ParamsMixin):
     """Sigma-lognormal handwriting synthesis from a trajectory-level cost ensemble (4.5, 4.7.2, Fig. 4.14-4.16).
 
     Per character label and stroke count, a :class:`LognormalTrajectoryEnsemble` over the
@@ -604,7 +605,7 @@ class LognormalHandwritingModel:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "models_"):
-            raise ValueError("this model is not fitted yet; call fit(characters) first")
+            raise not_fitted("this model is not fitted yet; call fit(characters) first")
 
     def combine(self, other: "LognormalHandwritingModel") -> "LognormalHandwritingModel":
         """Add the groups of ``other`` (fitted on other labels, e.g. in another process); returns ``self``.

@@ -24,7 +24,7 @@ Conventions (explicit where the thesis is loose):
   model and data" (4.6): :meth:`ModeFilter.fit` counts transitions between the most likely modes
   of consecutive steps (``counting="hard"``) or the expected transitions of the
   forward-backward pairwise posteriors (``counting="soft"``, one Baum-Welch E-step under the
-  current ``T``), plus a Dirichlet pseudo-count.
+  given ``T``, uniform if none), plus a Dirichlet pseudo-count.
 
 :func:`mode_costs` turns local-model costs ``J_k`` of an ensemble grouped by mode into per-mode
 costs by the weighted soft minimum of eq. 4.9, ``J_i = -log sum_{k in i} w_k exp(-J_k)``.
@@ -35,6 +35,8 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+
+from iocgym.agents._params import ParamsMixin, not_fitted
 
 __all__ = ["ModeFilter", "mode_costs", "THESIS_MAIL_TRANSITION"]
 
@@ -108,7 +110,7 @@ def mode_costs(local_costs: np.ndarray, groups: np.ndarray, weights: np.ndarray 
     return -_logsumexp(logw + (-J)[..., None, :], axis=-1)
 
 
-class ModeFilter:
+class ModeFilter(ParamsMixin):
     """Recursive Bayesian mode inference with a Markov prior (eq. 4.16, Fig. 4.6).
 
     Args:
@@ -125,11 +127,22 @@ class ModeFilter:
             ``T`` are clipped at 0 and renormalized.
         pseudo_count: Dirichlet pseudo-count added to every entry of the count matrix in :meth:`fit`.
 
-    Attributes:
+    scikit-learn conventions: the constructor only stores its arguments. :meth:`reset`,
+    :meth:`filter` and :meth:`fit` validate them and build the learned attributes from them, and
+    :meth:`update` does so on its first call and after ``set_params`` or after a parameter
+    attribute was replaced by another object (an identity check, so the real-time update stays
+    cheap; an array changed in place is taken by the next :meth:`reset`). ``T`` is the
+    ``transition`` parameter until :meth:`fit` estimates it; after a fit, the estimate is used
+    (``transition`` is then only the starting point of the next soft-counting fit).
+
+    Attributes (after :meth:`reset`, :meth:`update`, :meth:`filter` or :meth:`fit`):
         transition_: ``(M, M)`` the row-stochastic ``T``; step_transition_: the per-update
         ``T^(1 / transition_steps)``; log_belief_: ``(M,)`` current
         ``log z_t``; belief_ (property): ``z_t``; n_modes_.
     """
+
+    #: the parameters the learned attributes depend on (checked by identity in update)
+    _RESOLVE_PARAMS = ("transition", "n_modes", "evidence_scale", "transition_steps")
 
     def __init__(self, transition: str | np.ndarray = "uniform", n_modes: int | None = None,
                  initial_belief: np.ndarray | Sequence[float] | None = None, evidence_scale: float = 1.0,
@@ -141,9 +154,6 @@ class ModeFilter:
         self.counting = counting
         self.pseudo_count = pseudo_count
         self.transition_steps = transition_steps
-        if not isinstance(transition, str) or transition == "thesis" or n_modes is not None:
-            self._set_transition(self._resolve_transition())
-            self.reset()
 
     # ------------------------------------------------------------------ set-up
     def _validate_params(self) -> None:
@@ -186,39 +196,68 @@ class ModeFilter:
             raise ValueError("transition must be finite, non-negative and row-stochastic (rows sum to 1)")
         return T
 
-    def _set_transition(self, T: np.ndarray) -> None:
-        self._validate_params()
+    def _matrices(self, T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(T normalized, T^(1 / transition_steps))`` (the latter clipped and renormalized)."""
         ts = self.transition_steps
-        self.transition_ = T / T.sum(axis=1, keepdims=True)
-        self.n_modes_ = T.shape[0]
+        T = T / T.sum(axis=1, keepdims=True)
         if ts == 1:
-            self.step_transition_ = self.transition_
-        else:
-            from scipy.linalg import fractional_matrix_power
+            return T, T
+        from scipy.linalg import fractional_matrix_power
 
-            P = np.real(fractional_matrix_power(self.transition_, 1.0 / float(ts)))
-            P = np.clip(P, 0.0, None)
-            P[self.transition_ == 0] = 0.0  # keep impossible switches impossible
-            self.step_transition_ = P / P.sum(axis=1, keepdims=True)
-        self._logT = _log(self.step_transition_)
-        self._is_uniform = bool(np.allclose(self.step_transition_, 1.0 / self.n_modes_))
+        P = np.real(fractional_matrix_power(T, 1.0 / float(ts)))
+        P = np.clip(P, 0.0, None)
+        P[T == 0] = 0.0  # keep impossible switches impossible
+        return T, P / P.sum(axis=1, keepdims=True)
 
-    def _check_ready(self) -> None:
-        if not hasattr(self, "transition_"):
-            raise ValueError("the transition matrix is not set: pass n_modes (or an array) or call fit first")
+    def _resolve(self) -> None:
+        """Validate the parameters and build ``transition_`` & co. from them (or from the fitted ``T``)."""
+        self._validate_params()
+        T = self.__dict__.get("_fitted_transition")
+        if T is None:
+            if isinstance(self.transition, str) and self.transition in ("uniform", "identity") and self.n_modes is None:
+                raise not_fitted("the transition matrix is not set: pass n_modes (or an array) or call fit first")
+            T = self._resolve_transition()
+        elif self.n_modes is not None and int(self.n_modes) != T.shape[0]:
+            raise ValueError(f"the fitted transition has {T.shape[0]} modes but n_modes = {self.n_modes}")
+        T, step = self._matrices(T)
+        m = T.shape[0]
+        lb = self.__dict__.get("log_belief_")
+        if lb is None or lb.shape != (m,):  # none yet, or for another number of modes
+            lb = self._initial_log_belief(m, None)
+        # everything checked: set the learned state together
+        self.transition_, self.step_transition_, self.n_modes_, self.log_belief_ = T, step, m, lb
+        self._logT = _log(step)
+        self._is_uniform = bool(np.allclose(step, 1.0 / m))
+        self._resolved_for = tuple(getattr(self, k) for k in self._RESOLVE_PARAMS)
 
-    def reset(self, belief: np.ndarray | Sequence[float] | None = None) -> "ModeFilter":
-        """Restart from ``belief`` (default ``initial_belief``, else uniform); returns ``self``."""
-        self._check_ready()
-        m = self.n_modes_
+    def _ready(self) -> None:
+        """Resolve unless already resolved for the current parameter objects (identity checks only)."""
+        key = self.__dict__.get("_resolved_for")
+        if (key is None or key[0] is not self.transition or key[1] is not self.n_modes
+                or key[2] is not self.evidence_scale or key[3] is not self.transition_steps):
+            self._resolve()
+
+    def _params_set(self) -> None:
+        self.__dict__.pop("_resolved_for", None)  # resolved again at the next update
+
+    def _initial_log_belief(self, m: int, belief: np.ndarray | Sequence[float] | None) -> np.ndarray:
         b = self.initial_belief if belief is None else belief
         if b is None:
-            self.log_belief_ = np.full(m, -np.log(m))
-            return self
+            return np.full(m, -np.log(m))
         b = np.asarray(b, dtype=np.float64)
         if b.shape != (m,) or not np.all(np.isfinite(b)) or np.any(b < 0) or b.sum() <= 0:
             raise ValueError(f"a belief must be ({m},) finite, non-negative, with a positive sum, got {b!r}")
-        self.log_belief_ = _log(b / b.sum())
+        return _log(b / b.sum())
+
+    def _reset_belief(self, belief: np.ndarray | Sequence[float] | None) -> None:
+        self.log_belief_ = self._initial_log_belief(self.n_modes_, belief)
+
+    def reset(self, belief: np.ndarray | Sequence[float] | None = None) -> "ModeFilter":
+        """Restart from ``belief`` (default ``initial_belief``, else uniform); returns ``self``.
+
+        Validates the parameters and rebuilds ``transition_`` & co. from them."""
+        self._resolve()
+        self._reset_belief(belief)
         return self
 
     @property
@@ -234,6 +273,10 @@ class ModeFilter:
     # ------------------------------------------------------------------ filtering
     def predict_log(self, log_belief: np.ndarray) -> np.ndarray:
         """``log(T^T z)`` for ``log z`` of shape ``(..., M)`` (the prediction of eq. 4.16)."""
+        self._ready()
+        return self._predict_log(log_belief)
+
+    def _predict_log(self, log_belief: np.ndarray) -> np.ndarray:
         lb = np.asarray(log_belief, dtype=np.float64)
         if self._is_uniform:
             return np.full(lb.shape, -np.log(self.n_modes_))
@@ -243,11 +286,15 @@ class ModeFilter:
 
     def update(self, costs: np.ndarray) -> np.ndarray:
         """One step of eq. 4.16 with the per-mode costs ``J_i(x_{t+1})`` ``(M,)``; returns ``z_{t+1}``."""
-        self._check_ready()  # no parameter re-check here: this is the real-time per-step call
+        # the real-time per-step call: _ready() inlined, a full re-check only when a parameter was replaced
+        key = self.__dict__.get("_resolved_for")
+        if (key is None or key[0] is not self.transition or key[1] is not self.n_modes
+                or key[2] is not self.evidence_scale or key[3] is not self.transition_steps):
+            self._resolve()
         c = _check_costs(costs, self.n_modes_)
         if c.ndim != 1:
             raise ValueError(f"update takes one (M,) cost vector, got shape {c.shape}; use filter for sequences")
-        la = self.predict_log(self.log_belief_) - self.evidence_scale * c
+        la = self._predict_log(self.log_belief_) - self.evidence_scale * c
         norm = _logsumexp(la)
         if not np.isfinite(norm):
             raise ValueError("every mode has zero posterior probability (all reachable modes have infinite cost)")
@@ -257,25 +304,24 @@ class ModeFilter:
     def filter(self, costs: np.ndarray, belief: np.ndarray | None = None) -> np.ndarray:
         """Beliefs ``(n, M)`` after each of ``n`` cost vectors ``(n, M)``, from ``belief`` (default the
         initial belief); leaves the filter at the last belief."""
-        self._check_ready()
-        self._validate_params()
+        self._resolve()
         c = _check_costs(costs, self.n_modes_)
         if c.ndim != 2:
             raise ValueError(f"costs must have shape (n, {self.n_modes_}), got {c.shape}")
-        self.reset(belief)
+        self._reset_belief(belief)
         out = np.empty_like(c)
         for t in range(len(c)):  # a recursion: each step needs the previous belief
             out[t] = self.update(c[t])
         return out
 
     # ------------------------------------------------------------------ estimation of T
-    def _forward_backward(self, c: np.ndarray) -> np.ndarray:
-        """Expected transition counts ``(M, M)`` of one sequence (pairwise posteriors)."""
+    def _forward_backward(self, c: np.ndarray, logT: np.ndarray, log_z0: np.ndarray) -> np.ndarray:
+        """Expected transition counts ``(M, M)`` of one sequence (pairwise posteriors) under the
+        per-update ``log T`` and the initial ``log z_0``."""
         n, m = c.shape
-        logT = self._logT
         le = -self.evidence_scale * c
         la = np.empty((n, m))
-        la[0] = self.log_belief_ + le[0]
+        la[0] = log_z0 + le[0]
         la[0] -= _logsumexp(la[0])
         for t in range(1, n):
             la[t] = _logsumexp(la[t - 1][:, None] + logT, axis=0) + le[t]
@@ -288,6 +334,16 @@ class ModeFilter:
         xi -= _logsumexp(xi.reshape(n - 1, -1), axis=1)[:, None, None]
         return np.exp(xi).sum(axis=0)
 
+    def _prior_transition(self, m: int) -> np.ndarray:
+        """The ``T`` soft counting starts from: the ``transition`` parameter, uniform when it needs an
+        ``n_modes`` that is not given (never a previous fit's estimate)."""
+        if isinstance(self.transition, str) and self.transition in ("uniform", "identity") and self.n_modes is None:
+            return np.full((m, m), 1.0 / m)
+        T = self._resolve_transition()
+        if T.shape != (m, m):
+            raise ValueError(f"transition is {T.shape} but cost_sequences have {m} modes")
+        return T
+
     def fit(self, cost_sequences: Sequence[np.ndarray] | np.ndarray) -> "ModeFilter":
         """Estimate ``T`` by counting mode transitions in sequences of per-mode costs (4.6).
 
@@ -296,8 +352,10 @@ class ModeFilter:
                 ``J_i(x_t)`` of every mode along demonstrations.
 
         ``counting="hard"`` counts ``argmin_i J_i(x_t) -> argmin_i J_i(x_{t+1})``; ``"soft"`` sums the
-        forward-backward pairwise posteriors under the current ``T`` (uniform if none was given).
-        Each count row gets ``pseudo_count`` per entry and is normalized.
+        forward-backward pairwise posteriors under the ``transition`` parameter (uniform if it
+        needs an ``n_modes`` that is not given) from ``initial_belief``, so a refit on the same
+        data gives the same ``T``. Each count row gets ``pseudo_count`` per entry and is
+        normalized. Resets the belief.
         """
         self._validate_params()
         seqs = [np.asarray(s, dtype=np.float64) for s in cost_sequences]
@@ -307,20 +365,19 @@ class ModeFilter:
         seqs = [_check_costs(s, m, "cost_sequences") for s in seqs]
         if self.n_modes is not None and int(self.n_modes) != m:
             raise ValueError(f"cost_sequences have {m} modes but n_modes = {self.n_modes}")
+        log_z0 = self._initial_log_belief(m, None)  # refuses a wrong initial_belief before anything is counted
         counts = np.full((m, m), float(self.pseudo_count))
         if self.counting == "hard":
             for s in seqs:
                 z = np.argmin(s, axis=1)
                 np.add.at(counts, (z[:-1], z[1:]), 1.0)
         else:
-            if not hasattr(self, "transition_") or self.n_modes_ != m:
-                self._set_transition(np.full((m, m), 1.0 / m))
-            self.reset()
+            logT = _log(self._matrices(self._prior_transition(m))[1])
             for s in seqs:
-                counts += self._forward_backward(s)
+                counts += self._forward_backward(s, logT, log_z0)
         rows = counts.sum(axis=1, keepdims=True)
         if np.any(rows <= 0):
             raise ValueError("a mode never occurs and pseudo_count is 0: its row of T is undefined")
-        self._set_transition(counts / rows)
+        self._fitted_transition = counts / rows
         self.reset()
         return self

@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.core.cem import (
     CrossEntropyMethod,
     DeterministicConditional,
@@ -94,7 +95,7 @@ def _compose(angles: np.ndarray, lam: np.ndarray) -> np.ndarray:
             + lam[..., 1, None, None] * nor[..., :, None] * nor[..., None, :])
 
 
-class _FittedTrajectoryModel:
+class _FittedTrajectoryModel(ParamsMixin):
     """Shared evaluation of a fitted per-step Gaussian / quadratic-cost trajectory model."""
 
     reference_: np.ndarray
@@ -103,7 +104,7 @@ class _FittedTrajectoryModel:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "precisions_"):
-            raise ValueError(f"this {type(self).__name__} is not fitted yet; call fit first")
+            raise not_fitted(f"this {type(self).__name__} is not fitted yet; call fit first")
 
     def _check_X(self, X: Any) -> np.ndarray:
         self._check_fitted()

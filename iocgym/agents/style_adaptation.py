@@ -46,6 +46,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.agents.ensemble_ioc import random_subspace_partition
 from iocgym.agents.mode_filter import ModeFilter
 
@@ -67,7 +68,7 @@ def leaky_transition(weights: np.ndarray, switch_prob: float) -> np.ndarray:
     return (1.0 - eps) * np.eye(len(w)) + eps * np.broadcast_to(w, (len(w), len(w)))
 
 
-class TrajectoryStyleEnsemble:
+class TrajectoryStyleEnsemble(ParamsMixin):
     """Trajectory-level Ensemble IOC of letter styles (4.4, Alg. 3, eq. 4.19 block-diagonal).
 
     Args:
@@ -177,7 +178,7 @@ class TrajectoryStyleEnsemble:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "means_"):
-            raise ValueError("this TrajectoryStyleEnsemble is not fitted yet; call fit first")
+            raise not_fitted("this TrajectoryStyleEnsemble is not fitted yet; call fit first")
 
     def _evidence_terms(self, noise: float) -> tuple[np.ndarray, np.ndarray]:
         """``S^-1`` ``(K, H, d, d)`` and ``log det S`` ``(K, H)`` for ``S = Sigma + noise^2 I``
@@ -218,7 +219,7 @@ class TrajectoryStyleEnsemble:
         return mn[:, 0] - np.log(np.exp(-(J - mn)).mean(axis=1))
 
 
-class StyleAdaptationPolicy:
+class StyleAdaptationPolicy(ParamsMixin):
     """Write with the most probable style, re-inferred every step (eq. 4.16, Fig. 4.6, 4.18).
 
     Args:
@@ -240,8 +241,13 @@ class StyleAdaptationPolicy:
             next step's target; pass ``1 / n_steps``).
         name: label for benchmarks.
 
-    Attributes after :meth:`reset`: ``filter_`` (the :class:`ModeFilter`), ``mode_`` (the local
-    model followed), ``belief_history_`` ``list[(K,)]``, ``mode_history_``, ``reference_history_``.
+    The constructor stores its arguments unchanged (scikit-learn convention); :meth:`reset`
+    validates them and builds the filter (the first :meth:`act` resets when :meth:`reset` was never
+    called). ``sklearn.base.clone`` keeps the fitted ``ensemble``.
+
+    Attributes after :meth:`reset`: ``filter_`` (the :class:`ModeFilter`), ``stiffness_`` (the
+    symmetric ``(2, 2)`` stiffness), ``mode_`` (the local model followed), ``belief_history_``
+    ``list[(K,)]``, ``mode_history_``, ``reference_history_``.
     """
 
     def __init__(self, ensemble: TrajectoryStyleEnsemble, transition: str | np.ndarray = "leaky",
@@ -250,47 +256,63 @@ class StyleAdaptationPolicy:
                  encoder: Callable[..., np.ndarray] | None = None, normal_force: float = 3.0,
                  normal_stiffness: float = 300.0, tip_index: int = 14, phase_index: int = 21,
                  phase_lead: float = 0.0, name: str = "style-adaptation") -> None:
-        ensemble._check_fitted()
         self.ensemble = ensemble
         self.transition = transition
         self.switch_prob = switch_prob
         self.evidence_scale = evidence_scale
         self.evidence_noise = evidence_noise
         self.phase_window = phase_window
-        if evidence not in ("density", "quadratic"):
-            raise ValueError(f"evidence must be 'density' or 'quadratic', got {evidence!r}")
         self.evidence = evidence
-        k = np.asarray(stiffness, dtype=np.float64)
+        self.stiffness = stiffness
+        self.encoder = encoder
+        self.normal_force = normal_force
+        self.normal_stiffness = normal_stiffness
+        self.tip_index = tip_index
+        self.phase_index = phase_index
+        self.phase_lead = phase_lead
+        self.name = name
+
+    def __sklearn_clone__(self) -> "StyleAdaptationPolicy":
+        """``sklearn.base.clone``: the other parameters cloned as usual, the fitted ``ensemble``
+        shared (the policy only reads it; a clone of it would be unfitted)."""
+        from sklearn.base import clone
+
+        params = {k: (v if k == "ensemble" else clone(v, safe=False)) for k, v in self.get_params(deep=False).items()}
+        return type(self)(**params)
+
+    def _setup(self) -> tuple[ModeFilter, np.ndarray]:
+        """Validate the parameters; the (unreset) mode filter and the symmetric stiffness they give."""
+        ensemble = self.ensemble
+        ensemble._check_fitted()
+        if self.evidence not in ("density", "quadratic"):
+            raise ValueError(f"evidence must be 'density' or 'quadratic', got {self.evidence!r}")
+        k = np.asarray(self.stiffness, dtype=np.float64)
         K = k * np.eye(2) if k.ndim == 0 else k
         if K.shape != (2, 2) or not np.all(np.isfinite(K)) or np.any(np.linalg.eigvalsh(0.5 * (K + K.T)) < 0):
-            raise ValueError(f"stiffness must be a non-negative scalar or a symmetric PSD (2, 2) matrix, got {stiffness!r}")
-        self.stiffness = 0.5 * (K + K.T)
-        self.encoder = encoder
-        self.normal_force = float(normal_force)
-        self.normal_stiffness = float(normal_stiffness)
-        self.tip_index = int(tip_index)
-        self.phase_index = int(phase_index)
-        self.phase_lead = float(phase_lead)
-        self.name = name
+            raise ValueError(f"stiffness must be a non-negative scalar or a symmetric PSD (2, 2) matrix, got {self.stiffness!r}")
+        phase_window = self.phase_window
         if int(phase_window) != phase_window or phase_window < 0:
             raise ValueError(f"phase_window must be a non-negative integer, got {phase_window!r}")
-        kk = ensemble.n_models_
+        transition = self.transition
         if isinstance(transition, str):
             if transition == "leaky":
-                T: Any = leaky_transition(ensemble.weights_, switch_prob)
+                T: Any = leaky_transition(ensemble.weights_, self.switch_prob)
             elif transition in ("identity", "uniform"):
                 T = transition
             else:
                 raise ValueError(f"transition must be 'leaky', 'identity', 'uniform' or a (K, K) array, got {transition!r}")
         else:
             T = np.asarray(transition, dtype=np.float64)
-        self.filter_ = ModeFilter(T, n_modes=kk, evidence_scale=evidence_scale)
-        self.reset()
+        return ModeFilter(T, n_modes=ensemble.n_models_, evidence_scale=self.evidence_scale), 0.5 * (K + K.T)
 
     # ------------------------------------------------------------------ episode
     def reset(self, mode: int | None = None, confidence: float = 1.0, belief: np.ndarray | None = None) -> "StyleAdaptationPolicy":
         """Start an episode intending local model ``mode`` with belief ``confidence`` on it (the
-        rest spread by the model weights), or from an explicit ``belief``; default: the weights."""
+        rest spread by the model weights), or from an explicit ``belief``; default: the weights.
+
+        Validates the parameters and builds ``filter_`` from them (the policy's "fit"); :meth:`act`
+        and :meth:`observe` reset first when this was never called."""
+        filter_, stiffness = self._setup()
         w = self.ensemble.weights_
         if belief is not None:
             z = np.asarray(belief, dtype=np.float64)
@@ -305,7 +327,11 @@ class StyleAdaptationPolicy:
             rest[int(mode)] = 0.0
             z = (1.0 - confidence) * rest / max(rest.sum(), 1e-300)
             z[int(mode)] = confidence
-        self.filter_.reset(z)
+        filter_.reset(z)  # validates the transition and evidence_scale, and the belief
+        self.filter_, self.stiffness_ = filter_, stiffness
+        self._normal_force, self._normal_stiffness = float(self.normal_force), float(self.normal_stiffness)
+        self._tip_index, self._phase_index = int(self.tip_index), int(self.phase_index)
+        self._phase_lead = float(self.phase_lead)
         self.mode_ = int(np.argmax(z))
         self.belief_history_: list[np.ndarray] = [self.filter_.belief_.copy()]
         self.mode_history_: list[int] = [self.mode_]
@@ -313,12 +339,17 @@ class StyleAdaptationPolicy:
         self._started = False
         return self
 
+    def _ensure_reset(self) -> None:
+        if "_started" not in self.__dict__:
+            self.reset()
+
     def _index(self, phase: float) -> int:
         h = self.ensemble.horizon_
         return int(round(min(max(float(phase), 0.0), 1.0) * (h - 1)))
 
     def observe(self, tip: np.ndarray, phase: float) -> np.ndarray:
         """Update the belief with the pen position ``tip`` (2,) at ``phase`` (eq. 4.16); returns ``z``."""
+        self._ensure_reset()
         J = self.ensemble.local_costs(np.asarray(tip, dtype=np.float64)[:2], self._index(phase),
                                       self.evidence_noise, int(self.phase_window), self.evidence)
         z = self.filter_.update(J)
@@ -329,6 +360,7 @@ class StyleAdaptationPolicy:
 
     def reference(self, phase: float) -> np.ndarray:
         """The followed model's reference point (2,) at ``phase`` (linear interpolation)."""
+        self._ensure_reset()
         mu = self.ensemble.means_[self.mode_]
         s = min(max(float(phase), 0.0), 1.0) * (len(mu) - 1)
         i = min(int(s), len(mu) - 2)
@@ -340,14 +372,15 @@ class StyleAdaptationPolicy:
         impedance action towards the most probable model's next reference point."""
         if self.encoder is None:
             raise ValueError("this StyleAdaptationPolicy has no encoder; pass encoder=env.unwrapped.encode_impedance_action")
+        self._ensure_reset()
         obs = np.asarray(obs, dtype=np.float64)
-        phase = float(obs[self.phase_index])
+        phase = float(obs[self._phase_index])
         if self._started:
-            self.observe(obs[self.tip_index:self.tip_index + 2], phase)
+            self.observe(obs[self._tip_index:self._tip_index + 2], phase)
         self._started = True
-        x_ref = self.reference(phase + self.phase_lead)
+        x_ref = self.reference(phase + self._phase_lead)
         self.reference_history_.append(x_ref)
-        return self.encoder(x_ref, self.stiffness, self.normal_force, self.normal_stiffness)
+        return self.encoder(x_ref, self.stiffness_, self._normal_force, self._normal_stiffness)
 
     def predict(self, obs: np.ndarray, state: Any = None, episode_start: Any = None, deterministic: bool = True):
         """Stable-Baselines3-style ``predict`` (returns ``(action, None)``)."""

@@ -27,6 +27,8 @@ import numpy as np
 from sklearn.cluster import KMeans, SpectralClustering
 from sklearn.ensemble import RandomTreesEmbedding
 
+from iocgym.agents._params import ParamsMixin
+
 __all__ = ["RandomTreesClustering", "KMeansClustering", "flatten_trajectories"]
 
 
@@ -45,7 +47,7 @@ def _check_k(n_clusters: int, n: int) -> None:
         raise ValueError(f"n_clusters must be an integer in [1, {n}] (the number of trajectories), got {n_clusters!r}")
 
 
-class RandomTreesClustering:
+class RandomTreesClustering(ParamsMixin):
     """Spectral clustering of trajectories on a random-trees shared-leaf affinity (4.4, 4.7.3.2).
 
     Each tree recursively splits the trajectories as in Algorithm 3: at a node, ``n_candidates``
@@ -184,7 +186,7 @@ class RandomTreesClustering:
         return self.fit(X).labels_
 
 
-class KMeansClustering:
+class KMeansClustering(ParamsMixin):
     """K-means on flattened trajectories, best of ``n_init`` centroid initializations (Fig. 4.22).
 
     Attributes: ``labels_`` ``(N,)``, ``inertia_``, ``cluster_centers_``.

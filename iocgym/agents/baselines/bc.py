@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.agents.baselines.sb3 import _as_int
 from iocgym.datasets import Trajectories
 
@@ -61,7 +62,7 @@ def _check_box(name: str, space: Any) -> None:
         raise ValueError(f"{name} must be a gymnasium.spaces.Box (or None), got {space!r}")
 
 
-class BehaviorCloning:
+class BehaviorCloning(ParamsMixin):
     """Behaviour cloning of an SB3 ``ActorCriticPolicy`` (Gaussian actions, NLL loss).
 
     Parameters:
@@ -162,33 +163,37 @@ class BehaviorCloning:
         previous = torch.get_num_threads()
         torch.set_num_threads(int(self.n_threads))
         try:
-            torch.manual_seed(int(self.seed))
-            policy = ActorCriticPolicy(observation_space, action_space, lambda _: float(self.learning_rate),
-                                       **self._policy_kwargs())
-            optimizer = torch.optim.Adam(policy.parameters(), lr=float(self.learning_rate))
-            x = torch.as_tensor((obs - self.obs_mean_) / self.obs_std_, dtype=torch.float32)
-            y = torch.as_tensor(act, dtype=torch.float32)
-            gen = torch.Generator().manual_seed(int(self.seed))
-            n, bs = len(x), int(self.batch_size)
-            losses = []
-            policy.train()
-            for _ in range(int(self.n_epochs)):
-                order = torch.randperm(n, generator=gen)
-                total = 0.0
-                for start in range(0, n, bs):
-                    idx = order[start:start + bs]
-                    _, log_prob, entropy = policy.evaluate_actions(x[idx], y[idx])
-                    loss = -log_prob.mean()
-                    if self.ent_weight:
-                        loss = loss - float(self.ent_weight) * entropy.mean()
-                    if self.l2_weight:
-                        loss = loss + float(self.l2_weight) * sum((p**2).sum() for p in policy.parameters())
-                    optimizer.zero_grad()
-                    loss.backward()
-                    optimizer.step()
-                    total += float(loss.detach()) * len(idx)
-                losses.append(total / n)
-            policy.eval()
+            # the network initialization draws from torch's global CPU generator: seeded here, inside
+            # fork_rng, so the caller's global torch RNG state is restored afterwards (as in AssocVAE.fit);
+            # only the CPU generator (what torch.manual_seed sets for CPU tensors), not CUDA's
+            with torch.random.fork_rng(devices=[]):
+                torch.random.default_generator.manual_seed(int(self.seed))
+                policy = ActorCriticPolicy(observation_space, action_space, lambda _: float(self.learning_rate),
+                                           **self._policy_kwargs())
+                optimizer = torch.optim.Adam(policy.parameters(), lr=float(self.learning_rate))
+                x = torch.as_tensor((obs - self.obs_mean_) / self.obs_std_, dtype=torch.float32)
+                y = torch.as_tensor(act, dtype=torch.float32)
+                gen = torch.Generator().manual_seed(int(self.seed))
+                n, bs = len(x), int(self.batch_size)
+                losses = []
+                policy.train()
+                for _ in range(int(self.n_epochs)):
+                    order = torch.randperm(n, generator=gen)
+                    total = 0.0
+                    for start in range(0, n, bs):
+                        idx = order[start:start + bs]
+                        _, log_prob, entropy = policy.evaluate_actions(x[idx], y[idx])
+                        loss = -log_prob.mean()
+                        if self.ent_weight:
+                            loss = loss - float(self.ent_weight) * entropy.mean()
+                        if self.l2_weight:
+                            loss = loss + float(self.l2_weight) * sum((p**2).sum() for p in policy.parameters())
+                        optimizer.zero_grad()
+                        loss.backward()
+                        optimizer.step()
+                        total += float(loss.detach()) * len(idx)
+                    losses.append(total / n)
+                policy.eval()
         finally:
             torch.set_num_threads(previous)
         self.policy_ = policy
@@ -198,7 +203,7 @@ class BehaviorCloning:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "policy_"):
-            raise ValueError("this BehaviorCloning is not fitted yet: call fit(demos)")
+            raise not_fitted("this BehaviorCloning is not fitted yet: call fit(demos)")
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """:class:`~iocgym.agents.protocols.Policy`: the mean action (clipped to a bounded box)."""

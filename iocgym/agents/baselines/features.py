@@ -23,9 +23,12 @@ state is used, as the thesis does (4.7.1). :func:`make_features` builds one from
 
 from __future__ import annotations
 
+import copy
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+
+from iocgym.agents._params import ParamsMixin
 
 __all__ = ["FeatureMap", "RBFFeatures", "QuadraticFeatures", "make_features", "FEATURES"]
 
@@ -56,7 +59,7 @@ class FeatureMap(Protocol):
     def hessian(self, X: np.ndarray) -> np.ndarray: ...
 
 
-class RBFFeatures:
+class RBFFeatures(ParamsMixin):
     """Gaussian RBFs on a grid over the state box (thesis Fig. 4.9: 25 RBFs over the state).
 
     ``phi_k(x) = exp(-1/2 sum_a ((x_a - c_ka) / sigma_a)^2)``.
@@ -129,7 +132,7 @@ class RBFFeatures:
         w = np.broadcast_to(w, (d,)).astype(np.float64)
         if np.any(~np.isfinite(w)) or np.any(w <= 0):
             raise ValueError(f"RBF widths must be positive and finite; got {w}")
-        self.centers_ = C
+        self.centers_ = C.copy()  # never a view of the centers parameter
         self.widths_ = w.copy()
         self.n_features_ = len(C)
         self.dim_ = d
@@ -157,7 +160,7 @@ class RBFFeatures:
         return phi[..., None, None] * H
 
 
-class QuadraticFeatures:
+class QuadraticFeatures(ParamsMixin):
     """Linear and quadratic monomials of ``z = x - c`` (thesis Fig. 4.9b, the true-cost features).
 
     Features, in order: ``z_a`` for ``a < d`` (if ``linear``), then ``z_a^2 / 2`` and ``z_a z_b``
@@ -192,7 +195,7 @@ class QuadraticFeatures:
             else:
                 raise ValueError(f"center must be 'mean', 'zero' or a ({d},) array; got {self.center!r}")
         else:
-            c = np.asarray(self.center, dtype=np.float64).reshape(-1)
+            c = np.array(self.center, dtype=np.float64).reshape(-1)  # a copy, not a view of the parameter
             if c.shape != (d,) or not np.all(np.isfinite(c)):
                 raise ValueError(f"center must be a finite ({d},) array; got {self.center!r}")
         self.center_ = c
@@ -261,8 +264,10 @@ def make_features(features: str | FeatureMap, params: dict[str, Any] | None = No
     """A fresh (unfitted) feature map from a name in :data:`FEATURES` or a feature-map instance.
 
     Args:
-        features: ``"rbf"``, ``"quadratic"``, or an object with ``fit/transform/gradient/hessian``
-            (cloned by its constructor parameters when it has ``get_params``, else used as is).
+        features: ``"rbf"``, ``"quadratic"``, or an object with ``fit/transform/gradient/hessian``:
+            a copy is returned (``sklearn.base.clone`` when it has ``get_params``, else a deep
+            copy), so fitting it leaves the caller's object alone and two estimators given the
+            same object do not share (and refit) one feature map.
         params: constructor keyword arguments for a named feature map.
     """
     params = dict(params or {})
@@ -275,4 +280,12 @@ def make_features(features: str | FeatureMap, params: dict[str, Any] | None = No
             raise ValueError(f"features object {features!r} lacks a callable {attr}(X)")
     if params:
         raise ValueError("feature_params are only used with a named feature map")
-    return features
+    if hasattr(features, "get_params") and not isinstance(features, type):
+        from sklearn.base import clone
+
+        return clone(features)
+    try:
+        return copy.deepcopy(features)
+    except Exception as exc:
+        raise ValueError(f"features object {features!r} cannot be copied ({type(exc).__name__}: {exc}); give it "
+                         "get_params (scikit-learn convention) or make it deep-copyable") from exc

@@ -22,7 +22,8 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.special import logsumexp
 
-from iocgym.agents._params import ParamsMixin
+from iocgym.agents._params import ParamsMixin, not_fitted
+
 
 __all__ = ["GMMImageToMotion", "gmr_predict"]
 
@@ -128,9 +129,6 @@ class GMMImageToMotion(ParamsMixin):
         n_motion_features_.
     """
 
-    _PARAMS = ("covariance_type", "pca_variance", "n_components_grid", "n_init", "reg_covar", "max_iter",
-               "max_fit_samples", "random_state")
-
     def __init__(
         self,
         covariance_type: str = "full",
@@ -150,7 +148,6 @@ class GMMImageToMotion(ParamsMixin):
         self.max_iter = max_iter
         self.max_fit_samples = max_fit_samples
         self.random_state = random_state
-
 
     @staticmethod
     def _images(images: Any) -> np.ndarray:
@@ -234,7 +231,7 @@ class GMMImageToMotion(ParamsMixin):
     def predict(self, images: np.ndarray) -> np.ndarray:
         """``(n, 147)`` motion coefficients by GMR from the image part."""
         if not hasattr(self, "gmm_"):
-            raise RuntimeError("this GMMImageToMotion is not fitted yet; call fit(images, motions) first")
+            raise not_fitted("this GMMImageToMotion is not fitted yet; call fit(images, motions) first", runtime=True)
         Xv = self._images(images)
         if Xv.shape[0] == 0:
             return np.zeros((0, MOTION_DIM))
@@ -243,6 +240,6 @@ class GMMImageToMotion(ParamsMixin):
         out = []
         for s in range(0, Fv.shape[0], 512):
             out.append(gmr_predict(g.weights_, g.means_, g.covariances_, Fv[s:s + 512], Fv.shape[1],
-                                   self.covariance_type))
+                                   g.covariance_type))  # the fitted mixture's, not the hyperparameter's
         Fm = np.concatenate(out) if out else np.zeros((0, self.n_motion_features_))
         return self.motion_pca_.inverse_transform(Fm) if self.motion_pca_ is not None else Fm

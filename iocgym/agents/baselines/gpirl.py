@@ -28,6 +28,7 @@ from typing import Sequence
 
 import numpy as np
 
+from iocgym.agents._params import not_fitted
 from iocgym.agents.baselines.maxent_ioc import (
     LaplaceIOCBase,
     fit_with_regularizer,
@@ -271,7 +272,7 @@ class GPIRL(LaplaceIOCBase):
         """The GP posterior-mean cost ``k(x, Z) K_ZZ^-1 y`` at ``(n, d)`` states -> ``(n,)``
         (:meth:`cost` divides it by the control weight when ``cost_units="control"``)."""
         if not hasattr(self, "alpha_"):
-            raise ValueError("GPIRL is not fitted; call fit(...) first")
+            raise not_fitted("GPIRL is not fitted; call fit(...) first")
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.state_dim_ or not np.all(np.isfinite(X)):
             raise ValueError(f"X must be a finite (n, {self.state_dim_}) array; got shape {X.shape}")

@@ -46,6 +46,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from scipy.optimize import minimize
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.agents.baselines.features import FeatureMap, make_features
 from iocgym.agents.protocols import PassiveDynamics
 
@@ -418,7 +419,7 @@ def fit_with_regularizer(
 
 
 # ----------------------------------------------------------------------------- the estimators
-class LaplaceIOCBase(ABC):
+class LaplaceIOCBase(ABC, ParamsMixin):
     """What the Laplace-likelihood cost learners share (:class:`MaxEntIOC`, GPIRL): checking the
     inputs, cutting the demonstrations into segments, recovering the actions, and expressing
     the learned cost in control units. Subclasses define ``fit`` and ``raw_cost``."""
@@ -655,5 +656,5 @@ class MaxEntIOC(LaplaceIOCBase):
     def raw_cost(self, X: np.ndarray) -> np.ndarray:
         """The learned state cost ``theta^T phi(x)`` in the likelihood's own units -> ``(n,)``."""
         if not hasattr(self, "theta_"):
-            raise ValueError(f"{type(self).__name__} is not fitted; call fit(...) first")
+            raise not_fitted(f"{type(self).__name__} is not fitted; call fit(...) first")
         return self.features_.transform(X) @ self.theta_

@@ -30,6 +30,7 @@ import numpy as np
 from scipy.optimize import minimize
 from scipy.special import logsumexp
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.agents.baselines.features import FeatureMap, make_features
 from iocgym.agents.baselines.maxent_ioc import _check_passive, _check_periods, single_blas_thread
 from iocgym.agents.protocols import PassiveDynamics
@@ -50,7 +51,7 @@ def gauss_hermite_nodes(cov: np.ndarray, n_per_dim: int) -> tuple[np.ndarray, np
     return xi @ L.T, logw
 
 
-class OptV:
+class OptV(ParamsMixin):
     """OptV (Dvijotham & Todorov 2010): a linear-in-features cost-to-go under known passive dynamics.
 
     Implements :class:`iocgym.agents.protocols.CostToGoLearner`: ``fit(transitions, passive)``
@@ -112,8 +113,8 @@ class OptV:
         self.tol = tol
         self.random_state = random_state
 
-    def _wrap(self, X: np.ndarray) -> np.ndarray:
-        p = self.periods_
+    @staticmethod
+    def _wrap_with(X: np.ndarray, p: np.ndarray | None) -> np.ndarray:
         if p is None:
             return X
         has = ~np.isnan(p)
@@ -121,13 +122,21 @@ class OptV:
         X[..., has] = np.mod(X[..., has], p[has])
         return X
 
-    def _next_states(self, X: np.ndarray) -> np.ndarray:
-        """``(n, Q, d)`` quadrature next states ``f(x) + B eps_q``."""
-        F = np.asarray(self.passive_.f(X), dtype=np.float64)
+    def _wrap(self, X: np.ndarray) -> np.ndarray:
+        return self._wrap_with(X, self.periods_)
+
+    @classmethod
+    def _next_states_with(cls, X: np.ndarray, passive: PassiveDynamics, nodes: np.ndarray,
+                          periods: np.ndarray | None) -> np.ndarray:
+        F = np.asarray(passive.f(X), dtype=np.float64)
         if F.shape != X.shape:
             raise ValueError(f"passive.f must map (n, d) states to (n, d); got {F.shape}")
-        Xq = F[:, None, :] + (self.noise_nodes_ @ np.asarray(self.passive_.B, dtype=np.float64).T)[None]
-        return self._wrap(Xq)
+        Xq = F[:, None, :] + (nodes @ np.asarray(passive.B, dtype=np.float64).T)[None]
+        return cls._wrap_with(Xq, periods)
+
+    def _next_states(self, X: np.ndarray) -> np.ndarray:
+        """``(n, Q, d)`` quadrature next states ``f(x) + B eps_q``."""
+        return self._next_states_with(X, self.passive_, self.noise_nodes_, self.periods_)
 
     def _l2_grid(self) -> list[float]:
         vals = [self.l2] if np.isscalar(self.l2) else list(self.l2)
@@ -169,11 +178,13 @@ class OptV:
             return minimize(nll, np.zeros(K), jac=True, hess=nll.hess, method="trust-exact",
                             options={"maxiter": int(self.max_iter), "gtol": self.tol})
 
-    def _setup(self, transitions, passive, l2: float | None = None):
-        """Validate, fix the noise rule and features, and return ``(nll, K, scale)`` where
-        ``nll(w_s) -> (f, df/dw_s)`` (with ``nll.hess``) is the mean NLL per transition plus the
-        ridge ``l2`` (default: ``self.l2``, or its first value), in the weights ``w_s`` of the
-        standardized features ``phi_k / scale_k``."""
+    def _prepare(self, transitions, passive) -> dict[str, Any]:
+        """Validate the data and every hyperparameter, fix the noise rule and fit a copy of the
+        features; touches nothing on ``self`` (a refit that fails leaves the fitted state as it was).
+
+        Returns a dict with the standardized next-state features ``Phi1s`` ``(n, K)``, quadrature
+        features ``Phiqs`` ``(n, Q, K)``, log-weights ``logw``, ``scale`` ``(K,)``, the ridge grid and
+        what :meth:`fit` stores (``features``, ``nodes``, ``periods``, ``d``)."""
         try:
             Xt, Xt1 = (np.asarray(a, dtype=np.float64) for a in transitions)
         except (TypeError, ValueError):
@@ -184,12 +195,14 @@ class OptV:
             raise ValueError("transitions contain NaN or inf")
         n, d = Xt.shape
         B, S0 = _check_passive(passive, d, "OptV")
-        self.periods_ = _check_periods(self.periods, d)
-        self._l2_grid()
+        periods = _check_periods(self.periods, d)
+        grid = self._l2_grid()
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) or self.max_iter < 1:
             raise ValueError(f"max_iter must be a positive integer; got {self.max_iter!r}")
         if not (np.isscalar(self.tol) and np.isfinite(self.tol) and self.tol >= 0):
             raise ValueError(f"tol must be a finite number >= 0; got {self.tol!r}")
+        if len(grid) > 1 and not (isinstance(self.cv, (int, np.integer)) and 2 <= self.cv <= n):
+            raise ValueError(f"cv must be an integer in [2, n_transitions = {n}]; got {self.cv!r}")
         m = B.shape[1]
         if m <= 3:
             if not (isinstance(self.quadrature, (int, np.integer)) and self.quadrature >= 1):
@@ -201,38 +214,37 @@ class OptV:
             rng = np.random.default_rng(self.random_state)
             nodes = rng.standard_normal((int(self.n_mc), m)) @ np.linalg.cholesky(S0).T
             logw = np.full(int(self.n_mc), -np.log(self.n_mc))
-        self.noise_nodes_, self.noise_logw_ = nodes, logw
-        self.passive_ = passive
-        self.state_dim_ = d
         fm = make_features(self.features, self.feature_params).fit(np.concatenate([Xt, Xt1]))
-        self.features_ = fm
-        Xq = self._next_states(Xt)  # (n, Q, d)
+        Xq = self._next_states_with(Xt, passive, nodes, periods)  # (n, Q, d)
         Q = Xq.shape[1]
         Phi1 = fm.transform(Xt1)  # (n, K)
         Phiq = fm.transform(Xq.reshape(-1, d)).reshape(n, Q, -1)  # (n, Q, K)
         scale = Phi1.std(axis=0)
         scale = np.where(scale > 1e-12, scale, 1.0)
-        Phi1s, Phiqs = Phi1 / scale, Phiq / scale
-        self._arrays = (Phi1s, Phiqs, logw)
-        grid = self._l2_grid()
-        nll = self._make_nll(Phi1s, Phiqs, logw, grid[0] if l2 is None else float(l2))
-        return nll, Phi1.shape[1], scale
+        return dict(Phi1s=Phi1 / scale, Phiqs=Phiq / scale, logw=logw, scale=scale, grid=grid, K=Phi1.shape[1],
+                    features=fm, nodes=nodes, periods=periods, d=d)
+
+    def _setup(self, transitions, passive, l2: float | None = None):
+        """``(nll, K, scale)``: ``nll(w_s) -> (f, df/dw_s)`` (with ``nll.hess``) is the mean NLL per
+        transition plus the ridge ``l2`` (default: ``self.l2``, or its first value), in the weights
+        ``w_s`` of the standardized features ``phi_k / scale_k`` (see :meth:`_prepare`)."""
+        p = self._prepare(transitions, passive)
+        nll = self._make_nll(p["Phi1s"], p["Phiqs"], p["logw"], p["grid"][0] if l2 is None else float(l2))
+        return nll, p["K"], p["scale"]
 
     def fit(self, transitions: tuple[np.ndarray, np.ndarray], passive: PassiveDynamics | None = None) -> "OptV":
         """Maximize the transition likelihood under ``p*`` (module docstring) over ``w``.
 
         With a sequence of ``l2`` values, each is scored by the mean held-out NLL of ``cv``
-        random folds of the transitions and the best one is refitted on all of them.
+        random folds of the transitions and the best one is refitted on all of them. Every
+        hyperparameter is checked before anything is fitted, and the learned attributes are set
+        together at the end (a failed refit leaves the previous fit intact).
         """
-        nll, K, scale = self._setup(transitions, passive)
-        grid = self._l2_grid()
-        Phi1s, Phiqs, logw = self._arrays
-        del self._arrays
+        p = self._prepare(transitions, passive)
+        Phi1s, Phiqs, logw, grid, K, scale = p["Phi1s"], p["Phiqs"], p["logw"], p["grid"], p["K"], p["scale"]
         n = len(Phi1s)
         scores: list[float] = []
         if len(grid) > 1:
-            if not (isinstance(self.cv, (int, np.integer)) and 2 <= self.cv <= n):
-                raise ValueError(f"cv must be an integer in [2, n_transitions = {n}]; got {self.cv!r}")
             folds = np.array_split(np.random.default_rng(self.random_state).permutation(n), int(self.cv))
             for l2 in grid:
                 total = 0.0
@@ -242,10 +254,14 @@ class OptV:
                     total += self._make_nll(Phi1s[va], Phiqs[va], logw, 0.0)(res.x)[0] * len(va)
                 scores.append(total / n)
             best = grid[int(np.argmin(scores))]
-            nll = self._make_nll(Phi1s, Phiqs, logw, best)
         else:
             best = grid[0]
-        res = self._solve(nll, K)
+        res = self._solve(self._make_nll(Phi1s, Phiqs, logw, best), K)
+        self.periods_ = p["periods"]
+        self.noise_nodes_, self.noise_logw_ = p["nodes"], logw
+        self.passive_ = passive
+        self.state_dim_ = p["d"]
+        self.features_ = p["features"]
         self.l2_ = best
         self.cv_scores_ = dict(zip(grid, scores)) if scores else {}
         self.weights_ = res.x / scale
@@ -255,7 +271,7 @@ class OptV:
 
     def _check_X(self, X: np.ndarray) -> np.ndarray:
         if not hasattr(self, "weights_"):
-            raise ValueError("OptV is not fitted; call fit(...) first")
+            raise not_fitted("OptV is not fitted; call fit(...) first")
         X = np.asarray(X, dtype=np.float64)
         if X.ndim != 2 or X.shape[1] != self.state_dim_ or not np.all(np.isfinite(X)):
             raise ValueError(f"X must be a finite (n, {self.state_dim_}) array; got shape {X.shape}")

@@ -45,6 +45,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.core.checks import integer
 from iocgym.datasets._home import write_bytes_atomic
 
@@ -104,6 +105,30 @@ def torch_threads(n: int) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(previous)
+
+
+@contextlib.contextmanager
+def global_rng_preserved() -> Iterator[None]:
+    """Save the global ``random``, ``numpy.random`` and torch (CPU, and CUDA where initialized) RNG
+    states and restore them after the block.
+
+    Stable-Baselines3 seeds all of them (``set_random_seed``) when a model is built or loaded, and
+    its training draws from them (SAC / TD3 sample the replay buffer with ``numpy.random``);
+    :meth:`SB3Agent.fit` and :meth:`SB3Agent.load` run inside this block, so a fitted agent is
+    the same for a given seed and the caller's random streams are left as they were."""
+    import random
+
+    torch = _import_torch()
+    py_state, np_state, torch_state = random.getstate(), np.random.get_state(), torch.random.get_rng_state()
+    cuda_states = torch.cuda.get_rng_state_all() if torch.cuda.is_available() and torch.cuda.is_initialized() else None
+    try:
+        yield
+    finally:
+        random.setstate(py_state)
+        np.random.set_state(np_state)
+        torch.random.set_rng_state(torch_state)
+        if cuda_states is not None:
+            torch.cuda.set_rng_state_all(cuda_states)
 
 
 def load_hyperparams_file(path: str | os.PathLike | None = None) -> dict[str, Any]:
@@ -422,7 +447,7 @@ class _CurveCallback:
         return Callback()
 
 
-class SB3Agent:
+class SB3Agent(ParamsMixin):
     """A Stable-Baselines3 PPO / SAC / TD3 agent with iocgym's per-env hyperparameters.
 
     Parameters:
@@ -446,7 +471,12 @@ class SB3Agent:
     Attributes (after :meth:`fit`):
         model_: the SB3 model; ``normalizer_``: the ``VecNormalize`` (or None);
         curve_: the :class:`LearningCurve`; ``hyperparams_`` / ``hyperparams_version_``: what was
-        used; ``timesteps_``: steps trained; ``train_seconds_``: training wall time.
+        used; ``timesteps_``: steps trained; ``train_seconds_``: training wall time;
+        ``env_id_``, ``env_kwargs_``, ``env_wrapper_``: the environment trained on (also set by
+        :meth:`load`).
+
+    SB3 seeds the global ``random`` / ``numpy.random`` / torch generators; :meth:`fit` and
+    :meth:`load` restore the caller's states afterwards (:func:`global_rng_preserved`).
     """
 
     def __init__(
@@ -511,8 +541,8 @@ class SB3Agent:
     def _env_fn(self, env_kwargs: dict[str, Any]) -> Callable[[], Any]:
         import gymnasium
 
-        factory, env_id = self.env_factory, self._env_id
-        wrap = _wrapper_from(getattr(self, "_env_wrapper", None))
+        factory, env_id = self.env_factory, self.env_id_
+        wrap = _wrapper_from(getattr(self, "env_wrapper_", None))
 
         def make():
             if factory is not None:
@@ -545,8 +575,8 @@ class SB3Agent:
         from stable_baselines3.common.vec_env import VecNormalize
 
         algo = _check_algo(self.algo)
-        self._env_id = env_id or self.env_id
-        params, version = self.resolved_hyperparams(self._env_id)
+        self.env_id_ = env_id or self.env_id
+        params, version = self.resolved_hyperparams(self.env_id_)
         _check_hyperparam_keys(algo, params)
         if total_timesteps is not None:
             budget = _as_int("total_timesteps", total_timesteps, 1)
@@ -555,41 +585,44 @@ class SB3Agent:
         else:
             key = "quick_timesteps" if self.quick else "n_timesteps"
             if params.get(key) is None:
-                raise ValueError(f"no training budget for {algo} on {self._env_id}: set total_timesteps "
+                raise ValueError(f"no training budget for {algo} on {self.env_id_}: set total_timesteps "
                                  f"(the hyperparameter table has no {key})")
             budget = _as_int(f"the table's {key}", params[key], 1)
         n_envs = _as_int("n_envs", params.get("n_envs", 1), 1)
         env_kwargs = params.get("env_kwargs", {})
         if not isinstance(env_kwargs, Mapping):
             raise ValueError(f"env_kwargs must be a table of keyword arguments, got {env_kwargs!r}")
-        self._env_kwargs = dict(params.get("env_kwargs", {}))
-        self._env_wrapper = params.get("env_wrapper")
+        self.env_kwargs_ = dict(params.get("env_kwargs", {}))
+        self.env_wrapper_ = params.get("env_wrapper")
         previous_threads = torch.get_num_threads()
         torch.set_num_threads(int(self.n_threads))
         try:
-            venv = self._make_vec(n_envs, self.seed, self._env_kwargs)
-            norm = _normalize_kwargs(params.get("normalize", False), float(params.get("gamma", 0.99)))
-            if norm is not None:
-                venv = VecNormalize(venv, **norm)
-            kwargs = _build_kwargs(algo, params, venv.action_space)
-            policy = params.get("policy", "MlpPolicy")
-            if policy == "MlpPolicy" and type(venv.observation_space).__name__ == "Dict":
-                policy = "MultiInputPolicy"  # Dict observations (goal envs) need SB3's multi-input policy
-            model = _algo_class(algo)(
-                policy, venv, seed=self.seed, device=self.device,
-                verbose=self.verbose, **kwargs,
-            )
-            self.model_ = model
-            self._policy = None
-            self.normalizer_ = venv if norm is not None else None
-            self.curve_ = LearningCurve()
-            eval_every = max(1, budget // self.eval_points) if self.eval_points else None
-            callbacks = [_CurveCallback.make(self, self.curve_, eval_every, min(3, int(self.n_eval_episodes)))]
-            if callback is not None:
-                callbacks.append(callback)
-            start = time.perf_counter()
-            model.learn(total_timesteps=budget, callback=callbacks, progress_bar=False)
-            self.train_seconds_ = time.perf_counter() - start
+            # SB3 seeds the global random / numpy / torch generators (and SAC / TD3 draw from numpy's
+            # while training): the caller's states are restored afterwards
+            with global_rng_preserved():
+                venv = self._make_vec(n_envs, self.seed, self.env_kwargs_)
+                norm = _normalize_kwargs(params.get("normalize", False), float(params.get("gamma", 0.99)))
+                if norm is not None:
+                    venv = VecNormalize(venv, **norm)
+                kwargs = _build_kwargs(algo, params, venv.action_space)
+                policy = params.get("policy", "MlpPolicy")
+                if policy == "MlpPolicy" and type(venv.observation_space).__name__ == "Dict":
+                    policy = "MultiInputPolicy"  # Dict observations (goal envs) need SB3's multi-input policy
+                model = _algo_class(algo)(
+                    policy, venv, seed=self.seed, device=self.device,
+                    verbose=self.verbose, **kwargs,
+                )
+                self.model_ = model
+                self._policy = None
+                self.normalizer_ = venv if norm is not None else None
+                self.curve_ = LearningCurve()
+                eval_every = max(1, budget // self.eval_points) if self.eval_points else None
+                callbacks = [_CurveCallback.make(self, self.curve_, eval_every, min(3, int(self.n_eval_episodes)))]
+                if callback is not None:
+                    callbacks.append(callback)
+                start = time.perf_counter()
+                model.learn(total_timesteps=budget, callback=callbacks, progress_bar=False)
+                self.train_seconds_ = time.perf_counter() - start
         finally:
             torch.set_num_threads(previous_threads)
         self.timesteps_ = int(model.num_timesteps)
@@ -599,7 +632,19 @@ class SB3Agent:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "model_"):
-            raise ValueError("this SB3Agent is not fitted yet: call fit(env_id) or SB3Agent.load(path)")
+            raise not_fitted("this SB3Agent is not fitted yet: call fit(env_id) or SB3Agent.load(path)")
+
+    # the fit state's former private names (read-only aliases, for code written against them)
+    _env_id = property(lambda self: self.env_id_, doc="Alias of ``env_id_``.")
+    _env_kwargs = property(lambda self: self.env_kwargs_, doc="Alias of ``env_kwargs_``.")
+    _env_wrapper = property(lambda self: self.env_wrapper_, doc="Alias of ``env_wrapper_``.")
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        # an agent pickled before the fit state was public kept it as _env_id / _env_kwargs / _env_wrapper
+        for old in ("_env_id", "_env_kwargs", "_env_wrapper"):
+            if old in state:
+                state.setdefault(old[1:] + "_", state.pop(old))
+        self.__dict__.update(state)
 
     # ------------------------------------------------------------------ using it
     @property
@@ -608,11 +653,11 @@ class SB3Agent:
         self._check_fitted()
         if getattr(self, "_policy", None) is None:
             transform = None
-            if getattr(self, "_env_wrapper", None) is not None:
-                probe = self._env_fn(self._env_kwargs)()
+            if getattr(self, "env_wrapper_", None) is not None:
+                probe = self._env_fn(self.env_kwargs_)()
                 transform = getattr(probe, "observation", None)
                 if transform is None:
-                    raise ValueError(f"env_wrapper {self._env_wrapper!r} is no ObservationWrapper: "
+                    raise ValueError(f"env_wrapper {self.env_wrapper_!r} is no ObservationWrapper: "
                                      "act() cannot map base-env observations through it")
             space = self.model_.observation_space
             if transform is not None:  # the wrapper's own space is the transformed one
@@ -645,7 +690,7 @@ class SB3Agent:
         base = _as_int("seed" if seed is not None else "eval_seed", self.eval_seed if seed is None else seed)
 
         def make_venv(k: int, first_seed: int):
-            venv = self._make_vec(k, first_seed, self._env_kwargs)
+            venv = self._make_vec(k, first_seed, self.env_kwargs_)
             if self.normalizer_ is not None:
                 norm = VecNormalize(venv, training=False, norm_reward=False, **_norm_opts(self.normalizer_))
                 if hasattr(self.normalizer_, "obs_rms"):  # absent when norm_obs=False
@@ -685,10 +730,10 @@ class SB3Agent:
             write_bytes_atomic(folder / "vecnormalize.pkl", data)
             files["vecnormalize.pkl"] = _sha256(data)
         meta = {
-            "algo": _check_algo(self.algo), "env_id": self._env_id, "seed": self.seed,
+            "algo": _check_algo(self.algo), "env_id": self.env_id_, "seed": self.seed,
             "hyperparams_version": self.hyperparams_version_, "timesteps": self.timesteps_,
-            "hyperparams": _jsonable(self.hyperparams_), "env_kwargs": self._env_kwargs,
-            "env_wrapper": self._env_wrapper,
+            "hyperparams": _jsonable(self.hyperparams_), "env_kwargs": self.env_kwargs_,
+            "env_wrapper": self.env_wrapper_,
             "n_threads": self.n_threads, "n_eval_episodes": self.n_eval_episodes, "eval_seed": self.eval_seed,
             "files": files,
         }
@@ -719,10 +764,10 @@ class SB3Agent:
             n_eval_episodes=meta["n_eval_episodes"], eval_seed=meta["eval_seed"], device=device,
             env_factory=env_factory,
         )
-        agent._env_id = meta["env_id"]
-        agent._env_kwargs = dict(meta.get("env_kwargs", {}))
-        agent._env_wrapper = meta.get("env_wrapper")
-        venv = agent._make_vec(1, 0, agent._env_kwargs)
+        agent.env_id_ = meta["env_id"]
+        agent.env_kwargs_ = dict(meta.get("env_kwargs", {}))
+        agent.env_wrapper_ = meta.get("env_wrapper")
+        venv = agent._make_vec(1, 0, agent.env_kwargs_)
         norm_path = folder / "vecnormalize.pkl"
         if ("vecnormalize.pkl" in files) if files is not None else norm_path.is_file():
             from stable_baselines3.common.vec_env import VecNormalize
@@ -737,7 +782,8 @@ class SB3Agent:
         else:
             agent.normalizer_ = None
         try:
-            agent.model_ = _algo_class(meta["algo"]).load(folder / "model.zip", env=venv, device=device)
+            with global_rng_preserved():  # SB3's load seeds the global generators with the saved seed
+                agent.model_ = _algo_class(meta["algo"]).load(folder / "model.zip", env=venv, device=device)
         except Exception as exc:
             raise ValueError(f"{folder / 'model.zip'} cannot be loaded as the {meta['algo'].upper()} model agent.json "
                              f"names (corrupt, or saved by another algorithm): {type(exc).__name__}: {exc}") from None

@@ -15,11 +15,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.agents.protocols import PassiveDynamics, check_transitions
 from iocgym.core.pendulum import wrap_periodic
 
 
-class SVRCloner:
+class SVRCloner(ParamsMixin):
     """Behaviour cloning of ``x_t -> x_{t+1}`` with RBF SVRs (Fig. 4.12's baseline).
 
     Args:
@@ -106,7 +107,7 @@ class SVRCloner:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "models_"):
-            raise ValueError("this SVRCloner is not fitted yet; call fit first")
+            raise not_fitted("this SVRCloner is not fitted yet; call fit first")
 
     def predict_next(self, X: np.ndarray) -> np.ndarray:
         """Predicted ``x_{t+1}`` for ``(n, d)`` states."""

@@ -25,6 +25,7 @@ import numpy as np
 from scipy.special import logsumexp
 from sklearn.cluster import KMeans
 
+from iocgym.agents._params import ParamsMixin, not_fitted
 from iocgym.core.frames import frame_affine, gaussian_product, task_parameterized_state, to_frames, transform_gaussians
 
 __all__ = ["TPGMM", "MultiModeCloner"]
@@ -58,7 +59,7 @@ def _check_inputs(positions: np.ndarray, frames: np.ndarray, phase: np.ndarray |
     return positions, frames, phase
 
 
-class TPGMM:
+class TPGMM(ParamsMixin):
     """Task-parameterized Gaussian mixture model with GMR on the phase (eq. 2.21-2.26).
 
     Args:
@@ -151,7 +152,7 @@ class TPGMM:
     # -------------------------------------------------------------------------------------
     def _check_frames(self, frames: np.ndarray) -> np.ndarray:
         if not hasattr(self, "means_"):
-            raise ValueError("this TPGMM is not fitted yet; call fit first")
+            raise not_fitted("this TPGMM is not fitted yet; call fit first")
         frames = np.asarray(frames, dtype=float)
         if frames.shape != (self.n_frames_, 4, 4):
             raise ValueError(f"frames must have shape ({self.n_frames_}, 4, 4), got {frames.shape}")
@@ -204,7 +205,7 @@ class TPGMM:
         return logsumexp(log_h + lp, axis=1)
 
 
-class MultiModeCloner:
+class MultiModeCloner(ParamsMixin):
     """Multi-mode behaviour cloner, the baseline of 4.7.3.2 C (Fig. 4.23-4.24, Table 4.1).
 
     Args:
@@ -293,7 +294,7 @@ class MultiModeCloner:
 
     def _check_fitted(self) -> None:
         if not hasattr(self, "models_"):
-            raise ValueError("this MultiModeCloner is not fitted yet; call fit first")
+            raise not_fitted("this MultiModeCloner is not fitted yet; call fit first")
 
     def reset(self, mode: int) -> None:
         """Start an episode intending group ``mode``."""
