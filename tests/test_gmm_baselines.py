@@ -124,3 +124,16 @@ def test_predict_on_an_empty_batch(pca_variance):
     m = GMMImageToMotion("diag", pca_variance=pca_variance, n_components_grid=(1,), n_init=1).fit(Xv, Xm)
     assert m.predict(np.zeros((0, 784))).shape == (0, 147)
     assert m.predict(np.zeros((0, 28, 28))).shape == (0, 147)
+
+
+def test_a_failed_refit_leaves_the_fit_intact():
+    rng = np.random.default_rng(0)
+    images, motions = rng.random((40, 28, 28)), rng.normal(size=(40, 147))
+    m = GMMImageToMotion(covariance_type="diag", n_components_grid=(1, 2), pca_variance=0.9, random_state=0)
+    m.fit(images, motions)
+    before = m.predict(images[:3])
+    pca, bic = m.image_pca_, dict(m.bic_)
+    with pytest.raises(ValueError, match="no grid value fits 5 samples"):
+        m.set_params(n_components_grid=(10, 20)).fit(images[:5], motions[:5])
+    assert m.image_pca_ is pca and m.bic_ == bic
+    np.testing.assert_array_equal(m.predict(images[:3]), before)

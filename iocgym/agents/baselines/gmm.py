@@ -201,15 +201,15 @@ class GMMImageToMotion(ParamsMixin):
         if self.max_fit_samples is not None and Xv.shape[0] > self.max_fit_samples:
             idx = np.sort(rng.choice(Xv.shape[0], int(self.max_fit_samples), replace=False))
             Xv, Xm = Xv[idx], Xm[idx]
+        if not any(k <= Xv.shape[0] for k in grid):  # before any learned attribute changes
+            raise ValueError(f"no grid value fits {Xv.shape[0]} samples: {grid}")
+        image_pca = motion_pca = None  # the learned attributes are set together at the end
+        Fv, Fm = Xv, Xm
         if self.pca_variance is not None:
-            self.image_pca_ = _PCA(self.pca_variance).fit(Xv)
-            self.motion_pca_ = _PCA(self.pca_variance).fit(Xm)
-        else:
-            self.image_pca_ = self.motion_pca_ = None
-        Fv, Fm = self._features(Xv, Xm)
+            image_pca, motion_pca = _PCA(self.pca_variance).fit(Xv), _PCA(self.pca_variance).fit(Xm)
+            Fv, Fm = image_pca.transform(Xv), motion_pca.transform(Xm)
         F = np.concatenate([Fv, Fm], axis=1)
-        self.n_image_features_, self.n_motion_features_ = Fv.shape[1], Fm.shape[1]
-        self.bic_: dict[int, float] = {}
+        bics: dict[int, float] = {}
         best, best_bic = None, np.inf
         for k in grid:
             if k > F.shape[0]:
@@ -218,11 +218,12 @@ class GMMImageToMotion(ParamsMixin):
                                   max_iter=int(self.max_iter), n_init=int(self.n_init), init_params="kmeans",
                                   random_state=int(rng.integers(2**31 - 1))).fit(F)
             bic = float(gmm.bic(F))
-            self.bic_[k] = bic
+            bics[k] = bic
             if bic < best_bic:
                 best, best_bic = gmm, bic
-        if best is None:
-            raise ValueError(f"no grid value fits {F.shape[0]} samples: {grid}")
+        self.image_pca_, self.motion_pca_ = image_pca, motion_pca
+        self.n_image_features_, self.n_motion_features_ = Fv.shape[1], Fm.shape[1]
+        self.bic_ = bics
         self.gmm_ = best
         self.n_components_ = int(best.n_components)
         self.fit_time_s_ = time.perf_counter() - t0
