@@ -200,7 +200,9 @@ def run_benchmark(module: Any, config: BenchmarkConfig, backend: str | None = No
 
         name = getattr(module, "__name__", str(module)).rsplit(".", 1)[-1].replace("_", "-")
         warnings.warn(f"benchmark {name!r} distributes no work units, so it ran serially; "
-                      f"`iocgym sweep {name} --backend {backend}` runs it per agent x seed in parallel",
+                      f"`iocgym sweep {name} --backend {backend}` runs it per "
+                      f"{'agent x ' if getattr(module, 'PROTOCOL', None) or getattr(module, 'DEFAULT_AGENTS', None) else ''}"
+                      "seed x setting in parallel",
                       stacklevel=2)
     result.notes.append(f"backend {backend}" + (f" at {address}" if address else "")
                         + f", {config.n_jobs} worker(s) ({scope.calls} parallel stage(s)); "
