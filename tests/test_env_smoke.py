@@ -12,6 +12,7 @@ import sys
 import warnings
 
 import gymnasium as gym
+from gymnasium.envs.registration import load_env_creator
 import numpy as np
 import pytest
 
@@ -125,16 +126,16 @@ def test_render_rgb_array_shape_and_close(env_id):
     env.close()  # closing twice is harmless
 
 
-@pytest.mark.parametrize("env_id", IDS)
+# the envs with a window of their own (the others render rgb_array only, which gymnasium.make
+# wraps in its pygame HumanRendering); read off the classes, without making the envs
+HUMAN_IDS = [i for i in IDS if "human" in load_env_creator(gym.spec(i).entry_point).metadata["render_modes"]]
+
+
+@pytest.mark.parametrize("env_id", HUMAN_IDS)
 def test_human_render_mode_without_a_display_is_a_clear_error(env_id, monkeypatch):
     # without a display GLFW would abort the whole process in C (an assertion in glfwGetVideoMode)
     monkeypatch.setattr(sys, "platform", "linux")
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
-    env = gym.make(env_id).unwrapped
-    declared = env.metadata["render_modes"]
-    env.close()
-    if "human" not in declared:
-        pytest.skip("no human mode of its own (gymnasium.make wraps rgb_array in HumanRendering)")
     with pytest.raises(RuntimeError, match=r"render_mode='human' opens a window and needs a display"):
         gym.make(env_id, render_mode="human")

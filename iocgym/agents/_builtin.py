@@ -29,8 +29,9 @@ register("svr-next", "iocgym.agents.baselines.svr:SVRCloner", protocols=("Trajec
          quick_defaults={"max_cv_samples": 400, "max_fit_samples": 1500, "C_grid": (1.0, 10.0), "gamma_grid": (0.3, 1.0)})
 
 # Variable-impedance execution of learned costs (issue 6, thesis 3.3, 3.6.3, Fig. 3.15-3.16).
-register("impedance-learned", "iocgym.agents.impedance_policy:learned_impedance_policy", protocols=("Policy",),
-         description="ImpedancePolicy: reference x^r_t + stiffness K_t from a learned cost (eq. 3.1, 3.5) via an impedance action encoder")
+register("impedance-learned", "iocgym.agents.impedance_policy:ImpedancePolicy", protocols=("Policy",),
+         description="ImpedancePolicy: reference x^r_t + stiffness K_t from a learned cost (eq. 3.1, 3.5) via an impedance action encoder",
+         defaults={"name": "learned"})
 register("constant-low", "iocgym.agents.impedance_policy:ConstantImpedancePolicy", protocols=("Policy",),
          description="constant low stiffness (150 N/m) along the reference (3.6.3 baseline)", defaults={"stiffness": 150.0, "name": "constant-low"})
 register("constant-high", "iocgym.agents.impedance_policy:ConstantImpedancePolicy", protocols=("Policy",),

@@ -321,18 +321,3 @@ class ConstantImpedancePolicy(ImpedancePolicy):
 
     def _label(self) -> str:
         return f"constant-{self.stiffness:g}" if self.name is None else self.name
-
-
-def learned_impedance_policy(
-    reference: np.ndarray,
-    stiffness: np.ndarray,
-    encoder: Encoder | None = None,
-    normal_force: float = 3.0,
-    normal_stiffness: float = 300.0,
-    phase_index: int = 21,
-    phase_lead: float = 0.0,
-    name: str = "learned",
-) -> ImpedancePolicy:
-    """Registry factory: an :class:`ImpedancePolicy` from a ``(T, 2)`` reference and ``(T, 2, 2)`` K."""
-    return ImpedancePolicy(reference, stiffness, encoder=encoder, normal_force=normal_force,
-                           normal_stiffness=normal_stiffness, phase_index=phase_index, phase_lead=phase_lead, name=name)

@@ -286,11 +286,7 @@ class ModeFilter(ParamsMixin):
 
     def update(self, costs: np.ndarray) -> np.ndarray:
         """One step of eq. 4.16 with the per-mode costs ``J_i(x_{t+1})`` ``(M,)``; returns ``z_{t+1}``."""
-        # the real-time per-step call: _ready() inlined, a full re-check only when a parameter was replaced
-        key = self.__dict__.get("_resolved_for")
-        if (key is None or key[0] is not self.transition or key[1] is not self.n_modes
-                or key[2] is not self.evidence_scale or key[3] is not self.transition_steps):
-            self._resolve()
+        self._ready()  # the real-time per-step call: a full re-check only when a parameter was replaced
         c = _check_costs(costs, self.n_modes_)
         if c.ndim != 1:
             raise ValueError(f"update takes one (M,) cost vector, got shape {c.shape}; use filter for sequences")

@@ -365,7 +365,7 @@ def run_sweep(
     per_agent = cells != [None]
     columns = [*(["agent"] if per_agent else []), "seed", *setting_keys]
     rows = []
-    shared: list[Any] = []  # reference rows every cell repeats (pendulum's "demonstrations"): kept once
+    shared: set[tuple[int, str, str]] = set()  # reference rows every cell repeats (pendulum's "demonstrations"): kept once
     for task, res in zip(tasks, results):
         for c in res["columns"]:
             if c not in columns:
@@ -376,7 +376,7 @@ def run_sweep(
                        repr(sorted((k, v) for k, v in row.items() if not is_timing_column(k))))
                 if key in shared:
                     continue
-                shared.append(key)
+                shared.add(key)
             rows.append({**({"agent": task["agent"]} if per_agent else {}), "seed": task["seed"], **task["setting"],
                          **row})
     agents_text = _count(len(cells), "agent") if per_agent else "the benchmark's default agents"
