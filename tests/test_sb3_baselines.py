@@ -368,6 +368,22 @@ def test_same_seed_same_parameters_at_a_tiny_budget():
     assert not np.array_equal(a, params(5))
 
 
+@pytest.mark.parametrize("verbose", [0, 1])
+def test_fit_leaves_no_log_folder_and_verbose_still_prints(verbose, tmp_path, monkeypatch, capsys):
+    """SB3's default logger makes an empty ``SB3-<date>`` folder in the temporary directory per fit."""
+    import tempfile
+
+    import iocgym  # noqa: F401
+
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    SB3Agent("ppo", env_id="iocgym/InvertedPendulum-v0", total_timesteps=64, verbose=verbose,
+             hyperparams=_TINY_PPO).fit()
+    assert list(tmp_path.iterdir()) == []
+    printed = capsys.readouterr().out
+    assert ("total_timesteps" in printed) == (verbose >= 1)
+
+
 def test_save_refuses_a_file_and_a_resave_leaves_no_stale_normalizer(tiny_agents, tmp_path):
     plain, normed = tiny_agents
     assert plain.normalizer_ is None and normed.normalizer_ is not None

@@ -32,6 +32,7 @@ import io
 import json
 import os
 import pickle
+import sys
 import time
 try:  # Python >= 3.11
     import tomllib
@@ -327,6 +328,18 @@ def _normalize_kwargs(value: Any, gamma: float) -> dict[str, Any] | None:
     raise ValueError(f"normalize must be true, false or a table of VecNormalize options, got {value!r}")
 
 
+def _quiet_logger(verbose: int):
+    """SB3's logger without its log folder.
+
+    SB3's default logger creates an empty ``SB3-<date>`` folder in the temporary directory on
+    every ``learn`` (``configure(folder=None)``), even at ``verbose=0``; this one writes only to
+    stdout, and only when ``verbose >= 1``, as SB3's default does.
+    """
+    from stable_baselines3.common.logger import HumanOutputFormat, Logger
+
+    return Logger(folder=None, output_formats=[HumanOutputFormat(sys.stdout)] if verbose >= 1 else [])
+
+
 @dataclass
 class LearningCurve:
     """What was recorded during training.
@@ -612,6 +625,8 @@ class SB3Agent(ParamsMixin):
                     policy, venv, seed=self.seed, device=self.device,
                     verbose=self.verbose, **kwargs,
                 )
+                if model.tensorboard_log is None:
+                    model.set_logger(_quiet_logger(self.verbose))
                 self.model_ = model
                 self._policy = None
                 self.normalizer_ = venv if norm is not None else None
