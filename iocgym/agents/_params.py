@@ -18,6 +18,7 @@ from typing import Any, TypeVar
 _Estimator = TypeVar("_Estimator", bound="ParamsMixin")
 
 _NAMES_CACHE = "_iocgym_param_names"
+_RESOLVED_FOR = "_resolved_for"
 
 
 class ParamsMixin:
@@ -93,6 +94,24 @@ class ParamsMixin:
     def _params_set(self) -> None:
         """Called by :meth:`set_params` after it set parameters: agents that resolve their parameters
         lazily drop what they resolved (even for a parameter set to the same, changed, object)."""
+        self.__dict__.pop(_RESOLVED_FOR, None)
+
+    # Lazily resolved parameters (ImpedancePolicy, ModeFilter): what was validated and derived is
+    # kept until a parameter is replaced, which a cheap identity check tells on every call.
+    def _mark_resolved(self, names: tuple[str, ...]) -> None:
+        """Remember the parameter objects ``names`` were resolved from."""
+        self.__dict__[_RESOLVED_FOR] = tuple(getattr(self, k) for k in names)
+
+    def _resolved_for_current(self, names: tuple[str, ...]) -> bool:
+        """Whether :meth:`_mark_resolved` saw these very objects (a replaced attribute or
+        :meth:`set_params` since makes this False; an array changed in place does not)."""
+        key = self.__dict__.get(_RESOLVED_FOR)
+        if key is None:
+            return False
+        for seen, k in zip(key, names):
+            if seen is not getattr(self, k):
+                return False
+        return True
 
 
 def not_fitted(message: str, runtime: bool = False) -> Exception:

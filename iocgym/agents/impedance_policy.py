@@ -177,17 +177,13 @@ class ImpedancePolicy(ParamsMixin):
         self._normal_force, self._normal_stiffness = float(self.normal_force), float(self.normal_stiffness)
         self._phase_index, self._phase_lead = int(self.phase_index), float(self.phase_lead)
         self._T = len(ref)
-        self._fitted_for = tuple(getattr(self, k) for k in self._SCHEDULE_PARAMS)
+        self._mark_resolved(self._SCHEDULE_PARAMS)
         return self
 
     def _ensure_fitted(self) -> None:
         """Fit unless already fitted for the current parameter objects (a cheap identity check)."""
-        key = self.__dict__.get("_fitted_for")
-        if key is None or any(a is not getattr(self, k) for a, k in zip(key, self._SCHEDULE_PARAMS)):
+        if not self._resolved_for_current(self._SCHEDULE_PARAMS):
             self.fit()
-
-    def _params_set(self) -> None:
-        self.__dict__.pop("_fitted_for", None)  # refit at the next use
 
     def _label(self) -> str:
         return self.name

@@ -228,17 +228,12 @@ class ModeFilter(ParamsMixin):
         self.transition_, self.step_transition_, self.n_modes_, self.log_belief_ = T, step, m, lb
         self._logT = _log(step)
         self._is_uniform = bool(np.allclose(step, 1.0 / m))
-        self._resolved_for = tuple(getattr(self, k) for k in self._RESOLVE_PARAMS)
+        self._mark_resolved(self._RESOLVE_PARAMS)
 
     def _ready(self) -> None:
         """Resolve unless already resolved for the current parameter objects (identity checks only)."""
-        key = self.__dict__.get("_resolved_for")
-        if (key is None or key[0] is not self.transition or key[1] is not self.n_modes
-                or key[2] is not self.evidence_scale or key[3] is not self.transition_steps):
+        if not self._resolved_for_current(self._RESOLVE_PARAMS):
             self._resolve()
-
-    def _params_set(self) -> None:
-        self.__dict__.pop("_resolved_for", None)  # resolved again at the next update
 
     def _initial_log_belief(self, m: int, belief: np.ndarray | Sequence[float] | None) -> np.ndarray:
         b = self.initial_belief if belief is None else belief
