@@ -93,19 +93,33 @@ def weighted_mean_cov(
 def batched_weighted_mean_cov(X: np.ndarray, W: np.ndarray, reg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """:func:`weighted_mean_cov` for ``K`` weight vectors at once: ``W`` is ``(K, n)``.
 
-    Returns ``(K, d)`` means and ``(K, d, d)`` covariances (each plus ``reg * I``).
+    Returns ``(K, d)`` means and ``(K, d, d)`` covariances (each plus ``reg * I``). The second
+    moments are taken about the samples' plain mean ``c`` ("shifted data", Chan, Golub & LeVeque
+    1983): ``E_w[(x - c)(x - c)^T] - (m - c)(m - c)^T``. Without the shift, ``E_w[x x^T] - m m^T``
+    loses every digit of the spread once the data sit far from the origin (negative variances
+    at 1e6 with a spread of 0.01); with it, only a weighted mean ``m`` far from ``c`` compared
+    with its own spread costs digits. One matrix product for all ``K``: an exact two-pass per
+    weight vector was 6-9x slower on the random trees' split search.
     """
     X = np.asarray(X, dtype=np.float64)
+    if X.ndim != 2 or len(X) == 0:
+        raise ValueError(f"samples must have shape (n >= 1, d), got {X.shape}")
+    n, d = X.shape
     W = np.asarray(W, dtype=np.float64)
+    if W.ndim != 2 or W.shape[1] != n:
+        raise ValueError(f"weights must have shape (K, {n}) (one row per fit), got {W.shape}")
+    if not np.all(np.isfinite(W)) or np.any(W < 0):
+        raise ValueError("weights must be finite and non-negative")
     tot = W.sum(axis=1, keepdims=True)
     if np.any(tot <= 0):
         raise ValueError("a weight vector sums to zero")
     Wn = W / tot
-    n, d = X.shape
     mean = Wn @ X
-    second = (Wn @ (X[:, :, None] * X[:, None, :]).reshape(n, d * d)).reshape(-1, d, d)
-    cov = second - mean[:, :, None] * mean[:, None, :]
-    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2)) + reg * np.eye(X.shape[1])
+    Xc = X - X.mean(axis=0)
+    mc = Wn @ Xc
+    second = (Wn @ (Xc[:, :, None] * Xc[:, None, :]).reshape(n, d * d)).reshape(-1, d, d)
+    cov = second - mc[:, :, None] * mc[:, None, :]
+    cov = 0.5 * (cov + np.swapaxes(cov, 1, 2)) + reg * np.eye(d)
     return mean, cov
 
 
