@@ -121,3 +121,8 @@ def test_minimize_bad_input():
         GaussianProposal(np.zeros(2), np.array([[1.0, 0.5], [0.0, 1.0]]))
     with pytest.raises(ValueError, match="either"):
         CrossEntropyMethod().minimize(lambda X: X[:, 0])
+
+
+def test_minus_infinity_costs_are_refused_not_dropped():
+    with pytest.raises(ValueError, match="-inf"):
+        importance_weights(np.array([1.0, -np.inf, 2.0]))

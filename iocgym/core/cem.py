@@ -70,13 +70,15 @@ def importance_weights(
         ``(N,)`` non-negative weights summing to one.
 
     Raises:
-        ValueError: unknown options, NaN costs, or no finite cost.
+        ValueError: unknown options, NaN or -inf costs, or no finite cost.
     """
     costs = np.asarray(costs, dtype=np.float64)
     if costs.ndim != 1 or costs.size == 0:
         raise ValueError(f"costs must be a non-empty 1-D array, got shape {costs.shape}")
     if np.any(np.isnan(costs)):
         raise ValueError("costs contain NaN; return inf for infeasible samples instead")
+    if np.any(costs == -np.inf):
+        raise ValueError("costs contain -inf (no weight can rank it); only +inf marks an infeasible sample")
     if importance not in IMPORTANCE:
         raise ValueError(f"unknown importance {importance!r}; allowed: {IMPORTANCE}")
     if cost_scaling not in COST_SCALING:
