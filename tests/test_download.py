@@ -87,3 +87,17 @@ def test_truncated_transfer_is_detected(server, tmp_path):
 def test_unreachable_server_is_a_clear_error(server, tmp_path):
     with pytest.raises(ValueError, match="cannot download"):
         download_uji(2, url=f"{server}/nothing-here.zip", dest=tmp_path / "v2", progress=False, **_checks())
+
+
+def test_a_damaged_file_already_there_is_downloaded_again(server, tmp_path):
+    dest = tmp_path / "v2"
+    dest.mkdir()
+    (dest / "ujipenchars2.txt").write_bytes(b"garbage")
+    download_uji(2, url=f"{server}/good.zip", dest=dest, progress=False, **_checks())
+    assert (dest / "ujipenchars2.txt").read_bytes() == PAYLOAD
+
+
+@pytest.mark.parametrize("version", [2.0, True, "2", 3])
+def test_version_must_be_the_integer_1_or_2(version, tmp_path):
+    with pytest.raises(ValueError, match="UJI version must be 1 or 2"):
+        download_uji(version, dest=tmp_path / "v", progress=False)

@@ -132,3 +132,16 @@ def test_bad_input_is_rejected():
         from_episodes([])
     with pytest.raises(ValueError, match="layout"):
         from_episodes([{"states": np.zeros((3, 2))}])
+
+
+@pytest.mark.parametrize("horizon", [2.5, "x", 1, True])
+def test_horizon_must_be_an_integer_of_at_least_two(horizon):
+    with pytest.raises(ValueError, match="horizon must be an integer >= 2"):
+        from_episodes(to_episodes(_traj()), horizon=horizon)
+
+
+def test_episodes_whose_iocgym_entries_disagree_are_a_clear_error():
+    episodes = to_episodes(_traj())
+    del episodes[1]["iocgym"]["labels"]["writer"]
+    with pytest.raises(ValueError, match="episode 1's 'iocgym' entry disagrees"):
+        from_episodes(episodes)

@@ -409,3 +409,46 @@ def test_the_throughput_benchmark_names_unknown_writers(uji_v1_dir, tmp_path):
         image_motion_data.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False,
                                               options={"writers": "w01,w99", "uji_root": str(uji_v1_dir)}))
     assert not any(tmp_path.iterdir())  # refused before any work
+
+
+def test_cache_keys_on_the_uji_files_contents_not_their_folder(uji_v1_dir, tmp_path):
+    """A copy of UJI with other contents gets its own set; an identical copy elsewhere shares it."""
+    import shutil
+
+    from iocgym.datasets.uji import V1_FILES, v1_digest
+
+    same, other = tmp_path / "same", tmp_path / "other"
+    shutil.copytree(uji_v1_dir, same)
+    shutil.copytree(uji_v1_dir, other)
+    text = (other / V1_FILES[0]).read_text()
+    (other / V1_FILES[0]).write_text(text.replace(".PEN_DOWN\n", ".PEN_DOWN\n0 0\n", 1))  # one more point
+    assert v1_digest(same) == v1_digest(uji_v1_dir) != v1_digest(other)
+    kw = dict(n_per_char=1, chars="o", seed=0, data_home=tmp_path / "cache")
+    first = im.load_image_motion(**kw, uji_root=uji_v1_dir)
+    assert im.load_image_motion(**kw, uji_root=same).meta["from_cache"] is True
+    changed = im.load_image_motion(**kw, uji_root=other)
+    assert changed.meta["from_cache"] is False and changed.meta["uji_sha256"] == v1_digest(other)
+    assert changed.meta["path"] != first.meta["path"]
+    with pytest.raises(FileNotFoundError, match="UJI v1 files missing"):
+        im.load_image_motion(**kw, uji_root=tmp_path / "nowhere")
+
+
+@pytest.mark.parametrize("chars", ["", ["o"]])
+def test_load_refuses_empty_or_non_string_chars(chars, tmp_path):
+    with pytest.raises(ValueError, match="chars must be a non-empty string"):
+        im.load_image_motion(n_per_char=1, chars=chars, data_home=tmp_path)
+
+
+def test_pairs_copy_the_callers_arrays_check_paths_and_load_without_the_suffix(tmp_path):
+    rng = np.random.default_rng(0)
+    images, motions, paths = rng.random((2, 28, 28)), rng.normal(size=(2, 147)), np.zeros((2, 5, 2))
+    pairs = im.ImageMotionPairs(images, motions, ["a", "b"], ["w", "w"], [0, 1], paths)
+    images[0, 0, 0] = motions[0, 0] = paths[0, 0, 0] = 99.0
+    assert pairs.images[0, 0, 0] != 99 and pairs.motions[0, 0] != 99 and pairs.references[0, 0, 0] == 0
+    assert not np.shares_memory(pairs.paths, pairs.references)
+    pairs.save(tmp_path / "pairs")
+    np.testing.assert_array_equal(im.ImageMotionPairs.load(tmp_path / "pairs").motions, pairs.motions)
+    with pytest.raises(ValueError, match="paths contain NaN or inf"):
+        im.ImageMotionPairs(images, motions, ["a", "b"], ["w", "w"], [0, 1], np.full((2, 5, 2), np.nan))
+    with pytest.raises(ValueError, match="test_fraction must be a number in"):
+        pairs.split("0.2")

@@ -206,3 +206,30 @@ def test_split_needs_a_count_or_a_fraction():
     for bad in (None, "2", True):
         with pytest.raises(ValueError, match="n_train must be a number of demonstrations or a fraction"):
             tr.split(bad)
+
+
+def test_the_callers_arrays_are_copied_and_resampled_sets_share_nothing():
+    rng = np.random.default_rng(0)
+    states, images, mode = rng.normal(size=(3, 5, 2)), rng.uniform(size=(3, 4, 4)), np.arange(3)
+    traj = Trajectories(states=states, images=images, labels={"mode": mode})
+    states[0, 0, 0] = images[0, 0, 0] = mode[0] = 99
+    assert traj.states[0, 0, 0] != 99 and traj.images[0, 0, 0] != 99 and traj.labels["mode"][0] == 0
+    resampled = traj.resample(9)
+    resampled.images[1] += 1.0
+    resampled.labels["mode"][1] = 7
+    assert not np.shares_memory(resampled.images, traj.images) and traj.labels["mode"][1] == 1
+
+
+@pytest.mark.parametrize("dt", [True, np.array([0.1, 0.2]), "0.1"])
+def test_dt_must_be_one_number(dt):
+    with pytest.raises(ValueError, match="dt must be a positive finite number"):
+        Trajectories(states=np.zeros((2, 3, 1)), dt=dt)
+
+
+def test_numpy_float_fractions_split_and_out_of_range_indices_are_value_errors():
+    traj = Trajectories(states=np.zeros((5, 3, 1)), dt=np.float32(0.5))
+    assert traj.dt == 0.5 and type(traj.dt) is float
+    train, test = traj.split(np.float32(0.6), rng=0)
+    assert (len(train), len(test)) == (3, 2)
+    with pytest.raises(ValueError, match="index out of range for 5 demonstrations"):
+        traj.subset([7])

@@ -146,3 +146,15 @@ def test_intact_v1_file_parses_two_sessions_in_lexicon_order(uji_v1_dir):
     assert len(chars) == 124
     assert [c.session for c in chars] == [1] * 62 + [2] * 62
     assert [c.label for c in chars[:62]] == [c.label for c in chars[62:]]
+
+
+@pytest.mark.parametrize("kwargs", [{"writers": "w01"}, {"labels": "ab"}])
+def test_one_string_for_writers_or_labels_is_refused(uji_v1_dir, kwargs):
+    with pytest.raises(ValueError, match="must be a list of names"):
+        load_uji(1, root=uji_v1_dir, **kwargs)
+
+
+@pytest.mark.parametrize("version", [1.0, True])
+def test_version_must_be_an_integer(uji_v1_dir, version):
+    with pytest.raises(ValueError, match="UJI version must be 1 or 2"):
+        load_uji(version, root=uji_v1_dir)

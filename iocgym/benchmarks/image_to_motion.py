@@ -599,6 +599,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if "dataset" not in o and n_per_char < 1:  # else the generator refuses it
         raise ValueError(f"{opt} n_per_char must be a positive integer, got {n_per_char}")
     chars = o.get("chars", QUICK_CHARS if quick else None)
+    if chars is not None and not chars:
+        raise ValueError(f"{opt} chars must name at least one character (leave it out for all of them)")
     latents = number_list("image-to-motion", "latent_grid", o.get("latent_grid", "2,4" if quick else "8,16"), integer=True)
     lambdas = number_list("image-to-motion", "lambda_grid", o.get("lambda_grid", "1" if quick else "1,10"))
     if not latents or min(latents) < 1:

@@ -73,6 +73,13 @@ def fetch(url: str, timeout: float = 60.0, progress: bool = True) -> bytes:
     return data
 
 
+def _intact(path: Path, sha256: str | None) -> bool:
+    """``path`` is a file with the expected checksum (any file, where none is known)."""
+    if not path.is_file():
+        return False
+    return sha256 is None or sha256_bytes(path.read_bytes()) == sha256
+
+
 def _install(files: dict[str, bytes], dest: Path) -> None:
     """Write ``files`` into ``dest`` through a temporary sibling folder and renames."""
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -116,14 +123,14 @@ def download_uji(
     ``url``, ``archive_sha256`` and ``file_sha256`` override the official address and
     checksums (for a mirror, or a test server). Returns the folder holding the files.
     """
-    if version not in UJI_URLS:
+    if isinstance(version, bool) or not isinstance(version, int) or version not in UJI_URLS:
         raise ValueError(f"UJI version must be 1 or 2, got {version!r}")
     dest = Path(dest) if dest is not None else data_home() / "uji" / f"v{version}"
     names = ["ujipenchars2.txt"] if version == 2 else [f"UJIpenchars-w{i:02d}" for i in range(1, 12)]
-    if not force and all((dest / n).is_file() for n in names):
-        return dest
-    url = url or UJI_URLS[version]
     checks = file_sha256 or {n: UJI_FILE_SHA256[n] for n in names}
+    if not force and all(_intact(dest / n, checks.get(n)) for n in names):
+        return dest  # present and checked: a damaged or foreign file is downloaded again
+    url = url or UJI_URLS[version]
     archive = fetch(url, progress=progress)
     if archive_sha256 is None and url == UJI_URLS[2]:
         archive_sha256 = UJI_V2_ZIP_SHA256

@@ -30,6 +30,7 @@ from typing import Any, Iterable, Literal, Sequence
 
 import numpy as np
 
+from iocgym.core.checks import integer
 from iocgym.datasets.trajectories import Trajectories
 
 Layout = Literal["minari", "imitation"]
@@ -205,8 +206,8 @@ def from_episodes(
     if not episodes:
         raise ValueError("no episodes given")
     layout = _check_layout(layout) if layout is not None else detect_layout(episodes[0])
-    if horizon is not None and int(horizon) < 2:
-        raise ValueError(f"horizon must be at least 2, got {horizon}")
+    if horizon is not None:
+        horizon = integer("horizon", horizon, 2, allow_float=False)
     parsed = [_episode_arrays(ep, layout, obs_key) for ep in episodes]
     lengths = {len(p[0]) for p in parsed}
     dims = {p[0].shape[1] for p in parsed}
@@ -232,9 +233,13 @@ def from_episodes(
     metas = [ep.get("iocgym") for ep in episodes]
     phase, labels, extras, images, frames = None, {}, {}, None, None
     if not resample and all(isinstance(m, dict) for m in metas):
-        phase = np.asarray(metas[0]["phase"])
         label_keys = set(metas[0].get("labels", {}))
         extra_keys = set(metas[0].get("extras", {}))
+        for i, m in enumerate(metas):
+            if "phase" not in m or set(m.get("labels", {})) != label_keys or set(m.get("extras", {})) != extra_keys:
+                raise ValueError(f"episode {i}'s 'iocgym' entry disagrees with episode 0's: every episode needs "
+                                 f"a phase and the labels {sorted(label_keys)} and extras {sorted(extra_keys)}")
+        phase = np.asarray(metas[0]["phase"])
         labels = {k: np.array([m["labels"][k] for m in metas]) for k in label_keys}
         extras = {k: np.stack([np.asarray(m["extras"][k]) for m in metas]) for k in extra_keys}
         if actions is not None and all("final_action" in m for m in metas):

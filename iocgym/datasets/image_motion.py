@@ -80,6 +80,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import numbers
 import os
 import time
 from dataclasses import dataclass, field
@@ -607,24 +608,25 @@ class ImageMotionPairs:
     meta: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self.images = np.asarray(self.images, dtype=np.float32)
-        self.motions = np.asarray(self.motions, dtype=np.float64)
-        self.labels = np.asarray(self.labels, dtype=str)
-        self.writers = np.asarray(self.writers, dtype=str)
-        self.groups = np.asarray(self.groups, dtype=np.int64)
-        self.paths = np.asarray(self.paths, dtype=np.float64)
+        # copies (np.array): the caller's arrays stay theirs, and a subset or split shares nothing
+        self.images = np.array(self.images, dtype=np.float32)
+        self.motions = np.array(self.motions, dtype=np.float64)
+        self.labels = np.array(self.labels, dtype=str)
+        self.writers = np.array(self.writers, dtype=str)
+        self.groups = np.array(self.groups, dtype=np.int64)
+        self.paths = np.array(self.paths, dtype=np.float64)
         N = len(self.images)
         if self.references is None:
-            self.references = self.paths.copy()
-        self.references = np.asarray(self.references, dtype=np.float64)
+            self.references = self.paths
+        self.references = np.array(self.references, dtype=np.float64)
         if self.augmented is None:
             self.augmented = np.zeros(N, dtype=bool)
-        self.augmented = np.asarray(self.augmented, dtype=bool)
+        self.augmented = np.array(self.augmented, dtype=bool)
         if self.images.shape[1:] != IMAGE_SHAPE or self.images.ndim != 3:
             raise ValueError(f"images must have shape (N, 28, 28), got {self.images.shape}")
         if self.motions.shape != (N, MOTION_DIM):
             raise ValueError(f"motions must have shape ({N}, {MOTION_DIM}), got {self.motions.shape}")
-        for name in ("images", "motions"):
+        for name in ("images", "motions", "paths", "references"):
             if not np.all(np.isfinite(getattr(self, name))):
                 raise ValueError(f"{name} contain NaN or inf; only finite values are allowed")
         for name in ("labels", "writers", "groups", "augmented"):
@@ -657,8 +659,9 @@ class ImageMotionPairs:
         About ``test_fraction`` of the groups of every label go to the test side (at least one
         where a label has two or more groups).
         """
-        if not 0.0 < test_fraction < 1.0:
-            raise ValueError(f"test_fraction must lie in (0, 1), got {test_fraction!r}")
+        if (isinstance(test_fraction, (bool, np.bool_)) or not isinstance(test_fraction, numbers.Real)
+                or not 0.0 < test_fraction < 1.0):
+            raise ValueError(f"test_fraction must be a number in (0, 1), got {test_fraction!r}")
         rng = np.random.default_rng(seed)
         test_groups: list[int] = []
         for label in np.unique(self.labels):
@@ -683,8 +686,11 @@ class ImageMotionPairs:
 
     @classmethod
     def load(cls, path: str | Path) -> "ImageMotionPairs":
-        """Read a file written by :meth:`save`; a corrupt or incomplete file raises a ValueError."""
+        """Read a file written by :meth:`save`; a corrupt or incomplete file raises a ValueError.
+        As for :meth:`save`, ``"pairs"`` reads ``pairs.npz`` when no file ``pairs`` exists."""
         path = Path(path)
+        if not path.name.endswith(".npz") and not path.exists() and path.with_name(path.name + ".npz").is_file():
+            path = path.with_name(path.name + ".npz")
         try:
             with np.load(path, allow_pickle=False) as f:
                 d = {k: f[k] for k in f.files}
@@ -904,14 +910,21 @@ def build_image_motion(
 
 
 def cache_path(n_per_char: int, chars: str | None, seed: int, data_home: str | Path | None = None,
-               source: str = "uji1", augmenter: str = "LognormalPerturbation") -> Path:
+               source: str = "uji1", augmenter: str = "LognormalPerturbation",
+               uji_root: str | Path | None = None) -> Path:
     """Where :func:`load_image_motion` keeps a set (``.npz``; the manifest sits beside it as ``.json``).
 
     ``augmenter`` is the augmenter's class name (part of the key, so sets made with different
-    augmenters do not overwrite each other; its settings are not: use ``refresh``).
+    augmenters do not overwrite each other; its settings are not: use ``refresh``). The key also
+    holds the SHA-256 of the UJI v1 files under ``uji_root`` (:func:`iocgym.datasets.uji.v1_digest`),
+    so another copy of UJI with other contents gets its own set; a missing file is a
+    FileNotFoundError.
     """
-    key = json.dumps({"n": int(n_per_char), "chars": "".join(sorted(set(chars))) if chars else "*",
-                      "seed": int(seed), "source": source, "augmenter": augmenter}, sort_keys=True)
+    from iocgym.datasets.uji import v1_digest
+
+    key = json.dumps({"n": int(n_per_char), "chars": "*" if chars is None else "".join(sorted(set(chars))),
+                      "seed": int(seed), "source": source, "augmenter": augmenter,
+                      "uji_sha256": v1_digest(uji_root)}, sort_keys=True)
     h = hashlib.sha1(key.encode()).hexdigest()[:12]
     home = Path(data_home) if data_home is not None else cache_home()
     return home / "image_motion" / f"pairs_{source}_n{int(n_per_char)}_s{int(seed)}_{h}.npz"
@@ -944,10 +957,12 @@ def load_image_motion(
 
     ``pairs.meta`` holds the manifest plus ``from_cache`` (whether the cache was reused) and ``path``.
     """
-    from iocgym.datasets.uji import load_uji
+    from iocgym.datasets.uji import load_uji, uji_dir, v1_digest
 
+    if chars is not None and (not isinstance(chars, str) or not chars):
+        raise ValueError(f"chars must be a non-empty string of characters or None (all of them), got {chars!r}")
     aug_name = "LognormalPerturbation" if augmenter is None else type(augmenter).__name__
-    path = cache_path(n_per_char, chars, seed, data_home, augmenter=aug_name)
+    path = cache_path(n_per_char, chars, seed, data_home, augmenter=aug_name, uji_root=uji_root)
     manifest_path = path.with_suffix(".json")
     if not refresh and path.is_file() and manifest_path.is_file():
         try:
@@ -973,6 +988,7 @@ def load_image_motion(
         "chars": "".join(sorted(set(pairs.labels.tolist()))), "n_pairs": len(pairs),
         "n_originals": int((~pairs.augmented).sum()), "n_steps": N_STEPS, "motion_dim": MOTION_DIM,
         "image_shape": list(IMAGE_SHAPE), "source": "UJI Pen Characters v1, single-stroke samples",
+        "uji_root": str(uji_dir(1, uji_root).resolve()), "uji_sha256": v1_digest(uji_root),
         "augmenter": aug_name, "n_jobs": int(n_jobs), "seconds": round(elapsed, 2), "pairs_per_second": round(len(pairs) / elapsed, 3),
         "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }

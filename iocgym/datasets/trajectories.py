@@ -20,7 +20,7 @@ _PER_SAMPLE = ("actions", "images", "frames")
 def _finite_array(name: str, value: Any, ndim: int | None = None) -> np.ndarray:
     if value is None:
         raise ValueError(f"{name} is required (an array), got None")
-    arr = np.asarray(value, dtype=np.float64)
+    arr = np.array(value, dtype=np.float64)  # a copy: the caller's array stays theirs
     if ndim is not None and arr.ndim != ndim:
         raise ValueError(f"{name} must be a {ndim}-D array, got shape {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -82,17 +82,18 @@ class Trajectories:
             self.frames = _finite_array("frames", self.frames, ndim=4)
             if self.frames.shape[0] != n or self.frames.shape[2:] != (4, 4):
                 raise ValueError(f"frames must have shape ({n}, M, 4, 4), got {self.frames.shape}")
-        self.labels = {k: np.asarray(v) for k, v in self.labels.items()}
-        self.extras = {k: np.asarray(v) for k, v in self.extras.items()}
+        self.labels = {k: np.array(v) for k, v in self.labels.items()}
+        self.extras = {k: np.array(v) for k, v in self.extras.items()}
         for kind, mapping in (("labels", self.labels), ("extras", self.extras)):
             for key, value in mapping.items():
                 if value.ndim == 0 or value.shape[0] != n:
                     raise ValueError(f"{kind}[{key!r}] must have leading dimension {n}, got shape {value.shape}")
         if self.dt is not None:
-            if isinstance(self.dt, (str, bytes)) or np.asarray(self.dt).dtype.kind not in "biuf":
+            if isinstance(self.dt, (str, bytes)) or np.ndim(self.dt) != 0 or np.asarray(self.dt).dtype.kind not in "iuf":
                 raise ValueError(f"dt must be a positive finite number (s) or None, got {self.dt!r}")
             if not (np.isfinite(self.dt) and self.dt > 0):
                 raise ValueError(f"dt must be a positive finite number, got {self.dt}")
+            self.dt = float(self.dt)
 
     @property
     def n(self) -> int:
@@ -118,7 +119,10 @@ class Trajectories:
             mask = np.asarray(index)
             if mask.dtype == bool and mask.shape != (self.n,):
                 raise ValueError(f"a boolean mask must have shape ({self.n},), got {mask.shape}")
-        idx = np.arange(self.n)[index]
+        try:
+            idx = np.arange(self.n)[index]
+        except IndexError as exc:
+            raise ValueError(f"index out of range for {self.n} demonstrations: {exc}") from None
         pick = lambda a: None if a is None else a[idx]  # noqa: E731
         return Trajectories(
             states=self.states[idx], phase=self.phase.copy(), actions=pick(self.actions),
@@ -133,7 +137,7 @@ class Trajectories:
         """Split into (train, test): ``n_train`` demonstrations, or that fraction if a float in (0, 1)."""
         if isinstance(n_train, (bool, np.bool_)) or not isinstance(n_train, numbers.Real):
             raise ValueError(f"n_train must be a number of demonstrations or a fraction in (0, 1), got {n_train!r}")
-        if isinstance(n_train, float):
+        if not isinstance(n_train, numbers.Integral):
             if not 0.0 < n_train < 1.0:
                 raise ValueError(f"a fractional n_train must lie in (0, 1), got {n_train}")
             n_train = int(round(n_train * self.n))

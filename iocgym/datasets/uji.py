@@ -14,6 +14,7 @@ points up. A truncated or corrupt file raises a ValueError naming the file and l
 
 from __future__ import annotations
 
+import hashlib
 import re
 from pathlib import Path
 from typing import Iterable
@@ -32,7 +33,7 @@ _WORD = re.compile(r"^WORD\s+(\S+)\s+(trn|tst)_(UJI|UPV)_W(\d+)-(\d+)\s*$")
 
 def uji_dir(version: int, root: str | Path | None = None) -> Path:
     """Where UJI ``version`` is looked for: ``root`` or ``<data home>/uji/v<version>``."""
-    if version not in (1, 2):
+    if isinstance(version, bool) or not isinstance(version, int) or version not in (1, 2):
         raise ValueError(f"UJI version must be 1 or 2, got {version!r}")
     return Path(root) if root is not None else data_home() / "uji" / f"v{version}"
 
@@ -179,6 +180,28 @@ def _parse_points(line: str, where: str) -> np.ndarray:
     return pts
 
 
+def _v1_files(folder: Path) -> list[Path]:
+    files = [folder / f for f in V1_FILES]
+    missing = [f.name for f in files if not f.is_file()]
+    if missing:
+        raise FileNotFoundError(
+            f"UJI v1 files missing in {folder}: {', '.join(missing)}; run 'iocgym data download uji --version 1' "
+            "or set IOCGYM_DATA"
+        )
+    return files
+
+
+def v1_digest(root: str | Path | None = None) -> str:
+    """SHA-256 (hex) of the 11 UJI v1 files' contents in order: what a set derived from them
+    was made of (the image-motion cache keys on it), wherever the files lie."""
+    h = hashlib.sha256()
+    for f in _v1_files(uji_dir(1, root)):
+        data = f.read_bytes()
+        h.update(f"{f.name}\0{len(data)}\0".encode())
+        h.update(data)
+    return h.hexdigest()
+
+
 def load_uji(
     version: int = 1,
     root: str | Path | None = None,
@@ -197,19 +220,15 @@ def load_uji(
     """
     folder = uji_dir(version, root)
     if version == 1:
-        files = [folder / f for f in V1_FILES]
-        missing = [f.name for f in files if not f.is_file()]
-        if missing:
-            raise FileNotFoundError(
-                f"UJI v1 files missing in {folder}: {', '.join(missing)}; run 'iocgym data download uji --version 1' "
-                "or set IOCGYM_DATA"
-            )
-        chars = [c for f in files for c in parse_v1(f)]
+        chars = [c for f in _v1_files(folder) for c in parse_v1(f)]
     else:
         path = folder / V2_FILE
         if not path.is_file():
             raise FileNotFoundError(f"{path} not found; run 'iocgym data download uji --version 2' or set IOCGYM_DATA")
         chars = parse_v2(path)
+    for name, value in (("writers", writers), ("labels", labels)):
+        if isinstance(value, (str, bytes)):
+            raise ValueError(f"{name} must be a list of names (e.g. [{value!r}]), not one string")
     if writers is not None:
         wanted = set(writers)
         known = {c.writer for c in chars}
