@@ -1,6 +1,7 @@
 """Shared benchmark plumbing (iocgym.benchmarks.common): typed ``--set`` options."""
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -53,3 +54,13 @@ def test_number_list_reads_lists_strings_and_scalars():
     for bad in ("5,x", "1,nan", [1, None]):
         with pytest.raises(ValueError, match="demo option grid must be"):
             number_list("demo", "grid", bad, integer=True)
+
+
+def test_markdown_cells_escape_pipes_so_every_row_keeps_its_columns():
+    from iocgym.benchmarks.common import markdown_table
+
+    text = markdown_table([{"metric": "max |z| (mm)", "value": 1.5, "note": "two\nlines"}], ["metric", "value", "note"])
+    header, _, row = text.splitlines()[:3]
+    unescaped = lambda line: len(re.findall(r"(?<!\\)\|", line))  # noqa: E731
+    assert unescaped(row) == unescaped(header) == 4
+    assert row == r"| max \|z\| (mm) | 1.5 | two lines |"

@@ -185,11 +185,16 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
+def _cell(value: Any) -> str:
+    """``value`` as one Markdown table cell: a ``|`` in it (``max |z| (mm)``) would end the cell."""
+    return _fmt(value).replace("|", "\\|").replace("\n", " ")
+
+
 def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str], notes: Iterable[str] = ()) -> str:
     """A GitHub-flavoured Markdown table of ``rows`` over ``columns``, notes below it."""
-    lines = ["| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+    lines = ["| " + " | ".join(_cell(c) for c in columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
     for row in rows:
-        lines.append("| " + " | ".join(_fmt(row.get(c, "")) for c in columns) + " |")
+        lines.append("| " + " | ".join(_cell(row.get(c, "")) for c in columns) + " |")
     notes = list(notes)
     if notes:
         lines.append("")

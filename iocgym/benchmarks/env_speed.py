@@ -101,7 +101,8 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
         except Exception as exc:  # an env that cannot be built here (missing optional data) is reported, not fatal
             notes.append(f"{env_id}: not timed ({type(exc).__name__}: {exc})")
             continue
-        fs = int(getattr(env.unwrapped, "frame_skip", 5))
+        own_skip = getattr(env.unwrapped, "frame_skip", None)
+        fs = int(own_skip) if own_skip is not None else 5
         if fs not in pushers:
             pushers[fs] = gym.make(PUSHER, frame_skip=fs, disable_env_checker=True)
         pusher = pushers[fs]
@@ -118,9 +119,9 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
                 theirs.append(steps_per_second(pusher, pacts, config.seed + r))
                 mine.append(steps_per_second(env, acts, config.seed + r))
         ratios = np.array(mine) / np.array(theirs)
-        rows.append({"env": env_id, "frame_skip": fs, "dt (s)": float(getattr(env.unwrapped, "dt", float("nan"))),
+        rows.append({"env": env_id, "frame_skip": fs if own_skip is not None else "none (Pusher at 5)", "dt (s)": float(getattr(env.unwrapped, "dt", float("nan"))),
                      "steps/s": float(np.median(mine)), "Pusher-v5 steps/s": float(np.median(theirs)),
-                     "ratio": float(np.median(ratios)), "ratio range": f"{ratios.min():.3f}-{ratios.max():.3f}",
+                     "ratio": float(np.median(ratios)), "ratio range": f"{ratios.min():.4g}-{ratios.max():.4g}",
                      "rounds": repeats})
         env.close()
     for p in pushers.values():

@@ -57,7 +57,7 @@ pen path from its motion with the current :func:`draw_images` / :func:`motions_t
 it agrees with the drawing used as the posterior cost; fresh sets already do; default false),
 ``refit_ridge`` (see above; default 0 = keep the coefficients as generated), ``n_per_char`` (pairs per character; 200, quick 8; the first run generates the set, ~9 min on 2 cores), ``chars``
 (default all single-stroke labels; quick ``aos2``), ``data_home`` (dataset cache folder),
-``latent_grid`` (``8,16``; quick ``2,4``), ``lambda_grid`` (``1,10``; quick ``1``), ``lr`` (1e-3;
+``latent_grid`` (``8,16``; quick ``2,4``), ``lambda_grid`` (``1,10``; quick ``1``), ``lr`` (1e-3, quick 2e-3;
 the thesis's 1e-4 needs ~10x the epochs), ``max_epochs`` (300; quick 25), ``n_occluded`` (held-out
 letters in the occlusion test, drawn at random; ``all``, the whole test split, by default; quick 10), ``recognizer_epochs`` (30, quick 4),
 ``early_stopping`` (the AssocVAE validation score: ``loss`` = eq. 5.12, default;
@@ -165,6 +165,14 @@ def _plt() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _suptitle(fig: Any, text: str, fontsize: float) -> None:
+    """``fig.suptitle`` wrapped to the figure's width (a quick run's narrow figure clipped it)."""
+    import textwrap
+
+    per_line = max(20, int(fig.get_figwidth() * 130 / fontsize))  # ~0.55 em per character
+    fig.suptitle(textwrap.fill(text, per_line), fontsize=fontsize)
 
 
 SAME_SHAPE_CLASSES = ("cC", "kK", "oO0", "pP", "sS", "uU", "vV", "wW", "xX", "zZ", "lIi", "jJ")
@@ -430,7 +438,7 @@ def _plot_latent_walk(path: Any, vae: Any, paths_fn: Any, n: int = 7) -> float:
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle(f"Fig. 5.7: decoded images (left) and pen paths on the surface (right, cm) for z1 (columns), z2 (rows) "
+    _suptitle(fig, f"Fig. 5.7: decoded images (left) and pen paths on the surface (right, cm) for z1 (columns), z2 (rows) "
                  f"in [-5, 5]; latent {k}-D; max |height above surface| {dev * 1e3:.2f} mm", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -440,13 +448,19 @@ def _plot_latent_walk(path: Any, vae: Any, paths_fn: Any, n: int = 7) -> float:
 
 def _plot_bic(path: Any, gmms: dict[str, Any]) -> None:
     plt = _plt()
+    from matplotlib.ticker import NullLocator
+
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    grids: list[set[int]] = [set(), set()]
     for name, m in gmms.items():
-        ax = axes[1 if name.endswith("pca") else 0]
+        side = 1 if name.endswith("pca") else 0
         ks = sorted(m.bic_)
-        ax.plot(ks, [m.bic_[k] for k in ks], "o-", label=f"{name} (K={m.n_components_})")
-    for ax, title in zip(axes, ("(a) complete features", "(b) per-modality PCA, 99 % variance")):
+        grids[side].update(ks)
+        axes[side].plot(ks, [m.bic_[k] for k in ks], "o-", label=f"{name} (K={m.n_components_})")
+    for ax, grid, title in zip(axes, grids, ("(a) complete features", "(b) per-modality PCA, 99 % variance")):
         ax.set_xscale("log")
+        ax.xaxis.set_minor_locator(NullLocator())
+        ax.set_xticks(sorted(grid), [str(k) for k in sorted(grid)])  # the grid's K, not 2x10^0
         ax.set_xlabel("components K")
         ax.set_ylabel("BIC (train)")
         ax.set_title(f"Fig. 5.6 {title}", fontsize=9)
@@ -495,7 +509,7 @@ def _plot_occlusion(path: Any, cases: list[dict], paths_fn: Any) -> None:
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle("Fig. 5.10: occluded quadrant (grey) recovered by latent CEM (eq. 5.14); row label: true -> recognized (completed image)",
+    _suptitle(fig, "Fig. 5.10: occluded quadrant (grey) recovered by latent CEM (eq. 5.14); row label: true -> recognized (completed image)",
                  fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -536,7 +550,7 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
     for ax in axes.ravel()[len(symbols):]:
         ax.axis("off")
     axes.ravel()[0].legend(fontsize=7)
-    fig.suptitle("Fig. 5.12: sample cost (mean +- sd over the samples of every CEM seed) of posterior trajectory "
+    _suptitle(fig, "Fig. 5.12: sample cost (mean +- sd over the samples of every CEM seed) of posterior trajectory "
                  "optimization per initializer", fontsize=9)
     fig.tight_layout()
     fig.savefig(path_curves, dpi=100)
@@ -565,7 +579,7 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle("Fig. 5.11: images drawn by the proposal mean over CEM iterations, and the final pen path "
+    _suptitle(fig, "Fig. 5.11: images drawn by the proposal mean over CEM iterations, and the final pen path "
                  "(the first CEM seed)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path_images, dpi=90)
@@ -719,8 +733,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
             rows += error_rows
             rows.append({"figure": "5.9", "method": name, "case": "", "metric": "fit time (s)", "value": fit_time[name],
                          "sd": "", "n": len(train)})
-            rows.append({"figure": "5.9", "method": name, "case": "batched / single image",
-                         "metric": "latency (ms/sample)", "value": batched, "sd": single, "n": len(test)})
+            rows.append({"figure": "5.9", "method": name, "case": "batched", "metric": "latency (ms/sample)",
+                         "value": batched, "sd": "", "n": len(test)})
+            rows.append({"figure": "5.9", "method": name, "case": "one image per call", "metric": "latency (ms/sample)",
+                         "value": single, "sd": "", "n": len(test)})
         mean_err = np.linalg.norm(train.motions.mean(axis=0) - test.motions, axis=1)
         rows.append({"figure": "5.9", "method": "mean motion", "case": "reference", "metric": "test motion error",
                      "value": float(mean_err.mean()), "sd": float(mean_err.std()), "n": len(test)})
@@ -933,10 +949,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         "GMMs: sklearn GaussianMixture, K-means init, reg_covar 1e-3, K by training BIC over the grid of the agent "
         "(full: " + ", ".join(f"{n} {sorted(m.bic_)}->{m.n_components_}" for n, m in gmms.items()) + "); motion by GMR.",
         "Fig. 5.9 rows: test motion error = Euclidean distance in the 147-D coefficient space (rad), value = mean, "
-        "sd = standard deviation; latency row: value = batched ms/sample, sd column = one image per call (ms).",
+        "sd = standard deviation; latency rows: the whole test split in one call (batched) and one image per call.",
         f"Fig. 5.10: {len(idx)} held-out test letters, one random quadrant blanked each; recognizer = a small CNN "
         f"(LetterRecognizer: 3 conv layers, {rec_epochs} epochs of shift/scale/rotation-augmented unoccluded training images, "
-        f"{recognizer.fit_time_s_:.0f} s) over {len(recognizer.classes_)} classes: same-shape characters merged "
+        f"{recognizer.fit_time_s_:.3g} s) over {len(recognizer.classes_)} classes: same-shape characters merged "
         f"({' '.join('/'.join(g) for g in SAME_SHAPE_CLASSES)}); 'class kept among clean-correct' = of the letters the "
         "recognizer gets right unoccluded, the fraction whose recovered image it still gets right; CEM eq. 5.14 with "
         "eta 1 on the squared error of the observed pixels, 20 iterations x 20 samples, diagonal Gaussian proposal "
