@@ -1,6 +1,7 @@
 """The allegro-decoding benchmark at its quick size: encode 'e', decode into finger motion, write it."""
 
 import csv
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,7 +23,16 @@ def test_iters_to_within_counts_the_last_excursion():
     assert _iters_to_within(curve, 0.05) == 3
 
 
-def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
+def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
+    legends, savefig = {}, Figure.savefig
+
+    def recording_savefig(fig, fname, *args, **kwargs):  # the legend texts of every figure written
+        legends[Path(fname).name] = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+        return savefig(fig, fname, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", recording_savefig)
     result = run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                                  options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80, "word_steps": 150,
                                           "decode_preconditioner": "gauss-newton", "decode_pre_refresh": 20}))
@@ -53,6 +63,20 @@ def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path):
     assert seeds["final_cost"] == pytest.approx(np.median(costs), rel=1e-3)
     with open(tmp_path / "table.csv") as fh:
         assert next(csv.DictReader(fh))["letter"].startswith("e")
+    # a 60-iteration decode has no iteration 300: n/a, not the final cost under that name
+    assert np.isnan(pre["cost_at_300"]) and np.isnan(sub["cost_at_300"])
+    with open(tmp_path / "table.md") as fh:
+        lines = fh.read().splitlines()
+    header = [c.strip() for c in lines[0].strip("|").split("|")]
+    sub_line = next(ln for ln in lines if ln.startswith("| " + sub["task"] + " |"))
+    assert [c.strip() for c in sub_line.strip("|").split("|")][header.index("cost_at_300")] == "n/a"
+    # the convergence note names the iterations actually run
+    convergence = next(n for n in result.notes if "least-squares reference optimum" in n)
+    assert "60 iterations" in convergence and "1000" not in convergence
+    # Fig. 3.12: one legend entry for the thin per-sample curves, singular for one other seed
+    assert legends["fig3_12_decoding_cost.png"] == [
+        "sample costs (plain Alg. 2, one curve each)", "proposal mean, 1 other decoder seed", "proposal mean (plain Alg. 2)",
+        "proposal mean (Gauss-Newton-preconditioned)", "proposal mean (Gauss-Newton subspace)"]
     for name in ("fig3_12_decoding_cost.png", "fig3_13_joint_motion.png", "allegro_e_trace.png", "fig3_14_word.png"):
         assert (tmp_path / name).stat().st_size > 1000
 

@@ -1,13 +1,25 @@
 """Quick runs of the kuka-impedance and env-speed benchmarks (the CI sizes)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 from iocgym.benchmarks.common import BenchmarkConfig
 
 
-def test_kuka_impedance_quick(tmp_path):
+def test_kuka_impedance_quick(tmp_path, monkeypatch):
+    from matplotlib.figure import Figure
+
     from iocgym.benchmarks import get_benchmark
+
+    labels, savefig = {}, Figure.savefig
+
+    def recording_savefig(fig, fname, *args, **kwargs):  # the axis labels of the visible axes of every figure written
+        labels[Path(fname).name] = [(ax.get_xlabel(), ax.get_ylabel()) for ax in fig.axes if ax.axison]
+        return savefig(fig, fname, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", recording_savefig)
 
     mod = get_benchmark("kuka-impedance")
     res = mod.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False,
@@ -20,6 +32,8 @@ def test_kuka_impedance_quick(tmp_path):
     assert rows[("constant-high", "none")]["rmse (mm)"] < rows[("constant-low", "none")]["rmse (mm)"]
     assert (tmp_path / "table.md").exists() and (tmp_path / "table.csv").exists()
     assert all(np.isfinite(r["contact"]) for r in res.rows)
+    # Fig. 3.15 (no rendered frames here): the three board-plane panels, both axes labelled
+    assert labels["fig3_15_strip.png"] == [("u (mm)", "v (mm)")] * 3
 
 
 def test_env_speed_quick(tmp_path):
@@ -60,3 +74,13 @@ def test_kuka_impedance_sb3_rows_are_the_saved_agents_tracking_error(tmp_path):
         done = term or trunc
     env.close()
     assert rl["none"]["rmse (mm)"] == pytest.approx(np.sqrt(np.mean(np.square(err))) * 1e3, rel=1e-9)
+
+
+def test_env_speed_names_no_frame_skip_for_an_env_without_one(tmp_path):
+    from iocgym.benchmarks import get_benchmark
+
+    mod = get_benchmark("env-speed")
+    res = mod.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False,
+                                  options={"steps": 3, "repeats": 1, "envs": "iocgym/ImageToMotionWriting-v0"}))
+    (row,) = res.rows
+    assert row["frame_skip"] == "none (Pusher at 5)" and row["steps/s"] > 0

@@ -350,10 +350,13 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
         "value; iters_to_95pct_drop: first iteration after which it stays below initial - 95% of (initial - final). "
         "The learned cost's minimum is near 0 (the reference itself), so the relative 5% band keeps shrinking as "
         "the decoder improves; the second column is the scale-free convergence measure. A least-squares reference "
-        "optimum of the same decoding objective (Gauss-Newton with finite-difference Jacobians) is ~0.005, so the CEM "
-        "is still descending at 1000 iterations: the tail is limited by the isotropic eigenvalue floor that drives "
-        "the rank-deficient (15 samples, 108 dimensions) search on a cost whose curvature spans ~1e-5..1e6 "
-        "(docs/allegro-decoding/convergence.md)",
+        "optimum of the same decoding objective (Gauss-Newton with finite-difference Jacobians) is ~0.005"
+        + (f", so the CEM (final proposal-mean cost {plain_final:.3g}) is still descending at {optimizer.n_iter_} "
+           "iterations: the tail is limited by the isotropic eigenvalue floor that drives the rank-deficient (15 "
+           "samples, 108 dimensions) search on a cost whose curvature spans ~1e-5..1e6 "
+           "(docs/allegro-decoding/convergence.md)"
+           if plain_final > 0.005 else
+           f"; the CEM reaches it (final proposal-mean cost {plain_final:.3g}) within {optimizer.n_iter_} iterations"),
         f"decoder: eta {p['decode_eta']:g}, eig_floor {p['decode_eig_floor']:g} x init_var {p['decode_init_var']:g}, "
         f"floor decay {p['decode_eig_floor_decay']:g}/iteration, {p['decode_covariance']} covariance",
         f"KukaAllegroWriting-v0 rows (Fig. 3.14): the word written by the arm carrying the hand, {p['word_steps']} steps of "
@@ -391,7 +394,8 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if len(decoders) > 1:
         notes.insert(-1, (
             f"search_dims: dimensions the CEM searches (all {optimizer.preconditioner_rank_} nullspace coordinates "
-            f"for the plain decoder); precond_rollouts: rollouts spent on the metric "
+            "for the plain decoder); cost_at_300: cost at the proposal mean after 300 iterations (n/a when the "
+            "decode runs fewer); precond_rollouts: rollouts spent on the metric "
             f"({optimizer.preconditioner_rank_ + 1} per Jacobian + the start's cost); "
             "iters_to_5pct_incl_precond adds those spent before that iteration, in units of one CEM iteration "
             f"({p['n_samples']} samples + the mean); iters_to_plain_final_incl_precond: first iteration (same "
@@ -451,7 +455,8 @@ def _precond_counts(opt: Any, curve: np.ndarray, plain_final: float, p: dict[str
     below = np.flatnonzero(curve > plain_final)
     it_plain = int(below[-1] + 1) if below.size else 0
     it5 = _iters_to_within(curve)
-    return {"cost_at_300": float(curve[min(300, len(curve) - 1)]), "precond_rollouts": int(opt.n_preconditioner_evals_),
+    cost_at_300 = float(curve[300]) if len(curve) > 300 else float("nan")  # n/a in shorter (quick) decodes
+    return {"cost_at_300": cost_at_300, "precond_rollouts": int(opt.n_preconditioner_evals_),
             "iters_to_5pct_incl_precond": round(float(incl(it5)), 1),
             "iters_to_plain_final_incl_precond": round(float(incl(it_plain)), 1)}
 
@@ -522,11 +527,13 @@ def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, cur
     it = np.arange(1, len(samples) + 1)
     finite = np.where(np.isfinite(samples), samples, np.nan)
     for j in range(finite.shape[1]):
-        ax.plot(it, np.log(finite[:, j]), lw=0.5, alpha=0.6)
+        ax.plot(it, np.log(finite[:, j]), lw=0.5, alpha=0.6,
+                label="sample costs (plain Alg. 2, one curve each)" if j == 0 else None)
     for k, o in enumerate(others):
         m = np.asarray(o.history_["cost_at_mean"], dtype=np.float64)
         ax.plot(np.arange(len(m)), np.log(m), color="0.45", lw=1, ls="--",
-                label=f"proposal mean, {len(others)} other decoder seeds" if k == 0 else None)
+                label=(f"proposal mean, {len(others)} other decoder seed{'s' if len(others) > 1 else ''}"
+                       if k == 0 else None))
     ax.plot(np.arange(len(mean)), np.log(mean), "k", lw=2, label="proposal mean (plain Alg. 2)")
     for task, opt in list(curves)[1:]:
         name, color = _variant_style(task)

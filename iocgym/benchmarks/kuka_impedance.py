@@ -390,6 +390,7 @@ def _figures(config, env, base, learned_g, traces, letters, agents, scale, k_hig
     for ax in fig.axes[n_top:]:
         ax.set_aspect("equal")
         ax.set_xlabel("u (mm)", fontsize=7)
+        ax.set_ylabel("v (mm)", fontsize=7)
         ax.tick_params(labelsize=6)
     fig.tight_layout()
     path = out / "fig3_15_strip.png"

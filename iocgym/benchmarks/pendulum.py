@@ -386,6 +386,8 @@ def _plots(config, expert, grid, v_star, maps, preds, truth, s) -> list:
             ax.set_xlim(0, 2 * np.pi)
             ax.set_ylim(-vmax, vmax)
             ax.set_title(title, fontsize=9)
+            ax.set_xlabel("angle x (rad)", fontsize=8)
+            ax.set_ylabel("velocity (rad/s)", fontsize=8)
             ax.tick_params(labelsize=7)
         for ax in list(axes.flat)[k:]:
             ax.axis("off")
