@@ -2,9 +2,11 @@
 
 For each LASA letter (G, N, P, W, S by default), the 7 demonstrations are aligned relative to
 their end point and resampled to one horizon ``T``. Each agent (a ``TrajectoryLearner``;
-default ``structured-cost-ioc`` (Alg. 1, eq. 3.12/3.17: 9 RBFs, 15 parameter samples,
-straight-line initialization with variance 0.05, both end points fixed) and
-``gaussian-trajectory`` (the unstructured uniform-prior alternative of 3.3)) is
+by default ``structured-cost-ioc`` (Alg. 1, eq. 3.12/3.17: 9 RBFs, 15 parameter samples,
+straight-line initialization with variance 0.05, both end points fixed),
+``structured-cost-ioc-profile`` (the same with the ``Lambda_t`` eigenvalues by their exact
+conditional MLE), ``gaussian-trajectory`` (the unstructured uniform-prior alternative of 3.3) and
+``gaussian-trajectory-rbf`` (that one smoothed by 9 RBFs)) is
 
 - fitted on all 7 demonstrations: reference RMSE to the demonstration mean, iterations to
   converge, wall time, the angle between the major axis of ``Lambda_t^{-1}`` and the tangent
