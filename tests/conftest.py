@@ -57,3 +57,23 @@ def frames_from_two_threads():
         return frames
 
     return run
+
+
+@pytest.fixture()
+def saved_figures(monkeypatch) -> dict:
+    """What every matplotlib figure saved during the test showed, by file name: ``"axis_labels"``
+    (``(xlabel, ylabel)`` of each visible axes) and ``"legends"`` (the legend texts, in order)."""
+    from matplotlib.figure import Figure
+
+    seen: dict = {}
+    savefig = Figure.savefig
+
+    def recording_savefig(fig, fname, *args, **kwargs):
+        seen[Path(fname).name] = {
+            "axis_labels": [(ax.get_xlabel(), ax.get_ylabel()) for ax in fig.axes if ax.axison],
+            "legends": [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()],
+        }
+        return savefig(fig, fname, *args, **kwargs)
+
+    monkeypatch.setattr(Figure, "savefig", recording_savefig)
+    return seen

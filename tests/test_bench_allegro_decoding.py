@@ -1,7 +1,6 @@
 """The allegro-decoding benchmark at its quick size: encode 'e', decode into finger motion, write it."""
 
 import csv
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -23,16 +22,7 @@ def test_iters_to_within_counts_the_last_excursion():
     assert _iters_to_within(curve, 0.05) == 3
 
 
-def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path, monkeypatch):
-    from matplotlib.figure import Figure
-
-    legends, savefig = {}, Figure.savefig
-
-    def recording_savefig(fig, fname, *args, **kwargs):  # the legend texts of every figure written
-        legends[Path(fname).name] = [t.get_text() for ax in fig.axes if ax.get_legend() for t in ax.get_legend().get_texts()]
-        return savefig(fig, fname, *args, **kwargs)
-
-    monkeypatch.setattr(Figure, "savefig", recording_savefig)
+def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path, saved_figures):
     result = run(BenchmarkConfig(out=tmp_path, quick=True, seed=0, progress=False,
                                  options={"decode_iters": 60, "encode_iters": 20, "exec_steps": 80, "word_steps": 150,
                                           "decode_preconditioner": "gauss-newton", "decode_pre_refresh": 20}))
@@ -74,7 +64,7 @@ def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path, monkeypatch):
     convergence = next(n for n in result.notes if "least-squares reference optimum" in n)
     assert "60 iterations" in convergence and "1000" not in convergence
     # Fig. 3.12: one legend entry for the thin per-sample curves, singular for one other seed
-    assert legends["fig3_12_decoding_cost.png"] == [
+    assert saved_figures["fig3_12_decoding_cost.png"]["legends"] == [
         "sample costs (plain Alg. 2, one curve each)", "proposal mean, 1 other decoder seed", "proposal mean (plain Alg. 2)",
         "proposal mean (Gauss-Newton-preconditioned)", "proposal mean (Gauss-Newton subspace)"]
     for name in ("fig3_12_decoding_cost.png", "fig3_13_joint_motion.png", "allegro_e_trace.png", "fig3_14_word.png"):

@@ -1,25 +1,13 @@
 """Quick runs of the kuka-impedance and env-speed benchmarks (the CI sizes)."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from iocgym.benchmarks.common import BenchmarkConfig
 
 
-def test_kuka_impedance_quick(tmp_path, monkeypatch):
-    from matplotlib.figure import Figure
-
+def test_kuka_impedance_quick(tmp_path, saved_figures):
     from iocgym.benchmarks import get_benchmark
-
-    labels, savefig = {}, Figure.savefig
-
-    def recording_savefig(fig, fname, *args, **kwargs):  # the axis labels of the visible axes of every figure written
-        labels[Path(fname).name] = [(ax.get_xlabel(), ax.get_ylabel()) for ax in fig.axes if ax.axison]
-        return savefig(fig, fname, *args, **kwargs)
-
-    monkeypatch.setattr(Figure, "savefig", recording_savefig)
 
     mod = get_benchmark("kuka-impedance")
     res = mod.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False,
@@ -33,7 +21,7 @@ def test_kuka_impedance_quick(tmp_path, monkeypatch):
     assert (tmp_path / "table.md").exists() and (tmp_path / "table.csv").exists()
     assert all(np.isfinite(r["contact"]) for r in res.rows)
     # Fig. 3.15 (no rendered frames here): the three board-plane panels, both axes labelled
-    assert labels["fig3_15_strip.png"] == [("u (mm)", "v (mm)")] * 3
+    assert saved_figures["fig3_15_strip.png"]["axis_labels"] == [("u (mm)", "v (mm)")] * 3
 
 
 def test_env_speed_quick(tmp_path):

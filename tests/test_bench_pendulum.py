@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -62,16 +61,7 @@ def test_trajectory_error_wraps_angles():
     assert trajectory_error(a, b) == pytest.approx(0.2)
 
 
-def test_benchmark_tiny_run(tmp_path, monkeypatch):
-    from matplotlib.figure import Figure
-
-    labels, savefig = {}, Figure.savefig
-
-    def recording_savefig(fig, fname, *args, **kwargs):  # the axis labels of the visible axes of every figure written
-        labels[Path(fname).name] = [(ax.get_xlabel(), ax.get_ylabel()) for ax in fig.axes if ax.axison]
-        return savefig(fig, fname, *args, **kwargs)
-
-    monkeypatch.setattr(Figure, "savefig", recording_savefig)
+def test_benchmark_tiny_run(tmp_path, saved_figures):
     registry.register("oracle-cost", OracleCost, protocols=("CostLearner",), overwrite=True, source="tests")
     registry.register("oracle-ctg", OracleCostToGo, protocols=("CostToGoLearner",), overwrite=True, source="tests")
     try:
@@ -101,7 +91,7 @@ def test_benchmark_tiny_run(tmp_path, monkeypatch):
     assert rows[("demonstrations", "")]["true_cost"] > 0
     for name in ("table.md", "table.csv", "fig4_8_ensemble_sizes.png", "fig4_9_agents.png", "fig4_12_trajectories.png"):
         assert (tmp_path / name).is_file()
-    panels = labels["fig4_12_trajectories.png"]
+    panels = saved_figures["fig4_12_trajectories.png"]["axis_labels"]
     assert len(panels) == 1 + 4  # the demonstrations + one panel per agent with a trajectory
     assert set(panels) == {("angle x (rad)", "velocity (rad/s)")}
     with open(tmp_path / "table.csv") as fh:
