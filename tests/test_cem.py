@@ -126,3 +126,25 @@ def test_minimize_bad_input():
 def test_minus_infinity_costs_are_refused_not_dropped():
     with pytest.raises(ValueError, match="-inf"):
         importance_weights(np.array([1.0, -np.inf, 2.0]))
+
+
+def test_weights_of_costs_spanning_the_float_range_are_finite():
+    for scaling in ("range", "none"):
+        w = importance_weights(np.array([-1e308, 0.0, 1e308]), cost_scaling=scaling)
+        assert np.all(np.isfinite(w)) and w.sum() == pytest.approx(1.0) and w.argmax() == 0
+    w = importance_weights(np.array([-1e308, 1e308]), eta=0.0, cost_scaling="none")
+    np.testing.assert_allclose(w, [0.5, 0.5])
+
+
+@pytest.mark.parametrize("setting, match", [
+    ({"eig_ceiling": float("nan")}, "eig_ceiling must be finite"),
+    ({"tol": float("nan")}, "tol must be a non-negative finite"),
+    ({"patience": 0}, "patience must be an integer >= 1"),
+    ({"n_samples": float("nan")}, "n_samples must be an integer >= 2"),
+    ({"eig_floor": 1e-3, "eig_floor_decay": 0.9, "eig_floor_min": 1e-2}, "eig_floor_min must be in"),
+])
+def test_impossible_cem_settings_are_named(setting, match):
+    from iocgym.core.cem import CrossEntropyMethod
+
+    with pytest.raises(ValueError, match=match):
+        CrossEntropyMethod(**setting).minimize(lambda x: np.sum(x**2, axis=1), x0=np.zeros(2), cov0=1.0)

@@ -165,3 +165,18 @@ def test_uji_v1_strokes_reach_25db(monkeypatch):
                 continue
             snr.append(ln.extract(ts[0], ps[0]).snr_db)
     assert np.mean(np.array(snr) >= 25.0) >= 0.8
+
+
+@pytest.mark.parametrize("D", [0.0, -1.0])
+def test_a_component_without_positive_path_length_is_refused(D):
+    from iocgym.core.lognormal import check_params
+
+    with pytest.raises(ValueError, match="D .* must be > 0"):
+        check_params([D, 0.0, -1.5, 0.3, 0.0, 1.0])
+
+
+def test_lognormal_pdf_refuses_a_non_positive_sigma():
+    from iocgym.core.lognormal import lognormal_pdf
+
+    with pytest.raises(ValueError, match="sigma must be finite and > 0"):
+        lognormal_pdf(np.linspace(0, 1, 5), 0.0, -1.5, -0.3)

@@ -174,3 +174,26 @@ def test_lqr_accepts_whole_number_horizons():
         np.testing.assert_array_equal(lqr(A, B, np.eye(2), np.eye(1), horizon).K, ref.K)
     with pytest.raises(ValueError, match=">= 1"):
         lqr(A, B, np.eye(2), np.eye(1), 0)
+
+
+def test_lqr_refuses_a_non_symmetric_or_indefinite_state_weight():
+    """The asymmetric part of Q changed the linear term but not the Riccati matrix: a wrong controller."""
+    from iocgym.core.lqr import lqr
+
+    A, B, R = np.eye(2), np.eye(2)[:, :1], np.eye(1)
+    with pytest.raises(ValueError, match="Q must be symmetric"):
+        lqr(A, B, np.array([[1.0, 2.0], [0.0, 1.0]]), R, 5, reference=np.ones(2))
+    with pytest.raises(ValueError, match="Q must be positive semi-definite"):
+        lqr(A, B, -np.eye(2), R, 5)
+    with pytest.raises(ValueError, match="QT must be symmetric"):
+        lqr(A, B, np.eye(2), R, 5, QT=np.array([[1.0, 1.0], [0.0, 1.0]]))
+    # round-off asymmetry (an inverse, say) is accepted and symmetrized
+    Q = np.linalg.inv(np.array([[2.0, 0.3], [0.3, 1.0]]))
+    assert np.isfinite(lqr(A, B, Q, R, 5).K).all()
+
+
+def test_impedance_gains_refuse_an_indefinite_velocity_weight():
+    from iocgym.core.lqr import impedance_gains
+
+    with pytest.raises(ValueError, match="velocity_precisions must be positive semi-definite"):
+        impedance_gains(np.tile(np.eye(2), (3, 1, 1)), 0.01, velocity_precisions=-100.0)

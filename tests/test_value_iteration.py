@@ -168,3 +168,11 @@ def test_pendulum_demonstrations_validate_before_solving(monkeypatch, kwargs, me
     args = {"n_demos": 6, "n_steps": 5, "n_train": 4, **kwargs}
     with pytest.raises(ValueError, match=message):
         pd.pendulum_demonstrations(**args)
+
+
+def test_discounted_riccati_stops_relative_to_the_scale_of_p_and_reports_divergence():
+    A, B, R = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]]), np.eye(1)
+    Q = 1e6 * np.eye(2)
+    np.testing.assert_allclose(discounted_lqr_value(A, B, Q, R, max_iter=200), solve_discrete_are(A, B, Q, R), rtol=1e-9)
+    with pytest.raises(ValueError, match="diverged|did not converge"):
+        discounted_lqr_value(2.0 * np.eye(2), np.zeros((2, 1)), np.eye(2), R)

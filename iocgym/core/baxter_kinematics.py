@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from iocgym.core.checks import integer
+
 __all__ = [
     "ARM_JOINTS", "JOINT_RANGE", "TORQUE_LIMIT", "VELOCITY_LIMIT", "MOUNT_POS", "MOUNT_YAW", "S0_OFFSET",
     "DH_A", "DH_ALPHA", "DH_D", "DH_OFFSET", "dh_forward_kinematics", "tool_pose_jacobian", "dls_ik",
@@ -162,16 +164,24 @@ def dls_ik(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Damped-least-squares IK: tool point at ``targets (..., 3)`` with tool z along ``axis (3,)``.
 
-    The task is 5-D (position + pen direction; rotation about the pen is free), so the 7-DOF
-    arm keeps a 2-D redundancy. Each iteration solves
-    ``dq = J^T (J J^T + damping I)^-1 e`` for the stacked error ``e = [p* - p, z x axis]``
-    (the orientation error is the rotation that turns ``z`` onto ``axis``), plus
-    ``posture_gain (I - J^+ J)(q0 - q)`` to pull the redundancy towards ``q0``. All targets are
+    The task is 5-D (position + pen direction; the rotation about the pen is not asked for).
+    Each iteration solves ``dq = J^T (J J^T + damping I)^-1 e`` with the full 6-row geometric
+    Jacobian ``J`` and the stacked error ``e = [p* - p, z x axis]`` (the rotation that turns
+    ``z`` onto ``axis``; its component along ``z`` is 0, so this step also holds the rotation
+    about the pen still and leaves the 7-DOF arm one redundant direction). ``posture_gain > 0``
+    adds ``posture_gain (I - J_5^+ J_5)(q0 - q)``, with ``J_5`` the 5-D task's Jacobian (the
+    angular rows projected off ``z``) and its exact pseudo-inverse: the pull towards ``q0``
+    moves only in the task's 2-D null space (rotation about the pen included), so it does not
+    disturb the tool point (a damped projector of the 6-row ``J`` did, by ~3e-5 m). All targets are
     solved in parallel from the seed ``q0 (7,)`` (or ``(..., 7)``). Joint limits are enforced by
     clipping.
 
     Returns ``(q (..., 7), error (...))`` with the final position error norm (m).
     """
+    iters = integer("iters", iters, 0)
+    for name, value in (("damping", damping), ("tol", tol), ("posture_gain", posture_gain), ("tool_offset", tool_offset)):
+        if not np.isfinite(value) or (name != "tool_offset" and value < 0):
+            raise ValueError(f"{name} must be a finite number{' >= 0' if name != 'tool_offset' else ''}, got {value!r}")
     targets = np.asarray(targets, dtype=float)
     if targets.shape[-1] != 3 or not np.all(np.isfinite(targets)):
         raise ValueError(f"targets must be finite with 3 coordinates in the last axis, got {targets.shape}")
@@ -195,8 +205,9 @@ def dls_ik(
         y = np.linalg.solve(JJt, e[..., None])
         dq = (np.swapaxes(J, -1, -2) @ y)[..., 0]
         if posture_gain > 0:
-            Jp = np.swapaxes(J, -1, -2) @ np.linalg.inv(JJt)
-            null = np.eye(7) - Jp @ J
+            Jw = J[..., 3:, :]
+            J5 = np.concatenate([J[..., :3, :], Jw - z[..., :, None] * (z[..., None, :] @ Jw)], axis=-2)
+            null = np.eye(7) - np.linalg.pinv(J5, rcond=1e-8) @ J5
             dq = dq + posture_gain * (null @ (seed - q)[..., None])[..., 0]
         q = np.clip(q + dq, lo, hi)
     p, _, _ = tool_pose_jacobian(q, side, tool_offset)

@@ -30,6 +30,8 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from scipy.special import gammaln, logsumexp
 
+from iocgym.core.checks import integer
+
 __all__ = [
     "CEMResult",
     "CrossEntropyMethod",
@@ -100,11 +102,14 @@ def importance_weights(
     c = np.where(finite, costs, 0.0)
     lo = c[finite].min()
     if cost_scaling == "range":
-        span = c[finite].max() - lo
-        c = (c - lo) / span if span > 0 else np.zeros_like(c)
+        # in halves (exact): costs spanning more than the float range (-1e308..1e308) do not overflow
+        span = c[finite].max() / 2 - lo / 2
+        c = (c / 2 - lo / 2) / span if span > 0 else np.zeros_like(c)
     else:
-        c = c - lo
-    logits = np.where(finite, -eta * c, -np.inf)
+        with np.errstate(over="ignore"):  # a span past the float range: that sample's weight is 0
+            c = c - lo
+    with np.errstate(over="ignore"):
+        logits = np.where(finite, -eta * c if eta > 0 else 0.0, -np.inf)
     return np.exp(logits - logsumexp(logits))
 
 
@@ -471,24 +476,26 @@ class CrossEntropyMethod:
         self.random_state = random_state
 
     def _validate(self) -> None:
-        if int(self.n_samples) != self.n_samples or self.n_samples < 2:
-            raise ValueError(f"n_samples must be an integer >= 2, got {self.n_samples!r}")
-        if int(self.n_iter) != self.n_iter or self.n_iter < 1:
-            raise ValueError(f"n_iter must be a positive integer, got {self.n_iter!r}")
+        integer("n_samples", self.n_samples, 2)
+        integer("n_iter", self.n_iter, 1)
+        integer("patience", self.patience, 1)
         if self.importance not in IMPORTANCE:
             raise ValueError(f"unknown importance {self.importance!r}; allowed: {IMPORTANCE}")
         if self.cost_scaling not in COST_SCALING:
             raise ValueError(f"unknown cost_scaling {self.cost_scaling!r}; allowed: {COST_SCALING}")
         if not (self.eig_floor > 0 and np.isfinite(self.eig_floor)):
             raise ValueError(f"eig_floor must be positive and finite, got {self.eig_floor!r}")
-        if self.eig_floor_decay is not None and not 0 < self.eig_floor_decay <= 1:
-            raise ValueError(f"eig_floor_decay must be in (0, 1], got {self.eig_floor_decay!r}")
-        if self.eig_ceiling is not None and self.eig_ceiling < self.eig_floor:
-            raise ValueError("eig_ceiling must be >= eig_floor")
+        if self.eig_floor_decay is not None:
+            if not 0 < self.eig_floor_decay <= 1:
+                raise ValueError(f"eig_floor_decay must be in (0, 1], got {self.eig_floor_decay!r}")
+            if not (0 < self.eig_floor_min <= self.eig_floor):
+                raise ValueError(f"eig_floor_min must be in (0, eig_floor = {self.eig_floor!r}], got {self.eig_floor_min!r}")
+        if self.eig_ceiling is not None and not (np.isfinite(self.eig_ceiling) and self.eig_ceiling >= self.eig_floor):
+            raise ValueError(f"eig_ceiling must be finite and >= eig_floor, got {self.eig_ceiling!r}")
         if not 0 <= self.smoothing < 1:
             raise ValueError(f"smoothing must be in [0, 1), got {self.smoothing!r}")
-        if self.tol is not None and self.tol < 0:
-            raise ValueError(f"tol must be non-negative, got {self.tol!r}")
+        if self.tol is not None and not (self.tol >= 0 and np.isfinite(self.tol)):
+            raise ValueError(f"tol must be a non-negative finite number or None, got {self.tol!r}")
 
     def floor_at(self, iteration: int) -> float:
         """The eigenvalue floor used for the refit after ``iteration`` (0-based)."""

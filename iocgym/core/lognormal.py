@@ -62,6 +62,8 @@ def check_params(params: np.ndarray) -> np.ndarray:
         raise ValueError("lognormal parameters contain NaN or inf")
     if np.any(p[:, 3] <= 0):
         raise ValueError(f"sigma must be > 0, got {p[:, 3]}")
+    if np.any(p[:, 0] <= 0):
+        raise ValueError(f"D (each component's path length) must be > 0, got {p[:, 0]}")
     return p
 
 
@@ -90,6 +92,8 @@ def _basics(t: np.ndarray, p: np.ndarray):
 def lognormal_pdf(t: np.ndarray, t0: float | np.ndarray, mu: float | np.ndarray, sigma: float | np.ndarray) -> np.ndarray:
     """The unit-area lognormal impulse ``Lambda(t; t0, mu, sigma)`` (eq. 4.13 with ``D = 1``)."""
     t = np.asarray(t, dtype=np.float64)
+    if not (np.all(np.isfinite(sigma)) and np.all(np.asarray(sigma) > 0)):
+        raise ValueError(f"sigma must be finite and > 0, got {sigma!r}")
     tau = t - t0
     on = tau > 0
     tau_s = np.where(on, tau, 1.0)

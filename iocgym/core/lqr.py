@@ -46,6 +46,18 @@ def _broadcast_time(M: np.ndarray, T: int, shape: tuple[int, ...], name: str) ->
     raise ValueError(f"{name} must have shape {shape} or {(T, *shape)}, got {M.shape}")
 
 
+def _symmetric_psd(name: str, M: np.ndarray) -> np.ndarray:
+    """``M`` (``(..., n, n)``) symmetrized, after checking it is symmetric and positive
+    semi-definite up to round-off (relative to its largest entry); else a ValueError."""
+    scale = max(1.0, float(np.abs(M).max(initial=0.0)))
+    if np.abs(M - np.swapaxes(M, -1, -2)).max(initial=0.0) > 1e-8 * scale:
+        raise ValueError(f"{name} must be symmetric (its asymmetric part would change the cost's gradient)")
+    M = 0.5 * (M + np.swapaxes(M, -1, -2))
+    if np.any(np.linalg.eigvalsh(M) < -1e-10 * scale):
+        raise ValueError(f"{name} must be positive semi-definite")
+    return M
+
+
 def _check_finite(**arrays: np.ndarray) -> None:
     for name, a in arrays.items():
         if not np.all(np.isfinite(a)):
@@ -149,6 +161,7 @@ def lqr(
     if cs.shape != (T, n):
         raise ValueError(f"c must have shape {(T, n)} or {(n,)}, got {cs.shape}")
     _check_finite(A=A, B=B, Q=Qs, R=Rs, QT=QT, reference=ref, c=cs)
+    Qs, QT = _symmetric_psd("Q", Qs), _symmetric_psd("QT", QT)
     if np.any(np.linalg.eigvalsh(0.5 * (Rs + np.swapaxes(Rs, -1, -2))) <= 0):
         raise ValueError("R must be positive definite")
     P = np.empty((T + 1, n, n))
@@ -391,6 +404,7 @@ def impedance_gains(
         raise ValueError("R must be positive definite")
     if np.any(np.linalg.eigvalsh(L) < -1e-10 * max(1.0, np.abs(L).max())):
         raise ValueError("precisions must be positive semi-definite")
+    Ld = _symmetric_psd("velocity_precisions", Ld)
     S = Rs + 0.25 * dt**4 * L + dt**2 * Ld
     K = 0.5 * dt**2 * np.linalg.solve(S, L)
     D = 0.5 * dt * np.linalg.solve(S, dt**2 * L + 2.0 * Ld)

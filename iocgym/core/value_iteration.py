@@ -279,14 +279,22 @@ def discounted_lqr_value(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndar
     Discounted Riccati iteration (2.3.2, footnote 6, with ``gamma``)::
 
         P <- Q + g A^T P A - g^2 A^T P B (R + g B^T P B)^-1 B^T P A.
+
+    Stops when no entry of ``P`` changes by more than ``tol`` relative to ``max(1, max |P|)``.
+    Raises a ValueError when the iteration diverges (``sqrt(g) A`` not stabilizable by ``B``)
+    or has not converged after ``max_iter`` sweeps.
     """
     A, B, Q, R = (np.atleast_2d(np.asarray(M, dtype=np.float64)) for M in (A, B, Q, R))
     P = Q.copy()
     g = float(discount)
     for _ in range(max_iter):
-        K = np.linalg.solve(R + g * B.T @ P @ B, g * B.T @ P @ A)
-        P_new = Q + g * A.T @ P @ A - g * A.T @ P @ B @ K
-        if np.max(np.abs(P_new - P)) < tol:
+        with np.errstate(over="ignore", invalid="ignore"):  # a diverging P is reported below
+            K = np.linalg.solve(R + g * B.T @ P @ B, g * B.T @ P @ A)
+            P_new = Q + g * A.T @ P @ A - g * A.T @ P @ B @ K
+        if not np.all(np.isfinite(P_new)):
+            raise ValueError("the discounted Riccati iteration diverged: sqrt(discount) A is not stabilizable by B")
+        if np.max(np.abs(P_new - P)) < tol * max(1.0, float(np.abs(P_new).max())):
             return P_new
         P = P_new
-    return P
+    raise ValueError(f"the discounted Riccati iteration did not converge in {max_iter} sweeps (tol {tol:g}); "
+                     "raise max_iter, or check that sqrt(discount) A is stabilizable by B")
