@@ -337,12 +337,15 @@ def cmd_study_analyze(args: argparse.Namespace) -> int:
     text = report.markdown()
     print(text, end="")
     if out is not None:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "study.md").write_text(text)
         import json as _json
 
-        (out / "study.json").write_text(_json.dumps(report.to_dict(), indent=1))
-        figure_png(report, path=out / "fig4_17.png")
+        from iocgym.datasets._home import write_bytes_atomic
+
+        out.mkdir(parents=True, exist_ok=True)
+        png = figure_png(report)  # drawn first: a failure leaves none of the three files new
+        write_bytes_atomic(out / "study.md", text.encode("utf-8"))
+        write_bytes_atomic(out / "study.json", _json.dumps(report.to_dict(), indent=1).encode("utf-8"))
+        write_bytes_atomic(out / "fig4_17.png", png)
         print(f"wrote {out / 'study.md'}, {out / 'study.json'}, {out / 'fig4_17.png'}")
     return 0
 

@@ -215,3 +215,22 @@ def test_a_file_that_is_no_studio_database_is_refused_and_left_alone(tmp_path, c
     assert "is not an SQLite database" in capsys.readouterr().err
     assert {p: p.read_bytes() for p in (corrupt, other)} == before  # no WAL switch, no studio tables
     assert sorted(q.name for q in tmp_path.iterdir()) == ["corrupt.sqlite", "other.sqlite"]
+
+
+def test_analyze_leaves_the_database_file_as_it_was(tmp_path, capsys, uji_v1_dir):
+    import hashlib
+    import sqlite3
+
+    db = StudioDB(tmp_path / "chance.sqlite")
+    _fill(db, 6, "chance", seed=2)
+    db.close()
+    path = tmp_path / "chance.sqlite"
+    con = sqlite3.connect(path)
+    con.execute("PRAGMA journal_mode = DELETE")  # a copy a researcher made, say; the studio writes WAL
+    con.close()
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    assert main(["study", "analyze", str(path), "--out", str(tmp_path / "out")]) == 0
+    capsys.readouterr()
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["chance.sqlite", "out"]  # no -wal / -shm / -journal
+    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["fig4_17.png", "study.json", "study.md"]

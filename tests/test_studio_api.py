@@ -136,6 +136,18 @@ def test_unknown_tokens_and_bad_bodies(client):
     assert r.status_code == 400 and "JSON" in r.get_json()["error"]["message"]
     r = client.post("/api/draw", data=b"x" * (2 << 20), content_type="application/json")
     assert r.status_code == 413
+    # nested too deeply for Python's parser (was a 500 with a RecursionError traceback)
+    r = client.post("/api/draw", data=b"[" * 100_000 + b"]" * 100_000, content_type="application/json")
+    assert r.status_code == 400 and "nested too deeply" in r.get_json()["error"]["message"]
+    # valid JSON beyond Python's limit on integer digits: the parser's reason, not "must be JSON"
+    r = client.post(f"/api/study/{tok}/demographics", data='{"age": %s}' % ("9" * 5000), content_type="application/json")
+    assert r.status_code == 400 and "not valid JSON" in r.get_json()["error"]["message"]
+    for falsy in ("0", "false", "[]"):  # were taken for "no backend given"
+        r = client.post("/api/draw", data='{"strokes": [[[0, 0], [50, 50]]], "backend": %s}' % falsy,
+                        content_type="application/json")
+        assert r.status_code == 400 and "backend must be a string" in r.get_json()["error"]["message"], falsy
+    r = client.post("/api/draw", json={"strokes": [[[0, 0], [50, 50]]], "backend": "kinematic", "erased": 0})
+    assert r.status_code == 400 and "erased must be a list" in r.get_json()["error"]["message"]
 
 
 def test_invitations_export_results(app, client):
@@ -182,6 +194,10 @@ def test_new_study_and_invitations_reject_wrong_types(app, client):
         ("human_writers", '{"human_writers": [["w01"]]}'),
         ("sample_rate_hz", '{"sample_rate_hz": %s}' % huge),
         ("warp", '{"warp": %s}' % huge),
+        ("warp", '{"warp": 1.5}'),
+        # a pause that overflowed the stimulus times to Infinity, which the study page could not parse
+        ("pen_up_s", '{"characters": ["k", "t"], "models": ["perturbation"], "pen_up_s": 1e308}'),
+        ("pen_up_s", '{"pen_up_s": 1e9}'),
         ("sample_rate_hz", '{"sample_rate_hz": true}'),
         ("n_options", '{"n_options": true}'),
         ("characters", '{"characters": [1, 2]}'),
@@ -356,6 +372,20 @@ def test_cli_serve_rejects_bad_options(tmp_path, capsys):
     unknown.write_text('{"colour": "red"}')
     assert main(["serve", "--port", "0", "--db", str(tmp_path / "x.sqlite"), "--study-config", str(unknown)]) == 2
     assert "unknown study configuration keys" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not backends.kuka_available()[0], reason="iocgym/KukaLetterWriting-v0 is not installed")
+def test_the_kuka_arm_writes_corners_and_straight_strokes_to_the_end():
+    """At the env's 300 N/m along the normal these ended early (the pen jumped off the board)."""
+    backend = backends.KukaBackend(n_frames=1, frame_size=64)
+    try:
+        for strokes in ([[[20, 20], [120, 20], [20, 120], [120, 120]]], [[[10, 10], [60, 80], [110, 10]]],
+                        [[[0, 50], [100, 50]]], [[[10, 100], [10, 10], [90, 100], [90, 10]]]):
+            result = backend.run(backends.prepare_request({"strokes": strokes}))
+            assert result.metrics["completed"] == 1.0 and not result.notes, (strokes, result.notes)
+            assert result.metrics["tracking_rmse"] < 0.012  # m, on a 10 cm symbol
+    finally:
+        backend.close()
 
 
 @pytest.mark.skipif(not backends.kuka_available()[0], reason="iocgym/KukaLetterWriting-v0 is not installed")

@@ -37,6 +37,7 @@ from typing import Any, Sequence
 import numpy as np
 from scipy import stats
 
+from iocgym.datasets._home import write_bytes_atomic
 from iocgym.studio.db import StudioDB
 
 
@@ -285,12 +286,22 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
 
 def analyze_db(db: StudioDB | str | Path, study_id: int | None = None, alpha: float = 0.05, delta: float | None = None,
                machine: bool = False, confidence_margin: float = 0.2) -> StudyReport:
-    """:func:`analyze_responses` on a studio database (default: its active study)."""
-    if not isinstance(db, StudioDB):
-        path = Path(db)
-        if not path.is_file():
-            raise FileNotFoundError(f"no studio database at {path}")
-        db = StudioDB(path)
+    """:func:`analyze_responses` on a studio database (default: its active study); a path is
+    opened read-only (the file is left as it was) and closed afterwards."""
+    if isinstance(db, StudioDB):
+        return _analyze(db, study_id, alpha, delta, machine, confidence_margin)
+    path = Path(db)
+    if not path.is_file():
+        raise FileNotFoundError(f"no studio database at {path}")
+    opened = StudioDB(path, read_only=True)
+    try:
+        return _analyze(opened, study_id, alpha, delta, machine, confidence_margin)
+    finally:
+        opened.close()
+
+
+def _analyze(db: StudioDB, study_id: int | None, alpha: float, delta: float | None, machine: bool,
+             confidence_margin: float) -> StudyReport:
     if study_id is None:
         study = db.active_study()
         if study is None:
@@ -472,5 +483,5 @@ def figure_png(report: StudyReport, n_each: int = 5, path: str | Path | None = N
     plt.close(fig)
     data = buf.getvalue()
     if path is not None:
-        Path(path).write_bytes(data)
+        write_bytes_atomic(Path(path), data)
     return data

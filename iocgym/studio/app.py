@@ -47,6 +47,7 @@ import base64
 import csv
 import hmac
 import io
+import json
 import re
 import secrets
 import threading
@@ -212,9 +213,17 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
     def body() -> Any:
         if request.content_length is not None and request.content_length > MAX_BODY:
             raise APIError(413, f"request body larger than {MAX_BODY} bytes")
-        data = request.get_json(silent=True)
-        if data is None:
+        if not request.is_json:
             raise APIError(400, "the request body must be JSON (Content-Type: application/json)")
+        raw = request.get_data(cache=True)  # over MAX_CONTENT_LENGTH: werkzeug's 413, answered as JSON below
+        try:
+            data = json.loads(raw)
+        except RecursionError:
+            raise APIError(400, "the JSON body is nested too deeply") from None
+        except ValueError as exc:  # JSONDecodeError, UnicodeDecodeError, Python's limit on integer digits
+            raise APIError(400, f"the request body is not valid JSON: {str(exc)[:200]}") from None
+        if data is None:
+            raise APIError(400, "the request body must be a JSON object or array, got null")
         return data
 
     def is_admin() -> bool:
@@ -319,7 +328,9 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
     def draw():
         t0 = time.perf_counter()
         data = body()
-        name = data.get("backend") if isinstance(data, dict) and data.get("backend") else backend_mod.default_backend(studio.backend_specs)
+        name = data.get("backend") if isinstance(data, dict) else None
+        if name is None or name == "":  # "" is the page's select before /api/backends answered
+            name = backend_mod.default_backend(studio.backend_specs)
         if not isinstance(name, str):
             raise APIError(400, "backend must be a string")
         req = backend_mod.prepare_request(data)

@@ -179,7 +179,8 @@ def prepare_request(body: Any, seed: int = 0) -> DrawRequest:
     pts = np.concatenate(strokes)
     if not float(np.ptp(pts, axis=0).max()) >= MIN_EXTENT:
         raise ValueError(f"the drawing has no extent (a single dot, or smaller than {MIN_EXTENT:g} canvas pixels); draw a symbol")
-    erased = body.get("erased") or []
+    erased = body.get("erased")
+    erased = [] if erased is None else erased
     if not isinstance(erased, list) or len(erased) > MAX_ERASED:
         raise ValueError(f"erased must be a list of at most {MAX_ERASED} [x, y, radius] discs")
     discs = np.zeros((0, 3))
@@ -419,15 +420,24 @@ class KukaBackend(SimulatedBackend):
     on the board (larger side), written at a mean speed of ``speed`` m/s and sampled at the
     environment's control period, preceded by an ``approach_s`` move on the board from the
     reset pose to its first point (drawn grey: not part of the symbol).
+
+    ``normal_stiffness`` is the impedance along the board normal (the env's
+    ``cartesian_normal_stiffness``, whose default 300 N/m suits its letters): at 300 N/m the
+    arm's slow normal mode let the pen jump off the board at the corners and the fast start of
+    hand-drawn paths, and 4 of 8 simple drawings (Z, V, N, a horizontal line) ended early by the
+    env's 0.5 s pen-lift timeout; at 1000 N/m all 8 are written to the end.
     """
 
     name = "kuka"
     description = "KUKA iiwa 14 writes the drawn path in MuJoCo (KukaLetterWriting-v0, Cartesian impedance)"
 
     def __init__(self, scale: float = 0.10, speed: float = 0.15, frame_size: int = 240, n_frames: int = 40,
-                 robot: str = "iiwa14", approach_s: float = 0.4) -> None:
+                 robot: str = "iiwa14", approach_s: float = 0.4, normal_stiffness: float = 1000.0) -> None:
         if not 0 < scale <= 0.18:
             raise ValueError(f"scale must be in (0, 0.18] m (the board's writing area), got {scale}")
+        if not (np.isfinite(normal_stiffness) and normal_stiffness > 0):
+            raise ValueError(f"normal_stiffness must be a positive finite stiffness (N/m), got {normal_stiffness!r}")
+        self.normal_stiffness = float(normal_stiffness)
         self.scale = float(scale)
         self.speed = float(speed)
         self.frame_size = int(frame_size)
@@ -441,7 +451,8 @@ class KukaBackend(SimulatedBackend):
         from iocgym.envs.kuka_letter_writing import KukaLetterWritingEnv
 
         return KukaLetterWritingEnv(
-            robot=self.robot, action_type="cartesian", duration=duration, render_mode="rgb_array",
+            robot=self.robot, action_type="cartesian", cartesian_normal_stiffness=self.normal_stiffness,
+            duration=duration, render_mode="rgb_array",
             width=self.frame_size, height=self.frame_size, camera_name=None, letter="GShape", source="lasa",
             default_camera_config={"trackbodyid": -1, "distance": 1.1, "azimuth": 135.0, "elevation": -35.0,
                                    "lookat": np.array([0.55, 0.0, 0.25])},

@@ -79,11 +79,18 @@ def default_db_path() -> Path:
     return cache_home() / "studio" / "studio.sqlite"
 
 
-def connect(path: str | Path, timeout: float = 30.0) -> sqlite3.Connection:
+def connect(path: str | Path, timeout: float = 30.0, read_only: bool = False) -> sqlite3.Connection:
     """Open ``path`` in WAL mode with ``synchronous=FULL`` and foreign keys on.
 
     ``isolation_level=None`` leaves transactions to :func:`transaction` (explicit ``BEGIN``).
+    ``read_only``: a ``mode=ro`` connection that leaves the file's journal mode as it is.
     """
+    if read_only:
+        con = sqlite3.connect(f"{Path(path).resolve().as_uri()}?mode=ro", uri=True, timeout=timeout,
+                              isolation_level=None, check_same_thread=False)
+        con.row_factory = sqlite3.Row
+        con.execute(f"PRAGMA busy_timeout = {int(timeout * 1000)}")
+        return con
     con = sqlite3.connect(str(path), timeout=timeout, isolation_level=None, check_same_thread=False)
     con.row_factory = sqlite3.Row
     con.execute(f"PRAGMA busy_timeout = {int(timeout * 1000)}")
@@ -136,20 +143,33 @@ class StudioDB:
 
     Every thread gets its own connection, so one instance is shared by all server threads.
 
+    ``read_only=True`` (for analysis) opens an existing studio database without writing to it:
+    no schema, no journal-mode switch; a write raises ``sqlite3.OperationalError``.
+
     Raises:
         ValueError: ``path`` exists but is not a studio database (corrupt, or another
             application's SQLite file); the file is not touched.
     """
 
-    def __init__(self, path: str | Path | None = None) -> None:
+    def __init__(self, path: str | Path | None = None, read_only: bool = False) -> None:
         self.path = Path(path) if path is not None else default_db_path()
         if str(self.path) == ":memory:":
             raise ValueError("the studio database must be a file (WAL needs one), not ':memory:'")
         _check_studio_file(self.path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.read_only = bool(read_only)
         self._local = threading.local()
         self._cons: list[sqlite3.Connection] = []
         self._cons_lock = threading.Lock()
+        if self.read_only:
+            if not self.path.is_file() or self.path.stat().st_size == 0:
+                raise FileNotFoundError(f"no studio database at {self.path}")
+            with self.connection() as con:
+                row = con.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+            if row is None or int(row[0]) != SCHEMA_VERSION:
+                raise ValueError(f"{self.path}: studio schema version {None if row is None else row[0]}, "
+                                 f"this iocgym reads {SCHEMA_VERSION}")
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
         with self.connection() as con:
             con.executescript(SCHEMA)  # idempotent (IF NOT EXISTS); executescript commits itself
             with transaction(con):
@@ -169,7 +189,7 @@ class StudioDB:
         """
         con = getattr(self._local, "con", None)
         if con is None:
-            con = connect(self.path)
+            con = connect(self.path, read_only=self.read_only)
             self._local.con = con
             with self._cons_lock:
                 self._cons.append(con)

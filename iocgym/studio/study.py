@@ -94,10 +94,10 @@ class StudyConfig:
         seed: seeds the stimulus selection and synthesis (participants' orders are drawn
             from fresh OS entropy each, as a questionnaire would).
         sample_rate_hz: playback rate of the (untimed) UJI points.
-        pen_up_s: pause between strokes.
+        pen_up_s: pause between strokes (s, 0-10).
         open_enrollment: anyone who opens the study page gets a fresh participant token;
             otherwise only tokens the researcher issued are accepted.
-        warp: amplitude of the fallback generator's perturbation (fraction of the size).
+        warp: amplitude of the fallback generator's perturbation (fraction of the size, 0-1).
     """
 
     name: str = "human-likeness"
@@ -143,13 +143,13 @@ class StudyConfig:
             raise ValueError("leave at least one UJI v1 writer out of human_writers to train the models on")
         if 2 * len(writers) < self.n_options - 1:
             raise ValueError(f"{len(writers)} held-out writers give {2 * len(writers)} samples per character, need n_options - 1 = {self.n_options - 1}")
-        for key in ("sample_rate_hz", "pen_up_s", "warp"):
+        for key, (lo, hi) in (("sample_rate_hz", (1, 1000)), ("pen_up_s", (0, 10)), ("warp", (0, 1))):
             v = getattr(self, key)
-            # a JSON number (not a boolean) that a float holds: a 400-digit integer is not one
+            # a JSON number (not a boolean) that a float holds: a 400-digit integer is not one; bounded,
+            # so that every stimulus lasts a finite time a participant can watch
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not -_FLOAT_MAX <= v <= _FLOAT_MAX \
-                    or v < 0 or (key == "sample_rate_hz" and not 1 <= v <= 1000):
-                allowed = "a number in 1..1000" if key == "sample_rate_hz" else "a finite number >= 0"
-                raise ValueError(f"{key} must be {allowed}, got {_short(v)}")
+                    or not lo <= v <= hi:
+                raise ValueError(f"{key} must be a number in {lo}..{hi}, got {_short(v)}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed must be an integer >= 0, got {_short(self.seed)}")
         if not isinstance(self.open_enrollment, bool):

@@ -49,7 +49,12 @@
         })(),
         ["Pearson r (characters)", fmt(rep.pearson_characters[0], 3), "", fmt(rep.pearson_characters[1], 4), ""],
       ]));
-      const p = document.createElement("p"); p.className = "muted"; p.textContent = rep.n_participants + " complete participants. " + rep.notes.join(" "); box.appendChild(p);
+      const p = document.createElement("p"); p.className = "muted"; p.textContent = rep.n_participants + " complete participants."; box.appendChild(p);
+      if (rep.notes.length) {
+        const ul = document.createElement("ul"); ul.className = "muted";
+        for (const n of rep.notes) { const li = document.createElement("li"); li.textContent = n; ul.appendChild(li); }
+        box.appendChild(ul);
+      }
       const img = await fetch("/admin/api/figure.png", { headers: H });
       if (img.ok) { $("figure").src = URL.createObjectURL(await img.blob()); $("figure").classList.remove("hidden"); }
     } catch (e) { $("message").textContent = e.message; }
