@@ -101,3 +101,16 @@ def test_bad_input():
         gaussian_product(np.zeros((2, 2)), np.zeros((2, 2, 2)))
     with pytest.raises(ValueError):
         task_parameterized_state(np.zeros((2, 5, 3)), np.broadcast_to(np.eye(4), (3, 2, 4, 4)))
+
+
+def test_reflections_and_indefinite_covariances_are_refused():
+    from iocgym.core.frames import gaussian_product, to_frames
+
+    mirror = np.eye(4)
+    mirror[0, 0] = -1.0  # orthonormal, det -1
+    with pytest.raises(ValueError, match="proper"):
+        to_frames(np.zeros((1, 3)), mirror[None])
+    with pytest.raises(ValueError, match="positive definite"):
+        gaussian_product(np.zeros((2, 2)), np.stack([np.eye(2), -np.eye(2)]))
+    with pytest.raises(ValueError, match="symmetric"):
+        gaussian_product(np.zeros((2, 2)), np.stack([np.eye(2), np.array([[1.0, 0.5], [0.0, 1.0]])]))

@@ -180,3 +180,18 @@ def test_lognormal_pdf_refuses_a_non_positive_sigma():
 
     with pytest.raises(ValueError, match="sigma must be finite and > 0"):
         lognormal_pdf(np.linspace(0, 1, 5), 0.0, -1.5, -0.3)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"snr_threshold": float("nan")}, "snr_threshold must be a finite number"),
+    ({"weight_position": -1.0}, "weight_position must be a finite number >= 0"),
+    ({"max_components": 2.5}, "max_components must be an integer >= 1"),
+    ({"velocity_obs": np.full((50, 2), np.nan)}, "velocity_obs must be a finite array"),
+])
+def test_extract_names_impossible_settings(kwargs, match):
+    from iocgym.core.lognormal import extract
+
+    t = np.linspace(0.0, 1.0, 50)
+    xy = np.column_stack([t, t**2])
+    with pytest.raises(ValueError, match=match):
+        extract(t, xy, **kwargs)

@@ -52,6 +52,8 @@ def _check_frames(frames: np.ndarray) -> np.ndarray:
     err = np.abs(np.einsum("...ji,...jk->...ik", R, R) - np.eye(3)).max() if R.size else 0.0
     if err > 1e-6:
         raise ValueError(f"frame rotations must be orthonormal (max |R^T R - I| = {err:.2e})")
+    if R.size and np.any(np.linalg.det(R) < 0):
+        raise ValueError("frame rotations must be proper (det R = +1): a reflection is no pose")
     return frames
 
 
@@ -196,7 +198,11 @@ def gaussian_product(means: np.ndarray, covs: np.ndarray, axis: int = -1) -> tup
     covs = _finite("covs", covs)
     if means.ndim < 2 or covs.shape != means.shape + means.shape[-1:]:
         raise ValueError(f"means (..., M, D) and covs (..., M, D, D) must agree, got {means.shape}, {covs.shape}")
+    scale = max(1.0, float(np.abs(covs).max(initial=0.0)))
+    if np.abs(covs - np.swapaxes(covs, -1, -2)).max(initial=0.0) > 1e-8 * scale:
+        raise ValueError("covariances must be symmetric")
     try:
+        np.linalg.cholesky(covs)  # a negative-definite one inverts too, and gave a negative product
         prec = np.linalg.inv(covs)
         cov = np.linalg.inv(prec.sum(axis=-3))
     except np.linalg.LinAlgError as exc:

@@ -38,6 +38,8 @@ import numpy as np
 from scipy.optimize import brentq, least_squares
 from scipy.special import erf
 
+from iocgym.core.checks import integer
+
 N_PARAMS = 6
 """Parameters per component: ``D, t0, mu, sigma, theta_s, theta_e``."""
 PARAM_NAMES = ("D", "t0", "mu", "sigma", "theta_s", "theta_e")
@@ -549,11 +551,15 @@ def extract(
         raise ValueError(f"xy must be a finite (n, 2) array matching t ({len(t)} samples), got {xy.shape}")
     if len(t) < 2 or np.any(np.diff(t) <= 0):
         raise ValueError("need at least 2 samples with strictly increasing times")
-    if max_components < 1:
-        raise ValueError(f"max_components must be >= 1, got {max_components}")
+    max_components = integer("max_components", max_components, 1)
+    max_nfev = integer("max_nfev", max_nfev, 1)
+    for name, value in (("snr_threshold", snr_threshold), ("weight_position", weight_position),
+                        ("min_peak_fraction", min_peak_fraction), ("prune_fraction", prune_fraction)):
+        if isinstance(value, bool) or not np.isfinite(value) or (name != "snr_threshold" and value < 0):
+            raise ValueError(f"{name} must be a finite number{'' if name == 'snr_threshold' else ' >= 0'}, got {value!r}")
     vel = np.gradient(xy, t, axis=0) if velocity_obs is None else np.asarray(velocity_obs, dtype=np.float64)
-    if vel.shape != xy.shape:
-        raise ValueError(f"velocity_obs must have shape {xy.shape}, got {vel.shape}")
+    if vel.shape != xy.shape or not np.all(np.isfinite(vel)):
+        raise ValueError(f"velocity_obs must be a finite array of shape {xy.shape}, got shape {vel.shape}")
     sp = np.linalg.norm(vel, axis=1)
     if sp.max() <= 0:
         raise ValueError("the stroke does not move (zero speed everywhere)")
