@@ -424,8 +424,9 @@ class KukaBackend(SimulatedBackend):
     ``normal_stiffness`` is the impedance along the board normal (the env's
     ``cartesian_normal_stiffness``, whose default 300 N/m suits its letters): at 300 N/m the
     arm's slow normal mode let the pen jump off the board at the corners and the fast start of
-    hand-drawn paths, and 4 of 8 simple drawings (Z, V, N, a horizontal line) ended early by the
-    env's 0.5 s pen-lift timeout; at 1000 N/m all 8 are written to the end.
+    hand-drawn paths, and 5 of 8 simple drawings (Z, V, N, S, a horizontal line; a circle, an L
+    and two vertical lines completed) ended early by the env's 0.5 s pen-lift timeout; at
+    1000 N/m all 8 are written to the end.
     """
 
     name = "kuka"
