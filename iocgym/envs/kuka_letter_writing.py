@@ -115,7 +115,9 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
 
     ``action_type="cartesian"``, ``n = 2``: actions 0-1 above; ``K = cartesian_stiffness``
     (default diag(1000, 1000) N/m), ``f_n = cartesian_normal_force`` (3 N),
-    ``k_n = cartesian_normal_stiffness`` (300 N/m).
+    ``k_n = cartesian_normal_stiffness`` (300 N/m). 300 N/m keeps the pen on the board along the
+    env's own letters; faster paths with sharp corners (hand drawings in the studio) lift it for
+    longer than ``lift_timeout`` and need a stiffer normal (the studio uses 1000 N/m).
 
     ``action_type="torque"``, ``n = 7``: joint torques ``a_i * tau_max_i`` added to the gravity
     and bias compensation ``qfrc_bias`` (``torque_gravity_compensation=True``, the default) for
