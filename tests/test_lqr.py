@@ -197,3 +197,21 @@ def test_impedance_gains_refuse_an_indefinite_velocity_weight():
 
     with pytest.raises(ValueError, match="velocity_precisions must be positive semi-definite"):
         impedance_gains(np.tile(np.eye(2), (3, 1, 1)), 0.01, velocity_precisions=-100.0)
+
+
+@pytest.mark.parametrize("args, match", [
+    ((np.zeros(3), np.zeros(3), np.eye(3), 0.1), "x_hat must be"),
+    ((np.zeros(4), np.zeros(4), np.eye(4), 0.1, -1.0), "R must be a positive"),
+    ((np.zeros(4), np.zeros(4), np.eye(3), 0.1), "precision_hat"),
+    ((np.zeros(4), np.zeros(4), np.eye(4), 0.0), "dt must be"),
+])
+def test_one_step_control_names_bad_input(args, match):
+    with pytest.raises(ValueError, match=match):
+        lqr_control_from_cost_to_go(*args)
+
+
+def test_lqr_names_a_scalar_dynamics_matrix():
+    from iocgym.core.lqr import lqr
+
+    with pytest.raises(ValueError, match="A must be"):
+        lqr(1.0, np.eye(1), np.eye(1), np.eye(1), 3)

@@ -89,3 +89,11 @@ def test_bad_input_raises():
         ViaPointConstraints.from_points(basis, np.array([0.0, 0.0]), np.array([[0.0, 0.0], [1.0, 0.0]]))
     with pytest.raises(ValueError, match="points"):
         ViaPointConstraints.from_points(basis, np.array([0.0, 1.0]), np.zeros((3, 2)))
+
+
+def test_coincident_centers_need_an_explicit_width():
+    from iocgym.core.rbf import RBFBasis
+
+    with pytest.raises(ValueError, match="centers coincide"):
+        RBFBasis(3, centers=[0.5, 0.5, 0.5])
+    assert RBFBasis(3, centers=[0.5, 0.5, 0.5], gamma=10.0).gamma == 10.0

@@ -141,6 +141,8 @@ def lqr(
         raise ValueError(f"horizon must be >= 1, got {horizon!r}")
     A0 = np.asarray(A, dtype=np.float64)
     B0 = np.asarray(B, dtype=np.float64)
+    if A0.ndim not in (2, 3) or B0.ndim not in (2, 3):
+        raise ValueError(f"A must be (n, n) or (T, n, n) and B (n, m) or (T, n, m), got shapes {A0.shape} and {B0.shape}")
     n = A0.shape[-1]
     m = B0.shape[-1]
     A = _broadcast_time(A0, T, (n, n), "A")
@@ -426,10 +428,21 @@ def lqr_control_from_cost_to_go(
     specializes.
     """
     x_hat = np.asarray(x_hat, dtype=np.float64)
+    mu_hat = np.asarray(mu_hat, dtype=np.float64)
+    if x_hat.ndim == 0 or x_hat.shape[-1] % 2 or x_hat.shape[-1] == 0:
+        raise ValueError(f"x_hat must be (..., 2d) position-velocity states, got shape {x_hat.shape}")
     d = x_hat.shape[-1] // 2
+    if not np.isfinite(dt) or dt <= 0:
+        raise ValueError(f"dt must be a positive finite number, got {dt!r}")
     A, B = point_mass_dynamics(dt, d)
     Rm = float(R) * np.eye(d) if np.ndim(R) == 0 else np.asarray(R, dtype=np.float64)
     L = np.asarray(precision_hat, dtype=np.float64)
+    if L.shape[-2:] != (2 * d, 2 * d) or mu_hat.shape[-1:] != (2 * d,):
+        raise ValueError(f"mu_hat must be (..., {2 * d}) and precision_hat (..., {2 * d}, {2 * d}), "
+                         f"got {mu_hat.shape} and {L.shape}")
+    _check_finite(x_hat=x_hat, mu_hat=mu_hat, precision_hat=L, R=Rm)
+    if Rm.shape != (d, d) or np.any(np.linalg.eigvalsh(0.5 * (Rm + Rm.T)) <= 0):
+        raise ValueError(f"R must be a positive scalar or a ({d}, {d}) positive definite matrix")
     S = Rm + np.einsum("ji,...jk,kl->...il", B, L, B)
     rhs = np.einsum("ji,...jk,kl,...l->...i", B, L, A, x_hat - mu_hat)
     return -np.linalg.solve(S, rhs[..., None])[..., 0]
