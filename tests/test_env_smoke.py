@@ -124,6 +124,39 @@ def test_render_rgb_array_shape_and_close(env_id):
     assert frame.std() > 0  # not a blank image
     env.close()
     env.close()  # closing twice is harmless
+    env.reset(seed=1)  # a closed env renders again with a new context (it drew black frames)
+    assert env.render().std() > 0
+    env.close()
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_a_copy_made_mid_episode_continues_it_or_asks_for_a_reset(env_id):
+    """Copies of the EzPickle-built KukaLetterWriting envs are rebuilt from the constructor arguments
+    (step then asks for a reset; it was an AttributeError); the others carry the episode, after a
+    render too (the renderer's GL context is left out)."""
+    import copy
+
+    from iocgym.envs.kuka_letter_writing import KukaLetterWritingEnv
+
+    env = gym.make(env_id, render_mode="rgb_array")
+    try:
+        env.reset(seed=3)
+        env.action_space.seed(3)
+        env.step(env.action_space.sample())
+        env.render()
+        clone = copy.deepcopy(env)
+        action = env.action_space.sample()
+        if isinstance(env.unwrapped, KukaLetterWritingEnv):
+            with pytest.raises(RuntimeError, match="call reset"):
+                clone.step(action)
+        else:
+            ours, theirs = env.step(action), clone.step(action)
+            np.testing.assert_array_equal(_flat([ours[0]]), _flat([theirs[0]]))
+            assert ours[1:4] == theirs[1:4]
+            assert clone.render().std() > 0
+        clone.close()
+    finally:
+        env.close()
 
 
 # the envs with a window of their own (the others render rgb_array only, which gymnasium.make

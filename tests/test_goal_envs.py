@@ -49,6 +49,12 @@ def test_compute_reward_and_flags_reproduce_step(env_id, reward_type):
     batch = base.compute_reward(A, D, infos)
     assert batch.shape == (len(steps),)
     np.testing.assert_array_equal(batch, [base.compute_reward(a, d, i) for a, d, i in zip(A, D, infos)])
+    # a 2-D batch (n, k) keeps its shape (the dense reward's info values were flattened to (n k,))
+    n = len(steps) // 2 * 2
+    grid = base.compute_reward(A[:n].reshape(2, n // 2, -1), D[:n].reshape(2, n // 2, -1), infos[:n].reshape(2, n // 2))
+    np.testing.assert_array_equal(grid, batch[:n].reshape(2, n // 2))
+    flags = base.compute_truncated(A[:n].reshape(2, n // 2, -1), D[:n].reshape(2, n // 2, -1), infos[:n].reshape(2, n // 2))
+    assert flags.shape == (2, n // 2) and not flags.any()
     env.close()
 
 

@@ -17,6 +17,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 
 from iocgym.envs import allegro_model as am
 from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
+from iocgym.envs._rendering import close_mujoco_renderer, state_without_renderer
 from iocgym.envs.letters import letter_path
 
 _TRIPOD_JOINTS = np.array([am.JOINT_NAMES.index(f"{f}_j{k}") for f in am.TRIPOD for k in range(4)])
@@ -307,6 +308,8 @@ class AllegroPenWritingEnv(MujocoEnv):
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"]}  # render_fps = 1 / dt, set per instance
     N_PREVIEW = 6
 
+    _episode_started = False  # set by reset: a new env has no episode to step
+
     def __init__(
         self,
         letter: str = "GShape",
@@ -361,6 +364,12 @@ class AllegroPenWritingEnv(MujocoEnv):
         self._t = 0
         self._prev_action = np.zeros(len(_TRIPOD_JOINTS))
         self._offset = np.zeros(2)
+
+    def __getstate__(self) -> dict:
+        return state_without_renderer(self)  # a copy continues the episode, rendering with a new context
+
+    def close(self) -> None:
+        close_mujoco_renderer(getattr(self, "mujoco_renderer", None))  # a later render opens a new context
 
     def render(self):
         if self.render_mode is None:
@@ -472,9 +481,12 @@ class AllegroPenWritingEnv(MujocoEnv):
         self.grasp.reset()
         self._prev_action = self.joints_to_action(q[_TRIPOD_JOINTS])
         mujoco.mj_forward(self.model, self.data)
+        self._episode_started = True
         return self._get_obs(), {"reference": self._reference[0].copy(), "offset": self._offset.copy()}
 
     def step(self, action: np.ndarray):
+        if not self._episode_started:
+            raise RuntimeError("call reset() before step(): this env has no episode yet")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")

@@ -38,6 +38,7 @@ from iocgym.datasets.mail_delivery import (
     sample_layout,
 )
 from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
+from iocgym.envs._rendering import state_without_renderer
 from iocgym.envs.baxter_model import ARM_JOINTS, TORQUE_LIMIT, baxter_xml, solve_ik
 from iocgym.envs.controllers import OperationalSpaceImpedance
 
@@ -261,6 +262,8 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}  # per instance: 1 / dt
 
+    _episode_started = False  # set by reset: a new env has no episode to step
+
     def __init__(
         self,
         action_type: str = "displacement",
@@ -413,6 +416,7 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         self._observe_tags(first=True)
         if self.render_mode == "human":
             self.render()
+        self._episode_started = True
         return self._get_obs(), self._info(0.0, 0.0)
 
     def _parse_moves(self, spec: Any) -> list[dict[str, Any]]:
@@ -585,6 +589,8 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         return np.clip(action[:3], WORKSPACE_LOW, WORKSPACE_HIGH)
 
     def step(self, action: np.ndarray):
+        if not self._episode_started:
+            raise RuntimeError("call reset() before step(): this env has no episode yet")
         if self.delivered_box >= 0:
             raise RuntimeError(f"the episode is over (the mail was delivered into box {self.delivered_box}); "
                                "call reset()")
@@ -780,6 +786,9 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
             self._renderer = MujocoRenderer(self.model, self.data, width=self.width, height=self.height,
                                             camera_name=self.camera_name)
         return self._renderer.render(self.render_mode)
+
+    def __getstate__(self) -> dict:
+        return state_without_renderer(self)  # a copy continues the episode, rendering with a new context
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -54,7 +54,8 @@ def _info_values(info: Any, key: str, default: float) -> np.ndarray:
     slots with empty dicts)."""
     if isinstance(info, dict):
         return np.asarray(info.get(key, default), dtype=np.float64)
-    return np.array([i.get(key, default) for i in np.asarray(info, dtype=object).reshape(-1)], dtype=np.float64)
+    batch = np.asarray(info, dtype=object)  # the batch's own shape: (n,) from HER, (n, k) elsewhere
+    return np.array([i.get(key, default) for i in batch.reshape(-1)], dtype=np.float64).reshape(batch.shape)
 
 
 class _GoalMixin:
@@ -84,10 +85,10 @@ class _GoalMixin:
         return gobs, reward, terminated, truncated, info
 
     def compute_truncated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray | bool:
-        """Never: truncation is the registered time limit's."""
+        """Never: the env itself does not truncate (a ``TimeLimit`` wrapper, where registered, does)."""
         if isinstance(info, dict):
             return False
-        return np.zeros(len(np.asarray(info, dtype=object).reshape(-1)), dtype=bool)
+        return np.zeros(np.asarray(info, dtype=object).shape, dtype=bool)
 
 
 class KukaLetterWritingGoalEnv(_GoalMixin, KukaLetterWritingEnv, GoalEnv):

@@ -514,6 +514,22 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
                 frame[y0:y0 + px.shape[0], x0:x0 + px.shape[1]] = px[..., None]
         return frame
 
+    # EzPickle rebuilds a copy from the constructor arguments; the target chosen at reset is
+    # carried over too, because step() without reset() writes that target again: a copy sent to
+    # a worker scores the same letter (it had scored the set's first one)
+    _TARGET_STATE = ("_index", "_quadrant", "_ink", "_set", "_last_info", "_np_random", "_np_random_seed")
+
+    def __getstate__(self) -> dict:
+        state = utils.EzPickle.__getstate__(self)
+        state["_target_state"] = {k: self.__dict__[k] for k in self._TARGET_STATE if k in self.__dict__}
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        state = dict(state)
+        target = state.pop("_target_state", {})
+        utils.EzPickle.__setstate__(self, state)
+        self.__dict__.update(target)
+
     def close(self) -> None:
         if self._renderer is not None:
             self._renderer.close()

@@ -17,6 +17,7 @@ from gymnasium import spaces
 
 from iocgym.core.pendulum import TWO_PI, PendulumModel, wrap_angle
 from iocgym.envs._checks import check_render_args, finite_float, reset_options
+from iocgym.envs._rendering import state_without_renderer
 
 ASSET = Path(__file__).parent / "assets" / "inverted_pendulum.xml"
 
@@ -203,6 +204,9 @@ class InvertedPendulumEnv(gym.Env):
         mujoco.mj_forward(self._mj_model, self._mj_data)
         self._renderer.update_scene(self._mj_data, camera="front")
         return self._renderer.render().copy()
+
+    def __getstate__(self) -> dict:
+        return state_without_renderer(self)  # a copy continues the episode, rendering with a new context
 
     def close(self) -> None:
         if self._renderer is not None:

@@ -17,6 +17,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 
 from iocgym.envs import allegro_model as am
 from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
+from iocgym.envs._rendering import close_mujoco_renderer, state_without_renderer
 from iocgym.envs.allegro_pen_writing import TripodGrasp, _cross, _rotvec
 from iocgym.envs.controllers import OperationalSpaceImpedance
 from iocgym.envs.kuka_model import asset_path
@@ -95,6 +96,11 @@ class KukaAllegroWritingEnv(MujocoEnv):
     ## Rewards
     ``-(|tip_xy - ref_xy| / word_height)^2 - lift_penalty * (pen off the board)``; terms in ``info``.
 
+    ## Starting state
+    Deterministic: the arm at the IK posture that puts the pen tip on the word's first point, the
+    hand at its tripod posture and the pen placed in the fingertips' frame; ``reset(seed=...)``
+    seeds ``np_random`` and the spaces, but nothing of the start is random.
+
     ## Episode end
     Truncated after ``horizon`` steps; terminated if the simulation becomes non-finite.
 
@@ -136,6 +142,8 @@ class KukaAllegroWritingEnv(MujocoEnv):
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 100}
     N_PREVIEW = 6
+
+    _episode_started = False  # set by reset: a new env has no episode to step
 
     def __init__(
         self,
@@ -392,9 +400,12 @@ class KukaAllegroWritingEnv(MujocoEnv):
         self.grasp.reset()
         self._xd_ref = np.zeros(3)
         mujoco.mj_forward(self.model, self.data)
+        self._episode_started = True
         return self._get_obs(), {"word": self.word_name, "tilt": self._tilt is not None}
 
     def step(self, action: np.ndarray):
+        if not self._episode_started:
+            raise RuntimeError("call reset() before step(): this env has no episode yet")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != (3,):
             raise ValueError(f"action must have shape (3,), got {action.shape}")
@@ -420,6 +431,12 @@ class KukaAllegroWritingEnv(MujocoEnv):
         if self.render_mode == "human":
             self.render()
         return obs, float(reward), not finite, self._t >= self.horizon and finite, info
+
+    def __getstate__(self) -> dict:
+        return state_without_renderer(self)  # a copy continues the episode, rendering with a new context
+
+    def close(self) -> None:
+        close_mujoco_renderer(getattr(self, "mujoco_renderer", None))  # a later render opens a new context
 
     def render(self):
         if self.render_mode is None:

@@ -17,6 +17,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 from gymnasium.spaces import Box
 
 from iocgym.envs._checks import check_render_args, finite_float, reset_options
+from iocgym.envs._rendering import close_mujoco_renderer
 from iocgym.envs.controllers import MujocoCartesianImpedance, OperationalSpaceImpedance
 from iocgym.envs.kuka_model import ROBOTS, asset_path
 from iocgym.envs.letters import SOURCES, letter_path
@@ -432,7 +433,10 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         self._k_lo, self._k_ratio = k_lo, k_hi / k_lo
         self._cart_k = (float(self.cartesian_stiffness[0]), float(self.cartesian_stiffness[1]))
         self._set_task(self._default_task, perturbation=[], board=None, board_tilt=None)
-        self._t = 0
+        # not reset yet (a new env, or a copy: EzPickle rebuilds copies from the constructor
+        # arguments): step() asks for a reset instead of failing on the missing episode state
+        self._t = self.n_steps
+        self._lift_time = 0.0
 
     # ------------------------------------------------------------------ action mapping
     def _log_map(self, a: np.ndarray | float) -> np.ndarray:
@@ -716,7 +720,8 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         # arrays is what an env step of this size spends its time on (see iocgym bench env-speed).
         if self._t >= self.n_steps or self._lift_time > self.lift_timeout:
             raise RuntimeError("the episode is over (phase 1 reached, the pen off the board for longer than "
-                               "lift_timeout, or the last reset failed); call reset()")
+                               "lift_timeout, or the last reset failed) or was never started (a new env, or a "
+                               "copy: copies are rebuilt from the constructor arguments); call reset()")
         a = action
         if type(a) is not np.ndarray or a.dtype.char not in "fd":
             a = np.asarray(action, dtype=np.float64)
@@ -854,6 +859,9 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, False, info
+
+    def close(self) -> None:
+        close_mujoco_renderer(getattr(self, "mujoco_renderer", None))  # a later render opens a new context
 
     def render(self):
         if self.render_mode is None:

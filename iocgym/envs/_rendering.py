@@ -1,0 +1,41 @@
+"""Copying and closing the envs' renderers.
+
+A live renderer holds an OpenGL context, which cannot be pickled or deep-copied; the envs that
+copy their whole state (every one but those built on ``EzPickle``, whose copies are rebuilt from
+the constructor arguments) leave it out, and the copy renders with a fresh one. gymnasium's
+``MujocoRenderer.close`` closes its viewers but keeps them, so a later ``render`` drew black
+frames with the closed context: :func:`close_mujoco_renderer` forgets them.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+__all__ = ["close_mujoco_renderer", "state_without_renderer"]
+
+
+def _without_viewers(renderer: Any) -> Any:
+    fresh = copy.copy(renderer)  # model, data, camera and size settings; no viewer
+    fresh._viewers = {}
+    fresh.viewer = None
+    return fresh
+
+
+def state_without_renderer(env: Any) -> dict[str, Any]:
+    """``env.__dict__`` for ``__getstate__``, with ``_renderer`` None and ``mujoco_renderer`` viewer-free."""
+    state = env.__dict__.copy()
+    if state.get("_renderer") is not None:
+        state["_renderer"] = None
+    if state.get("mujoco_renderer") is not None:
+        state["mujoco_renderer"] = _without_viewers(state["mujoco_renderer"])
+    return state
+
+
+def close_mujoco_renderer(renderer: Any) -> None:
+    """Close and forget a ``MujocoRenderer``'s viewers: the next ``render`` opens a new context."""
+    if renderer is None:
+        return
+    renderer.close()
+    renderer._viewers = {}
+    renderer.viewer = None
