@@ -342,7 +342,7 @@ def cmd_study_analyze(args: argparse.Namespace) -> int:
         from iocgym.datasets._home import write_bytes_atomic
 
         out.mkdir(parents=True, exist_ok=True)
-        png = figure_png(report)  # drawn first: a failure leaves none of the three files new
+        png = figure_png(report)  # drawn before anything is written; each file is replaced atomically
         write_bytes_atomic(out / "study.md", text.encode("utf-8"))
         write_bytes_atomic(out / "study.json", _json.dumps(report.to_dict(), indent=1).encode("utf-8"))
         write_bytes_atomic(out / "fig4_17.png", png)

@@ -141,10 +141,18 @@ def test_weights_of_costs_spanning_the_float_range_are_finite():
     ({"tol": float("nan")}, "tol must be a non-negative finite"),
     ({"patience": 0}, "patience must be an integer >= 1"),
     ({"n_samples": float("nan")}, "n_samples must be an integer >= 2"),
-    ({"eig_floor": 1e-3, "eig_floor_decay": 0.9, "eig_floor_min": 1e-2}, "eig_floor_min must be in"),
+    ({"eig_floor": 1e-3, "eig_floor_decay": 0.9, "eig_floor_min": 0.0}, "eig_floor_min must be positive"),
 ])
 def test_impossible_cem_settings_are_named(setting, match):
     from iocgym.core.cem import CrossEntropyMethod
 
     with pytest.raises(ValueError, match=match):
         CrossEntropyMethod(**setting).minimize(lambda x: np.sum(x**2, axis=1), x0=np.zeros(2), cov0=1.0)
+
+
+def test_a_decay_never_raises_the_floor_above_eig_floor():
+    from iocgym.core.cem import CrossEntropyMethod
+
+    cem = CrossEntropyMethod(eig_floor=1e-13, eig_floor_decay=0.9)  # below the default eig_floor_min 1e-12
+    assert cem.floor_at(0) == 1e-13 and cem.floor_at(50) == 1e-13
+    assert CrossEntropyMethod(eig_floor=1e-3, eig_floor_decay=0.5, eig_floor_min=1e-5).floor_at(100) == 1e-5

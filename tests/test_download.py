@@ -99,5 +99,5 @@ def test_a_damaged_file_already_there_is_downloaded_again(server, tmp_path):
 
 @pytest.mark.parametrize("version", [2.0, True, "2", 3])
 def test_version_must_be_the_integer_1_or_2(version, tmp_path):
-    with pytest.raises(ValueError, match="UJI version must be 1 or 2"):
+    with pytest.raises(ValueError, match="UJI version must be the integer 1 or 2"):
         download_uji(version, dest=tmp_path / "v", progress=False)

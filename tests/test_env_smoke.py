@@ -7,6 +7,7 @@ a 50-step random rollout, a pickle round trip, the ``rgb_array`` frame shape, an
 
 from __future__ import annotations
 
+import gc
 import pickle
 import sys
 import warnings
@@ -149,12 +150,17 @@ def test_a_copy_made_mid_episode_continues_it_or_asks_for_a_reset(env_id):
         if isinstance(env.unwrapped, KukaLetterWritingEnv):
             with pytest.raises(RuntimeError, match="call reset"):
                 clone.step(action)
+            clone.reset(seed=3)
+            assert clone.render().std() > 0
         else:
+            np.testing.assert_array_equal(clone.render(), env.render())  # the same scene (pose included)
             ours, theirs = env.step(action), clone.step(action)
             np.testing.assert_array_equal(_flat([ours[0]]), _flat([theirs[0]]))
             assert ours[1:4] == theirs[1:4]
-            assert clone.render().std() > 0
         clone.close()
+        del clone
+        gc.collect()
+        assert env.render().std() > 0  # the closed copy's context was current: the original drew black
     finally:
         env.close()
 

@@ -156,5 +156,9 @@ def test_one_string_for_writers_or_labels_is_refused(uji_v1_dir, kwargs):
 
 @pytest.mark.parametrize("version", [1.0, True])
 def test_version_must_be_an_integer(uji_v1_dir, version):
-    with pytest.raises(ValueError, match="UJI version must be 1 or 2"):
+    with pytest.raises(ValueError, match="UJI version must be the integer 1 or 2"):
         load_uji(version, root=uji_v1_dir)
+
+
+def test_numpy_integer_versions_are_accepted(uji_v1_dir):
+    assert len(load_uji(np.int64(1), root=uji_v1_dir)) == 1364

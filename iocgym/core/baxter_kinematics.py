@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from iocgym.core.checks import integer
+from iocgym.core.checks import finite_float, integer
 
 __all__ = [
     "ARM_JOINTS", "JOINT_RANGE", "TORQUE_LIMIT", "VELOCITY_LIMIT", "MOUNT_POS", "MOUNT_YAW", "S0_OFFSET",
@@ -179,9 +179,9 @@ def dls_ik(
     Returns ``(q (..., 7), error (...))`` with the final position error norm (m).
     """
     iters = integer("iters", iters, 0)
-    for name, value in (("damping", damping), ("tol", tol), ("posture_gain", posture_gain), ("tool_offset", tool_offset)):
-        if not np.isfinite(value) or (name != "tool_offset" and value < 0):
-            raise ValueError(f"{name} must be a finite number{' >= 0' if name != 'tool_offset' else ''}, got {value!r}")
+    damping, tol, posture_gain = (finite_float(n, v, 0.0) for n, v in (("damping", damping), ("tol", tol),
+                                                                        ("posture_gain", posture_gain)))
+    tool_offset = finite_float("tool_offset", tool_offset)
     targets = np.asarray(targets, dtype=float)
     if targets.shape[-1] != 3 or not np.all(np.isfinite(targets)):
         raise ValueError(f"targets must be finite with 3 coordinates in the last axis, got {targets.shape}")

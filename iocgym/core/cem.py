@@ -431,7 +431,8 @@ class CrossEntropyMethod:
             and let ``eig_floor_decay`` shrink it.
         eig_floor_decay: if set, the floor is multiplied by this factor each iteration
             (``0 < decay <= 1``), down to ``eig_floor_min``.
-        eig_floor_min: the smallest floor a decay reaches.
+        eig_floor_min: the smallest floor a decay reaches (at most ``eig_floor``: a decay never
+            raises the floor).
         eig_ceiling: optional upper bound on the covariance eigenvalues.
         smoothing: blend of the old proposal into each refit, in ``[0, 1)``.
         tol: stop when the proposal mean moves less than ``tol`` (max-abs) for ``patience``
@@ -488,8 +489,8 @@ class CrossEntropyMethod:
         if self.eig_floor_decay is not None:
             if not 0 < self.eig_floor_decay <= 1:
                 raise ValueError(f"eig_floor_decay must be in (0, 1], got {self.eig_floor_decay!r}")
-            if not (0 < self.eig_floor_min <= self.eig_floor):
-                raise ValueError(f"eig_floor_min must be in (0, eig_floor = {self.eig_floor!r}], got {self.eig_floor_min!r}")
+            if not (self.eig_floor_min > 0 and np.isfinite(self.eig_floor_min)):
+                raise ValueError(f"eig_floor_min must be positive and finite, got {self.eig_floor_min!r}")
         if self.eig_ceiling is not None and not (np.isfinite(self.eig_ceiling) and self.eig_ceiling >= self.eig_floor):
             raise ValueError(f"eig_ceiling must be finite and >= eig_floor, got {self.eig_ceiling!r}")
         if not 0 <= self.smoothing < 1:
@@ -501,7 +502,10 @@ class CrossEntropyMethod:
         """The eigenvalue floor used for the refit after ``iteration`` (0-based)."""
         if self.eig_floor_decay is None:
             return float(self.eig_floor)
-        return float(max(self.eig_floor * self.eig_floor_decay**iteration, self.eig_floor_min))
+        # a decay only lowers the floor: an eig_floor_min above eig_floor (a small eig_floor with
+        # the default minimum) leaves it at eig_floor instead of raising it
+        lowest = min(self.eig_floor_min, self.eig_floor)
+        return float(max(self.eig_floor * self.eig_floor_decay**iteration, lowest))
 
     def minimize(
         self,

@@ -12,10 +12,11 @@ __all__ = ["finite_float", "integer"]
 
 def finite_float(name: str, value: Any, minimum: float | None = None, strict: bool = False) -> float:
     """``float(value)`` if it is a finite number (``>= minimum``, or ``> minimum`` with ``strict``),
-    else a ``ValueError`` such as ``"scale must be a finite number > 0, got None"``."""
+    else a ``ValueError`` such as ``"scale must be a finite number > 0, got None"``. A bool is
+    refused (``True`` passed for a gain is a mistake, not 1.0)."""
     bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
     try:
-        x = float(value)
+        x = math.nan if isinstance(value, bool) else float(value)
     except (TypeError, ValueError):
         x = math.nan
     if not math.isfinite(x) or (minimum is not None and (x <= minimum if strict else x < minimum)):

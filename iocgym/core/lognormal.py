@@ -38,7 +38,7 @@ import numpy as np
 from scipy.optimize import brentq, least_squares
 from scipy.special import erf
 
-from iocgym.core.checks import integer
+from iocgym.core.checks import finite_float, integer
 
 N_PARAMS = 6
 """Parameters per component: ``D, t0, mu, sigma, theta_s, theta_e``."""
@@ -528,7 +528,8 @@ def extract(
         t: ``(n,)`` strictly increasing sample times (seconds; see the time models of
             :mod:`iocgym.agents.lognormal_handwriting` for data without timing, such as UJI).
         xy: ``(n, 2)`` pen positions (smooth them first: the velocity is their central difference).
-        snr_threshold: components are added until the velocity SNR (dB) reaches this.
+        snr_threshold: components are added until the velocity SNR (dB) reaches this (``inf``: up
+            to ``max_components``).
         max_components: upper bound on ``K``.
         weight_position: weight of the position residual relative to the velocity residual (both
             normalized by their RMS); 0 fits the velocity only.
@@ -553,10 +554,11 @@ def extract(
         raise ValueError("need at least 2 samples with strictly increasing times")
     max_components = integer("max_components", max_components, 1)
     max_nfev = integer("max_nfev", max_nfev, 1)
-    for name, value in (("snr_threshold", snr_threshold), ("weight_position", weight_position),
-                        ("min_peak_fraction", min_peak_fraction), ("prune_fraction", prune_fraction)):
-        if isinstance(value, bool) or not np.isfinite(value) or (name != "snr_threshold" and value < 0):
-            raise ValueError(f"{name} must be a finite number{'' if name == 'snr_threshold' else ' >= 0'}, got {value!r}")
+    if snr_threshold != np.inf:  # inf: add components up to max_components
+        finite_float("snr_threshold", snr_threshold)
+    for name, value in (("weight_position", weight_position), ("min_peak_fraction", min_peak_fraction),
+                        ("prune_fraction", prune_fraction)):
+        finite_float(name, value, 0.0)
     vel = np.gradient(xy, t, axis=0) if velocity_obs is None else np.asarray(velocity_obs, dtype=np.float64)
     if vel.shape != xy.shape or not np.all(np.isfinite(vel)):
         raise ValueError(f"velocity_obs must be a finite array of shape {xy.shape}, got shape {vel.shape}")

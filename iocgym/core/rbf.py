@@ -78,7 +78,7 @@ class RBFBasis:
         if gamma is None:
             spacing = (centers.max() - centers.min()) / (n_basis - 1) if n_basis > 1 else 1.0
             if spacing <= 0:
-                raise ValueError(f"the {n_basis} centers coincide ({centers[0]!r}): the default width needs "
+                raise ValueError(f"the {n_basis} centers coincide (at {float(centers[0]):g}): the default width needs "
                                  "distinct centers; pass gamma")
             gamma = 1.0 / (2.0 * spacing**2)
         if not np.isfinite(gamma) or gamma <= 0:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import numbers
 import os
 import shutil
 import tempfile
@@ -123,8 +124,8 @@ def download_uji(
     ``url``, ``archive_sha256`` and ``file_sha256`` override the official address and
     checksums (for a mirror, or a test server). Returns the folder holding the files.
     """
-    if isinstance(version, bool) or not isinstance(version, int) or version not in UJI_URLS:
-        raise ValueError(f"UJI version must be 1 or 2, got {version!r}")
+    if isinstance(version, bool) or not isinstance(version, numbers.Integral) or version not in UJI_URLS:
+        raise ValueError(f"UJI version must be the integer 1 or 2, got {version!r}")
     dest = Path(dest) if dest is not None else data_home() / "uji" / f"v{version}"
     names = ["ujipenchars2.txt"] if version == 2 else [f"UJIpenchars-w{i:02d}" for i in range(1, 12)]
     checks = file_sha256 or {n: UJI_FILE_SHA256[n] for n in names}

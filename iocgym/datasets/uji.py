@@ -15,6 +15,7 @@ points up. A truncated or corrupt file raises a ValueError naming the file and l
 from __future__ import annotations
 
 import hashlib
+import numbers
 import re
 from pathlib import Path
 from typing import Iterable
@@ -33,8 +34,8 @@ _WORD = re.compile(r"^WORD\s+(\S+)\s+(trn|tst)_(UJI|UPV)_W(\d+)-(\d+)\s*$")
 
 def uji_dir(version: int, root: str | Path | None = None) -> Path:
     """Where UJI ``version`` is looked for: ``root`` or ``<data home>/uji/v<version>``."""
-    if isinstance(version, bool) or not isinstance(version, int) or version not in (1, 2):
-        raise ValueError(f"UJI version must be 1 or 2, got {version!r}")
+    if isinstance(version, bool) or not isinstance(version, numbers.Integral) or version not in (1, 2):
+        raise ValueError(f"UJI version must be the integer 1 or 2, got {version!r}")
     return Path(root) if root is not None else data_home() / "uji" / f"v{version}"
 
 

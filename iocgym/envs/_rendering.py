@@ -4,7 +4,10 @@ A live renderer holds an OpenGL context, which cannot be pickled or deep-copied;
 copy their whole state (every one but those built on ``EzPickle``, whose copies are rebuilt from
 the constructor arguments) leave it out, and the copy renders with a fresh one. gymnasium's
 ``MujocoRenderer.close`` closes its viewers but keeps them, so a later ``render`` drew black
-frames with the closed context: :func:`close_mujoco_renderer` forgets them.
+frames with the closed context: :func:`close_mujoco_renderer` forgets them. And it makes its
+viewer's context current only when it holds several viewers, so once another renderer (a closed
+copy's, say) freed the current context, the env drew black: :func:`render_frame` makes it current
+on every call.
 """
 
 from __future__ import annotations
@@ -12,7 +15,7 @@ from __future__ import annotations
 import copy
 from typing import Any
 
-__all__ = ["close_mujoco_renderer", "state_without_renderer"]
+__all__ = ["close_mujoco_renderer", "render_frame", "state_without_renderer"]
 
 
 def _without_viewers(renderer: Any) -> Any:
@@ -39,3 +42,11 @@ def close_mujoco_renderer(renderer: Any) -> None:
     renderer.close()
     renderer._viewers = {}
     renderer.viewer = None
+
+
+def render_frame(renderer: Any, render_mode: str) -> Any:
+    """``renderer.render(render_mode)`` with the viewer's own GL context made current first."""
+    viewer = renderer._viewers.get(render_mode)
+    if viewer is not None:
+        viewer.make_context_current()
+    return renderer.render(render_mode)

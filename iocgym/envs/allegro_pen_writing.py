@@ -17,7 +17,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 
 from iocgym.envs import allegro_model as am
 from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
-from iocgym.envs._rendering import close_mujoco_renderer, state_without_renderer
+from iocgym.envs._rendering import close_mujoco_renderer, render_frame, state_without_renderer
 from iocgym.envs.letters import letter_path
 
 _TRIPOD_JOINTS = np.array([am.JOINT_NAMES.index(f"{f}_j{k}") for f in am.TRIPOD for k in range(4)])
@@ -375,7 +375,7 @@ class AllegroPenWritingEnv(MujocoEnv):
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode (pass render_mode='rgb_array')")
             return None
-        return super().render()
+        return render_frame(self.mujoco_renderer, self.render_mode)
 
     # ------------------------------------------------------------------ kinematics for learners
     def kappa(self, q: np.ndarray) -> np.ndarray:

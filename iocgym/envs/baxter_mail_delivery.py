@@ -38,7 +38,7 @@ from iocgym.datasets.mail_delivery import (
     sample_layout,
 )
 from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
-from iocgym.envs._rendering import state_without_renderer
+from iocgym.envs._rendering import render_frame, state_without_renderer
 from iocgym.envs.baxter_model import ARM_JOINTS, TORQUE_LIMIT, baxter_xml, solve_ik
 from iocgym.envs.controllers import OperationalSpaceImpedance
 
@@ -785,7 +785,7 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
 
             self._renderer = MujocoRenderer(self.model, self.data, width=self.width, height=self.height,
                                             camera_name=self.camera_name)
-        return self._renderer.render(self.render_mode)
+        return render_frame(self._renderer, self.render_mode)
 
     def __getstate__(self) -> dict:
         return state_without_renderer(self)  # a copy continues the episode, rendering with a new context

@@ -72,9 +72,13 @@ _FALLBACK = {
 def _uji_targets() -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Images, labels and writers of every single-stroke UJI v1 sample (cached on disk), or None."""
     from iocgym.datasets._home import cache_home, read_cache_npz, write_cache_npz
-    from iocgym.datasets.uji import load_uji
+    from iocgym.datasets.uji import load_uji, v1_digest
 
-    path = cache_home() / "image_motion" / f"targets_uji1_v{im.GENERATOR_VERSION}.npz"
+    try:
+        digest = v1_digest()  # the key: another copy of UJI with other contents gets its own targets
+    except FileNotFoundError:
+        return None
+    path = cache_home() / "image_motion" / f"targets_uji1_v{im.GENERATOR_VERSION}_{digest[:12]}.npz"
     cached = read_cache_npz(path, ("images", "labels", "writers"))
     if cached is not None:
         return cached
@@ -522,13 +526,20 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
     def __getstate__(self) -> dict:
         state = utils.EzPickle.__getstate__(self)
         state["_target_state"] = {k: self.__dict__[k] for k in self._TARGET_STATE if k in self.__dict__}
+        d = self.data  # the arm's pose, so that a copy renders what the original shows
+        state["_sim_state"] = (d.qpos.copy(), d.qvel.copy(), d.ctrl.copy(), d.act.copy(), float(d.time))
         return state
 
     def __setstate__(self, state: dict) -> None:
         state = dict(state)
         target = state.pop("_target_state", {})
+        sim = state.pop("_sim_state", None)
         utils.EzPickle.__setstate__(self, state)
         self.__dict__.update(target)
+        if sim is not None:
+            d = self.data
+            d.qpos[:], d.qvel[:], d.ctrl[:], d.act[:], d.time = sim
+            mujoco.mj_forward(self.model, d)
 
     def close(self) -> None:
         if self._renderer is not None:

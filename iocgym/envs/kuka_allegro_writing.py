@@ -17,7 +17,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 
 from iocgym.envs import allegro_model as am
 from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
-from iocgym.envs._rendering import close_mujoco_renderer, state_without_renderer
+from iocgym.envs._rendering import close_mujoco_renderer, render_frame, state_without_renderer
 from iocgym.envs.allegro_pen_writing import TripodGrasp, _cross, _rotvec
 from iocgym.envs.controllers import OperationalSpaceImpedance
 from iocgym.envs.kuka_model import asset_path
@@ -442,7 +442,7 @@ class KukaAllegroWritingEnv(MujocoEnv):
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode (pass render_mode='rgb_array')")
             return None
-        return super().render()
+        return render_frame(self.mujoco_renderer, self.render_mode)
 
     def do_simulation(self, ctrl, n_frames) -> None:
         self._step_mujoco_simulation(np.asarray(ctrl, dtype=np.float64), n_frames)

@@ -17,7 +17,7 @@ from gymnasium.envs.mujoco import MujocoEnv
 from gymnasium.spaces import Box
 
 from iocgym.envs._checks import check_render_args, finite_float, reset_options
-from iocgym.envs._rendering import close_mujoco_renderer
+from iocgym.envs._rendering import close_mujoco_renderer, render_frame
 from iocgym.envs.controllers import MujocoCartesianImpedance, OperationalSpaceImpedance
 from iocgym.envs.kuka_model import ROBOTS, asset_path
 from iocgym.envs.letters import SOURCES, letter_path
@@ -867,7 +867,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         if self.render_mode is None:
             gymnasium.logger.warn("render() called without a render_mode (pass render_mode='rgb_array')")
             return None
-        return super().render()
+        return render_frame(self.mujoco_renderer, self.render_mode)
 
     def _get_reset_info(self) -> dict[str, Any]:
         return {

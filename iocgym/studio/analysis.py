@@ -287,7 +287,9 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
 def analyze_db(db: StudioDB | str | Path, study_id: int | None = None, alpha: float = 0.05, delta: float | None = None,
                machine: bool = False, confidence_margin: float = 0.2) -> StudyReport:
     """:func:`analyze_responses` on a studio database (default: its active study); a path is
-    opened read-only (the file is left as it was) and closed afterwards."""
+    opened read-only and closed afterwards. The database's contents are not changed; for a
+    WAL-mode database (as the studio writes) SQLite still needs to create the ``-wal``/``-shm``
+    files beside it, and leaves them there."""
     if isinstance(db, StudioDB):
         return _analyze(db, study_id, alpha, delta, machine, confidence_margin)
     path = Path(db)

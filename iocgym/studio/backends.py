@@ -48,6 +48,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from PIL import Image, ImageDraw
 
+from iocgym.core.checks import finite_float
 from iocgym.datasets import cache_home
 from iocgym.datasets._home import read_cache_npz, write_cache_npz
 from iocgym.datasets.letters import normalize_character, render_image, smooth_strokes
@@ -425,7 +426,7 @@ class KukaBackend(SimulatedBackend):
     ``cartesian_normal_stiffness``, whose default 300 N/m suits its letters): at 300 N/m the
     arm's slow normal mode let the pen jump off the board at the corners and the fast start of
     hand-drawn paths, and 5 of 8 simple drawings (Z, V, N, S, a horizontal line; a circle, an L
-    and two vertical lines completed) ended early by the env's 0.5 s pen-lift timeout; at
+    and a pair of vertical lines completed) ended early by the env's 0.5 s pen-lift timeout; at
     1000 N/m all 8 are written to the end.
     """
 
@@ -436,9 +437,7 @@ class KukaBackend(SimulatedBackend):
                  robot: str = "iiwa14", approach_s: float = 0.4, normal_stiffness: float = 1000.0) -> None:
         if not 0 < scale <= 0.18:
             raise ValueError(f"scale must be in (0, 0.18] m (the board's writing area), got {scale}")
-        if not (np.isfinite(normal_stiffness) and normal_stiffness > 0):
-            raise ValueError(f"normal_stiffness must be a positive finite stiffness (N/m), got {normal_stiffness!r}")
-        self.normal_stiffness = float(normal_stiffness)
+        self.normal_stiffness = finite_float("normal_stiffness", normal_stiffness, 0.0, strict=True)  # N/m
         self.scale = float(scale)
         self.speed = float(speed)
         self.frame_size = int(frame_size)
