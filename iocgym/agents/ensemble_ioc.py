@@ -78,7 +78,10 @@ def random_subspace_partition(
     the ``targets``, plus ``reg * I``) is taken; eq. 4.8 sums the two entropies unweighted, which
     is not comparable across splits of different balance, so the usual size weighting is used.
     With ``split="random"`` the first admissible candidate is taken. A node with no admissible
-    candidate, or at ``max_depth``, is a leaf. For trajectories, a feature column is one
+    candidate, or at ``max_depth``, is a leaf: candidates are not redrawn, so with few candidates
+    (``d^2 = 4`` for a 2-D state) and ``min_samples`` a sizeable share of the node, even the
+    root can stay one leaf (4 of 20 seeds for 400 Gaussian points at ``min_samples`` 40; as
+    extremely randomized trees do). The ensemble's other partitionings usually split. For trajectories, a feature column is one
     ``(time, dimension)`` of the flattened trajectory.
     """
     F = np.asarray(features, dtype=np.float64)
@@ -132,9 +135,13 @@ class EnsembleIOC(ParamsMixin):
         reestimate: ``"passive"`` (closed-form eq. 4.4 MLE under the passive dynamics) or
             ``"maxent"`` (weighted MaxEnt as Alg. 4 writes it); MEIOC always uses MaxEnt.
         n_em_iter: rounds of responsibilities (eq. 4.11) + re-estimate (Alg. 4 does one).
-        reg_covar: ridge on every MaxEnt covariance ``Lambda^-1``.
-        noise_reg: ridge added to the state-space passive noise ``B Sigma_0 B^T``.
-        min_precision: eigenvalue floor of re-estimated ``Lambda`` (eq. 4.4 MLE).
+        reg_covar: ridge on every MaxEnt covariance ``Lambda^-1`` (squared state units).
+        noise_reg: ridge added to the state-space passive noise ``B Sigma_0 B^T`` (squared
+            state units).
+        min_precision: eigenvalue floor of re-estimated ``Lambda`` (eq. 4.4 MLE; inverse squared
+            state units). These three are absolute, not relative to the data's spread: for
+            states far from unit scale (a cost J correlated 0.88 with the unit-scale fit's on
+            data scaled by 1e6) scale them with the data, or standardize the states first.
         use_passive: ``False`` gives MEIOC even when passive dynamics are passed.
         rollout: ``"map"`` (next state of eq. 4.3) or ``"control"`` (eq. 4.10 evaluated at the
             passive successor ``f(x)``, then ``x' = f(x) + B u``) for :meth:`predict_trajectory`.

@@ -308,7 +308,10 @@ class ModeFilter(ParamsMixin):
     # ------------------------------------------------------------------ estimation of T
     def _forward_backward(self, c: np.ndarray, logT: np.ndarray, log_z0: np.ndarray) -> np.ndarray:
         """Expected transition counts ``(M, M)`` of one sequence (pairwise posteriors) under the
-        per-update ``log T`` and the initial ``log z_0``."""
+        per-update ``log T`` and the initial ``log z_0``. Here ``costs[0]`` is the evidence of
+        the first state itself (``z_0`` is its prior, no transition before it), while
+        :meth:`filter` predicts before its first update; the counts are over the ``n - 1``
+        transitions between the given costs either way."""
         n, m = c.shape
         le = -self.evidence_scale * c
         la = np.empty((n, m))
