@@ -278,6 +278,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     from iocgym.benchmarks import parallel
 
     parallel.benchmark_module(args.name)  # an unknown name fails before any work
+    if args.jobs == 0 or args.jobs < -1:
+        raise CLIError(f"--jobs must be >= 1 or -1 (every core), got {args.jobs}")
+    if args.jobs == -1:
+        args.jobs = os.cpu_count() or 1
     agents = _csv_list(args.agents) or None  # None: parallel.sweep_agents, the benchmark's defaults
     seeds = _csv_list(args.seeds, int, "--seeds") or [0]
     settings = {}
@@ -297,8 +301,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
               f"{report['parallel_s']:.1f} s: speed-up {report['speedup']:.2f}x; "
               f"numbers identical to the serial run: {report['identical']}")
         return 0
-    parallel.run_sweep(args.name, out=out, n_jobs=args.jobs, backend=args.backend,
-                       progress_bar=not args.quiet, **common)
+    try:
+        parallel.run_sweep(args.name, out=out, n_jobs=args.jobs, backend=args.backend,
+                           progress_bar=not args.quiet, **common)
+    except parallel.SweepCellsFailed as exc:  # work was done: not a usage error (2)
+        print(f"iocgym: error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -115,6 +115,8 @@ FAKE_CHECKED = textwrap.dedent('''
         if config.dry_run:
             LOG.append((config.agents, dict(config.options), config.seed, config.quick))
             return None
+        if scale == 13:  # passes the checks, fails deep in the run
+            raise RuntimeError("unlucky scale\\nsecond line")
         rows = [{"agent": config.agents[0], "score": float(scale) * (config.seed + 1)}]
         return finish(BenchmarkResult("checked", rows, ["agent", "score"]), config.out, echo=False)
 ''')
@@ -237,11 +239,11 @@ def test_sweep_prechecks_every_cell_before_running_any(fake_benchmark, tmp_path)
                            (["a"], {"extra": 1, "scale": 2.0}, 3, True), (["b"], {"extra": 1, "scale": 2.0}, 3, True)]
     assert [r["score"] for r in result.rows] == [4.0, 5.0, 4.0, 5.0, 8.0, 10.0, 8.0, 10.0]
     assert parallel.precheck(checked, []) == 0
-    # a module without SUPPORTS_DRY_RUN is not pre-checked: the cells before the bad one ran
-    with pytest.raises(ValueError):
+    # a module without SUPPORTS_DRY_RUN is not pre-checked: the bad cell fails as it runs, the good one is kept
+    with pytest.raises(parallel.SweepCellsFailed, match="1 of 2 sweep cells failed"):
         parallel.run_sweep(fake_benchmark, agents=["a"], seeds=[0], settings={"scale": [1.0, "x"]},
                            out=tmp_path / "third-party", progress_bar=False, echo=False)
-    assert (tmp_path / "third-party" / "cells").is_dir()
+    assert (tmp_path / "third-party" / "cells").is_dir() and (tmp_path / "third-party" / "table.md").is_file()
 
 
 def test_sweep_of_a_builtin_benchmark_refuses_a_bad_grid_value_before_any_cell(tmp_path):
@@ -378,3 +380,33 @@ def test_timing_columns_are_recognised_by_name():
     numbers = ["timesteps", "mean return", "ctg_error", "success rate", "spearman", "seed"]
     assert all(parallel.is_timing_column(c) for c in timing)
     assert not any(parallel.is_timing_column(c) for c in numbers)
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_a_cell_failing_in_its_run_keeps_the_others_table(fake_benchmark, tmp_path, capsys, n_jobs):
+    """One bad cell had discarded the whole sweep (and exited 2, as for a usage error)."""
+    from iocgym.cli import main
+
+    name = "iocgym_fake.checked"
+    with pytest.raises(parallel.SweepCellsFailed, match=r"2 of 4 sweep cells failed.*RuntimeError: unlucky scale") as info:
+        parallel.run_sweep(name, ["a"], [0, 1], {"scale": [2.0, 13.0]}, out=tmp_path / "api", n_jobs=n_jobs,
+                           progress_bar=False, echo=False)
+    result = info.value.result
+    assert [(r["seed"], r["scale"], r["score"]) for r in result.rows] == [(0, 2.0, 2.0), (1, 2.0, 4.0)]
+    assert len(info.value.failed) == 2 and any(n.startswith("FAILED a seed 0") for n in result.notes)
+    assert "FAILED" in (tmp_path / "api" / "table.md").read_text()
+    errors = sorted((tmp_path / "api" / "cells").rglob("error.txt"))
+    assert len(errors) == 2 and "second line" in errors[0].read_text()  # the full traceback is kept
+    assert main(["sweep", name, "--agents", "a", "--grid", "scale=2,13", "--quiet", "--out", str(tmp_path / "cli")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "1 of 2 sweep cells failed" in err
+
+
+def test_repeated_seeds_agents_or_values_and_an_address_without_ray_are_refused(fake_benchmark, tmp_path):
+    for kwargs, match in [({"seeds": [0, 0]}, "seeds repeat 0"), ({"agents": ["a", "a"]}, "agents repeat 'a'"),
+                          ({"settings": {"scale": [1.0, 1.0]}}, "scale values repeat 1.0"),
+                          ({"address": "10.9.9.9:6379"}, "address is for the ray backend only")]:
+        args = {"agents": ["a"], "seeds": [0], "settings": None, **kwargs}
+        with pytest.raises(ValueError, match=match):
+            parallel.run_sweep(fake_benchmark, out=tmp_path, progress_bar=False, echo=False, **args)
+    assert not (tmp_path / "cells").exists()

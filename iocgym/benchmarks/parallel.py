@@ -153,7 +153,8 @@ def _ray_init(n_jobs: int, address: str | None) -> bool:
     if address:
         ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     else:
-        # a local instance on the loopback address: nothing leaves the machine
+        # a local instance that names itself 127.0.0.1; Ray's GCS and raylet still listen on every
+        # interface (its token authentication guards them), so on a shared network prefer loky
         ray.init(num_cpus=n_jobs, include_dashboard=False, ignore_reinit_error=True, log_to_driver=False,
                  _node_ip_address="127.0.0.1")
     return True
@@ -244,19 +245,40 @@ def benchmark_module(name: str):
 
 
 def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
-    """One benchmark run (in a worker): returns its columns and rows, its printout swallowed."""
+    """One benchmark run (in a worker): returns its columns and rows, its printout swallowed.
+
+    A cell that raises returns ``{"error": "<type>: <message>"}`` instead (the traceback goes to
+    ``error.txt`` in the cell's folder), so that one bad cell does not discard the others.
+    """
     import os
+    import traceback
 
     os.environ.setdefault("MUJOCO_GL", "egl")
     import iocgym  # noqa: F401  (registers environments in a fresh worker)
 
-    module = benchmark_module(task["benchmark"])
-    agents = None if task["agent"] is None else [task["agent"]]
-    config = BenchmarkConfig(out=Path(task["out"]), quick=task["quick"], seed=task["seed"], agents=agents,
-                             progress=False, n_jobs=1, options=dict(task["options"]))
-    with contextlib.redirect_stdout(io.StringIO()):
-        result = module.run(config)
+    (Path(task["out"]) / "error.txt").unlink(missing_ok=True)  # an earlier run's failure of this cell
+    try:
+        module = benchmark_module(task["benchmark"])
+        agents = None if task["agent"] is None else [task["agent"]]
+        config = BenchmarkConfig(out=Path(task["out"]), quick=task["quick"], seed=task["seed"], agents=agents,
+                                 progress=False, n_jobs=1, options=dict(task["options"]))
+        with contextlib.redirect_stdout(io.StringIO()):
+            result = module.run(config)
+    except Exception as exc:  # noqa: BLE001  (reported per cell; KeyboardInterrupt still stops the sweep)
+        folder = Path(task["out"])
+        folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(folder / "error.txt", traceback.format_exc())
+        first = (str(exc).strip().splitlines() or [""])[0]
+        return {"error": f"{type(exc).__name__}: {first}"[:300]}
     return {"columns": list(result.columns), "rows": [dict(r) for r in result.rows]}
+
+
+class SweepCellsFailed(RuntimeError):
+    """Some cells of :func:`run_sweep` raised; the table of the others was written (``result``)."""
+
+    def __init__(self, message: str, result: BenchmarkResult, failed: list[str]) -> None:
+        super().__init__(message)
+        self.result, self.failed = result, failed
 
 
 def precheck(module: Any, tasks: Sequence[dict[str, Any]]) -> int:
@@ -336,8 +358,12 @@ def run_sweep(
         the benchmark's); it is also written to ``out`` by :func:`finish`.
 
     Raises:
-        ValueError: unknown benchmark, bad seeds or settings, or (before any cell runs, see
-            :func:`precheck`) a cell's configuration that its benchmark refuses.
+        ValueError: unknown benchmark, bad or repeated seeds, agents or setting values, an
+            ``address`` without the ray backend, or (before any cell runs, see :func:`precheck`)
+            a cell's configuration that its benchmark refuses.
+        SweepCellsFailed: cells that raised while running; the others' table was written first
+            (the exception's ``result``), each failure is a note and its traceback the cell's
+            ``error.txt``.
     """
     module = benchmark_module(benchmark)  # a ValueError lists the known names
     cells: list[str | None] = sweep_agents(module) if agents is None else list(agents)
@@ -347,6 +373,13 @@ def run_sweep(
     seeds = [int(s) for s in seeds]
     if not cells or not seeds:
         raise ValueError("a sweep needs at least one agent and one seed")
+    if address and (backend or "") != "ray":
+        raise ValueError(f"an address is for the ray backend only (got backend {backend or 'none'!r})")
+    # a repeated seed, agent or value would run the same cell twice into one folder
+    for what, values in (("seeds", seeds), ("agents", cells), *((f"{k} values", v) for k, v in (settings or {}).items())):
+        repeated = sorted({repr(v) for v in values if list(values).count(v) > 1})
+        if repeated:
+            raise ValueError(f"sweep {what} repeat {', '.join(repeated)}: give each once")
     out = Path(out)
     combos = grid(settings)
     tasks = []
@@ -365,8 +398,13 @@ def run_sweep(
     per_agent = cells != [None]
     columns = [*(["agent"] if per_agent else []), "seed", *setting_keys]
     rows = []
+    failed: list[str] = []
     shared: set[tuple[int, str, str]] = set()  # reference rows every cell repeats (pendulum's "demonstrations"): kept once
     for task, res in zip(tasks, results):
+        if "error" in res:
+            failed.append(f"{task['agent'] or 'default'} seed {task['seed']}"
+                          f"{' ' + _setting_tag(task['setting']) if task['setting'] else ''}: {res['error']}")
+            continue
         for c in res["columns"]:
             if c not in columns:
                 columns.append(c)
@@ -384,9 +422,15 @@ def run_sweep(
              f"({agents_text} x {_count(len(seeds), 'seed')} x {_count(len(combos), 'setting')}), backend "
              f"{backend or ('serial' if n_jobs == 1 else 'loky')}, {n_jobs} worker(s), wall time {t.seconds:.1f} s; "
              f"{machine_note()}."]
+    notes += [f"FAILED {f} (traceback in the cell's error.txt)" for f in failed]
     result = BenchmarkResult(f"sweep-{benchmark}", rows, columns, notes)
     result.wall_seconds = t.seconds  # type: ignore[attr-defined]
-    return finish(result, out, echo=echo)
+    finish(result, out, echo=echo)
+    if failed:
+        raise SweepCellsFailed(f"{len(failed)} of {len(tasks)} sweep cells failed, the table of the others is in "
+                               f"{out}: {failed[0]}" + (f" (and {len(failed) - 1} more)" if len(failed) > 1 else ""),
+                               result, failed)
+    return result
 
 
 def _count(n: int, noun: str) -> str:

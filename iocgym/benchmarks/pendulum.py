@@ -139,8 +139,9 @@ def _settings(cfg: dict[str, Any], config: BenchmarkConfig) -> dict[str, Any]:
     out = {**cfg, **typed_options("pendulum", config.options, FULL)}
     for key in ("n_demos", "n_train", "n_fit", "n_steps", "n_test_traj", "test_grid", "vi_angle", "vi_velocity",
                 "vi_actions", "greedy_actions"):
-        if int(out[key]) != out[key] or out[key] < 1:
-            raise ValueError(f"pendulum option {key} must be a positive integer, got {out[key]!r}")
+        least = 2 if key in ("test_grid", "vi_angle", "vi_velocity") else 1  # a grid axis needs two nodes
+        if int(out[key]) != out[key] or out[key] < least:
+            raise ValueError(f"pendulum option {key} must be an integer >= {least}, got {out[key]!r}")
         out[key] = int(out[key])
     if not out["n_fit"] <= out["n_train"] < out["n_demos"]:
         raise ValueError(f"pendulum option n_fit must satisfy n_fit <= n_train < n_demos, got n_fit={out['n_fit']}, "
