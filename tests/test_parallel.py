@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -353,11 +354,14 @@ def test_ray_backend_matches_serial(fake_benchmark, tmp_path):
     assert not ray.is_initialized()
     with parallel.backend_scope("ray", n_jobs=2) as scope:
         assert scope.ray_started and ray.is_initialized()
+        session_root = parallel._RAY_TEMP
+        assert session_root is not None and Path(session_root).is_dir()
         on_ray = parallel.run_sweep(fake_benchmark, out=tmp_path / "r", n_jobs=2, backend="ray", **kw)
         units_ray = parallel.run_benchmark(units, _units_config(tmp_path / "ur", n_jobs=2), backend="ray")
         sb3_ray = parallel.run_benchmark(sb3, sb3_config(tmp_path / "br", 2), backend="ray")
         assert ray.is_initialized()  # the inner scopes reused this instance
     assert not ray.is_initialized()
+    assert not Path(session_root).exists()  # Ray's session folder went with the instance
     assert parallel.same_numbers(serial, on_ray)
     assert [r["score"] for r in units_ray.rows] == [r["score"] for r in units_serial.rows]
     assert parallel.same_numbers(sb3_serial, sb3_ray)

@@ -41,6 +41,8 @@ import contextlib
 import io
 import itertools
 import re
+import shutil
+import tempfile
 from pathlib import Path
 from typing import Any, Callable, Iterator, Sequence
 
@@ -102,9 +104,7 @@ def backend_scope(backend: str, address: str | None = None, n_jobs: int | None =
     finally:
         _SCOPES.remove(scope)
         if scope.ray_started:
-            import ray
-
-            ray.shutdown()
+            _ray_shutdown()
 
 
 def run_tasks(
@@ -154,10 +154,28 @@ def _ray_init(n_jobs: int, address: str | None) -> bool:
         ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
     else:
         # a local instance that names itself 127.0.0.1; Ray's GCS and raylet still listen on every
-        # interface (its token authentication guards them), so on a shared network prefer loky
+        # interface (its token authentication guards them), so on a shared network prefer loky.
+        # Its session folder goes to a temporary folder that _ray_shutdown removes (Ray would
+        # leave a /tmp/ray/session_* behind on every run)
+        global _RAY_TEMP
+        _RAY_TEMP = tempfile.mkdtemp(prefix="iocgym-ray-")
         ray.init(num_cpus=n_jobs, include_dashboard=False, ignore_reinit_error=True, log_to_driver=False,
-                 _node_ip_address="127.0.0.1")
+                 _node_ip_address="127.0.0.1", _temp_dir=_RAY_TEMP)
     return True
+
+
+_RAY_TEMP: str | None = None
+
+
+def _ray_shutdown() -> None:
+    """Stop the Ray instance (or close the cluster connection) that :func:`_ray_init` started."""
+    import ray
+
+    global _RAY_TEMP
+    ray.shutdown()
+    if _RAY_TEMP is not None:
+        shutil.rmtree(_RAY_TEMP, ignore_errors=True)
+        _RAY_TEMP = None
 
 
 def _run_ray(fn: Callable[[Any], Any], tasks: list[Any], n_jobs: int, address: str | None) -> list[Any]:
@@ -169,7 +187,7 @@ def _run_ray(fn: Callable[[Any], Any], tasks: list[Any], n_jobs: int, address: s
         return list(ray.get([remote.remote(t) for t in tasks]))
     finally:
         if started_here:  # a local instance is stopped, a cluster connection closed
-            ray.shutdown()
+            _ray_shutdown()
 
 
 def run_benchmark(module: Any, config: BenchmarkConfig, backend: str | None = None,
