@@ -62,6 +62,11 @@ def is_timing_column(name: str) -> bool:
     return bool(_TIMING.search(name))
 
 
+def _check_address(backend: str | None, address: str | None) -> None:
+    if address and backend != "ray":
+        raise ValueError(f"an address is for the ray backend only (got backend {backend or 'none'!r})")
+
+
 def _check_backend(backend: str, n_jobs: int) -> None:
     if backend not in BACKENDS:
         raise ValueError(f"unknown backend {backend!r}; allowed: {', '.join(BACKENDS)}")
@@ -93,8 +98,7 @@ def backend_scope(backend: str, address: str | None = None, n_jobs: int | None =
     if n_jobs is not None and int(n_jobs) < 1:
         raise ValueError(f"n_jobs must be >= 1, got {n_jobs}")
     _check_backend(backend, n_jobs or 1)
-    if address and backend != "ray":
-        raise ValueError(f"an address is for the ray backend only (got backend {backend!r})")
+    _check_address(backend, address)
     scope = _Scope(backend, address, None if n_jobs is None else int(n_jobs))
     if backend == "ray":
         scope.ray_started = _ray_init(int(n_jobs or 1), address)
@@ -209,8 +213,7 @@ def run_benchmark(module: Any, config: BenchmarkConfig, backend: str | None = No
         return module.run(config)
     if config.dry_run:  # the backend's arguments checked as backend_scope does, no Ray started
         _check_backend(backend, config.n_jobs)
-        if address and backend != "ray":
-            raise ValueError(f"an address is for the ray backend only (got backend {backend!r})")
+        _check_address(backend, address)
         return module.run(config)
     with backend_scope(backend, address=address, n_jobs=config.n_jobs) as scope:
         result = module.run(config)
@@ -391,8 +394,7 @@ def run_sweep(
     seeds = [int(s) for s in seeds]
     if not cells or not seeds:
         raise ValueError("a sweep needs at least one agent and one seed")
-    if address and (backend or "") != "ray":
-        raise ValueError(f"an address is for the ray backend only (got backend {backend or 'none'!r})")
+    _check_address(backend, address)
     # a repeated seed, agent or value would run the same cell twice into one folder
     for what, values in (("seeds", seeds), ("agents", cells), *((f"{k} values", v) for k, v in (settings or {}).items())):
         repeated = sorted({repr(v) for v in values if list(values).count(v) > 1})

@@ -18,11 +18,10 @@ from typing import Any
 __all__ = ["close_mujoco_renderer", "render_frame", "state_without_renderer"]
 
 
-def _without_viewers(renderer: Any) -> Any:
-    fresh = copy.copy(renderer)  # model, data, camera and size settings; no viewer
-    fresh._viewers = {}
-    fresh.viewer = None
-    return fresh
+def _forget_viewers(renderer: Any) -> Any:
+    renderer._viewers = {}
+    renderer.viewer = None
+    return renderer
 
 
 def state_without_renderer(env: Any) -> dict[str, Any]:
@@ -31,7 +30,8 @@ def state_without_renderer(env: Any) -> dict[str, Any]:
     if state.get("_renderer") is not None:
         state["_renderer"] = None
     if state.get("mujoco_renderer") is not None:
-        state["mujoco_renderer"] = _without_viewers(state["mujoco_renderer"])
+        # a shallow copy keeps the model, data, camera and size settings
+        state["mujoco_renderer"] = _forget_viewers(copy.copy(state["mujoco_renderer"]))
     return state
 
 
@@ -40,8 +40,7 @@ def close_mujoco_renderer(renderer: Any) -> None:
     if renderer is None:
         return
     renderer.close()
-    renderer._viewers = {}
-    renderer.viewer = None
+    _forget_viewers(renderer)
 
 
 def render_frame(renderer: Any, render_mode: str) -> Any:

@@ -85,15 +85,12 @@ def connect(path: str | Path, timeout: float = 30.0, read_only: bool = False) ->
     ``isolation_level=None`` leaves transactions to :func:`transaction` (explicit ``BEGIN``).
     ``read_only``: a ``mode=ro`` connection that leaves the file's journal mode as it is.
     """
-    if read_only:
-        con = sqlite3.connect(f"{Path(path).resolve().as_uri()}?mode=ro", uri=True, timeout=timeout,
-                              isolation_level=None, check_same_thread=False)
-        con.row_factory = sqlite3.Row
-        con.execute(f"PRAGMA busy_timeout = {int(timeout * 1000)}")
-        return con
-    con = sqlite3.connect(str(path), timeout=timeout, isolation_level=None, check_same_thread=False)
+    target, uri = (f"{Path(path).resolve().as_uri()}?mode=ro", True) if read_only else (str(path), False)
+    con = sqlite3.connect(target, uri=uri, timeout=timeout, isolation_level=None, check_same_thread=False)
     con.row_factory = sqlite3.Row
     con.execute(f"PRAGMA busy_timeout = {int(timeout * 1000)}")
+    if read_only:
+        return con
     mode = con.execute("PRAGMA journal_mode = WAL").fetchone()[0]
     if str(mode).lower() != "wal" and str(path) != ":memory:":
         con.close()
@@ -164,10 +161,7 @@ class StudioDB:
             if not self.path.is_file() or self.path.stat().st_size == 0:
                 raise FileNotFoundError(f"no studio database at {self.path}")
             with self.connection() as con:
-                row = con.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-            if row is None or int(row[0]) != SCHEMA_VERSION:
-                raise ValueError(f"{self.path}: studio schema version {None if row is None else row[0]}, "
-                                 f"this iocgym reads {SCHEMA_VERSION}")
+                self._check_schema_version(con.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone())
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with self.connection() as con:
@@ -176,8 +170,14 @@ class StudioDB:
                 row = con.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
                 if row is None:
                     con.execute("INSERT INTO meta VALUES ('schema_version', ?)", (str(SCHEMA_VERSION),))
-                elif int(row[0]) != SCHEMA_VERSION:
-                    raise ValueError(f"{self.path}: studio schema version {row[0]}, this iocgym reads {SCHEMA_VERSION}")
+                else:
+                    self._check_schema_version(row)
+
+    def _check_schema_version(self, row: Any) -> None:
+        """The ``meta`` row of the schema version must name this iocgym's."""
+        if row is None or int(row[0]) != SCHEMA_VERSION:
+            raise ValueError(f"{self.path}: studio schema version {None if row is None else row[0]}, "
+                             f"this iocgym reads {SCHEMA_VERSION}")
 
     @contextmanager
     def connection(self) -> Iterator[sqlite3.Connection]:
