@@ -315,6 +315,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out = _out_folder(args.out, Path("results") / f"sweep-{args.name}")
     common = dict(agents=agents, seeds=seeds, settings=settings, quick=args.quick,
                   options=_parse_set(args.set or []), address=args.address)
+    if args.compare_serial and args.resume:
+        raise CLIError("--resume reuses finished cells, --compare-serial times every cell: give one of them")
     if args.compare_serial:
         report = parallel.compare_serial_parallel(args.name, n_jobs=args.jobs, backend=args.backend or "loky",
                                                   out=out, progress_bar=not args.quiet, echo=False, **common)
@@ -325,7 +327,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         return 0
     try:
         parallel.run_sweep(args.name, out=out, n_jobs=args.jobs, backend=args.backend,
-                           progress_bar=not args.quiet, **common)
+                           progress_bar=not args.quiet, resume=args.resume, **common)
     except parallel.SweepCellsFailed as exc:  # work was done: not a usage error (2)
         print(f"iocgym: error: {exc}", file=sys.stderr)
         return 1
@@ -462,6 +464,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--backend", choices=["serial", "loky", "ray"], help="default: serial for 1 job, else loky")
     p.add_argument("--address", help="Ray cluster address (ray backend; default: a local instance)")
     p.add_argument("--compare-serial", action="store_true", help="also run serially; print the speed-up")
+    p.add_argument("--resume", action="store_true",
+                   help="reuse the cells an earlier sweep into --out finished (their cell.json), run the rest")
     p.add_argument("--out", help="output folder (default results/sweep-NAME)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_sweep)

@@ -140,6 +140,30 @@ FAKE_MAKES = textwrap.dedent('''
 ''')
 
 
+# a benchmark that logs each run it does (one line per run in the file of option "log")
+FAKE_COUNTED = textwrap.dedent('''
+    """A tiny benchmark that records every run, to see which cells a resumed sweep runs again."""
+    from pathlib import Path
+    import numpy as np
+    from iocgym.benchmarks.common import BenchmarkResult, finish
+
+    DESCRIPTION = "fake that counts its runs"
+    PROTOCOL = None
+    DEFAULT_AGENTS = []
+
+    def run(config):
+        scale = float(config.options.get("scale", 1.0))
+        with Path(config.options["log"]).open("a") as log:
+            log.write(f"{config.agents[0]} {config.seed} {scale}\\n")
+        if scale == 13.0:
+            raise RuntimeError("unlucky scale")
+        rows = [{"agent": config.agents[0], "score": np.float64(scale * (config.seed + 1)), "n": np.int64(3),
+                 "note": "x", "missing": float("nan")}]
+        return finish(BenchmarkResult("counted", rows, ["agent", "score", "n", "note", "missing"]), config.out,
+                      echo=False)
+''')
+
+
 @pytest.fixture
 def fake_benchmark(tmp_path, monkeypatch):
     (tmp_path / "iocgym_fake").mkdir()
@@ -150,6 +174,7 @@ def fake_benchmark(tmp_path, monkeypatch):
     (tmp_path / "iocgym_fake" / "checked.py").write_text(FAKE_CHECKED)
     (tmp_path / "iocgym_fake" / "reference.py").write_text(FAKE_REFERENCE)
     (tmp_path / "iocgym_fake" / "makes.py").write_text(FAKE_MAKES)
+    (tmp_path / "iocgym_fake" / "counted.py").write_text(FAKE_COUNTED)
     monkeypatch.syspath_prepend(str(tmp_path))
     import os
 
@@ -160,7 +185,7 @@ def fake_benchmark(tmp_path, monkeypatch):
     get_reusable_executor().shutdown(wait=True)  # workers started earlier did not see PYTHONPATH
     yield "iocgym_fake.bench"
     for name in ("iocgym_fake.bench", "iocgym_fake.units", "iocgym_fake.no_agents", "iocgym_fake.checked",
-                 "iocgym_fake.reference", "iocgym_fake.makes", "iocgym_fake"):
+                 "iocgym_fake.reference", "iocgym_fake.makes", "iocgym_fake.counted", "iocgym_fake"):
         sys.modules.pop(name, None)
 
 
@@ -474,6 +499,48 @@ def test_a_cell_failing_in_its_run_keeps_the_others_table(fake_benchmark, tmp_pa
     assert main(["sweep", name, "--agents", "a", "--grid", "scale=2,13", "--quiet", "--out", str(tmp_path / "cli")]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "1 of 2 sweep cells failed" in err
+
+
+def test_a_resumed_sweep_runs_only_the_cells_that_did_not_finish(fake_benchmark, tmp_path, capsys):
+    """Each finished cell records itself (cell.json); --resume reruns interrupted, failed and changed cells only."""
+    import csv
+
+    from iocgym.cli import main
+
+    log = tmp_path / "runs.log"
+    kw = dict(agents=["a", "bb"], seeds=[0, 1], settings={"scale": [2.0, 13.0]}, out=tmp_path / "s",
+              options={"log": str(log)}, progress_bar=False, echo=False)
+    with pytest.raises(parallel.SweepCellsFailed):
+        parallel.run_sweep("iocgym_fake.counted", **kw)
+    first = list(csv.DictReader((tmp_path / "s" / "table.csv").open()))
+    assert len(log.read_text().splitlines()) == 8
+    records = sorted((tmp_path / "s" / "cells").rglob(parallel.CELL_RECORD))
+    assert len(records) == 4 and all("scale-2.0" in r.parent.name for r in records)  # failed cells record nothing
+    # an interrupted cell: its folder holds a partial record (or none)
+    interrupted = tmp_path / "s" / "cells" / "bb_seed1_scale-2.0" / parallel.CELL_RECORD
+    interrupted.write_text(interrupted.read_text()[:40])
+    log.write_text("")
+    with pytest.raises(parallel.SweepCellsFailed):
+        parallel.run_sweep("iocgym_fake.counted", resume=True, **kw)
+    assert sorted(log.read_text().splitlines()) == ["a 0 13.0", "a 1 13.0", "bb 0 13.0", "bb 1 13.0", "bb 1 2.0"]
+    again = list(csv.DictReader((tmp_path / "s" / "table.csv").open()))
+    assert again == first  # the reused rows are the table of the first run, number for number
+    assert "resumed: 3 cells of 8 reused" in (tmp_path / "s" / "table.md").read_text()
+    # a changed option, or a sweep without resume, runs every cell again
+    log.write_text("")
+    changed = {**kw, "settings": {"scale": [2.0]}, "options": {"log": str(log), "extra": 1}}
+    resumed = parallel.run_sweep("iocgym_fake.counted", resume=True, **changed)
+    assert len(log.read_text().splitlines()) == 4 and not any("resumed" in n for n in resumed.notes)
+    log.write_text("")
+    parallel.run_sweep("iocgym_fake.counted", **{**changed, "options": {"log": str(log)}})
+    assert len(log.read_text().splitlines()) == 4
+    # the command line: --resume, and not with --compare-serial
+    log.write_text("")
+    args = ["sweep", "iocgym_fake.counted", "--agents", "a,bb", "--seeds", "0,1", "--grid", "scale=2.0",
+            "--set", f"log={log}", "--quiet", "--out", str(tmp_path / "s")]
+    assert main(args + ["--resume"]) == 0 and log.read_text() == ""
+    assert main(args + ["--resume", "--compare-serial"]) == 2
+    assert "give one of them" in capsys.readouterr().err
 
 
 def test_repeated_seeds_agents_or_values_and_an_address_without_ray_are_refused(fake_benchmark, tmp_path):

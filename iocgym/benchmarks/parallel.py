@@ -19,7 +19,10 @@ the setting's keys as extra columns; ``iocgym sweep NAME ...`` is its command li
 first cell runs, every (agent, setting) cell of a benchmark with ``SUPPORTS_DRY_RUN`` is
 dry-run (:func:`precheck`), so a bad grid value fails at once with its option's error. Without
 agents, :func:`sweep_agents` gives the cells: one per default agent, or one run of the
-benchmark's defaults for a benchmark that has no agents.
+benchmark's defaults for a benchmark that has no agents. A cell that finishes records its
+configuration and rows in ``cells/<cell>/cell.json`` (a folder without it is an interrupted or
+failed cell), so ``run_sweep(..., resume=True)`` (``iocgym sweep ... --resume``) reruns only the
+cells a stopped sweep did not finish.
 
 :func:`run_benchmark` runs *one* benchmark with its work units on a backend: a benchmark that
 distributes its work through :func:`run_tasks` (``sb3``: one unit per (environment, agent);
@@ -40,6 +43,7 @@ from __future__ import annotations
 import contextlib
 import io
 import itertools
+import json
 import re
 import shutil
 import tempfile
@@ -294,7 +298,8 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
     os.environ.setdefault("MUJOCO_GL", "egl")
     import iocgym  # noqa: F401  (registers environments in a fresh worker)
 
-    (Path(task["out"]) / "error.txt").unlink(missing_ok=True)  # an earlier run's failure of this cell
+    for stale in ("error.txt", CELL_RECORD):  # an earlier run's outcome of this cell
+        (Path(task["out"]) / stale).unlink(missing_ok=True)
     try:
         _ensure_registered(task.get("agent_spec"))
         module = benchmark_module(task["benchmark"])
@@ -309,7 +314,54 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
         atomic_write_text(folder / "error.txt", traceback.format_exc())
         first = (str(exc).strip().splitlines() or [""])[0]
         return {"error": f"{type(exc).__name__}: {first}"[:300]}
-    return {"columns": list(result.columns), "rows": [dict(r) for r in result.rows]}
+    outcome = {"columns": list(result.columns), "rows": [dict(r) for r in result.rows]}
+    _write_cell_record(task, outcome)
+    return outcome
+
+
+CELL_RECORD = "cell.json"  # a finished cell's configuration and rows: present only once the cell completed
+
+
+def _cell_key(task: dict[str, Any]) -> dict[str, Any]:
+    """What makes two cells the same run, in JSON form: benchmark, agent, seed, size, options, version."""
+    import iocgym
+
+    key = {"benchmark": task["benchmark"], "agent": task["agent"], "seed": task["seed"], "quick": task["quick"],
+           "options": task["options"], "iocgym": iocgym.__version__}
+    return json.loads(json.dumps(key, sort_keys=True, default=_json_value))
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
+def _write_cell_record(task: dict[str, Any], outcome: dict[str, Any]) -> None:
+    """Record a finished cell for ``run_sweep(resume=True)``; rows JSON cannot hold exactly are not recorded."""
+    try:
+        text = json.dumps({"key": _cell_key(task), **outcome}, default=_json_value, indent=1)
+    except (TypeError, ValueError):
+        return  # such a cell is simply run again on resume
+    folder = Path(task["out"])
+    folder.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(folder / CELL_RECORD, text)
+
+
+def _recorded_outcome(task: dict[str, Any]) -> dict[str, Any] | None:
+    """The rows of this cell from an earlier sweep into the same folder, if it finished with the same key."""
+    path = Path(task["out"]) / CELL_RECORD
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None  # never finished, interrupted, or unreadable: run it
+    if not isinstance(record, dict) or record.get("key") != _cell_key(task):
+        return None
+    if not isinstance(record.get("columns"), list) or not isinstance(record.get("rows"), list):
+        return None
+    return {"columns": record["columns"], "rows": record["rows"]}
 
 
 def _agent_specs(names: Sequence[str | None]) -> dict[str, Any]:
@@ -414,6 +466,7 @@ def run_sweep(
     address: str | None = None,
     progress_bar: bool = True,
     echo: bool = True,
+    resume: bool = False,
 ) -> BenchmarkResult:
     """Run ``benchmark`` once per (agent, seed, setting) and stack the tables.
 
@@ -426,6 +479,12 @@ def run_sweep(
         out: folder of the stacked table; each cell writes under ``out/cells/``.
         options: ``--set`` options common to every cell.
         n_jobs / backend / address: see :func:`run_tasks`.
+        resume: reuse the cells an earlier sweep into the same ``out`` finished. A cell that
+            completes writes ``cell.json`` in its folder (its benchmark, agent, seed, size, options,
+            the iocgym version and its rows); with ``resume`` a cell whose record matches is not
+            run again, and every other cell (interrupted, failed, changed, or never run) is. The
+            record does not know about edits to the code between the runs: delete a cell's folder
+            to run it again.
 
     Returns:
         The stacked :class:`BenchmarkResult` (columns ``agent``, ``seed``, the setting keys, then
@@ -467,9 +526,13 @@ def run_sweep(
                               "options": {**(options or {}), **setting}, "setting": setting,
                               "out": str(out / "cells" / tag)})
     precheck(module, tasks)  # a user mistake in any cell fails before the first cell runs
+    results: list[dict[str, Any] | None] = [_recorded_outcome(task) if resume else None for task in tasks]
+    to_run = [i for i, res in enumerate(results) if res is None]
     with Timer() as t:
-        results = run_tasks(_run_cell, tasks, n_jobs=n_jobs, backend=backend, address=address,
-                            progress=progress_bar, desc=f"sweep {benchmark}")
+        fresh = run_tasks(_run_cell, [tasks[i] for i in to_run], n_jobs=n_jobs, backend=backend, address=address,
+                          progress=progress_bar, desc=f"sweep {benchmark}") if to_run else []
+    for i, res in zip(to_run, fresh):
+        results[i] = res
     setting_keys = list((settings or {}).keys())
     per_agent = cells != [None]
     columns = [*(["agent"] if per_agent else []), "seed", *setting_keys]
@@ -498,6 +561,9 @@ def run_sweep(
              f"({agents_text} x {_count(len(seeds), 'seed')} x {_count(len(combos), 'setting')}), backend "
              f"{backend or ('serial' if n_jobs == 1 else 'loky')}, {n_jobs} worker(s), wall time {t.seconds:.1f} s; "
              f"{machine_note()}."]
+    if len(to_run) < len(tasks):
+        notes.append(f"resumed: {_count(len(tasks) - len(to_run), 'cell')} of {len(tasks)} reused from the earlier "
+                     f"run's {CELL_RECORD} records (their timings are that run's), {len(to_run)} run now.")
     notes += [f"FAILED {f} (traceback in the cell's error.txt)" for f in failed]
     result = BenchmarkResult(f"sweep-{benchmark}", rows, columns, notes)
     result.wall_seconds = t.seconds  # type: ignore[attr-defined]
