@@ -144,6 +144,23 @@ def test_register_rejects_bad_names_factories_protocols_and_options(clean_regist
     assert clean_registry.make("t-ok").gain == 2.0
 
 
+def test_the_source_of_an_agent_defaults_to_its_factorys_package(clean_registry, capsys):
+    """A script's agent had been listed and named in errors as registered by iocgym."""
+    from iocgym.agents import agent_specs, register
+    from iocgym.cli import main
+
+    assert {s.source for s in agent_specs()} == {"iocgym"}  # the built-ins (no plug-in installed here)
+    assert register("t-here", _Echo).source == _Echo.__module__.split(".")[0] != "iocgym"
+    assert register("t-str", "my_pkg.agents:MyIOC").source == "my_pkg"
+    script = type("ScriptAgent", (), {"__module__": "__main__"})
+    assert register("t-script", script, description="from a script").source == "__main__"
+    assert register("t-named", script, source="my-dist").source == "my-dist"
+    assert main(["agents"]) == 0
+    listed = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
+    assert listed["t-script"].endswith("from a script (from __main__)")
+    assert "(from" not in listed["sb3-ppo"]
+
+
 def test_make_reports_unknown_names_bad_kwargs_and_unimportable_factories(clean_registry):
     from iocgym.agents import AgentImportError, get_spec, make, register
 

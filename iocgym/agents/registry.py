@@ -53,7 +53,8 @@ class AgentSpec:
         description: one line shown by ``iocgym agents``.
         defaults: keyword arguments passed to the factory unless overridden.
         quick_defaults: keyword arguments added on top of ``defaults`` in ``--quick`` (CI) runs.
-        source: ``"iocgym"`` or the distribution that registered it.
+        source: who registered it: ``"iocgym"``, the distribution a plug-in names, or by default
+            the top-level package of the factory (``"__main__"`` for a class defined in a script).
     """
 
     name: str
@@ -118,11 +119,15 @@ def register(
     protocols: tuple[str, ...] | list[str] = (),
     description: str = "",
     defaults: dict[str, Any] | None = None,
-    source: str = "iocgym",
+    source: str | None = None,
     overwrite: bool = False,
     quick_defaults: dict[str, Any] | None = None,
 ) -> AgentSpec:
     """Add an agent to the registry and return its spec.
+
+    ``source`` (shown by ``iocgym agents`` and in error messages) defaults to the top-level package
+    of the factory: ``"iocgym"`` for the built-in agents, ``"my_pkg"`` for ``"my_pkg.agents:MyIOC"``
+    or a class of ``my_pkg``, ``"__main__"`` for a class defined in the running script.
 
     Raises:
         ValueError: the name is taken (unless ``overwrite``) or malformed, a protocol is unknown,
@@ -141,6 +146,8 @@ def register(
     unknown = [p for p in protocols if not isinstance(p, str) or p not in PROTOCOLS]
     if unknown:
         raise ValueError(f"unknown protocol(s) {unknown}; allowed: {sorted(PROTOCOLS)}")
+    if source is None:
+        source = _factory_package(factory)
     for what, value in (("description", description), ("source", source)):
         if not isinstance(value, str):
             raise ValueError(f"{what} must be a string, got {value!r}")
@@ -152,6 +159,12 @@ def register(
     spec = AgentSpec(name, factory, tuple(protocols), description, defaults, source, quick_defaults)
     _REGISTRY[name] = spec
     return spec
+
+
+def _factory_package(factory: Callable[..., Any] | str) -> str:
+    """The top-level package a factory comes from (its ``"module:attr"`` string or its ``__module__``)."""
+    module = factory.partition(":")[0] if isinstance(factory, str) else getattr(factory, "__module__", None)
+    return module.split(".")[0] if isinstance(module, str) and module else "unknown"
 
 
 def _load_entry_points() -> None:
