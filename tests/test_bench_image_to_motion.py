@@ -245,6 +245,10 @@ def test_bad_options(tmp_path):
             module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={key: "maybe"}))
     with pytest.raises(ValueError, match="ImageToMotion"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["assoc-vae", "svr"]))
+    with pytest.raises(ValueError, match="split must be one of origin, writer, got 'letter'"):
+        module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"split": "letter"}))
+    assert module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"split": "writer"},
+                                      dry_run=True)) is None
 
 
 def test_occluded_letter_count_option():

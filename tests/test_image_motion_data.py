@@ -222,6 +222,29 @@ def test_split_keeps_groups_whole_and_save_load_round_trip(tmp_path):
         im.ImageMotionPairs(pairs.images, pairs.motions[:, :10], pairs.labels, pairs.writers, pairs.groups, pairs.paths)
 
 
+def test_split_by_writer_holds_out_whole_writers():
+    rng = np.random.default_rng(1)
+    writers = np.repeat([f"w{i:02d}" for i in range(10)], 6)  # 10 writers x 2 letters x 3 copies of an original
+    n = len(writers)
+    pairs = im.ImageMotionPairs(rng.random((n, 28, 28)), rng.normal(size=(n, 147)), np.tile(np.repeat(list("ab"), 3), 10),
+                                writers, np.repeat(np.arange(n // 3), 3), rng.normal(size=(n, 5, 2)))
+    train, test = pairs.split(0.2, seed=4, by="writer")
+    assert len(set(test.writers)) == 2 and not set(train.writers) & set(test.writers)
+    assert len(train) + len(test) == n and not set(train.groups) & set(test.groups)
+    assert set(test.labels) == set(train.labels) == {"a", "b"}  # every writer wrote every letter
+    assert [set(pairs.split(0.2, seed=s, by="writer")[1].writers) for s in (4, 4)][0] == set(test.writers)  # seeded
+    assert len(set(pairs.split(0.01, by="writer")[1].writers)) == 1  # at least one writer
+    assert len(set(pairs.split(0.99, by="writer")[0].writers)) == 1  # and one left to train on
+    with pytest.raises(ValueError, match="at least two writers"):
+        pairs.subset(pairs.writers == "w00").split(0.2, by="writer")
+    unknown = im.ImageMotionPairs(pairs.images, pairs.motions, pairs.labels, np.where(writers == "w03", "", writers),
+                                  pairs.groups, pairs.paths)
+    with pytest.raises(ValueError, match="some pairs have none"):
+        unknown.split(0.2, by="writer")
+    with pytest.raises(ValueError, match="split by must be one of origin, writer"):
+        pairs.split(0.2, by="label")
+
+
 def test_bad_inputs_raise_value_errors():
     with pytest.raises(ValueError, match="single-stroke"):
         im.letter_reference([_circle(), _circle()])

@@ -3,7 +3,8 @@
 Data: :func:`iocgym.datasets.image_motion.load_image_motion` (UJI v1 single-stroke letters and
 digits -> Baxter joint motion by iLQR -> 147 RBF coefficients, paired with the 28 x 28 image the
 motion draws; sigma-lognormal augmentation), split by origin group (an augmented copy never sits
-on the other side of its original) into train and a held-out test split.
+on the other side of its original; option ``split=writer`` holds out whole writers instead) into
+train and a held-out test split.
 
 1. **Model selection.** ``assoc-vae`` (:class:`iocgym.agents.assoc_vae.AssocVAE`) is fitted for every
    (latent size, lambda) of a small grid; every fit early-stops on the same group-wise validation
@@ -97,7 +98,11 @@ gave the moon 36.9 and 95.6 from the AssocVAE's guess - so the final cost is rep
 counted pairwise, run r of one initializer against run r of the other; run 0 has the seed of
 the single-run protocol), ``symbols``
 (comma list of novel symbols; quick ``square``), ``posterior_gmms`` (also seed the posterior
-optimization with every GMM; true, quick false), ``torch_threads`` (1).
+optimization with every GMM; true, quick false), ``torch_threads`` (1), ``split`` (what the
+train / test split keeps apart, :meth:`~iocgym.datasets.image_motion.ImageMotionPairs.split`:
+``origin``, each human original with its augmented copies, default, so the test letters are new
+samples of the training writers; ``writer``, about a fifth of the writers with all they wrote,
+so the test letters are of unseen writers).
 """
 
 from __future__ import annotations
@@ -119,7 +124,7 @@ DEFAULT_AGENTS = ["assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag
 SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 OPTIONS = ("dataset", "redraw", "refit_ridge", "n_per_char", "chars", "data_home", "latent_grid", "lambda_grid", "lr", "max_epochs", "n_occluded",
            "recognizer_epochs", "early_stopping", "patience", "motion_std", "occlusion_weight", "occlusion_members",
-           "posterior_iter", "posterior_seeds", "symbols", "posterior_gmms", "torch_threads", "image_encoder", "conv_encoder")
+           "posterior_iter", "posterior_seeds", "symbols", "posterior_gmms", "torch_threads", "image_encoder", "conv_encoder", "split")
 COLUMNS = ["figure", "method", "case", "metric", "value", "sd", "n"]
 QUICK_CHARS = "aos2"
 CHECKPOINTS = (3, 8, 13, 18)
@@ -599,7 +604,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     from iocgym.agents.posterior_optimization import optimize_motion, pixel_cost, straight_line_motion
     from iocgym.benchmarks.common import markdown_table
     from iocgym.datasets.image_motion import (
-        ImageMotionPairs, draw_images, load_image_motion, motions_to_joints, motions_to_paths, novel_symbols, rbf_basis,
+        SPLITS, ImageMotionPairs, draw_images, load_image_motion, motions_to_joints, motions_to_paths, novel_symbols,
+        rbf_basis,
     )
 
     unknown = sorted(set(config.options) - set(OPTIONS))
@@ -608,7 +614,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     o = typed_options("image-to-motion", config.options,
                       {"n_per_char": int, "lr": float, "max_epochs": int, "recognizer_epochs": int, "motion_std": float,
                        "patience": int, "torch_threads": int, "early_stopping": str, "image_encoder": str,
-                       "refit_ridge": float, "dataset": str, "chars": str, "data_home": str})
+                       "refit_ridge": float, "dataset": str, "chars": str, "data_home": str, "split": str})
     quick = config.quick
     opt = "image-to-motion option"
     n_per_char = int(o.get("n_per_char", 8 if quick else 200))
@@ -667,6 +673,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     ridge = float(o.get("refit_ridge", 0.0))
     if ridge < 0:
         raise ValueError(f"{opt} refit_ridge must be >= 0, got {ridge}")
+    split_by = str(o.get("split", "origin"))
+    if split_by not in SPLITS:
+        raise ValueError(f"{opt} split must be one of {', '.join(SPLITS)}, got {split_by!r}")
     all_symbols = novel_symbols()
     symbols = [s.strip() for s in str(o.get("symbols", "square" if quick else ",".join(all_symbols))).split(",") if s.strip()]
     bad = [s for s in symbols if s not in all_symbols]
@@ -703,7 +712,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
             refit_rms = float(np.sqrt(np.mean((motions_to_joints(data.motions) - joints_raw) ** 2)))
         else:
             refit_rms = 0.0
-        train, test = data.split(test_fraction=0.2, seed=seed)
+        train, test = data.split(test_fraction=0.2, seed=seed, by=split_by)
         labels = sorted(set(data.labels.tolist()))
 
         # ---- model selection and fits
@@ -944,7 +953,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
 
     notes = [
         f"data: {len(data)} pairs ({n_per_char} per character, {len(labels)} characters: {''.join(labels)}), "
-        f"train {len(train)} / test {len(test)} split by origin group; data load/generation {t_data.seconds:.1f} s; "
+        f"train {len(train)} / test {len(test)} split by "
+        + ("origin group (the test letters are new samples of the training writers)" if split_by == "origin" else
+           f"writer (test writers {', '.join(sorted(set(test.writers.tolist())))}, unseen in training)")
+        + f"; data load/generation {t_data.seconds:.1f} s; "
         + (f"coefficients re-fitted with ridge {ridge:g} (joint trajectories moved by {refit_rms:.2e} rad RMS)" if ridge > 0
            else f"generator version {data.meta.get('generator_version', '?')}, coefficients as generated")
         + ("; images and paths re-drawn from the motions with the current draw_images." if redraw else "."),

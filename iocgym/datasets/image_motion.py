@@ -580,6 +580,10 @@ class LognormalPerturbation:
 # --------------------------------------------------------------------------------------------
 
 
+SPLITS = ("origin", "writer")
+"""What :meth:`ImageMotionPairs.split` can keep apart: human originals, or writers."""
+
+
 @dataclass
 class ImageMotionPairs:
     """Image / joint-motion pairs (5.6.1).
@@ -653,16 +657,31 @@ class ImageMotionPairs:
                                 self.groups[idx], self.paths[idx], self.references[idx], self.augmented[idx],
                                 dict(self.meta))
 
-    def split(self, test_fraction: float = 0.2, seed: int = 0) -> tuple["ImageMotionPairs", "ImageMotionPairs"]:
+    def split(self, test_fraction: float = 0.2, seed: int = 0,
+              by: str = "origin") -> tuple["ImageMotionPairs", "ImageMotionPairs"]:
         """Train / test split by whole groups: an original and all its augmented copies on one side.
 
-        About ``test_fraction`` of the groups of every label go to the test side (at least one
-        where a label has two or more groups).
+        ``by="origin"`` (default): about ``test_fraction`` of the groups of every label go to the
+        test side (at least one where a label has two or more groups), so the test letters are new
+        samples of the writers seen in training. ``by="writer"``: about ``test_fraction`` of the
+        writers (at least one, at most all but one) go to the test side with everything they
+        wrote, so the test letters are of unseen writers; the copies of an original share its
+        writer, so this split keeps groups whole too.
         """
         if (isinstance(test_fraction, (bool, np.bool_)) or not isinstance(test_fraction, numbers.Real)
                 or not 0.0 < test_fraction < 1.0):
             raise ValueError(f"test_fraction must be a number in (0, 1), got {test_fraction!r}")
+        if by not in SPLITS:
+            raise ValueError(f"split by must be one of {', '.join(SPLITS)}, got {by!r}")
         rng = np.random.default_rng(seed)
+        if by == "writer":
+            writers = np.unique(self.writers)
+            if len(writers) < 2 or "" in writers:
+                raise ValueError(f"a split by writer needs every pair's writer and at least two writers, got "
+                                 f"{len(writers)} writer(s){' (some pairs have none)' if '' in writers else ''}")
+            k = min(max(int(round(test_fraction * len(writers))), 1), len(writers) - 1)
+            mask = np.isin(self.writers, rng.permutation(writers)[:k])
+            return self.subset(~mask), self.subset(mask)
         test_groups: list[int] = []
         for label in np.unique(self.labels):
             g = np.unique(self.groups[self.labels == label])
