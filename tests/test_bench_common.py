@@ -119,3 +119,15 @@ def test_an_unimportable_plugin_agent_is_a_problem_not_a_crash():
         assert agent_problem(get_benchmark("kuka-impedance"), "constant-high") is None
     finally:
         _REGISTRY.pop("broken-policy", None)
+
+
+def test_machine_note_gives_the_load_it_was_measured_under():
+    import os
+
+    from iocgym.benchmarks.common import machine_note
+
+    note = machine_note()
+    assert f"{os.cpu_count()} cores" in note
+    if hasattr(os, "getloadavg"):
+        loads = note.split("load average ")[1].split(" (")[0].split(" / ")
+        assert len(loads) == 3 and all(float(x) >= 0 for x in loads)

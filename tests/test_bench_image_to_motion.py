@@ -69,6 +69,11 @@ def test_posterior_win_rows_count_means_and_seed_pairs():
             "b": {"vae": results([9.0, 9.0, 0.5]), "line": results([1.0, 1.0, 1.0])}}
     rows = {r["metric"]: (r["value"], r["n"]) for r in _posterior_win_rows(runs, "vae", "line")}
     assert rows == {"symbols with lower final cost": (1.0, 2), "seed-paired runs with lower final cost": (3.0, 6)}
+    # on the env's pixel error of the final motions instead: b both ways, a in 1 run
+    executed = {"a": {"vae": np.array([5.0, 2.0, 9.0]), "line": np.array([4.0, 3.0, 4.0])},
+                "b": {"vae": np.array([0.0, 0.0, 0.0]), "line": np.array([1.0, 1.0, 1.0])}}
+    rows = {r["metric"]: (r["value"], r["n"]) for r in _posterior_win_rows(runs, "vae", "line", executed)}
+    assert rows == {"symbols with lower env pixel SSE": (1.0, 2), "seed-paired runs with lower env pixel SSE": (4.0, 6)}
 
 
 def test_arc_length_resample_removes_timing():
@@ -196,7 +201,7 @@ def test_quick_run(quick_run):
     row = next(r for r in result.rows if r["method"] == "assoc-vae" and r["metric"] == "test motion error")
     assert f"latent {vae.latent_dim}," in row["case"]
     assert vae.predict(np.zeros((1, 28, 28), np.float32)).shape == (1, 147)
-    post = [r for r in result.rows if r["figure"] == "5.12" and r["metric"].startswith("pixel SSE")]
+    post = [r for r in result.rows if r["figure"] == "5.12" and r["metric"].startswith("writing cost")]
     searches = ("assoc-vae full", "assoc-vae latent", "assoc-vae conv full", "assoc-vae conv latent")
     assert {r["method"] for r in post} == {"straight-line", *searches}
     initial = {(r["method"], r["case"]): r["value"] for r in post if "initial" in r["metric"]}
@@ -204,9 +209,15 @@ def test_quick_run(quick_run):
     assert initial and initial.keys() == final.keys()
     # CEM keeps the best sample: the final cost never exceeds the cost of the initial guess
     assert all(final[k] <= initial[k] + 1e-9 for k in final)
+    # every final motion is also executed in the env, and the wins counted on that pixel error too
+    executed = {(r["method"], r["case"]) for r in result.rows if r["metric"] == "pixel SSE executed in the env (final motion)"}
+    assert executed == set(final)
     wins = {(r["method"], r["metric"]): r["n"] for r in result.rows if r["case"] == "vs straight-line"}
-    assert wins == {(m, w): n for m in searches
-                    for w, n in (("symbols with lower final cost", 1), ("seed-paired runs with lower final cost", 1))}
+    assert wins == {(m, f"{w} {what}"): 1 for m in searches for w in ("symbols with lower", "seed-paired runs with lower")
+                    for what in ("final cost", "env pixel SSE")}
+    # the letter the robot writes: the drawn motion's class kept, for the thesis's model and the others
+    written = [r for r in result.rows if r["case"].startswith("the letter the recovered motion writes")]
+    assert {r["method"] for r in written} >= {"assoc-vae", "assoc-vae, conv image encoder"}
     fractions = [r["value"] for r in result.rows if "fraction" in r["metric"]]
     assert fractions and all(0.0 <= f <= 1.0 for f in fractions)
     # the occlusion-trained model (option occlusion_weight, default 3) has its error, ratio and class-kept rows

@@ -222,6 +222,54 @@ def test_split_keeps_groups_whole_and_save_load_round_trip(tmp_path):
         im.ImageMotionPairs(pairs.images, pairs.motions[:, :10], pairs.labels, pairs.writers, pairs.groups, pairs.paths)
 
 
+def test_pen_down_strokes_equal_a_brute_force_scan():
+    rng = np.random.default_rng(2)
+    for _ in range(20):
+        h = rng.choice([-0.002, 0.0, 0.001, 0.002, 0.01], size=rng.integers(1, 30))
+        path = rng.normal(size=(len(h), 2))
+        runs, current = [], []
+        for point, height in zip(path, h):  # a run ends at the first point at or above the threshold
+            if height < 0.0015:
+                current.append(point)
+            elif current:
+                runs.append(np.array(current))
+                current = []
+        runs += [np.array(current)] if current else []
+        got = im.pen_down_strokes(path, h, 0.0015)
+        assert len(got) == len(runs) and all(np.array_equal(a, b) for a, b in zip(got, runs))
+
+
+def _sweep_motion(lift: float) -> np.ndarray:
+    """The centre posture with joint 1 swept (a line on the surface) and joint 2 turned by ``lift`` (rad)
+    over the motion (negative: the pen rises, to 2.8 cm at -0.05)."""
+    coef = np.repeat(im.Q_CENTER[:, None], im.N_RBF + 1, axis=1)
+    coef[:, im.N_RBF] = 0.0  # the linear feature: q(t) = Q_CENTER + t * slope
+    coef[0, im.N_RBF], coef[1, im.N_RBF] = 0.3, lift
+    return coef.reshape(-1)
+
+
+def test_pen_down_drawing_and_the_writing_cost_leave_out_a_lifted_pen():
+    """The posterior search had scored ink drawn by a pen centimetres above the board."""
+    motions = np.stack([_sweep_motion(0.0), _sweep_motion(-0.05)])
+    heights = im.surface_deviation(motions)
+    assert np.abs(heights[0]).max() < 1e-4 and heights[1].max() > 0.02  # on the surface / lifted by 2 cm
+    everywhere = im.draw_images(motions)
+    pen_down = im.draw_images(motions, ink_threshold=im.INK_THRESHOLD)
+    np.testing.assert_array_equal(pen_down[0], everywhere[0])  # on the surface every point inks
+    # lifted: only the start inks (the 5.6.1 pipeline scales the ink to the frame, so compare pixels, not ink mass)
+    assert pen_down[1].sum() > 0 and np.abs(pen_down[1] - everywhere[1]).sum() > 10
+    paths = im.motions_to_paths(motions)
+    down = heights[1] < im.INK_THRESHOLD
+    assert down[0] and not down[-1] and np.all(np.diff(down.astype(int)) <= 0)  # one run, from the start
+    np.testing.assert_array_equal(pen_down[1], im.paths_to_images([[paths[1][down]]])[0])
+    target = np.random.default_rng(0).random((28, 28))
+    expected = [np.sum((img.astype(np.float64) - target) ** 2) + 1000.0 * np.mean(np.abs(h))
+                for img, h in zip(pen_down, heights)]
+    np.testing.assert_allclose(im.writing_cost(target)(motions), expected, rtol=1e-12)
+    # the env draws the same way (its reward is this cost with the simulated servo)
+    assert im.OFF_SURFACE_WEIGHT == 1000.0 and im.INK_THRESHOLD == 0.0015
+
+
 def test_split_by_writer_holds_out_whole_writers():
     rng = np.random.default_rng(1)
     writers = np.repeat([f"w{i:02d}" for i in range(10)], 6)  # 10 writers x 2 letters x 3 copies of an original

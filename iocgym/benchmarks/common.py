@@ -291,7 +291,17 @@ class Timer:
 
 
 def machine_note() -> str:
-    """One line naming the machine the numbers were measured on."""
+    """One line naming the machine the numbers were measured on, with its load when the line is written.
+
+    The load averages (1 / 5 / 15 min, where the OS has them) include the run itself: on an otherwise
+    idle machine they stay near the number of cores the run keeps busy; well above the core count,
+    other jobs shared the cores and the wall times are inflated.
+    """
     import platform
 
-    return f"measured on {platform.machine()} {platform.system()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    note = f"measured on {platform.machine()} {platform.system()}, {os.cpu_count()} cores, Python {platform.python_version()}"
+    try:
+        load = os.getloadavg()
+    except (AttributeError, OSError):  # not on every OS
+        return note
+    return note + f", load average {load[0]:.1f} / {load[1]:.1f} / {load[2]:.1f} (1 / 5 / 15 min, this run included)"

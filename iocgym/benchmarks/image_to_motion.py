@@ -34,9 +34,15 @@ train and a held-out test split.
    occluded image left as it is (no recovery). Two references: the quadrant filled from the model's
    reconstruction of the *clean* letter (a ceiling for the completed image: what the decoder gives
    when the hidden pixels are known) and from the training image nearest on the observed pixels
-   (:func:`nearest_neighbour_fill`, no model).
-5. **Fig. 5.11-5.12** posterior trajectory optimization on the novel symbols: CEM on the pixel
-   error of the image the motion draws (the fast kinematic :func:`draw_images`), seeded by each
+   (:func:`nearest_neighbour_fill`, no model). And the letter the robot would *write*: the class kept
+   by the pen-down image that the motion of eq. 5.14's latent draws, next to that of the motion
+   predicted from the clean letter (what the occlusion costs the written letter).
+5. **Fig. 5.11-5.12** posterior trajectory optimization on the novel symbols: CEM on the cost of
+   what the robot would write, :func:`~iocgym.datasets.image_motion.writing_cost` (the negative of
+   ``ImageToMotionWriting-v0``'s reward by forward kinematics: the pixel error of the image the pen
+   draws where its tip is within 1.5 mm of the surface, plus 1000 per m of mean tip height; until
+   2026-12-24 every point of the path inked, wherever the pen was, and the searches ended on
+   motions that lift the pen by centimetres), seeded by each
    initializer: ``straight-line`` (joint-space line between the mean start and end poses of the
    training motions), ``assoc-vae full`` (50 samples over the coefficients), ``assoc-vae latent``
    (20 samples over the latent) and every GMM (50 samples over the coefficients); with
@@ -108,6 +114,7 @@ so the test letters are of unseen writers).
 from __future__ import annotations
 
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -523,17 +530,49 @@ def _plot_occlusion(path: Any, cases: list[dict], paths_fn: Any) -> None:
     plt.close(fig)
 
 
-def _posterior_win_rows(runs: dict[str, dict[str, list[Any]]], method: str, reference: str) -> list[dict[str, Any]]:
+def _posterior_win_rows(runs: dict[str, dict[str, list[Any]]], method: str, reference: str,
+                        executed: dict[str, dict[str, np.ndarray]] | None = None) -> list[dict[str, Any]]:
     """Fig. 5.12 summary rows: on how many symbols ``method`` ends below ``reference`` (mean final
-    cost over the CEM seeds), and in how many seed-paired runs (run r against run r)."""
+    cost over the CEM seeds), and in how many seed-paired runs (run r against run r). With
+    ``executed`` (:func:`_executed_pixel_errors`) the same counts on the env's pixel error of the
+    final motions instead of the searched cost."""
     symbols = list(runs)
-    final = {m: np.array([[res.cost for res in runs[s][m]] for s in symbols]) for m in (method, reference)}
+    if executed is None:
+        final = {m: np.array([[res.cost for res in runs[s][m]] for s in symbols]) for m in (method, reference)}
+        what = "final cost"
+    else:
+        final = {m: np.array([executed[s][m] for s in symbols]) for m in (method, reference)}
+        what = "env pixel SSE"
     lower = final[method] < final[reference]  # (symbols, seeds)
     wins = int(np.sum(final[method].mean(axis=1) < final[reference].mean(axis=1)))
-    return [{"figure": "5.12", "method": method, "case": f"vs {reference}", "metric": "symbols with lower final cost",
+    return [{"figure": "5.12", "method": method, "case": f"vs {reference}", "metric": f"symbols with lower {what}",
              "value": float(wins), "sd": "", "n": len(symbols)},
             {"figure": "5.12", "method": method, "case": f"vs {reference}",
-             "metric": "seed-paired runs with lower final cost", "value": float(lower.sum()), "sd": "", "n": lower.size}]
+             "metric": f"seed-paired runs with lower {what}", "value": float(lower.sum()), "sd": "", "n": lower.size}]
+
+
+def _executed_pixel_errors(runs: dict[str, dict[str, list[Any]]],
+                           targets: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
+    """``{symbol: {method: (seeds,)}}`` the pixel SSE of each final motion executed in
+    ``ImageToMotionWriting-v0`` (simulated servo, pen contact, ink where the tip touches)."""
+    from iocgym.datasets.image_motion import paths_to_images
+    from iocgym.envs.image_to_motion_writing import ImageToMotionWritingEnv
+
+    env = ImageToMotionWritingEnv(symbols="novel")
+    try:
+        out: dict[str, dict[str, np.ndarray]] = {}
+        for sym, methods in runs.items():
+            target = np.asarray(targets[sym], dtype=np.float64)
+            for method, results in methods.items():
+                sse = []
+                for res in results:
+                    executed = env.execute(res.motion)
+                    drawn = paths_to_images([env.drawn_strokes(executed["path"], executed["height"])])[0]
+                    sse.append(float(np.sum((drawn.astype(np.float64) - target) ** 2)))
+                out.setdefault(sym, {})[method] = np.array(sse)
+        return out
+    finally:
+        env.close()
 
 
 def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str, list[Any]]], targets: dict[str, np.ndarray],
@@ -601,11 +640,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     """
     from iocgym.agents import assoc_vae as _assoc_vae  # noqa: F401  (torch before anything that may render)
     from iocgym.agents import get_spec, make
-    from iocgym.agents.posterior_optimization import optimize_motion, pixel_cost, straight_line_motion
+    from iocgym.agents.posterior_optimization import optimize_motion, straight_line_motion
     from iocgym.benchmarks.common import markdown_table
     from iocgym.datasets.image_motion import (
-        SPLITS, ImageMotionPairs, draw_images, load_image_motion, motions_to_joints, motions_to_paths, novel_symbols,
-        rbf_basis,
+        INK_THRESHOLD, SPLITS, ImageMotionPairs, draw_images, load_image_motion, motions_to_joints, motions_to_paths,
+        novel_symbols, rbf_basis, writing_cost,
     )
 
     unknown = sorted(set(config.options) - set(OPTIONS))
@@ -811,7 +850,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         fig_labels = np.unique(test.labels[idx])
         fig_labels = fig_labels[np.linspace(0, len(fig_labels) - 1, min(6, len(fig_labels))).astype(int)]
         fig_js = {int(np.flatnonzero(test.labels[idx] == lab)[0]) for lab in fig_labels}
-        recovered, completed, z_star, z_guess, cases = [], [], [], [], []
+        recovered, completed, z_star, z_guess, cases, occ_motions = [], [], [], [], [], []
         with Timer() as t_occ:
             for j, i in enumerate(progress(range(len(idx)), config, "occluded inference")):
                 res = vae.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, random_state=seed + j)
@@ -819,6 +858,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
                 completed.append(res.completed)
                 z_star.append(res.z)
                 z_guess.append(res.z0)
+                occ_motions.append(res.motion)
                 if j in fig_js:
                     cases.append({"j": j, "clean": clean[j], "mask": masks[j], "result": res, "label": test.labels[idx][j]})
         recovered = np.asarray(recovered)
@@ -866,6 +906,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
                 method = ("recognizer" if "no recovery" in case_name else
                           "nearest neighbour" if case_name.startswith("nearest") else "assoc-vae")
                 rows.append(_class_kept_row(method, case_name, pred, truth, ok_clean, letter_groups, seed))
+            rows += _written_letter_rows("assoc-vae", np.asarray(occ_motions), vae.predict(clean), recognizer, truth,
+                                         ok_clean, letter_groups, seed)
         if occ_weight > 0:
             rows += _occlusion_trained_rows(vae, occ_weight, int(n_members), train, test, test_joints, clean, masks, truth,
                                             ok_clean, recognizer, seed, errors[best_gmm].mean() if gmm_names else None,
@@ -918,7 +960,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
                   if "assoc-vae conv" in posterior_models]
         with Timer() as t_post:
             for k, (sym, method) in enumerate(progress(tasks, config, "posterior optimization")):
-                cost = pixel_cost(draw_images, targets[sym])
+                cost = writing_cost(targets[sym])
                 model_name, _, space = method.rpartition(" ")
                 prior = posterior_models.get(model_name)
                 latent = prior is not None and space == "latent"
@@ -936,17 +978,24 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
                                           random_state=[seed, 11, k] + ([r] if r else []), **search)
                     runs.setdefault(sym, {}).setdefault(method, []).append(res)
                 finals = np.array([res.cost for res in runs[sym][method]])
-                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "pixel SSE of the initial guess",
+                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost of the initial guess",
                              "value": runs[sym][method][0].initial_cost, "sd": "", "n": 1})
-                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "pixel SSE after CEM (final)",
+                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost after CEM (final)",
                              "value": float(finals.mean()), "sd": float(finals.std(ddof=1)) if post_seeds > 1 else "",
                              "n": post_seeds})
+        env_sse = _executed_pixel_errors(runs, targets)  # the final motions run in ImageToMotionWriting-v0
+        for sym in symbols:
+            for method, sse in env_sse[sym].items():
+                rows.append({"figure": "5.12", "method": method, "case": sym,
+                             "metric": "pixel SSE executed in the env (final motion)", "value": float(sse.mean()),
+                             "sd": float(sse.std(ddof=1)) if post_seeds > 1 else "", "n": post_seeds})
         p1, p2 = config.out / "fig5_12_posterior_costs.png", config.out / "fig5_11_posterior_images.png"
-        _plot_posterior(p1, p2, runs, targets, draw_images, motions_to_paths)
+        _plot_posterior(p1, p2, runs, targets, partial(draw_images, ink_threshold=INK_THRESHOLD), motions_to_paths)
         files += [p1, p2]
         for method in ("assoc-vae full", "assoc-vae latent", "assoc-vae conv full", "assoc-vae conv latent"):
             if method in runs[symbols[0]]:
                 rows += _posterior_win_rows(runs, method, "straight-line")
+                rows += _posterior_win_rows(runs, method, "straight-line", env_sse)
     finally:
         if limiter is not None:
             limiter.unregister()
@@ -1005,7 +1054,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         "mean over the runs of the best cost found, sd = their standard deviation, n = runs; 'symbols with lower final "
         "cost' compares those means, 'seed-paired runs' run r against run r; "
         f"{t_post.seconds:.1f} s in all.",
-        machine_note() + "; BLAS limited to 1 thread; the machine was shared with other jobs, so wall times are inflated.",
+        machine_note() + "; BLAS limited to 1 thread.",
     ]
     if quick:
         notes.append(f"--quick: {n_per_char} pairs per character of '{chars}', latent grid {latents}, lambda {lambdas}, "
@@ -1045,6 +1094,19 @@ def _class_kept_row(method: str, case: str, pred: np.ndarray, truth: np.ndarray,
             "case": f"{case} [95% CI {lo:.3f}, {hi:.3f} over {len(np.unique(groups[ok_clean]))} origins; "
                     f"Wilson over letters {wlo:.3f}, {whi:.3f}]",
             "metric": "class kept (fraction)", "value": kept / n_ok, "sd": "", "n": n_ok}
+
+
+def _written_letter_rows(method: str, recovered_motions: np.ndarray, clean_motions: np.ndarray, recognizer: Any,
+                         truth: np.ndarray, ok_clean: np.ndarray, groups: np.ndarray, seed: int) -> list[dict[str, Any]]:
+    """Fig. 5.10 class kept by the letter the robot would *write*: the pen-down image drawn by the motion
+    eq. 5.14's latent gives, and (reference) by the motion predicted from the clean letter."""
+    from iocgym.datasets.image_motion import INK_THRESHOLD, draw_images
+
+    return [_class_kept_row(method, case, recognizer.predict(draw_images(motions, ink_threshold=INK_THRESHOLD)), truth,
+                            ok_clean, groups, seed)
+            for case, motions in (("the letter the recovered motion writes (drawn), among clean-correct", recovered_motions),
+                                  ("the letter the motion predicted from the clean image writes (drawn; reference), "
+                                   "among clean-correct", clean_motions))]
 
 
 def _occlusion_trained_rows(vae: Any, weight: float, n_members: int, train: Any, test: Any, test_joints: np.ndarray,
@@ -1092,6 +1154,8 @@ def _scored_occlusion_model(model: Any, method: str, train: Any, test: Any, test
                          ("recovered by latent CEM, observed pixels kept, among clean-correct",
                           np.asarray([r.completed for r in results]))):
         rows.append(_class_kept_row(method, case, recognizer.predict(images), truth, ok_clean, letter_groups, seed))
+    rows += _written_letter_rows(method, np.asarray([r.motion for r in results]), model.predict(clean), recognizer, truth,
+                                 ok_clean, letter_groups, seed)
     rows.append({"figure": "5.10", "method": method, "case": "20 x 20 latent CEM per model",
                  "metric": "latency (ms/image)", "value": t_occ.seconds / max(len(clean), 1) * 1e3, "sd": "",
                  "n": len(clean)})

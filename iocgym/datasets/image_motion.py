@@ -101,7 +101,8 @@ __all__ = [
     "PEN_LENGTH", "SURFACE_CENTER", "SURFACE_U", "SURFACE_V", "SURFACE_NORMAL", "Q_CENTER", "INERTIA_CENTER",
     "NOVEL_SYMBOLS", "ImageMotionPairs", "ILQRWeights", "LognormalPerturbation", "rbf_basis", "letter_reference",
     "surface_to_base", "base_to_surface", "joint_ilqr", "joints_to_motions", "motions_to_joints",
-    "motions_to_tip_positions", "motions_to_paths", "surface_deviation", "paths_to_images", "draw_images", "quadrant_masks",
+    "motions_to_tip_positions", "motions_to_paths", "surface_deviation", "paths_to_images", "draw_images", "pen_down_strokes", "writing_cost",
+    "INK_THRESHOLD", "OFF_SURFACE_WEIGHT", "quadrant_masks",
     "generate_pairs", "build_image_motion", "load_image_motion", "single_stroke_characters", "novel_symbols",
     "novel_symbol_paths", "cache_path",
 ]
@@ -126,6 +127,10 @@ LETTER_SIZE = 0.10
 """The larger side (m) of a letter on the writing surface."""
 PEN_LENGTH = 0.12
 """Pen tip beyond the ``hand`` frame along hand z (robots.md 5.1)."""
+INK_THRESHOLD = 0.0015
+"""Tip height (m) below which the pen inks (``ImageToMotionWriting-v0``'s default, :func:`pen_down_strokes`)."""
+OFF_SURFACE_WEIGHT = 1000.0
+"""Cost per metre of mean absolute tip height (``ImageToMotionWriting-v0``'s reward term)."""
 
 SURFACE_CENTER = np.array([0.675, 0.35, -0.10])
 """Centre of the writing area on the flat board ``z = -0.10`` (robots.md 5.2, left arm = mirrored y)."""
@@ -454,9 +459,49 @@ def paths_to_images(paths: np.ndarray | Sequence[np.ndarray], **render_kwargs: A
     return out
 
 
-def draw_images(motions: np.ndarray, n_steps: int = N_STEPS) -> np.ndarray:
-    """``paths_to_images(motions_to_paths(motions))``: what a motion draws, kinematically."""
-    return paths_to_images(motions_to_paths(motions, n_steps))
+def pen_down_strokes(path: np.ndarray, height: np.ndarray, ink_threshold: float = INK_THRESHOLD) -> list[np.ndarray]:
+    """The runs of a pen path ``(T, 2)`` whose tip height ``(T,)`` is below ``ink_threshold`` (m): the ink.
+
+    A tip below the surface (negative height) draws too: the board stops a pen driven into it.
+    """
+    down = np.append(np.asarray(height) < ink_threshold, False)
+    edges = np.flatnonzero(np.diff(np.concatenate([[False], down]).astype(np.int8)))  # alternating starts and ends
+    return [np.asarray(path)[a:b] for a, b in zip(edges[::2], edges[1::2])]
+
+
+def draw_images(motions: np.ndarray, n_steps: int = N_STEPS, ink_threshold: float | None = None) -> np.ndarray:
+    """What motions draw, kinematically: ``paths_to_images(motions_to_paths(motions))``.
+
+    Without ``ink_threshold`` every point of the path inks, as in the data set (whose motions stay
+    within ~0.1 mm of the surface). With it, only the points whose tip height is below it do
+    (:func:`pen_down_strokes`), as in ``ImageToMotionWriting-v0``: a motion that lifts the pen
+    draws nothing there.
+    """
+    if ink_threshold is None:
+        return paths_to_images(motions_to_paths(motions, n_steps))
+    paths, heights = base_to_surface(motions_to_tip_positions(motions, n_steps))
+    return paths_to_images([pen_down_strokes(p, h, ink_threshold) for p, h in zip(paths, heights)])
+
+
+def writing_cost(target: np.ndarray, ink_threshold: float = INK_THRESHOLD,
+                 off_surface_weight: float = OFF_SURFACE_WEIGHT, n_steps: int = N_STEPS):
+    """``motions (n, 147) -> (n,)``: the negative of ``ImageToMotionWriting-v0``'s reward, kinematically.
+
+    The summed squared error between the pen-down image (:func:`draw_images` with
+    ``ink_threshold``) and ``target`` (28 x 28 in [0, 1]), plus ``off_surface_weight`` times the
+    mean absolute tip height (m): the env's cost with forward kinematics in place of the
+    simulated servo (whose path stays within ~0.1-0.3 mm of it). The posterior search of 5.5
+    minimizes it, so that a motion cannot lower its pixel error with ink the robot would not put down.
+    """
+    target = np.asarray(target, dtype=np.float64).reshape(1, -1)
+
+    def cost(motions: np.ndarray) -> np.ndarray:
+        paths, heights = base_to_surface(motions_to_tip_positions(np.asarray(motions, dtype=np.float64), n_steps))
+        images = paths_to_images([pen_down_strokes(p, h, ink_threshold) for p, h in zip(paths, heights)])
+        pixel = np.sum((images.reshape(len(images), -1).astype(np.float64) - target) ** 2, axis=1)
+        return pixel + off_surface_weight * np.mean(np.abs(heights), axis=1)
+
+    return cost
 
 
 def quadrant_masks() -> np.ndarray:

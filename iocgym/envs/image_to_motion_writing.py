@@ -245,8 +245,8 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         pairs: im.ImageMotionPairs | None = None,
         occlusion: Any = None,
         observation_dtype: str = "uint8",
-        off_surface_weight: float = 1000.0,
-        ink_threshold: float = 0.0015,
+        off_surface_weight: float = im.OFF_SURFACE_WEIGHT,
+        ink_threshold: float = im.INK_THRESHOLD,
         kp: float = 3600.0,
         timestep: float = 0.004,
         render_mode: str | None = None,
@@ -425,15 +425,7 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
 
     def drawn_strokes(self, uv: np.ndarray, h: np.ndarray) -> list[np.ndarray]:
         """The runs of a pen path ``uv`` (surface frame) whose tip height ``h`` is below ``ink_threshold``."""
-        down = h < self.ink_threshold
-        strokes, start = [], None
-        for i, on in enumerate(np.append(down, False)):
-            if on and start is None:
-                start = i
-            elif not on and start is not None:
-                strokes.append(uv[start:i])
-                start = None
-        return strokes
+        return im.pen_down_strokes(uv, h, self.ink_threshold)
 
     def step(self, action: np.ndarray):
         action = np.asarray(action, dtype=np.float64)
