@@ -6,8 +6,9 @@ Two VAEs, one per modality, share one latent space:
   ``(mu, log sigma^2)`` of a diagonal Gaussian ``z``; the decoder mirrors it and ends in a sigmoid
   (a Bernoulli likelihood per pixel, 5.6.2);
 - the motion VAE ``q_{phi_m}(z | x_m)`` / ``p_{theta_m}(x_m | z)``: the 147 RBF coefficients of the
-  7-DOF Baxter joint trajectory (standardized per coefficient inside the model) -> two ReLU layers
-  -> ``z``; a Gaussian decoder ``N(mu^d(z), sigma_m^2 I)`` in the standardized units (eq. 5.9 with
+  7-DOF Baxter joint trajectory (inside the model centred per coefficient and divided by one
+  global scale, ``motion_scaling="global"``) -> two ReLU layers -> ``z``; a Gaussian decoder
+  ``N(mu^d(z), sigma_m^2 I)`` in those scaled units (eq. 5.9 with
   ``sigma_m = motion_std``; the thesis's ``N(mu^d(z), I)`` is ``motion_std=1``).
 
 They are joined by the symmetric KL association of eq. 5.11 weighted by ``lambda`` (eq. 5.12)::
@@ -191,7 +192,9 @@ class AssocVAE(ParamsMixin):
             (``docs/image-to-motion/conv_encoder_study.py``), for about 8x the fit time; with
             ``occlusion_weight=3`` as well, 83.1 % at error 0.367, and 85.7 % of the
             ``image-to-motion`` test letters with the benchmark's recognizer, 83.1-85.7 % over
-            five recognizer seeds (``docs/image-to-motion/conv_occlusion_study.py``).
+            five recognizer seeds (``docs/image-to-motion/conv_occlusion_study.py``; on the data
+            set generated before 2026-12-24: the regenerated one gives several points less, see
+            the README).
         motion_hidden: widths of the two ReLU layers of the motion encoder (mirrored in its decoder).
         motion_std: ``sigma_m`` of the Gaussian motion decoder, in scaled coefficient units.
         motion_scaling: how motions are normalized inside the model (the scaler is stored):
@@ -221,8 +224,9 @@ class AssocVAE(ParamsMixin):
             latent 16, lambda 1) weight 3 raised the class kept by the completed image from 81.4 %
             to 84.4 % and the validation motion error from 0.428 to 0.457: the one image encoder
             serves both inputs (``docs/image-to-motion/occlusion_encoder_study.py``); on the
-            ``image-to-motion`` test split 83.6 % against 81.8 %, at error 0.437 against 0.434. The
-            term is part of the ``"loss"`` early-stopping score.
+            ``image-to-motion`` test split 83.6 % against 81.8 %, at error 0.437 against 0.434 (on
+            the data set generated before 2026-12-24). The term is part of the ``"loss"``
+            early-stopping score.
         n_threads: torch intra-op threads during fit/predict (``None``: leave torch's setting).
         progress: show a tqdm bar over epochs with the losses.
         random_state: seed of the initialization, the validation split, the minibatches and
@@ -231,7 +235,7 @@ class AssocVAE(ParamsMixin):
     Attributes (after :meth:`fit`):
         net_: the torch module; motion_mean_, motion_scale_: ``(147,)`` the motion scaler;
         history_: per-epoch ``train_loss``, ``val_loss``, ``val_image_bce``, ``val_motion_mse``
-            (standardized), ``val_cross_motion_mse`` (image -> motion through the latent, eq. 5.13),
+            (in the model's scaled units), ``val_cross_motion_mse`` (image -> motion through the latent, eq. 5.13),
             ``val_assoc``; best_epoch_; n_epochs_; fit_time_s_; n_train_, n_val_.
     """
 
@@ -577,7 +581,7 @@ class AssocVAE(ParamsMixin):
         objective's own optimum within the 20 iterations. ``covariance="full"`` gives eq. 3.16's
         full refit. The decoder is not what limits it: on the ``image-to-motion`` test split the
         quadrant filled from the reconstruction of the *clean* letter keeps 89.6 % against 81.8 %
-        for this search; the observed three quarters leave the hidden one ambiguous. Priors fitted
+        for this search (data set generated before 2026-12-24); the observed three quarters leave the hidden one ambiguous. Priors fitted
         to the training encodings instead of ``N(0, I)`` did worse on validation
         (``docs/image-to-motion/occlusion_prior_study.py``). The start matters more than the prior:
         the plain encoder has never seen a blanked quadrant, and a model fitted with
@@ -707,8 +711,9 @@ class AssocVAEEnsemble(ParamsMixin):
     majority vote of the recognizer over the members in 84.0 / 84.6 %. The validation motion
     error went from 0.454-0.474 (mean 0.463) to 0.445 / 0.441
     (``docs/image-to-motion/occlusion_ensemble_study.py``). On the ``image-to-motion`` test split
-    (``--set occlusion_members=5``) the gain did not carry over: the mean of 5 kept 81.6 % against
-    81.9 % for its first member alone, at motion error 0.434 against 0.441.
+    (``--set occlusion_members=5``, on the data set generated before 2026-12-24) the gain did not
+    carry over: the mean of 5 kept 81.6 % against 81.9 % for its first member alone, at motion
+    error 0.434 against 0.441.
 
     Args:
         estimator: the hyperparameters of the members (an unfitted or fitted :class:`AssocVAE`;
@@ -774,7 +779,7 @@ class AssocVAEEnsemble(ParamsMixin):
         recovered = np.mean([r.image for r in results], axis=0).astype(np.float32)
         obs = np.asarray(mask)
         return OcclusionResult(
-            image=recovered, completed=np.where(obs, np.asarray(image, dtype=np.float32), recovered).astype(np.float32),
+            image=recovered, completed=np.where(obs, results[0].completed, recovered).astype(np.float32),  # checked input
             motion=np.mean([r.motion for r in results], axis=0), z=np.stack([r.z for r in results]),
             z0=np.stack([r.z0 for r in results]), cost=float(np.mean([r.cost for r in results])),
             history_images=np.mean([r.history_images for r in results], axis=0),

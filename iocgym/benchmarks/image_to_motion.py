@@ -9,7 +9,7 @@ train and a held-out test split.
 1. **Model selection.** ``assoc-vae`` (:class:`iocgym.agents.assoc_vae.AssocVAE`) is fitted for every
    (latent size, lambda) of a small grid; every fit early-stops on the same group-wise validation
    split of the training data, and the pair with the lowest *validation* image -> motion reconstruction error
-   (standardized coefficients, through the shared latent) is kept (``grid.md``) and saved to
+   (in the model's scaled coefficient units, through the shared latent) is kept (``grid.md``) and saved to
    ``assoc_vae.pt`` (:meth:`~iocgym.agents.assoc_vae.AssocVAE.load`; the studio's chapter 5 Draw
    backend: ``iocgym serve --assoc-vae <out>/assoc_vae.pt``). GMMs
    (``gmm-full``, ``gmm-diag``, ``gmm-full-pca``, ``gmm-diag-pca``) pick their number of components
@@ -86,7 +86,8 @@ beyond the thesis: the mean motion for Fig. 5.9 and the mean recovered image for
 best of 1-5 on the validation split (84.8 % against 83.3 % for one model on average,
 ``docs/image-to-motion/occlusion_ensemble_study.py``). It is off by default for its 4x fit time
 (+4.7 min); that choice is not blind to the test split, where 5 had kept 81.6 % against 81.9 % for
-its first member, at error 0.434 against 0.441 (the option adds rows and changes no other row);
+its first member, at error 0.434 against 0.441 (on the data set generated before 2026-12-24; the
+option adds rows and changes no other row);
 ``docs/image-to-motion/occlusion-ensemble/table.md`` is the run with 5),
 ``image_encoder`` (the grid's image encoder: ``mlp``, the thesis's Fig. 5.5, default; or ``conv``,
 see :class:`~iocgym.agents.assoc_vae.AssocVAE`), ``conv_encoder`` (true; false skips it: with the
