@@ -121,6 +121,73 @@ def test_confidence_on_correct_answers_paired_tost():
     assert rep.confidence_correct_tost.n == len(diffs)
 
 
+def _fixed_rates(rates, K=20, model="m", n_options=5):
+    """Participants with exact accuracies ``rates`` (``round(rate * K)`` correct pages each)."""
+    rows = []
+    for i, rate in enumerate(rates):
+        hits = int(round(rate * K))
+        for k in range(K):
+            rows.append({"token": f"q{i:03d}", "position": k, "item": k, "character": "abcdefghijklmnopqrst"[k % 20],
+                         "model": model if isinstance(model, str) else model[k % len(model)],
+                         "correct": int(k < hits), "confidence": 3})
+    return rows
+
+
+def test_below_chance_accuracy_rejects_h1_and_a_resolved_bias_is_named():
+    """Accuracy far below chance had been "inconclusive"; equivalence beside a significant excess had read "supported"."""
+    rng = np.random.default_rng(7)
+    rows = _fixed_rates(rng.choice([0.0, 0.05, 0.1], size=30))  # consistently picking a human sample
+    rep = analyze_responses(rows, n_options=5)
+    acc = _per_participant(rows, "correct")
+    assert rep.below_chance_p == pytest.approx(stats.ttest_1samp(acc, 0.2, alternative="less").pvalue)
+    assert rep.below_chance_p < 1e-6 and not rep.accuracy.equivalent
+    assert rep.h1_verdict.startswith("rejected: accuracy below chance")
+    assert "| accuracy < chance (one-sided) |" in rep.markdown()
+    # 200 participants at 0.25: within 0.2 +/- 0.089, and above 0.2 beyond doubt
+    rows = _fixed_rates(rng.choice([0.2, 0.25, 0.3], size=200))
+    rep = analyze_responses(rows, n_options=5)
+    assert rep.accuracy.equivalent and rep.above_chance_p < 1e-6
+    assert rep.h1_verdict == "supported within +/-delta of chance, but detectably above chance"
+    rep = analyze_responses(_fixed_rates(rng.choice([0.1, 0.15, 0.2], size=200)), n_options=5)
+    assert rep.h1_verdict == "supported within +/-delta of chance, but detectably below chance"
+
+
+def test_several_models_are_tested_one_by_one():
+    """H1 had pooled the thesis's model with the fallback; each model now has its own per-participant TOST."""
+    rng = np.random.default_rng(8)
+    rows = _population(rng, 40, 20, 0.0, lambda r, c: 3)
+    for r in rows:  # even pages: a model nobody detects; odd pages: one everybody detects
+        r["model"] = "hidden" if r["position"] % 2 == 0 else "obvious"
+        if r["model"] == "obvious":
+            r["correct"] = 1
+    rep = analyze_responses(rows, n_options=5)
+    h1 = {row["model"]: row["h1"] for row in rep.per_model}
+    assert h1["obvious"]["verdict"].startswith("rejected") and h1["obvious"]["pages"] == 10
+    hidden = [r for r in rows if r["model"] == "hidden"]
+    acc = _per_participant(hidden, "correct")
+    d = np.sqrt(0.2 * 0.8 / 10)
+    assert h1["hidden"]["delta"] == pytest.approx(d) and h1["hidden"]["n"] == 40
+    assert h1["hidden"]["mean"] == pytest.approx(acc.mean())
+    assert h1["hidden"]["p_upper"] == pytest.approx(stats.ttest_1samp(acc, 0.2 + d, alternative="less").pvalue)
+    assert h1["hidden"]["p_lower"] == pytest.approx(stats.ttest_1samp(acc, 0.2 - d, alternative="greater").pvalue)
+    assert any("pool the pages of every model" in n for n in rep.notes)
+    assert "H1 per participant" in rep.markdown()
+
+
+def test_delta_must_be_a_margin_inside_the_unit_interval():
+    rows = _population(np.random.default_rng(9), 5, 20, 0.0, lambda r, c: 3)
+    for bad in (0.0, -0.1, 5.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match=r"delta must be a finite number in \(0, 0.8\)"):
+            analyze_responses(rows, n_options=5, delta=bad)
+
+
+def test_participants_who_never_answered_are_counted():
+    rows = _population(np.random.default_rng(10), 4, 20, 0.0, lambda r, c: 3)
+    rows = [r for r in rows if not (r["token"] == "p000" and r["position"] > 5)]
+    rep = analyze_responses(rows, n_options=5, n_pages=20, n_joined=7)
+    assert "7 participant(s) joined, 3 completed all 20 pages; left out: 1 with some answers, 3 with none" in rep.notes
+
+
 def test_incomplete_participants_and_bad_input():
     rows = _population(np.random.default_rng(6), 4, 20, 0.0, lambda r, c: 3)
     rows = [r for r in rows if not (r["token"] == "p000" and r["position"] > 5)]

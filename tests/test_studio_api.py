@@ -53,6 +53,21 @@ def test_pages_and_security_headers(client):
     assert r.headers["X-Content-Type-Options"] == "nosniff"
 
 
+def test_the_study_intro_names_the_studys_number_of_options(tmp_path, uji_v1_dir):
+    """The page had said five whatever the study's n_options."""
+    app = create_app(tmp_path / "studio.sqlite", admin_token=ADMIN,
+                     study_config={"characters": list("ab"), "models": ["perturbation"], "seed": 1})
+    client = app.test_client()
+    try:
+        assert '<span id="n-options">five</span>' in client.get("/study").get_data(as_text=True)  # the design's
+        r = client.post("/admin/api/study", json={"characters": list("ab"), "n_options": 3, "models": ["perturbation"]},
+                        headers={"X-Admin-Token": ADMIN})
+        assert r.status_code == 201, r.get_json()
+        assert '<span id="n-options">three</span>' in client.get("/study").get_data(as_text=True)
+    finally:
+        app.extensions["iocgym_studio"].close()
+
+
 def test_admin_needs_the_token(client):
     assert client.get("/admin").status_code == 403
     assert client.get("/admin?token=wrong-token-wrong-token").status_code == 403

@@ -136,6 +136,8 @@ class StudyReport:
     demographics: dict[str, Any]
     machine: dict[str, Any] | None = None
     notes: list[str] = field(default_factory=list)
+    below_chance_t: float = float("nan")
+    below_chance_p: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
         return _jsonable(asdict(self))
@@ -151,6 +153,8 @@ class StudyReport:
             f"t1({a.n - 1})={a.t_upper:.2f}, t2({a.n - 1})={a.t_lower:.2f} | {a.p_upper:.2g}, {a.p_lower:.2g} | {self.h1_verdict} |",
             f"| accuracy > chance (one-sided) | {a.mean:.3f} | t({a.n - 1})={self.above_chance_t:.2f} | {self.above_chance_p:.2g} | "
             f"{'better than chance' if self.above_chance_p < self.alpha else 'not better than chance'} |",
+            f"| accuracy < chance (one-sided) | {a.mean:.3f} | t({a.n - 1})={self.below_chance_t:.2f} | {self.below_chance_p:.2g} | "
+            f"{'below chance: the human samples are told apart too' if self.below_chance_p < self.alpha else 'not below chance'} |",
             f"| H2 confidence < 3 (one-sided) | {self.confidence_mean:.2f} +/- {self.confidence_sd:.2f} | "
             f"t({a.n - 1})={self.confidence_t:.2f} | {self.confidence_p:.2g} | {self.h2_verdict} |",
         ]
@@ -174,21 +178,28 @@ class StudyReport:
         for row in self.per_character:
             lines.append(f"| {row['character']} | {row['n']} | {row['accuracy']:.3f} | {row['confidence']:.2f} +/- {row['confidence_sd']:.2f} |")
         if len(self.per_model) > 1:
-            lines += ["", "| model | pages | accuracy | confidence |", "| --- | --- | --- | --- |"]
+            lines += ["", "| model | pages | accuracy | confidence | H1 per participant (TOST on its pages) |",
+                      "| --- | --- | --- | --- | --- |"]
             for row in self.per_model:
-                lines.append(f"| {row['model']} | {row['n']} | {row['accuracy']:.3f} | {row['confidence']:.2f} |")
+                h1 = row.get("h1")
+                h1_text = "n/a (fewer than two participants saw it)" if h1 is None else (
+                    f"{h1['verdict']}: {h1['mean']:.3f} +/- {h1['sd']:.3f} over {h1['n']} participants, "
+                    f"delta {h1['delta']:.3f} ({h1['pages']:g} pages each), p {h1['p_upper']:.2g}, {h1['p_lower']:.2g}")
+                lines.append(f"| {row['model']} | {row['n']} | {row['accuracy']:.3f} | {row['confidence']:.2f} | {h1_text} |")
         lines += [""] + [f"- {n}" for n in self.notes]
         return "\n".join(lines) + "\n"
 
 
 def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pages: int | None = None, alpha: float = 0.05,
                       delta: float | None = None, confidence_margin: float = 0.2, only_complete: bool = True,
-                      demographics: dict[str, dict[str, Any]] | None = None) -> StudyReport:
+                      demographics: dict[str, dict[str, Any]] | None = None,
+                      n_joined: int | None = None) -> StudyReport:
     """The 4.7.2.2 statistics from response rows (``token, item, character, model, correct, confidence``).
 
     ``n_pages`` is the number of pages per participant (``K``; default the largest count
     observed); with ``only_complete`` (default) participants with fewer answers are left out.
-    ``delta`` defaults to ``sqrt(c (1 - c) / K)``.
+    ``delta`` defaults to ``sqrt(c (1 - c) / K)``. ``n_joined``, the number of participants who
+    joined (answers or not), lets the notes count those who left before their first answer too.
     """
     if n_options < 2:
         raise ValueError(f"n_options must be >= 2, got {n_options}")
@@ -207,7 +218,11 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
     if only_complete:
         keep_p = counts >= K
         dropped = int((~keep_p).sum())
-        if dropped:
+        if n_joined is not None and n_joined > int(keep_p.sum()):
+            silent = n_joined - len(uniq)
+            notes.append(f"{n_joined} participant(s) joined, {int(keep_p.sum())} completed all {K} pages; left out: "
+                         f"{dropped} with some answers, {silent} with none")
+        elif dropped:
             notes.append(f"{dropped} incomplete participant(s) left out")
         keep = keep_p[inv]
         tokens, correct, conf, chars, models = tokens[keep], correct[keep], conf[keep], chars[keep], models[keep]
@@ -220,16 +235,13 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
     conf_i = np.bincount(inv, weights=conf) / per_n
     c = 1.0 / n_options
     d = float(np.sqrt(c * (1 - c) / K)) if delta is None else float(delta)
-    if d <= 0:
-        raise ValueError(f"delta must be > 0, got {d}")
+    if not (np.isfinite(d) and 0 < d < max(c, 1 - c)):
+        raise ValueError(f"delta must be a finite number in (0, {max(c, 1 - c):.3g}) (the equivalence margin around "
+                         f"chance {c:.3g}; default sqrt(c (1 - c) / K)), got {d}")
     tost = tost_one_sample(acc_i, c - d, c + d, alpha)
     above_t, above_p = ttest_1samp(acc_i, c, "greater")
-    if tost.equivalent:
-        h1 = "supported: equivalent to random guessing"
-    elif above_p < alpha:
-        h1 = "rejected: participants detect the synthesized motion better than chance"
-    else:
-        h1 = "inconclusive: neither equivalence nor a difference shown"
+    below_t, below_p = ttest_1samp(acc_i, c, "less")
+    h1 = h1_verdict(tost.equivalent, above_p < alpha, below_p < alpha)
     h2_t, h2_p = ttest_1samp(conf_i, 3.0, "less")
     h2 = "supported: confidence below neutral" if h2_p < alpha else "not supported: confidence not below neutral"
     # confidence on correct answers, paired with each participant's overall confidence
@@ -261,6 +273,11 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
     mn = np.bincount(minv)
     per_model = [{"model": str(m), "n": int(mn[j]), "accuracy": float(np.bincount(minv, weights=correct)[j] / mn[j]),
                   "confidence": float(np.bincount(minv, weights=conf)[j] / mn[j])} for j, m in enumerate(mlabels)]
+    if len(mlabels) > 1:
+        notes.append("H1 and H2 above pool the pages of every model; the model table tests H1 per model on each "
+                     "participant's pages of that model")
+        for j, row in enumerate(per_model):
+            row["h1"] = _model_h1(inv[minv == j], correct[minv == j], n, c, alpha)
     demo_summary: dict[str, Any] = {}
     if demographics:
         ages = np.array([demographics[t]["age"] for t in uniq if t in demographics and isinstance(demographics[t].get("age"), int)], dtype=np.float64)
@@ -273,7 +290,7 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
             demo_summary[key] = {str(v): vals.count(v) for v in sorted(set(map(str, vals)))}
     return StudyReport(
         n_participants=n, n_pages=K, n_options=n_options, chance=c, delta=d, alpha=alpha, accuracy=tost,
-        above_chance_t=above_t, above_chance_p=above_p, h1_verdict=h1,
+        above_chance_t=above_t, above_chance_p=above_p, below_chance_t=below_t, below_chance_p=below_p, h1_verdict=h1,
         confidence_mean=float(conf_i.mean()), confidence_sd=float(conf_i.std(ddof=1)), confidence_t=-h2_t,
         confidence_p=h2_p, h2_verdict=h2,
         confidence_correct_mean=float(conf_corr_i.mean()) if len(conf_corr_i) else float("nan"),
@@ -282,6 +299,42 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
         pearson_characters=pearson(cacc, cconf), pearson_participants=pearson(acc_i, conf_i),
         per_character=per_char, per_model=per_model, demographics=demo_summary, notes=notes,
     )
+
+
+def h1_verdict(equivalent: bool, above: bool, below: bool) -> str:
+    """H1 of 4.7.2.2 in words, from the TOST and the two one-sided tests against chance.
+
+    Equivalence within +/-delta and a significant difference can both hold (a large study
+    resolves a small bias): the verdict says so. Accuracy below chance means the participants
+    consistently pick a *human* sample, so they do tell the two apart: H1 is not supported.
+    """
+    if equivalent and above:
+        return "supported within +/-delta of chance, but detectably above chance"
+    if equivalent and below:
+        return "supported within +/-delta of chance, but detectably below chance"
+    if equivalent:
+        return "supported: equivalent to random guessing"
+    if above:
+        return "rejected: participants detect the synthesized motion better than chance"
+    if below:
+        return "rejected: accuracy below chance, participants tell the samples apart (they pick a human one)"
+    return "inconclusive: neither equivalence nor a difference shown"
+
+
+def _model_h1(participant: np.ndarray, correct: np.ndarray, n: int, c: float, alpha: float) -> dict[str, Any] | None:
+    """H1 on one model's pages: per-participant accuracy over them, delta from their (median) number."""
+    pages = np.bincount(participant, minlength=n)
+    seen = pages > 0
+    if seen.sum() < 2:
+        return None
+    acc = np.bincount(participant, weights=correct, minlength=n)[seen] / pages[seen]
+    k = float(np.median(pages[seen]))
+    d = float(np.sqrt(c * (1 - c) / k))
+    tost = tost_one_sample(acc, c - d, c + d, alpha)
+    above = ttest_1samp(acc, c, "greater")[1] < alpha
+    below = ttest_1samp(acc, c, "less")[1] < alpha
+    return {"n": int(seen.sum()), "pages": k, "delta": d, "mean": float(acc.mean()), "sd": float(acc.std(ddof=1)),
+            "p_upper": tost.p_upper, "p_lower": tost.p_lower, "verdict": h1_verdict(tost.equivalent, above, below)}
 
 
 def analyze_db(db: StudioDB | str | Path, study_id: int | None = None, alpha: float = 0.05, delta: float | None = None,
@@ -314,7 +367,8 @@ def _analyze(db: StudioDB, study_id: int | None, alpha: float, delta: float | No
     rows = db.responses(study["id"])
     demo = {p["token"]: p["demographics"] for p in db.participants(study["id"]) if p["demographics"]}
     report = analyze_responses(rows, int(cfg["n_options"]), n_pages=len(cfg["characters"]), alpha=alpha, delta=delta,
-                               confidence_margin=confidence_margin, demographics=demo)
+                               confidence_margin=confidence_margin, demographics=demo,
+                               n_joined=len(db.participants(study["id"])))
     models = cfg.get("resolved_models", [])
     for m in models:
         note = cfg.get("model_notes", {}).get(m)

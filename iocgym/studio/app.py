@@ -75,6 +75,7 @@ from iocgym.studio.study import (
 )
 
 STATIC = Path(__file__).resolve().parent / "static"
+_NUMBER_WORDS = {2: "two", 3: "three", 4: "four", 5: "five", 6: "six", 7: "seven", 8: "eight"}
 MAX_BODY = 1 << 20
 TRANSPORT_MAX_BODY = 16 * MAX_BODY
 """waitress's own body limit: above :data:`MAX_BODY`, so a body just over the API's limit reaches
@@ -298,7 +299,12 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
 
     @app.get("/study")
     def study_page():
-        return send_from_directory(STATIC, "study.html")
+        # the intro says how many motions a page shows: the active study's n_options (the design's before one exists)
+        study = studio.db.active_study()
+        n = int(study["config"]["n_options"]) if study is not None else int(studio.default_config.n_options)
+        page = (STATIC / "study.html").read_text(encoding="utf-8").replace(
+            '<span id="n-options">five</span>', f'<span id="n-options">{_NUMBER_WORDS.get(n, str(n))}</span>')
+        return Response(page, mimetype="text/html")
 
     @app.get("/admin")
     def admin_page():

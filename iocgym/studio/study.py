@@ -13,6 +13,10 @@ Stimuli
   training data (``human_writers``, default ``w09, w10, w11``). UJI has no time stamps; the
   points are taken as uniformly sampled in time at ``sample_rate_hz`` (pauses show as repeated
   points, as the tablet recorded them), and the pen is lifted for ``pen_up_s`` between strokes.
+  The synthesized motions never stop (a lognormal speed profile is never zero), while 7-11 % of
+  the points of the held-out writers' samples repeat: the stimuli keep that difference, which is
+  the model's to close, not an artefact to remove from the human side, and a kinematic observer
+  (``iocgym study analyze``'s machine observer) can use it.
 - **Synthesized** samples, one per character and model (``models``):
 
   - ``"lognormal"``: the thesis's model,
