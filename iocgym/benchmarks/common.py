@@ -244,6 +244,15 @@ def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str], notes
     return "\n".join(lines) + "\n"
 
 
+def json_default(value: Any) -> Any:
+    """``json.dumps(..., default=json_default)``: numpy scalars and arrays as Python numbers and lists."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and an atomic rename."""
     write_bytes_atomic(path, text.encode("utf-8"))

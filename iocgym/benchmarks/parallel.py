@@ -53,7 +53,8 @@ from typing import Any, Callable, Iterator, Sequence
 import numpy as np
 
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, _fmt, atomic_write_csv,
-                                      atomic_write_text, finish, machine_note, markdown_table)
+                                      atomic_write_text, finish, json_default, machine_note,
+                                      markdown_table)
 
 BACKENDS = ("serial", "loky", "ray")
 # durations and rates by name: "train time (s)", "wall", "train_s", "vi_s", "steps/s", and the
@@ -328,21 +329,13 @@ def _cell_key(task: dict[str, Any]) -> dict[str, Any]:
 
     key = {"benchmark": task["benchmark"], "agent": task["agent"], "seed": task["seed"], "quick": task["quick"],
            "options": task["options"], "iocgym": iocgym.__version__}
-    return json.loads(json.dumps(key, sort_keys=True, default=_json_value))
-
-
-def _json_value(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON serializable")
+    return json.loads(json.dumps(key, sort_keys=True, default=json_default))
 
 
 def _write_cell_record(task: dict[str, Any], outcome: dict[str, Any]) -> None:
     """Record a finished cell for ``run_sweep(resume=True)``; rows JSON cannot hold exactly are not recorded."""
     try:
-        text = json.dumps({"key": _cell_key(task), **outcome}, default=_json_value, indent=1)
+        text = json.dumps({"key": _cell_key(task), **outcome}, default=json_default, indent=1)
     except (TypeError, ValueError):
         return  # such a cell is simply run again on resume
     folder = Path(task["out"])

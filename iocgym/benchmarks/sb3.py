@@ -146,16 +146,9 @@ def _write_cell(path: Path, task: dict[str, Any], cell: dict[str, Any]) -> None:
     """One finished cell as JSON (atomic), with the settings that produced it."""
     import json
 
-    from iocgym.benchmarks.common import atomic_write_text
+    from iocgym.benchmarks.common import atomic_write_text, json_default
 
-    def plain(v: Any) -> Any:
-        if isinstance(v, np.generic):
-            return v.item()
-        if isinstance(v, np.ndarray):
-            return v.tolist()
-        raise TypeError(f"not JSON serializable: {type(v).__name__}")
-
-    atomic_write_text(path, json.dumps({"task": _cell_key(task), "cell": cell}, default=plain))
+    atomic_write_text(path, json.dumps({"task": _cell_key(task), "cell": cell}, default=json_default))
 
 
 def _read_cell(path: Path, task: dict[str, Any]) -> dict[str, Any] | None:
