@@ -263,11 +263,16 @@ def test_pen_down_drawing_and_the_writing_cost_leave_out_a_lifted_pen():
     assert down[0] and not down[-1] and np.all(np.diff(down.astype(int)) <= 0)  # one run, from the start
     np.testing.assert_array_equal(pen_down[1], im.paths_to_images([[paths[1][down]]])[0])
     target = np.random.default_rng(0).random((28, 28))
-    expected = [np.sum((img.astype(np.float64) - target) ** 2) + 1000.0 * np.mean(np.abs(h))
-                for img, h in zip(pen_down, heights)]
+    pressed = _sweep_motion(0.05)  # driven into the board: it inks, and only height above the board costs
+    assert im.surface_deviation(pressed[None]).min() < -0.02
+    motions = np.vstack([motions, pressed[None]])
+    heights = im.surface_deviation(motions)
+    expected = [np.sum((img.astype(np.float64) - target) ** 2) + 1000.0 * np.mean(np.maximum(h, 0.0))
+                for img, h in zip(im.draw_images(motions, ink_threshold=0.0015), heights)]
     np.testing.assert_allclose(im.writing_cost(target)(motions), expected, rtol=1e-12)
-    # the env draws the same way (its reward is this cost with the simulated servo)
-    assert im.OFF_SURFACE_WEIGHT == 1000.0 and im.INK_THRESHOLD == 0.0015
+    pixel_only = np.sum((im.draw_images(pressed[None], ink_threshold=0.0015)[0].astype(np.float64) - target) ** 2)
+    assert expected[2] == pytest.approx(pixel_only) and expected[1] > 10 + np.sum(
+        (im.draw_images(motions[1:2], ink_threshold=0.0015)[0].astype(np.float64) - target) ** 2)  # lifted: 1.4 cm on average
 
 
 def test_split_by_writer_holds_out_whole_writers():

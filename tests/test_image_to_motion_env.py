@@ -130,6 +130,22 @@ def test_pushing_into_the_surface_is_stopped_by_contact():
     env.close()
 
 
+def test_the_kinematic_writing_cost_is_the_negative_reward(synthetic_pairs):
+    """``im.writing_cost`` (what the posterior search minimizes) against the simulated env's reward."""
+    env = ImageToMotionWritingEnv(symbols="novel")
+    _, info = env.reset(seed=0, options={"index": 0})
+    target = info["target_image"].astype(np.float64)
+    cost = im.writing_cost(target)
+    lifted = synthetic_pairs.motions[0].copy()
+    lifted[1 * 21 + 20] -= 0.05  # the shoulder turns over the motion: the pen rises to ~2.8 cm
+    for motion in (synthetic_pairs.motions[0], synthetic_pairs.motions[1], lifted):
+        _, reward, _, _, info = env.step(motion_to_action(motion).astype(np.float32))
+        assert np.allclose(action_to_motion(motion_to_action(motion)), motion)  # no action clipping involved
+        assert -reward == pytest.approx(cost(motion[None])[0], rel=0.01, abs=0.5)  # the servo path is 0.1-0.3 mm off
+    assert info["ink_fraction"] < 0.9 and info["off_surface"] > 0.005  # the lifted one left the board
+    env.close()
+
+
 def test_reset_options_and_observation_types():
     env = ImageToMotionWritingEnv(symbols="novel", observation_dtype="float32")
     obs, info = env.reset(seed=0, options={"index": 3, "occlusion": 1})

@@ -556,7 +556,6 @@ def _executed_pixel_errors(runs: dict[str, dict[str, list[Any]]],
                            targets: dict[str, np.ndarray]) -> dict[str, dict[str, np.ndarray]]:
     """``{symbol: {method: (seeds,)}}`` the pixel SSE of each final motion executed in
     ``ImageToMotionWriting-v0`` (simulated servo, pen contact, ink where the tip touches)."""
-    from iocgym.datasets.image_motion import paths_to_images
     from iocgym.envs.image_to_motion_writing import ImageToMotionWritingEnv
 
     env = ImageToMotionWritingEnv(symbols="novel")
@@ -567,8 +566,7 @@ def _executed_pixel_errors(runs: dict[str, dict[str, list[Any]]],
             for method, results in methods.items():
                 sse = []
                 for res in results:
-                    executed = env.execute(res.motion)
-                    drawn = paths_to_images([env.drawn_strokes(executed["path"], executed["height"])])[0]
+                    drawn = env.written_image(res.motion)[0]
                     sse.append(float(np.sum((drawn.astype(np.float64) - target) ** 2)))
                 out.setdefault(sym, {})[method] = np.array(sse)
         return out
@@ -593,7 +591,7 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
                             color=line.get_color(), alpha=0.15)
         ax.set_title(sym, fontsize=9)
         ax.set_xlabel("CEM iteration")
-        ax.set_ylabel("pixel SSE of the samples")
+        ax.set_ylabel("writing cost of the samples")
     for ax in axes.ravel()[len(symbols):]:
         ax.axis("off")
     axes.ravel()[0].legend(fontsize=7)
@@ -1050,10 +1048,13 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
            if conv_row else ""),
         f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "
         "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
-        "latent encoding for 'assoc-vae latent' (20 samples); cost = sum of squared pixel errors of the kinematically drawn "
-        f"image; {post_seeds} CEM run(s) per symbol and initializer, each with its own seed: 'after CEM (final)' value = "
-        "mean over the runs of the best cost found, sd = their standard deviation, n = runs; 'symbols with lower final "
-        "cost' compares those means, 'seed-paired runs' run r against run r; "
+        "latent encoding for 'assoc-vae latent' (20 samples); cost = writing cost, the negative of ImageToMotionWriting-v0's "
+        "reward by forward kinematics (summed squared pixel error of the image the pen draws where its tip is within 1.5 mm "
+        "of the surface, plus 1000 per m of mean tip height above it); "
+        f"{post_seeds} CEM run(s) per symbol and initializer, each with its own seed: 'after CEM (final)' value = "
+        "mean over the runs of the best cost found, sd = their standard deviation, n = runs; 'pixel SSE executed in the "
+        "env' = the final motions run in the simulated env (servo, pen contact); 'symbols with lower final cost' / 'env "
+        "pixel SSE' compare those means, 'seed-paired runs' run r against run r; "
         f"{t_post.seconds:.1f} s in all.",
         machine_note() + "; BLAS limited to 1 thread.",
     ]

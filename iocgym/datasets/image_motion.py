@@ -90,7 +90,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from iocgym.core import lognormal as ln
-from iocgym.core.baxter_kinematics import dh_forward_kinematics, dls_ik, tool_pose_jacobian
+from iocgym.core.baxter_kinematics import JOINT_RANGE, dh_forward_kinematics, dls_ik, tool_pose_jacobian
 from iocgym.core.rbf import RBFBasis
 from iocgym.datasets._home import cache_home, save_npz_atomic
 from iocgym.datasets.letters import normalize_character, render_image, smooth_strokes
@@ -101,7 +101,8 @@ __all__ = [
     "PEN_LENGTH", "SURFACE_CENTER", "SURFACE_U", "SURFACE_V", "SURFACE_NORMAL", "Q_CENTER", "INERTIA_CENTER",
     "NOVEL_SYMBOLS", "ImageMotionPairs", "ILQRWeights", "LognormalPerturbation", "rbf_basis", "letter_reference",
     "surface_to_base", "base_to_surface", "joint_ilqr", "joints_to_motions", "motions_to_joints",
-    "motions_to_tip_positions", "motions_to_paths", "surface_deviation", "paths_to_images", "draw_images", "pen_down_strokes", "writing_cost",
+    "motions_to_tip_positions", "motions_to_paths", "surface_deviation", "paths_to_images", "draw_images", "pen_down_strokes", "writing_paths",
+    "writing_cost",
     "INK_THRESHOLD", "OFF_SURFACE_WEIGHT", "quadrant_masks",
     "generate_pairs", "build_image_motion", "load_image_motion", "single_stroke_characters", "novel_symbols",
     "novel_symbol_paths", "cache_path",
@@ -473,14 +474,26 @@ def draw_images(motions: np.ndarray, n_steps: int = N_STEPS, ink_threshold: floa
     """What motions draw, kinematically: ``paths_to_images(motions_to_paths(motions))``.
 
     Without ``ink_threshold`` every point of the path inks, as in the data set (whose motions stay
-    within ~0.1 mm of the surface). With it, only the points whose tip height is below it do
-    (:func:`pen_down_strokes`), as in ``ImageToMotionWriting-v0``: a motion that lifts the pen
-    draws nothing there.
+    within ~0.1 mm of the surface). With it, the path of the robot's writing is drawn as in
+    ``ImageToMotionWriting-v0`` (:func:`writing_paths`: joints clipped to their range, and only the
+    points whose tip height is below ``ink_threshold`` ink): a motion that lifts the pen draws
+    nothing there.
     """
     if ink_threshold is None:
         return paths_to_images(motions_to_paths(motions, n_steps))
-    paths, heights = base_to_surface(motions_to_tip_positions(motions, n_steps))
+    return _pen_down_images(*writing_paths(motions, n_steps), ink_threshold)
+
+
+def _pen_down_images(paths: np.ndarray, heights: np.ndarray, ink_threshold: float) -> np.ndarray:
     return paths_to_images([pen_down_strokes(p, h, ink_threshold) for p, h in zip(paths, heights)])
+
+
+def writing_paths(motions: np.ndarray, n_steps: int = N_STEPS) -> tuple[np.ndarray, np.ndarray]:
+    """Pen paths ``(N, n_steps, 2)`` and tip heights ``(N, n_steps)`` of the motions as the robot runs them,
+    by forward kinematics: the joint trajectories clipped to the Baxter's joint range, as
+    ``ImageToMotionWriting-v0`` clips its targets (the servo and the board's contact are not modelled)."""
+    joints = np.clip(motions_to_joints(motions, n_steps), JOINT_RANGE[:, 0], JOINT_RANGE[:, 1])
+    return base_to_surface(dh_forward_kinematics(joints, "left", PEN_LENGTH)[..., :3, 3])
 
 
 def writing_cost(target: np.ndarray, ink_threshold: float = INK_THRESHOLD,
@@ -489,17 +502,21 @@ def writing_cost(target: np.ndarray, ink_threshold: float = INK_THRESHOLD,
 
     The summed squared error between the pen-down image (:func:`draw_images` with
     ``ink_threshold``) and ``target`` (28 x 28 in [0, 1]), plus ``off_surface_weight`` times the
-    mean absolute tip height (m): the env's cost with forward kinematics in place of the
-    simulated servo (whose path stays within ~0.1-0.3 mm of it). The posterior search of 5.5
-    minimizes it, so that a motion cannot lower its pixel error with ink the robot would not put down.
+    mean height (m) of the tip *above* the surface. Forward kinematics stands in for the simulated
+    servo: on or above the board the env's path stays within ~0.1-0.3 mm of it (its reward and
+    this cost agree within 1 % on the motions checked in the tests); a motion driven into the board
+    is stopped by it in the env, so the height below the surface costs nothing here, but the
+    friction that drags such a tip off its path in the env is not modelled. The posterior search
+    of 5.5 minimizes it, so that a motion cannot lower its pixel error with ink the robot would
+    not put down.
     """
     target = np.asarray(target, dtype=np.float64).reshape(1, -1)
 
     def cost(motions: np.ndarray) -> np.ndarray:
-        paths, heights = base_to_surface(motions_to_tip_positions(np.asarray(motions, dtype=np.float64), n_steps))
-        images = paths_to_images([pen_down_strokes(p, h, ink_threshold) for p, h in zip(paths, heights)])
+        paths, heights = writing_paths(np.asarray(motions, dtype=np.float64), n_steps)
+        images = _pen_down_images(paths, heights, ink_threshold)
         pixel = np.sum((images.reshape(len(images), -1).astype(np.float64) - target) ** 2, axis=1)
-        return pixel + off_surface_weight * np.mean(np.abs(heights), axis=1)
+        return pixel + off_surface_weight * np.mean(np.maximum(heights, 0.0), axis=1)
 
     return cost
 

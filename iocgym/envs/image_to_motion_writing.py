@@ -427,15 +427,20 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         """The runs of a pen path ``uv`` (surface frame) whose tip height ``h`` is below ``ink_threshold``."""
         return im.pen_down_strokes(uv, h, self.ink_threshold)
 
+    def written_image(self, motion: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], dict[str, np.ndarray]]:
+        """Run raw coefficients ``(147,)`` (:meth:`execute`) and draw the ink: ``(image (28, 28), strokes, execute's
+        output)``. ``step`` scores this image; it is also how to score a motion outside the action box."""
+        out = self.execute(motion)
+        strokes = self.drawn_strokes(out["path"], out["height"])
+        return im.paths_to_images([strokes])[0], strokes, out
+
     def step(self, action: np.ndarray):
         action = np.asarray(action, dtype=np.float64)
         if action.shape != self.action_space.shape or not np.all(np.isfinite(action)):
             raise ValueError(f"action must be a finite array of shape {self.action_space.shape}, got {action.shape}")
         action = np.clip(action, -1.0, 1.0)
         motion = action_to_motion(action)
-        out = self.execute(motion)
-        strokes = self.drawn_strokes(out["path"], out["height"])
-        drawn = im.paths_to_images([strokes])[0]
+        drawn, strokes, out = self.written_image(motion)
         target = self.targets[0][self._index].astype(np.float32)
         pixel_error = float(np.sum((drawn.astype(np.float64) - target) ** 2))
         off_surface = float(np.mean(np.abs(out["height"])))
