@@ -142,7 +142,7 @@ def test_below_chance_accuracy_rejects_h1_and_a_resolved_bias_is_named():
     assert rep.below_chance_p == pytest.approx(stats.ttest_1samp(acc, 0.2, alternative="less").pvalue)
     assert rep.below_chance_p < 1e-6 and not rep.accuracy.equivalent
     assert rep.h1_verdict.startswith("rejected: accuracy below chance")
-    assert "| accuracy < chance (one-sided) |" in rep.markdown()
+    assert "| accuracy < chance (one-sided, at alpha/2) |" in rep.markdown()
     # 200 participants at 0.25: within 0.2 +/- 0.089, and above 0.2 beyond doubt
     rows = _fixed_rates(rng.choice([0.2, 0.25, 0.3], size=200))
     rep = analyze_responses(rows, n_options=5)
@@ -150,6 +150,19 @@ def test_below_chance_accuracy_rejects_h1_and_a_resolved_bias_is_named():
     assert rep.h1_verdict == "supported within +/-delta of chance, but detectably above chance"
     rep = analyze_responses(_fixed_rates(rng.choice([0.1, 0.15, 0.2], size=200)), n_options=5)
     assert rep.h1_verdict == "supported within +/-delta of chance, but detectably below chance"
+
+
+def test_a_population_at_chance_is_called_different_in_alpha_of_the_studies():
+    """With a below-chance test beside the above-chance one at alpha each, 9.7% of null studies had been 'different'."""
+    rng = np.random.default_rng(11)
+    different = 0
+    n_studies = 1500
+    for _ in range(n_studies):
+        rows = _population(rng, 10, 20, 0.0, lambda r, c: 3)
+        verdict = analyze_responses(rows, n_options=5, alpha=0.05).h1_verdict
+        different += verdict.startswith("rejected") or "detectably" in verdict
+    rate = different / n_studies
+    assert 0.035 < rate < 0.068, rate  # 0.05 +- 2.5 binomial sd (0.0056)
 
 
 def test_several_models_are_tested_one_by_one():
@@ -165,12 +178,15 @@ def test_several_models_are_tested_one_by_one():
     assert h1["obvious"]["verdict"].startswith("rejected") and h1["obvious"]["pages"] == 10
     hidden = [r for r in rows if r["model"] == "hidden"]
     acc = _per_participant(hidden, "correct")
-    d = np.sqrt(0.2 * 0.8 / 10)
+    d = np.sqrt(0.2 * 0.8 / 10)  # the default margin for 20 pages, scaled to the model's 10: its own default
     assert h1["hidden"]["delta"] == pytest.approx(d) and h1["hidden"]["n"] == 40
     assert h1["hidden"]["mean"] == pytest.approx(acc.mean())
     assert h1["hidden"]["p_upper"] == pytest.approx(stats.ttest_1samp(acc, 0.2 + d, alternative="less").pvalue)
     assert h1["hidden"]["p_lower"] == pytest.approx(stats.ttest_1samp(acc, 0.2 - d, alternative="greater").pvalue)
     assert any("pool the pages of every model" in n for n in rep.notes)
+    # a margin given by the caller carries over, scaled the same way
+    rep = analyze_responses(rows, n_options=5, delta=0.05)
+    assert {row["model"]: row["h1"]["delta"] for row in rep.per_model}["hidden"] == pytest.approx(0.05 * np.sqrt(2))
     assert "H1 per participant" in rep.markdown()
 
 

@@ -151,10 +151,12 @@ class StudyReport:
             "| --- | --- | --- | --- | --- |",
             f"| H1 accuracy vs chance c={self.chance:.3f}, delta={self.delta:.3f} (TOST) | {a.mean:.3f} +/- {a.sd:.3f} | "
             f"t1({a.n - 1})={a.t_upper:.2f}, t2({a.n - 1})={a.t_lower:.2f} | {a.p_upper:.2g}, {a.p_lower:.2g} | {self.h1_verdict} |",
-            f"| accuracy > chance (one-sided) | {a.mean:.3f} | t({a.n - 1})={self.above_chance_t:.2f} | {self.above_chance_p:.2g} | "
-            f"{'better than chance' if self.above_chance_p < self.alpha else 'not better than chance'} |",
-            f"| accuracy < chance (one-sided) | {a.mean:.3f} | t({a.n - 1})={self.below_chance_t:.2f} | {self.below_chance_p:.2g} | "
-            f"{'below chance: the human samples are told apart too' if self.below_chance_p < self.alpha else 'not below chance'} |",
+            f"| accuracy > chance (one-sided, at alpha/2) | {a.mean:.3f} | t({a.n - 1})={self.above_chance_t:.2f} | "
+            f"{self.above_chance_p:.2g} | "
+            f"{'better than chance' if self.above_chance_p < self.alpha / 2 else 'not better than chance'} |",
+            f"| accuracy < chance (one-sided, at alpha/2) | {a.mean:.3f} | t({a.n - 1})={self.below_chance_t:.2f} | "
+            f"{self.below_chance_p:.2g} | "
+            f"{'below chance: the samples are told apart' if self.below_chance_p < self.alpha / 2 else 'not below chance'} |",
             f"| H2 confidence < 3 (one-sided) | {self.confidence_mean:.2f} +/- {self.confidence_sd:.2f} | "
             f"t({a.n - 1})={self.confidence_t:.2f} | {self.confidence_p:.2g} | {self.h2_verdict} |",
         ]
@@ -184,7 +186,7 @@ class StudyReport:
                 h1 = row.get("h1")
                 h1_text = "n/a (fewer than two participants saw it)" if h1 is None else (
                     f"{h1['verdict']}: {h1['mean']:.3f} +/- {h1['sd']:.3f} over {h1['n']} participants, "
-                    f"delta {h1['delta']:.3f} ({h1['pages']:g} pages each), p {h1['p_upper']:.2g}, {h1['p_lower']:.2g}")
+                    f"delta {h1['delta']:.3f} (median {h1['pages']:g} pages each), p {h1['p_upper']:.2g}, {h1['p_lower']:.2g}")
                 lines.append(f"| {row['model']} | {row['n']} | {row['accuracy']:.3f} | {row['confidence']:.2f} | {h1_text} |")
         lines += [""] + [f"- {n}" for n in self.notes]
         return "\n".join(lines) + "\n"
@@ -241,7 +243,7 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
     tost = tost_one_sample(acc_i, c - d, c + d, alpha)
     above_t, above_p = ttest_1samp(acc_i, c, "greater")
     below_t, below_p = ttest_1samp(acc_i, c, "less")
-    h1 = h1_verdict(tost.equivalent, above_p < alpha, below_p < alpha)
+    h1 = h1_verdict(tost.equivalent, above_p < alpha / 2, below_p < alpha / 2)  # two directions: alpha / 2 each
     h2_t, h2_p = ttest_1samp(conf_i, 3.0, "less")
     h2 = "supported: confidence below neutral" if h2_p < alpha else "not supported: confidence not below neutral"
     # confidence on correct answers, paired with each participant's overall confidence
@@ -277,7 +279,7 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
         notes.append("H1 and H2 above pool the pages of every model; the model table tests H1 per model on each "
                      "participant's pages of that model")
         for j, row in enumerate(per_model):
-            row["h1"] = _model_h1(inv[minv == j], correct[minv == j], n, c, alpha)
+            row["h1"] = _model_h1(inv[minv == j], correct[minv == j], n, c, alpha, d, K)
     demo_summary: dict[str, Any] = {}
     if demographics:
         ages = np.array([demographics[t]["age"] for t in uniq if t in demographics and isinstance(demographics[t].get("age"), int)], dtype=np.float64)
@@ -302,7 +304,9 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
 
 
 def h1_verdict(equivalent: bool, above: bool, below: bool) -> str:
-    """H1 of 4.7.2.2 in words, from the TOST and the two one-sided tests against chance.
+    """H1 of 4.7.2.2 in words, from the TOST and the two one-sided tests against chance (each at
+    ``alpha / 2``: together a two-sided test at ``alpha``, so a population at chance is called
+    different in ``alpha`` of the studies).
 
     Equivalence within +/-delta and a significant difference can both hold (a large study
     resolves a small bias): the verdict says so. Accuracy below chance means the participants
@@ -321,18 +325,21 @@ def h1_verdict(equivalent: bool, above: bool, below: bool) -> str:
     return "inconclusive: neither equivalence nor a difference shown"
 
 
-def _model_h1(participant: np.ndarray, correct: np.ndarray, n: int, c: float, alpha: float) -> dict[str, Any] | None:
-    """H1 on one model's pages: per-participant accuracy over them, delta from their (median) number."""
+def _model_h1(participant: np.ndarray, correct: np.ndarray, n: int, c: float, alpha: float, delta: float,
+              K: int) -> dict[str, Any] | None:
+    """H1 on one model's pages: per-participant accuracy over them, with the study's margin ``delta`` for
+    ``K`` pages scaled to the median number ``k`` of this model's pages, ``delta sqrt(K / k)`` (the
+    default margin's rule, one binomial sd, for ``k`` pages)."""
     pages = np.bincount(participant, minlength=n)
     seen = pages > 0
     if seen.sum() < 2:
         return None
     acc = np.bincount(participant, weights=correct, minlength=n)[seen] / pages[seen]
     k = float(np.median(pages[seen]))
-    d = float(np.sqrt(c * (1 - c) / k))
+    d = min(float(delta * np.sqrt(K / k)), 0.999 * max(c, 1 - c))
     tost = tost_one_sample(acc, c - d, c + d, alpha)
-    above = ttest_1samp(acc, c, "greater")[1] < alpha
-    below = ttest_1samp(acc, c, "less")[1] < alpha
+    above = ttest_1samp(acc, c, "greater")[1] < alpha / 2
+    below = ttest_1samp(acc, c, "less")[1] < alpha / 2
     return {"n": int(seen.sum()), "pages": k, "delta": d, "mean": float(acc.mean()), "sd": float(acc.std(ddof=1)),
             "p_upper": tost.p_upper, "p_lower": tost.p_lower, "verdict": h1_verdict(tost.equivalent, above, below)}
 
