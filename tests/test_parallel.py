@@ -159,6 +159,8 @@ FAKE_COUNTED = textwrap.dedent('''
             raise RuntimeError("unlucky scale")
         rows = [{"agent": config.agents[0], "score": np.float64(scale * (config.seed + 1)), "n": np.int64(3),
                  "note": "x", "missing": float("nan")}]
+        if config.options.get("float32"):  # a value JSON would give back as another number
+            rows[0]["score"] = np.float32(0.1)
         return finish(BenchmarkResult("counted", rows, ["agent", "score", "n", "note", "missing"]), config.out,
                       echo=False)
 ''')
@@ -534,6 +536,19 @@ def test_a_resumed_sweep_runs_only_the_cells_that_did_not_finish(fake_benchmark,
     log.write_text("")
     parallel.run_sweep("iocgym_fake.counted", **{**changed, "options": {"log": str(log)}})
     assert len(log.read_text().splitlines()) == 4
+    # options equal in Python but not in type, an agent registered anew, float32 rows: run again, never reused
+    other = {**changed, "out": tmp_path / "t"}
+    parallel.run_sweep("iocgym_fake.counted", **other)  # with extra=1
+    for extra in ({"extra": True}, {"extra": 1.0}):
+        log.write_text("")
+        parallel.run_sweep("iocgym_fake.counted", resume=True, **{**other, "options": {**changed["options"], **extra}})
+        assert len(log.read_text().splitlines()) == 4, extra
+    log.write_text("")
+    f32 = {**other, "options": {"log": str(log), "float32": True}}
+    for _ in range(2):
+        parallel.run_sweep("iocgym_fake.counted", resume=True, **f32)
+    assert len(log.read_text().splitlines()) == 8  # no record: resumed, they ran again
+    assert parallel._cell_key({"benchmark": "b", "agent": None, "seed": 0, "quick": True, "options": {"x": {1, 2}}}) is None
     # the command line: --resume, and not with --compare-serial
     log.write_text("")
     args = ["sweep", "iocgym_fake.counted", "--agents", "a,bb", "--seeds", "0,1", "--grid", "scale=2.0",

@@ -323,34 +323,66 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
 CELL_RECORD = "cell.json"  # a finished cell's configuration and rows: present only once the cell completed
 
 
-def _cell_key(task: dict[str, Any]) -> dict[str, Any]:
-    """What makes two cells the same run, in JSON form: benchmark, agent, seed, size, options, version."""
+def _cell_key(task: dict[str, Any]) -> str | None:
+    """What makes two cells the same run, as canonical JSON text (so ``1``, ``1.0`` and ``true`` differ):
+    benchmark, agent and its registration, seed, size, options, iocgym version; ``None`` for options
+    JSON cannot hold (such a cell is not recorded, and always runs)."""
     import iocgym
 
-    key = {"benchmark": task["benchmark"], "agent": task["agent"], "seed": task["seed"], "quick": task["quick"],
-           "options": task["options"], "iocgym": iocgym.__version__}
-    return json.loads(json.dumps(key, sort_keys=True, default=json_default))
+    key = {"benchmark": task["benchmark"], "agent": task["agent"], "agent_spec": _spec_fingerprint(task.get("agent_spec")),
+           "seed": task["seed"], "quick": task["quick"], "options": task["options"], "iocgym": iocgym.__version__}
+    try:
+        return json.dumps(key, sort_keys=True, default=json_default, allow_nan=True)
+    except (TypeError, ValueError):
+        return None
+
+
+def _spec_fingerprint(spec: Any) -> dict[str, Any] | None:
+    """An agent's registration as plain data: a re-registered agent with new defaults is another cell."""
+    if spec is None:
+        return None
+    factory = spec.factory if isinstance(spec.factory, str) else (
+        f"{getattr(spec.factory, '__module__', '?')}:{getattr(spec.factory, '__qualname__', repr(spec.factory))}")
+    return {"factory": factory, "protocols": list(spec.protocols),
+            "defaults": json.dumps(spec.defaults, sort_keys=True, default=repr),
+            "quick_defaults": json.dumps(spec.quick_defaults, sort_keys=True, default=repr)}
+
+
+def _json_exact(value: Any) -> bool:
+    """Whether ``json`` gives ``value`` back as the table would show it: None, bool, int, float64 and str,
+    in lists and str-keyed dicts (numpy float64 / integer / bool scalars count as their Python kind;
+    float32, tuples, arrays and other keys do not)."""
+    if value is None or isinstance(value, (bool, np.bool_, str, int, np.integer)):
+        return True
+    if isinstance(value, (float, np.floating)):
+        return isinstance(value, float)  # Python float and np.float64 (a float subclass); not float32/16
+    if isinstance(value, list):
+        return all(_json_exact(v) for v in value)
+    if isinstance(value, dict):
+        return all(isinstance(k, str) and _json_exact(v) for k, v in value.items())
+    return False
 
 
 def _write_cell_record(task: dict[str, Any], outcome: dict[str, Any]) -> None:
-    """Record a finished cell for ``run_sweep(resume=True)``; rows JSON cannot hold exactly are not recorded."""
-    try:
-        text = json.dumps({"key": _cell_key(task), **outcome}, default=json_default, indent=1)
-    except (TypeError, ValueError):
-        return  # such a cell is simply run again on resume
+    """Record a finished cell for ``run_sweep(resume=True)``. A cell whose options or rows JSON cannot
+    give back exactly (:func:`_json_exact`) is not recorded: on resume it runs again."""
+    key = _cell_key(task)
+    if key is None or not _json_exact(outcome):
+        return
     folder = Path(task["out"])
     folder.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(folder / CELL_RECORD, text)
+    atomic_write_text(folder / CELL_RECORD, json.dumps({"key": key, **outcome}, default=json_default, indent=1))
 
 
 def _recorded_outcome(task: dict[str, Any]) -> dict[str, Any] | None:
     """The rows of this cell from an earlier sweep into the same folder, if it finished with the same key."""
     path = Path(task["out"]) / CELL_RECORD
+    key = _cell_key(task)
     try:
-        record = json.loads(path.read_text())
+        record = json.loads(path.read_text()) if key is not None else None
     except (OSError, ValueError):
         return None  # never finished, interrupted, or unreadable: run it
-    if not isinstance(record, dict) or record.get("key") != _cell_key(task):
+    if not isinstance(record, dict) or record.get("key") != key:
         return None
     if not isinstance(record.get("columns"), list) or not isinstance(record.get("rows"), list):
         return None
@@ -477,7 +509,10 @@ def run_sweep(
             the iocgym version and its rows); with ``resume`` a cell whose record matches is not
             run again, and every other cell (interrupted, failed, changed, or never run) is. The
             record does not know about edits to the code between the runs: delete a cell's folder
-            to run it again.
+            to run it again. The records are written and read where ``out`` is: with Ray on a
+            cluster without a shared filesystem the workers write them on their own machines and
+            a resumed sweep runs every cell again. Rows JSON cannot give back exactly (float32,
+            tuples, arrays) are not recorded; such a cell always runs.
 
     Returns:
         The stacked :class:`BenchmarkResult` (columns ``agent``, ``seed``, the setting keys, then
