@@ -285,7 +285,8 @@ def test_split_by_writer_holds_out_whole_writers():
     assert len(set(test.writers)) == 2 and not set(train.writers) & set(test.writers)
     assert len(train) + len(test) == n and not set(train.groups) & set(test.groups)
     assert set(test.labels) == set(train.labels) == {"a", "b"}  # every writer wrote every letter
-    assert [set(pairs.split(0.2, seed=s, by="writer")[1].writers) for s in (4, 4)][0] == set(test.writers)  # seeded
+    assert set(pairs.split(0.2, seed=4, by="writer")[1].writers) == set(test.writers)  # seeded
+    assert any(set(pairs.split(0.2, seed=s, by="writer")[1].writers) != set(test.writers) for s in range(5, 10))
     assert len(set(pairs.split(0.01, by="writer")[1].writers)) == 1  # at least one writer
     assert len(set(pairs.split(0.99, by="writer")[0].writers)) == 1  # and one left to train on
     with pytest.raises(ValueError, match="at least two writers"):

@@ -155,6 +155,9 @@ def test_the_source_of_an_agent_defaults_to_its_factorys_package(clean_registry,
     script = type("ScriptAgent", (), {"__module__": "__main__"})
     assert register("t-script", script, description="from a script").source == "__main__"
     assert register("t-named", script, source="my-dist").source == "my-dist"
+    from functools import partial
+
+    assert register("t-partial", partial(_Echo, gain=2.0)).source == _Echo.__module__.split(".")[0]
     assert main(["agents"]) == 0
     listed = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()}
     assert listed["t-script"].endswith("from a script (from __main__)")
@@ -191,6 +194,7 @@ def _fake_plugin_module(monkeypatch):
         from iocgym.agents import register
 
         register("t-plugged", _Echo, protocols=("Policy",), source="fake-plugin")
+        register("t-plugged-default", _Echo, protocols=("Policy",))  # no source: the plug-in's
 
     def broken():
         raise RuntimeError("plug-in bug")
@@ -213,7 +217,11 @@ def test_a_broken_plugin_is_skipped_and_reported_and_reloading_works(clean_regis
     messages = " ".join(str(w.message) for w in record)
     assert "no_such_module_xyz" in messages and "plug-in bug" in messages
     assert get_spec("t-plugged").source == "fake-plugin"  # the good plug-in still registered
+    assert get_spec("t-plugged-default").source == "good"  # the entry point's name (this fake has no distribution)
     assert get_spec("sb3-ppo").source == "iocgym"
+    from iocgym.agents import register
+
+    assert register("t-after", _Echo).source == _Echo.__module__.split(".")[0]  # outside a hook: the factory's package
     errors = plugin_errors()
     assert set(errors) == {"missing = no_such_module_xyz:register_agents", "broken = fake_iocgym_plugin:broken"}
     with pytest.raises(ValueError, match="plug-ins that failed to load: .*broken"):

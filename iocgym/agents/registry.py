@@ -92,6 +92,7 @@ class AgentSpec:
 
 _REGISTRY: dict[str, AgentSpec] = {}
 _entry_points_loaded = False
+_loading_plugin: str | None = None  # the distribution whose entry-point hook is running
 #: names registered (or replaced) by entry-point hooks -> the spec they replaced (None: new)
 _plugin_added: dict[str, AgentSpec | None] = {}
 #: entry point ("name = value (dist)") -> why it failed to load
@@ -125,9 +126,10 @@ def register(
 ) -> AgentSpec:
     """Add an agent to the registry and return its spec.
 
-    ``source`` (shown by ``iocgym agents`` and in error messages) defaults to the top-level package
-    of the factory: ``"iocgym"`` for the built-in agents, ``"my_pkg"`` for ``"my_pkg.agents:MyIOC"``
-    or a class of ``my_pkg``, ``"__main__"`` for a class defined in the running script.
+    ``source`` (shown by ``iocgym agents`` and in error messages) defaults to the distribution of
+    the entry-point plug-in whose hook is registering, else to the top-level package of the
+    factory: ``"iocgym"`` for the built-in agents, ``"my_pkg"`` for ``"my_pkg.agents:MyIOC"`` or a
+    class of ``my_pkg``, ``"__main__"`` for a class defined in the running script.
 
     Raises:
         ValueError: the name is taken (unless ``overwrite``) or malformed, a protocol is unknown,
@@ -147,7 +149,7 @@ def register(
     if unknown:
         raise ValueError(f"unknown protocol(s) {unknown}; allowed: {sorted(PROTOCOLS)}")
     if source is None:
-        source = _factory_package(factory)
+        source = _loading_plugin or _factory_package(factory)
     for what, value in (("description", description), ("source", source)):
         if not isinstance(value, str):
             raise ValueError(f"{what} must be a string, got {value!r}")
@@ -162,7 +164,9 @@ def register(
 
 
 def _factory_package(factory: Callable[..., Any] | str) -> str:
-    """The top-level package a factory comes from (its ``"module:attr"`` string or its ``__module__``)."""
+    """The top-level package a factory comes from (its ``"module:attr"`` string or its ``__module__``;
+    a :func:`functools.partial`'s function's)."""
+    factory = getattr(factory, "func", factory) if not isinstance(factory, str) else factory
     module = factory.partition(":")[0] if isinstance(factory, str) else getattr(factory, "__module__", None)
     return module.split(".")[0] if isinstance(module, str) and module else "unknown"
 
@@ -181,6 +185,8 @@ def _load_entry_points() -> None:
         dist = getattr(getattr(ep, "dist", None), "name", None)
         label = f"{ep.name} = {ep.value}" + (f" (from {dist})" if dist else "")
         before = dict(_REGISTRY)
+        global _loading_plugin
+        _loading_plugin = dist or ep.name  # the default source of what this plug-in registers
         try:
             hook = ep.load()
             if callable(hook):
@@ -188,6 +194,7 @@ def _load_entry_points() -> None:
         except Exception as exc:  # one broken plug-in must not take the registry down
             _plugin_failed(label, exc)
         finally:
+            _loading_plugin = None
             for name, spec in _REGISTRY.items():
                 if before.get(name) is not spec:
                     _plugin_added.setdefault(name, before.get(name))
