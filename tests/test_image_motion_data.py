@@ -263,16 +263,20 @@ def test_pen_down_drawing_and_the_writing_cost_leave_out_a_lifted_pen():
     assert down[0] and not down[-1] and np.all(np.diff(down.astype(int)) <= 0)  # one run, from the start
     np.testing.assert_array_equal(pen_down[1], im.paths_to_images([[paths[1][down]]])[0])
     target = np.random.default_rng(0).random((28, 28))
-    pressed = _sweep_motion(0.05)  # driven into the board: it inks, and only height above the board costs
+    pressed = _sweep_motion(0.05)  # driven into the board: it inks, and its depth beyond the ink band costs
     assert im.surface_deviation(pressed[None]).min() < -0.02
     motions = np.vstack([motions, pressed[None]])
     heights = im.surface_deviation(motions)
-    expected = [np.sum((img.astype(np.float64) - target) ** 2) + 1000.0 * np.mean(np.maximum(h, 0.0))
-                for img, h in zip(im.draw_images(motions, ink_threshold=0.0015), heights)]
+    pixel = np.array([np.sum((img.astype(np.float64) - target) ** 2)
+                      for img in im.draw_images(motions, ink_threshold=0.0015)])
+    above = np.mean(np.maximum(heights, 0.0), axis=1)
+    depth = np.mean(np.maximum(-heights - 0.0015, 0.0), axis=1)
+    expected = pixel + 1000.0 * above + 1e5 * depth
     np.testing.assert_allclose(im.writing_cost(target)(motions), expected, rtol=1e-12)
-    pixel_only = np.sum((im.draw_images(pressed[None], ink_threshold=0.0015)[0].astype(np.float64) - target) ** 2)
-    assert expected[2] == pytest.approx(pixel_only) and expected[1] > 10 + np.sum(
-        (im.draw_images(motions[1:2], ink_threshold=0.0015)[0].astype(np.float64) - target) ** 2)  # lifted: 1.4 cm on average
+    assert depth[0] == depth[1] == 0.0 and above[2] < 1e-6 and depth[2] > 0.005  # ~1 cm deep on average
+    assert expected[1] > pixel[1] + 10  # lifted: 1.4 cm on average
+    np.testing.assert_allclose(im.writing_cost(target, penetration_weight=0.0)(motions)[2], pixel[2] + 1000.0 * above[2],
+                               rtol=1e-12)
 
 
 def test_split_by_writer_holds_out_whole_writers():

@@ -146,6 +146,28 @@ def test_the_kinematic_writing_cost_is_the_negative_reward(synthetic_pairs):
     env.close()
 
 
+
+def test_a_motion_driven_into_the_board_writes_off_its_kinematic_path(synthetic_pairs):
+    """Why ``im.writing_cost`` charges depth: the env's board stops the pen and friction drags it, so
+    the image drawn by forward kinematics is not what the env writes (the search had exploited that)."""
+    env = ImageToMotionWritingEnv(symbols="novel")
+    _, info = env.reset(seed=0, options={"index": 0})
+    target = info["target_image"].astype(np.float64)
+    gaps, executed, kinematic = [], [], []
+    for push in (0.0, 0.01):  # the shoulder turns into the board over the motion: 0 / ~4.9 mm deep at the end
+        motion = synthetic_pairs.motions[0].copy()
+        motion[1 * 21 + 20] += push
+        drawn = env.written_image(motion)[0].astype(np.float64)
+        fk = im.draw_images(motion[None], ink_threshold=im.INK_THRESHOLD)[0].astype(np.float64)
+        gaps.append(np.sum((drawn - fk) ** 2))
+        executed.append(np.sum((drawn - target) ** 2))
+        kinematic.append(im.writing_cost(target, penetration_weight=0.0)(motion[None])[0])
+    assert im.writing_paths(motion[None])[1].min() < -0.004
+    assert gaps[0] < 1.0 and gaps[1] > 20.0  # on the surface the env writes the kinematic image; pressed it does not
+    assert kinematic[1] < 0.5 * executed[1]  # without the depth term the pressed motion looks far better than it writes
+    assert im.writing_cost(target)(motion[None])[0] > executed[1]  # with it, no better than it writes
+    env.close()
+
 def test_reset_options_and_observation_types():
     env = ImageToMotionWritingEnv(symbols="novel", observation_dtype="float32")
     obs, info = env.reset(seed=0, options={"index": 3, "occlusion": 1})

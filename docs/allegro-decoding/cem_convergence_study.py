@@ -15,7 +15,7 @@ seeds bench, 1 and 2. ``cem_pre`` is the stand-alone loop of that section's expl
 The grids at 300-400 iterations in convergence.md use the same functions (cem, cem2, cem3, cem7,
 cem8, make, make2, make4, make5) with the keyword arguments listed in its tables.
 """
-import os, sys, time
+import os, sys
 os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("IOCGYM_DATA", "/work/shared/datasets")
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".."))

@@ -40,9 +40,11 @@ train and a held-out test split.
 5. **Fig. 5.11-5.12** posterior trajectory optimization on the novel symbols: CEM on the cost of
    what the robot would write, :func:`~iocgym.datasets.image_motion.writing_cost` (the negative of
    ``ImageToMotionWriting-v0``'s reward by forward kinematics: the pixel error of the image the pen
-   draws where its tip is within 1.5 mm of the surface, plus 1000 per m of mean tip height; until
-   2026-12-24 every point of the path inked, wherever the pen was, and the searches ended on
-   motions that lift the pen by centimetres), seeded by each
+   draws where its tip is within 1.5 mm of the surface, plus 1000 per m of mean tip height and
+   1e5 per m of mean depth commanded into the board beyond 1.5 mm; until 2026-12-24 every point of
+   the path inked, wherever the pen was, and the searches ended on motions that lift the pen by
+   centimetres, then, without the depth term, on motions driven centimetres into the board, whose
+   ink the env's pen, dragged by friction, does not put where forward kinematics says), seeded by each
    initializer: ``straight-line`` (joint-space line between the mean start and end poses of the
    training motions), ``assoc-vae full`` (50 samples over the coefficients), ``assoc-vae latent``
    (20 samples over the latent) and every GMM (50 samples over the coefficients); with
@@ -1050,7 +1052,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
         "latent encoding for 'assoc-vae latent' (20 samples); cost = writing cost, the negative of ImageToMotionWriting-v0's "
         "reward by forward kinematics (summed squared pixel error of the image the pen draws where its tip is within 1.5 mm "
-        "of the surface, plus 1000 per m of mean tip height above it); "
+        "of the surface, plus 1000 per m of mean tip height above it and 1e5 per m of mean depth "
+        "commanded into it beyond 1.5 mm, where forward kinematics stops describing the env); "
         f"{post_seeds} CEM run(s) per symbol and initializer, each with its own seed: 'after CEM (final)' value = "
         "mean over the runs of the best cost found, sd = their standard deviation, n = runs; 'pixel SSE executed in the "
         "env' = the final motions run in the simulated env (servo, pen contact); 'symbols with lower final cost' / 'env "

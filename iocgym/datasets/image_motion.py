@@ -103,7 +103,7 @@ __all__ = [
     "surface_to_base", "base_to_surface", "joint_ilqr", "joints_to_motions", "motions_to_joints",
     "motions_to_tip_positions", "motions_to_paths", "surface_deviation", "paths_to_images", "draw_images", "pen_down_strokes", "writing_paths",
     "writing_cost",
-    "INK_THRESHOLD", "OFF_SURFACE_WEIGHT", "quadrant_masks",
+    "INK_THRESHOLD", "OFF_SURFACE_WEIGHT", "PENETRATION_WEIGHT", "quadrant_masks",
     "generate_pairs", "build_image_motion", "load_image_motion", "single_stroke_characters", "novel_symbols",
     "novel_symbol_paths", "cache_path",
 ]
@@ -132,6 +132,9 @@ INK_THRESHOLD = 0.0015
 """Tip height (m) below which the pen inks (``ImageToMotionWriting-v0``'s default, :func:`pen_down_strokes`)."""
 OFF_SURFACE_WEIGHT = 1000.0
 """Cost per metre of mean absolute tip height (``ImageToMotionWriting-v0``'s reward term)."""
+PENETRATION_WEIGHT = 1e5
+"""Cost per metre of mean commanded tip depth below the surface beyond :data:`INK_THRESHOLD`
+(:func:`writing_cost` only): where forward kinematics stops describing what the env writes."""
 
 SURFACE_CENTER = np.array([0.675, 0.35, -0.10])
 """Centre of the writing area on the flat board ``z = -0.10`` (robots.md 5.2, left arm = mirrored y)."""
@@ -497,18 +500,26 @@ def writing_paths(motions: np.ndarray, n_steps: int = N_STEPS) -> tuple[np.ndarr
 
 
 def writing_cost(target: np.ndarray, ink_threshold: float = INK_THRESHOLD,
-                 off_surface_weight: float = OFF_SURFACE_WEIGHT, n_steps: int = N_STEPS):
+                 off_surface_weight: float = OFF_SURFACE_WEIGHT, n_steps: int = N_STEPS,
+                 penetration_weight: float = PENETRATION_WEIGHT):
     """``motions (n, 147) -> (n,)``: the negative of ``ImageToMotionWriting-v0``'s reward, kinematically.
 
     The summed squared error between the pen-down image (:func:`draw_images` with
     ``ink_threshold``) and ``target`` (28 x 28 in [0, 1]), plus ``off_surface_weight`` times the
-    mean height (m) of the tip *above* the surface. Forward kinematics stands in for the simulated
-    servo: on or above the board the env's path stays within ~0.1-0.3 mm of it (its reward and
-    this cost agree within 1 % on the motions checked in the tests); a motion driven into the board
-    is stopped by it in the env, so the height below the surface costs nothing here, but the
-    friction that drags such a tip off its path in the env is not modelled. The posterior search
-    of 5.5 minimizes it, so that a motion cannot lower its pixel error with ink the robot would
-    not put down.
+    mean height (m) of the tip *above* the surface, plus ``penetration_weight`` times the mean depth
+    (m) that the motion commands the tip *into* the board beyond ``ink_threshold``.
+
+    Forward kinematics stands in for the simulated servo: on or just under the board the env's
+    path stays within ~0.1-0.3 mm of it (its reward and this cost agree within 1 % on the motions
+    checked in the tests). A motion driven deeper is stopped by the board in the env, where the
+    friction of the pressed pen drags the tip off the commanded path, so the image it writes is
+    not the kinematic one. Without the penetration term (part of 2026-12-24) the posterior search
+    of 5.5 exploited this: its final motions went up to 22 mm into the board over 17-85% of the
+    path, and their pixel error in the env was 0.99-9.9x the searched cost (median 1.63; the
+    script d from the AssocVAE: 6.8 searched, 67.6 executed). With 1e5 per m (100 per mm of mean
+    depth) the ratio is 0.68-1.27 (median 0.94); with 1e4, 0.91-3.18, the motions still 2-8 mm
+    deep. The weight was chosen for that agreement, on one CEM run per novel symbol from the
+    straight line and the AssocVAE (``docs/image-to-motion/penetration_study.py``).
     """
     target = np.asarray(target, dtype=np.float64).reshape(1, -1)
 
@@ -516,7 +527,9 @@ def writing_cost(target: np.ndarray, ink_threshold: float = INK_THRESHOLD,
         paths, heights = writing_paths(np.asarray(motions, dtype=np.float64), n_steps)
         images = _pen_down_images(paths, heights, ink_threshold)
         pixel = np.sum((images.reshape(len(images), -1).astype(np.float64) - target) ** 2, axis=1)
-        return pixel + off_surface_weight * np.mean(np.maximum(heights, 0.0), axis=1)
+        depth = np.maximum(-heights - ink_threshold, 0.0)
+        return (pixel + off_surface_weight * np.mean(np.maximum(heights, 0.0), axis=1)
+                + penetration_weight * np.mean(depth, axis=1))
 
     return cost
 
