@@ -101,9 +101,9 @@ __all__ = [
     "PEN_LENGTH", "SURFACE_CENTER", "SURFACE_U", "SURFACE_V", "SURFACE_NORMAL", "Q_CENTER", "INERTIA_CENTER",
     "NOVEL_SYMBOLS", "ImageMotionPairs", "ILQRWeights", "LognormalPerturbation", "rbf_basis", "letter_reference",
     "surface_to_base", "base_to_surface", "joint_ilqr", "joints_to_motions", "motions_to_joints",
-    "motions_to_tip_positions", "motions_to_paths", "surface_deviation", "paths_to_images", "draw_images", "pen_down_strokes", "writing_paths",
-    "writing_cost",
-    "INK_THRESHOLD", "OFF_SURFACE_WEIGHT", "PENETRATION_WEIGHT", "quadrant_masks",
+    "motions_to_tip_positions", "motions_to_paths", "surface_deviation", "paths_to_images", "draw_images",
+    "pen_down_strokes", "writing_paths", "writing_cost", "INK_THRESHOLD", "OFF_SURFACE_WEIGHT", "PENETRATION_WEIGHT",
+    "quadrant_masks",
     "generate_pairs", "build_image_motion", "load_image_motion", "single_stroke_characters", "novel_symbols",
     "novel_symbol_paths", "cache_path",
 ]

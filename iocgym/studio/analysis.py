@@ -240,10 +240,7 @@ def analyze_responses(responses: Sequence[dict[str, Any]], n_options: int, n_pag
     if not (np.isfinite(d) and 0 < d < max(c, 1 - c)):
         raise ValueError(f"delta must be a finite number in (0, {max(c, 1 - c):.3g}) (the equivalence margin around "
                          f"chance {c:.3g}; default sqrt(c (1 - c) / K)), got {d}")
-    tost = tost_one_sample(acc_i, c - d, c + d, alpha)
-    above_t, above_p = ttest_1samp(acc_i, c, "greater")
-    below_t, below_p = ttest_1samp(acc_i, c, "less")
-    h1 = h1_verdict(tost.equivalent, above_p < alpha / 2, below_p < alpha / 2)  # two directions: alpha / 2 each
+    tost, (above_t, above_p), (below_t, below_p), h1 = _h1_tests(acc_i, c, d, alpha)
     h2_t, h2_p = ttest_1samp(conf_i, 3.0, "less")
     h2 = "supported: confidence below neutral" if h2_p < alpha else "not supported: confidence not below neutral"
     # confidence on correct answers, paired with each participant's overall confidence
@@ -337,11 +334,18 @@ def _model_h1(participant: np.ndarray, correct: np.ndarray, n: int, c: float, al
     acc = np.bincount(participant, weights=correct, minlength=n)[seen] / pages[seen]
     k = float(np.median(pages[seen]))
     d = min(float(delta * np.sqrt(K / k)), 0.999 * max(c, 1 - c))
-    tost = tost_one_sample(acc, c - d, c + d, alpha)
-    above = ttest_1samp(acc, c, "greater")[1] < alpha / 2
-    below = ttest_1samp(acc, c, "less")[1] < alpha / 2
+    tost, _, _, verdict = _h1_tests(acc, c, d, alpha)
     return {"n": int(seen.sum()), "pages": k, "delta": d, "mean": float(acc.mean()), "sd": float(acc.std(ddof=1)),
-            "p_upper": tost.p_upper, "p_lower": tost.p_lower, "verdict": h1_verdict(tost.equivalent, above, below)}
+            "p_upper": tost.p_upper, "p_lower": tost.p_lower, "verdict": verdict}
+
+
+def _h1_tests(acc: np.ndarray, c: float, delta: float, alpha: float) -> tuple[TOST, tuple[float, float], tuple[float, float], str]:
+    """H1 on per-participant accuracies: the TOST within ``c +/- delta``, the one-sided tests above and
+    below chance ``(t, p)`` (each judged at ``alpha / 2``: two directions), and :func:`h1_verdict`."""
+    tost = tost_one_sample(acc, c - delta, c + delta, alpha)
+    above = ttest_1samp(acc, c, "greater")
+    below = ttest_1samp(acc, c, "less")
+    return tost, above, below, h1_verdict(tost.equivalent, above[1] < alpha / 2, below[1] < alpha / 2)
 
 
 def analyze_db(db: StudioDB | str | Path, study_id: int | None = None, alpha: float = 0.05, delta: float | None = None,
@@ -372,10 +376,10 @@ def _analyze(db: StudioDB, study_id: int | None, alpha: float, delta: float | No
         study = db.study(study_id)
     cfg = study["config"]
     rows = db.responses(study["id"])
-    demo = {p["token"]: p["demographics"] for p in db.participants(study["id"]) if p["demographics"]}
+    participants = db.participants(study["id"])
+    demo = {p["token"]: p["demographics"] for p in participants if p["demographics"]}
     report = analyze_responses(rows, int(cfg["n_options"]), n_pages=len(cfg["characters"]), alpha=alpha, delta=delta,
-                               confidence_margin=confidence_margin, demographics=demo,
-                               n_joined=len(db.participants(study["id"])))
+                               confidence_margin=confidence_margin, demographics=demo, n_joined=len(participants))
     models = cfg.get("resolved_models", [])
     for m in models:
         note = cfg.get("model_notes", {}).get(m)
