@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 from threadpoolctl import threadpool_limits
 
-from iocgym.agents.posterior_optimization import optimize_motion, pixel_cost, straight_line_motion
+from iocgym.agents.posterior_optimization import (
+    motion_covariance_basis, motion_scale, optimize_motion, pixel_cost, straight_line_motion,
+)
 from iocgym.benchmarks import get_benchmark
 from iocgym.benchmarks.common import BenchmarkConfig
 from iocgym.benchmarks.image_to_motion import (
@@ -54,6 +56,50 @@ def test_pixel_cost_and_cem_on_a_known_optimum():
     lat = optimize_motion(lambda X: np.sum((X - 1.0) ** 2, axis=1), np.zeros(2), 1.0, decode=dec, n_samples=20,
                           n_iter=20, init_std=0.5, random_state=0)
     assert lat.motion.shape == (147,) and lat.cost < 0.05 * lat.initial_cost
+
+
+def test_motion_covariance_basis_factors_the_shrunk_covariance():
+    rng = np.random.default_rng(0)
+    X = rng.standard_normal((400, 6)) @ rng.standard_normal((6, 6))
+    X[:, 5] = 2.0 * X[:, 0]  # collinear coefficients: the raw covariance is singular
+    L = motion_covariance_basis(X, shrinkage=0.1)
+    cov = np.cov(X.T)
+    expected = 0.9 * cov + 0.1 * np.diag(X.std(axis=0) ** 2)
+    np.testing.assert_allclose(L @ L.T, expected, rtol=1e-10, atol=1e-12)
+    assert np.allclose(L, np.tril(L)) and np.all(np.diag(L) > 0)
+    np.testing.assert_allclose(motion_scale(X), X.std(axis=0))
+    for bad, match in ((X[:1], "n >= 2"), (np.ones((5, 3)), "identical"), (np.full((5, 3), np.nan), "finite")):
+        with pytest.raises(ValueError, match=match):
+            motion_covariance_basis(bad)
+    with pytest.raises(ValueError, match="shrinkage"):
+        motion_covariance_basis(X, shrinkage=0.0)
+
+
+def test_optimize_motion_with_a_basis():
+    rng = np.random.default_rng(1)
+    d = 12
+    scale = rng.uniform(0.5, 2.0, d)
+    bowl = lambda X: np.sum((X - 1.0) ** 2, axis=1)  # noqa: E731
+    # a diagonal basis is the per-coordinate scale: the same samples, the same result
+    a = optimize_motion(bowl, np.zeros(d), scale, n_samples=20, n_iter=10, random_state=3)
+    b = optimize_motion(bowl, np.zeros(d), np.diag(scale), n_samples=20, n_iter=10, random_state=3)
+    np.testing.assert_allclose(b.mean_motions, a.mean_motions, rtol=1e-12, atol=1e-12)
+    assert b.cost == pytest.approx(a.cost)
+    # a narrow rotated valley, cost (x - x*)^T H (x - x*): in the basis L = H^(-1/2) it is a round bowl
+    Q, _ = np.linalg.qr(rng.standard_normal((d, d)))
+    H = Q @ np.diag(np.geomspace(1.0, 1e4, d)) @ Q.T
+    L = Q @ np.diag(np.geomspace(1.0, 1e4, d) ** -0.5)
+    x_star = L @ rng.standard_normal(d)  # a typical point of the basis' Gaussian
+    valley = lambda X: np.einsum("ni,ij,nj->n", X - x_star, H, X - x_star)  # noqa: E731
+    search = dict(n_samples=50, n_iter=60, init_std=1.0, random_state=0)
+    whitened = optimize_motion(valley, np.zeros(d), L, **search)
+    marginal = optimize_motion(valley, np.zeros(d), np.sqrt(np.sum(L**2, axis=1)), **search)  # same marginal sd
+    assert whitened.cost < 1e-3 * whitened.initial_cost
+    assert whitened.cost < 1e-2 * marginal.cost
+    for bad, match in ((np.ones((d, d + 1)), r"\(12, 12\)"), (np.zeros((d, d)), "full rank"),
+                       (np.full((d, d), np.inf), "full rank")):
+        with pytest.raises(ValueError, match=match):
+            optimize_motion(bowl, np.zeros(d), bad)
 
 
 def test_posterior_win_rows_count_means_and_seed_pairs():
@@ -256,6 +302,8 @@ def test_bad_options(tmp_path):
             module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={key: "maybe"}))
     with pytest.raises(ValueError, match="ImageToMotion"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["assoc-vae", "svr"]))
+    with pytest.raises(ValueError, match="posterior_proposal must be one of correlated, diagonal, got 'full'"):
+        module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"posterior_proposal": "full"}))
     with pytest.raises(ValueError, match="split must be one of origin, writer, got 'letter'"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"split": "letter"}))
     assert module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"split": "writer"},

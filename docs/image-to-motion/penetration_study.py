@@ -2,8 +2,8 @@
 
 The 5.5 search minimizes ``writing_cost`` (forward kinematics, no contact). A motion commanded into
 the board is stopped by it in ``ImageToMotionWriting-v0`` and dragged by friction, so its ink is not
-where forward kinematics puts it. This runs one CEM search (the benchmark's settings, run 0's seed
-for the straight line) per novel symbol, from the straight line and from the AssocVAE's guess, with
+where forward kinematics puts it. This runs one CEM search (the benchmark's settings of the time,
+with the diagonal proposal it used until 2026-12-25, run 0's seed for the straight line) per novel symbol, from the straight line and from the AssocVAE's guess, with
 ``penetration_weight`` 0 (the cost before 2026-12-24's change), 1e4 and 1e5 (the default), and
 executes each final motion in the env.
 

@@ -4,9 +4,13 @@ The motion for a novel symbol image is refined by the cross-entropy method (eq. 
 :class:`iocgym.core.cem.CrossEntropyMethod`) on the pixel error of the image the motion draws —
 a black-box cost, no gradient of "motion -> drawn image" is needed. Two search spaces:
 
-- the full coefficient space (``"AssocVAE full"``, and every other initializer): a diagonal
-  Gaussian proposal over the 147 RBF coefficients, centred on the initial guess, with standard
-  deviation ``init_std`` times a per-coefficient scale (the training motions' standard deviation);
+- the full coefficient space (``"AssocVAE full"``, and every other initializer): a Gaussian
+  proposal over the 147 RBF coefficients, centred on the initial guess, with standard deviation
+  ``init_std`` times either a per-coefficient scale (:func:`motion_scale`, the training motions'
+  standard deviations) or a basis shaped by the training motions' covariance
+  (:func:`motion_covariance_basis`; the thesis does not say which: the ``image-to-motion``
+  benchmark uses the covariance, whose correlated samples stay letter-like, where 147 independent
+  perturbations mostly scribble);
 - a latent space (``"AssocVAE latent"``): an isotropic Gaussian over ``z`` centred on the image
   encoding, each sample decoded to a motion before it is drawn.
 
@@ -26,7 +30,8 @@ import numpy as np
 
 from iocgym.core.cem import CrossEntropyMethod
 
-__all__ = ["DiagonalGaussianProposal", "PosteriorResult", "optimize_motion", "pixel_cost", "straight_line_motion"]
+__all__ = ["DiagonalGaussianProposal", "PosteriorResult", "motion_covariance_basis", "motion_scale", "optimize_motion",
+           "pixel_cost", "straight_line_motion"]
 
 
 class DiagonalGaussianProposal:
@@ -97,6 +102,33 @@ def pixel_cost(draw: Callable[[np.ndarray], np.ndarray], target: np.ndarray) -> 
     return cost
 
 
+def motion_scale(motions: np.ndarray) -> np.ndarray:
+    """``(d,)`` the per-coefficient standard deviations of training ``motions (n, d)``, floored at 1e-3 of the largest."""
+    scale = np.asarray(motions, dtype=np.float64).std(axis=0)
+    return np.maximum(scale, 1e-3 * scale.max())
+
+
+def motion_covariance_basis(motions: np.ndarray, shrinkage: float = 0.01) -> np.ndarray:
+    """``(d, d)`` a lower-triangular ``L`` with ``L L^T`` the training motions' covariance, shrunk to its diagonal.
+
+    ``L L^T = (1 - shrinkage) * cov + shrinkage * diag(s**2)`` with ``s`` = :func:`motion_scale`, so
+    that ``L`` has full rank even where coefficients are collinear. As the ``scale`` of
+    :func:`optimize_motion`, a unit step in ``u`` is a motion change with the training set's
+    correlations: the coefficients of neighbouring RBFs and of coupled joints move together, as they
+    do between human letters, instead of independently.
+    """
+    X = np.asarray(motions, dtype=np.float64)
+    if X.ndim != 2 or len(X) < 2:
+        raise ValueError(f"motions must be (n >= 2, d), got {X.shape}")
+    if not np.all(np.isfinite(X)) or not np.any(X.std(axis=0) > 0):
+        raise ValueError("motions must be finite and not all identical")
+    if not 0.0 < shrinkage <= 1.0:
+        raise ValueError(f"shrinkage must be in (0, 1], got {shrinkage!r}")
+    cov = np.cov(X, rowvar=False)
+    var = motion_scale(X) ** 2
+    return np.linalg.cholesky((1.0 - shrinkage) * cov + shrinkage * np.diag(var))  # positive definite: var > 0
+
+
 def straight_line_motion(start: np.ndarray, end: np.ndarray, n_basis: int = 20) -> np.ndarray:
     """The ``(n_dof * (n_basis + 1),)`` joint-major coefficients of the straight joint-space line start -> end.
 
@@ -130,8 +162,11 @@ def optimize_motion(
     Args:
         cost: ``(n, 147) -> (n,)`` motion cost (e.g. :func:`pixel_cost`).
         init: the initial guess: ``(147,)`` motion coefficients, or with ``decode`` a latent ``(k,)``.
-        scale: the per-coordinate scale of the proposal's standard deviation (``(147,)`` training
-            motion standard deviations; ``1`` for a latent space whose prior is ``N(0, I)``).
+        scale: the proposal's scale: ``(d,)`` per-coordinate standard deviations (the training
+            motions' standard deviations; ``1`` for a latent space whose prior is ``N(0, I)``), or a
+            ``(d, d)`` basis ``L`` (the search runs on ``u`` with ``x = init + L u``; a Cholesky
+            factor of the training motions' covariance gives correlated, data-shaped proposals,
+            :func:`motion_covariance_basis`).
         decode: ``(n, k) -> (n, 147)`` maps latent samples to motions (latent-space search), or None.
         n_samples: samples per iteration (50 full, 20 latent in Fig. 5.12).
         n_iter: iterations (20 in Fig. 5.11).
@@ -142,14 +177,21 @@ def optimize_motion(
     x0 = np.asarray(init, dtype=np.float64).reshape(-1)
     if not np.all(np.isfinite(x0)):
         raise ValueError("init contains NaN or inf")
-    scale = np.broadcast_to(np.asarray(scale, dtype=np.float64), x0.shape)
-    if np.any(scale <= 0) or not np.all(np.isfinite(scale)):
-        raise ValueError("scale must be positive and finite")
+    scale = np.asarray(scale, dtype=np.float64)
+    if scale.ndim == 2:
+        if scale.shape != (x0.size, x0.size):
+            raise ValueError(f"a scale basis must be ({x0.size}, {x0.size}), got {scale.shape}")
+        if not np.all(np.isfinite(scale)) or np.linalg.matrix_rank(scale) < x0.size:
+            raise ValueError("a scale basis must be finite and of full rank")
+    else:
+        scale = np.broadcast_to(scale, x0.shape)
+        if np.any(scale <= 0) or not np.all(np.isfinite(scale)):
+            raise ValueError("scale must be positive and finite")
     if not (init_std > 0 and np.isfinite(init_std)):
         raise ValueError(f"init_std must be positive, got {init_std!r}")
 
     def to_motion(U: np.ndarray) -> np.ndarray:
-        X = x0 + U * scale  # the search runs in scaled coordinates centred on the guess
+        X = x0 + (U @ scale.T if scale.ndim == 2 else U * scale)  # scaled coordinates centred on the guess
         return decode(X) if decode is not None else X
 
     def objective(U: np.ndarray) -> np.ndarray:

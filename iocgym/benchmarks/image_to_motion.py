@@ -47,7 +47,9 @@ train and a held-out test split.
    ink the env's pen, dragged by friction, does not put where forward kinematics says), seeded by each
    initializer: ``straight-line`` (joint-space line between the mean start and end poses of the
    training motions), ``assoc-vae full`` (50 samples over the coefficients), ``assoc-vae latent``
-   (20 samples over the latent) and every GMM (50 samples over the coefficients); with
+   (20 samples over the latent) and every GMM (50 samples over the coefficients; every
+   coefficient-space search draws them from the same training-covariance-shaped proposal, option
+   ``posterior_proposal``); with
    ``conv_encoder``, also ``assoc-vae conv full`` / ``latent``, the same two searches seeded by the
    conv-encoder model (beyond the thesis). Same CEM settings (iterations, initial spread,
    temperature) for all.
@@ -105,7 +107,14 @@ with its own seed; 5, quick 1: one CEM run is a noisy score - in two full runs t
 gave the moon 36.9 and 95.6 from the AssocVAE's guess - so the final cost is reported as the mean
 +- sd over the runs, an initializer "wins" a symbol when its mean is lower, and the runs are also
 counted pairwise, run r of one initializer against run r of the other; run 0 has the seed of
-the single-run protocol), ``symbols``
+the single-run protocol), ``posterior_proposal`` (the full-space searches' proposal, the same for
+every initializer: ``correlated``, default, a Gaussian shaped by the training motions' covariance,
+:func:`~iocgym.agents.posterior_optimization.motion_covariance_basis`, so a sample moves neighbouring
+coefficients and coupled joints together as the human letters do; or ``diagonal``, independent
+coefficients scaled by their training sd, the default before 2026-12-25: kept on the board by the
+writing cost, its 147 independent perturbations rarely improved on the start, and its searches ended
+near the cost of writing nothing; with ``correlated`` the same 20 x 50 budget ends at a third to a
+half of that cost, from the straight line and from the AssocVAE alike), ``symbols``
 (comma list of novel symbols; quick ``square``), ``posterior_gmms`` (also seed the posterior
 optimization with every GMM; true, quick false), ``torch_threads`` (1), ``split`` (what the
 train / test split keeps apart, :meth:`~iocgym.datasets.image_motion.ImageMotionPairs.split`:
@@ -134,10 +143,11 @@ DEFAULT_AGENTS = ["assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag
 SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 OPTIONS = ("dataset", "redraw", "refit_ridge", "n_per_char", "chars", "data_home", "latent_grid", "lambda_grid", "lr", "max_epochs", "n_occluded",
            "recognizer_epochs", "early_stopping", "patience", "motion_std", "occlusion_weight", "occlusion_members",
-           "posterior_iter", "posterior_seeds", "symbols", "posterior_gmms", "torch_threads", "image_encoder", "conv_encoder", "split")
+           "posterior_iter", "posterior_seeds", "posterior_proposal", "symbols", "posterior_gmms", "torch_threads", "image_encoder", "conv_encoder", "split")
 COLUMNS = ["figure", "method", "case", "metric", "value", "sd", "n"]
 QUICK_CHARS = "aos2"
 CHECKPOINTS = (3, 8, 13, 18)
+POSTERIOR_PROPOSALS = ("correlated", "diagonal")
 
 
 def _limit_threads() -> Any:
@@ -641,7 +651,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     """
     from iocgym.agents import assoc_vae as _assoc_vae  # noqa: F401  (torch before anything that may render)
     from iocgym.agents import get_spec, make
-    from iocgym.agents.posterior_optimization import optimize_motion, straight_line_motion
+    from iocgym.agents.posterior_optimization import (
+        motion_covariance_basis, motion_scale, optimize_motion, straight_line_motion,
+    )
     from iocgym.benchmarks.common import markdown_table
     from iocgym.datasets.image_motion import (
         INK_THRESHOLD, SPLITS, ImageMotionPairs, draw_images, load_image_motion, motions_to_joints, motions_to_paths,
@@ -708,6 +720,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     threads = int(o.get("torch_threads", 1))
     if threads < 1:
         raise ValueError(f"{opt} torch_threads must be a positive integer, got {threads}")
+    post_proposal = str(o.get("posterior_proposal", "correlated"))
+    if post_proposal not in POSTERIOR_PROPOSALS:
+        raise ValueError(f"{opt} posterior_proposal must be one of {', '.join(POSTERIOR_PROPOSALS)}, got {post_proposal!r}")
     post_gmms = _flag(o.get("posterior_gmms", not quick), f"{opt} posterior_gmms")
     redraw = _flag(o.get("redraw", False), f"{opt} redraw")
     ridge = float(o.get("refit_ridge", 0.0))
@@ -950,8 +965,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         # ---- Fig. 5.11-5.12: posterior trajectory optimization on novel symbols
         joints = motions_to_joints(train.motions)
         line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
-        scale = train.motions.std(axis=0)
-        scale = np.maximum(scale, 1e-3 * scale.max())
+        scale = motion_covariance_basis(train.motions) if post_proposal == "correlated" else motion_scale(train.motions)
         runs: dict[str, dict[str, list[Any]]] = {}  # symbol -> initializer -> one result per CEM seed
         targets = {s: all_symbols[s] for s in symbols}
         tasks = [(s, m) for s in symbols for m in ["straight-line", "assoc-vae full", "assoc-vae latent"]
@@ -1048,8 +1062,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
            "place of the 784-256-128 MLP), scored on the same letters, occlusions and CEM seeds"
            + (f", once as it is and once also with occlusion_weight={occ_weight:g}" if occ_weight > 0 else "") + "."
            if conv_row else ""),
-        f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), diagonal Gaussian proposal with "
-        "initial sd 0.5 x (training sd per coefficient) for every full-space initializer (50 samples) and sd 0.5 around the "
+        f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), for every full-space initializer "
+        + ("a Gaussian proposal shaped by the training motions' covariance (shrunk 1% to its diagonal), initial sd 0.5 x that "
+           "covariance's square root, refitted diagonally in its whitened coordinates" if post_proposal == "correlated" else
+           "a diagonal Gaussian proposal with initial sd 0.5 x (training sd per coefficient)")
+        + " (50 samples), and sd 0.5 around the "
         "latent encoding for 'assoc-vae latent' (20 samples); cost = writing cost, the negative of ImageToMotionWriting-v0's "
         "reward by forward kinematics (summed squared pixel error of the image the pen draws where its tip is within 1.5 mm "
         "of the surface, plus 1000 per m of mean tip height above it and 1e5 per m of mean depth "
