@@ -146,7 +146,6 @@ def test_the_kinematic_writing_cost_is_the_negative_reward(synthetic_pairs):
     env.close()
 
 
-
 def test_a_motion_driven_into_the_board_writes_off_its_kinematic_path(synthetic_pairs):
     """Why ``im.writing_cost`` charges depth: the env's board stops the pen and friction drags it, so
     the image drawn by forward kinematics is not what the env writes (the search had exploited that)."""
@@ -167,6 +166,7 @@ def test_a_motion_driven_into_the_board_writes_off_its_kinematic_path(synthetic_
     assert kinematic[1] < 0.5 * executed[1]  # without the depth term the pressed motion looks far better than it writes
     assert im.writing_cost(target)(motion[None])[0] > executed[1]  # with it, no better than it writes
     env.close()
+
 
 def test_reset_options_and_observation_types():
     env = ImageToMotionWritingEnv(symbols="novel", observation_dtype="float32")

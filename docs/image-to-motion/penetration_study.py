@@ -3,9 +3,10 @@
 The 5.5 search minimizes ``writing_cost`` (forward kinematics, no contact). A motion commanded into
 the board is stopped by it in ``ImageToMotionWriting-v0`` and dragged by friction, so its ink is not
 where forward kinematics puts it. This runs one CEM search (the benchmark's settings of the time,
-with the diagonal proposal it used until 2026-12-25, run 0's seed for the straight line) per novel symbol, from the straight line and from the AssocVAE's guess, with
-``penetration_weight`` 0 (the cost before 2026-12-24's change), 1e4 and 1e5 (the default), and
-executes each final motion in the env.
+with the diagonal proposal it used until 2026-12-25, run 0's seed for the straight line) per novel
+symbol, from the straight line and from the AssocVAE's guess, with ``penetration_weight`` 0 (the
+cost before 2026-12-24's change), 1e4 and 1e5 (the default), and executes each final motion in
+the env.
 
     IOCGYM_DATA=... python docs/image-to-motion/penetration_study.py [MODEL.pt]
 
@@ -21,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from iocgym.agents.assoc_vae import AssocVAE  # torch before any GL context
-from iocgym.agents.posterior_optimization import optimize_motion, straight_line_motion
+from iocgym.agents.posterior_optimization import motion_scale, optimize_motion, straight_line_motion
 from iocgym.benchmarks.common import markdown_table
 from iocgym.datasets import image_motion as im
 from iocgym.envs.image_to_motion_writing import ImageToMotionWritingEnv
@@ -35,8 +36,7 @@ def main() -> None:
     train, _ = im.load_image_motion(n_per_char=200, seed=0).split(test_fraction=0.2, seed=0)
     joints = im.motions_to_joints(train.motions)
     line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
-    scale = train.motions.std(axis=0)
-    scale = np.maximum(scale, 1e-3 * scale.max())
+    scale = motion_scale(train.motions)
     env = ImageToMotionWritingEnv(symbols="novel")
     rows = []
     for k, (sym, target) in enumerate(im.novel_symbols().items()):

@@ -120,13 +120,13 @@ def motion_covariance_basis(motions: np.ndarray, shrinkage: float = 0.01) -> np.
     X = np.asarray(motions, dtype=np.float64)
     if X.ndim != 2 or len(X) < 2:
         raise ValueError(f"motions must be (n >= 2, d), got {X.shape}")
-    if not np.all(np.isfinite(X)) or not np.any(X.std(axis=0) > 0):
-        raise ValueError("motions must be finite and not all identical")
     if not 0.0 < shrinkage <= 1.0:
         raise ValueError(f"shrinkage must be in (0, 1], got {shrinkage!r}")
+    sd = motion_scale(X) if np.all(np.isfinite(X)) else np.zeros(1)
+    if not sd.max() > 0:
+        raise ValueError("motions must be finite and not all identical")
     cov = np.cov(X, rowvar=False)
-    var = motion_scale(X) ** 2
-    return np.linalg.cholesky((1.0 - shrinkage) * cov + shrinkage * np.diag(var))  # positive definite: var > 0
+    return np.linalg.cholesky((1.0 - shrinkage) * cov + shrinkage * np.diag(sd**2))  # positive definite: sd > 0
 
 
 def straight_line_motion(start: np.ndarray, end: np.ndarray, n_basis: int = 20) -> np.ndarray:
