@@ -94,6 +94,29 @@ def test_group_bootstrap_interval_counts_groups_not_samples():
         group_bootstrap_interval(np.ones(3), np.arange(4))
 
 
+def test_welch_interval_matches_scipy_and_the_normal_limit():
+    from scipy import stats
+
+    from iocgym.benchmarks.common import welch_interval
+
+    rng = np.random.default_rng(5)
+    a, b = rng.normal(1.0, 2.0, 7), rng.normal(0.0, 0.5, 4)
+    diff, lo, hi = welch_interval(a, b, level=0.9)
+    ref = stats.ttest_ind(a, b, equal_var=False).confidence_interval(0.9)
+    assert diff == pytest.approx(a.mean() - b.mean())
+    assert (lo, hi) == (pytest.approx(ref.low), pytest.approx(ref.high))
+    # many runs: the t quantile tends to the normal one
+    a, b = rng.normal(0, 1, 20000), rng.normal(0, 3, 20000)
+    diff, lo, hi = welch_interval(a, b)
+    assert hi - diff == pytest.approx(1.959964 * np.sqrt(a.var(ddof=1) / 2e4 + b.var(ddof=1) / 2e4), rel=1e-3)
+    assert welch_interval([2.0, 2.0], [1.0, 1.0, 1.0]) == (1.0, 1.0, 1.0)  # no spread: the point
+    for bad in (([1.0], [1.0, 2.0]), ([1.0, np.nan], [1.0, 2.0])):
+        with pytest.raises(ValueError, match="at least 2 finite"):
+            welch_interval(*bad)
+    with pytest.raises(ValueError, match="level"):
+        welch_interval([1.0, 2.0], [1.0, 2.0], level=1.0)
+
+
 def test_group_bootstrap_edge_cases():
     from iocgym.benchmarks.common import group_bootstrap_interval
 

@@ -113,13 +113,26 @@ def test_posterior_win_rows_count_means_and_seed_pairs():
     # symbol a: lower mean (2 < 3) and 2 of 3 runs lower; symbol b: higher mean, 1 of 3 runs lower
     runs = {"a": {"vae": results([1.0, 4.0, 1.0]), "line": results([2.0, 3.0, 4.0])},
             "b": {"vae": results([9.0, 9.0, 0.5]), "line": results([1.0, 1.0, 1.0])}}
+    beyond = "{} beyond the 95% interval (Welch t over the CEM runs)"
     rows = {r["metric"]: (r["value"], r["n"]) for r in _posterior_win_rows(runs, "vae", "line")}
-    assert rows == {"symbols with lower final cost": (1.0, 2), "seed-paired runs with lower final cost": (3.0, 6)}
-    # on the env's pixel error of the final motions instead: b both ways, a in 1 run
+    # neither difference is beyond the noise: a -1 with sds 1.73 and 1, b +5.17 with sds 4.91 and 0
+    assert rows == {"symbols with lower final cost": (1.0, 2), "seed-paired runs with lower final cost": (3.0, 6),
+                    "symbols with " + beyond.format("lower final cost"): (0.0, 2),
+                    "symbols with " + beyond.format("higher final cost"): (0.0, 2)}
+    # on the env's pixel error of the final motions instead: b both ways, a in 1 run; b's
+    # difference -1 has no spread (beyond any interval), a's +1.67 (sds 3.51, 0.58) is within
     executed = {"a": {"vae": np.array([5.0, 2.0, 9.0]), "line": np.array([4.0, 3.0, 4.0])},
                 "b": {"vae": np.array([0.0, 0.0, 0.0]), "line": np.array([1.0, 1.0, 1.0])}}
     rows = {r["metric"]: (r["value"], r["n"]) for r in _posterior_win_rows(runs, "vae", "line", executed)}
-    assert rows == {"symbols with lower env pixel SSE": (1.0, 2), "seed-paired runs with lower env pixel SSE": (4.0, 6)}
+    assert rows == {"symbols with lower env pixel SSE": (1.0, 2), "seed-paired runs with lower env pixel SSE": (4.0, 6),
+                    "symbols with " + beyond.format("lower env pixel SSE"): (1.0, 2),
+                    "symbols with " + beyond.format("higher env pixel SSE"): (0.0, 2)}
+    # a clear loss on one symbol is counted as higher; one CEM run per symbol gives no interval rows
+    runs["a"] = {"vae": results([10.0, 11.0, 12.0]), "line": results([1.0, 2.0, 3.0])}
+    rows = {r["metric"]: r["value"] for r in _posterior_win_rows(runs, "vae", "line")}
+    assert rows["symbols with " + beyond.format("higher final cost")] == 1.0
+    single = {s: {m: res[:1] for m, res in v.items()} for s, v in runs.items()}
+    assert len(_posterior_win_rows(single, "vae", "line")) == 2
 
 
 def test_arc_length_resample_removes_timing():

@@ -28,6 +28,29 @@ def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
     return max(0.0, float(c - h)), min(1.0, float(c + h))
 
 
+def welch_interval(a: Any, b: Any, level: float = 0.95) -> tuple[float, float, float]:
+    """``(mean(a) - mean(b), lower, upper)``: Welch's t interval for the difference of two means.
+
+    For independent samples with unequal variances (e.g. the final costs of two sets of CEM
+    runs): standard error ``sqrt(s_a^2 / n_a + s_b^2 / n_b)``, Welch-Satterthwaite degrees of
+    freedom, the two-sided Student-t quantile. Both samples constant: the interval is the point.
+    """
+    from scipy import stats
+
+    a, b = np.asarray(a, dtype=float).reshape(-1), np.asarray(b, dtype=float).reshape(-1)
+    if a.size < 2 or b.size < 2 or not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError(f"a and b need at least 2 finite values each, got {a.size} and {b.size}")
+    if not 0.0 < level < 1.0:
+        raise ValueError(f"level must be in (0, 1), got {level!r}")
+    diff = float(a.mean() - b.mean())
+    va, vb = a.var(ddof=1) / a.size, b.var(ddof=1) / b.size
+    if va + vb == 0:
+        return diff, diff, diff
+    df = (va + vb) ** 2 / (va**2 / (a.size - 1) + vb**2 / (b.size - 1))
+    half = float(stats.t.ppf(0.5 + level / 2, df) * np.sqrt(va + vb))
+    return diff, diff - half, diff + half
+
+
 def group_bootstrap_interval(hits: Any, groups: Any, strata: Any = None, seed: int = 0, n_boot: int = 2000,
                              level: float = 0.95) -> tuple[float, float]:
     """Percentile interval of a success rate under a bootstrap that resamples whole groups.

@@ -52,7 +52,10 @@ train and a held-out test split.
    ``posterior_proposal``); with
    ``conv_encoder``, also ``assoc-vae conv full`` / ``latent``, the same two searches seeded by the
    conv-encoder model (beyond the thesis). Same CEM settings (iterations, initial spread,
-   temperature) for all.
+   temperature) for all. Per initializer against the straight line: the symbols with a lower mean
+   final cost, the seed-paired runs, and (with ``posterior_seeds`` >= 2) the symbols whose
+   difference is beyond Welch's 95% t interval over the CEM runs, either way, by the searched
+   cost and by the pixel error executed in the env.
 
 **Coefficient conditioning.** The 20 normalized RBFs plus the linear feature are nearly collinear
 (condition ~9,300); since generator version 3 the data set's coefficients are a small ridge fit
@@ -134,7 +137,7 @@ import numpy as np
 from iocgym.benchmarks import accepts_keywords
 from iocgym.benchmarks.common import (
     BenchmarkConfig, BenchmarkResult, Timer, finish, group_bootstrap_interval, machine_note, number_list, progress,
-    typed_options, wilson_interval,
+    typed_options, welch_interval, wilson_interval,
 )
 
 DESCRIPTION = "Ch. 5.6: associative VAE vs GMMs: image -> Baxter motion, occluded input, posterior CEM (Fig. 5.6-5.12)"
@@ -558,10 +561,17 @@ def _posterior_win_rows(runs: dict[str, dict[str, list[Any]]], method: str, refe
         what = "env pixel SSE"
     lower = final[method] < final[reference]  # (symbols, seeds)
     wins = int(np.sum(final[method].mean(axis=1) < final[reference].mean(axis=1)))
-    return [{"figure": "5.12", "method": method, "case": f"vs {reference}", "metric": f"symbols with lower {what}",
+    rows = [{"figure": "5.12", "method": method, "case": f"vs {reference}", "metric": f"symbols with lower {what}",
              "value": float(wins), "sd": "", "n": len(symbols)},
             {"figure": "5.12", "method": method, "case": f"vs {reference}",
              "metric": f"seed-paired runs with lower {what}", "value": float(lower.sum()), "sd": "", "n": lower.size}]
+    if lower.shape[1] >= 2:  # how many of those differences are beyond the noise of a CEM run
+        bounds = np.array([welch_interval(final[method][i], final[reference][i])[1:] for i in range(len(symbols))])
+        for side, count in (("lower", np.sum(bounds[:, 1] < 0)), ("higher", np.sum(bounds[:, 0] > 0))):
+            rows.append({"figure": "5.12", "method": method, "case": f"vs {reference}",
+                         "metric": f"symbols with {side} {what} beyond the 95% interval (Welch t over the CEM runs)",
+                         "value": float(count), "sd": "", "n": len(symbols)})
+    return rows
 
 
 def _executed_pixel_errors(runs: dict[str, dict[str, list[Any]]],
@@ -1074,7 +1084,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         f"{post_seeds} CEM run(s) per symbol and initializer, each with its own seed: 'after CEM (final)' value = "
         "mean over the runs of the best cost found, sd = their standard deviation, n = runs; 'pixel SSE executed in the "
         "env' = the final motions run in the simulated env (servo, pen contact); 'symbols with lower final cost' / 'env "
-        "pixel SSE' compare those means, 'seed-paired runs' run r against run r; "
+        "pixel SSE' compare those means, 'seed-paired runs' run r against run r, 'beyond the 95% interval' = Welch's t "
+        "interval of the difference of the two means over the runs excludes 0; "
         f"{t_post.seconds:.1f} s in all.",
         machine_note() + "; BLAS limited to 1 thread.",
     ]
