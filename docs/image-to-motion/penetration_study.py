@@ -16,13 +16,12 @@ it); ~6 min on 2 cores. Writes ``docs/image-to-motion/penetration.md``.
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from iocgym.agents.assoc_vae import AssocVAE  # torch before any GL context
-from iocgym.agents.posterior_optimization import motion_scale, optimize_motion, straight_line_motion
+from posterior_cases import posterior_setup  # torch before any GL context
+from iocgym.agents.posterior_optimization import motion_scale, optimize_motion
 from iocgym.benchmarks.common import markdown_table
 from iocgym.datasets import image_motion as im
 from iocgym.envs.image_to_motion_writing import ImageToMotionWritingEnv
@@ -31,11 +30,8 @@ WEIGHTS = (0.0, 1e4, 1e5)
 
 
 def main() -> None:
-    model = Path(sys.argv[1] if len(sys.argv) > 1 else "results/image-to-motion/assoc_vae.pt")
-    vae = AssocVAE.load(model)
-    train, _ = im.load_image_motion(n_per_char=200, seed=0).split(test_fraction=0.2, seed=0)
-    joints = im.motions_to_joints(train.motions)
-    line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
+    setup = posterior_setup()
+    model, vae, train, line = setup.model, setup.vae, setup.train, setup.line
     scale = motion_scale(train.motions)
     env = ImageToMotionWritingEnv(symbols="novel")
     rows = []

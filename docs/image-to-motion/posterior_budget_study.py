@@ -19,20 +19,20 @@ ties). Two questions, on new CEM seeds ``[2, 11, symbol index, run]``, 10 runs p
     IOCGYM_DATA=... python docs/image-to-motion/posterior_budget_study.py [MODEL.pt]
 
 MODEL defaults to ``results/image-to-motion/assoc_vae.pt`` (``iocgym bench image-to-motion``
-saves it); ~8 min on 2 cores. Writes ``docs/image-to-motion/posterior_budget.md``.
+saves it); ~7 min on 2 cores. Writes ``docs/image-to-motion/posterior_budget.md``.
 """
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from iocgym.agents.assoc_vae import AssocVAE  # torch before any GL context
+from posterior_cases import posterior_setup  # torch before any GL context
+from iocgym.agents.assoc_vae import AssocVAE
 from iocgym.agents.posterior_optimization import (
-    PosteriorResult, motion_covariance_basis, optimize_motion, straight_line_motion,
+    PosteriorResult, motion_covariance_basis, optimize_motion,
 )
 from iocgym.benchmarks.common import markdown_table, welch_interval
 from iocgym.datasets import image_motion as im
@@ -70,11 +70,8 @@ def beyond(pairs: list[tuple[np.ndarray, np.ndarray]]) -> dict[str, str]:
 
 def main() -> None:
     t0 = time.time()
-    model = Path(sys.argv[1] if len(sys.argv) > 1 else "results/image-to-motion/assoc_vae.pt")
-    vae = AssocVAE.load(model)
-    train, _ = im.load_image_motion(n_per_char=200, seed=0).split(test_fraction=0.2, seed=0)
-    joints = im.motions_to_joints(train.motions)
-    line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
+    setup = posterior_setup()
+    model, vae, train, line = setup.model, setup.vae, setup.train, setup.line
     L_data = motion_covariance_basis(train.motions)
     C_data = L_data @ L_data.T
     part1, part2, finals = [], [], {}

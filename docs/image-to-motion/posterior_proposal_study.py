@@ -21,15 +21,14 @@ saves it); ~12 min on 2 cores. Writes ``docs/image-to-motion/posterior_proposal.
 
 from __future__ import annotations
 
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-from iocgym.agents.assoc_vae import AssocVAE  # torch before any GL context
+from posterior_cases import posterior_setup  # torch before any GL context
 from iocgym.agents.posterior_optimization import (
-    motion_covariance_basis, motion_scale, optimize_motion, straight_line_motion,
+    motion_covariance_basis, motion_scale, optimize_motion,
 )
 from iocgym.benchmarks.common import markdown_table
 from iocgym.datasets import image_motion as im
@@ -42,11 +41,8 @@ N_RUNS_2 = 20  # part 2, seeds [1, 11, symbol index, run]
 
 def main() -> None:
     t0 = time.time()
-    model = Path(sys.argv[1] if len(sys.argv) > 1 else "results/image-to-motion/assoc_vae.pt")
-    vae = AssocVAE.load(model)
-    train, _ = im.load_image_motion(n_per_char=200, seed=0).split(test_fraction=0.2, seed=0)
-    joints = im.motions_to_joints(train.motions)
-    line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
+    setup = posterior_setup()
+    model, vae, train, line = setup.model, setup.vae, setup.train, setup.line
     proposals = [("diagonal", 0.5, motion_scale(train.motions))]
     proposals += [("correlated", s, motion_covariance_basis(train.motions)) for s in INIT_STDS]
     env = ImageToMotionWritingEnv(symbols="novel")
