@@ -74,7 +74,7 @@ def main() -> None:
     model, vae, train, line = setup.model, setup.vae, setup.train, setup.line
     L_data = motion_covariance_basis(train.motions)
     C_data = L_data @ L_data.T
-    part1, part2, finals = [], [], {}
+    part1, part2, finals, shaped_finals = [], [], {}, {}
     for k, (sym, target) in enumerate(im.novel_symbols().items()):
         cost = im.writing_cost(target)
         blank = float(np.sum(target**2))
@@ -97,7 +97,7 @@ def main() -> None:
             print(part1[-1], flush=True)
         shaped = np.array([optimize_motion(cost, guess, scale=L_model, n_samples=50, n_iter=20, init_std=0.5,
                                            random_state=[2, 11, k, r]).cost for r in range(N_RUNS)])
-        finals[sym]["model proposal"] = shaped
+        shaped_finals[sym] = shaped
         a20, b20 = best["AssocVAE full"][20], best["straight line"][20]
         part2.append({"symbol": sym, "trace J J^T / trace C_data": f"{np.trace(J @ J.T) / np.trace(C_data):.2f}",
                       "straight line (data proposal)": f"{b20.mean():.1f} +- {b20.std(ddof=1):.1f}",
@@ -117,13 +117,13 @@ def main() -> None:
                         "AssocVAE full": round(float(np.mean(np.divide(a, blanks))), 3),
                         "AssocVAE full lower (symbols)": f"{sum(x < y for x, y in zip(a, b))} of {len(symbols)}",
                         **beyond([(finals[s]["AssocVAE full"][n], finals[s]["straight line"][n]) for s in symbols])})
-    m = [finals[s]["model proposal"].mean() for s in symbols]
+    m = [shaped_finals[s].mean() for s in symbols]
     b20 = [finals[s]["straight line"][20].mean() for s in symbols]
     summary.append({"iterations": "20, model proposal",
                     "straight line, mean fraction of writing nothing": summary[1]["straight line, mean fraction of writing nothing"],
                     "AssocVAE full": round(float(np.mean(np.divide(m, blanks))), 3),
                     "AssocVAE full lower (symbols)": f"{sum(x < y for x, y in zip(m, b20))} of {len(symbols)}",
-                    **beyond([(finals[s]["model proposal"], finals[s]["straight line"][20]) for s in symbols])})
+                    **beyond([(shaped_finals[s], finals[s]["straight line"][20]) for s in symbols])})
     out = Path(__file__).with_name("posterior_budget.md")
     out.write_text(
         "# The posterior search's budget, and a proposal from the model (5.5, Fig. 5.12)\n\n"

@@ -559,18 +559,19 @@ def _posterior_win_rows(runs: dict[str, dict[str, list[Any]]], method: str, refe
     else:
         final = {m: np.array([executed[s][m] for s in symbols]) for m in (method, reference)}
         what = "env pixel SSE"
+    def row(metric: str, value: Any, n: int) -> dict[str, Any]:
+        return {"figure": "5.12", "method": method, "case": f"vs {reference}", "metric": metric,
+                "value": float(value), "sd": "", "n": n}
+
     lower = final[method] < final[reference]  # (symbols, seeds)
-    wins = int(np.sum(final[method].mean(axis=1) < final[reference].mean(axis=1)))
-    rows = [{"figure": "5.12", "method": method, "case": f"vs {reference}", "metric": f"symbols with lower {what}",
-             "value": float(wins), "sd": "", "n": len(symbols)},
-            {"figure": "5.12", "method": method, "case": f"vs {reference}",
-             "metric": f"seed-paired runs with lower {what}", "value": float(lower.sum()), "sd": "", "n": lower.size}]
+    wins = np.sum(final[method].mean(axis=1) < final[reference].mean(axis=1))
+    rows = [row(f"symbols with lower {what}", wins, len(symbols)),
+            row(f"seed-paired runs with lower {what}", lower.sum(), lower.size)]
     if lower.shape[1] >= 2:  # how many of those differences are beyond the noise of a CEM run
-        bounds = np.array([welch_interval(final[method][i], final[reference][i])[1:] for i in range(len(symbols))])
+        bounds = np.array([welch_interval(m, r)[1:] for m, r in zip(final[method], final[reference])])
         for side, count in (("lower", np.sum(bounds[:, 1] < 0)), ("higher", np.sum(bounds[:, 0] > 0))):
-            rows.append({"figure": "5.12", "method": method, "case": f"vs {reference}",
-                         "metric": f"symbols with {side} {what} beyond the 95% interval (Welch t over the CEM runs)",
-                         "value": float(count), "sd": "", "n": len(symbols)})
+            rows.append(row(f"symbols with {side} {what} beyond the 95% interval (Welch t over the CEM runs)",
+                            count, len(symbols)))
     return rows
 
 
