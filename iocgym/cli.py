@@ -39,6 +39,18 @@ def _out_folder(text: str | None, default: Path) -> Path:
     return out
 
 
+def _out_file(text: str) -> Path:
+    """An ``--out`` file: not an existing folder, and its folder can be made (checked, as for
+    :func:`_out_folder`, before any work; nothing is created yet)."""
+    out = Path(text)
+    if out.is_dir():
+        raise CLIError(f"--out {out} is a folder; give a file name")
+    if out.parent.exists() and not out.parent.is_dir():
+        raise CLIError(f"--out {out}: {out.parent} is a file, not a folder")
+    _out_folder(str(out.parent), Path("."))
+    return out
+
+
 def _positive(text: str) -> int:
     """argparse type of a count: a positive integer."""
     try:
@@ -128,6 +140,8 @@ def cmd_data_generate(args: argparse.Namespace) -> int:
         raise CLIError(f"--n-per-char must be >= 1, got {args.n_per_char}")
     if args.jobs == 0 or args.jobs < -1:
         raise CLIError(f"--jobs must be >= 1 or -1, got {args.jobs}")
+    if args.out:
+        _out_file(args.out)  # before the generation, which can take a while
     augmenter = None
     if args.augmenter == "ensemble":
         from iocgym.agents.lognormal_handwriting import LognormalHandwritingModel
@@ -235,6 +249,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in (".gif", ".mp4"):
         raise CLIError(f"--out must end in .gif or .mp4, got {out.name!r}")
+    _out_file(args.out)  # before the rollout (and any training)
     if args.steps < 1 or args.fps < 1:
         raise CLIError("--steps and --fps must be positive")
     import gymnasium
@@ -318,8 +333,12 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.compare_serial and args.resume:
         raise CLIError("--resume reuses finished cells, --compare-serial times every cell: give one of them")
     if args.compare_serial:
-        report = parallel.compare_serial_parallel(args.name, n_jobs=args.jobs, backend=args.backend or "loky",
-                                                  out=out, progress_bar=not args.quiet, echo=False, **common)
+        try:
+            report = parallel.compare_serial_parallel(args.name, n_jobs=args.jobs, backend=args.backend or "loky",
+                                                      out=out, progress_bar=not args.quiet, echo=False, **common)
+        except parallel.SweepCellsFailed as exc:  # as below: work was done, exit 1
+            print(f"iocgym: error: {exc}", file=sys.stderr)
+            return 1
         print(report["parallel"].markdown())
         print(f"serial {report['serial_s']:.1f} s, {report['backend']} with {report['n_jobs']} workers "
               f"{report['parallel_s']:.1f} s: speed-up {report['speedup']:.2f}x; "
@@ -342,6 +361,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
         raise CLIError(f"--port must be in 0..65535, got {args.port}")
     if args.threads < 1:
         raise CLIError(f"--threads must be >= 1, got {args.threads}")
+    if args.db and Path(args.db).is_dir():
+        raise CLIError(f"--db {args.db} is a folder; give the SQLite file to use (created if missing)")
     config = None
     if args.study_config:
         import json as _json
@@ -350,6 +371,8 @@ def cmd_serve(args: argparse.Namespace) -> int:
             config = _json.loads(Path(args.study_config).read_text())
         except _json.JSONDecodeError as exc:
             raise CLIError(f"--study-config {args.study_config}: not JSON ({exc})") from exc
+        except OSError as exc:
+            raise CLIError(f"--study-config {args.study_config}: cannot read it ({exc.strerror or exc})") from exc
     if args.assoc_vae and not Path(args.assoc_vae).expanduser().is_file():
         raise CLIError(f"--assoc-vae {args.assoc_vae}: no such file (an AssocVAE checkpoint, e.g. "
                        "results/image-to-motion/assoc_vae.pt from `iocgym bench image-to-motion`)")
@@ -511,16 +534,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     warnings.formatwarning = _format_warning
     try:
         return int(args.func(args) or 0)
-    except (CLIError, ValueError, FileNotFoundError) as exc:
+    except BrokenPipeError:
+        # the reader went away (`iocgym agents | head`): no traceback, and none at exit either
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+    except (CLIError, ValueError, OSError) as exc:  # OSError: a path that cannot be read or written
         print(f"iocgym: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("iocgym: interrupted", file=sys.stderr)
         return 130
-    except BrokenPipeError:
-        # the reader went away (`iocgym agents | head`): no traceback, and none at exit either
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 141
 
 
 if __name__ == "__main__":

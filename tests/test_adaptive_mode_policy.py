@@ -359,3 +359,23 @@ def test_step_before_fit_and_non_finite_time():
             pol.step(pos[0, 0], frames[0], t, 0.02)
         with pytest.raises(ValueError, match="time must be finite"):
             pol.command(0, pos[0, 0], frames[0], t)
+
+
+def test_a_fit_that_fails_late_leaves_the_policy_as_it_was():
+    rng = np.random.default_rng(7)
+    pos, frames, lab = _two_mode_demos(rng)
+    n = len(pos)
+    args = (pos, frames, np.ones(n), np.tile([0.2, 0.8], (n, 1)))
+    pol = AdaptiveModePolicy(n_modes=2, transition="thesis")
+    with pytest.raises(ValueError, match="transition='thesis' is the 3-mode"):
+        pol.fit(*args, labels=lab)
+    assert not hasattr(pol, "means_") and not hasattr(pol, "filter_")
+    with pytest.raises(ValueError, match="not fitted"):
+        pol.reset(0)
+    pol.set_params(transition="uniform", n_models=1).fit(*args, labels=lab)
+    means = pol.means_.copy()
+    with pytest.raises(ValueError, match="transition_steps"):
+        pol.set_params(transition_steps=0).fit(pos[:, ::2], *args[1:], labels=lab)
+    np.testing.assert_array_equal(pol.means_, means)
+    with pytest.raises(ValueError, match="durations must be 8 positive finite values"):
+        AdaptiveModePolicy(n_modes=2, transition="uniform").fit(pos, frames, np.full(n, np.inf), args[3], labels=lab)

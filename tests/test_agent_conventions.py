@@ -202,7 +202,7 @@ def test_impedance_policy_stores_its_arguments_unchanged_and_validates_at_fit():
     assert p.reference is _REF and p.stiffness is K and p.normal_force == 3 and isinstance(p.normal_force, int)
     assert isinstance(p.phase_index, np.int64) and not hasattr(p, "reference_")
     bad = ImpedancePolicy(_REF, K, normal_force=-1.0)  # accepted by the constructor
-    with pytest.raises(ValueError, match="normal_force must be finite and >= 0"):
+    with pytest.raises(ValueError, match="normal_force must be a finite number >= 0"):
         bad.fit()
     assert p.fit() is p and p.reference_ is not _REF and p.stiffness_ is not K
 

@@ -276,7 +276,15 @@ def test_rejected_reset_options_change_nothing():
            ({"human": {"mode": 1.5}}, "human 'mode' must be an integer"),
            ({"mode": 0, "move_box": 5}, "move_box must be a dict or a list"),
            ({"mode": 0, "layout": {"mail": [np.nan, 0.0]}}, "layout"),
-           ({"mode": 0, "motor_noise": None}, "motor_noise must be a finite number >= 0, got None")]
+           ({"mode": 0, "motor_noise": None}, "motor_noise must be a finite number >= 0, got None"),
+           ({"mode": 0, "qpos": [10.0] * 7}, r"qpos\[0\] = 10 rad is outside the s0 joint range"),
+           ({"mode": 0, "move_box": {"box": 1, "step": 2.7, "delta": [0.05, 0.0]}},
+            "move_box step must be a whole number >= 0, got 2.7"),
+           ({"mode": 0, "move_box": {"box": 1, "step": None, "delta": [0.05, 0.0]}}, "move_box step"),
+           ({"mode": 0, "move_box": {"box": 1, "step": 3, "delta": [0.05, 0.0], "foo": 1}}, "unknown move_box keys"),
+           ({"mode": 0, "move_box": {"box": True, "step": 3, "delta": [0.05, 0.0]}}, "move_box box must be 0, 1 or 2"),
+           ({"mode": 0, "move_box": {"box": "x", "step": 3, "delta": [0.05, 0.0]}}, "move_box box must be 0, 1 or 2"),
+           ({"mode": 0, "move_box": {"box": 1, "step": 3, "to": "far"}}, "move_box 'to'/'delta' must be")]
     for options, match in bad:
         with pytest.raises(ValueError, match=match):
             e.reset(options=options)
@@ -307,3 +315,18 @@ def test_render_fps_follows_the_control_period():
     env = BaxterMailDeliveryEnv(frame_skip=10)
     assert env.dt == pytest.approx(0.04) and env.metadata["render_fps"] == 25
     assert BaxterMailDeliveryEnv.metadata["render_fps"] == 50  # the class's default is not changed
+
+
+def test_large_frames_are_drawn_whole():
+    """The offscreen buffer grows with the requested frame (the MJCF's is 640 x 480)."""
+    e = gym.make("iocgym/BaxterMailDelivery-v0", render_mode="rgb_array", width=1024, height=768)
+    e.reset(seed=0)
+    img = e.render()
+    assert img.shape == (768, 1024, 3)
+    assert img[:288].max(axis=2).mean() > 0 and img[:, 640:].max(axis=2).mean() > 0  # not black beyond 640 x 480
+    e.close()
+
+
+def test_unknown_camera_is_refused():
+    with pytest.raises(ValueError, match="camera_name must be None .* one of .*overview"):
+        BaxterMailDeliveryEnv(render_mode="rgb_array", camera_name="no_such_cam")

@@ -127,6 +127,24 @@ def test_group_bootstrap_edge_cases():
     assert lo == hi == 0.5
     with pytest.raises(ValueError, match="n_boot"):
         group_bootstrap_interval(np.ones(4), np.arange(4), n_boot=0)
+    # one group in every stratum: nothing to resample, so no interval (it had been a zero-width one)
+    lo, hi = group_bootstrap_interval([1, 0, 1, 1], ["a", "a", "b", "b"], strata=[0, 0, 1, 1])
+    assert np.isnan(lo) and np.isnan(hi)
+
+
+def test_wilson_interval_refuses_impossible_counts():
+    from scipy.stats import binomtest
+
+    from iocgym.benchmarks.common import wilson_interval
+
+    for k, n in ((0, 7), (3, 7), (7, 7)):
+        ref = binomtest(k, n).proportion_ci(method="wilson")
+        np.testing.assert_allclose(wilson_interval(k, n), (ref.low, ref.high), atol=1e-8)
+    assert all(np.isnan(wilson_interval(0, 0)))
+    for k, n, match in ((5, 3, "k \\(successes\\) must be <= n"), (-1, 3, "k \\(successes\\) must be an integer >= 0"),
+                        (2.5, 4, "k \\(successes\\) must be an integer"), (1, -2, "n \\(trials\\) must be an integer >= 0")):
+        with pytest.raises(ValueError, match=match):
+            wilson_interval(k, n)
 
 
 def test_an_unimportable_plugin_agent_is_a_problem_not_a_crash():

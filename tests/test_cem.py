@@ -180,3 +180,8 @@ def test_elite_count_is_ceil(frac, n, expected):
     w = importance_weights(np.arange(n, dtype=float)[::-1], importance="elite", elite_fraction=frac)
     assert np.count_nonzero(w) == expected == math.ceil(frac * n)
     assert set(np.flatnonzero(w)) == set(range(n - expected, n))  # the cheapest
+
+
+def test_eta_must_be_a_number():
+    with pytest.raises(ValueError, match="eta must be a finite number >= 0"):
+        importance_weights(np.array([1.0, 2.0]), eta=None)

@@ -113,3 +113,37 @@ def test_version_and_help():
     assert iocgym.__version__
     out = _run("--help")
     assert out.returncode == 0 and "bench" in out.stdout
+
+
+def test_more_mistakes_are_one_line_errors_before_any_work(tmp_path, capsys):
+    """Run in-process (the same ``main`` as the console script) to keep the test quick."""
+    import json
+
+    from iocgym.cli import main
+
+    blocker = tmp_path / "file"
+    blocker.write_text("keep me")
+    listed = tmp_path / "list.json"
+    listed.write_text(json.dumps([1]))
+    folder = tmp_path / "a.gif"
+    folder.mkdir()
+    for args, needle in [
+        (("demo", "iocgym/InvertedPendulum-v0", "--steps", "3", "--out", str(blocker / "d.gif")), "is a file, not a folder"),
+        (("demo", "iocgym/InvertedPendulum-v0", "--steps", "3", "--out", str(folder)), "is a folder; give a file name"),
+        (("data", "generate", "image-motion", "--n-per-char", "1", "--chars", "a", "--out", str(blocker / "x.npz")),
+         "is a file, not a folder"),
+        (("serve", "--db", str(tmp_path)), "is a folder; give the SQLite file"),
+        (("serve", "--db", str(tmp_path / "s.sqlite"), "--study-config", str(listed)),
+         "study_config must be a StudyConfig or a dict of its fields"),
+        (("serve", "--db", str(tmp_path / "s.sqlite"), "--study-config", str(tmp_path)), "--study-config"),
+        (("bench", "pendulum", "--set", "discount=100000000000000000000"), "discount"),
+        (("bench", "mail-delivery-tables", "--quick", "--set", "person=[]"), "person must be one of"),
+        (("bench", "kuka-impedance", "--quick", "--set", "letters="), "letters needs at least one LASA letter"),
+        (("bench", "env-speed", "--quick", "--set", "envs="), "envs needs at least one env id"),
+        (("bench", "handwriting-synthesis", "--quick", "--set", "labels=,"), "labels needs at least one label"),
+        (("bench", "handwriting-adaptation", "--quick", "--set", "evidence=abc"), "evidence must be 'density' or 'quadratic'"),
+    ]:
+        assert main(list(args)) == 2, args
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and needle in err, (args, err)
+    assert blocker.read_text() == "keep me" and not list(tmp_path.glob("*.sqlite"))

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from iocgym.datasets import cache_home, data_home
 
 
@@ -70,3 +72,54 @@ def test_atomic_writes_get_the_usual_permissions_and_leave_no_temporary_file(tmp
         assert (tmp_path / name).stat().st_mode & 0o777 == 0o644, name  # as open() would make it (mkstemp: 0600)
     assert (tmp_path / "a.bin").read_bytes() == b"new"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.bin", "c.npz", "t.csv"]
+
+
+def test_a_cache_with_damaged_compressed_data_counts_as_missing(tmp_path):
+    import zipfile
+    import zlib
+
+    import numpy as np
+
+    from iocgym.datasets._home import read_cache_npz
+
+    path = tmp_path / "c.npz"
+    np.savez_compressed(path, a=np.random.default_rng(0).random(20_000))
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF  # inside the deflate stream of "a"
+    raw[len(raw) // 2 + 1] ^= 0x5A
+    path.write_bytes(bytes(raw))
+    with pytest.raises((zlib.error, zipfile.BadZipFile)):  # what np.load itself raises here
+        with np.load(path) as f:
+            f["a"]
+    assert read_cache_npz(path, ("a",)) is None
+
+
+def test_concurrent_writers_of_one_npz_each_leave_a_whole_file(tmp_path):
+    """Each writer has its own temporary file (they had shared one per process: a corrupt zip)."""
+    import threading
+
+    import numpy as np
+
+    from iocgym.datasets._home import save_npz_atomic
+
+    path = tmp_path / "c.npz"
+    big = np.random.default_rng(0).random(200_000)
+    errors: list[BaseException] = []
+
+    def write(i: int) -> None:
+        try:
+            save_npz_atomic(path, a=big * i, i=np.array(i))
+        except BaseException as exc:  # pragma: no cover - the failure this test is about
+            errors.append(exc)
+
+    for _ in range(3):
+        threads = [threading.Thread(target=write, args=(i,)) for i in range(1, 5)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert not errors
+        with np.load(path) as f:
+            i = int(f["i"])
+            np.testing.assert_array_equal(f["a"], big * i)  # whole, and one writer's
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["c.npz"]

@@ -101,3 +101,23 @@ def test_a_damaged_file_already_there_is_downloaded_again(server, tmp_path):
 def test_version_must_be_the_integer_1_or_2(version, tmp_path):
     with pytest.raises(ValueError, match="UJI version must be the integer 1 or 2"):
         download_uji(version, dest=tmp_path / "v", progress=False)
+
+
+def _damaged_archive() -> bytes:
+    buf = io.BytesIO()
+    with zipfile.ZipFile(buf, "w", compression=zipfile.ZIP_DEFLATED) as zf:
+        zf.writestr("uji/ujipenchars2.txt", PAYLOAD * 200)
+    raw = bytearray(buf.getvalue())
+    raw[60] ^= 0xFF  # in the member's deflate data (the local header is 30 + name bytes)
+    raw[61] ^= 0x5A
+    return bytes(raw)
+
+
+def test_a_damaged_archive_member_is_a_clear_error(tmp_path):
+    """No archive checksum (UJI v1 has only per-file ones): the damaged member is named."""
+    archive = tmp_path / "damaged.zip"
+    archive.write_bytes(_damaged_archive())
+    with pytest.raises(ValueError, match="archive member 'uji/ujipenchars2.txt' is damaged"):
+        download_uji(2, url=archive.as_uri(), dest=tmp_path / "v2", progress=False,
+                     file_sha256={"ujipenchars2.txt": hashlib.sha256(PAYLOAD * 200).hexdigest()})
+    assert not (tmp_path / "v2").exists()

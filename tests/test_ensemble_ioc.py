@@ -292,3 +292,10 @@ def test_eq_4_11_responsibilities_brute_force():
     r = np.exp(logp - logp.max(0))
     r /= r.sum(0)
     np.testing.assert_allclose(got, r, atol=1e-10)
+
+
+def test_cost_to_go_gradient_before_fit_is_a_not_fitted_error():
+    from sklearn.exceptions import NotFittedError
+
+    with pytest.raises(NotFittedError):
+        EnsembleIOC().cost_to_go_gradient(np.zeros((1, 2)))

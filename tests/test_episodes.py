@@ -64,6 +64,7 @@ def test_round_trip_is_exact(layout, full_actions):
     np.testing.assert_array_equal(back.extras["scale"], t.extras["scale"])
     np.testing.assert_array_equal(back.labels["mode"], t.labels["mode"])
     np.testing.assert_array_equal(back.labels["writer"], t.labels["writer"])
+    assert back.labels["writer"].dtype == t.labels["writer"].dtype  # the string width too
     np.testing.assert_array_equal(extra["rewards"], rewards)
     assert back.dt == t.dt and extra["terminal"].all()
 
@@ -145,3 +146,29 @@ def test_episodes_whose_iocgym_entries_disagree_are_a_clear_error():
     del episodes[1]["iocgym"]["labels"]["writer"]
     with pytest.raises(ValueError, match="episode 1's 'iocgym' entry disagrees"):
         from_episodes(episodes)
+
+
+def test_resampling_keeps_the_per_demonstration_data():
+    t = _traj()
+    back, _ = from_episodes(to_episodes(t, "minari"), horizon=11)
+    assert back.states.shape == (3, 11, 2) and back.dt is None  # a new step
+    np.testing.assert_array_equal(back.labels["writer"], t.labels["writer"])
+    np.testing.assert_array_equal(back.images, t.images)
+    np.testing.assert_array_equal(back.extras["scale"], t.extras["scale"])
+    assert "vel" not in back.extras  # per-step: not on the new grid
+
+
+def test_a_two_state_episode_resamples_its_single_action():
+    r = np.random.default_rng(4)
+    obs = [r.normal(size=(2, 2)), r.normal(size=(3, 2))]
+    acts = [np.array([[0.5]]), np.array([[1.0], [3.0]])]
+    eps = episodes_from_rollouts(obs, acts, [np.zeros(1), np.zeros(2)], [True, True], layout="imitation")
+    traj, _ = from_episodes(eps, horizon=4)
+    np.testing.assert_allclose(traj.actions[0, :, 0], 0.5)  # held: one action has nothing to interpolate
+    np.testing.assert_allclose(traj.actions[1, :, 0], np.interp(np.linspace(0, 1, 3), [0, 1], [1.0, 3.0]))
+
+
+def test_the_wrong_layout_is_a_clear_error():
+    eps = to_episodes(_traj(), "imitation")
+    with pytest.raises(ValueError, match="a 'minari' episode needs 'observations'.*other layout"):
+        from_episodes(eps, layout="minari")

@@ -514,10 +514,19 @@ def test_cache_keys_on_the_uji_files_contents_not_their_folder(uji_v1_dir, tmp_p
         im.load_image_motion(**kw, uji_root=tmp_path / "nowhere")
 
 
-@pytest.mark.parametrize("chars", ["", ["o"]])
+@pytest.mark.parametrize("chars", ["", ["o"], "*"])
 def test_load_refuses_empty_or_non_string_chars(chars, tmp_path):
     with pytest.raises(ValueError, match="chars must be a non-empty string"):
         im.load_image_motion(n_per_char=1, chars=chars, data_home=tmp_path)
+
+
+@pytest.mark.parametrize("kwargs, match", [({"n_per_char": 3.7}, "n_per_char must be an integer >= 1"),
+                                           ({"seed": True}, "seed must be an integer >= 0"),
+                                           ({"seed": 1.9}, "seed must be an integer >= 0")])
+def test_bad_sizes_and_seeds_never_reach_the_cache(kwargs, match, tmp_path):
+    """The cache key is made from the checked values: 3.7 pairs had found the cached set of 3."""
+    with pytest.raises(ValueError, match=match):
+        im.cache_path(**{"n_per_char": 3, "chars": "o", "seed": 1, **kwargs}, data_home=tmp_path)
 
 
 def test_pairs_copy_the_callers_arrays_check_paths_and_load_without_the_suffix(tmp_path):
@@ -533,3 +542,25 @@ def test_pairs_copy_the_callers_arrays_check_paths_and_load_without_the_suffix(t
         im.ImageMotionPairs(images, motions, ["a", "b"], ["w", "w"], [0, 1], np.full((2, 5, 2), np.nan))
     with pytest.raises(ValueError, match="test_fraction must be a number in"):
         pairs.split("0.2")
+
+
+def test_a_split_by_origin_that_leaves_a_side_empty_is_refused():
+    rng = np.random.default_rng(2)
+    pairs = im.ImageMotionPairs(rng.random((8, 28, 28)), rng.normal(size=(8, 147)), np.repeat(list("abcd"), 2),
+                                ["w"] * 8, np.repeat(np.arange(4), 2), rng.normal(size=(8, 5, 2)))  # one origin per label
+    with pytest.raises(ValueError, match="leaves the test side empty"):
+        pairs.split(0.2)
+    with pytest.raises(ValueError, match="leaves the training side empty"):
+        pairs.split(0.9)
+
+
+def test_subset_selections_and_numpy_metadata(tmp_path):
+    rng = np.random.default_rng(3)
+    pairs = im.ImageMotionPairs(rng.random((4, 28, 28)), rng.normal(size=(4, 147)), list("abcd"), ["w"] * 4,
+                                np.arange(4), rng.normal(size=(4, 5, 2)), meta={"n": np.int64(4), "v": np.ones(2)})
+    assert len(pairs.subset([])) == 0 and len(pairs.subset(np.zeros(4, bool))) == 0
+    assert list(pairs.subset([3, 0]).labels) == ["d", "a"]
+    with pytest.raises(ValueError, match=r"subset indices must lie in \[-4, 4\)"):
+        pairs.subset([7])
+    back = im.ImageMotionPairs.load(pairs.save(tmp_path / "p.npz"))
+    assert back.meta == {"n": 4, "v": [1.0, 1.0]}

@@ -106,7 +106,7 @@ def test_bad_schedules():
     bad[:, 0, 0] = -1
     with pytest.raises(ValueError, match="semi-definite"):
         ImpedancePolicy(ref, bad).fit()
-    with pytest.raises(ValueError, match="normal_force must be finite and >= 0"):
+    with pytest.raises(ValueError, match="normal_force must be a finite number >= 0"):
         ImpedancePolicy(ref, np.zeros((11, 2, 2)), normal_force=-1.0).fit()
     with pytest.raises(ValueError, match="stiffness must be finite and >= 0 N/m"):
         ConstantImpedancePolicy(ref, -5.0).fit()

@@ -329,3 +329,52 @@ def test_the_default_camera_sees_the_pen_tip(robot):
             env.step(np.zeros(7, dtype=np.float32))
     assert env.render().shape == (64, 64, 3)
     env.close()
+
+
+def _impedance_tip_path(n_steps=150, **kwargs):
+    env = gym.make(ENV_ID, frame_skip=2, **kwargs).unwrapped
+    _, info = env.reset(seed=0)
+    path, tips = info["target_path"], []
+    for _ in range(n_steps):
+        a = env.encode_impedance_action(path[min(env._t + 1, env.n_steps)], 150.0 * np.eye(2), 3.0, 300.0)
+        obs, _, term, _, _ = env.step(a)
+        tips.append(obs[14:17].copy())
+        if term:
+            break
+    return np.array(tips)
+
+
+def test_reference_acceleration_feed_forward_in_both_controllers():
+    """The inertial feed-forward ``Lambda_p a_ref`` acts in the Python controller as in MuJoCo's
+    (measured: 6.8 and 6.7 mm of tip path change, the two controllers within 0.32 mm)."""
+    paths = {(c, acc): _impedance_tip_path(controller=c, reference_acceleration=acc)
+             for c in ("mujoco", "python") for acc in (True, False)}
+    for c in ("mujoco", "python"):
+        assert np.abs(paths[c, True] - paths[c, False]).max() > 3e-3, c
+    assert np.abs(paths["python", True] - paths["mujoco", True]).max() < 1e-3
+
+
+def test_torque_actions_without_gravity_compensation_are_raw():
+    sag = {}
+    for compensate in (True, False):
+        env = gym.make(ENV_ID, action_type="torque", torque_gravity_compensation=compensate, board="upright",
+                       lift_timeout=5.0).unwrapped
+        obs, _ = env.reset(seed=0)
+        tip0 = obs[14:17].copy()
+        for _ in range(50):
+            obs, *_ = env.step(np.zeros(7))
+        sag[compensate] = np.linalg.norm(obs[14:17] - tip0)
+        assert (np.abs(env.data.qfrc_gravcomp).max() > 1.0) == compensate
+    assert sag[True] < 1e-3 and sag[False] > 0.05
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"n_lookahead": 2.5}, "n_lookahead must be a whole number >= 0"),
+    ({"lookahead_stride": 0}, "lookahead_stride must be a whole number >= 1"),
+    ({"duration": None}, "duration must be a finite number > 0"),
+    ({"posture_damping": -1.0}, "posture_damping must be None or finite >= 0"),
+    ({"render_mode": "rgb_array", "camera_name": "no_such_cam"}, r"camera_name must be None \(the free camera\) or one of"),
+])
+def test_more_bad_constructor_arguments(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        gym.make(ENV_ID, **kwargs)

@@ -231,3 +231,26 @@ def test_time_model_is_validated_for_array_fits():
     X, _, _, _ = _two_styles(n_per=3)
     with pytest.raises(ValueError, match="time_model must be 'constant_rate', 'dedup_constant_rate' or a callable"):
         LognormalHandwritingModel(n_estimators=1, time_model="foo").fit(X)
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"reg": float("nan")}, "reg must be a finite number > 0"),
+    ({"n_estimators": 2.5}, "n_estimators must be an integer >= 1"),
+    ({"min_samples_leaf": None}, "min_samples_leaf must be an integer >= 1"),
+    ({"n_candidates": -1}, "n_candidates must be an integer >= 1"),
+    ({"prior_std": [1.0] * 6 + [float("nan")]}, "prior_std needs 7 positive finite values"),
+])
+def test_ensemble_settings_give_clear_errors(bad, match):
+    X, _, _, _ = _two_styles()
+    with pytest.raises(ValueError, match=match):
+        LognormalTrajectoryEnsemble(**bad).fit(X)
+
+
+def test_a_failed_refit_keeps_the_previous_model():
+    X, _, _, _ = _two_styles()
+    model = LognormalHandwritingModel(n_estimators=1, random_state=0).fit(X)
+    models = dict(model.models_)
+    with pytest.raises(ValueError, match="non-empty sequence"):
+        model.fit([])
+    assert model.models_ == models
+    assert model.sample(2, rng=0).shape[0] == 2

@@ -76,6 +76,12 @@ def test_layout_options_and_errors():
         md.demonstrate(L, 3)
     with pytest.raises(ValueError, match="n_per_mode"):
         md.mail_delivery_demonstrations(n_per_mode=0)
+    for bad, match in (({"n_per_mode": float("nan")}, "n_per_mode must be an integer >= 1"),
+                       ({"n_per_mode": None}, "n_per_mode must be an integer >= 1"),
+                       ({"horizon": float("inf")}, "horizon must be an integer >= 2"),
+                       ({"modes": (True,)}, "modes must be a non-empty subset of")):
+        with pytest.raises(ValueError, match=match):
+            md.mail_delivery_demonstrations(**bad)
 
 
 @pytest.mark.parametrize("mode", [1.0, np.float64(2.0), "1", None])

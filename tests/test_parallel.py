@@ -477,10 +477,22 @@ def test_sweep_command_line(fake_benchmark, tmp_path, capsys):
 
 
 def test_timing_columns_are_recognised_by_name():
-    timing = ["train time (s)", "train_s", "vi_s", "predict_s", "train_ratio", "steps/s", "wall"]
-    numbers = ["timesteps", "mean return", "ctg_error", "success rate", "spearman", "seed"]
+    timing = ["train time (s)", "train_s", "vi_s", "predict_s", "train_ratio", "steps/s", "wall",
+              "s / rollout", "s / set", "ms_per_iter", "ratio", "ratio range"]
+    numbers = ["timesteps", "mean return", "ctg_error", "success rate", "spearman", "seed",
+               # simulated durations and ratios are results (kuka-impedance, allegro-decoding, mail-delivery-tables)
+               "settle (s)", "contact_ratio", "first_switch_s", "person_let_go_s", "dt (s)"]
     assert all(parallel.is_timing_column(c) for c in timing)
     assert not any(parallel.is_timing_column(c) for c in numbers)
+    # one metric per row (image-to-motion): the metric names the timing cells
+    fit = {"metric": "fit time (s)", "value": 34.0, "sd": "", "n": 9361}
+    error = {"metric": "test motion error", "value": 0.44, "sd": 0.23, "n": 2439}
+    assert parallel.is_timing_cell(fit, "value") and not parallel.is_timing_cell(fit, "n")
+    assert not parallel.is_timing_cell(error, "value")
+    a = parallel.BenchmarkResult("t", [fit, error], ["metric", "value", "sd", "n"])
+    b = parallel.BenchmarkResult("t", [{**fit, "value": 40.0}, error], ["metric", "value", "sd", "n"])
+    c = parallel.BenchmarkResult("t", [fit, {**error, "value": 0.45}], ["metric", "value", "sd", "n"])
+    assert parallel.same_numbers(a, b) and not parallel.same_numbers(a, c)
 
 
 @pytest.mark.parametrize("n_jobs", [1, 2])
@@ -501,6 +513,19 @@ def test_a_cell_failing_in_its_run_keeps_the_others_table(fake_benchmark, tmp_pa
     assert main(["sweep", name, "--agents", "a", "--grid", "scale=2,13", "--quiet", "--out", str(tmp_path / "cli")]) == 1
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "1 of 2 sweep cells failed" in err
+    # --compare-serial reports it the same way (it had escaped as a traceback)
+    assert main(["sweep", name, "--agents", "a", "--grid", "scale=2,13", "--quiet", "--compare-serial",
+                 "--jobs", "2", "--out", str(tmp_path / "cmp")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "1 of 2 sweep cells failed" in err
+
+
+def test_an_unimportable_benchmark_module_is_a_usage_error(capsys):
+    from iocgym.cli import main
+
+    assert main(["sweep", "iocgym.no_such_benchmark", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "no benchmark 'iocgym.no_such_benchmark'" in err
 
 
 def test_a_resumed_sweep_runs_only_the_cells_that_did_not_finish(fake_benchmark, tmp_path, capsys):

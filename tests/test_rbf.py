@@ -97,3 +97,9 @@ def test_coincident_centers_need_an_explicit_width():
     with pytest.raises(ValueError, match="centers coincide"):
         RBFBasis(3, centers=[0.5, 0.5, 0.5])
     assert RBFBasis(3, centers=[0.5, 0.5, 0.5], gamma=10.0).gamma == 10.0
+
+
+@pytest.mark.parametrize("bad", [True, None, 2.5, 0])
+def test_basis_size_must_be_a_positive_integer(bad):
+    with pytest.raises(ValueError, match="n_basis must be an integer >= 1"):
+        RBFBasis(bad)

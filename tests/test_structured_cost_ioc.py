@@ -168,3 +168,35 @@ def test_sample_count_must_be_a_non_negative_integer():
         with pytest.raises(ValueError, match="n must be a non-negative integer"):
             g.sample(bad)
     assert g.sample(0, rng=0).shape == (0, T, 2)
+
+
+def test_settings_of_the_cem_are_checked_before_any_work():
+    X, _, _ = _synthetic(n=5)
+    for bad, match in (({"n_samples": 1}, "n_samples must be an integer >= 2"),
+                       ({"n_iter": 0}, "n_iter must be an integer >= 1"),
+                       ({"eta": None}, "eta must be a finite number >= 0"),
+                       ({"importance": "top"}, "unknown importance"),
+                       ({"covariance_type": "spherical"}, "unknown covariance_type"),
+                       ({"n_trajectories": None}, "n_trajectories must be an integer >= 2")):
+        model = StructuredCostIOC(**bad)
+        with pytest.raises(ValueError, match=match):
+            model.fit(X)
+        assert not hasattr(model, "reference_") and not hasattr(model, "offset_"), bad
+    with pytest.raises(ValueError, match="smoothing_basis must be an integer >= 1"):
+        GaussianTrajectoryModel(smoothing_basis=2.7).fit(X)
+
+
+def test_a_failed_refit_leaves_the_previous_fit_intact():
+    import pickle
+
+    X, _, _ = _synthetic(n=6, seed=1)
+    model = StructuredCostIOC(n_iter=3, n_trajectories=20, random_state=0).fit(X)
+    before = {k: v for k, v in vars(model).items() if k.endswith("_") and isinstance(v, np.ndarray)}
+    scale = model.scale_
+    with pytest.raises(ValueError, match="n_samples"):
+        model.set_params(n_samples=1).fit(3 * X[:, ::2])
+    assert model.scale_ == scale
+    for k, v in before.items():
+        np.testing.assert_array_equal(getattr(model, k), v)
+    assert not any(k.startswith("_X") or k == "_proposal" for k in vars(model))
+    pickle.loads(pickle.dumps(model))  # no working state (closures) left behind

@@ -223,3 +223,34 @@ def test_loopback_server_rejects_foreign_host_headers(tmp_path, uji_v1_dir):
         with pytest.raises(urllib.error.HTTPError) as err:
             urllib.request.urlopen(req, timeout=10)
         assert err.value.code == 400
+
+
+def _ipv6_loopback() -> bool:
+    import socket
+
+    try:
+        with socket.socket(socket.AF_INET6, socket.SOCK_STREAM) as s:
+            s.bind(("::1", 0))
+        return True
+    except OSError:
+        return False
+
+
+def test_host_names_of_host_headers():
+    from iocgym.studio.app import host_name
+
+    assert host_name("[::1]:8000") == "[::1]" and host_name("[::1]") == "[::1]"
+    assert host_name("LocalHost:80") == "localhost" and host_name("127.0.0.1") == "127.0.0.1"
+    assert host_name("evil.example:80") == "evil.example"
+
+
+@pytest.mark.skipif(not _ipv6_loopback(), reason="no IPv6 loopback on this machine")
+def test_ipv6_loopback_server_serves_its_own_host_only(tmp_path, uji_v1_dir):
+    app = create_app(tmp_path / "host6.sqlite", admin_token=ADMIN, study_config={"characters": list("ab"), "models": ["perturbation"]})
+    with ServerThread(app, host="::1", threads=2) as server:
+        assert server.url.startswith("http://[::1]:")
+        assert _request(server.url, "GET", "/api/health")[0] == 200
+        req = urllib.request.Request(server.url + "/api/health", headers={"Host": "evil.example:80"})
+        with pytest.raises(urllib.error.HTTPError) as err:
+            urllib.request.urlopen(req, timeout=10)
+        assert err.value.code == 400

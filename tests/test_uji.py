@@ -80,6 +80,10 @@ def test_truncated_v2_file_is_reported(tmp_path):
     path.write_text("WORD a trn_UJI_W01-01\n  NUMSTROKES 1\n  POINTS 3 # 1 2 3 4\n")
     with pytest.raises(ValueError, match="announces 3 points but has 4"):
         parse_v2(path)
+    for count in ("0", "-1"):
+        path.write_text(f"WORD a trn_UJI_W01-01\n  NUMSTROKES {count}\n")
+        with pytest.raises(ValueError, match=f"ujipenchars2.txt, line 2: NUMSTROKES must be >= 1"):
+            parse_v2(path)
 
 
 def test_unknown_letter_and_writer_list_what_exists(uji_v1_dir):

@@ -176,3 +176,10 @@ def test_discounted_riccati_stops_relative_to_the_scale_of_p_and_reports_diverge
     np.testing.assert_allclose(discounted_lqr_value(A, B, Q, R, max_iter=200), solve_discrete_are(A, B, Q, R), rtol=1e-9)
     with pytest.raises(ValueError, match="diverged|did not converge"):
         discounted_lqr_value(2.0 * np.eye(2), np.zeros((2, 1)), np.eye(2), R)
+
+
+def test_non_finite_action_costs_are_refused():
+    grid = Grid([GridAxis(0.0, 1.0, 3)])
+    for cost in (np.array([np.nan, 0.0]), np.array([0.0, np.inf])):
+        with pytest.raises(ValueError, match="action_cost must be finite"):
+            GridMDP(grid, lambda X, U: X, np.zeros((2, 1)), cost)

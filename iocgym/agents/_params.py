@@ -13,7 +13,8 @@ raised (:func:`not_fitted`).
 from __future__ import annotations
 
 import inspect
-from typing import Any, TypeVar
+from contextlib import contextmanager
+from typing import Any, Iterator, TypeVar
 
 _Estimator = TypeVar("_Estimator", bound="ParamsMixin")
 
@@ -112,6 +113,21 @@ class ParamsMixin:
             if seen is not getattr(self, k):
                 return False
         return True
+
+
+@contextmanager
+def keep_previous_fit(estimator: Any) -> Iterator[None]:
+    """Run a ``fit`` so that, if it raises, the estimator's attributes are put back as they were:
+    a refit that fails (a bad parameter found late, bad data) leaves the previous fit intact, and
+    a first fit that fails leaves the estimator unfitted. Attributes the fit replaces are
+    restored; ``fit`` must replace learned containers rather than change them in place."""
+    saved = dict(estimator.__dict__)
+    try:
+        yield
+    except BaseException:
+        estimator.__dict__.clear()
+        estimator.__dict__.update(saved)
+        raise
 
 
 def not_fitted(message: str, runtime: bool = False) -> Exception:

@@ -50,7 +50,7 @@ from typing import Sequence
 
 import numpy as np
 
-from iocgym.agents._params import ParamsMixin, not_fitted
+from iocgym.agents._params import ParamsMixin, keep_previous_fit, not_fitted
 from iocgym.agents.mode_filter import ModeFilter, mode_costs
 from iocgym.core.frames import task_parameterized_state, to_frames
 
@@ -241,6 +241,9 @@ class AdaptiveModePolicy(ParamsMixin):
             raise ValueError(f"evidence_outlier needs evidence='world', got evidence={self.evidence!r}")
         if self.max_step is not None and not (np.isfinite(self.max_step) and self.max_step > 0):
             raise ValueError(f"max_step must be None or positive, got {self.max_step!r}")
+        # the filter's own settings (transition, transition_steps), checked before any work is done
+        ModeFilter(self.transition, n_modes=int(self.n_modes), evidence_scale=self.evidence_scale,
+                   transition_steps=self.transition_steps).reset()
 
     def _evidence_reg(self) -> float:
         if self.evidence_reg is None:
@@ -278,6 +281,10 @@ class AdaptiveModePolicy(ParamsMixin):
                 mode's mean event phases, so that short key moments (the via dip) are not smeared by
                 timing variability. Without events the phase is time / duration.
         """
+        with keep_previous_fit(self):  # a fit that raises leaves the previous fit as it was
+            return self._fit(positions, frames, durations, grasp_window, phase, labels, events)
+
+    def _fit(self, positions, frames, durations, grasp_window, phase, labels, events) -> "AdaptiveModePolicy":
         positions = np.asarray(positions, dtype=np.float64)
         frames = np.asarray(frames, dtype=np.float64)
         if positions.ndim != 3 or positions.shape[-1] != 3 or positions.shape[1] < 2:
@@ -289,8 +296,8 @@ class AdaptiveModePolicy(ParamsMixin):
             raise ValueError("positions and frames must be finite")
         durations = np.asarray(durations, dtype=np.float64)
         grasp_window = np.asarray(grasp_window, dtype=np.float64)
-        if durations.shape != (n,) or not np.all(durations > 0):
-            raise ValueError(f"durations must be {n} positive values, got shape {durations.shape}")
+        if durations.shape != (n,) or not np.all(np.isfinite(durations) & (durations > 0)):
+            raise ValueError(f"durations must be {n} positive finite values, got shape {durations.shape}")
         if grasp_window.shape != (n, 2) or not np.all(np.isfinite(grasp_window)):
             raise ValueError(f"grasp_window must be finite with shape ({n}, 2), got {grasp_window.shape}")
         phase = np.linspace(0.0, 1.0, h) if phase is None else np.asarray(phase, dtype=np.float64)

@@ -383,6 +383,7 @@ class EnsembleIOC(ParamsMixin):
 
     def cost_to_go_gradient(self, X: np.ndarray) -> np.ndarray:
         """``dJ/dx = sum_k r_k(x) Lambda_k (x - mu_k)`` (the bracket of eq. 4.10), ``(n, d)``."""
+        self._check_fitted()
         X = self._check_X(X)
         r = self.model_responsibilities(X)
         diff = X[:, None, :] - self.means_[None]

@@ -25,6 +25,7 @@ from typing import Any, Callable
 import numpy as np
 
 from iocgym.agents._params import ParamsMixin
+from iocgym.core.checks import finite_float, integer
 
 Encoder = Callable[..., np.ndarray]
 
@@ -169,13 +170,12 @@ class ImpedancePolicy(ParamsMixin):
                 negative / non-finite ``normal_force``, ``normal_stiffness`` or ``phase_lead``.
         """
         ref, K = self._schedule()
-        for label in ("normal_force", "normal_stiffness", "phase_lead"):
-            v = getattr(self, label)
-            if not np.isfinite(v) or v < 0:
-                raise ValueError(f"{label} must be finite and >= 0, got {v}")
+        force, stiffness, lead = (finite_float(label, getattr(self, label), 0.0)
+                                  for label in ("normal_force", "normal_stiffness", "phase_lead"))
+        phase_index = integer("phase_index", self.phase_index, 0)
         self.reference_, self.stiffness_ = ref, K
-        self._normal_force, self._normal_stiffness = float(self.normal_force), float(self.normal_stiffness)
-        self._phase_index, self._phase_lead = int(self.phase_index), float(self.phase_lead)
+        self._normal_force, self._normal_stiffness = force, stiffness
+        self._phase_index, self._phase_lead = phase_index, lead
         self._T = len(ref)
         self._mark_resolved(self._SCHEDULE_PARAMS)
         return self

@@ -53,8 +53,9 @@ import numpy as np
 from scipy.linalg import solve_triangular
 from threadpoolctl import threadpool_limits
 
-from iocgym.agents._params import ParamsMixin, not_fitted
+from iocgym.agents._params import ParamsMixin, keep_previous_fit, not_fitted
 from iocgym.core import lognormal as ln
+from iocgym.core.checks import finite_float, integer
 from iocgym.datasets import Character
 from iocgym.datasets.letters import normalize_character, smooth_strokes
 
@@ -276,17 +277,33 @@ class LognormalTrajectoryEnsemble(ParamsMixin):
         self.random_state = random_state
 
     def _check(self) -> None:
-        if self.n_estimators < 1 or self.min_samples_leaf < 1:
-            raise ValueError(f"need n_estimators >= 1 and min_samples_leaf >= 1, got {self.n_estimators}, {self.min_samples_leaf}")
+        integer("n_estimators", self.n_estimators, 1)
+        integer("min_samples_leaf", self.min_samples_leaf, 1)
+        integer("max_components", self.max_components, 1)
+        integer("max_redraws", self.max_redraws, 0)
+        if self.n_candidates is not None:
+            integer("n_candidates", self.n_candidates, 1)
         if self.covariance not in ("full", "block"):
             raise ValueError(f"covariance must be 'full' or 'block', got {self.covariance!r}")
-        if self.reg <= 0:
-            raise ValueError(f"reg must be > 0, got {self.reg}")
-        if len(self.prior_std) != 7 or min(self.prior_std) <= 0:
-            raise ValueError("prior_std needs 7 positive values [log D, t0, mu, logit sigma, theta_s, theta_e, x0]")
+        finite_float("reg", self.reg, 0.0, strict=True)
+        finite_float("snr_threshold", self.snr_threshold)
+        if self.max_deviation is not None:
+            finite_float("max_deviation", self.max_deviation, 0.0, strict=True)
+        try:
+            std = np.asarray(self.prior_std, dtype=np.float64)
+        except (TypeError, ValueError):
+            std = np.zeros(0)
+        if std.shape != (7,) or not np.all(np.isfinite(std) & (std > 0)):
+            raise ValueError("prior_std needs 7 positive finite values [log D, t0, mu, logit sigma, theta_s, theta_e, x0], "
+                             f"got {self.prior_std!r}")
 
     def fit(self, trajectories: np.ndarray, durations: np.ndarray | None = None) -> "LognormalTrajectoryEnsemble":
-        """Fit on ``(N, T, 2 S)`` trajectories; ``durations`` ``(N, S)`` seconds per stroke (default 1 s)."""
+        """Fit on ``(N, T, 2 S)`` trajectories; ``durations`` ``(N, S)`` seconds per stroke (default 1 s).
+        A fit that raises leaves the previous fit as it was."""
+        with keep_previous_fit(self):
+            return self._fit(trajectories, durations)
+
+    def _fit(self, trajectories: np.ndarray, durations: np.ndarray | None) -> "LognormalTrajectoryEnsemble":
         self._check()
         X = np.asarray(trajectories, dtype=np.float64)
         if X.ndim != 3 or X.shape[2] % 2 or X.shape[2] == 0 or X.shape[1] < 3:
@@ -563,7 +580,12 @@ class LognormalHandwritingModel(ParamsMixin):
         return prepare_character(strokes, self.time_model, self.dt, self.smooth_sigma)
 
     def fit(self, data: Sequence[Character] | np.ndarray, labels: Sequence[str] | None = None) -> "LognormalHandwritingModel":
-        """Fit one ensemble per (label, stroke count); ``labels`` optionally restricts the labels."""
+        """Fit one ensemble per (label, stroke count); ``labels`` optionally restricts the labels.
+        A fit that raises leaves the previous fit as it was."""
+        with keep_previous_fit(self):
+            return self._fit(data, labels)
+
+    def _fit(self, data: Sequence[Character] | np.ndarray, labels: Sequence[str] | None) -> "LognormalHandwritingModel":
         if self.n_points < 3 or self.dt <= 0 or self.min_group_size < 1:
             raise ValueError(f"need n_points >= 3, dt > 0, min_group_size >= 1; got {self.n_points}, {self.dt}, {self.min_group_size}")
         if not callable(self.time_model) and self.time_model not in ("constant_rate", "dedup_constant_rate"):

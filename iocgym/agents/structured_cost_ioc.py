@@ -45,7 +45,7 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.agents._params import ParamsMixin, not_fitted
+from iocgym.agents._params import ParamsMixin, keep_previous_fit, not_fitted
 from iocgym.core.cem import (
     CrossEntropyMethod,
     DeterministicConditional,
@@ -53,6 +53,7 @@ from iocgym.core.cem import (
     FactorizedProposal,
     GaussianProposal,
 )
+from iocgym.core.checks import finite_float, integer
 from iocgym.core.lqr import impedance_gains as _impedance_gains
 from iocgym.core.rbf import RBFBasis, ViaPointConstraints, straight_line_coefficients
 
@@ -317,14 +318,24 @@ class StructuredCostIOC(_FittedTrajectoryModel):
                 raise ValueError(f"{name} must be a positive finite number, got {v!r}")
         if self.init_precision is not None and not (np.isfinite(self.init_precision) and self.init_precision > 0):
             raise ValueError(f"init_precision must be positive, got {self.init_precision!r}")
-        if int(self.n_trajectories) != self.n_trajectories or self.n_trajectories < 2:
-            raise ValueError(f"n_trajectories must be an integer >= 2, got {self.n_trajectories!r}")
+        integer("n_trajectories", self.n_trajectories, 2)
+        if self.covariance_type not in ("full", "diag"):
+            raise ValueError(f"unknown covariance_type {self.covariance_type!r}; allowed: ('full', 'diag')")
+        finite_float("eta", self.eta, 0.0)
+        self._cem(None)._validate()  # n_samples, n_iter, importance, cost_scaling, eig_floor(_decay)
         if self.eigen_update == "profile" and self.eigen_param != "log":
             raise ValueError("eigen_update='profile' needs eigen_param='log' (the conditional problem is convex in log lambda)")
         if not (np.isfinite(self.profile_ridge) and self.profile_ridge > 0):
             raise ValueError(f"profile_ridge must be positive, got {self.profile_ridge!r}")
         if self.dirichlet_concentration <= 0:
             raise ValueError(f"dirichlet_concentration must be positive, got {self.dirichlet_concentration!r}")
+
+    def _cem(self, rng: np.random.Generator | None) -> CrossEntropyMethod:
+        return CrossEntropyMethod(
+            n_samples=self.n_samples, n_iter=self.n_iter, eta=self.eta, importance=self.importance,
+            cost_scaling=self.cost_scaling, eig_floor=self.eig_floor, eig_floor_decay=self.eig_floor_decay,
+            random_state=rng,
+        )
 
     # ------------------------------------------------------------------ decoding theta
     def _decode(self, values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -434,7 +445,12 @@ class StructuredCostIOC(_FittedTrajectoryModel):
 
     # ------------------------------------------------------------------ fit (Alg. 1)
     def fit(self, trajectories: Any, y: Any = None) -> "StructuredCostIOC":
-        """Learn the structured cost from ``(N, T, 2)`` aligned demonstrations (or ``Trajectories``)."""
+        """Learn the structured cost from ``(N, T, 2)`` aligned demonstrations (or ``Trajectories``).
+        A fit that raises leaves the previous fit (or the unfitted estimator) as it was."""
+        with keep_previous_fit(self):
+            return self._fit(trajectories)
+
+    def _fit(self, trajectories: Any) -> "StructuredCostIOC":
         self._validate_params()
         X, phase = as_trajectories(trajectories)
         if X.shape[0] < 2:
@@ -509,12 +525,7 @@ class StructuredCostIOC(_FittedTrajectoryModel):
             self._refresh_r(proposal)
             return False
 
-        cem = CrossEntropyMethod(
-            n_samples=self.n_samples, n_iter=self.n_iter, eta=self.eta, importance=self.importance,
-            cost_scaling=self.cost_scaling, eig_floor=self.eig_floor, eig_floor_decay=self.eig_floor_decay,
-            random_state=rng,
-        )
-        result = cem.minimize(self._objective, proposal=self._proposal, callback=callback)
+        result = self._cem(rng).minimize(self._objective, proposal=self._proposal, callback=callback)
         means = result.history["mean"]  # (n_iter + 1, p)
         dec_all = self._decode(self._proposal.unpack(means))
         refs = dec_all["reference"]
@@ -584,7 +595,7 @@ class GaussianTrajectoryModel(_FittedTrajectoryModel):
         diff = X - mean
         cov = np.einsum("ntd,nte->tde", diff, diff) / X.shape[0]
         if self.smoothing_basis is not None:
-            basis = RBFBasis(int(self.smoothing_basis))
+            basis = RBFBasis(integer("smoothing_basis", self.smoothing_basis, 1))
             mean = basis.evaluate(basis.fit(mean, phase), phase)
             flat = cov.reshape(-1, 4)
             cov = basis.evaluate(basis.fit(flat, phase), phase).reshape(-1, 2, 2)

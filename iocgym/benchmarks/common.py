@@ -18,8 +18,13 @@ from iocgym.datasets._home import write_bytes_atomic
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
-    """Wilson score interval (95 % by default) of a binomial proportion ``k / n``; NaNs for ``n = 0``."""
-    if n <= 0:
+    """Wilson score interval (95 % by default) of a binomial proportion ``k / n``; NaNs for ``n = 0``.
+    ``k`` and ``n`` are counts with ``0 <= k <= n`` (anything else is a ValueError)."""
+    n = checks.integer("n (trials)", n, 0)
+    k = checks.integer("k (successes)", k, 0)
+    if k > n:
+        raise ValueError(f"k (successes) must be <= n (trials), got k = {k} and n = {n}")
+    if n == 0:
         return float("nan"), float("nan")
     p = k / n
     den = 1 + z * z / n
@@ -60,8 +65,8 @@ def group_bootstrap_interval(hits: Any, groups: Any, strata: Any = None, seed: i
     ``strata`` (e.g. the real and the generated side of a two-sample test) when given; the rate is
     the pooled hits over the pooled samples of each draw. Samples of one group move together, so
     the interval reflects their correlation, which a binomial (Wilson) interval over samples
-    ignores. With few groups the interval is itself rough; with fewer than 2 groups there is no
-    interval (``(nan, nan)``).
+    ignores. With few groups the interval is itself rough; a stratum with a single group adds no
+    spread, and when no stratum has 2 groups there is no interval (``(nan, nan)``).
     """
     hits = np.asarray(hits, dtype=float)
     groups = np.asarray(groups)
@@ -76,11 +81,11 @@ def group_bootstrap_interval(hits: Any, groups: Any, strata: Any = None, seed: i
     _, group_code = np.unique(groups, return_inverse=True)
     pairs, inverse = np.unique(np.stack([stratum_code, group_code], axis=1), axis=0, return_inverse=True)
     inverse = np.ravel(inverse)
-    if len(pairs) < 2:
+    members = [np.flatnonzero(pairs[:, 0] == s) for s in np.unique(pairs[:, 0])]
+    if max(len(m) for m in members) < 2:  # nothing to resample: no interval rather than a point
         return float("nan"), float("nan")
     total = np.bincount(inverse, weights=hits, minlength=len(pairs))
     sizes = np.bincount(inverse, minlength=len(pairs)).astype(float)
-    members = [np.flatnonzero(pairs[:, 0] == s) for s in np.unique(pairs[:, 0])]
     rng = np.random.default_rng([seed, 8])
     rates = np.empty(int(n_boot))
     for b in range(int(n_boot)):
@@ -220,10 +225,9 @@ def _as_bool(benchmark: str, key: str, value: Any) -> bool:
 def _as_number(benchmark: str, key: str, value: Any, integer: bool) -> int | float:
     if integer:
         return checks.integer(f"{benchmark} option {key}", value)
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)) \
-            or not np.isfinite(value):
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
         raise ValueError(f"{benchmark} option {key} must be a finite number, got {value!r}")
-    return float(value)
+    return checks.finite_float(f"{benchmark} option {key}", value)  # a huge int is a float, or an error
 
 
 @dataclass

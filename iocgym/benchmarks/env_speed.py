@@ -86,6 +86,8 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
     ids = [s.id for s in ENV_SPECS]
     if "envs" in options:
         wanted = [e for e in options["envs"].split(",") if e]
+        if not wanted:
+            raise ValueError(f"env-speed option envs needs at least one env id (a comma list); registered: {ids}")
         bad = [e for e in wanted if e not in ids]
         if bad:
             raise ValueError(f"env-speed option envs names unknown env id(s) {bad}; registered: {ids}")

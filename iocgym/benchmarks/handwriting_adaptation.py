@@ -125,6 +125,8 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     bad = sorted(set(o["policies"]) - set(TRANSITIONS))
     if bad or not o["policies"]:
         raise ValueError(f"{opt} policies: unknown polic(ies) {bad}; allowed: {', '.join(TRANSITIONS)}")
+    if o["evidence"] not in ("density", "quadratic"):
+        raise ValueError(f"{opt} evidence must be 'density' or 'quadratic', got {o['evidence']!r}")
     return o
 
 

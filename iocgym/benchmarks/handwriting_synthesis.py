@@ -344,6 +344,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     test_writers = set(writers[-n_test:])
     if labels_opt is not None:
         labels = [l for l in str(labels_opt).split(",") if l]
+        if not labels:
+            raise ValueError("handwriting-synthesis option labels needs at least one label (a comma list, e.g. a,b,c)")
     elif quick:
         labels = list(QUICK_LABELS)
     else:
@@ -501,7 +503,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         f"indistinguishable. {min(5, len(test_writers))} folds, each testing on whole held-out writers (their other characters never "
         f"train the classifier), the generated side of every row split at random; 95% interval: bootstrap over the "
         f"{len(test_writers)} held-out writers and the generated characters, so the real side counts writers, not characters, "
-        f"as independent; 'labels with CI above 0.5' counts labels whose own interval excludes chance (per_character.csv)"
+        f"as independent; 'labels with CI above 0.5' counts labels whose own interval excludes chance (per_character.csv; "
+        f"not corrected for the many labels: each is tested at 2.5% one-sided, so about 1 in 40 is counted by chance alone)"
     )
     notes.append("binomial (Wilson) 95% intervals of the two-sample accuracy, treating the characters as independent "
                  "(too narrow: they come from a few writers): " + "; ".join(binomial))

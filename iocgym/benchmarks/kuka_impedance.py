@@ -216,6 +216,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if robot not in ROBOTS:  # else refused by the environment
         raise ValueError(f"{opt} robot must be one of {', '.join(sorted(ROBOTS))}, got {robot!r}")
     letters = [_letter_name(s) for s in str(o.get("letters", "G" if quick else "G,N,W")).split(",") if s]
+    if not letters:
+        raise ValueError(f"{opt} letters needs at least one LASA letter (a comma list, e.g. G,N,W)")
     learner = str(o.get("learner", "structured"))
     if learner not in LEARNERS:  # else refused by fit_cost
         raise ValueError(f"{opt} learner must be one of {', '.join(LEARNERS)}, got {learner!r}")

@@ -151,7 +151,7 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     if unknown:
         raise ValueError(f"unknown mail-delivery-tables option(s) {sorted(unknown)}; allowed: {sorted(opts)}")
     person = config.options.get("person", opts["person"])
-    if person not in PERSONS:
+    if not isinstance(person, str) or person not in PERSONS:
         raise ValueError(f"{_OPTION} person must be one of {sorted(PERSONS)}, got {person!r}")
     opts.update(PERSONS[person])  # the preset first: explicit human_* options override it
     opts.update(typed_options("mail-delivery-tables", config.options, _FULL, nullable=_NULLABLE))

@@ -59,12 +59,29 @@ from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, _
 BACKENDS = ("serial", "loky", "ray")
 # durations and rates by name: "train time (s)", "wall", "train_s", "vi_s", "steps/s", and the
 # time ratios of the thesis's training-time plots ("train_ratio")
-_TIMING = re.compile(r"\btime\b|wall|seconds|\(s\)|speed|per second|/s\b|_s$|_ratio$", re.IGNORECASE)
+# also "s / rollout" (seconds per unit), latencies, "ms_per_iter", and env-speed's speed "ratio"
+_TIMING = re.compile(r"\btime\b|wall|seconds|\(s\)|speed|per second|/s\b|_s$|_ratio$|^s / |latency|ms_per|\(ms\)|^ratio\b",
+                     re.IGNORECASE)
+# ... but durations in simulated time (a settling time, when the robot switched or the person let
+# go, the control period) and the contact ratio are results of the run, compared like any other
+_SIMULATED = re.compile(r"settle|switch|let_go|^dt\b|contact", re.IGNORECASE)
+# tables with one metric per row (image-to-motion): the metric's name says what its cells hold
+_METRIC_COLUMN, _METRIC_CELLS = "metric", ("value", "sd")
 
 
 def is_timing_column(name: str) -> bool:
-    """Whether a table column holds a measured duration or rate (excluded from equality checks)."""
-    return bool(_TIMING.search(name))
+    """Whether a table column holds a measured wall-clock duration or rate (excluded from equality
+    checks and summarized by its median)."""
+    return bool(_TIMING.search(name)) and not _SIMULATED.search(name)
+
+
+def is_timing_cell(row: dict[str, Any], column: str) -> bool:
+    """:func:`is_timing_column`, or a ``value`` / ``sd`` cell of a row whose ``metric`` is a timing
+    (``"fit time (s)"``, ``"latency (ms/sample)"``)."""
+    if is_timing_column(column):
+        return True
+    metric = row.get(_METRIC_COLUMN)
+    return column in _METRIC_CELLS and isinstance(metric, str) and is_timing_column(metric)
 
 
 def _check_address(backend: str | None, address: str | None) -> None:
@@ -281,7 +298,13 @@ def benchmark_module(name: str):
 
     if name in BENCHMARKS or "." not in name:
         return get_benchmark(name)
-    module = import_module(name)
+    try:
+        module = import_module(name)
+    except ModuleNotFoundError as exc:
+        if exc.name is None or not name.startswith(exc.name):
+            raise  # the module exists but one of its own imports is missing: keep the traceback
+        raise ValueError(f"no benchmark {name!r}: neither a name in {sorted(BENCHMARKS)} nor an importable "
+                         f"module ({exc})") from None
     if not callable(getattr(module, "run", None)):
         raise ValueError(f"module {name!r} defines no run(config): not a benchmark module")
     return module
@@ -578,7 +601,7 @@ def run_sweep(
         for row in res["rows"]:
             if per_agent and row.get("agent", task["agent"]) != task["agent"]:
                 key = (task["seed"], repr(task["setting"]),
-                       repr(sorted((k, v) for k, v in row.items() if not is_timing_column(k))))
+                       repr(sorted((k, v) for k, v in row.items() if not is_timing_cell(row, k))))
                 if key in shared:
                     continue
                 shared.add(key)
@@ -633,8 +656,8 @@ def summarize_seeds(rows: Sequence[dict[str, Any]], columns: Sequence[str], sett
     M = 50, are its first and second). Where the seeds give an agent and setting different
     numbers of rows, they are not matched (a note says so). A numeric column becomes its mean
     over the seeds (``col``), sample standard deviation (``col sd``) and the two-sided 95%
-    Student-t interval of the mean (``col ci95 low`` / ``high``); a timing column
-    (:func:`is_timing_column`) its median, and a column with a single value that value; NaN,
+    Student-t interval of the mean (``col ci95 low`` / ``high``); a timing column or cell
+    (:func:`is_timing_cell`) its median, and a column with a single value that value; NaN,
     blank and ``n/a`` cells are left out. A value equal in every seed is kept as it is, so
     identifiers such as ``M`` stay whole; text that differs between seeds (a selected ``K=...``,
     an interval written into a ``case``) is shown as its distinct values joined by `` / ``. The
@@ -682,7 +705,7 @@ def _summary_row(group: list[dict[str, Any]], id_columns: list[str], data_column
             continue
         x = np.array([float(v) for v in values if _numeric(v)], dtype=float)
         x = x[np.isfinite(x)]
-        if x.size < 2 or is_timing_column(c):  # one value has no interval
+        if x.size < 2 or is_timing_cell(group[0], c):  # one value has no interval
             summary[c] = float(np.median(x)) if x.size else float("nan")
             continue
         mean, sd = float(x.mean()), float(x.std(ddof=1))
@@ -717,7 +740,7 @@ def same_numbers(a: BenchmarkResult, b: BenchmarkResult) -> bool:
         return False
     for ra, rb in zip(a.rows, b.rows):
         for c in a.columns:
-            if is_timing_column(c):
+            if is_timing_cell(ra, c):
                 continue
             va, vb = ra.get(c), rb.get(c)
             if isinstance(va, float) and isinstance(vb, float) and va != va and vb != vb:

@@ -34,6 +34,7 @@ weights); ``kuka-impedance`` and ``mail-delivery`` use it when ``--agents`` name
 
 from __future__ import annotations
 
+import math
 import os
 import warnings
 from pathlib import Path
@@ -159,8 +160,9 @@ def _read_cell(path: Path, task: dict[str, Any]) -> dict[str, Any] | None:
         stored = json.loads(path.read_text())
     except (OSError, ValueError):
         return None
-    if stored.get("task") != json.loads(json.dumps(_cell_key(task))):
-        return None
+    if not isinstance(stored, dict) or stored.get("task") != json.loads(json.dumps(_cell_key(task))) \
+            or not isinstance(stored.get("cell"), dict):
+        return None  # not a cell file of these settings: the cell is run again
     return stored["cell"]
 
 
@@ -263,6 +265,16 @@ def _plot_curves(env_id: str, cells: list[dict[str, Any]], reference: tuple[str,
     return path
 
 
+def _positive_factor(f: Any) -> bool:
+    """A positive finite number (not a bool; an int beyond the float range is not finite)."""
+    if isinstance(f, bool) or not isinstance(f, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(f)) and f > 0
+    except OverflowError:
+        return False
+
+
 def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     """Train every agent on every environment, evaluate over fixed seeds, tabulate and plot.
 
@@ -296,8 +308,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         raise ValueError(f"sb3 option scale_envs must be a JSON object {{env_id: factor}}, got {scale_envs!r}")
     if scale_envs:
         _env_ids(",".join(scale_envs))  # a ValueError names unknown ids
-        bad = {e: f for e, f in scale_envs.items()
-               if isinstance(f, bool) or not isinstance(f, (int, float)) or not np.isfinite(f) or f <= 0}
+        bad = {e: f for e, f in scale_envs.items() if not _positive_factor(f)}
         if bad:
             raise ValueError(f"sb3 option scale_envs needs a positive number per env, got {bad}")
     if config.dry_run:

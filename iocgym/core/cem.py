@@ -30,7 +30,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from scipy.special import gammaln, logsumexp
 
-from iocgym.core.checks import integer
+from iocgym.core.checks import finite_float, integer
 
 __all__ = [
     "CEMResult",
@@ -97,8 +97,7 @@ def importance_weights(
         w = np.zeros_like(costs)
         w[order[:n_elite]] = 1.0 / n_elite
         return w
-    if not np.isfinite(eta) or eta < 0:
-        raise ValueError(f"eta must be a non-negative finite number, got {eta!r}")
+    finite_float("eta", eta, 0.0)
     c = np.where(finite, costs, 0.0)
     lo = c[finite].min()
     if cost_scaling == "range":
@@ -477,6 +476,7 @@ class CrossEntropyMethod:
         self.random_state = random_state
 
     def _validate(self) -> None:
+        finite_float("eta", self.eta, 0.0)
         integer("n_samples", self.n_samples, 2)
         integer("n_iter", self.n_iter, 1)
         integer("patience", self.patience, 1)

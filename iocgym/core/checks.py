@@ -17,7 +17,7 @@ def finite_float(name: str, value: Any, minimum: float | None = None, strict: bo
     bound = "" if minimum is None else f" {'>' if strict else '>='} {minimum:g}"
     try:
         x = math.nan if isinstance(value, bool) else float(value)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):  # OverflowError: an int beyond the float range
         x = math.nan
     if not math.isfinite(x) or (minimum is not None and (x <= minimum if strict else x < minimum)):
         raise ValueError(f"{name} must be a finite number{bound}, got {value!r}")

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from iocgym.core.checks import integer
+
 __all__ = ["RBFBasis", "ViaPointConstraints", "as_phase", "straight_line_coefficients"]
 
 
@@ -67,9 +69,7 @@ class RBFBasis:
         centers: np.ndarray | None = None,
         linear: bool = True,
     ) -> None:
-        if int(n_basis) != n_basis or n_basis < 1:
-            raise ValueError(f"n_basis must be a positive integer, got {n_basis!r}")
-        n_basis = int(n_basis)
+        n_basis = integer("n_basis", n_basis, 1)
         if centers is None:
             centers = np.linspace(0.0, 1.0, n_basis) if n_basis > 1 else np.array([0.5])
         centers = np.asarray(centers, dtype=np.float64)

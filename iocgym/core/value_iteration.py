@@ -168,6 +168,10 @@ class GridMDP:
         action_cost = np.asarray(action_cost, dtype=np.float64).ravel()
         if action_cost.shape != (len(actions),):
             raise ValueError(f"action_cost must have shape ({len(actions)},), got {action_cost.shape}")
+        if not np.all(np.isfinite(action_cost)):
+            raise ValueError(f"action_cost must be finite, got {action_cost!r}")
+        if not np.all(np.isfinite(actions)):
+            raise ValueError("actions must be finite")
         if not (0.0 < discount <= 1.0):
             raise ValueError(f"discount must lie in (0, 1], got {discount}")
         if not (np.isfinite(dt) and dt > 0):

@@ -6,6 +6,7 @@ import os
 import stat
 import secrets
 import zipfile
+import zlib
 from pathlib import Path
 from typing import Sequence
 
@@ -64,15 +65,22 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> Path:
 
 def save_npz_atomic(path: str | os.PathLike, **arrays) -> Path:
     """Write ``arrays`` to a compressed ``.npz`` at ``path`` atomically (temporary file, then rename),
-    so a reader never sees a half-written file; the temporary file is removed on failure."""
+    so a reader never sees a half-written file; the temporary file is removed on failure. As for
+    :func:`write_bytes_atomic`, the temporary name is unique per call (concurrent writers of one
+    path each replace it with a whole file) and the data are flushed to disk before the rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.npz")
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
-        np.savez_compressed(tmp, **arrays)
+        with os.fdopen(fd, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
         os.replace(tmp, path)
-    finally:
+    except BaseException:
         tmp.unlink(missing_ok=True)
+        raise
     return path
 
 
@@ -88,9 +96,9 @@ def write_cache_npz(path: str | os.PathLike, **arrays) -> bool:
 
 def read_cache_npz(path: str | os.PathLike, keys: Sequence[str]) -> tuple[np.ndarray, ...] | None:
     """The arrays ``keys`` of a cached ``.npz``, or None when it is missing, truncated or lacks a key
-    (the caller then rebuilds it)."""
+    (the caller then rebuilds it); a damaged member (bad deflate data or CRC) counts as missing too."""
     try:
-        with np.load(path) as f:
+        with np.load(path, allow_pickle=False) as f:
             return tuple(f[k] for k in keys)
-    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile, zlib.error):
         return None

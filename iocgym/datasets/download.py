@@ -18,6 +18,7 @@ import tempfile
 import urllib.error
 import urllib.request
 import zipfile
+import zlib
 from pathlib import Path
 
 from tqdm.auto import tqdm
@@ -103,10 +104,16 @@ def _extract(archive: bytes, wanted: set[str], url: str) -> dict[str, bytes]:
     found: dict[str, bytes] = {}
     for info in zf.infolist():
         base = Path(info.filename).name
+        if base not in wanted and not base.lower().endswith(".zip"):
+            continue
+        try:
+            data = zf.read(info)
+        except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
+            raise ValueError(f"{url}: the archive member {info.filename!r} is damaged ({exc}); nothing was installed") from exc
         if base in wanted:
-            found[base] = zf.read(info)
-        elif base.lower().endswith(".zip"):  # UCI wraps some archives in another zip
-            found.update(_extract(zf.read(info), wanted - set(found), url))
+            found[base] = data
+        else:  # UCI wraps some archives in another zip
+            found.update(_extract(data, wanted - set(found), url))
     return found
 
 

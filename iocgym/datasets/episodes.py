@@ -96,6 +96,7 @@ def to_episodes(
         meta: dict[str, Any] = {
             "phase": trajectories.phase.copy(),
             "labels": {k: v[i] for k, v in trajectories.labels.items()},
+            "label_dtypes": {k: v.dtype.str for k, v in trajectories.labels.items()},  # a scalar forgets its width
             "extras": {k: v[i].copy() for k, v in trajectories.extras.items()},
             "dt": trajectories.dt,
         }
@@ -137,6 +138,10 @@ def detect_layout(episode: dict[str, Any]) -> str:
 
 
 def _episode_arrays(ep: dict[str, Any], layout: str, obs_key: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, bool]:
+    key = "observations" if layout == "minari" else "obs"
+    if not isinstance(ep, dict) or key not in ep:
+        keys = sorted(ep) if isinstance(ep, dict) else type(ep).__name__
+        raise ValueError(f"a {layout!r} episode needs {key!r}, got {keys}: is it the other layout?")
     if layout == "minari":
         obs, acts, rews = ep["observations"], ep.get("actions"), ep.get("rewards")
         term = ep.get("terminations")
@@ -171,6 +176,8 @@ def _resample_time(values: np.ndarray, horizon: int) -> np.ndarray:
     """Linear interpolation of ``(T, ...)`` over normalized time onto ``horizon`` points."""
     t_old = np.linspace(0.0, 1.0, len(values))
     t_new = np.linspace(0.0, 1.0, horizon)
+    if len(values) == 1:  # one value (the single action of a 2-state episode): held over the horizon
+        return np.repeat(values, horizon, axis=0)
     flat = values.reshape(len(values), -1)
     # searchsorted once, then one vectorized lerp over all columns
     idx = np.clip(np.searchsorted(t_old, t_new, side="right") - 1, 0, len(values) - 2)
@@ -193,7 +200,9 @@ def from_episodes(
             ``EpisodeData``) or ``imitation`` (``dataclasses.asdict(traj)``).
         layout: ``"minari"`` / ``"imitation"``; detected from the first episode when None.
         horizon: resample every episode to this many states (needed when lengths differ).
-            Resampling is linear in normalized time and drops rewards and per-step infos.
+            Resampling is linear in normalized time and drops rewards, per-step infos, per-step
+            extras and the recorded ``dt`` (the step changes); per-demonstration labels, images,
+            frames and extras are kept, as :meth:`Trajectories.resample` keeps them.
         obs_key: for Dict observations (goal envs), which entry to use as the state
             (e.g. ``"observation"`` or ``"achieved_goal"``).
         dt: the time step to record, unless the episodes carry one under ``"iocgym"``.
@@ -232,24 +241,31 @@ def from_episodes(
 
     metas = [ep.get("iocgym") for ep in episodes]
     phase, labels, extras, images, frames = None, {}, {}, None, None
-    if not resample and all(isinstance(m, dict) for m in metas):
+    if all(isinstance(m, dict) for m in metas):
         label_keys = set(metas[0].get("labels", {}))
         extra_keys = set(metas[0].get("extras", {}))
         for i, m in enumerate(metas):
             if "phase" not in m or set(m.get("labels", {})) != label_keys or set(m.get("extras", {})) != extra_keys:
                 raise ValueError(f"episode {i}'s 'iocgym' entry disagrees with episode 0's: every episode needs "
                                  f"a phase and the labels {sorted(label_keys)} and extras {sorted(extra_keys)}")
-        phase = np.asarray(metas[0]["phase"])
-        labels = {k: np.array([m["labels"][k] for m in metas]) for k in label_keys}
+        dtypes = metas[0].get("label_dtypes", {})
+        labels = {k: np.array([m["labels"][k] for m in metas], dtype=dtypes.get(k)) for k in label_keys}
+        if resample:  # the per-step extras (leading dimension the episode's length) do not fit the new grid
+            lengths_i = [len(p[0]) for p in parsed]
+            extra_keys = {k for k in extra_keys
+                          if all(np.ndim(m["extras"][k]) == 0 or np.shape(m["extras"][k])[0] != t
+                                 for m, t in zip(metas, lengths_i))}
         extras = {k: np.stack([np.asarray(m["extras"][k]) for m in metas]) for k in extra_keys}
-        if actions is not None and all("final_action" in m for m in metas):
-            actions = np.concatenate([actions, np.stack([m["final_action"] for m in metas])[:, None]], axis=1)
         if all("image" in m for m in metas):
             images = np.stack([m["image"] for m in metas])
         if all("frames" in m for m in metas):
             frames = np.stack([m["frames"] for m in metas])
-        if dt is None and metas[0].get("dt") is not None:
-            dt = float(metas[0]["dt"])
+        if not resample:
+            phase = np.asarray(metas[0]["phase"])
+            if actions is not None and all("final_action" in m for m in metas):
+                actions = np.concatenate([actions, np.stack([m["final_action"] for m in metas])[:, None]], axis=1)
+            if dt is None and metas[0].get("dt") is not None:
+                dt = float(metas[0]["dt"])
     traj = Trajectories(states=states, phase=phase, actions=actions, images=images, frames=frames,
                         labels=labels, extras=extras, dt=dt)
     return traj, extra

@@ -91,6 +91,7 @@ import numpy as np
 
 from iocgym.core import lognormal as ln
 from iocgym.core.baxter_kinematics import JOINT_RANGE, dh_forward_kinematics, dls_ik, tool_pose_jacobian
+from iocgym.core.checks import integer
 from iocgym.core.rbf import RBFBasis
 from iocgym.datasets._home import cache_home, save_npz_atomic
 from iocgym.datasets.letters import normalize_character, render_image, smooth_strokes
@@ -659,6 +660,13 @@ SPLITS = ("origin", "writer")
 """What :meth:`ImageMotionPairs.split` can keep apart: human originals, or writers."""
 
 
+def _json_value(value: Any) -> Any:
+    """numpy scalars and arrays in ``meta`` as plain JSON values (``json.dumps`` refuses them)."""
+    if isinstance(value, (np.generic, np.ndarray)):
+        return value.tolist()
+    raise TypeError(f"meta values must be JSON data, got {type(value).__name__} {value!r}")
+
+
 @dataclass
 class ImageMotionPairs:
     """Image / joint-motion pairs (5.6.1).
@@ -728,6 +736,12 @@ class ImageMotionPairs:
             if idx.shape != (len(self),):
                 raise ValueError(f"a boolean mask needs {len(self)} entries, got {idx.shape}")
             idx = np.flatnonzero(idx)
+        if idx.size == 0:
+            idx = idx.astype(int).reshape(0)  # [] is a float array to numpy
+        if idx.ndim != 1 or not np.issubdtype(idx.dtype, np.integer):
+            raise ValueError(f"subset needs 1-D integer indices, a boolean mask or a slice, got {idx!r}")
+        if idx.size and (idx.min() < -len(self) or idx.max() >= len(self)):
+            raise ValueError(f"subset indices must lie in [{-len(self)}, {len(self)}), got {idx.min()}..{idx.max()}")
         return ImageMotionPairs(self.images[idx], self.motions[idx], self.labels[idx], self.writers[idx],
                                 self.groups[idx], self.paths[idx], self.references[idx], self.augmented[idx],
                                 dict(self.meta))
@@ -737,8 +751,9 @@ class ImageMotionPairs:
         """Train / test split by whole groups: an original and all its augmented copies on one side.
 
         ``by="origin"`` (default): about ``test_fraction`` of the groups of every label go to the
-        test side (at least one where a label has two or more groups), so the test letters are new
-        samples of the writers seen in training. ``by="writer"``: about ``test_fraction`` of the
+        test side (at least one where a label has two or more groups; a label with a single group
+        goes whole to one side, to training for ``test_fraction < 0.5``), so the test letters are new
+        samples of the writers seen in training. A split that leaves a side empty is a ValueError. ``by="writer"``: about ``test_fraction`` of the
         writers (at least one, at most all but one) go to the test side with everything they
         wrote, so the test letters are of unseen writers; the copies of an original share its
         writer, so this split keeps groups whole too.
@@ -765,6 +780,10 @@ class ImageMotionPairs:
                 k = min(max(k, 1), len(g) - 1)
             test_groups.extend(rng.permutation(g)[:k].tolist())
         mask = np.isin(self.groups, test_groups)
+        if mask.all() or not mask.any():
+            raise ValueError(f"a split by origin with test_fraction={test_fraction} leaves the "
+                             f"{'training' if mask.all() else 'test'} side empty: every label has a single "
+                             "origin group here; use more originals per label or by='writer'")
         return self.subset(~mask), self.subset(mask)
 
     def save(self, path: str | Path) -> Path:
@@ -776,7 +795,7 @@ class ImageMotionPairs:
         return save_npz_atomic(path, images=self.images, motions=self.motions, labels=self.labels,
                                writers=self.writers, groups=self.groups, paths=self.paths,
                                references=self.references, augmented=self.augmented,
-                               meta=np.array(json.dumps(self.meta)))
+                               meta=np.array(json.dumps(self.meta, default=_json_value)))
 
     @classmethod
     def load(cls, path: str | Path) -> "ImageMotionPairs":
@@ -1016,8 +1035,14 @@ def cache_path(n_per_char: int, chars: str | None, seed: int, data_home: str | P
     """
     from iocgym.datasets.uji import v1_digest
 
-    key = json.dumps({"n": int(n_per_char), "chars": "*" if chars is None else "".join(sorted(set(chars))),
-                      "seed": int(seed), "source": source, "augmenter": augmenter,
+    # checked before the key is made: 3.7 pairs or seed True must not find the set of 3 or of seed 1
+    n_per_char = integer("n_per_char", n_per_char, 1)
+    seed = integer("seed", seed, 0)
+    if chars is not None and (not isinstance(chars, str) or not chars.isalnum()):
+        raise ValueError(f"chars must be a non-empty string of UJI v1 labels (letters and digits) or None "
+                         f"(all of them), got {chars!r}")
+    key = json.dumps({"n": n_per_char, "chars": "*" if chars is None else "".join(sorted(set(chars))),
+                      "seed": seed, "source": source, "augmenter": augmenter,
                       "uji_sha256": v1_digest(uji_root)}, sort_keys=True)
     h = hashlib.sha1(key.encode()).hexdigest()[:12]
     home = Path(data_home) if data_home is not None else cache_home()
@@ -1053,8 +1078,6 @@ def load_image_motion(
     """
     from iocgym.datasets.uji import load_uji, uji_dir, v1_digest
 
-    if chars is not None and (not isinstance(chars, str) or not chars):
-        raise ValueError(f"chars must be a non-empty string of characters or None (all of them), got {chars!r}")
     aug_name = "LognormalPerturbation" if augmenter is None else type(augmenter).__name__
     path = cache_path(n_per_char, chars, seed, data_home, augmenter=aug_name, uji_root=uji_root)
     manifest_path = path.with_suffix(".json")

@@ -44,6 +44,7 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.interpolate import CubicSpline
 
+from iocgym.core.checks import integer
 from iocgym.core.frames import yaw_frames
 from iocgym.datasets.trajectories import Trajectories
 
@@ -331,12 +332,11 @@ def mail_delivery_demonstrations(
     ``(N, 6, 3)`` (x, y, yaw) and ``extras["events"]`` ``(N, 3)`` the grasp / lift / release
     phases. ``demo_kwargs`` go to :func:`demonstrate`.
     """
-    if int(n_per_mode) != n_per_mode or n_per_mode < 1:
-        raise ValueError(f"n_per_mode must be a positive integer, got {n_per_mode!r}")
-    if int(horizon) != horizon or horizon < 2:
-        raise ValueError(f"horizon must be an integer >= 2, got {horizon!r}")
-    if not modes or any(m not in (0, 1, 2) for m in modes):
+    n_per_mode = integer("n_per_mode", n_per_mode, 1)
+    horizon = integer("horizon", horizon, 2)
+    if not modes or any(isinstance(m, (bool, np.bool_)) or m not in (0, 1, 2) for m in modes):
         raise ValueError(f"modes must be a non-empty subset of (0, 1, 2), got {modes!r}")
+    modes = [int(m) for m in modes]
     rng = np.random.default_rng(seed)
     phase = np.linspace(0.0, 1.0, horizon)
     states, frames, grasp, dur, lay, events, labels = [], [], [], [], [], [], []

@@ -153,6 +153,8 @@ def parse_v2(path: str | Path) -> list[Character]:
             n_strokes = int(lines[i].split()[1])
         except (IndexError, ValueError) as exc:
             raise ValueError(f"{path}, line {i + 1}: malformed NUMSTROKES line {lines[i]!r}") from exc
+        if n_strokes < 1:
+            raise ValueError(f"{path}, line {i + 1}: NUMSTROKES must be >= 1, got {lines[i].strip()!r}")
         i += 1
         strokes = []
         for _ in range(n_strokes):

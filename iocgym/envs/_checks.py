@@ -11,7 +11,7 @@ from typing import Any
 
 from iocgym.core.checks import finite_float, integer
 
-__all__ = ["check_render_args", "finite_float", "has_display", "reset_options", "whole_number"]
+__all__ = ["check_camera", "check_render_args", "finite_float", "has_display", "reset_options", "whole_number"]
 
 
 def whole_number(name: str, value: Any, minimum: int | None = None, unit: str = "") -> int:
@@ -48,3 +48,15 @@ def check_render_args(render_mode: str | None, render_modes: Sequence[str], widt
     for name, v in (("width", width), (height_name, height)):
         if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
             raise ValueError(f"{name} must be a whole number of pixels >= 1, got {v!r}")
+
+
+def check_camera(model: Any, camera_name: str | None) -> None:
+    """``camera_name`` is None (the free camera) or a camera of the MuJoCo ``model``. MuJoCo's
+    renderers read an unknown name as the free camera without a word; this raises instead."""
+    if camera_name is None:
+        return
+    import mujoco
+
+    if not isinstance(camera_name, str) or mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, camera_name) < 0:
+        names = [model.camera(i).name for i in range(model.ncam)]
+        raise ValueError(f"camera_name must be None (the free camera) or one of {names}, got {camera_name!r}")

@@ -271,7 +271,8 @@ class AllegroPenWritingEnv(MujocoEnv):
     ## Reset options
     ``reset(options={"letter": "e", "source": "uji"|"lasa", "scale": 0.025, "qpos": ...})``:
     the letter to write (:func:`iocgym.envs.letters.letter_path`; unknown letters list the
-    available ones), its size in metres, and optionally an initial hand pose (16 joint angles).
+    available ones), its size in metres, and optionally an initial hand pose (16 joint angles,
+    clipped to the joint ranges).
     Options apply to that episode only: a reset without them writes the constructor's letter.
     The default letter is LASA's ``GShape`` (always installed); the thesis's "e" is
     ``letter="e", source="uji"`` (needs UJI v1 in the data home).

@@ -37,9 +37,9 @@ from iocgym.datasets.mail_delivery import (
     layout_from_options,
     sample_layout,
 )
-from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
+from iocgym.envs._checks import check_camera, check_render_args, finite_float, reset_options, whole_number
 from iocgym.envs._rendering import render_frame, state_without_renderer
-from iocgym.envs.baxter_model import ARM_JOINTS, TORQUE_LIMIT, baxter_xml, solve_ik
+from iocgym.envs.baxter_model import ARM_JOINTS, JOINT_RANGE, TORQUE_LIMIT, baxter_xml, solve_ik
 from iocgym.envs.controllers import OperationalSpaceImpedance
 
 __all__ = ["BaxterMailDeliveryEnv", "MailDeliveryDemonstrator", "OBS_INDEX", "frames_from_observation",
@@ -258,6 +258,9 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
       (valid input behaves as before): integer modes only, all reset options checked before any is set;
       ``step`` after termination raises (it had paid the delivery bonus again on every step);
       ``render_fps`` follows ``frame_skip`` and ``timestep`` (it was 50 for every ``dt``).
+      2026-12-25: frames larger than 640 x 480 are drawn whole (the offscreen buffer was fixed at
+      that size, the rest came back black); ``qpos`` outside the joint ranges, unknown ``move_box``
+      keys, fractional steps and an unknown ``camera_name`` are refused.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"], "render_fps": 50}  # per instance: 1 / dt
@@ -314,6 +317,9 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         assets, world = _scene_xml()
         self.xml = baxter_xml(timestep=timestep, assets=assets, worldbody=world, model_name="baxter_mail_delivery")
         self.model = mujoco.MjModel.from_xml_string(self.xml)
+        check_camera(self.model, camera_name)
+        vis = self.model.vis.global_  # the offscreen framebuffer must hold the whole frame
+        vis.offwidth, vis.offheight = max(vis.offwidth, int(width)), max(vis.offheight, int(height))
         self.metadata = {**self.metadata, "render_fps": max(1, int(round(1.0 / self.dt)))}
         self.data = mujoco.MjData(self.model)
         self._jnt = np.array([self.model.joint(f"left_{j}").id for j in ARM_JOINTS])
@@ -397,6 +403,12 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
             q = np.asarray(options["qpos"], dtype=float)
             if q.shape != (7,) or not np.all(np.isfinite(q)):
                 raise ValueError(f"qpos must be 7 finite joint angles, got {options['qpos']!r}")
+            lo, hi = np.asarray(JOINT_RANGE, dtype=float).T
+            outside = np.flatnonzero((q < lo) | (q > hi))
+            if outside.size:
+                j = int(outside[0])
+                raise ValueError(f"qpos[{j}] = {q[j]:g} rad is outside the {ARM_JOINTS[j]} joint range "
+                                 f"[{lo[j]:g}, {hi[j]:g}]")
         super().reset(seed=seed)
         self._reset_state()
         rng = self.np_random
@@ -429,13 +441,19 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         for it in items:
             if not isinstance(it, dict) or "box" not in it or "step" not in it or ("to" in it) == ("delta" in it):
                 raise ValueError("move_box entries must be dicts {'box': b, 'step': k, 'to': [x, y]} or with 'delta'")
-            b = int(it["box"])
-            if b not in (0, 1, 2):
+            unknown = set(it) - {"box", "step", "to", "delta"}
+            if unknown:
+                raise ValueError(f"unknown move_box keys {sorted(unknown)}; allowed: box, step, to, delta")
+            if isinstance(it["box"], bool) or it["box"] not in (0, 1, 2):
                 raise ValueError(f"move_box box must be 0, 1 or 2, got {it['box']!r}")
-            v = np.asarray(it.get("to", it.get("delta")), dtype=float)
+            try:
+                v = np.asarray(it.get("to", it.get("delta")), dtype=float)
+            except (TypeError, ValueError):
+                v = np.full(0, np.nan)
             if v.shape != (2,) or not np.all(np.isfinite(v)):
-                raise ValueError(f"move_box 'to'/'delta' must be [x, y], got {v!r}")
-            out.append({"box": b, "step": int(it["step"]), "xy": v, "relative": "delta" in it})
+                raise ValueError(f"move_box 'to'/'delta' must be [x, y], got {it.get('to', it.get('delta'))!r}")
+            step = whole_number("move_box step", it["step"], 0)
+            out.append({"box": int(it["box"]), "step": step, "xy": v, "relative": "delta" in it})
         return out
 
     def _parse_human(self, spec: Any) -> dict[str, Any] | None:

@@ -20,6 +20,12 @@ All numbers come from ``shared/robots.md`` section 3 (baxter_description URDF, "
 Tools (``tool=``): ``"suction"`` - a 0.025 m gripper base plus a 0.075 m suction cup along the
 ``hand`` z axis (end-effector site ``{side}_ee`` at 0.10 m beyond ``hand``); ``"pen"`` - the
 0.12 m pen of robots.md 5.1 (site at ``hand`` + 0.12 z); ``"none"`` - site at ``hand``.
+The tools are geometry only: the ``hand`` body carries the URDF hand's inertial (0.19 kg), and the
+gripper base's 0.3 kg (robots.md 3), the cup and the pen are not added to it. Gravity is compensated
+either way (``gravcomp``); what is missing is their inertia at the wrist. (Until 2026-12-25 the tool
+geoms carried ``mass=`` attributes, which MuJoCo ignores on a body with an explicit ``<inertial>``;
+adding the masses would change every Baxter rollout behind the committed mail-delivery and
+image-to-motion numbers, so it waits for a model version bump.)
 An arm may be ``"active"`` (7 hinge joints with motors) or ``"fixed"`` (the same bodies without
 joints, frozen at a given posture, e.g. the right arm carrying the wrist camera of Fig. 4.20).
 
@@ -160,12 +166,12 @@ def arm_xml(side: str = "left", mode: str = "active", tool: str = "suction",
     length = TOOL_LENGTH[tool]
     if tool == "suction":
         lines.append(f'{ind2}<geom name="{side}_gripper_base" type="cylinder" fromto="0 0 0 0 0 0.025" size="0.03" '
-                     f'mass="0.3" rgba="0.3 0.3 0.3 1" class="arm"/>')
+                     f'rgba="0.3 0.3 0.3 1" class="arm"/>')
         lines.append(f'{ind2}<geom name="{side}_suction_cup" type="capsule" fromto="0 0 0.025 0 0 {length - 0.012}" '
-                     f'size="0.012" mass="0.05" rgba="0.1 0.1 0.1 1" class="tool"/>')
+                     f'size="0.012" rgba="0.1 0.1 0.1 1" class="tool"/>')
     elif tool == "pen":
         lines.append(f'{ind2}<geom name="{side}_pen" type="capsule" fromto="0 0 0 0 0 {length - 0.006}" size="0.006" '
-                     f'mass="0.02" rgba="0.1 0.1 0.6 1" class="tool"/>')
+                     f'rgba="0.1 0.1 0.6 1" class="tool"/>')
     lines.append(f'{ind2}<site name="{side}_ee" pos="0 0 {length}" size="0.008" rgba="1 1 0 1"/>')
     lines.append(f'{ind2}<site name="{side}_hand_site" pos="0 0 0" size="0.005" rgba="0 1 0 0"/>')
     if camera:

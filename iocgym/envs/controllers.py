@@ -150,6 +150,9 @@ class OperationalSpaceImpedance:
                 raise ValueError(f"{name} must be finite and >= 0, got {value}")
         if orientation_stiffness is not None and (not np.isfinite(orientation_stiffness) or orientation_stiffness < 0):
             raise ValueError(f"orientation_stiffness must be None or finite >= 0, got {orientation_stiffness}")
+        for name, value in (("posture_damping", posture_damping), ("orientation_damping", orientation_damping)):
+            if value is not None and (not np.isfinite(value) or value < 0):  # negative damping injects energy
+                raise ValueError(f"{name} must be None or finite >= 0, got {value}")
         self.model = model
         self.site = site
         self.site_id = site_id
@@ -250,6 +253,7 @@ class OperationalSpaceImpedance:
         D: np.ndarray | None = None,
         *,
         xd_ref: np.ndarray | None = None,
+        xdd_ref: np.ndarray | None = None,
         force: np.ndarray | None = None,
         R_ref: np.ndarray | None = None,
         principal: tuple[np.ndarray, np.ndarray] | None = None,
@@ -257,8 +261,8 @@ class OperationalSpaceImpedance:
     ) -> np.ndarray:
         """Joint torques (len(dofs),) of the impedance law eq. 2.2 / 3.1 at the current state.
 
-        ``tau = J_p^T (K (x_r - x) + D (xd_r - xd) + f) + J_r^T (k_r e_R - d_r w) + N^T tau_0
-        + bias``.
+        ``tau = J_p^T (K (x_r - x) + D (xd_r - xd) + Lambda_p xdd_r + f) + J_r^T (k_r e_R - d_r w)
+        + N^T tau_0 + bias``.
 
         Args:
             data: the ``MjData`` (kinematics current).
@@ -268,6 +272,8 @@ class OperationalSpaceImpedance:
                 (:meth:`critical_damping`). The matrix used is kept in :attr:`last_D`.
             xd_ref: reference velocity (3,) (default 0, eq. 3.5 "fixing the velocity reference
                 to zero").
+            xdd_ref: reference acceleration (3,), world: the inertial feed-forward
+                ``Lambda_p xdd_ref``, as in :meth:`MujocoCartesianImpedance.set` (default none).
             force: feed-forward force (3,) in world coordinates (e.g. a desired contact force).
             R_ref: reference orientation (3, 3), used when the orientation task is enabled
                 (default: keep the current orientation, i.e. only rotational damping).
@@ -308,6 +314,8 @@ class OperationalSpaceImpedance:
         F = K @ (x_ref - x) + D @ vel_err
         if force is not None:
             F = F + force
+        if xdd_ref is not None:
+            F = F + lam_p @ np.asarray(xdd_ref, dtype=np.float64)
         tau = J[:3].T @ F
         if self.orientation_stiffness is not None:
             torque_r = -self.orientation_damping * (J[3:] @ qvel)

@@ -99,7 +99,8 @@ class KukaAllegroWritingEnv(MujocoEnv):
     ## Starting state
     Deterministic: the arm at the IK posture that puts the pen tip on the word's first point, the
     hand at its tripod posture and the pen placed in the fingertips' frame; ``reset(seed=...)``
-    seeds ``np_random`` and the spaces, but nothing of the start is random.
+    seeds ``np_random`` (as in every Gymnasium env, not the spaces: seed those with
+    ``action_space.seed``), but nothing of the start is random.
 
     ## Episode end
     Truncated after ``horizon`` steps; terminated if the simulation becomes non-finite. (The end

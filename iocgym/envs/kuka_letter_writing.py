@@ -16,7 +16,7 @@ from gymnasium import utils
 from gymnasium.envs.mujoco import MujocoEnv
 from gymnasium.spaces import Box
 
-from iocgym.envs._checks import check_render_args, finite_float, reset_options
+from iocgym.envs._checks import check_camera, check_render_args, finite_float, reset_options, whole_number
 from iocgym.envs._rendering import close_mujoco_renderer, render_frame
 from iocgym.envs.controllers import MujocoCartesianImpedance, OperationalSpaceImpedance
 from iocgym.envs.kuka_model import ROBOTS, asset_path
@@ -127,8 +127,10 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     longer than ``lift_timeout`` and need a stiffer normal (the studio uses 1000 N/m).
 
     ``action_type="torque"``, ``n = 7``: joint torques ``a_i * tau_max_i`` added to the gravity
-    and bias compensation ``qfrc_bias`` (``torque_gravity_compensation=True``, the default) for
-    reinforcement-learning baselines; tau_max of robots.md (iiwa 320, 320, 176, 176, 110, 40, 40
+    and bias compensation ``qfrc_bias`` (``torque_gravity_compensation=True``, the default: gravity by
+    the links' MuJoCo ``gravcomp``, Coriolis and centrifugal terms added to the command) for
+    reinforcement-learning baselines; with ``False`` the torques are raw: the links' ``gravcomp`` is
+    switched off, so the arm sags under gravity unless the agent holds it; tau_max of robots.md (iiwa 320, 320, 176, 176, 110, 40, 40
     N m).
 
     In the impedance modes the damping acts on the velocity error to the reference velocity,
@@ -205,7 +207,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     | ``letter`` | constructor ``letter`` ("GShape") | LASA shape name ("G" means "GShape") or a UJI label; an unknown one lists the available ones |
     | ``source`` | ``"lasa"`` | ``"lasa"`` or ``"uji"`` (UJI Pen Characters v1 from the data home) |
     | ``scale`` | 0.12 | larger side of the letter's bounding box, m (10-15 cm in the thesis setting) |
-    | ``perturbation`` | ``[]`` | list of pushes ``{"phase": p0, "duration": s (0.2), "force": N or (2,)/(3,) board-frame vector, "direction": "tangential"/"normal"/"radial" (optional), "profile": "half-sine"/"constant"}`` applied at the pen tip; with a direction, ``force`` is a signed magnitude along the target path's tangent (or its in-plane normal, rotated +90 deg; "radial" is a synonym) at ``p0`` |
+    | ``perturbation`` | ``[]`` | list of pushes ``{"phase": p0 in [0, 1), "duration": s (0.2), "force": N or (2,)/(3,) board-frame vector, "direction": "tangential"/"normal"/"radial" (optional), "profile": "half-sine"/"constant"}`` applied at the pen tip; with a direction, ``force`` is a signed magnitude along the target path's tangent (or its in-plane normal, rotated +90 deg; "radial" is a synonym) at ``p0`` |
     | ``board`` | the ``board`` preset | ``{"position": (3,), "rpy": (3,)}`` board origin and the rotation applied to the preset orientation |
     | ``board_tilt`` | ``None`` | a human-held board: ``{"amplitude": rad, "period": s, "axis": (3,) board-frame axis (default u)}`` rotates the board by ``amplitude sin(2 pi t / period)`` about its origin |
 
@@ -226,7 +228,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
     | ``board_friction`` | 0.2 | sliding friction of pen tip and board |
     | ``stiffness_range`` | (30, 3000) | N/m, log-mapped stiffness actions |
     | ``cartesian_stiffness``, ``cartesian_normal_force``, ``cartesian_normal_stiffness`` | diag(1000, 1000), 3, 300 | the fixed impedance of ``action_type="cartesian"`` (N/m, N, N/m) |
-    | ``torque_gravity_compensation`` | True | ``action_type="torque"``: add ``qfrc_bias`` to the commanded torques |
+    | ``torque_gravity_compensation`` | True | ``action_type="torque"``: compensate ``qfrc_bias`` (gravity and Coriolis); False: raw torques, ``gravcomp`` off |
     | ``max_reference_speed``, ``max_reference_acceleration`` | 0.5, 5.0 | limits of the reference feed-forward (m/s, m/s^2) |
     | ``reset_noise_scale`` | 1e-3 | uniform joint noise at reset (rad) |
     | ``default_camera_config`` | None | the free camera (``camera_name=None``); None: a view of arm and board |
@@ -248,6 +250,11 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
       counted in whole steps (it had been summed in floating point, so 0.1 s ended after 11 steps
       of 10 ms and 0.5 s after 50; now 10 and 50). The default
       camera is ``writing_cam`` (the board from the side): ``board_cam`` had shown only the arm.
+      Fixes of 2026-12-25: ``torque_gravity_compensation=False`` switches the links' ``gravcomp``
+      off (it had left gravity compensated, dropping only the Coriolis terms); with
+      ``controller="python"`` the ``reference_acceleration`` feed-forward acts (it was ignored;
+      the default MuJoCo controller is unchanged); a push at phase 1 (never applied) and an unknown
+      ``camera_name`` (the free camera, silently) are refused.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array", "rgbd_tuple"]}
@@ -325,8 +332,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
                             ("lift_timeout", lift_timeout), ("max_reference_speed", max_reference_speed),
                             ("max_reference_acceleration", max_reference_acceleration),
                             ("cartesian_normal_stiffness", cartesian_normal_stiffness)):
-            if not np.isfinite(value) or value <= 0:
-                raise ValueError(f"{name} must be a positive number, got {value}")
+            finite_float(name, value, minimum=0.0, strict=True)
         for name, value in (("tracking_weight", tracking_weight), ("lift_weight", lift_weight),
                             ("effort_weight", effort_weight), ("cartesian_normal_force", cartesian_normal_force),
                             ("board_friction", board_friction), ("reset_noise_scale", reset_noise_scale)):
@@ -337,8 +343,8 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         check_render_args(kwargs.get("render_mode"), self.metadata["render_modes"], width, height)
         if int(frame_skip) != frame_skip or frame_skip < 1:
             raise ValueError(f"frame_skip must be a positive integer, got {frame_skip}")
-        if n_lookahead < 0 or lookahead_stride < 1:
-            raise ValueError(f"n_lookahead must be >= 0 and lookahead_stride >= 1, got {n_lookahead}, {lookahead_stride}")
+        whole_number("n_lookahead", n_lookahead, 0)
+        whole_number("lookahead_stride", lookahead_stride, 1)
         self.robot = robot
         self.action_type = action_type
         self._default_task = {"letter": letter, "source": source, "scale": float(scale)}
@@ -384,6 +390,9 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
             "render_fps": int(np.round(1.0 / self.dt)),
         }
         m = self.model
+        check_camera(m, camera_name)
+        if action_type == "torque" and not self.torque_gravity_compensation:
+            m.body_gravcomp[:] = 0.0  # raw torques: the robot's own gravity compensation is off too
         self._tip_site = m.site("pen_tip").id
         self._pen_body = m.body("pen").id
         self._board_body_mocap = m.body_mocapid[m.body("board").id]
@@ -521,10 +530,10 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
             unknown = set(p) - {"phase", "duration", "force", "direction", "profile"}
             if unknown:
                 raise ValueError(f"perturbation {i}: unknown keys {sorted(unknown)}; allowed: phase, duration, force, direction, profile")
-            phase = float(p.get("phase", np.nan))
-            dur = float(p.get("duration", 0.2))
-            if not (0.0 <= phase <= 1.0) or not (np.isfinite(dur) and dur > 0):
-                raise ValueError(f"perturbation {i}: phase must be in [0, 1] and duration > 0 s, got {phase}, {dur}")
+            phase = finite_float(f"perturbation {i}: phase", p.get("phase"), minimum=0.0)
+            dur = finite_float(f"perturbation {i}: duration (s)", p.get("duration", 0.2), minimum=0.0, strict=True)
+            if phase >= 1.0:  # a push starting at phase 1 would start after the last step
+                raise ValueError(f"perturbation {i}: phase must be in [0, 1), got {phase}")
             profile = p.get("profile", "half-sine")
             if profile not in PUSH_PROFILES:
                 raise ValueError(f"perturbation {i}: unknown profile {profile!r}; allowed: {PUSH_PROFILES}")
@@ -820,9 +829,10 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
                 E = R @ np.array([[c, -s_, 0.0], [s_, c, 0.0], [0.0, 0.0, 1.0]])  # principal axes, world
                 k3 = np.array([k1, k2, k_n])
                 xd_w = None if xd_ref is None else (np.array(xd_ref) if tilt else R @ np.array(xd_b))
+                xdd_w = None if xdd_ref is None else (np.array(xdd_ref) if tilt else R @ np.array(xdd_b))
                 tau = self.controller.torque(
-                    d, np.array(x_ref_w), (E * k3) @ E.T, xd_ref=xd_w, force=R[:, 2] * (-f_n), R_ref=R_ref,
-                    principal=(k3, E), check=False
+                    d, np.array(x_ref_w), (E * k3) @ E.T, xd_ref=xd_w, xdd_ref=xdd_w, force=R[:, 2] * (-f_n),
+                    R_ref=R_ref, principal=(k3, E), check=False
                 )
                 d.ctrl[:7] = np.minimum(np.maximum(tau, -self._tau_max), self._tau_max)
             x_ref_b = (xu, xv)

@@ -20,7 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from iocgym.datasets import lasa_names, load_lasa, load_uji, resample_curve
+from iocgym.datasets import data_home, lasa_names, load_lasa, load_uji, resample_curve
 from iocgym.datasets.letters import normalize_character
 
 SOURCES = ("lasa", "uji")
@@ -42,12 +42,13 @@ def available_letters(source: str = "lasa") -> list[str]:
     if source == "lasa":
         return lasa_names()
     if source == "uji":
-        return sorted({c.label for c in _uji_characters()})
+        return sorted({c.label for c in _uji_characters(str(data_home()))})
     raise ValueError(f"unknown letter source {source!r}; allowed: {SOURCES}")
 
 
-@lru_cache(maxsize=1)
-def _uji_characters():
+@lru_cache(maxsize=4)
+def _uji_characters(home: str):
+    """UJI v1 of the data home ``home`` (a key, so that a changed ``IOCGYM_DATA`` is read anew)."""
     return tuple(load_uji(1))
 
 
@@ -108,7 +109,7 @@ def letter_path(letter: str, source: str = "lasa", scale: float = 0.12, n: int =
     if source == "lasa":
         return lasa_board_demos(letter, scale, n).mean(axis=0)
     if source == "uji":
-        chars = [c for c in _uji_characters() if c.label == str(letter)]
+        chars = [c for c in _uji_characters(str(data_home())) if c.label == str(letter)]
         if not chars:
             raise ValueError(f"unknown UJI letter {letter!r}; available: {', '.join(available_letters('uji'))}")
         char = sorted(chars, key=lambda c: (c.writer, c.session))[0]

@@ -58,7 +58,7 @@ from typing import Any
 import numpy as np
 from flask import Flask, Response, jsonify, request, send_from_directory
 from PIL import Image
-from werkzeug.exceptions import HTTPException
+from werkzeug.exceptions import BadRequest, HTTPException
 
 from iocgym.studio import backends as backend_mod
 from iocgym.studio import baxter_backend
@@ -199,6 +199,9 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
         import torch  # noqa: F401  (now, before any MuJoCo GL context: a torch with triton can crash after one)
     if isinstance(study_config, dict):
         study_config = StudyConfig.from_dict(study_config)
+    if study_config is not None and not isinstance(study_config, StudyConfig):
+        raise ValueError(f"study_config must be a StudyConfig or a dict of its fields (a JSON object), "
+                         f"got {type(study_config).__name__} {study_config!r}")
     if study_config is not None:
         study_config.validate()
     app = Flask("iocgym.studio", static_folder=None)
@@ -258,9 +261,12 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
 
     @app.before_request
     def _check_host():
-        # with TRUSTED_HOSTS set (loopback binding, see serve), reading request.host rejects any
-        # other Host header with 400: a DNS-rebinding page cannot talk to the local server
-        _ = request.host
+        # on a loopback binding (see trust_loopback) any other Host header is a 400: a DNS-rebinding
+        # page cannot talk to the local server
+        if app.config.get(LOOPBACK_ONLY):
+            header = request.headers.get("Host", "")
+            if host_name(header) not in LOOPBACK_HOST_NAMES:
+                raise BadRequest(f"Host {header!r} is not trusted.")
 
     @app.errorhandler(APIError)
     def _api_error(exc: APIError):
@@ -518,12 +524,29 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
 
 
 LOOPBACK = ("127.0.0.1", "localhost", "::1")
+LOOPBACK_HOST_NAMES = ("127.0.0.1", "localhost", "[::1]")
+LOOPBACK_ONLY = "IOCGYM_LOOPBACK_ONLY"
+
+
+def host_name(header: str) -> str:
+    """The host of a ``Host`` header without its port, lower case: ``"[::1]:8000"`` -> ``"[::1]"``."""
+    h = header.strip().lower()
+    if h.startswith("["):
+        end = h.find("]")
+        return h[: end + 1] if end > 0 else h
+    return h.partition(":")[0]
 
 
 def trust_loopback(app: Flask, host: str) -> None:
-    """On a loopback binding, accept only loopback ``Host`` headers (Flask ``TRUSTED_HOSTS``)."""
+    """On a loopback binding, accept only loopback ``Host`` headers. (Not Flask's ``TRUSTED_HOSTS``:
+    werkzeug cuts each entry at its first ``:``, so no IPv6 entry can match ``[::1]``.)"""
     if host in LOOPBACK:
-        app.config["TRUSTED_HOSTS"] = ["127.0.0.1", "localhost", "::1", "[::1]"]
+        app.config[LOOPBACK_ONLY] = True
+
+
+def base_url(host: str, port: int) -> str:
+    """``http://host:port`` with an IPv6 host in brackets."""
+    return f"http://[{host}]:{port}" if ":" in host else f"http://{host}:{port}"
 
 
 def serve(host: str = "127.0.0.1", port: int = 8000, db_path: str | Path | None = None, admin_token: str | None = None,
@@ -546,8 +569,7 @@ def serve(host: str = "127.0.0.1", port: int = 8000, db_path: str | Path | None 
     if warm:
         threading.Thread(target=studio.neighbours.load, daemon=True).start()
     server = create_server(app, host=host, port=port, threads=threads, max_request_body_size=TRANSPORT_MAX_BODY)
-    shown = f"[{host}]" if ":" in host else host
-    base = f"http://{shown}:{server.effective_port}"
+    base = base_url(host, server.effective_port)
     print(f"iocgym studio on {base}  (database {studio.db.path})")
     print(f"  draw:   {base}/draw")
     print(f"  study:  {base}/study")
@@ -575,7 +597,7 @@ class ServerThread:
         self.app = app
         trust_loopback(app, host)
         self.server = create_server(app, host=host, port=port, threads=threads, max_request_body_size=TRANSPORT_MAX_BODY)
-        self.url = f"http://{host}:{self.server.effective_port}"
+        self.url = base_url(host, self.server.effective_port)
         self._closing = threading.Event()
         self._thread = threading.Thread(target=self._serve, name="iocgym-studio", daemon=True)
 

@@ -260,8 +260,8 @@ class MultiModeCloner(ParamsMixin):
         n = len(positions)
         durations = np.asarray(durations, dtype=float)
         grasp_window = np.asarray(grasp_window, dtype=float)
-        if durations.shape != (n,) or not np.all(durations > 0):
-            raise ValueError(f"durations must be {n} positive values, got {durations.shape}")
+        if durations.shape != (n,) or not np.all(np.isfinite(durations) & (durations > 0)):
+            raise ValueError(f"durations must be {n} positive finite values, got shape {durations.shape}")
         if grasp_window.shape != (n, 2) or not np.all(np.isfinite(grasp_window)):
             raise ValueError(f"grasp_window must be finite with shape ({n}, 2), got {grasp_window.shape}")
         if int(self.n_modes) != self.n_modes or not 1 <= self.n_modes <= n:
