@@ -419,3 +419,14 @@ def test_sb3_agent_leaves_the_global_rngs_alone_and_has_public_fit_state(tmp_pat
     old = type(a).__new__(type(a))  # an agent pickled with the former private attribute names
     old.__setstate__({"_env_id": "Pendulum-v1", "_env_kwargs": {"g": 9.81}, "_env_wrapper": None})
     assert old.env_id_ == "Pendulum-v1" and old.env_kwargs_ == {"g": 9.81} and old._env_id == "Pendulum-v1"
+
+
+def test_feature_maps_before_fit_raise_not_fitted():
+    from sklearn.exceptions import NotFittedError
+
+    from iocgym.agents.baselines.features import QuadraticFeatures, RBFFeatures
+
+    for features in (RBFFeatures(), QuadraticFeatures()):
+        for method in ("transform", "gradient", "hessian"):
+            with pytest.raises(NotFittedError):
+                getattr(features, method)(np.zeros((1, 2)))

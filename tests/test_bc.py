@@ -127,3 +127,16 @@ def test_bad_settings_and_spaces_are_value_errors():
     bc = BehaviorCloning(n_epochs=1).fit(demos)
     with pytest.raises(ValueError, match="numeric array"):
         bc.act("ab")
+
+
+def test_predict_draws_from_the_gaussian_unless_deterministic():
+    import torch
+
+    demos, _, _ = _linear_demos(n=8, t=6)
+    bc = BehaviorCloning(n_epochs=3, seed=5).fit(demos)
+    X = np.zeros((200, 3))
+    np.testing.assert_array_equal(bc.predict(X)[0], bc.act(X))
+    torch.manual_seed(0)
+    drawn = bc.predict(X, deterministic=False)[0]
+    spread = (drawn - bc.act(X)).std(axis=0)
+    np.testing.assert_allclose(spread, bc.action_std(), rtol=0.25)  # the learned std, not zero

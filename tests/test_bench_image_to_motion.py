@@ -116,7 +116,7 @@ def test_posterior_win_rows_count_means_and_seed_pairs():
     beyond = "{} beyond the 95% interval (Welch t over the CEM runs)"
     rows = {r["metric"]: (r["value"], r["n"]) for r in _posterior_win_rows(runs, "vae", "line")}
     # neither difference is beyond the noise: a -1 with sds 1.73 and 1, b +5.17 with sds 4.91 and 0
-    assert rows == {"symbols with lower final cost": (1.0, 2), "seed-paired runs with lower final cost": (3.0, 6),
+    assert rows == {"symbols with lower final cost": (1.0, 2), "index-paired runs with lower final cost": (3.0, 6),
                     "symbols with " + beyond.format("lower final cost"): (0.0, 2),
                     "symbols with " + beyond.format("higher final cost"): (0.0, 2)}
     # on the env's pixel error of the final motions instead: b both ways, a in 1 run; b's
@@ -124,7 +124,7 @@ def test_posterior_win_rows_count_means_and_seed_pairs():
     executed = {"a": {"vae": np.array([5.0, 2.0, 9.0]), "line": np.array([4.0, 3.0, 4.0])},
                 "b": {"vae": np.array([0.0, 0.0, 0.0]), "line": np.array([1.0, 1.0, 1.0])}}
     rows = {r["metric"]: (r["value"], r["n"]) for r in _posterior_win_rows(runs, "vae", "line", executed)}
-    assert rows == {"symbols with lower env pixel SSE": (1.0, 2), "seed-paired runs with lower env pixel SSE": (4.0, 6),
+    assert rows == {"symbols with lower env pixel SSE": (1.0, 2), "index-paired runs with lower env pixel SSE": (4.0, 6),
                     "symbols with " + beyond.format("lower env pixel SSE"): (1.0, 2),
                     "symbols with " + beyond.format("higher env pixel SSE"): (0.0, 2)}
     # a clear loss on one symbol is counted as higher; one CEM run per symbol gives no interval rows
@@ -272,7 +272,7 @@ def test_quick_run(quick_run):
     executed = {(r["method"], r["case"]) for r in result.rows if r["metric"] == "pixel SSE executed in the env (final motion)"}
     assert executed == set(final)
     wins = {(r["method"], r["metric"]): r["n"] for r in result.rows if r["case"] == "vs straight-line"}
-    assert wins == {(m, f"{w} {what}"): 1 for m in searches for w in ("symbols with lower", "seed-paired runs with lower")
+    assert wins == {(m, f"{w} {what}"): 1 for m in searches for w in ("symbols with lower", "index-paired runs with lower")
                     for what in ("final cost", "env pixel SSE")}
     # the letter the robot writes: the drawn motion's class kept, for the thesis's model and the others
     written = [r for r in result.rows if r["case"].startswith("the letter the recovered motion writes")]

@@ -448,3 +448,17 @@ def test_load_gives_clear_errors_for_corrupt_missing_or_mixed_files(tiny_agents,
         SB3Agent.load(variant("old-sac", agent_json=json.dumps({**legacy, "algo": "sac"}).encode()))
     old = variant("old-ok", agent_json=json.dumps(legacy).encode())
     np.testing.assert_allclose(SB3Agent.load(old).act(np.zeros(2)), plain.act(np.zeros(2)), rtol=1e-6)
+
+
+def test_load_keeps_the_constructor_settings_and_a_failed_refit_keeps_the_fit(tiny_agents, tmp_path):
+    from sklearn.base import clone
+
+    plain, _ = tiny_agents
+    loaded = SB3Agent.load(plain.save(tmp_path / "agent"))
+    for name in ("total_timesteps", "hyperparams", "quick", "eval_points", "verbose"):
+        assert loaded.get_params()[name] == plain.get_params()[name], name
+    assert clone(loaded).get_params()["hyperparams"] == plain.hyperparams  # a clone would train as the original
+    env_id, model = loaded.env_id_, loaded.model_
+    with pytest.raises(ValueError, match="unknown environment id 'NoSuchEnv-v9'"):
+        loaded.fit("NoSuchEnv-v9")
+    assert loaded.env_id_ == env_id and loaded.model_ is model  # not pointed at the failed env

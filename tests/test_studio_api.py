@@ -179,7 +179,12 @@ def test_invitations_export_results(app, client):
     assert res["n_participants"] >= 3 and res["n_pages"] == len(CHARS)
     csv_text = client.get("/admin/api/export?format=csv", headers=H).get_data(as_text=True)
     header = csv_text.splitlines()[0].split(",")
-    assert {"token", "character", "choice", "correct", "confidence", "demographics_age"} <= set(header)
+    assert {"token", "character", "choice", "correct", "confidence", "demographics_age",
+            "synthetic_option", "shown_slots"} <= set(header)
+    # the export alone tells which option held the robot's sample: correct == (choice == synthetic_option)
+    rows = client.get("/admin/api/export", headers=H).get_json()["responses"]
+    assert rows and all(bool(r["correct"]) == (r["choice"] == r["synthetic_option"]) for r in rows)
+    assert all(len(r["shown_slots"]) == len(set(r["shown_slots"])) for r in rows)
     assert client.get("/admin/api/export?format=xml", headers=H).status_code == 400
     png = client.get("/admin/api/figure.png", headers=H)
     assert png.status_code == 200 and png.data[:4] == b"\x89PNG"

@@ -213,3 +213,31 @@ def test_admin_page_needs_the_token(server, driver, shots):
     assert "H1" in driver.find_element(By.ID, "results").text
     time.sleep(0.3)
     driver.save_screenshot(str(shots / "admin.png"))
+
+
+def test_an_invitation_link_shows_the_instructions_first(server, driver):
+    """Invited participants read the same instructions as open enrollment, and Start makes no new
+    participant; a stale second tab is moved to the server's current page on a conflict."""
+    r = server.app.test_client().post("/admin/api/invitations", json={"n": 1}, headers={"X-Admin-Token": ADMIN})
+    tok = r.get_json()["tokens"][0]
+    db = server.app.extensions["iocgym_studio"].db
+    study_id = db.active_study()["id"]
+    before = len(db.participants(study_id))
+    driver.get(server.url + "/study")
+    driver.execute_script("localStorage.clear()")
+    driver.get(server.url + f"/study?t={tok}")
+    intro = _wait(driver, EC.visibility_of_element_located((By.ID, "intro")))
+    assert "Exactly" in intro.text and "cannot skip" in intro.text
+    driver.find_element(By.ID, "start").click()
+    _wait(driver, EC.visibility_of_element_located((By.ID, "age"))).send_keys("41")
+    driver.find_element(By.ID, "demo-submit").click()
+    _wait(driver, lambda d: d.find_element(By.ID, "question").get_attribute("data-position") == "0")
+    assert len(db.participants(study_id)) == before  # the invitation's participant, no other
+    # another tab answered page 1 meanwhile: this tab's answer (another option) is refused, and it shows page 2
+    assert _fetch_status(driver, "POST", f"/api/study/{tok}/answer", {"position": 0, "choice": 2, "confidence": 3}) == 200
+    options = _complete_page(driver, 0, 0)
+    options[0].click()
+    driver.find_elements(By.CSS_SELECTOR, "#likert input")[1].click()
+    driver.find_element(By.ID, "submit").click()
+    _wait(driver, lambda d: d.find_element(By.ID, "question").get_attribute("data-position") == "1")
+    assert "already answered" in driver.find_element(By.ID, "message").text

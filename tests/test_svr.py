@@ -109,3 +109,24 @@ def test_cross_validation_keeps_each_demonstration_in_one_fold():
         assert agent.best_params_[j] == {k.split("__")[1]: float(v) for k, v in search.best_params_.items()}
     with pytest.raises(ValueError, match="cv_groups"):
         SVRCloner(cv_groups="trajectories").fit((X, Y))
+
+
+def test_increments_of_a_wrapped_angle_are_taken_across_the_cut():
+    """A constant rotation of +0.2 rad per step: the increment at the cut is +0.2, not -2 pi + 0.2."""
+    x = np.mod(np.arange(400) * 0.2 + 0.05, 2 * np.pi)
+    X, Y = x[:-1, None], np.mod(x[1:], 2 * np.pi)[:, None]
+    agent = SVRCloner(C_grid=(10.0,), gamma_grid=(1.0,), epsilon_grid=(0.001,), periods=(2 * np.pi,),
+                      random_state=0).fit((X, Y))
+    Z = np.array([[3.0], [6.0], [6.15], [6.25]])
+    err = np.angle(np.exp(1j * (agent.predict_next(Z)[:, 0] - (Z[:, 0] + 0.2))))
+    assert np.abs(err).max() < 0.02
+
+
+def test_a_failed_refit_keeps_the_fit_and_the_cv_subsample_is_counted():
+    rng = np.random.default_rng(1)
+    X, Y, _ = _data(rng, n=40)
+    agent = SVRCloner(C_grid=(1.0,), gamma_grid=(1.0,)).fit((X, Y))
+    before = agent.predict_next(X[:3])
+    with pytest.raises(ValueError, match=r"need at least 6 transitions .* got 2 \(max_cv_samples=2 of 40\)"):
+        agent.set_params(max_cv_samples=2).fit((X, Y))
+    np.testing.assert_array_equal(agent.predict_next(X[:3]), before)

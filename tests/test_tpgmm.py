@@ -89,6 +89,15 @@ def test_multimode_cloner_groups_and_follows():
     dur, win = np.full(8, 2.0), np.tile([0.1, 0.9], (8, 1))
     c = MultiModeCloner(2, n_init=20, n_components=3, random_state=0).fit(pos, frames, dur, win, phase)
     assert len(set(zip(c.group_labels_, labels))) == 2  # perfect grouping (up to names)
+    groups = c.group_labels_.copy()
+    with pytest.raises(ValueError, match="too few"):  # a refit that fails keeps this fit
+        c.set_params(n_components=100).fit(pos, frames, dur, win, phase)
+    np.testing.assert_array_equal(c.group_labels_, groups)
+    assert len(c.models_) == 2
+    c.set_params(n_components=3.0)  # an integral float is an integer
+    assert TPGMM(n_components=3.0).fit(pos[:4], frames[:4], phase).means_.shape[0] == 3
+    with pytest.raises(ValueError, match="n_components must be an integer >= 1"):
+        TPGMM(n_components=2.5).fit(pos, frames, phase)
     g0 = c.group_labels_[0]  # the group going to frame 0
     c.reset(int(g0))
     target, grasp, g = c.step(np.zeros(3), frames[0], 0.0, 0.02)

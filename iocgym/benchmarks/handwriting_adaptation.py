@@ -6,7 +6,7 @@ writing order, traversed along the arc length with the minimum-jerk time law and
 ``scale`` box exactly as ``iocgym/KukaLetterWriting-v0`` builds its UJI targets. A
 :class:`~iocgym.agents.style_adaptation.TrajectoryStyleEnsemble` (4.4, Alg. 3) is learned on
 them, every sample translated so that it starts where the env puts the pen down (the writer's
-frame: a letter is written from where the pen is), with at most 240 local models (``n_estimators`` x floor(22 / ``min_samples_leaf``) = 48 x 5);
+frame: a letter is written from where the pen is), with at most 238 local models (``n_estimators`` x floor(22 / ``min_samples_leaf``) = 34 x 7);
 identical leaves are merged.
 
 Execution: the KUKA iiwa writes on the flat board with a constant in-plane stiffness
@@ -21,7 +21,7 @@ local models filtered every 10 ms step by eq. 4.16. Policies (the same ensemble,
 The robot starts intending the local model of the style of an ``initial`` human sample (the
 model that contains it, smallest first); by default ``w04-1`` — a stem drawn downwards, then the
 bowl from the bottom, finishing at the top, the initial mode of Fig. 4.18 — and, in the full run,
-``w01-1`` (stem down, back up, bowl from the top).
+``w01-1`` (stem down, back up, bowl from the top) and ``w11-1``.
 
 Pushes (a person guiding the pen, 3.6.3 / 4.7.3.1): a constant in-plane force of ``push_force`` N
 for ``push_duration`` s at ``phases`` of the episode, in the directions ``toward`` (the person wants another plausible style: among the local
@@ -43,7 +43,8 @@ letter and the nearest human "D" (both resampled to 64 points along the arc leng
 end (the force fought); ``peak dev (mm)``: the largest distance of the pen from the initial plan in
 that window.
 
-Recognizer: a support-vector classifier (RBF, standardized features) on the 26 upper-case UJI v1
+Recognizer: a support-vector classifier (RBF kernel, ``gamma="scale"``, C = 10, on the features as
+they are, not standardized) on the 26 upper-case UJI v1
 letters (22 samples each), each written as one joined pen path like the robot's; features are the
 path resampled by arc length (24 points) and its 14x14 image
 (:mod:`iocgym.benchmarks._handwriting_features`). Its held-out accuracy is leave-one-writer-out
@@ -55,7 +56,7 @@ weights and force over time), ``mode_weights.png`` (style weights over time of e
 episode of the adaptive policy), ``letters.png`` (all written letters).
 
 Options (``--set key=value``): ``scale`` (0.12 m), ``duration`` (6 s), ``horizon`` (201 phase
-steps of the models), ``n_estimators`` (48), ``min_samples_leaf`` (4), ``n_candidates`` (split
+steps of the models), ``n_estimators`` (34), ``min_samples_leaf`` (3), ``n_candidates`` (split
 candidates per node; default the square of the entropy dimension), ``n_styles`` (4),
 ``switch_prob`` (1e-3), ``evidence`` (quadratic / density), ``evidence_noise`` (0.005 m),
 ``evidence_scale`` (1), ``stiffness`` (500 N/m), ``push_force`` (10 N), ``push_duration`` (0.5 s),

@@ -11,8 +11,8 @@ writers, then it is measured without a user study:
 - **Classifier two-sample test** (in place of the Turing-like test of 4.7.2.2): a gradient-
   boosting classifier on kinematic, shape and image features
   (:mod:`iocgym.benchmarks._handwriting_features`) is trained to tell a generated set from the
-  held-out writers' characters, label for label the same counts; its 5-fold cross-validated
-  accuracy (0.5 = indistinguishable), folds by writer (a test writer's other characters never
+  held-out writers' characters, label for label the same counts; its cross-validated accuracy
+  (0.5 = indistinguishable; min(5, held-out writers) folds, 4 by default), folds by writer (a test writer's other characters never
   train the classifier), with a 95% bootstrap interval over writers, overall and per character
   (``per_character.csv``). Controls: *human vs human* (the training writers' real characters
   against the held-out writers) and a *naive generator* (training characters with i.i.d.

@@ -53,7 +53,7 @@ train and a held-out test split.
    ``conv_encoder``, also ``assoc-vae conv full`` / ``latent``, the same two searches seeded by the
    conv-encoder model (beyond the thesis). Same CEM settings (iterations, initial spread,
    temperature) for all. Per initializer against the straight line: the symbols with a lower mean
-   final cost, the seed-paired runs, and (with ``posterior_seeds`` >= 2) the symbols whose
+   final cost, the runs compared run r against run r (index-paired, own seeds), and (with ``posterior_seeds`` >= 2) the symbols whose
    difference is beyond Welch's 95% t interval over the CEM runs, either way, by the searched
    cost and by the pixel error executed in the env.
 
@@ -549,7 +549,8 @@ def _plot_occlusion(path: Any, cases: list[dict], paths_fn: Any) -> None:
 def _posterior_win_rows(runs: dict[str, dict[str, list[Any]]], method: str, reference: str,
                         executed: dict[str, dict[str, np.ndarray]] | None = None) -> list[dict[str, Any]]:
     """Fig. 5.12 summary rows: on how many symbols ``method`` ends below ``reference`` (mean final
-    cost over the CEM seeds), and in how many seed-paired runs (run r against run r). With
+    cost over the CEM seeds), and in how many runs compared run r against run r (index-paired: each
+    run has its own seed, so this is not a common-random-numbers pairing). With
     ``executed`` (:func:`_executed_pixel_errors`) the same counts on the env's pixel error of the
     final motions instead of the searched cost."""
     symbols = list(runs)
@@ -566,7 +567,7 @@ def _posterior_win_rows(runs: dict[str, dict[str, list[Any]]], method: str, refe
     lower = final[method] < final[reference]  # (symbols, seeds)
     wins = np.sum(final[method].mean(axis=1) < final[reference].mean(axis=1))
     rows = [row(f"symbols with lower {what}", wins, len(symbols)),
-            row(f"seed-paired runs with lower {what}", lower.sum(), lower.size)]
+            row(f"index-paired runs with lower {what}", lower.sum(), lower.size)]
     if lower.shape[1] >= 2:  # how many of those differences are beyond the noise of a CEM run
         bounds = np.array([welch_interval(m, r)[1:] for m, r in zip(final[method], final[reference])])
         for side, count in (("lower", np.sum(bounds[:, 1] < 0)), ("higher", np.sum(bounds[:, 0] > 0))):
@@ -1085,7 +1086,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         f"{post_seeds} CEM run(s) per symbol and initializer, each with its own seed: 'after CEM (final)' value = "
         "mean over the runs of the best cost found, sd = their standard deviation, n = runs; 'pixel SSE executed in the "
         "env' = the final motions run in the simulated env (servo, pen contact); 'symbols with lower final cost' / 'env "
-        "pixel SSE' compare those means, 'seed-paired runs' run r against run r, 'beyond the 95% interval' = Welch's t "
+        "pixel SSE' compare those means, 'index-paired runs' run r against run r (each its own seed), 'beyond the 95% interval' = Welch's t "
         "interval of the difference of the two means over the runs excludes 0; "
         f"{t_post.seconds:.1f} s in all.",
         machine_note() + "; BLAS limited to 1 thread.",

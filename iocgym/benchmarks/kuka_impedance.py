@@ -21,7 +21,8 @@ from the tangent) or tangential, at two phases picked from the learned schedule 
 inside [0.15, 0.85]: **agree** = where its radial stiffness is highest (the demonstrations agree),
 **vary** = where it is lowest (they vary). Every push is a separate episode from the same seed.
 
-Columns: ``rmse (mm)`` tracking RMSE to the letter without pushes; ``peak dev (mm)``: the
+Columns: ``rmse (mm)`` tracking RMSE to the letter (of the row's episode: unpushed rows without,
+push rows with the push); ``peak dev (mm)``: the
 largest distance between the pushed and the unpushed pen-tip path of the same policy after the
 push onset; ``settle (s)``: time from the onset until that distance stays below ``settle_tol``
 (1 mm) for the rest of the episode (n/a if it never does); ``contact``: fraction of steps with

@@ -633,8 +633,9 @@ def run_sweep(
 
 _SUMMARY_NOTE = ("{n_seeds} seeds; the k-th row of one agent and setting in each seed's run is one benchmark row; each "
                  "number is the mean over the seeds with its two-sided 95% Student-t interval [low, high] (n - 1 degrees "
-                 "of freedom; n/a, NaN and blank cells left out, so a column can have fewer values than `seeds`), a "
-                 "timing column the median; a value equal in every seed is shown as it is, text that differs as its "
+                 "of freedom; n/a, NaN and blank cells left out, so a column can have fewer values than `seeds`; not "
+                 "clipped to a rate's [0, 1]: with few seeds the interval of a rate can reach past it), a timing column "
+                 "the median; a value equal in every seed is shown as it is, text that differs as its "
                  "distinct values joined by ' / '.")
 _MISSING = {"", "n/a", "nan", "none"}
 

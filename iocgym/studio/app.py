@@ -24,6 +24,8 @@ the matching status code):
 ``POST /admin/api/invitations``             researcher: ``{n}`` participant tokens
 ``GET  /admin/api/results``                 researcher: the 4.7.2.2 statistics
 ``GET  /admin/api/export?format=csv|json``  researcher: every response with its answer key
+                                            and what was shown (``synthetic_option``,
+                                            ``shown_slots``)
 ``GET  /admin/api/figure.png``              researcher: the Fig. 4.17-style plot (409 until
                                             the statistics can be computed)
 =========================================  ===================================================
@@ -501,15 +503,23 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
 
     @app.get("/admin/api/export")
     def admin_export():
-        """Every response of the active study or ``?study=<id>``, with the answer key."""
+        """Every response of the active study or ``?study=<id>``, with the answer key: per response
+        also ``synthetic_option`` (the option, 0-based, that held the robot's sample) and
+        ``shown_slots`` (the stimulus slot shown as each option, from the participant's plan), so that
+        position effects can be checked from the export alone."""
         require_admin()
         fmt = request.args.get("format", "json")
         if fmt not in ("json", "csv"):
             raise APIError(400, f"format must be json or csv, got {fmt!r}")
         study = selected_study()
         rows = studio.db.responses(study["id"])
-        demo = {p["token"]: p["demographics"] or {} for p in studio.db.participants(study["id"])}
+        participants = studio.db.participants(study["id"])
+        demo = {p["token"]: p["demographics"] or {} for p in participants}
+        plans = {p["token"]: p["plan"] for p in participants}
         for r in rows:
+            page = plans[r["token"]][int(r["position"])]
+            r["synthetic_option"] = page["slots"].index(page["synthetic_slot"])
+            r["shown_slots"] = page["slots"] if fmt == "json" else json.dumps(page["slots"])
             r.update({f"demographics_{k}": v for k, v in demo.get(r["token"], {}).items()})
         if fmt == "json":
             return jsonify({"study": study, "responses": rows, "stimuli": [{k: v for k, v in s.items() if k != "payload"} for s in studio.db.stimuli(study["id"])]})

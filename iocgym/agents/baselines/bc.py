@@ -207,6 +207,9 @@ class BehaviorCloning(ParamsMixin):
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """:class:`~iocgym.agents.protocols.Policy`: the mean action (clipped to a bounded box)."""
+        return self._actions(obs, deterministic=True)
+
+    def _actions(self, obs: np.ndarray, deterministic: bool) -> np.ndarray:
         self._check_fitted()
         try:
             obs = np.asarray(obs, dtype=np.float64)
@@ -219,12 +222,13 @@ class BehaviorCloning(ParamsMixin):
             raise ValueError(f"observations must have shape ({len(self.obs_mean_)},) or (n, {len(self.obs_mean_)}), got {obs.shape}")
         if not np.all(np.isfinite(batch)):
             raise ValueError("observations must be finite (no NaN or inf)")
-        action, _ = self.policy_.predict((batch - self.obs_mean_) / self.obs_std_, deterministic=True)
+        action, _ = self.policy_.predict((batch - self.obs_mean_) / self.obs_std_, deterministic=bool(deterministic))
         return action[0] if single else action
 
     def predict(self, obs, state=None, episode_start=None, deterministic: bool = True):
-        """SB3's ``predict`` signature, so SB3's ``evaluate_policy`` accepts a cloned policy."""
-        return self.act(obs), None
+        """SB3's ``predict`` signature, so SB3's ``evaluate_policy`` accepts a cloned policy:
+        ``deterministic=False`` draws from the learned Gaussian (torch's global generator, as SB3)."""
+        return self._actions(obs, deterministic), None
 
     def action_std(self) -> np.ndarray:
         """The learned Gaussian standard deviation per action dimension, ``(m,)``."""

@@ -28,9 +28,17 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from iocgym.agents._params import ParamsMixin
+from iocgym.agents._params import ParamsMixin, not_fitted
 
 __all__ = ["FeatureMap", "RBFFeatures", "QuadraticFeatures", "make_features", "FEATURES"]
+
+
+def _fitted_dim(features: Any) -> int:
+    """The state dimension the feature map was fitted on; NotFittedError before ``fit``."""
+    dim = getattr(features, "dim_", None)
+    if dim is None:
+        raise not_fitted(f"this {type(features).__name__} is not fitted yet; call fit(states) first")
+    return dim
 
 
 def _check_states(X: np.ndarray, dim: int | None = None, name: str = "X") -> np.ndarray:
@@ -139,7 +147,7 @@ class RBFFeatures(ParamsMixin):
         return self
 
     def _delta(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        X = _check_states(X, self.dim_)
+        X = _check_states(X, _fitted_dim(self))
         D = (X[:, None, :] - self.centers_[None, :, :]) / self.widths_**2  # (n, K, d): delta / sigma^2
         phi = np.exp(-0.5 * np.sum(D * (X[:, None, :] - self.centers_[None, :, :]), axis=-1))
         return phi, D
@@ -207,14 +215,14 @@ class QuadraticFeatures(ParamsMixin):
 
     def transform(self, X: np.ndarray) -> np.ndarray:
         """``(n, K)`` feature values."""
-        Z = _check_states(X, self.dim_) - self.center_
+        Z = _check_states(X, _fitted_dim(self)) - self.center_
         a, b = self._pairs
         quad = Z[:, a] * Z[:, b] * np.where(a == b, 0.5, 1.0)
         return np.concatenate([Z, quad], axis=1) if self.linear else quad
 
     def gradient(self, X: np.ndarray) -> np.ndarray:
         """``(n, K, d)`` gradients of the monomials."""
-        Z = _check_states(X, self.dim_) - self.center_
+        Z = _check_states(X, _fitted_dim(self)) - self.center_
         n, d = Z.shape
         a, b = self._pairs
         G = np.zeros((n, len(a), d))
@@ -229,7 +237,7 @@ class QuadraticFeatures(ParamsMixin):
 
     def hessian(self, X: np.ndarray) -> np.ndarray:
         """``(n, K, d, d)`` (constant) Hessians of the monomials."""
-        Z = _check_states(X, self.dim_)
+        Z = _check_states(X, _fitted_dim(self))
         d = self.dim_
         a, b = self._pairs
         Hq = np.zeros((len(a), d, d))

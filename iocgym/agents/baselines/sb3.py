@@ -34,6 +34,7 @@ import os
 import pickle
 import sys
 import time
+import warnings
 try:  # Python >= 3.11
     import tomllib
 except ModuleNotFoundError:  # Python 3.10: the same parser from PyPI
@@ -46,7 +47,7 @@ from typing import Any, Callable, Iterator, Sequence
 
 import numpy as np
 
-from iocgym.agents._params import ParamsMixin, not_fitted
+from iocgym.agents._params import ParamsMixin, keep_previous_fit, not_fitted
 from iocgym.core.checks import integer
 from iocgym.datasets._home import write_bytes_atomic
 
@@ -582,7 +583,14 @@ class SB3Agent(ParamsMixin):
 
     # ------------------------------------------------------------------ training
     def fit(self, env_id: str | None = None, total_timesteps: int | None = None, callback: Any = None) -> "SB3Agent":
-        """Train on ``env_id`` (default: the constructor's) for the budget; returns ``self``."""
+        """Train on ``env_id`` (default: the constructor's) for the budget; returns ``self``.
+
+        A fit that raises (an unknown env id, a bad hyperparameter) leaves the previous fit as it
+        was; interrupting the training (Ctrl-C) keeps the partly trained model."""
+        with keep_previous_fit(self, undo_interrupt=False):
+            return self._fit(env_id, total_timesteps, callback)
+
+    def _fit(self, env_id: str | None, total_timesteps: int | None, callback: Any) -> "SB3Agent":
         self._check()
         torch = _import_torch()
         from stable_baselines3.common.vec_env import VecNormalize
@@ -750,6 +758,11 @@ class SB3Agent(ParamsMixin):
             "hyperparams": _jsonable(self.hyperparams_), "env_kwargs": self.env_kwargs_,
             "env_wrapper": self.env_wrapper_,
             "n_threads": self.n_threads, "n_eval_episodes": self.n_eval_episodes, "eval_seed": self.eval_seed,
+            # the other constructor arguments, so that a clone of the loaded agent trains as this one did
+            "params": {"total_timesteps": self.total_timesteps,
+                       "hyperparams": self.hyperparams if _is_json(self.hyperparams) else "<not JSON>",
+                       "hyperparams_path": None if self.hyperparams_path is None else str(self.hyperparams_path),
+                       "quick": bool(self.quick), "eval_points": self.eval_points, "verbose": self.verbose},
             "files": files,
         }
         write_bytes_atomic(folder / "agent.json", json.dumps(meta, indent=2).encode("utf-8"))
@@ -774,10 +787,16 @@ class SB3Agent(ParamsMixin):
             if _sha256((folder / name).read_bytes()) != digest:
                 raise ValueError(f"{folder / name} does not match agent.json (its SHA-256 differs): the folder "
                                  "was changed after SB3Agent.save, or mixes files of two saves")
+        params = dict(meta["params"]) if isinstance(meta.get("params"), dict) else {}  # absent in older saves
+        if params.get("hyperparams") == "<not JSON>":
+            warnings.warn(f"{folder}: the saved agent's hyperparams held values JSON cannot store (classes, "
+                          "functions); the loaded agent has hyperparams=None, so pass them again before a refit")
+            params["hyperparams"] = None
+        known = {"total_timesteps", "hyperparams", "hyperparams_path", "quick", "eval_points", "verbose"}
         agent = cls(
             algo=meta["algo"], env_id=meta["env_id"], seed=meta["seed"], n_threads=meta["n_threads"],
             n_eval_episodes=meta["n_eval_episodes"], eval_seed=meta["eval_seed"], device=device,
-            env_factory=env_factory,
+            env_factory=env_factory, **{k: v for k, v in params.items() if k in known},
         )
         agent.env_id_ = meta["env_id"]
         agent.env_kwargs_ = dict(meta.get("env_kwargs", {}))
@@ -848,6 +867,14 @@ def _norm_opts(normalizer: Any) -> dict[str, Any]:
     if getattr(normalizer, "norm_obs_keys", None) is not None:
         opts["norm_obs_keys"] = normalizer.norm_obs_keys
     return opts
+
+
+def _is_json(value: Any) -> bool:
+    """Whether ``value`` survives a JSON round trip unchanged (tuples become lists: not unchanged)."""
+    try:
+        return json.loads(json.dumps(value)) == value
+    except (TypeError, ValueError):
+        return False
 
 
 def _jsonable(value: Any) -> Any:

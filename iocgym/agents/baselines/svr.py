@@ -20,7 +20,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from iocgym.agents._params import ParamsMixin, not_fitted
+from iocgym.agents._params import ParamsMixin, keep_previous_fit, not_fitted
+from iocgym.agents.baselines.maxent_ioc import _check_periods, wrap_difference
 from iocgym.agents.protocols import PassiveDynamics, check_transitions, transition_chains
 from iocgym.core.pendulum import wrap_periodic
 
@@ -42,7 +43,8 @@ class SVRCloner(ParamsMixin):
         max_fit_samples: transitions used for the final fit (random subsample; ``None`` = all).
         periods: optional period per state dimension (``None`` = not periodic); predicted
             coordinates with a period are wrapped into ``[0, period)``, as the demonstrations'
-            angles are (a benchmark passes e.g. ``(2 pi, None)`` for the pendulum).
+            angles are (a benchmark passes e.g. ``(2 pi, None)`` for the pendulum), and with
+            ``target="increment"`` their increments are taken modulo the period, in ``[-p/2, p/2)``.
         random_state: seed or ``numpy.random.Generator`` of the subsampling.
 
     Attributes (after ``fit``): ``models_`` (one fitted SVR pipeline per dimension),
@@ -74,7 +76,12 @@ class SVRCloner(ParamsMixin):
         self.random_state = random_state
 
     def fit(self, transitions: tuple[np.ndarray, np.ndarray], passive: PassiveDynamics | None = None) -> "SVRCloner":
-        """Fit one SVR per state dimension; ``passive`` is ignored (behaviour cloning needs none)."""
+        """Fit one SVR per state dimension; ``passive`` is ignored (behaviour cloning needs none).
+        A fit that raises leaves the previous fit as it was."""
+        with keep_previous_fit(self):
+            return self._fit(transitions)
+
+    def _fit(self, transitions: tuple[np.ndarray, np.ndarray]) -> "SVRCloner":
         from sklearn.model_selection import GridSearchCV, GroupKFold, KFold
         from sklearn.pipeline import make_pipeline
         from sklearn.preprocessing import StandardScaler
@@ -98,11 +105,14 @@ class SVRCloner(ParamsMixin):
                 raise ValueError(f"{name} must be a positive integer or None, got {v!r}")
         X, Y = check_transitions(transitions)
         wrap_periodic(X[:1], self.periods)  # a wrong periods fails here, not after the search
-        if len(X) < 2 * self.cv:
-            raise ValueError(f"need at least {2 * self.cv} transitions for {self.cv}-fold cross-validation, got {len(X)}")
+        n_cv = len(X) if self.max_cv_samples is None else min(len(X), int(self.max_cv_samples))
+        if n_cv < 2 * self.cv:
+            raise ValueError(f"need at least {2 * self.cv} transitions for {self.cv}-fold cross-validation, got {n_cv}"
+                             + ("" if n_cv == len(X) else f" (max_cv_samples={self.max_cv_samples} of {len(X)})"))
         rng = np.random.default_rng(self.random_state)
-        T = Y - X if self.target == "increment" else Y
-        cv_idx = rng.permutation(len(X))[: None if self.max_cv_samples is None else int(self.max_cv_samples)]
+        # the increment of a wrapped coordinate is taken across the cut (+0.2 rad, not -2 pi + 0.2)
+        T = wrap_difference(Y, X, _check_periods(self.periods, X.shape[1])) if self.target == "increment" else Y
+        cv_idx = rng.permutation(len(X))[:n_cv]
         fit_idx = rng.permutation(len(X))[: None if self.max_fit_samples is None else int(self.max_fit_samples)]
         grid = {"svr__C": list(self.C_grid), "svr__gamma": list(self.gamma_grid), "svr__epsilon": list(self.epsilon_grid)}
         folds = KFold(n_splits=int(self.cv), shuffle=True, random_state=int(rng.integers(2**31)))

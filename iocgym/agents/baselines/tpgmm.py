@@ -25,7 +25,8 @@ import numpy as np
 from scipy.special import logsumexp
 from sklearn.cluster import KMeans
 
-from iocgym.agents._params import ParamsMixin, not_fitted
+from iocgym.agents._params import ParamsMixin, keep_previous_fit, not_fitted
+from iocgym.core.checks import integer
 from iocgym.core.frames import frame_affine, gaussian_product, task_parameterized_state, to_frames, transform_gaussians
 
 __all__ = ["TPGMM", "MultiModeCloner"]
@@ -114,9 +115,7 @@ class TPGMM(ParamsMixin):
 
     def fit(self, positions: np.ndarray, frames: np.ndarray, phase: np.ndarray | None = None) -> "TPGMM":
         """EM on demonstrations ``positions (N, T, 3)`` seen from ``frames (N, M, 4, 4)``."""
-        k = self.n_components
-        if int(k) != k or k < 1:
-            raise ValueError(f"n_components must be a positive integer, got {k!r}")
+        k = integer("n_components", self.n_components, 1)
         if not (np.isfinite(self.reg_covar) and self.reg_covar > 0):
             raise ValueError(f"reg_covar must be positive, got {self.reg_covar!r}")
         if self.init not in ("time", "kmeans"):
@@ -256,6 +255,10 @@ class MultiModeCloner(ParamsMixin):
             phase: ``(T,)`` phase grid (default linspace).
             labels: if given, the groups (perfect clustering) instead of K-means.
         """
+        with keep_previous_fit(self):  # a fit that raises leaves the previous fit as it was
+            return self._fit(positions, frames, durations, grasp_window, phase, labels)
+
+    def _fit(self, positions, frames, durations, grasp_window, phase, labels) -> "MultiModeCloner":
         positions, frames, phase = _check_inputs(positions, frames, phase)
         n = len(positions)
         durations = np.asarray(durations, dtype=float)

@@ -4,6 +4,7 @@
   const pad = document.getElementById("pad");
   const ctx = pad.getContext("2d");
   const ERASER_R = 14;
+  const MAX_ERASED = 512;  // the server's limit (backends.MAX_ERASED)
   let strokes = [];        // list of [[x, y], ...]
   let erased = [];         // list of [x, y, r]
   let current = null;
@@ -27,7 +28,13 @@
     $("write").disabled = strokes.length === 0;
   }
   function erase(p) {
-    erased.push([p[0], p[1], ERASER_R]);
+    // one disc per half radius of eraser path (a disc per pointer event reached the server's limit
+    // within seconds); the discs also mark the erased pixels as unknown for the occluded-input inference
+    const last = erased[erased.length - 1];
+    if (!last || Math.hypot(p[0] - last[0], p[1] - last[1]) >= ERASER_R / 2) {
+      if (erased.length < MAX_ERASED) erased.push([p[0], p[1], ERASER_R]);
+      else $("status").textContent = "the eraser has covered as much as one drawing can send: clear to start again";
+    }
     const out = [];
     for (const s of strokes) {
       let run = [];

@@ -6,6 +6,8 @@
   const LETTERS = "ABCDEFGH";
   let token = new URLSearchParams(location.search).get("t") || localStorage.getItem("iocgym-study-token");
   let state = null, choice = null, confidence = null;
+  // everyone reads the instructions before the first page, joined here or by an invitation link
+  let introSeen = false;
   let anim = { t: 0, playing: false, last: 0, duration: 1, options: [], canvases: [] };
 
   function show(id) {
@@ -37,7 +39,7 @@
   function render(s) {
     state = s;
     document.body.dataset.stage = s.stage;
-    if (s.stage === "demographics") show("demographics");
+    if (s.stage === "demographics") show(introSeen ? "demographics" : "intro");
     else if (s.stage === "done") show("done");
     else if (s.stage === "question") renderQuestion(s);
   }
@@ -118,15 +120,19 @@
 
   $("start").addEventListener("click", async () => {
     message("");
+    introSeen = true;
+    if (token && state) { render(state); return; }  // an invitation: the participant exists already
+    $("start").disabled = true;  // one participant per click, however often it is clicked
     try { const j = await api("POST", "/api/study/join"); remember(j.token); await load(); }
     catch (e) { message(e.message); }
+    finally { $("start").disabled = false; }
   });
   $("demo-form").addEventListener("submit", async (ev) => {
     ev.preventDefault();
     message("");
     const body = { age: parseInt($("age").value, 10), gender: $("gender").value, handedness: $("handedness").value, robotics_experience: $("robotics_experience").value };
     try { render((await api("POST", "/api/study/" + encodeURIComponent(token) + "/demographics", body)).state); }
-    catch (e) { message(e.message); }
+    catch (e) { if (e.status === 409) await load(); message(e.message); }
   });
   $("submit").addEventListener("click", async () => {
     $("submit").disabled = true;
@@ -134,7 +140,11 @@
     try {
       const r = await api("POST", "/api/study/" + encodeURIComponent(token) + "/answer", { position: state.position, choice: choice, confidence: confidence });
       render(r.state);
-    } catch (e) { message(e.message); ready(); }
+    } catch (e) {
+      // 409: this page was answered meanwhile (another tab): show the server's current page
+      if (e.status === 409) { await load(); message("this page was already answered (in another tab?); here is your current page"); }
+      else { message(e.message); ready(); }
+    }
   });
   // Going back never shows a past page: whatever the history does, the server's current page is shown.
   window.addEventListener("popstate", load);
