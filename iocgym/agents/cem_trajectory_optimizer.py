@@ -136,9 +136,11 @@ class CEMTrajectoryOptimizer(ParamsMixin):
             symmetric positive semi-definite ``(p, p)`` metric over the stacked nullspace
             coordinates (row-major ``(k, n_dof)``). The sampling metric is
             ``M = G + damping * diag(1 / init_var)`` and the CEM runs in ``u = L^T (theta -
-            theta_c)``, ``M = L L^T``, from the unit covariance (so the initial proposal is the
-            Laplace posterior of the plain prior ``N(theta_0, init_var)`` under the quadratic
-            model, and ``eig_floor`` is relative to 1 there).
+            theta_c)``, ``M = L L^T``, from the isotropic covariance ``s0 I``, ``s0 =
+            preconditioner_scale * 2 J(theta_0) / d`` with ``d`` the searched dimensions (samples
+            then raise the quadratic model's cost by about the start's cost; with ``s0 = 1`` the
+            initial proposal would be the Laplace posterior of the plain prior ``N(theta_0,
+            init_var)``), and ``eig_floor`` is relative to ``s0``.
         preconditioner_damping: the ``damping`` above (``> 0``): multiplies the plain search's
             prior precision ``1 / init_var``; directions the metric does not see keep the plain
             variance ``init_var / damping``.

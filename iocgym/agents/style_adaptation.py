@@ -80,7 +80,11 @@ class TrajectoryStyleEnsemble(ParamsMixin):
             Gaussian entropy of eq. 4.8 (a full ``H d``-dimensional covariance from a few
             demonstrations is singular).
         reg_covar: ridge added to every per-phase covariance (squared data units).
-        smooth: half-width (phase steps) of a box filter applied to the per-phase moments.
+        smooth: half-width ``w`` (phase steps) of a box filter of the per-phase moments. Only the
+            covariance is pooled: it is the second moment over the ``+-w`` window about the
+            window's mean (so it also holds the path's own motion across the window, widest along
+            the direction of travel); ``means_`` stay the per-phase means, the reference keeps
+            its detail. ``0`` gives the plain per-phase estimates of eq. A.3.
         max_models: raise if ``n_estimators * floor(N / min_samples_leaf)`` could exceed it.
         split: ``"entropy"`` (eq. 4.8) or ``"random"``.
         random_state: seed or Generator.

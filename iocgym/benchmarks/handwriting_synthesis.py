@@ -336,6 +336,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     unknown = [k for k in opts if not k.startswith("agent.")]
     if unknown:
         raise ValueError(f"unknown handwriting-synthesis option(s) {unknown}; allowed: version, n_test_writers, labels, snr_strokes, naive_sd, block_variant, agent.<kw>")
+    if labels_opt is not None and not [l for l in str(labels_opt).split(",") if l]:  # before the data are read
+        raise ValueError("handwriting-synthesis option labels needs at least one label (a comma list, e.g. a,b,c)")
     seed = config.seed
     chars = load_uji(version)
     writers = sorted({c.writer for c in chars})
@@ -344,8 +346,6 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     test_writers = set(writers[-n_test:])
     if labels_opt is not None:
         labels = [l for l in str(labels_opt).split(",") if l]
-        if not labels:
-            raise ValueError("handwriting-synthesis option labels needs at least one label (a comma list, e.g. a,b,c)")
     elif quick:
         labels = list(QUICK_LABELS)
     else:

@@ -318,8 +318,10 @@ def _vertex(t: np.ndarray, y: np.ndarray, i: int) -> tuple[float, float]:
     return float(t[i] + d * h), float(y1 - 0.25 * (y0 - y2) * d)
 
 
-_RATIO_LO = 0.995  # ratio at sigma ~ 0.3: below this asymmetry the ratio no longer determines sigma
-_RATIO_HI = 0.60  # ratio at sigma ~ 2.3
+# the ratio (peak - first inflection) / (second inflection - peak): 0.998 at sigma 0.3, 0.995 at
+# sigma ~0.40, 0.73 at 2.3 and 0.68 at 3 (the largest sigma allowed)
+_RATIO_LO = 0.995  # above this (sigma below ~0.4) the ratio no longer determines sigma
+_RATIO_HI = 0.60  # below the ratio at sigma 3: ratios in (0.60, 0.68) start at the bound 3 (the fit refines it)
 
 
 def init_component(

@@ -48,8 +48,8 @@ Pipeline (one sample; :func:`generate_pairs`, batched and parallel over processe
    :func:`joints_to_motions`): the per-joint time mean ``m`` is removed, the rest fitted with
    ``min ||Phi w - (q - m)||^2 + ridge ||w||^2``, and ``m`` added back to the 20 RBF weights
    (exact, since they sum to one), so the shrinkage does not depend on where the arm is. On UJI
-   letters the coefficients then stay within ~0.4 rad of :data:`Q_CENTER` (plain least squares:
-   ~5 rad) and the fitted trajectory is within 1e-4 rad RMS of the iLQR one (max ~3.5e-3 rad, at
+   letters the coefficients then stay near :data:`Q_CENTER` (median 0.23 rad, 99 % within 0.45 rad,
+   at most about 1 rad on joint 4 over the 11,800 pairs; plain least squares: ~5 rad) and the fitted trajectory is within 1e-4 rad RMS of the iLQR one (max ~3.5e-3 rad, at
    the first time step, where the dropped direction lives).
 5. **Image.** The pen path is the forward kinematics of the *fitted* motion, projected on the
    surface (:func:`motions_to_paths`), and the image is that path through
@@ -511,7 +511,8 @@ def writing_cost(target: np.ndarray, ink_threshold: float = INK_THRESHOLD,
     (m) that the motion commands the tip *into* the board beyond ``ink_threshold``.
 
     Forward kinematics stands in for the simulated servo: on or just under the board the env's
-    path stays within ~0.1-0.3 mm of it (its reward and this cost agree within 1 % on the motions
+    path is typically within ~0.1-0.3 mm of it (median RMS 0.18 mm, at most ~1.3 mm on 20 data-set
+    motions; its reward and this cost agree within 1 % on the motions
     checked in the tests). A motion driven deeper is stopped by the board in the env, where the
     friction of the pressed pen drags the tip off the commanded path, so the image it writes is
     not the kinematic one. Without the penetration term (part of 2026-12-24) the posterior search
@@ -1068,8 +1069,9 @@ def load_image_motion(
         seed: augmentation / selection seed.
         n_jobs: worker processes for generation.
         progress: show a progress bar while generating.
-        data_home: where the cache goes (default :func:`iocgym.datasets.cache_home`); the UJI
-            files are read from ``uji_root`` (default ``<data home>/uji/v1``).
+        data_home: where the cache goes (default :func:`iocgym.datasets.cache_home`). It moves
+            only the cache: the UJI files are read from ``uji_root`` (default
+            ``$IOCGYM_DATA/uji/v1``, :func:`iocgym.datasets.data_home`).
         refresh: generate again even if a valid cache exists.
         augmenter: see :func:`build_image_motion`; its class name is part of the cache key (its
             settings are not: pass ``refresh=True`` after changing them).

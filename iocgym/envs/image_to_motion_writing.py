@@ -180,8 +180,9 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
     (``e = q_d - q``, recursive Newton-Euler on the model, ``kd = 2 sqrt(kp)``: every joint
     error is a critically damped 60 rad/s spring; ``b`` the joint damping; gravity is the
     robot's own compensation, ``gravcomp``; torques clipped to the Baxter limits) tracks the
-    trajectory, clipped to the joint ranges, at ``timestep`` (4 ms): the pen path stays within
-    ~0.1-0.3 mm of the motion's forward kinematics. The pen is a capsule in frictional contact with the surface, so a motion
+    trajectory, clipped to the joint ranges, at ``timestep`` (4 ms): the pen path is typically
+    within ~0.1-0.3 mm of the motion's forward kinematics (median RMS 0.18 mm, at most ~1.3 mm
+    on 20 data-set motions). The pen is a capsule in frictional contact with the surface, so a motion
     that drives the pen into the board is stopped by it, and a pen above the board draws nothing.
 
     ## Action space
