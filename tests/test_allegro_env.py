@@ -216,3 +216,18 @@ def test_reset_options_apply_to_their_episode_only():
     # the start tip is over the letter's first point (the letter frame's reference[0])
     np.testing.assert_allclose(obs[32:34], env.reference[0], atol=1e-12)
     env.close()
+
+
+def test_a_pen_through_the_paper_ends_the_episode():
+    """A tip below the sheet's underside (tunnelled through it) terminates, flagged in info."""
+    env = AllegroPenWritingEnv()
+    env.reset(seed=0)
+    obs, _, terminated, truncated, info = env.step(np.zeros(12))
+    assert not terminated and info["pen_through_paper"] is False
+    qadr = env._pen_qadr
+    env.data.qpos[qadr + 2] -= 0.05  # put the pen 5 cm lower: its tip is under the paper
+    env.data.qvel[:] = 0.0
+    mujoco.mj_forward(env.model, env.data)
+    obs, _, terminated, truncated, info = env.step(np.zeros(12))
+    assert terminated and not truncated and info["pen_through_paper"] is True
+    env.close()

@@ -241,3 +241,19 @@ def test_render_arguments():
     env.reset(seed=0)
     assert env.render().shape == (96, 1024, 3)  # wider than MuJoCo's default 640-pixel framebuffer
     env.close()
+
+
+def test_no_ink_beyond_the_desk_or_under_it():
+    """The surface height is that of an infinite plane; ink needs the desk under the tip."""
+    from iocgym.envs.image_to_motion_writing import DESK_HALF_UV, DESK_THICKNESS
+
+    env = ImageToMotionWritingEnv(symbols="novel")
+    u = np.linspace(-0.02, 0.02, 9)
+    on = np.column_stack([u, np.zeros_like(u)])
+    h = np.full(len(u), -0.001)  # pressed 1 mm: ink on the desk
+    assert sum(len(s) for s in env.drawn_strokes(on, h)) == len(u)
+    beyond = on + [DESK_HALF_UV[0] + 0.05, 0.0]  # past the desk's edge, at the same height
+    assert env.drawn_strokes(beyond, h) == []
+    under = np.full(len(u), -DESK_THICKNESS - 0.05)  # under the desk, inside its footprint
+    assert env.drawn_strokes(on, under) == []
+    env.close()

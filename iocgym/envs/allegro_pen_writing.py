@@ -262,8 +262,10 @@ class AllegroPenWritingEnv(MujocoEnv):
     with ``tracking = (|tip_xy - ref_xy(phase)| / scale)^2``. Each term is in ``info``.
 
     ## Episode end
-    Truncated after ``horizon`` steps (``phase`` reaches 1); terminated only if the simulation
-    becomes non-finite. (The end of the letter is a time limit here and in
+    Truncated after ``horizon`` steps (``phase`` reaches 1); terminated if the simulation becomes
+    non-finite or the pen tip has passed through the paper (its centre below the sheet's
+    underside, ``info["pen_through_paper"]``: a pen swung fast, e.g. by random actions that cross
+    the fingertips, can tunnel through the 4 mm sheet in one physics step; writing never does). (The end of the letter is a time limit here and in
     ``KukaAllegroWriting-v0``, whereas ``KukaLetterWriting-v0`` terminates at its phase 1, where a
     lifted pen also ends the task; each observes its phase, so a value function can see the end
     coming either way.)
@@ -286,7 +288,11 @@ class AllegroPenWritingEnv(MujocoEnv):
     ``reward_tracking`` / ``reward_lift`` / ``reward_effort`` (the three terms of the reward, which
     they sum to), ``contact`` (bool), ``normal_force`` (N), ``pen_tip`` (3,) and ``kappa`` (3,)
     (the simulated tip and the kinematic kappa(q), letter frame, m), ``reference`` (2,) the point
-    the tip is scored against, ``phase``.
+    the tip is scored against, ``phase``, ``pen_through_paper`` (bool, see "Episode end").
+    The pen tip, pen axis, contact and reward are read from the MuJoCo data as ``mj_step`` leaves
+    them, i.e. the kinematics at the start of the last physics sub-step (1 ms), as Gymnasium's own
+    MuJoCo envs read bodies; the joint angles and velocities are after it. Writing at the letters'
+    speed the two differ by well under a millimetre; under fast random actions by up to ~6 mm.
 
     ## Arguments
     | Parameter | Default | Meaning |
@@ -358,6 +364,8 @@ class AllegroPenWritingEnv(MujocoEnv):
         self._pen_tip_site = m.site("pen_tip").id
         self._pen_tip_geom = m.geom("pen_tip_geom").id
         self._paper_geom = m.geom("paper").id
+        # the paper's underside: a tip centre below it has passed through the sheet
+        self._paper_bottom = float(m.geom_pos[self._paper_geom][2] - m.geom_size[self._paper_geom][2])
         self._qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in am.JOINT_NAMES])
         self._vadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in am.JOINT_NAMES])
         self._pen_qadr = m.jnt_qposadr[m.joint("pen_free").id]
@@ -510,14 +518,20 @@ class AllegroPenWritingEnv(MujocoEnv):
         self._prev_action = action
         reward = -(tracking + self.lift_penalty * lifted + self.effort * effort)
         finite = bool(np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel)))
+        # a pen swung fast enough (crossed fingertips flip the grasp) can pass through the 4 mm sheet
+        # within one physics step and stay under it, where pressing on the paper from below would
+        # read as writing: the episode ends there
+        through = finite and float(self.data.site_xpos[self._pen_tip_site][2]) < self._paper_bottom
         obs = self._get_obs() if finite else np.zeros(self.observation_space.shape)
         info = {
             "tracking_error": float(np.linalg.norm(tip[:2] - ref)), "reward_tracking": -tracking,
             "reward_lift": -self.lift_penalty * lifted, "reward_effort": -self.effort * effort,
             "contact": not lifted, "normal_force": force, "pen_tip": tip, "reference": ref.copy(),
             "kappa": self.kappa(self.data.qpos[self._qadr]), "phase": self._phase(),
+            "pen_through_paper": through,
         }
         if self.render_mode == "human":
             self.render()
         truncated = self._t >= self.horizon
-        return obs, float(reward), not finite, truncated and finite, info
+        terminated = not finite or through
+        return obs, float(reward), terminated, truncated and not terminated, info

@@ -145,14 +145,21 @@ def _look_at(pos: np.ndarray, target: np.ndarray) -> str:
     return " ".join(f"{v:.5f}" for v in (*x, *y))
 
 
+DESK_HALF_UV = (0.40, 0.30)
+"""Half extent (m) of the desk along the surface's ``u`` (base y) and ``v`` (base -x) axes."""
+DESK_THICKNESS = 0.06
+"""The desk slab's thickness (m): a tip deeper than this below the surface is under the desk."""
+
+
 def _scene() -> tuple[str, str]:
     cx, cy, cz = im.SURFACE_CENTER
+    hu, hv, ht = DESK_HALF_UV[0], DESK_HALF_UV[1], DESK_THICKNESS / 2
     assets = '    <material name="paper" rgba="0.96 0.96 0.93 1"/>\n    <material name="desk" rgba="0.55 0.42 0.3 1"/>'
     cam = np.array([cx + 0.62, cy + 0.30, cz + 0.62])
     world = (
         # the desk is the collision surface (6 cm thick, so a pen driven into it is pushed back
         # out instead of tunnelling through); the paper on it is only drawn
-        f'<geom name="surface" type="box" pos="{cx} {cy} {cz - 0.03}" size="0.30 0.40 0.03" material="desk" '
+        f'<geom name="surface" type="box" pos="{cx} {cy} {cz - ht}" size="{hv} {hu} {ht}" material="desk" '
         f'contype="1" conaffinity="2" solref="0.004 1" solimp="0.95 0.99 0.001" friction="0.3 0.005 0.0001"/>\n'
         f'<geom name="paper" type="box" pos="{cx} {cy} {cz + 0.0001}" size="0.16 0.16 0.0001" material="paper" '
         f'class="static"/>\n'
@@ -425,8 +432,12 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         return {"path": uv, "height": h, "joints": joints, "tips": tips}
 
     def drawn_strokes(self, uv: np.ndarray, h: np.ndarray) -> list[np.ndarray]:
-        """The runs of a pen path ``uv`` (surface frame) whose tip height ``h`` is below ``ink_threshold``."""
-        return im.pen_down_strokes(uv, h, self.ink_threshold)
+        """The runs of a pen path ``uv`` (surface frame) whose tip height ``h`` is below ``ink_threshold``
+        where there is desk to write on: within its footprint and not below its slab (a pen beyond the
+        desk's edge or under it draws nothing)."""
+        uv, h = np.asarray(uv), np.asarray(h)
+        on_desk = (np.abs(uv[:, 0]) <= DESK_HALF_UV[0]) & (np.abs(uv[:, 1]) <= DESK_HALF_UV[1]) & (h >= -DESK_THICKNESS)
+        return im.pen_down_strokes(uv, np.where(on_desk, h, np.inf), self.ink_threshold)
 
     def written_image(self, motion: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], dict[str, np.ndarray]]:
         """Run raw coefficients ``(147,)`` (:meth:`execute`) and draw the ink: ``(image (28, 28), strokes, execute's
