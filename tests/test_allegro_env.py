@@ -228,6 +228,12 @@ def test_a_pen_through_the_paper_ends_the_episode():
     env.data.qpos[qadr + 2] -= 0.05  # put the pen 5 cm lower: its tip is under the paper
     env.data.qvel[:] = 0.0
     mujoco.mj_forward(env.model, env.data)
-    obs, _, terminated, truncated, info = env.step(np.zeros(12))
+    obs, reward, terminated, truncated, info = env.step(np.zeros(12))
     assert terminated and not truncated and info["pen_through_paper"] is True
+    # charged as the rest of the letter off the paper: ending early never pays better than writing on
+    remaining = env.horizon - env._t
+    assert info["reward_through_paper"] == pytest.approx(-remaining * (-info["reward_tracking"] + env.lift_penalty))
+    terms = ("reward_tracking", "reward_lift", "reward_effort", "reward_through_paper")
+    assert reward == pytest.approx(sum(info[k] for k in terms))
+    assert reward < -remaining * env.lift_penalty
     env.close()

@@ -259,13 +259,17 @@ class AllegroPenWritingEnv(MujocoEnv):
 
     ## Rewards
     ``reward = -(tracking + lift_penalty * (pen off the paper) + effort * |a_t - a_{t-1}|^2)``
-    with ``tracking = (|tip_xy - ref_xy(phase)| / scale)^2``. Each term is in ``info``.
+    with ``tracking = (|tip_xy - ref_xy(phase)| / scale)^2``, less the through-paper charge on the
+    step that ends an episode that way (see "Episode end"). Each term is in ``info``.
 
     ## Episode end
     Truncated after ``horizon`` steps (``phase`` reaches 1); terminated if the simulation becomes
     non-finite or the pen tip has passed through the paper (its centre below the sheet's
     underside, ``info["pen_through_paper"]``: a pen swung fast, e.g. by random actions that cross
-    the fingertips, can tunnel through the 4 mm sheet in one physics step; writing never does). (The end of the letter is a time limit here and in
+    the fingertips, can tunnel through the 4 mm sheet in one physics step; writing never does).
+    That last step is charged ``(horizon - t) * (tracking + lift_penalty)``, the rest of the letter
+    as if the pen stayed there off the paper (``info["reward_through_paper"]``), so that ending an
+    episode this way never pays better than writing on. (The end of the letter is a time limit here and in
     ``KukaAllegroWriting-v0``, whereas ``KukaLetterWriting-v0`` terminates at its phase 1, where a
     lifted pen also ends the task; each observes its phase, so a value function can see the end
     coming either way.)
@@ -285,8 +289,8 @@ class AllegroPenWritingEnv(MujocoEnv):
     After ``reset``: ``reference`` (2,) the letter's first point and ``offset`` (2,) where the letter
     frame's origin lies on the paper (the letter is written around the pen tip's start), m.
     After ``step``: ``tracking_error`` (m, x-y distance of the tip from the reference point),
-    ``reward_tracking`` / ``reward_lift`` / ``reward_effort`` (the three terms of the reward, which
-    they sum to), ``contact`` (bool), ``normal_force`` (N), ``pen_tip`` (3,) and ``kappa`` (3,)
+    ``reward_tracking`` / ``reward_lift`` / ``reward_effort`` / ``reward_through_paper`` (the terms
+    of the reward, which they sum to), ``contact`` (bool), ``normal_force`` (N), ``pen_tip`` (3,) and ``kappa`` (3,)
     (the simulated tip and the kinematic kappa(q), letter frame, m), ``reference`` (2,) the point
     the tip is scored against, ``phase``, ``pen_through_paper`` (bool, see "Episode end").
     The pen tip, pen axis, contact and reward are read from the MuJoCo data as ``mj_step`` leaves
@@ -520,15 +524,18 @@ class AllegroPenWritingEnv(MujocoEnv):
         finite = bool(np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel)))
         # a pen swung fast enough (crossed fingertips flip the grasp) can pass through the 4 mm sheet
         # within one physics step and stay under it, where pressing on the paper from below would
-        # read as writing: the episode ends there
+        # read as writing: the episode ends there, charged as if the pen stayed there, off the paper,
+        # for the rest of the letter (ending early must not pay better than writing on)
         through = finite and float(self.data.site_xpos[self._pen_tip_site][2]) < self._paper_bottom
+        through_penalty = (self.horizon - self._t) * (tracking + self.lift_penalty) if through else 0.0
+        reward -= through_penalty
         obs = self._get_obs() if finite else np.zeros(self.observation_space.shape)
         info = {
             "tracking_error": float(np.linalg.norm(tip[:2] - ref)), "reward_tracking": -tracking,
             "reward_lift": -self.lift_penalty * lifted, "reward_effort": -self.effort * effort,
             "contact": not lifted, "normal_force": force, "pen_tip": tip, "reference": ref.copy(),
             "kappa": self.kappa(self.data.qpos[self._qadr]), "phase": self._phase(),
-            "pen_through_paper": through,
+            "pen_through_paper": through, "reward_through_paper": -through_penalty,
         }
         if self.render_mode == "human":
             self.render()

@@ -17,8 +17,12 @@ set -euo pipefail
 cd "$(dirname "$0")/../../.."
 HERE=docs/mail-delivery/tables
 OUT="${OUT:-$HERE}"
-IOCGYM="${IOCGYM:-iocgym}"
-PYTHON="${PYTHON:-python}"
+# as scripts/reproduce_thesis.sh: `iocgym` on PATH, else the README's .venv
+if [ -z "${IOCGYM:-}" ]; then
+  if command -v iocgym >/dev/null 2>&1; then IOCGYM=iocgym; else IOCGYM=.venv/bin/iocgym; fi
+fi
+PYTHON="${PYTHON:-$(dirname "$(command -v "$IOCGYM")")/python}"
+[ -x "$PYTHON" ] || PYTHON=python3
 Q=()
 [ "${QUICK:-0}" != "0" ] && Q=(--quick)
 HELD=(3 4 5 6 7)
@@ -42,14 +46,22 @@ strata_bench() {  # strata_bench OUTDIR SEED STRATUM: one layout-strata run (the
 held_out_options() {  # the committed held-out runs' options for SEED (seed 0 keeps its 50 more layouts)
   if [ "$1" = 0 ]; then echo ""; else echo "--set trials_50=0 --set baseline_42=false"; fi
 }
-pairwise() {  # run the queued commands two at a time
-  local n=0
+pairwise() {  # run the queued commands two at a time; a failed one stops the script (its log says why)
+  local n=0 pids=() cmds=()
+  finish() {
+    local i
+    for i in "${!pids[@]}"; do
+      if ! wait "${pids[$i]}"; then echo "rerun_held_out.sh: failed: ${cmds[$i]} (see its log.txt)" >&2; exit 1; fi
+    done
+    pids=() cmds=()
+  }
   while read -r cmd; do
     eval "$cmd" &
+    pids+=($!) cmds+=("$cmd")
     n=$((n + 1))
-    if [ $((n % 2)) = 0 ]; then wait; fi
+    if [ $((n % 2)) = 0 ]; then finish; fi
   done
-  wait
+  finish
 }
 
 {
