@@ -80,6 +80,13 @@ THESIS = {
     "env-speed": "not in the thesis: environment throughput",
     "sb3": "not in the thesis: Stable-Baselines3 RL baselines at a stated budget",
 }
+# files whose names carry no number (a benchmark module may add its own as THESIS_FIGURES = {file: text})
+FILES = {
+    "handwriting-synthesis": {"samples.png": "Fig. 4.15", "deformities.png": "Fig. 4.16", "heatmaps.png": "Fig. 4.14",
+                              "writing.gif": "Fig. 4.15 (the synthesized letters written at their lognormal speed)"},
+    "handwriting-adaptation": {"letters.png": "Fig. 4.18 (every written letter)",
+                               "mode_weights.png": "Fig. 4.18 (style weights over time, every pushed episode)"},
+}
 NUMBER = re.compile(r"(fig(?:ure)?|tab(?:le)?)[_\-.]?(\d+)[_\-.](\d+)", re.IGNORECASE)
 
 
@@ -89,7 +96,7 @@ def thesis_number(name: str, path: Path) -> str:
         kind = "Fig." if m.group(1).lower().startswith("fig") else "Table"
         return f"{kind} {m.group(2)}.{m.group(3)}"
     module = import_module(BENCHMARKS[name]) if name in BENCHMARKS else None
-    per_file = getattr(module, "THESIS_FIGURES", {}) if module else {}
+    per_file = {**FILES.get(name, {}), **(getattr(module, "THESIS_FIGURES", {}) if module else {})}
     return per_file.get(path.name, THESIS.get(name, "-"))
 
 
@@ -106,7 +113,7 @@ sections = []
 for name, (rc, secs) in status.items():
     folder = root / name
     table = folder / "table.md"
-    pngs = sorted(folder.glob("*.png"))
+    pngs = sorted([*folder.glob("*.png"), *folder.glob("*.gif")])  # figures and animations
     state = "ok" if rc == 0 else f"failed (exit {rc}, [log]({name}/log.txt))"
     lines.append(f"| {name} | {THESIS.get(name, '-')} | {state} | {secs} | "
                  + (f"[table.md]({name}/table.md)" if table.is_file() else "-") + " | "
