@@ -277,7 +277,7 @@ def test_rejected_reset_options_change_nothing():
            ({"mode": 0, "move_box": 5}, "move_box must be a dict or a list"),
            ({"mode": 0, "layout": {"mail": [np.nan, 0.0]}}, "layout"),
            ({"mode": 0, "motor_noise": None}, "motor_noise must be a finite number >= 0, got None"),
-           ({"mode": 0, "qpos": [10.0] * 7}, r"qpos\[0\] = 10 rad is outside the s0 joint range"),
+           ({"mode": 0, "qpos": [10.0] * 7}, r"qpos\[0\] = 10 rad is outside the s0 joint range .*\(\+-0.1 rad\)"),
            ({"mode": 0, "move_box": {"box": 1, "step": 2.7, "delta": [0.05, 0.0]}},
             "move_box step must be a whole number >= 0, got 2.7"),
            ({"mode": 0, "move_box": {"box": 1, "step": None, "delta": [0.05, 0.0]}}, "move_box step"),
@@ -330,3 +330,13 @@ def test_large_frames_are_drawn_whole():
 def test_unknown_camera_is_refused():
     with pytest.raises(ValueError, match="camera_name must be None .* one of .*overview"):
         BaxterMailDeliveryEnv(render_mode="rgb_array", camera_name="no_such_cam")
+
+
+def test_reset_accepts_a_state_just_beyond_the_soft_joint_limits():
+    """MuJoCo's limits are soft: a rollout's own qpos can pass them by a few hundredths of a radian."""
+    e = BaxterMailDeliveryEnv()
+    hi = np.asarray(JOINT_RANGE, dtype=float)[:, 1]
+    q = hi + 0.04
+    e.reset(seed=0, options={"mode": 0, "qpos": q})
+    np.testing.assert_allclose(e.data.qpos[e._qadr], q)
+    e.close()

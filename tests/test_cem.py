@@ -185,3 +185,11 @@ def test_elite_count_is_ceil(frac, n, expected):
 def test_eta_must_be_a_number():
     with pytest.raises(ValueError, match="eta must be a finite number >= 0"):
         importance_weights(np.array([1.0, 2.0]), eta=None)
+
+
+def test_the_elite_weighting_needs_no_temperature():
+    from iocgym.core.cem import CrossEntropyMethod
+
+    cem = CrossEntropyMethod(importance="elite", eta=None, n_iter=2, n_samples=4, random_state=0)
+    res = cem.minimize(lambda X: np.sum(X**2, axis=1), x0=np.ones(2), cov0=1.0)
+    assert np.isfinite(res.fun)

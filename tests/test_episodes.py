@@ -172,3 +172,14 @@ def test_the_wrong_layout_is_a_clear_error():
     eps = to_episodes(_traj(), "imitation")
     with pytest.raises(ValueError, match="a 'minari' episode needs 'observations'.*other layout"):
         from_episodes(eps, layout="minari")
+
+
+def test_episodes_of_two_calls_keep_every_label_whole():
+    a = _traj(n=2)
+    b = _traj(n=2, rng=1)
+    a.labels["writer"] = np.array(["w1", "w2"])
+    b.labels["writer"] = np.array(["w10", "w11"])
+    b.labels["mode"] = np.array([0.5, 1.5])
+    back, _ = from_episodes(to_episodes(a, "minari") + to_episodes(b, "minari"))
+    assert back.labels["writer"].tolist() == ["w1", "w2", "w10", "w11"]
+    assert back.labels["mode"].tolist() == [0.0, 1.0, 0.5, 1.5]

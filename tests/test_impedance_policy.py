@@ -67,6 +67,11 @@ def test_command_interpolates_and_act_encodes():
     assert np.allclose(calls[0][0], [1.5, 1.0]) and calls[0][2] == 3.0
     with pytest.raises(ValueError, match="encoder"):
         ImpedancePolicy(ref, K).act(np.zeros(22))
+    last = ImpedancePolicy(ref, K, encoder=lambda x, k, f, kn: calls.append((x, k, f, kn)) or np.zeros(7), phase_index=-1)
+    last.act(np.array([9.0, 0.75]))  # a negative index counts from the end of the observation
+    assert np.allclose(calls[-1][0], [1.5, 1.0])
+    with pytest.raises(ValueError, match="phase_index must be an integer"):
+        ImpedancePolicy(ref, K, phase_index=1.5).fit()
 
 
 def test_learned_stiffness_is_low_where_demos_vary():

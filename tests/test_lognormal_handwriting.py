@@ -254,3 +254,10 @@ def test_a_failed_refit_keeps_the_previous_model():
         model.fit([])
     assert model.models_ == models
     assert model.sample(2, rng=0).shape[0] == 2
+
+
+def test_an_infinite_snr_threshold_means_up_to_max_components():
+    X, _, _, _ = _two_styles()
+    ens = LognormalTrajectoryEnsemble(n_estimators=1, snr_threshold=float("inf"), max_components=2,
+                                      random_state=0).fit(X)
+    assert ens.sample(2, rng=0).shape[0] == 2

@@ -103,3 +103,7 @@ def test_coincident_centers_need_an_explicit_width():
 def test_basis_size_must_be_a_positive_integer(bad):
     with pytest.raises(ValueError, match="n_basis must be an integer >= 1"):
         RBFBasis(bad)
+
+
+def test_numpy_scalars_and_0d_arrays_are_integers():
+    assert RBFBasis(np.array(5)).n_basis == 5 and RBFBasis(np.int64(4)).n_basis == 4 and RBFBasis(3.0).n_basis == 3

@@ -458,6 +458,8 @@ def test_load_keeps_the_constructor_settings_and_a_failed_refit_keeps_the_fit(ti
     for name in ("total_timesteps", "hyperparams", "quick", "eval_points", "verbose"):
         assert loaded.get_params()[name] == plain.get_params()[name], name
     assert clone(loaded).get_params()["hyperparams"] == plain.hyperparams  # a clone would train as the original
+    assert SB3Agent.load(plain.set_params(total_timesteps=np.int64(64)).save(tmp_path / "np")).total_timesteps == 64
+    plain.set_params(total_timesteps=64)
     env_id, model = loaded.env_id_, loaded.model_
     with pytest.raises(ValueError, match="unknown environment id 'NoSuchEnv-v9'"):
         loaded.fit("NoSuchEnv-v9")

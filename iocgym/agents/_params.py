@@ -116,20 +116,18 @@ class ParamsMixin:
 
 
 @contextmanager
-def keep_previous_fit(estimator: Any, undo_interrupt: bool = True) -> Iterator[None]:
+def keep_previous_fit(estimator: Any) -> Iterator[None]:
     """Run a ``fit`` so that, if it raises, the estimator's attributes are put back as they were:
     a refit that fails (a bad parameter found late, bad data) leaves the previous fit intact, and
     a first fit that fails leaves the estimator unfitted. Attributes the fit replaces are
-    restored; ``fit`` must replace learned containers rather than change them in place.
-    ``undo_interrupt=False``: a KeyboardInterrupt keeps what the fit did so far (a partly trained
-    reinforcement-learning model is worth keeping)."""
+    restored; ``fit`` must replace learned containers rather than change them in place. An
+    interrupted fit (KeyboardInterrupt) is undone the same way."""
     saved = dict(estimator.__dict__)
     try:
         yield
-    except BaseException as exc:
-        if undo_interrupt or not isinstance(exc, KeyboardInterrupt):
-            estimator.__dict__.clear()
-            estimator.__dict__.update(saved)
+    except BaseException:
+        estimator.__dict__.clear()
+        estimator.__dict__.update(saved)
         raise
 
 

@@ -172,7 +172,7 @@ class ImpedancePolicy(ParamsMixin):
         ref, K = self._schedule()
         force, stiffness, lead = (finite_float(label, getattr(self, label), 0.0)
                                   for label in ("normal_force", "normal_stiffness", "phase_lead"))
-        phase_index = integer("phase_index", self.phase_index, 0)
+        phase_index = integer("phase_index", self.phase_index)  # an index of obs: negative counts from the end
         self.reference_, self.stiffness_ = ref, K
         self._normal_force, self._normal_stiffness = force, stiffness
         self._phase_index, self._phase_lead = phase_index, lead

@@ -53,7 +53,7 @@ from iocgym.core.cem import (
     FactorizedProposal,
     GaussianProposal,
 )
-from iocgym.core.checks import finite_float, integer
+from iocgym.core.checks import integer
 from iocgym.core.lqr import impedance_gains as _impedance_gains
 from iocgym.core.rbf import RBFBasis, ViaPointConstraints, straight_line_coefficients
 
@@ -321,8 +321,7 @@ class StructuredCostIOC(_FittedTrajectoryModel):
         integer("n_trajectories", self.n_trajectories, 2)
         if self.covariance_type not in ("full", "diag"):
             raise ValueError(f"unknown covariance_type {self.covariance_type!r}; allowed: ('full', 'diag')")
-        finite_float("eta", self.eta, 0.0)
-        self._cem(None)._validate()  # n_samples, n_iter, importance, cost_scaling, eig_floor(_decay)
+        self._cem(None)._validate()  # eta (for soft weights), n_samples, n_iter, importance, ...  # n_samples, n_iter, importance, cost_scaling, eig_floor(_decay)
         if self.eigen_update == "profile" and self.eigen_param != "log":
             raise ValueError("eigen_update='profile' needs eigen_param='log' (the conditional problem is convex in log lambda)")
         if not (np.isfinite(self.profile_ridge) and self.profile_ridge > 0):

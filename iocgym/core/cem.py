@@ -476,7 +476,8 @@ class CrossEntropyMethod:
         self.random_state = random_state
 
     def _validate(self) -> None:
-        finite_float("eta", self.eta, 0.0)
+        if self.importance == "soft":  # the elite weighting has no temperature
+            finite_float("eta", self.eta, 0.0)
         integer("n_samples", self.n_samples, 2)
         integer("n_iter", self.n_iter, 1)
         integer("patience", self.patience, 1)

@@ -33,6 +33,8 @@ def integer(name: str, value: Any, minimum: int | None = None, *, allow_float: b
     ``allow_float=False``. Bools, strings, NaN and fractions do not. ``noun`` replaces "an integer"
     in the message (``"a whole number of control steps"``).
     """
+    if hasattr(value, "ndim") and getattr(value, "ndim") == 0 and hasattr(value, "item"):
+        value = value.item()  # a 0-d numpy array holds one number
     if isinstance(value, bool):  # numpy's bool_ is no numbers.Real: refused below
         ok = False
     elif isinstance(value, Integral):

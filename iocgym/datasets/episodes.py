@@ -186,6 +186,16 @@ def _resample_time(values: np.ndarray, horizon: int) -> np.ndarray:
     return out.reshape((horizon,) + values.shape[1:])
 
 
+def _label_dtype(metas: Sequence[dict[str, Any]], key: str) -> np.dtype | None:
+    """The dtype that holds label ``key`` of every episode: the common type of the widths saved by
+    :func:`to_episodes` (episodes of several calls: the widest string, int and float as float);
+    None (numpy's guess) when an episode saved none."""
+    saved = [m.get("label_dtypes", {}).get(key) for m in metas]
+    if any(d is None for d in saved):
+        return None
+    return np.result_type(*[np.dtype(d) for d in saved])
+
+
 def from_episodes(
     episodes: Iterable[dict[str, Any]],
     layout: Layout | None = None,
@@ -248,8 +258,7 @@ def from_episodes(
             if "phase" not in m or set(m.get("labels", {})) != label_keys or set(m.get("extras", {})) != extra_keys:
                 raise ValueError(f"episode {i}'s 'iocgym' entry disagrees with episode 0's: every episode needs "
                                  f"a phase and the labels {sorted(label_keys)} and extras {sorted(extra_keys)}")
-        dtypes = metas[0].get("label_dtypes", {})
-        labels = {k: np.array([m["labels"][k] for m in metas], dtype=dtypes.get(k)) for k in label_keys}
+        labels = {k: np.array([m["labels"][k] for m in metas], dtype=_label_dtype(metas, k)) for k in label_keys}
         if resample:  # the per-step extras (leading dimension the episode's length) do not fit the new grid
             lengths_i = [len(p[0]) for p in parsed]
             extra_keys = {k for k in extra_keys

@@ -136,6 +136,9 @@ def _scene_xml() -> tuple[str, str]:
     return assets, "\n".join(world)
 
 
+QPOS_RANGE_TOLERANCE = 0.1
+"""How far (rad) a ``reset(options={"qpos": ...})`` angle may lie beyond its joint range (soft limits)."""
+
 class BaxterMailDeliveryEnv(gymnasium.Env):
     """Assisted mail delivery on a Baxter (thesis 4.7.3.2, Fig. 4.19-4.28, Table 4.1).
 
@@ -403,12 +406,14 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
             q = np.asarray(options["qpos"], dtype=float)
             if q.shape != (7,) or not np.all(np.isfinite(q)):
                 raise ValueError(f"qpos must be 7 finite joint angles, got {options['qpos']!r}")
+            # MuJoCo's joint limits are soft (a rollout's own qpos can pass them by a few hundredths
+            # of a radian, and such a state must reset): refused only clearly beyond them
             lo, hi = np.asarray(JOINT_RANGE, dtype=float).T
-            outside = np.flatnonzero((q < lo) | (q > hi))
+            outside = np.flatnonzero((q < lo - QPOS_RANGE_TOLERANCE) | (q > hi + QPOS_RANGE_TOLERANCE))
             if outside.size:
                 j = int(outside[0])
                 raise ValueError(f"qpos[{j}] = {q[j]:g} rad is outside the {ARM_JOINTS[j]} joint range "
-                                 f"[{lo[j]:g}, {hi[j]:g}]")
+                                 f"[{lo[j]:g}, {hi[j]:g}] (+-{QPOS_RANGE_TOLERANCE:g} rad)")
         super().reset(seed=seed)
         self._reset_state()
         rng = self.np_random

@@ -48,12 +48,13 @@ held_out_options() {  # the committed held-out runs' options for SEED (seed 0 ke
 }
 pairwise() {  # run the queued commands two at a time; a failed one stops the script (its log says why)
   local n=0 pids=() cmds=()
-  finish() {
-    local i
+  finish() {  # wait for every job of the pair, then stop if one failed
+    local i failed=0
     for i in "${!pids[@]}"; do
-      if ! wait "${pids[$i]}"; then echo "rerun_held_out.sh: failed: ${cmds[$i]} (see its log.txt)" >&2; exit 1; fi
+      if ! wait "${pids[$i]}"; then echo "rerun_held_out.sh: failed: ${cmds[$i]} (see its log.txt)" >&2; failed=1; fi
     done
     pids=() cmds=()
+    [ "$failed" = 0 ] || exit 1
   }
   while read -r cmd; do
     eval "$cmd" &

@@ -585,9 +585,10 @@ class SB3Agent(ParamsMixin):
     def fit(self, env_id: str | None = None, total_timesteps: int | None = None, callback: Any = None) -> "SB3Agent":
         """Train on ``env_id`` (default: the constructor's) for the budget; returns ``self``.
 
-        A fit that raises (an unknown env id, a bad hyperparameter) leaves the previous fit as it
-        was; interrupting the training (Ctrl-C) keeps the partly trained model."""
-        with keep_previous_fit(self, undo_interrupt=False):
+        A fit that raises (an unknown env id, a bad hyperparameter) or is interrupted (Ctrl-C)
+        leaves the previous fit as it was (a partly trained model lacks its budget and
+        hyperparameter records, so it is not kept)."""
+        with keep_previous_fit(self):
             return self._fit(env_id, total_timesteps, callback)
 
     def _fit(self, env_id: str | None, total_timesteps: int | None, callback: Any) -> "SB3Agent":
@@ -759,10 +760,10 @@ class SB3Agent(ParamsMixin):
             "env_wrapper": self.env_wrapper_,
             "n_threads": self.n_threads, "n_eval_episodes": self.n_eval_episodes, "eval_seed": self.eval_seed,
             # the other constructor arguments, so that a clone of the loaded agent trains as this one did
-            "params": {"total_timesteps": self.total_timesteps,
+            "params": {"total_timesteps": _plain(self.total_timesteps),
                        "hyperparams": self.hyperparams if _is_json(self.hyperparams) else "<not JSON>",
                        "hyperparams_path": None if self.hyperparams_path is None else str(self.hyperparams_path),
-                       "quick": bool(self.quick), "eval_points": self.eval_points, "verbose": self.verbose},
+                       "quick": bool(self.quick), "eval_points": _plain(self.eval_points), "verbose": _plain(self.verbose)},
             "files": files,
         }
         write_bytes_atomic(folder / "agent.json", json.dumps(meta, indent=2).encode("utf-8"))
@@ -867,6 +868,11 @@ def _norm_opts(normalizer: Any) -> dict[str, Any]:
     if getattr(normalizer, "norm_obs_keys", None) is not None:
         opts["norm_obs_keys"] = normalizer.norm_obs_keys
     return opts
+
+
+def _plain(value: Any) -> Any:
+    """A numpy scalar as the Python number JSON can store (``np.int64(64)`` -> ``64``)."""
+    return value.item() if isinstance(value, np.generic) else value
 
 
 def _is_json(value: Any) -> bool:

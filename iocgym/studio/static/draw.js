@@ -28,13 +28,17 @@
     $("write").disabled = strokes.length === 0;
   }
   function erase(p) {
-    // one disc per half radius of eraser path (a disc per pointer event reached the server's limit
-    // within seconds); the discs also mark the erased pixels as unknown for the occluded-input inference
+    // The discs sent mark the erased pixels as unknown for the occluded-input inference, so every
+    // disc that removes ink is sent; over empty paper one per half radius of eraser path (a disc per
+    // pointer event reached the server's limit within seconds). Past the limit nothing is erased.
+    const hits = strokes.some((s) => s.some((q) => Math.hypot(q[0] - p[0], q[1] - p[1]) <= ERASER_R));
     const last = erased[erased.length - 1];
-    if (!last || Math.hypot(p[0] - last[0], p[1] - last[1]) >= ERASER_R / 2) {
-      if (erased.length < MAX_ERASED) erased.push([p[0], p[1], ERASER_R]);
-      else $("status").textContent = "the eraser has covered as much as one drawing can send: clear to start again";
+    if (!hits && last && Math.hypot(p[0] - last[0], p[1] - last[1]) < ERASER_R / 2) return;
+    if (erased.length >= MAX_ERASED) {
+      $("status").textContent = "the eraser has covered as much as one drawing can send: clear to start again";
+      return;
     }
+    erased.push([p[0], p[1], ERASER_R]);
     const out = [];
     for (const s of strokes) {
       let run = [];
