@@ -286,8 +286,8 @@ class LognormalTrajectoryEnsemble(ParamsMixin):
         if self.covariance not in ("full", "block"):
             raise ValueError(f"covariance must be 'full' or 'block', got {self.covariance!r}")
         finite_float("reg", self.reg, 0.0, strict=True)
-        if not (isinstance(self.snr_threshold, (int, float, np.number)) and self.snr_threshold == np.inf):
-            finite_float("snr_threshold", self.snr_threshold)  # inf: ln.extract adds components up to max_components
+        if self.snr_threshold != np.inf:  # inf: ln.extract adds components up to max_components
+            finite_float("snr_threshold", self.snr_threshold)
         if self.max_deviation is not None:
             finite_float("max_deviation", self.max_deviation, 0.0, strict=True)
         try:

@@ -319,9 +319,7 @@ class StructuredCostIOC(_FittedTrajectoryModel):
         if self.init_precision is not None and not (np.isfinite(self.init_precision) and self.init_precision > 0):
             raise ValueError(f"init_precision must be positive, got {self.init_precision!r}")
         integer("n_trajectories", self.n_trajectories, 2)
-        if self.covariance_type not in ("full", "diag"):
-            raise ValueError(f"unknown covariance_type {self.covariance_type!r}; allowed: ('full', 'diag')")
-        self._cem(None)._validate()  # eta (for soft weights), n_samples, n_iter, importance, ...  # n_samples, n_iter, importance, cost_scaling, eig_floor(_decay)
+        self._cem(None)._validate()  # eta, n_samples, n_iter, importance, cost_scaling, eig_floor(_decay): before any work
         if self.eigen_update == "profile" and self.eigen_param != "log":
             raise ValueError("eigen_update='profile' needs eigen_param='log' (the conditional problem is convex in log lambda)")
         if not (np.isfinite(self.profile_ridge) and self.profile_ridge > 0):

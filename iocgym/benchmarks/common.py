@@ -14,7 +14,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from iocgym.core import checks
-from iocgym.datasets._home import write_bytes_atomic
+from iocgym.datasets._home import json_default, write_bytes_atomic  # noqa: F401  (json_default: re-exported)
 
 
 def wilson_interval(k: int, n: int, z: float = 1.959964) -> tuple[float, float]:
@@ -269,15 +269,6 @@ def markdown_table(rows: Sequence[dict[str, Any]], columns: Sequence[str], notes
         lines.append("")
         lines.extend(f"- {n}" for n in notes)
     return "\n".join(lines) + "\n"
-
-
-def json_default(value: Any) -> Any:
-    """``json.dumps(..., default=json_default)``: numpy scalars and arrays as Python numbers and lists."""
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"{type(value).__name__} is not JSON serializable")
 
 
 def atomic_write_text(path: Path, text: str) -> None:

@@ -34,7 +34,6 @@ weights); ``kuka-impedance`` and ``mail-delivery`` use it when ``--agents`` name
 
 from __future__ import annotations
 
-import math
 import os
 import warnings
 from pathlib import Path
@@ -44,6 +43,7 @@ import numpy as np
 
 from iocgym.benchmarks import refuse_agent_problems
 from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, typed_options
+from iocgym.core.checks import finite_float
 
 DESCRIPTION = "Stable-Baselines3 PPO/SAC/TD3 on every iocgym environment's own reward (rl-zoo3-style table)"
 PROTOCOL = "Policy"
@@ -266,12 +266,10 @@ def _plot_curves(env_id: str, cells: list[dict[str, Any]], reference: tuple[str,
 
 
 def _positive_factor(f: Any) -> bool:
-    """A positive finite number (not a bool; an int beyond the float range is not finite)."""
-    if isinstance(f, bool) or not isinstance(f, (int, float)):
-        return False
+    """A positive finite number (not a bool or a string; an int beyond the float range is not finite)."""
     try:
-        return math.isfinite(float(f)) and f > 0
-    except OverflowError:
+        return isinstance(f, (int, float)) and finite_float("factor", f, 0.0, strict=True) > 0
+    except ValueError:
         return False
 
 

@@ -93,7 +93,7 @@ from iocgym.core import lognormal as ln
 from iocgym.core.baxter_kinematics import JOINT_RANGE, dh_forward_kinematics, dls_ik, tool_pose_jacobian
 from iocgym.core.checks import integer
 from iocgym.core.rbf import RBFBasis
-from iocgym.datasets._home import cache_home, save_npz_atomic
+from iocgym.datasets._home import cache_home, json_default, save_npz_atomic
 from iocgym.datasets.letters import normalize_character, render_image, smooth_strokes
 from iocgym.datasets.trajectories import Character
 
@@ -661,13 +661,6 @@ SPLITS = ("origin", "writer")
 """What :meth:`ImageMotionPairs.split` can keep apart: human originals, or writers."""
 
 
-def _json_value(value: Any) -> Any:
-    """numpy scalars and arrays in ``meta`` as plain JSON values (``json.dumps`` refuses them)."""
-    if isinstance(value, (np.generic, np.ndarray)):
-        return value.tolist()
-    raise TypeError(f"meta values must be JSON data, got {type(value).__name__} {value!r}")
-
-
 @dataclass
 class ImageMotionPairs:
     """Image / joint-motion pairs (5.6.1).
@@ -796,7 +789,7 @@ class ImageMotionPairs:
         return save_npz_atomic(path, images=self.images, motions=self.motions, labels=self.labels,
                                writers=self.writers, groups=self.groups, paths=self.paths,
                                references=self.references, augmented=self.augmented,
-                               meta=np.array(json.dumps(self.meta, default=_json_value)))
+                               meta=np.array(json.dumps(self.meta, default=json_default)))
 
     @classmethod
     def load(cls, path: str | Path) -> "ImageMotionPairs":

@@ -49,7 +49,7 @@ import numpy as np
 
 from iocgym.agents._params import ParamsMixin, keep_previous_fit, not_fitted
 from iocgym.core.checks import integer
-from iocgym.datasets._home import write_bytes_atomic
+from iocgym.datasets._home import json_default, write_bytes_atomic
 
 HYPERPARAMS_PATH = Path(__file__).with_name("sb3_hyperparams.toml")
 ALGOS = ("ppo", "sac", "td3")
@@ -760,13 +760,13 @@ class SB3Agent(ParamsMixin):
             "env_wrapper": self.env_wrapper_,
             "n_threads": self.n_threads, "n_eval_episodes": self.n_eval_episodes, "eval_seed": self.eval_seed,
             # the other constructor arguments, so that a clone of the loaded agent trains as this one did
-            "params": {"total_timesteps": _plain(self.total_timesteps),
+            "params": {"total_timesteps": self.total_timesteps,
                        "hyperparams": self.hyperparams if _is_json(self.hyperparams) else "<not JSON>",
                        "hyperparams_path": None if self.hyperparams_path is None else str(self.hyperparams_path),
-                       "quick": bool(self.quick), "eval_points": _plain(self.eval_points), "verbose": _plain(self.verbose)},
+                       "quick": bool(self.quick), "eval_points": self.eval_points, "verbose": self.verbose},
             "files": files,
         }
-        write_bytes_atomic(folder / "agent.json", json.dumps(meta, indent=2).encode("utf-8"))
+        write_bytes_atomic(folder / "agent.json", json.dumps(meta, indent=2, default=json_default).encode("utf-8"))
         if self.normalizer_ is None:
             with contextlib.suppress(FileNotFoundError):
                 (folder / "vecnormalize.pkl").unlink()
@@ -868,11 +868,6 @@ def _norm_opts(normalizer: Any) -> dict[str, Any]:
     if getattr(normalizer, "norm_obs_keys", None) is not None:
         opts["norm_obs_keys"] = normalizer.norm_obs_keys
     return opts
-
-
-def _plain(value: Any) -> Any:
-    """A numpy scalar as the Python number JSON can store (``np.int64(64)`` -> ``64``)."""
-    return value.item() if isinstance(value, np.generic) else value
 
 
 def _is_json(value: Any) -> bool:

@@ -26,12 +26,6 @@ from iocgym.agents.protocols import PassiveDynamics, check_transitions, transiti
 from iocgym.core.pendulum import wrap_periodic
 
 
-def _half_periods(periods: Sequence[float | None], d: int) -> np.ndarray:
-    """Half of each dimension's period (``inf`` where it has none)."""
-    p = _check_periods(periods, d)
-    return np.where(np.isnan(p), np.inf, p / 2)
-
-
 class SVRCloner(ParamsMixin):
     """Behaviour cloning of ``x_t -> x_{t+1}`` with RBF SVRs (Fig. 4.12's baseline).
 
@@ -120,8 +114,9 @@ class SVRCloner(ParamsMixin):
         if self.target == "increment" and self.periods is not None:
             # the increment of a wrapped coordinate is taken across the cut (+0.2 rad, not -2 pi + 0.2);
             # only where it is more than half a period, so other increments keep their exact values
-            T = np.where(np.abs(T) > _half_periods(self.periods, X.shape[1]), wrap_difference(Y, X, _check_periods(
-                self.periods, X.shape[1])), T)
+            periods = _check_periods(self.periods, X.shape[1])
+            half = np.where(np.isnan(periods), np.inf, periods / 2)
+            T = np.where(np.abs(T) > half, wrap_difference(Y, X, periods), T)
         cv_idx = rng.permutation(len(X))[:n_cv]
         fit_idx = rng.permutation(len(X))[: None if self.max_fit_samples is None else int(self.max_fit_samples)]
         grid = {"svr__C": list(self.C_grid), "svr__gamma": list(self.gamma_grid), "svr__epsilon": list(self.epsilon_grid)}
