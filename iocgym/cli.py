@@ -105,13 +105,18 @@ def cmd_agents(args: argparse.Namespace) -> int:
     specs = agent_specs(args.protocol)
     if not specs:
         print("no agents registered" + (f" for protocol {args.protocol}" if args.protocol else ""))
+    _print_agents(specs)
+    return 0
+
+
+def _print_agents(specs: Sequence[Any]) -> None:
+    """One aligned line per agent: name, protocols, description and, for a plug-in's, its source."""
     width = max((len(s.name) for s in specs), default=0)
     protocols = {s.name: ", ".join(s.protocols) or "—" for s in specs}
     pwidth = max((len(p) for p in protocols.values()), default=0)
     for s in specs:
         origin = "" if s.source == "iocgym" else f" (from {s.source})"
         print(f"{s.name:<{width}}  {protocols[s.name]:<{pwidth}}  {s.description}{origin}")
-    return 0
 
 
 def cmd_data_info(args: argparse.Namespace) -> int:
@@ -165,6 +170,23 @@ def cmd_data_generate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _option_summary(module: Any) -> str:
+    """The ``--set`` options a benchmark module declares: a table of their full and ``--quick``
+    defaults where it keeps them (``FULL`` / ``QUICK``), else their names."""
+    full = getattr(module, "FULL", None) or getattr(module, "_FULL", None)
+    quick = getattr(module, "QUICK", None) or getattr(module, "_QUICK", None) or {}
+    if isinstance(full, dict) and full:
+        width = max(len(k) for k in full)
+        lines = [f"\n--set options (default / with --quick; the text above says what each does):"]
+        for key, value in full.items():
+            q = quick.get(key, value)
+            lines.append(f"  {key:<{width}}  {value!r}" + (f" / {q!r}" if q != value else ""))
+        return "\n".join(lines)
+    names = (getattr(module, "OPTIONS", None) or getattr(module, "_OPTIONS", None)
+             or getattr(module, "_OPTION_TYPES", None) or getattr(module, "OPTION_NAMES", None) or ())
+    return f"\n--set options: {', '.join(sorted(names))}" if names else ""
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from iocgym.benchmarks import BENCHMARKS, get_benchmark
     from iocgym.benchmarks.common import BenchmarkConfig
@@ -180,6 +202,12 @@ def cmd_bench(args: argparse.Namespace) -> int:
     from iocgym.benchmarks import agent_problem
 
     module = get_benchmark(args.name)
+    if args.describe:
+        import inspect
+
+        print(inspect.cleandoc(module.__doc__ or f"{args.name}: no description"))
+        print(_option_summary(module))
+        return 0
     if args.list_agents:
         from iocgym.agents import agent_specs
 
@@ -187,9 +215,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
         if reason:
             print(f"{args.name} takes no agents ({reason})")
             return 0
-        for s in agent_specs():
-            if agent_problem(module, s.name) is None:
-                print(f"{s.name:<24} {', '.join(s.protocols):<28} {s.description}")
+        _print_agents([s for s in agent_specs() if agent_problem(module, s.name) is None])
         return 0
     agents = None
     if args.agents is not None:
@@ -203,6 +229,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
             problem = agent_problem(module, a)  # an unknown name is a ValueError: one line, exit 2
             if problem:
                 raise CLIError(problem)
+    if args.jobs == 0 or args.jobs < -1:
+        raise CLIError(f"--jobs must be >= 1 or -1 (every core), got {args.jobs}")
     out = _out_folder(args.out, Path("results") / args.name)
     options = _parse_set(args.set or [])
     if args.part is not None:
@@ -211,11 +239,21 @@ def cmd_bench(args: argparse.Namespace) -> int:
         options["part"] = args.part
     config = BenchmarkConfig(
         out=out, quick=args.quick, seed=args.seed, agents=agents, progress=not args.quiet,
-        n_jobs=args.jobs, options=options,
+        n_jobs=args.jobs, options=options, dry_run=args.dry_run,
     )
     from iocgym.benchmarks.parallel import run_benchmark
 
-    run_benchmark(module, config, backend=args.backend, address=args.address)
+    result = run_benchmark(module, config, backend=args.backend, address=args.address)
+    if args.dry_run:  # a mistake was a ValueError above: one line, exit 2
+        print(f"{args.name}{' --quick' if args.quick else ''}: options {options or '{}'} and agents "
+              f"{agents or 'default'} are valid (dry run: nothing was run or written)")
+        return 0
+    failed = list(getattr(result, "failed", None) or [])
+    if failed:  # the table of the others was written; work was done, so not a usage error (2)
+        print(f"iocgym: error: {len(failed)} agent run(s) of {args.name} failed, the table of the others is in "
+              f"{out}: {failed[0]}" + (f" (and {len(failed) - 1} more, under the table)" if len(failed) > 1 else ""),
+              file=sys.stderr)
+        return 1
     return 0
 
 
@@ -308,6 +346,22 @@ def _csv_list(text: str | None, kind: type = str, flag: str = "") -> list:
                        f"in {text!r}" if bad else f"bad list {text!r}: {exc}") from exc
 
 
+def _grid_values(key: str, raw: str) -> list:
+    """The values of ``--grid KEY=RAW``: ``v1,v2,...`` (each read as ``--set`` reads a value), or a
+    JSON list ``[v1, v2, ...]`` whose items may themselves be lists (``ensemble_sizes=[[5,50],[5]]``)."""
+    import json
+
+    if raw.lstrip().startswith("["):
+        try:
+            values = json.loads(raw)
+        except json.JSONDecodeError as exc:
+            raise CLIError(f"--grid {key}={raw}: not a JSON list ({exc.msg}); give v1,v2,... or [v1, v2, ...]") from None
+        if not values:
+            raise CLIError(f"--grid {key} needs at least one value")
+        return values
+    return [_parse_set([f"{key}={v}"])[key] for v in raw.split(",")]
+
+
 def cmd_sweep(args: argparse.Namespace) -> int:
     """Run a benchmark over agents x seeds x settings, serially, on processes or on Ray."""
     from iocgym.benchmarks import parallel
@@ -326,7 +380,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         key, sep, raw = item.partition("=")
         if not sep or not key or not raw:
             raise CLIError(f"--grid expects key=v1,v2,..., got {item!r}")
-        settings[key] = [_parse_set([f"{key}={v}"])[key] for v in raw.split(",")]
+        settings[key] = _grid_values(key, raw)
     out = _out_folder(args.out, Path("results") / f"sweep-{args.name}")
     common = dict(agents=agents, seeds=seeds, settings=settings, quick=args.quick,
                   options=_parse_set(args.set or []), address=args.address)
@@ -455,12 +509,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="output folder (default results/NAME)")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; -1 = one per core)")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="benchmark option override")
-    p.add_argument("--part", help="run one part of a benchmark that has parts (same as --set part=NAME)")
+    p.add_argument("--part", help="run one part (or a comma list of parts) of a benchmark that has parts "
+                                  "(same as --set part=NAME)")
     p.add_argument("--backend", choices=["serial", "loky", "ray"],
                    help="where the benchmark's work units run (default: serial for --jobs 1, else loky); "
                         "ray needs `pip install iocgym[ray]`")
     p.add_argument("--address", help="Ray cluster address (--backend ray; default: a local instance)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--dry-run", action="store_true",
+                   help="check the options and agents as a run would, then stop before any work")
+    p.add_argument("--describe", action="store_true",
+                   help="print the benchmark's documentation (what it measures, its --set options, its files)")
     p.set_defaults(func=cmd_bench)
 
     p = sub.add_parser("demo", help="render a rollout of an environment to a GIF or MP4")
@@ -480,7 +539,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--agents", help="comma-separated agent names, a cell each (default: a cell per default "
                                     "agent of the benchmark, or one run of its defaults)")
     p.add_argument("--seeds", default="0", help="comma-separated master seeds (default 0)")
-    p.add_argument("--grid", action="append", metavar="KEY=V1,V2", help="sweep a benchmark option over values")
+    p.add_argument("--grid", action="append", metavar="KEY=V1,V2",
+                   help="sweep a benchmark option over values (a JSON list [V1, V2] for values that are lists: "
+                        "ensemble_sizes=[[5,50],[5]])")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="option common to every run")
     p.add_argument("--quick", action="store_true", help="the small CI size of each run")
     p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
@@ -521,7 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _format_warning(message, category, filename, lineno, line=None) -> str:
     """iocgym's own warnings as one line (``iocgym: warning: ...``); others in Python's format."""
     if Path(filename).resolve().is_relative_to(Path(__file__).resolve().parent):
-        return f"iocgym: warning: {message}\n"
+        text = str(message)
+        return f"iocgym: warning: {text.removeprefix('iocgym: ')}\n"  # a message that names iocgym itself
     return _python_format_warning(message, category, filename, lineno, line)
 
 

@@ -172,3 +172,29 @@ def test_machine_note_gives_the_load_it_was_measured_under():
     if hasattr(os, "getloadavg"):
         loads = note.split("load average ")[1].split(" (")[0].split(" / ")
         assert len(loads) == 3 and all(float(x) >= 0 for x in loads)
+
+
+def test_benchmark_config_takes_a_str_folder_and_refuses_other_outs():
+    from pathlib import Path
+
+    from iocgym.benchmarks.common import BenchmarkConfig
+
+    assert BenchmarkConfig(out="results/x").out == Path("results/x")
+    for bad in (None, 3, ""):
+        with pytest.raises(ValueError, match="out must be a folder path"):
+            BenchmarkConfig(out=bad)
+
+
+def test_name_list_strips_and_refuses_empty_and_repeated_items():
+    from iocgym.benchmarks.common import distinct_numbers, name_list
+
+    assert name_list("b", "k", " a, b ,c", "a,b") == ["a", "b", "c"]
+    assert name_list("b", "k", ["x", " y"], "a,b") == ["x", "y"]
+    for bad in ("", ",", " , "):
+        with pytest.raises(ValueError, match=r"b option k needs at least one name \(a comma list, e.g. a,b\)"):
+            name_list("b", "k", bad, "a,b")
+    with pytest.raises(ValueError, match="b option k repeats a: give each once"):
+        name_list("b", "k", "a,b, a", "a,b")
+    assert distinct_numbers("b", "k", [1, 2.5]) == [1, 2.5]
+    with pytest.raises(ValueError, match="b option k repeats 2.5: give each once"):
+        distinct_numbers("b", "k", [2.5, 1, 2.5])

@@ -72,3 +72,48 @@ def test_env_speed_names_no_frame_skip_for_an_env_without_one(tmp_path):
                                   options={"steps": 3, "repeats": 1, "envs": "iocgym/ImageToMotionWriting-v0"}))
     (row,) = res.rows
     assert row["frame_skip"] == "none (Pusher at 5)" and row["steps/s"] > 0
+
+
+def _doc_block(after: str) -> str:
+    import re
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "plugins.md").read_text()
+    m = re.search(re.escape(after) + r".*?```python\n(.*?)```", text, re.S)
+    assert m, f"docs/plugins.md has no python block after {after!r}"
+    return m.group(1)
+
+
+class _WrongShapePolicy:
+    def __init__(self, reference, encoder, phase_lead=0.0):
+        self.reference = reference
+
+    def act(self, obs):
+        return np.zeros(3, dtype=np.float32)
+
+
+def test_a_plugin_policy_runs_and_a_broken_one_fails_alone(tmp_path):
+    """The documented plug-in policy (docs/plugins.md, CornerStiff) runs; a policy returning the
+    wrong action shape is reported in result.failed with the others' rows kept; the constant
+    baselines take k_low / k_high."""
+    from iocgym.agents import registry
+    from iocgym.benchmarks import get_benchmark
+
+    scope: dict = {}
+    exec(_doc_block("A policy that\nstiffens where the path turns:"), scope)
+    registry.register("t-corner", scope["CornerStiff"], protocols=("Policy",), overwrite=True, source="tests")
+    registry.register("t-wrong-shape", _WrongShapePolicy, protocols=("Policy",), overwrite=True, source="tests")
+    try:
+        res = get_benchmark("kuka-impedance").run(BenchmarkConfig(
+            out=tmp_path, quick=True, progress=False, agents=["t-corner", "t-wrong-shape", "constant-low"],
+            options={"learner": "gaussian", "render": "false", "k_low": 300.0}))
+    finally:
+        registry._REGISTRY.pop("t-corner", None)
+        registry._REGISTRY.pop("t-wrong-shape", None)
+    assert res.failed == ["t-wrong-shape on GShape: ValueError: action must have shape (7,), got (3,)"]
+    policies = [r["policy"] for r in res.rows]
+    assert policies.count("t-corner") == 3 and policies.count("constant-low") == 3 and "t-wrong-shape" not in policies
+    corner = {r["push"]: r for r in res.rows if r["policy"] == "t-corner"}
+    assert corner["none"]["rmse (mm)"] < 10 and np.isnan(corner["agree-radial"]["k push (N/m)"])
+    low = [r for r in res.rows if r["policy"] == "constant-low" and r["push"] != "none"]
+    assert all(r["k push (N/m)"] == pytest.approx(300.0) for r in low)  # k_low, not the registry's 150 N/m

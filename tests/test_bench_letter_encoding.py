@@ -50,3 +50,65 @@ def test_bad_options(tmp_path):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"letters": "Q"}))
     with pytest.raises(ValueError, match="folds"):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"folds": 9}))
+
+
+class _PerStepGaussian:
+    """A TrajectoryLearner: per-step mean and variance of the demonstrations (independent truth of
+    the held-out NLL: the sum over steps of 2-D normal log-densities)."""
+
+    def fit(self, X):
+        self.reference_ = X.mean(axis=0)
+        self.var_ = X.var(axis=0) + 1.0
+        return self
+
+    def sample(self, n, rng=None):
+        rng = np.random.default_rng(rng)
+        return self.reference_ + np.sqrt(self.var_) * rng.normal(size=(n, *self.reference_.shape))
+
+    def log_likelihood(self, X):
+        from scipy.stats import norm
+
+        return norm.logpdf(X, self.reference_, np.sqrt(self.var_)).sum(axis=(1, 2))
+
+
+class _ShortReference(_PerStepGaussian):
+    def fit(self, X):
+        super().fit(X)
+        self.reference_ = self.reference_[1:]
+        return self
+
+
+class _PerStepLikelihood(_PerStepGaussian):
+    def log_likelihood(self, X):
+        return super().log_likelihood(X)[:, None].repeat(X.shape[1], axis=1)  # (n, T): not one per trajectory
+
+
+def test_failing_agents_are_reported_and_the_others_scored(tmp_path):
+    from iocgym.agents import registry
+    from iocgym.datasets import load_lasa
+
+    agents = {"t-gauss": _PerStepGaussian, "t-short": _ShortReference, "t-per-step": _PerStepLikelihood}
+    for name, cls in agents.items():
+        registry.register(name, cls, protocols=("TrajectoryLearner",), overwrite=True, source="tests")
+    try:
+        result = get_benchmark("letter-encoding").run(BenchmarkConfig(
+            out=tmp_path, quick=True, progress=False, agents=list(agents), options={"letters": "G", "folds": 2}))
+    finally:
+        for name in agents:
+            registry._REGISTRY.pop(name, None)
+    assert [r["method"] for r in result.rows] == ["t-gauss"]
+    assert sorted(result.failed) == [
+        "t-per-step on GShape: ValueError: log_likelihood of 1 trajectories returned shape (1, 50), expected (1,): one "
+        "total log-likelihood per trajectory",
+        "t-short on GShape: ValueError: reference_ has shape (49, 2), expected (50, 2) for demonstrations of shape "
+        "(7, 50, 2) (N, T, d)"]
+    X = load_lasa("GShape", align_end=True).resample(50).states
+    held = [-_PerStepGaussian().fit(np.delete(X, f, axis=0)).log_likelihood(X[f:f + 1])[0] / 50 for f in range(2)]
+    assert result.rows[0]["nll_heldout"] == pytest.approx(np.mean(held), rel=1e-12)
+
+
+def test_letters_are_stripped_and_not_repeated(tmp_path):
+    module = get_benchmark("letter-encoding")
+    assert module.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"letters": "G, N"})) is None
+    with pytest.raises(ValueError, match="letters repeats GShape"):
+        module.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"letters": "G,GShape"}))

@@ -108,3 +108,90 @@ def test_bad_options(tmp_path):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"n_fit": 100}))
     with pytest.raises(ValueError):
         module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["sb3-ppo"]))
+
+
+class _ConstantCtg:
+    """A CostToGoLearner whose cost-to-go is 1 + |x|^2 (a smooth, finite stand-in)."""
+
+    def fit(self, transitions, passive=None):
+        return self
+
+    def cost_to_go(self, X):
+        return 1.0 + np.sum(np.asarray(X) ** 2, axis=-1)
+
+
+class _RaisingFit(_ConstantCtg):
+    def fit(self, transitions, passive=None):
+        raise RuntimeError("my fit blew up")
+
+
+class _NaNCtg(_ConstantCtg):
+    def cost_to_go(self, X):
+        return np.full(len(X), np.nan)
+
+
+class _PlainCostLearner:
+    """A CostLearner written to the protocol's fit((X, Y), passive=None): no trajectories keyword."""
+
+    def fit(self, transitions, passive=None):
+        return self
+
+    def cost(self, X):
+        return PendulumModel().state_cost(X)
+
+
+class _TransposedPredictor(_ConstantCtg):
+    """A TrajectoryPredictor returning (n_steps + 1, n, 2) instead of (n, n_steps + 1, 2)."""
+
+    def predict_trajectory(self, x0, n_steps):
+        return np.repeat(np.asarray(x0)[None], n_steps + 1, axis=0)
+
+
+_TINY = {"n_demos": 24, "n_train": 16, "n_fit": 6, "n_test_traj": 3, "n_steps": 40, "test_grid": 11,
+         "vi_angle": 21, "vi_velocity": 21}
+
+
+def test_failing_agents_are_reported_and_the_others_kept(tmp_path):
+    """A raising fit and a wrong predict_trajectory shape are failures (result.failed, exit 1 in
+    the CLI); a NaN cost-to-go is no failure but gets no greedy rollout; a CostLearner without the
+    trajectories keyword runs."""
+    agents = {"t-ok": (_ConstantCtg, ("CostToGoLearner",)), "t-raise": (_RaisingFit, ("CostToGoLearner",)),
+              "t-nan": (_NaNCtg, ("CostToGoLearner",)), "t-plain-cost": (_PlainCostLearner, ("CostLearner",)),
+              "t-transposed": (_TransposedPredictor, ("TrajectoryPredictor",))}
+    for name, (cls, protocols) in agents.items():
+        registry.register(name, cls, protocols=protocols, overwrite=True, source="tests")
+    try:
+        config = BenchmarkConfig(out=tmp_path, quick=True, agents=list(agents), progress=False, options=_TINY)
+        result = get_benchmark("pendulum").run(config)
+    finally:
+        for name in agents:
+            registry._REGISTRY.pop(name, None)
+    rows = {r["agent"]: r for r in result.rows}
+    assert sorted(f.split(":")[0] for f in result.failed) == ["t-raise", "t-transposed"]
+    assert rows["t-raise"]["traj_via"] == "failed" and rows["t-transposed"]["traj_via"] == "failed"
+    assert any("expected (n, n_steps + 1, d) = (3, 41, 2)" in f for f in result.failed)
+    assert np.isfinite(rows["t-ok"]["traj_greedy"]) and np.isfinite(rows["t-plain-cost"]["ctg_error"])
+    assert np.isnan(rows["t-nan"]["traj_greedy"]) and np.isnan(rows["t-nan"]["traj_error"])
+    assert np.isnan(rows["t-nan"]["true_cost"])
+    assert any(n.startswith("t-nan: cost_to_go is NaN") for n in result.notes)
+
+
+def test_cli_exits_1_when_an_agent_failed(tmp_path, monkeypatch, capsys):
+    from iocgym import cli
+
+    registry.register("t-raise", _RaisingFit, protocols=("CostToGoLearner",), overwrite=True, source="tests")
+    try:
+        args = ["bench", "pendulum", "--quick", "--quiet", "--agents", "t-raise", "--out", str(tmp_path)]
+        args += [a for k, v in _TINY.items() for a in ("--set", f"{k}={v}")]
+        rc = cli.main(args)
+    finally:
+        registry._REGISTRY.pop("t-raise", None)
+    err = capsys.readouterr().err
+    assert rc == 1 and "1 agent run(s) of pendulum failed" in err and "my fit blew up" in err
+    assert (tmp_path / "table.md").is_file()
+
+
+def test_ensemble_sizes_may_not_repeat():
+    config = BenchmarkConfig(out="unused", dry_run=True, options={"ensemble_sizes": "5,5"})
+    with pytest.raises(ValueError, match="ensemble_sizes repeats 5"):
+        get_benchmark("pendulum").run(config)

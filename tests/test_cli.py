@@ -1,7 +1,9 @@
 """The ``iocgym`` command as a user runs it (a real subprocess)."""
 
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import iocgym
 from iocgym.envs import ENV_SPECS
@@ -37,7 +39,22 @@ def test_user_mistakes_are_one_line_with_exit_2():
     for args, needle in [
         (("bench", "no-such-benchmark"), "unknown benchmark 'no-such-benchmark'"),
         (("agents", "--protocol", "Nope"), "unknown protocol 'Nope'; allowed:"),
-        (("bench", "pendulum", "--jobs", "0"), "n_jobs must be a positive integer or -1"),
+        (("bench", "pendulum", "--jobs", "0"), "--jobs must be >= 1 or -1 (every core), got 0"),
+        (("bench", "sb3", "--dry-run", "--set", "envs="), "sb3 option envs needs at least one name"),
+        (("bench", "image-to-motion", "--dry-run", "--set", "symbols=,"), "option symbols needs at least one name"),
+        (("bench", "image-to-motion", "--dry-run", "--set", "dataset=/nonexistent.npz"),
+         "option dataset: no file '/nonexistent.npz'"),
+        (("bench", "image-to-motion", "--dry-run", "--set", "chars=#"), "option chars must be UJI v1 labels"),
+        (("bench", "handwriting-synthesis", "--dry-run", "--set", "agent.n_points=abc"),
+         "n_points must be an integer >= 3, got 'abc'"),
+        (("bench", "handwriting-synthesis", "--dry-run", "--set", "agent.random_state=abc"),
+         "random_state must be None, an integer >= 0"),
+        (("bench", "mail-delivery", "--dry-run", "--part", "clustering", "--set", "person=bogus"),
+         "option person must be one of"),
+        (("bench", "mail-delivery", "--dry-run", "--set", "motor_noise=-1"), "mail-delivery option motor_noise"),
+        (("bench", "sb3", "--dry-run", "--set", "timesteps=100", "--set", "scale=2"), "not both"),
+        (("bench", "allegro-decoding", "--dry-run", "--set", "decode_pre_refresh=0"),
+         "decode_pre_refresh must be None, a positive integer period"),
         (("sweep", "pendulum", "--seeds", "0,-3"), "seeds must be non-negative integers, got [-3]"),
         (("bench", "pendulum", "--set", "discount=abc"), "pendulum option discount must be a finite number, got 'abc'"),
         (("bench", "mail-delivery-tables", "--set", "gif=maybe"), "option gif must be true or false, got 'maybe'"),
@@ -138,12 +155,24 @@ def test_more_mistakes_are_one_line_errors_before_any_work(tmp_path, capsys):
         (("serve", "--db", str(tmp_path / "s.sqlite"), "--study-config", str(tmp_path)), "--study-config"),
         (("bench", "pendulum", "--set", "discount=100000000000000000000"), "discount"),
         (("bench", "mail-delivery-tables", "--quick", "--set", "person=[]"), "person must be one of"),
-        (("bench", "kuka-impedance", "--quick", "--set", "letters="), "letters needs at least one LASA letter"),
-        (("bench", "env-speed", "--quick", "--set", "envs="), "envs needs at least one env id"),
-        (("bench", "handwriting-synthesis", "--quick", "--set", "labels=,"), "labels needs at least one label"),
+        (("bench", "kuka-impedance", "--quick", "--set", "letters="), "letters needs at least one name (a comma list, e.g. G,N,W)"),
+        (("bench", "env-speed", "--quick", "--set", "envs="), "envs needs at least one name"),
+        (("bench", "handwriting-synthesis", "--quick", "--set", "labels=,"), "labels needs at least one name (a comma list, e.g. a,b,c)"),
         (("bench", "handwriting-adaptation", "--quick", "--set", "evidence=abc"), "evidence must be 'density' or 'quadratic'"),
     ]:
         assert main(list(args)) == 2, args
         err = capsys.readouterr().err
         assert err.count("\n") == 1 and needle in err, (args, err)
     assert blocker.read_text() == "keep me" and not list(tmp_path.glob("*.sqlite"))
+
+
+def test_dry_run_and_describe():
+    """--dry-run checks as a run would and writes nothing; --describe prints the docs and the options."""
+    out = _run("bench", "pendulum", "--dry-run", "--set", "n_fit=3", "--out", "/nonexistent-parent/x")
+    assert out.returncode == 0 and "are valid (dry run: nothing was run or written)" in out.stdout
+    assert not Path("/nonexistent-parent").exists()
+    out = _run("bench", "pendulum", "--describe")
+    assert out.returncode == 0 and "inverted pendulum experiment" in out.stdout
+    assert re.search(r"^  ensemble_sizes +\[5, 10, 20, 30, 50, 75\] / \[5, 50\]$", out.stdout, re.M)
+    out = _run("bench", "sb3", "--describe")
+    assert "--set options: envs, eval_points, n_eval, resume, scale, scale_envs, threads, timesteps" in out.stdout

@@ -261,3 +261,25 @@ def test_an_infinite_snr_threshold_means_up_to_max_components():
     ens = LognormalTrajectoryEnsemble(n_estimators=1, snr_threshold=float("inf"), max_components=2,
                                       random_state=0).fit(X)
     assert ens.sample(2, rng=0).shape[0] == 2
+
+
+@pytest.mark.parametrize("bad, match", [
+    ({"n_points": "abc"}, "n_points must be an integer >= 3, got 'abc'"),
+    ({"n_points": 2}, "n_points must be an integer >= 3"),
+    ({"dt": "abc"}, "dt must be a finite number > 0"),
+    ({"smooth_sigma": -1.0}, "smooth_sigma must be a finite number >= 0"),
+    ({"min_group_size": 0}, "min_group_size must be an integer >= 1"),
+    ({"random_state": "abc"}, "random_state must be None, an integer >= 0"),
+    ({"n_estimators": "abc"}, "n_estimators must be an integer >= 1"),  # an ensemble setting, checked up front
+])
+def test_model_settings_are_checked_before_any_work(bad, match):
+    """Strings from `--set agent.KEY=...` had surfaced as TypeErrors deep in a fit; a failed fit
+    keeps the previous one."""
+    X, _, _, _ = _two_styles(n_per=3)
+    model = LognormalHandwritingModel(n_estimators=1).fit(X)
+    before = model.models_
+    model.set_params(**bad)
+    with pytest.raises(ValueError, match=match):
+        model.fit(X)
+    assert model.models_ is before
+    LognormalHandwritingModel(n_estimators=1, n_points=40.0).fit(X)  # an integral float is an integer

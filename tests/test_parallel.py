@@ -166,6 +166,23 @@ FAKE_COUNTED = textwrap.dedent('''
 ''')
 
 
+# a benchmark that catches its agent's failure and reports it in BenchmarkResult.failed (as pendulum does)
+FAKE_CAUGHT = textwrap.dedent('''
+    """A tiny benchmark that keeps going when its agent fails, and says so in result.failed."""
+    from iocgym.benchmarks.common import BenchmarkResult, finish
+
+    DESCRIPTION = "fake that catches failures"
+    PROTOCOL = None
+    DEFAULT_AGENTS = []
+
+    def run(config):
+        sizes = config.options.get("sizes", [1])
+        rows = [{"agent": config.agents[0], "score": float(sum(sizes))}]
+        failed = [f"{config.agents[0]}: RuntimeError: broke"] if config.agents[0] == "broken" else []
+        return finish(BenchmarkResult("caught", rows, ["agent", "score"], failed=failed), config.out, echo=False)
+''')
+
+
 @pytest.fixture
 def fake_benchmark(tmp_path, monkeypatch):
     (tmp_path / "iocgym_fake").mkdir()
@@ -177,6 +194,7 @@ def fake_benchmark(tmp_path, monkeypatch):
     (tmp_path / "iocgym_fake" / "reference.py").write_text(FAKE_REFERENCE)
     (tmp_path / "iocgym_fake" / "makes.py").write_text(FAKE_MAKES)
     (tmp_path / "iocgym_fake" / "counted.py").write_text(FAKE_COUNTED)
+    (tmp_path / "iocgym_fake" / "caught.py").write_text(FAKE_CAUGHT)
     monkeypatch.syspath_prepend(str(tmp_path))
     import os
 
@@ -187,7 +205,8 @@ def fake_benchmark(tmp_path, monkeypatch):
     get_reusable_executor().shutdown(wait=True)  # workers started earlier did not see PYTHONPATH
     yield "iocgym_fake.bench"
     for name in ("iocgym_fake.bench", "iocgym_fake.units", "iocgym_fake.no_agents", "iocgym_fake.checked",
-                 "iocgym_fake.reference", "iocgym_fake.makes", "iocgym_fake.counted", "iocgym_fake"):
+                 "iocgym_fake.reference", "iocgym_fake.makes", "iocgym_fake.counted", "iocgym_fake.caught",
+                 "iocgym_fake"):
         sys.modules.pop(name, None)
 
 
@@ -611,3 +630,42 @@ def test_an_agent_registered_by_the_script_runs_in_parallel_cells(fake_benchmark
         assert [r["score"] for r in res.rows] == [2.0, 4.0, 6.0]
     finally:
         _REGISTRY.pop("script-agent", None)
+
+
+def test_a_cell_whose_benchmark_reports_failed_agents_is_a_failed_cell(fake_benchmark, tmp_path):
+    """A benchmark that caught an agent's failure (result.failed) had passed for a finished cell:
+    cell.json written (so --resume reused it), no error.txt, exit 0."""
+    with pytest.raises(parallel.SweepCellsFailed, match="1 of 2 sweep cells failed.*broken: RuntimeError: broke"):
+        parallel.run_sweep("iocgym_fake.caught", ["ok", "broken"], [0], out=tmp_path, progress_bar=False, echo=False)
+    cells = tmp_path / "cells"
+    assert (cells / "broken_seed0_default" / "error.txt").is_file()
+    assert not (cells / "broken_seed0_default" / parallel.CELL_RECORD).exists()
+    assert (cells / "ok_seed0_default" / parallel.CELL_RECORD).is_file()
+
+
+def test_grid_values_may_be_lists_given_as_json(fake_benchmark, tmp_path, capsys):
+    from iocgym.cli import main
+
+    assert main(["sweep", "iocgym_fake.caught", "--agents", "ok", "--grid", "sizes=[[1, 2], [5]]", "--quiet",
+                 "--out", str(tmp_path)]) == 0
+    table = (tmp_path / "table.csv").read_text().splitlines()
+    assert [line.split(",")[-1] for line in table[1:]] == ["3.0", "5.0"]
+    assert main(["sweep", "iocgym_fake.caught", "--grid", "sizes=[[1, 2], [5]", "--quiet",
+                 "--out", str(tmp_path / "bad")]) == 2
+    assert "not a JSON list" in capsys.readouterr().err
+
+
+def test_jobs_without_units_warn_that_the_run_is_serial(fake_benchmark, tmp_path):
+    import importlib
+
+    from iocgym.benchmarks.common import BenchmarkConfig
+
+    bench = importlib.import_module("iocgym_fake.bench")
+    with pytest.warns(UserWarning, match="uses no --jobs workers, so it ran serially"):
+        parallel.run_benchmark(bench, BenchmarkConfig(out=tmp_path / "b", agents=["a"], n_jobs=2))
+    units = importlib.import_module("iocgym_fake.units")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a benchmark with units uses the workers: no warning
+        parallel.run_benchmark(units, BenchmarkConfig(out=tmp_path / "u", n_jobs=2, progress=False))

@@ -91,6 +91,18 @@ def test_entry_point_agent_runs_in_the_pendulum_benchmark(plugin_path, tmp_path)
     assert (tmp_path / "table.md").is_file() and "kde-ctg" in (tmp_path / "table.md").read_text()
 
 
+def test_the_documented_script_registers_and_runs_an_agent(plugin_path, tmp_path):
+    """docs/plugins.md's script example (register, BenchmarkConfig, run) as written."""
+    script = _block(DOC.read_text(), "registered once more under another name with another bandwidth):", "python")
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(plugin_path), os.environ.get("PYTHONPATH", "")]))
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=tmp_path,
+                         timeout=400)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.rstrip().endswith("[]")  # result.failed: nothing failed
+    table = (tmp_path / "results" / "my-pendulum" / "table.md").read_text()
+    assert "| kde-narrow |" in table and "| ensemble-ioc |" in table
+
+
 # ---------------------------------------------------------------------------- bad input, in-process
 @pytest.fixture
 def clean_registry():
@@ -197,6 +209,10 @@ def _fake_plugin_module(monkeypatch):
         register("t-plugged-default", _Echo, protocols=("Policy",))  # no source: the plug-in's
 
     def broken():
+        from iocgym.agents import register
+
+        register("t-half", _Echo, protocols=("Policy",))  # registered, then the hook fails
+        register("sb3-ppo", _Echo, protocols=("Policy",), overwrite=True)
         raise RuntimeError("plug-in bug")
 
     mod.good, mod.broken = good, broken
@@ -218,7 +234,10 @@ def test_a_broken_plugin_is_skipped_and_reported_and_reloading_works(clean_regis
     assert "no_such_module_xyz" in messages and "plug-in bug" in messages
     assert get_spec("t-plugged").source == "fake-plugin"  # the good plug-in still registered
     assert get_spec("t-plugged-default").source == "good"  # the entry point's name (this fake has no distribution)
-    assert get_spec("sb3-ppo").source == "iocgym"
+    assert get_spec("sb3-ppo").source == "iocgym"  # what the failed plug-in overwrote is restored
+    with pytest.raises(ValueError, match="unknown agent 't-half'"):
+        get_spec("t-half")  # and what it registered before failing is gone: it loads whole or not at all
+    assert "with every agent it had registered before the error" in messages
     from iocgym.agents import register
 
     assert register("t-after", _Echo).source == _Echo.__module__.split(".")[0]  # outside a hook: the factory's package

@@ -56,6 +56,7 @@ from threadpoolctl import threadpool_limits
 from iocgym.agents._params import ParamsMixin, keep_previous_fit, not_fitted
 from iocgym.core import lognormal as ln
 from iocgym.core.checks import finite_float, integer
+from iocgym.core.checks import random_state as check_random_state
 from iocgym.datasets import Character
 from iocgym.datasets.letters import normalize_character, smooth_strokes
 
@@ -586,11 +587,20 @@ class LognormalHandwritingModel(ParamsMixin):
         with keep_previous_fit(self):
             return self._fit(data, labels)
 
-    def _fit(self, data: Sequence[Character] | np.ndarray, labels: Sequence[str] | None) -> "LognormalHandwritingModel":
-        if self.n_points < 3 or self.dt <= 0 or self.min_group_size < 1:
-            raise ValueError(f"need n_points >= 3, dt > 0, min_group_size >= 1; got {self.n_points}, {self.dt}, {self.min_group_size}")
+    def _validate_params(self) -> None:
+        """Every hyperparameter checked (a ValueError names the first bad one), before any work;
+        those of the per-group ensembles too."""
+        integer("n_points", self.n_points, 3)
+        finite_float("dt", self.dt, 0.0, strict=True)
+        finite_float("smooth_sigma", self.smooth_sigma, 0.0)
+        integer("min_group_size", self.min_group_size, 1)
         if not callable(self.time_model) and self.time_model not in ("constant_rate", "dedup_constant_rate"):
             raise ValueError(f"time_model must be 'constant_rate', 'dedup_constant_rate' or a callable, got {self.time_model!r}")
+        check_random_state("random_state", self.random_state)
+        self._ensemble(np.random.default_rng(0))._check()
+
+    def _fit(self, data: Sequence[Character] | np.ndarray, labels: Sequence[str] | None) -> "LognormalHandwritingModel":
+        self._validate_params()
         rng = np.random.default_rng(self.random_state)
         base = int(rng.integers(2**62))  # each group gets its own stream: fitting labels apart gives the same models
         self.models_: dict[tuple[str, int], LognormalTrajectoryEnsemble] = {}
@@ -616,7 +626,7 @@ class LognormalHandwritingModel(ParamsMixin):
             X, dur = [], []
             for c in members:
                 strokes, times = self.prepare(c)
-                X.append(np.concatenate([resample_in_time(s, t, self.n_points) for s, t in zip(strokes, times)], axis=1))
+                X.append(np.concatenate([resample_in_time(s, t, int(self.n_points)) for s, t in zip(strokes, times)], axis=1))
                 dur.append([max(t[-1] - t[0], self.dt) for t in times])
             grng = np.random.default_rng([base, key[1], *map(ord, key[0])])
             self.models_[key] = self._ensemble(grng).fit(np.stack(X), np.array(dur))

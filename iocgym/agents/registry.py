@@ -192,6 +192,8 @@ def _load_entry_points() -> None:
             if callable(hook):
                 hook()
         except Exception as exc:  # one broken plug-in must not take the registry down
+            _REGISTRY.clear()  # nor leave half of its agents: whatever it registered before failing goes too
+            _REGISTRY.update(before)
             _plugin_failed(label, exc)
         finally:
             _loading_plugin = None
@@ -203,7 +205,8 @@ def _load_entry_points() -> None:
 def _plugin_failed(label: str, exc: BaseException) -> None:
     message = f"{type(exc).__name__}: {exc}"
     _plugin_errors[label] = message
-    warnings.warn(f"iocgym: agent plug-in {label} failed to load and is skipped: {message}",
+    warnings.warn(f"iocgym: agent plug-in {label} failed to load and is skipped (with every agent it had "
+                  f"registered before the error): {message}",
                   PluginLoadWarning, stacklevel=3)
 
 

@@ -66,6 +66,7 @@ PRECOND_COLUMNS = ["search_dims", "cost_at_300", "precond_rollouts", "iters_to_5
 SUBSPACE_TASK = "Allegro hand, decoded (Gauss-Newton subspace CEM)"
 WORDS = ("heee", "allegro")  # the words KukaAllegroWritingEnv writes (option ``word``)
 
+# n_samples and n_basis are the decoder's (the encoder keeps the thesis's 15 samples and 9 RBFs)
 FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000, "n_samples": 15,
         "n_basis": 9, "exec_steps": 200, "press_depth": 0.0005, "word": "allegro", "word_steps": 700,
         "tilt_deg": 10.0,
@@ -89,6 +90,13 @@ FULL = {"scale": 0.02, "horizon": 50, "encode_iters": 150, "decode_iters": 1000,
         "decode_sub_eig_floor": 0.017, "decode_sub_eig_floor_decay": 0.965}
 QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120, "word": "heee", "word_steps": 150,
          "decoder_seeds": 2}
+
+
+def _refresh_option(value: Any) -> Any:
+    """``decode_pre_refresh``: a period, a list of iterations, or ``none`` (JSON ``null``) for never;
+    anything else goes to the optimizer's check as it is (0, ``[]`` and ``""`` are refused there,
+    not read as never)."""
+    return None if value is None or (isinstance(value, str) and value.lower() in ("none", "null", "never")) else value
 
 
 def _minimum_jerk(tau: np.ndarray) -> np.ndarray:
@@ -217,7 +225,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
             raise ValueError(f"{opt} decode_sub_eig_floor must be > 0 and decode_sub_eig_floor_decay in (0, 1], got "
                              f"{p['decode_sub_eig_floor']!r} and {p['decode_sub_eig_floor_decay']!r}")
     # checked even with the preconditioner off, so a typo is not silently ignored
-    check_gauss_newton_settings(p["decode_pre_damping"], p["decode_pre_refresh"] or None, p["decode_pre_damping_shrink"],
+    check_gauss_newton_settings(p["decode_pre_damping"], _refresh_option(p["decode_pre_refresh"]), p["decode_pre_damping_shrink"],
                                 p["decode_pre_damping_min"], prefix=f"{opt} decode_pre_")
     if not p["decode_pre_eig_floor"] > 0 or not 0 < p["decode_pre_eig_floor_decay"] <= 1:
         raise ValueError(f"{opt} decode_pre_eig_floor must be > 0 and decode_pre_eig_floor_decay in (0, 1], got "
@@ -293,7 +301,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
         pre = CEMTrajectoryOptimizer(
             **common, eig_floor=p["decode_pre_eig_floor"], eig_floor_decay=p["decode_pre_eig_floor_decay"],
             preconditioner="gauss-newton", preconditioner_damping=p["decode_pre_damping"],
-            preconditioner_refresh=p["decode_pre_refresh"] or None,
+            preconditioner_refresh=_refresh_option(p["decode_pre_refresh"]),
             preconditioner_damping_shrink=p["decode_pre_damping_shrink"],
             preconditioner_damping_min=p["decode_pre_damping_min"])
         with Timer() as t_pre:

@@ -100,7 +100,8 @@ class BenchmarkConfig:
     """What ``iocgym bench NAME`` passes to a benchmark's ``run``.
 
     Attributes:
-        out: the output folder (``results/NAME`` by default); created by :func:`finish`.
+        out: the output folder (a str or Path, stored as a Path; ``iocgym bench NAME`` passes
+            ``results/NAME`` unless ``--out``); created by :func:`finish`.
         quick: the CI size (a benchmark states in its table what ``quick`` shrinks).
         seed: the master seed; every random draw derives from it.
         agents: agent names to run, or ``None`` for the benchmark's defaults.
@@ -131,6 +132,9 @@ class BenchmarkConfig:
     dry_run: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.out, (str, os.PathLike)) or not str(self.out):
+            raise ValueError(f"out must be a folder path (str or Path), got {self.out!r}")
+        self.out = Path(self.out)
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
         if isinstance(self.n_jobs, bool) or not isinstance(self.n_jobs, (int, np.integer)) or not (
@@ -204,6 +208,29 @@ def number_list(benchmark: str, key: str, value: Any, integer: bool = False) -> 
             for item in items]
 
 
+def name_list(benchmark: str, key: str, value: Any, example: str) -> list[str]:
+    """A list option of names, ``"a,b"`` or a JSON list: items stripped of spaces, at least one,
+    none repeated (a repeat would only duplicate rows); ``example`` shows a valid value in the
+    message."""
+    items = value if isinstance(value, (list, tuple)) else str(value).split(",")
+    names = [str(item).strip() for item in items if str(item).strip()]
+    if not names:
+        raise ValueError(f"{benchmark} option {key} needs at least one name (a comma list, e.g. {example}), got {value!r}")
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ValueError(f"{benchmark} option {key} repeats {', '.join(repeated)}: give each once")
+    return names
+
+
+def distinct_numbers(benchmark: str, key: str, values: list) -> list:
+    """``values`` (a :func:`number_list`) if no number repeats, else a ValueError (a repeat would
+    only duplicate rows)."""
+    repeated = sorted({v for v in values if values.count(v) > 1})
+    if repeated:
+        raise ValueError(f"{benchmark} option {key} repeats {', '.join(f'{v:g}' for v in repeated)}: give each once")
+    return values
+
+
 def _number_text(text: str) -> float | str:
     """``float(text)`` for a finite number written out, else ``text`` itself (which is then refused)."""
     try:
@@ -232,13 +259,20 @@ def _as_number(benchmark: str, key: str, value: Any, integer: bool) -> int | flo
 
 @dataclass
 class BenchmarkResult:
-    """Rows of the benchmark's table plus the files it wrote."""
+    """Rows of the benchmark's table plus the files it wrote.
+
+    ``failed`` names the agents whose calls raised or returned something unusable, one line each
+    (``"NAME: what failed"``): the benchmark kept the other agents' rows and noted the failure under
+    the table, and ``iocgym bench`` then exits with code 1 (``iocgym sweep`` counts the cell as
+    failed), so a broken agent never passes for a finished run.
+    """
 
     name: str
     rows: list[dict[str, Any]]
     columns: list[str]
     notes: list[str] = field(default_factory=list)
     files: list[Path] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
 
     def markdown(self) -> str:
         return markdown_table(self.rows, self.columns, self.notes)

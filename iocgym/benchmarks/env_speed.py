@@ -26,6 +26,7 @@ import numpy as np
 
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, finish, machine_note, progress, refuse_agents,
                                       typed_options)
+from iocgym.benchmarks.common import name_list
 
 DESCRIPTION = "steps per second of every iocgym environment and of Gymnasium's Pusher-v5 (same frame skip), as a ratio"
 PROTOCOL = None
@@ -85,9 +86,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
             raise ValueError(f"env-speed option {key} must be >= 1, got {value}")
     ids = [s.id for s in ENV_SPECS]
     if "envs" in options:
-        wanted = [e for e in options["envs"].split(",") if e]
-        if not wanted:
-            raise ValueError(f"env-speed option envs needs at least one env id (a comma list); registered: {ids}")
+        wanted = name_list("env-speed", "envs", options["envs"], "iocgym/InvertedPendulum-v0")
         bad = [e for e in wanted if e not in ids]
         if bad:
             raise ValueError(f"env-speed option envs names unknown env id(s) {bad}; registered: {ids}")

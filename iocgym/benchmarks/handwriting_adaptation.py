@@ -75,6 +75,7 @@ import numpy as np
 
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, number_list, progress,
                                       refuse_agents, typed_options)
+from iocgym.benchmarks.common import distinct_numbers, name_list
 
 DESCRIPTION = "Handwriting adaptation (4.7.3.1, Fig. 4.18): a push switches the written 'D' to another plausible style"
 PROTOCOL = None
@@ -114,15 +115,15 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     for k in ("scale", "duration", "evidence_noise", "evidence_scale", "stiffness", "push_duration", "toward_history"):
         if not (np.isfinite(o[k]) and o[k] > 0):
             raise ValueError(f"{opt} {k} must be positive, got {o[k]!r}")
-    o["phases"] = number_list("handwriting-adaptation", "phases", o["phases"])
+    o["phases"] = distinct_numbers("handwriting-adaptation", "phases", number_list("handwriting-adaptation", "phases", o["phases"]))
     if not o["phases"] or any(not 0.0 < p < 1.0 for p in o["phases"]):
         raise ValueError(f"{opt} phases must be a comma list of numbers in (0, 1), got {config.options.get('phases')!r}")
-    o["directions"] = [d for d in str(o["directions"]).split(",") if d]
+    o["directions"] = name_list("handwriting-adaptation", "directions", o["directions"], "toward,normal+")
     bad = sorted(set(o["directions"]) - {"toward", "normal+", "normal-"})
     if bad or not o["directions"]:
         raise ValueError(f"{opt} directions: unknown direction(s) {bad}; allowed: toward, normal+, normal-")
-    o["initial"] = [s for s in str(o["initial"]).split(",") if s]
-    o["policies"] = [s for s in str(o["policies"]).split(",") if s]
+    o["initial"] = name_list("handwriting-adaptation", "initial", o["initial"], "w04-1,w01-1")
+    o["policies"] = name_list("handwriting-adaptation", "policies", o["policies"], "adaptive,fixed")
     bad = sorted(set(o["policies"]) - set(TRANSITIONS))
     if bad or not o["policies"]:
         raise ValueError(f"{opt} policies: unknown polic(ies) {bad}; allowed: {', '.join(TRANSITIONS)}")

@@ -36,14 +36,15 @@ import numpy as np
 
 from iocgym.benchmarks import refuse_agent_problems
 from iocgym.benchmarks.common import (
-    BenchmarkConfig, BenchmarkResult, Timer, finish, group_bootstrap_interval, machine_note, progress, typed_options,
-    wilson_interval,
+    BenchmarkConfig, BenchmarkResult, Timer, atomic_write_csv, finish, group_bootstrap_interval, machine_note, name_list,
+    progress, typed_options, wilson_interval,
 )
 
 DESCRIPTION = "4.7.2: lognormal handwriting synthesis on UJI: extraction SNR, classifier two-sample test, recognizability"
 PROTOCOL = None
 DEFAULT_AGENTS = ["lognormal-handwriting"]
 SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
+PARALLEL_UNITS = "label shares of each synthesizer fit, and chunks of the SNR strokes"
 
 
 def agent_problem(name: str) -> str | None:
@@ -309,7 +310,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     """
     from sklearn.svm import SVC
 
-    from iocgym.agents.registry import make
+    from iocgym.agents.registry import get_spec, make
+    from iocgym.benchmarks import accepts_keywords
     from iocgym.benchmarks._handwriting_features import features, shape_features
     from iocgym.benchmarks.parallel import run_tasks
     from iocgym.datasets import load_uji
@@ -318,7 +320,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     strokes = config.options.get("snr_strokes")
     opts = typed_options("handwriting-synthesis", config.options,
                          {"version": int, "n_test_writers": int, "labels": str, "naive_sd": float, "block_variant": bool,
-                          **({} if strokes == "all" else {"snr_strokes": int})})
+                          **({} if str(strokes).lower() == "all" else {"snr_strokes": int})})
     quick = config.quick
     version = opts.pop("version", 1)
     if version not in (1, 2):
@@ -326,6 +328,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     n_test = opts.pop("n_test_writers", 4)
     labels_opt = opts.pop("labels", None)
     snr_strokes = opts.pop("snr_strokes", 60 if quick else "all")
+    snr_strokes = "all" if str(snr_strokes).lower() == "all" else snr_strokes
     if snr_strokes != "all" and snr_strokes < 1:
         raise ValueError(f"handwriting-synthesis option snr_strokes must be 'all' or a positive integer, got {snr_strokes}")
     naive_sd = opts.pop("naive_sd", 0.03)
@@ -336,8 +339,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     unknown = [k for k in opts if not k.startswith("agent.")]
     if unknown:
         raise ValueError(f"unknown handwriting-synthesis option(s) {unknown}; allowed: version, n_test_writers, labels, snr_strokes, naive_sd, block_variant, agent.<kw>")
-    if labels_opt is not None and not [l for l in str(labels_opt).split(",") if l]:  # before the data are read
-        raise ValueError("handwriting-synthesis option labels needs at least one label (a comma list, e.g. a,b,c)")
+    if labels_opt is not None:  # before the data are read
+        labels_opt = name_list("handwriting-synthesis", "labels", labels_opt, "a,b,c")
     seed = config.seed
     chars = load_uji(version)
     writers = sorted({c.writer for c in chars})
@@ -345,7 +348,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         raise ValueError(f"handwriting-synthesis option n_test_writers must be in [2, {len(writers) - 1}], got {n_test}")
     test_writers = set(writers[-n_test:])
     if labels_opt is not None:
-        labels = [l for l in str(labels_opt).split(",") if l]
+        labels = labels_opt
     elif quick:
         labels = list(QUICK_LABELS)
     else:
@@ -360,8 +363,12 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if block_variant and "lognormal-handwriting" in agents:
         runs.append(("lognormal-handwriting", "lognormal-handwriting [covariance=block, eq. 4.15 as printed]", {**agent_kw, "covariance": "block"}))
     refuse_agent_problems(agent_problem, agents)  # get_spec refuses an unknown name
-    for name, _, kw in runs:
-        make(name, quick=bool(quick), **{"random_state": seed, **kw})
+    for i, (name, shown, kw) in enumerate(runs):
+        if accepts_keywords(get_spec(name).resolve(), "random_state", unknown=False):
+            runs[i] = (name, shown, kw := {"random_state": seed, **kw})  # the run's seed, unless agent.random_state
+        agent = make(name, quick=bool(quick), **kw)
+        if callable(getattr(agent, "_validate_params", None)):  # a bad agent.<kw> value fails now, not after the SNR
+            agent._validate_params()
     if config.dry_run:
         return None
     train = [c for c in chars if c.writer not in test_writers and c.label in labels]
@@ -459,13 +466,14 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     # synthesizers (``runs``: checked above)
     sheet_model = None
     for name, shown, kw in runs:
-        kw = {"random_state": seed, **kw}
-        shares = [labels[i::n_jobs] for i in range(n_jobs)]
+        # fits of label shares in parallel need combine() to join them; a synthesizer without it fits all at once
+        n_shares = n_jobs if callable(getattr(make(name, quick=bool(quick), **kw), "combine", None)) else 1
+        shares = [labels[i::n_shares] for i in range(n_shares)]
         with Timer() as t_fit:
             parts = run_tasks(_fit_task, [(name, kw, [c for c in train if c.label in set(sh)], sh, quick) for sh in shares if sh], n_jobs=n_jobs)
         model = parts[0]
         for p in parts[1:]:
-            model = model.combine(p) if hasattr(model, "combine") else model
+            model = model.combine(p)
         gen, gen_lab = [], []
         for j, l in enumerate(progress(labels, config, desc=f"synthesize {shown}")):
             if l not in getattr(model, "labels_", labels):
@@ -490,12 +498,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         files.append(_deformity_sheet(sheet_model, sheet_labels[:3], out / "deformities.png", seed))
         files.append(_heatmaps(sheet_model, [l for l in HEATMAP_LABELS if l in labels] or labels[:5], out / "heatmaps.png", seed))
         files.append(_writing_gif(sheet_model, sheet_labels, out / "writing.gif", seed))
-    import csv
-
-    with open(out / "per_character.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["generator", "label", "n", "accuracy", "ci_low", "ci_high"])
-        w.writeheader()
-        w.writerows(per_char)
+    atomic_write_csv(out / "per_character.csv", per_char, ["generator", "label", "n", "accuracy", "ci_low", "ci_high"])
     files += [out / "snr.csv", out / "per_character.csv"]
     notes.append(
         f"two-sample accuracy: cross-validated accuracy of a gradient-boosting classifier (kinematic, shape and 14x14 image "

@@ -23,16 +23,19 @@ Options (``--set key=value``): ``chars`` (default ``"aeoS2"``, quick ``"eo2"``),
 from __future__ import annotations
 
 import os
+from pathlib import Path
 from typing import Any
 
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, refuse_agents,
                                       typed_options)
+from iocgym.benchmarks.common import name_list
 
 DESCRIPTION = "pairs/s of the 5.6.1 letter-image / Baxter joint-motion generator (1 vs N workers) and the full-size projection"
 PROTOCOL = None
 DEFAULT_AGENTS: list[str] = []
 NO_AGENTS_REASON = "it times the image / joint-motion generator"
 SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
+PARALLEL_UNITS = "generation workers (the throughput of 1 and of --jobs, at least 2, workers is measured)"
 COLUMNS = ["stage", "workers", "pairs", "seconds", "pairs/s", "speed-up"]
 _OPTIONS = {"chars", "n_per_char", "uji_root", "writers"}
 FULL_PER_CHAR = 1000
@@ -57,12 +60,16 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     refuse_agents("image-motion-data", config, NO_AGENTS_REASON)
     chars = options.get("chars", "eo2" if config.quick else "aeoS2")
     n_aug = options.get("n_per_char", 30 if config.quick else 100)
-    writers = options.get("writers", "w01" if config.quick else "w01,w02").split(",")
+    writers = name_list("image-motion-data", "writers", options.get("writers", "w01" if config.quick else "w01,w02"),
+                        "w01,w02")
     if not chars:
         raise ValueError("image-motion-data option chars must name at least one character, got ''")
     if n_aug < 1:  # else build_image_motion refuses it, after the originals stage
         raise ValueError(f"image-motion-data option n_per_char must be a positive integer, got {n_aug}")
     workers = max(2, config.n_jobs)  # BenchmarkConfig stores -1 as the core count
+    if "uji_root" in options and not Path(options["uji_root"]).is_dir():
+        raise ValueError(f"image-motion-data option uji_root: no folder {options['uji_root']!r} (the UJI v1 folder, "
+                         "as `iocgym data download uji` writes it)")
     characters = load_uji(1, root=options.get("uji_root"))
     singles = im.single_stroke_characters(characters, chars)
     n_orig = {c: sum(1 for s in singles if s.label == c) for c in chars}

@@ -130,6 +130,7 @@ from __future__ import annotations
 
 import time
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -139,11 +140,13 @@ from iocgym.benchmarks.common import (
     BenchmarkConfig, BenchmarkResult, Timer, finish, group_bootstrap_interval, machine_note, number_list, progress,
     typed_options, welch_interval, wilson_interval,
 )
+from iocgym.benchmarks.common import name_list
 
 DESCRIPTION = "Ch. 5.6: associative VAE vs GMMs: image -> Baxter motion, occluded input, posterior CEM (Fig. 5.6-5.12)"
 PROTOCOL = "ImageToMotion"
 DEFAULT_AGENTS = ["assoc-vae", "gmm-full", "gmm-diag", "gmm-full-pca", "gmm-diag-pca"]
 SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
+PARALLEL_UNITS = "the data set generation workers of a first run (the fits run in torch threads, option torch_threads)"
 OPTIONS = ("dataset", "redraw", "refit_ridge", "n_per_char", "chars", "data_home", "latent_grid", "lambda_grid", "lr", "max_epochs", "n_occluded",
            "recognizer_epochs", "early_stopping", "patience", "motion_std", "occlusion_weight", "occlusion_members",
            "posterior_iter", "posterior_seeds", "posterior_proposal", "symbols", "posterior_gmms", "torch_threads", "image_encoder", "conv_encoder", "split")
@@ -685,8 +688,14 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if "dataset" not in o and n_per_char < 1:  # else the generator refuses it
         raise ValueError(f"{opt} n_per_char must be a positive integer, got {n_per_char}")
     chars = o.get("chars", QUICK_CHARS if quick else None)
-    if chars is not None and not chars:
-        raise ValueError(f"{opt} chars must name at least one character (leave it out for all of them)")
+    if chars is not None and not (chars.isalnum()):  # the data set's own check, before the dry run returns
+        raise ValueError(f"{opt} chars must be UJI v1 labels (letters and digits, e.g. aeo2; leave it out for all of "
+                         f"them), got {chars!r}")
+    if "dataset" in o and not Path(o["dataset"]).is_file():
+        raise ValueError(f"{opt} dataset: no file {o['dataset']!r} (a .npz written by ImageMotionPairs.save or "
+                         "`iocgym data generate image-motion --out`)")
+    if "data_home" in o and Path(o["data_home"]).exists() and not Path(o["data_home"]).is_dir():
+        raise ValueError(f"{opt} data_home {o['data_home']!r} is a file, not a folder")
     latents = number_list("image-to-motion", "latent_grid", o.get("latent_grid", "2,4" if quick else "8,16"), integer=True)
     lambdas = number_list("image-to-motion", "lambda_grid", o.get("lambda_grid", "1" if quick else "1,10"))
     if not latents or min(latents) < 1:
@@ -744,7 +753,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if split_by not in SPLITS:
         raise ValueError(f"{opt} split must be one of {', '.join(SPLITS)}, got {split_by!r}")
     all_symbols = novel_symbols()
-    symbols = [s.strip() for s in str(o.get("symbols", "square" if quick else ",".join(all_symbols))).split(",") if s.strip()]
+    symbols = name_list("image-to-motion", "symbols", o.get("symbols", "square" if quick else ",".join(all_symbols)),
+                        "square,moon")
     bad = [s for s in symbols if s not in all_symbols]
     if bad:
         raise ValueError(f"{opt} symbols: unknown novel symbol(s) {bad}; available: {', '.join(all_symbols)}")

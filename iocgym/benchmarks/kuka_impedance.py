@@ -53,12 +53,15 @@ the 7 demonstrations and no environment steps. The training units (letter x SB3 
 
 from __future__ import annotations
 
+import sys
+import traceback
 from typing import Any
 
 import numpy as np
 
 from iocgym.benchmarks import refuse_agent_problems
 from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, typed_options
+from iocgym.benchmarks.common import name_list
 
 DESCRIPTION = "KUKA letter writing with learned vs constant stiffness under standardized pushes (3.6.3, Fig. 3.15-3.16)"
 PROTOCOL = "Policy"
@@ -122,6 +125,49 @@ def rollout(env: Any, policy: Any, letter: str, scale: float, pushes: list[dict]
     return {"tip": np.array(tips), "target": np.array(targets), "contact": np.array(contact), "fn": np.array(fn), "frames": frames}
 
 
+def _run_policy_cell(env: Any, make: Any, agent: str, letter: str, schedule: Any, rl_policies: dict, encoder: Any,
+                     lead: float, scale: float, directions: list[str], push_force: float, push_duration: float,
+                     settle_tol: float, n_steps: int, dt: float, seed: int, k_low: float, k_high: float,
+                     rows: list[dict[str, Any]], traces: dict[tuple, dict]) -> None:
+    """The unpushed and pushed episodes of one policy on one letter, appended to ``rows`` / ``traces``."""
+    reference = schedule.reference_
+    if agent == "impedance-learned":
+        policy = make(agent, reference=reference, stiffness=schedule.stiffness_, encoder=encoder, phase_lead=lead)
+    elif (letter, agent) in rl_policies:
+        policy = rl_policies[(letter, agent)]
+    elif agent in _CONSTANT_STIFFNESS:  # the baselines sit at the ends of the learned range
+        policy = make(agent, reference=reference, encoder=encoder, phase_lead=lead,
+                      stiffness=k_low if _CONSTANT_STIFFNESS[agent] == "k_low" else k_high)
+    else:
+        policy = make(agent, reference=reference, encoder=encoder, phase_lead=lead)
+    phases = _push_phases(schedule.radial_stiffness())
+    free = rollout(env, policy, letter, scale, [], seed)
+    traces[(letter, agent, "none")] = free
+    err = np.linalg.norm(free["tip"] - free["target"], axis=1)
+    own = reference[1 : len(free["tip"]) + 1]
+    ref_err = np.linalg.norm(free["tip"] - own, axis=1)
+    rows.append({"letter": letter, "policy": agent, "push": "none", "phase": float("nan"), "k push (N/m)": float("nan"),
+                 "rmse (mm)": float(np.sqrt(np.mean(err**2)) * 1e3),
+                 "ref rmse (mm)": float(np.sqrt(np.mean(ref_err**2)) * 1e3), "peak dev (mm)": float("nan"),
+                 "settle (s)": float("nan"), "contact": float(free["contact"].mean())})
+    for where in ("agree", "vary"):
+        for direction in directions:
+            ph = phases[where]
+            push = [{"phase": ph, "duration": push_duration, "force": push_force, "direction": direction}]
+            pushed = rollout(env, policy, letter, scale, push, seed)
+            traces[(letter, agent, f"{where}-{direction}")] = pushed
+            start = int(round(ph * n_steps))
+            peak, settle = _deviation_metrics(pushed["tip"], free["tip"], start, dt, settle_tol)
+            rows.append({"letter": letter, "policy": agent, "push": f"{where}-{direction}", "phase": ph,
+                         "k push (N/m)": _stiffness_along(policy, ph, direction),
+                         "rmse (mm)": float(np.sqrt(np.mean(np.sum((pushed["tip"] - pushed["target"]) ** 2, axis=1))) * 1e3),
+                         "ref rmse (mm)": float("nan"),
+                         "peak dev (mm)": peak * 1e3, "settle (s)": settle, "contact": float(pushed["contact"].mean())})
+
+
+_CONSTANT_STIFFNESS = {"constant-low": "k_low", "constant-high": "k_high"}  # the option each baseline takes
+
+
 def _deviation_metrics(pushed: np.ndarray, free: np.ndarray, start: int, dt: float, tol: float) -> tuple[float, float]:
     n = min(len(pushed), len(free))
     d = np.linalg.norm(pushed[:n] - free[:n], axis=1)[start:]
@@ -143,8 +189,9 @@ def _push_phases(stiff_radial: np.ndarray) -> dict[str, float]:
 def _stiffness_along(policy: Any, phase: float, direction: str) -> float:
     from iocgym.agents.impedance_policy import tangent_frames
 
-    if not hasattr(policy, "stiffness_"):
-        return float("nan")
+    if not (hasattr(policy, "stiffness_") and callable(getattr(policy, "command", None))
+            and hasattr(policy, "reference_")):
+        return float("nan")  # no stiffness schedule to read (an SB3 agent, a plug-in policy)
     _, K = policy.command(phase)
     F = tangent_frames(policy.reference_)
     i = int(round(phase * (len(F) - 1)))
@@ -216,9 +263,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     robot = str(o.get("robot", "iiwa14"))
     if robot not in ROBOTS:  # else refused by the environment
         raise ValueError(f"{opt} robot must be one of {', '.join(sorted(ROBOTS))}, got {robot!r}")
-    letters = [_letter_name(s) for s in str(o.get("letters", "G" if quick else "G,N,W")).split(",") if s]
-    if not letters:
-        raise ValueError(f"{opt} letters needs at least one LASA letter (a comma list, e.g. G,N,W)")
+    letters = name_list("kuka-impedance", "letters",
+                        [_letter_name(s) for s in name_list("kuka-impedance", "letters", o.get("letters", "G" if quick else "G,N,W"), "G,N,W")],
+                        "G,N,W")  # twice: "G" and "GShape" are one letter
     learner = str(o.get("learner", "structured"))
     if learner not in LEARNERS:  # else refused by fit_cost
         raise ValueError(f"{opt} learner must be one of {', '.join(LEARNERS)}, got {learner!r}")
@@ -281,39 +328,23 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     traces: dict[tuple, dict] = {}
     checks: list[str] = []
     cells = [(letter, agent) for letter in letters for agent in agents]
+    failed: list[str] = []
     for letter, agent in progress(cells, config, desc="kuka-impedance"):
         target = lasa_board_demos(letter, scale, n_steps + 1).mean(axis=0)
         schedule = learned_g if letter == SOURCE_LETTER else learned_g.transfer(target, name="impedance-learned")
-        reference = schedule.reference_
-        if agent == "impedance-learned":
-            policy = make(agent, reference=reference, stiffness=schedule.stiffness_, encoder=encoder, phase_lead=lead)
-        elif (letter, agent) in rl_policies:
-            policy = rl_policies[(letter, agent)]
-        else:
-            policy = make(agent, reference=reference, encoder=encoder, phase_lead=lead)
-        phases = _push_phases(schedule.radial_stiffness())
-        free = rollout(env, policy, letter, scale, [], config.seed)
-        traces[(letter, agent, "none")] = free
-        err = np.linalg.norm(free["tip"] - free["target"], axis=1)
-        own = reference[1 : len(free["tip"]) + 1]
-        ref_err = np.linalg.norm(free["tip"] - own, axis=1)
-        rows.append({"letter": letter, "policy": agent, "push": "none", "phase": float("nan"), "k push (N/m)": float("nan"),
-                     "rmse (mm)": float(np.sqrt(np.mean(err**2)) * 1e3),
-                     "ref rmse (mm)": float(np.sqrt(np.mean(ref_err**2)) * 1e3), "peak dev (mm)": float("nan"),
-                     "settle (s)": float("nan"), "contact": float(free["contact"].mean())})
-        for where in ("agree", "vary"):
-            for direction in directions:
-                ph = phases[where]
-                push = [{"phase": ph, "duration": push_duration, "force": push_force, "direction": direction}]
-                pushed = rollout(env, policy, letter, scale, push, config.seed)
-                traces[(letter, agent, f"{where}-{direction}")] = pushed
-                start = int(round(ph * n_steps))
-                peak, settle = _deviation_metrics(pushed["tip"], free["tip"], start, dt, settle_tol)
-                rows.append({"letter": letter, "policy": agent, "push": f"{where}-{direction}", "phase": ph,
-                             "k push (N/m)": _stiffness_along(policy, ph, direction),
-                             "rmse (mm)": float(np.sqrt(np.mean(np.sum((pushed["tip"] - pushed["target"]) ** 2, axis=1))) * 1e3),
-                             "ref rmse (mm)": float("nan"),
-                             "peak dev (mm)": peak * 1e3, "settle (s)": settle, "contact": float(pushed["contact"].mean())})
+        cell_rows: list[dict[str, Any]] = []
+        cell_traces: dict[tuple, dict] = {}
+        try:  # one failing (third-party) policy must not hide the others' rows
+            _run_policy_cell(env, make, agent, letter, schedule, rl_policies, encoder, lead, scale, directions,
+                             push_force, push_duration, settle_tol, n_steps, dt, config.seed, k_low, k_high,
+                             cell_rows, cell_traces)
+        except Exception as exc:
+            traceback.print_exc(file=sys.stderr)
+            notes.append(f"{agent} on {letter} failed: {type(exc).__name__}: {exc}")
+            failed.append(f"{agent} on {letter}: {type(exc).__name__}: {exc}")
+            continue
+        rows += cell_rows
+        traces.update(cell_traces)
 
     def peak(letter: str, agent: str, push: str) -> float:
         for r in rows:
@@ -349,7 +380,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     except Exception as exc:  # rendering back-ends differ between machines; the table stands alone
         notes.append(f"figures not written: {type(exc).__name__}: {exc}")
     env.close()
-    result = BenchmarkResult("kuka-impedance", rows, COLUMNS, notes, files)
+    result = BenchmarkResult("kuka-impedance", rows, COLUMNS, notes, files, failed=failed)
     return finish(result, config.out, echo=True)
 
 

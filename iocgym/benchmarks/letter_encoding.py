@@ -29,17 +29,21 @@ from __future__ import annotations
 
 import inspect
 import os
+import sys
+import traceback
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
 
 from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, typed_options
+from iocgym.benchmarks.common import name_list
 
 DESCRIPTION = "Ch. 3.6.1: structured cost-to-go IOC (Alg. 1) vs unstructured Gaussian on LASA letters; Fig. 3.8, 3.9"
 PROTOCOL = "TrajectoryLearner"
 DEFAULT_AGENTS = ["structured-cost-ioc", "structured-cost-ioc-profile", "gaussian-trajectory", "gaussian-trajectory-rbf"]
 SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
+PARALLEL_UNITS = "held-out folds of each (letter, agent) fit (its own process pool of --jobs workers)"
 LETTERS = ("GShape", "NShape", "PShape", "WShape", "Sshape")
 QUICK_LETTERS = ("GShape", "NShape")
 OPTIONS = ("letters", "horizon", "folds", "n_iter", "dt")
@@ -82,7 +86,12 @@ def _heldout(args: tuple) -> tuple[float, float]:
         if not hasattr(agent, "log_likelihood"):
             return float("nan"), float("nan")
         T = train.shape[1]
-        return float(-agent.log_likelihood(test)[0] / T), float(-np.mean(agent.log_likelihood(train)) / T)
+        held, own = (np.asarray(agent.log_likelihood(x), dtype=float) for x in (test, train))
+        for x, ll in ((test, held), (train, own)):
+            if ll.shape != (len(x),):
+                raise ValueError(f"log_likelihood of {len(x)} trajectories returned shape {ll.shape}, expected "
+                                 f"({len(x)},): one total log-likelihood per trajectory")
+        return float(-held[0] / T), float(-np.mean(own) / T)
     finally:
         if limiter is not None:
             limiter.unregister()
@@ -226,7 +235,7 @@ def _plot_convergence(path: os.PathLike, fits: dict[str, Any], demos: dict[str, 
 def _parse_letters(value: Any) -> list[str]:
     from iocgym.datasets import lasa_names
 
-    items = value.split(",") if isinstance(value, str) else list(value)
+    items = name_list("letter-encoding", "letters", value, "G,N")
     names = {n.lower(): n for n in lasa_names()}
     out = []
     for item in items:
@@ -235,7 +244,47 @@ def _parse_letters(value: Any) -> list[str]:
         if key not in names:
             raise ValueError(f"letter-encoding option letters: unknown LASA letter {item!r}; available: {', '.join(sorted(names.values()))}")
         out.append(names[key])
-    return out
+    return name_list("letter-encoding", "letters", out, "G,N")  # "G" and "GShape" are one letter
+
+
+def _fit_and_score(agent: str, letter: str, X: np.ndarray, seeds: np.ndarray, n_folds: int,
+                   overrides: dict[str, Any], opts: dict[str, Any], dt_default: float,
+                   config: BenchmarkConfig) -> tuple[dict[str, Any], Any]:
+    """One agent on one letter: its table row and the model fitted on all 7 demonstrations.
+    What the agent returns is checked against the shapes the columns need (a ValueError says which)."""
+    from iocgym.core.lqr import impedance_stability
+
+    T, d = X.shape[1:]
+    with Timer() as timer:
+        model = _make(agent, config.quick, int(seeds[0]), overrides).fit(X)
+    for attr, shape in (("reference_", (T, d)), ("covariances_", (T, d, d)), ("precisions_", (T, d, d))):
+        if hasattr(model, attr) and np.shape(getattr(model, attr)) != shape:
+            raise ValueError(f"{attr} has shape {np.shape(getattr(model, attr))}, expected {shape} for demonstrations "
+                             f"of shape {X.shape} (N, T, d)")
+    row: dict[str, Any] = {"letter": letter, "method": agent, "fit_time_s": timer.seconds}
+    if hasattr(model, "reference_"):
+        row["ref_rmse_mm"] = float(np.sqrt(np.mean(np.sum((model.reference_ - X.mean(axis=0)) ** 2, axis=-1))))
+    row["iters_to_converge"] = getattr(model, "n_iter_converged_", float("nan"))
+    if hasattr(model, "covariances_"):
+        row["axis_angle_deg"], row["major_axis_normal_frac"] = axis_alignment(model.reference_, model.covariances_, X)
+    if hasattr(model, "precisions_"):
+        dt = float(opts.get("dt", dt_default))
+        K, D = _gains_in_metres(model, dt)  # eq. 3.5, positions in metres (LASA is in mm), R = 1
+        st = impedance_stability(K, D, dt)
+        row["gains_stable"] = "yes" if (np.all(st["spectral_radius"] < 1.0) and np.all(st["max_real_part"] < 0)
+                                        and np.all(st["min_stiffness_eig"] > 0)) else "no"
+    jobs = [(agent, config.quick, int(seeds[1 + f]), overrides, np.delete(X, f, axis=0), X[f:f + 1])
+            for f in range(n_folds)]
+    if config.n_jobs > 1:
+        with ProcessPoolExecutor(max_workers=config.n_jobs) as pool:
+            scores = list(pool.map(_heldout, jobs))
+    else:
+        scores = [_heldout(j) for j in jobs]
+    held = np.array([s[0] for s in scores])
+    row["nll_heldout"] = float(np.mean(held))
+    row["nll_heldout_std"] = float(np.std(held))
+    row["nll_train"] = float(np.mean([s[1] for s in scores]))
+    return row, model
 
 
 def run(config: BenchmarkConfig) -> BenchmarkResult | None:
@@ -245,7 +294,6 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     loaded.
     """
     from iocgym.agents import get_spec
-    from iocgym.core.lqr import impedance_stability
     from iocgym.datasets import load_lasa
 
     unknown = sorted(set(config.options) - set(OPTIONS))
@@ -280,6 +328,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     demos: dict[str, np.ndarray] = {}
     history_fits: dict[str, Any] = {}
     models: dict[str, dict[str, Any]] = {}
+    failed: list[str] = []
     try:
         tasks = [(li, letter, ai, agent) for li, letter in enumerate(letters) for ai, agent in enumerate(agents)]
         for li, letter, ai, agent in progress(tasks, config, "letter-encoding"):
@@ -289,36 +338,15 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
                 dt_default = traj.dt
             X = demos[letter]
             seeds = np.random.SeedSequence([config.seed, li, ai]).generate_state(n_folds + 1)
-            with Timer() as timer:
-                model = _make(agent, config.quick, int(seeds[0]), overrides).fit(X)
+            try:  # one failing (third-party) agent must not hide the others' rows
+                row, model = _fit_and_score(agent, letter, X, seeds, n_folds, overrides, opts, dt_default, config)
+            except Exception as exc:
+                traceback.print_exc(file=sys.stderr)
+                failed.append(f"{agent} on {letter}: {type(exc).__name__}: {exc}")
+                continue
             models.setdefault(letter, {})[agent] = model
             if hasattr(model, "history_") and hasattr(model, "nll_curve_") and letter not in history_fits:
                 history_fits[letter] = model
-            row: dict[str, Any] = {"letter": letter, "method": agent, "fit_time_s": timer.seconds}
-            if hasattr(model, "reference_"):
-                row["ref_rmse_mm"] = float(np.sqrt(np.mean(np.sum((model.reference_ - X.mean(axis=0)) ** 2, axis=-1))))
-            row["iters_to_converge"] = getattr(model, "n_iter_converged_", float("nan"))
-            if hasattr(model, "covariances_"):
-                row["axis_angle_deg"], row["major_axis_normal_frac"] = axis_alignment(model.reference_, model.covariances_, X)
-            if hasattr(model, "precisions_"):
-                dt = float(opts.get("dt", dt_default))
-                if dt <= 0:  # LASA's own dt
-                    raise ValueError(f"dt must be positive (s), got {dt}")
-                K, D = _gains_in_metres(model, dt)  # eq. 3.5, positions in metres (LASA is in mm), R = 1
-                st = impedance_stability(K, D, dt)
-                row["gains_stable"] = "yes" if (np.all(st["spectral_radius"] < 1.0) and np.all(st["max_real_part"] < 0)
-                                                and np.all(st["min_stiffness_eig"] > 0)) else "no"
-            jobs = [(agent, config.quick, int(seeds[1 + f]), overrides, np.delete(X, f, axis=0), X[f:f + 1])
-                    for f in range(n_folds)]
-            if config.n_jobs > 1:
-                with ProcessPoolExecutor(max_workers=config.n_jobs) as pool:
-                    scores = list(pool.map(_heldout, jobs))
-            else:
-                scores = [_heldout(j) for j in jobs]
-            held = np.array([s[0] for s in scores])
-            row["nll_heldout"] = float(np.mean(held))
-            row["nll_heldout_std"] = float(np.std(held))
-            row["nll_train"] = float(np.mean([s[1] for s in scores]))
             rows.append(row)
     finally:
         if limiter is not None:
@@ -328,12 +356,12 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
                   "covariances_": "axis_angle_deg, major_axis_normal_frac", "precisions_": "gains_stable"}
     missing_notes = []
     for agent in agents:
-        model = next(iter(models.values()))[agent] if models else None
+        model = next((fits[agent] for fits in models.values() if agent in fits), None)
         missing = [a for a in columns_of if model is not None and not hasattr(model, a.split("(")[0])]
         if missing:
             missing_notes.append(f"{agent} has no {', '.join(missing)}: its {'; '.join(columns_of[a] for a in missing)} "
                                  f"are n/a (a TrajectoryLearner needs only fit and sample)")
-    notes = missing_notes + [
+    notes = missing_notes + [f"{f.split(':')[0]} failed: {f.split(': ', 1)[1]}" for f in failed] + [
         f"LASA letters, 7 demos each aligned to their end point and resampled to T={T}; "
         f"held-out NLL: leave-one-demo-out over {n_folds} of the 7 demos (fit on the other 6), exact Gaussian "
         "log-likelihood of the held-out demo, nats per time step, positions in mm (lower is better); "
@@ -355,7 +383,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     ]
     if config.quick:
         notes.append("--quick: letters G, N; T=50; 3 held-out folds; 60 CEM iterations.")
-    result = BenchmarkResult("letter-encoding", rows, COLUMNS, notes)
+    result = BenchmarkResult("letter-encoding", rows, COLUMNS, notes, failed=failed)
     config.out.mkdir(parents=True, exist_ok=True)
     if history_fits:
         p = config.out / "fig3_8_reference_evolution.png"

@@ -95,8 +95,6 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     if set(names) - set(PARTS + ("all",)):
         raise ValueError(f"mail-delivery option part must be one of {PARTS + ('all',)} or a comma list of parts, got {opts['part']!r}")
     opts["parts"] = PARTS if "all" in names else tuple(p for p in PARTS if p in names)
-    if "tables" in opts["parts"]:
-        mail_delivery_tables._options(_tables_config(config))  # a bad tables option fails before any part runs
     for k in ("n_sets", "n_trees", "kmeans_init", "horizon", "trials", "train_horizon", "n_per_mode"):
         if int(opts[k]) != opts[k] or opts[k] < 1:
             raise ValueError(f"mail-delivery option {k} must be a positive integer, got {opts[k]!r}")
@@ -109,6 +107,14 @@ def _options(config: BenchmarkConfig) -> dict[str, Any]:
     t = opts["sb3_timesteps"]
     if t is not None and (int(t) != float(t) or int(t) < 1):
         raise ValueError(f"mail-delivery option sb3_timesteps must be a positive integer, got {t!r}")
+    # a bad tables option fails before any part runs, and even when the tables part does not run
+    mail_delivery_tables._options(_tables_config(config))
+    unused = sorted(set(config.options) - set(opts) - {"part"}) if "tables" not in opts["parts"] else []
+    if unused:
+        import warnings
+
+        warnings.warn(f"mail-delivery option(s) {unused} only set the tables part, which this run "
+                      f"(part {','.join(opts['parts'])}) does not include", stacklevel=2)
     return opts
 
 

@@ -233,6 +233,17 @@ def _run_ray(fn: Callable[[Any], Any], tasks: list[Any], n_jobs: int, address: s
             _ray_shutdown()
 
 
+def _warn_serial(module: Any, why: str, backend: str | None = None) -> None:
+    import warnings
+
+    name = getattr(module, "__name__", str(module)).rsplit(".", 1)[-1].replace("_", "-")
+    warnings.warn(f"benchmark {name!r} {why}, so it ran serially; "
+                  f"`iocgym sweep {name}{f' --backend {backend}' if backend else ' --jobs N'}` runs it per "
+                  f"{'agent x ' if getattr(module, 'PROTOCOL', None) or getattr(module, 'DEFAULT_AGENTS', None) else ''}"
+                  "seed x setting in parallel",
+                  stacklevel=3)
+
+
 def run_benchmark(module: Any, config: BenchmarkConfig, backend: str | None = None,
                   address: str | None = None) -> BenchmarkResult | None:
     """``module.run(config)`` with the benchmark's :func:`run_tasks` work units on ``backend``.
@@ -241,14 +252,17 @@ def run_benchmark(module: Any, config: BenchmarkConfig, backend: str | None = No
     ``"serial"`` with one job) is the plain ``module.run(config)``. Otherwise the run happens
     inside :func:`backend_scope` with ``config.n_jobs`` workers; every unit carries its own seed,
     so the table equals the serial run's apart from timing columns. A benchmark that distributes
-    nothing (no ``run_tasks`` call; it has no ``PARALLEL_UNITS``) runs serially and a warning
-    names ``iocgym sweep``, which parallelizes any benchmark over agents x seeds x settings.
+    nothing (it has no ``PARALLEL_UNITS``) runs serially and a warning names ``iocgym sweep``,
+    which parallelizes any benchmark over agents x seeds x settings; so does one given
+    ``config.n_jobs > 1`` without a backend (``iocgym bench NAME --jobs N``).
     With ``config.dry_run`` the backend's arguments are checked and ``module.run(config)`` returns
     (``None`` for a benchmark that honours it) without starting a backend.
     """
     if backend is None:
         if address:
             raise ValueError("--address needs --backend ray")
+        if int(config.n_jobs) > 1 and not hasattr(module, "PARALLEL_UNITS") and not config.dry_run:
+            _warn_serial(module, "uses no --jobs workers")
         return module.run(config)
     if config.dry_run:  # the backend's arguments checked as backend_scope does, no Ray started
         _check_backend(backend, config.n_jobs)
@@ -256,15 +270,8 @@ def run_benchmark(module: Any, config: BenchmarkConfig, backend: str | None = No
         return module.run(config)
     with backend_scope(backend, address=address, n_jobs=config.n_jobs) as scope:
         result = module.run(config)
-    if scope.calls == 0 and backend != "serial":
-        import warnings
-
-        name = getattr(module, "__name__", str(module)).rsplit(".", 1)[-1].replace("_", "-")
-        warnings.warn(f"benchmark {name!r} distributes no work units, so it ran serially; "
-                      f"`iocgym sweep {name} --backend {backend}` runs it per "
-                      f"{'agent x ' if getattr(module, 'PROTOCOL', None) or getattr(module, 'DEFAULT_AGENTS', None) else ''}"
-                      "seed x setting in parallel",
-                      stacklevel=2)
+    if scope.calls == 0 and backend != "serial" and not hasattr(module, "PARALLEL_UNITS"):
+        _warn_serial(module, "distributes no work units", backend)
     result.notes.append(f"backend {backend}" + (f" at {address}" if address else "")
                         + f", {config.n_jobs} worker(s) ({scope.calls} parallel stage(s)); "
                         "the numbers equal the serial run's for the same seed apart from timings.")
@@ -310,11 +317,17 @@ def benchmark_module(name: str):
     return module
 
 
+class AgentRunsFailed(RuntimeError):
+    """A sweep cell whose benchmark finished but reported failed agents (``BenchmarkResult.failed``)."""
+
+
 def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
     """One benchmark run (in a worker): returns its columns and rows, its printout swallowed.
 
-    A cell that raises returns ``{"error": "<type>: <message>"}`` instead (the traceback goes to
-    ``error.txt`` in the cell's folder), so that one bad cell does not discard the others.
+    A cell that raises, or whose benchmark reports failed agents (``BenchmarkResult.failed``: it
+    caught them and went on), returns ``{"error": "<type>: <message>"}`` instead (the traceback goes
+    to ``error.txt`` in the cell's folder, and no ``cell.json`` is written, so ``resume`` runs it
+    again), so that one bad cell does not discard the others.
     """
     import os
     import traceback
@@ -332,6 +345,8 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
                                  progress=False, n_jobs=1, options=dict(task["options"]))
         with contextlib.redirect_stdout(io.StringIO()):
             result = module.run(config)
+        if getattr(result, "failed", None):  # the benchmark caught an agent's failure and went on
+            raise AgentRunsFailed("; ".join(result.failed))
     except Exception as exc:  # noqa: BLE001  (reported per cell; KeyboardInterrupt still stops the sweep)
         folder = Path(task["out"])
         folder.mkdir(parents=True, exist_ok=True)

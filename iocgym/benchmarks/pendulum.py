@@ -43,6 +43,7 @@ import numpy as np
 from iocgym.benchmarks import accepts_keywords
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, number_list, progress,
                                       typed_options)
+from iocgym.benchmarks.common import distinct_numbers
 
 DESCRIPTION = "inverted pendulum (4.7.1): cost-to-go error/time (Fig. 4.10), heat maps (4.8/4.9), trajectory prediction (4.12) and true cost (4.13)"
 PROTOCOL = ("CostToGoLearner", "CostLearner", "TrajectoryPredictor")
@@ -145,7 +146,8 @@ def _settings(cfg: dict[str, Any], config: BenchmarkConfig) -> dict[str, Any]:
         raise ValueError(f"pendulum option discount must lie in (0, 1), got {out['discount']!r}")
     if out["sensor_noise"] < 0:
         raise ValueError(f"pendulum option sensor_noise must be >= 0, got {out['sensor_noise']!r}")
-    sizes = number_list("pendulum", "ensemble_sizes", out["ensemble_sizes"], integer=True)
+    sizes = distinct_numbers("pendulum", "ensemble_sizes", number_list("pendulum", "ensemble_sizes", out["ensemble_sizes"],
+                                                                         integer=True))
     if not sizes or min(sizes) < 1:
         raise ValueError(f"pendulum option ensemble_sizes must be a list of positive integers, got {out['ensemble_sizes']!r}")
     out["ensemble_sizes"] = sizes
@@ -207,6 +209,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     maps: dict[tuple[str, int | None], np.ndarray] = {}
     preds: dict[tuple[str, int | None], np.ndarray] = {}
     notes: list[str] = []
+    failed: list[str] = []
     for sp, M in progress(jobs, config, desc="pendulum agents"):
         label = sp.name if M is None else f"{sp.name} M={M}"
         row: dict[str, Any] = {"agent": sp.name, "M": "" if M is None else M}
@@ -223,7 +226,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
             protos = set(sp.protocols)
             value: Callable[[np.ndarray], np.ndarray] | None = None
             with Timer() as t_fit:
-                if "CostLearner" in protos and "CostToGoLearner" not in protos:
+                if ("CostLearner" in protos and "CostToGoLearner" not in protos
+                        and accepts_keywords(agent.fit, "trajectories", unknown=False)):
                     agent.fit(transitions, passive=passive, trajectories=train_states)
                 else:
                     agent.fit(transitions, passive=passive)
@@ -240,22 +244,34 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
                 what = "cost_to_go" if "CostToGoLearner" in protos else "the value iteration of cost"
                 if v_hat.shape != (len(G),):
                     raise ValueError(f"{what} returned shape {v_hat.shape} for {len(G)} states, expected ({len(G)},)")
-                if not np.all(np.isfinite(v_hat)):
+                finite = bool(np.all(np.isfinite(v_hat)))
+                if not finite:
                     notes.append(f"{label}: {what} is NaN or infinite at {int(np.sum(~np.isfinite(v_hat)))} of "
-                                 f"{len(G)} test states, so ctg_error, ctg_rel and spearman are n/a")
+                                 f"{len(G)} test states, so ctg_error, ctg_rel, spearman and its greedy rollout "
+                                 "(traj_greedy, and traj_error / true_cost without predict_trajectory) are n/a")
                 err, a, b = fit_error(v_hat, v_star)
                 row["ctg_error"], row["ctg_rel"] = err, err / base
-                if np.all(np.isfinite(v_hat)) and np.ptp(v_hat) > 0:
+                if finite and np.ptp(v_hat) > 0:
                     from scipy.stats import spearmanr
 
                     row["spearman"] = float(spearmanr(v_hat, v_star).statistic)
                     maps[(sp.name, M)] = a * v_hat + b
-                greedy = greedy_rollout(model, value, x0, s["n_steps"], s["greedy_actions"])
-                row["traj_greedy"] = trajectory_error(greedy, truth)
+                if finite:  # a cost-to-go that is NaN somewhere steers the greedy rollout arbitrarily
+                    greedy = greedy_rollout(model, value, x0, s["n_steps"], s["greedy_actions"])
+                    row["traj_greedy"] = trajectory_error(greedy, truth)
+                else:
+                    greedy = np.full_like(truth, np.nan)
             with Timer() as t_pred:
                 if "TrajectoryPredictor" in protos:
                     pred = np.asarray(agent.predict_trajectory(x0, s["n_steps"]), dtype=np.float64)
                     row["traj_via"] = "own"
+                    if pred.shape != truth.shape:
+                        raise ValueError(f"predict_trajectory(x0 of shape {x0.shape}, n_steps={s['n_steps']}) returned "
+                                         f"shape {pred.shape}, expected (n, n_steps + 1, d) = {truth.shape}")
+                    if not np.all(np.isfinite(pred)):
+                        notes.append(f"{label}: predict_trajectory is NaN or infinite at "
+                                     f"{int(np.sum(~np.all(np.isfinite(pred), axis=(1, 2))))} of {len(pred)} "
+                                     "trajectories, so traj_error and true_cost are n/a")
                 else:
                     pred = greedy
                     row["traj_via"] = "greedy"
@@ -267,6 +283,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         except Exception as exc:  # one failing (third-party) agent must not hide the others' results
             traceback.print_exc(file=sys.stderr)
             notes.append(f"{label} failed: {type(exc).__name__}: {exc}")
+            failed.append(f"{label}: {type(exc).__name__}: {exc}")
             row["traj_via"] = "failed"
         rows.append(row)
 
@@ -295,7 +312,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         f"train_ratio = train_s / train_s of {REFERENCE[0]} M={REFERENCE[1]} in this run; seed {config.seed}; "
         f"{'quick (CI) size' if config.quick else 'full size'}; {machine_note()}.",
     ]
-    result = BenchmarkResult(name="pendulum", rows=rows, columns=COLUMNS, notes=notes)
+    result = BenchmarkResult(name="pendulum", rows=rows, columns=COLUMNS, notes=notes, failed=failed)
     config.out.mkdir(parents=True, exist_ok=True)
     result.files.extend(_plots(config, expert, grid, v_star, maps, preds, truth, s))
     return finish(result, config.out)

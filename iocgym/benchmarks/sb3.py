@@ -43,6 +43,7 @@ import numpy as np
 
 from iocgym.benchmarks import refuse_agent_problems
 from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, typed_options
+from iocgym.benchmarks.common import name_list
 from iocgym.core.checks import finite_float
 
 DESCRIPTION = "Stable-Baselines3 PPO/SAC/TD3 on every iocgym environment's own reward (rl-zoo3-style table)"
@@ -226,7 +227,7 @@ def _env_ids(option: Any) -> list[str]:
     known = env_ids()
     if option is None:
         return known
-    wanted = [e.strip() for e in str(option).split(",") if e.strip()]
+    wanted = name_list("sb3", "envs", option, "iocgym/InvertedPendulum-v0")
     unknown = [e for e in wanted if e not in known]
     if unknown:
         raise ValueError(f"unknown environment(s) {unknown}; registered: {', '.join(known)}")
@@ -301,7 +302,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         raise ValueError(f"sb3 option n_eval must be >= 1, got {n_eval}")
     if eval_points < 0:
         raise ValueError(f"sb3 option eval_points must be >= 0, got {eval_points}")
-    scale_envs = opts.get("scale_envs") or {}
+    if "timesteps" in opts and ("scale" in opts or "scale_envs" in opts):
+        raise ValueError("sb3 option timesteps sets one budget for every run; scale and scale_envs multiply the table's "
+                         "budgets: give timesteps or the scale options, not both")
+    scale_envs = opts.get("scale_envs", {})
     if not isinstance(scale_envs, dict):
         raise ValueError(f"sb3 option scale_envs must be a JSON object {{env_id: factor}}, got {scale_envs!r}")
     if scale_envs:

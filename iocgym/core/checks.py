@@ -7,7 +7,7 @@ import math
 from numbers import Integral, Real
 from typing import Any
 
-__all__ = ["finite_float", "integer"]
+__all__ = ["finite_float", "integer", "random_state"]
 
 
 def finite_float(name: str, value: Any, minimum: float | None = None, strict: bool = False) -> float:
@@ -45,3 +45,21 @@ def integer(name: str, value: Any, minimum: int | None = None, *, allow_float: b
         bound = "" if minimum is None else f" >= {minimum}"
         raise ValueError(f"{name} must be {noun}{bound}, got {value!r}")
     return int(value)
+
+
+def random_state(name: str, value: Any) -> Any:
+    """``value`` if numpy can seed a Generator with it (``None``, an integer >= 0, a sequence of
+    them, a ``SeedSequence`` or a ``Generator``), else a ``ValueError`` such as
+    ``"random_state must be None, an integer >= 0 or a numpy Generator, got 'abc'"``."""
+    import numpy as np
+
+    if value is None or isinstance(value, (np.random.Generator, np.random.SeedSequence)):
+        return value
+    values = list(value) if isinstance(value, (list, tuple)) and value else [value]
+    try:
+        ok = all(integer(name, v, 0, allow_float=False) is not None for v in values)
+    except ValueError:
+        ok = False
+    if not ok:
+        raise ValueError(f"{name} must be None, an integer >= 0 (or a list of them) or a numpy Generator, got {value!r}")
+    return value
