@@ -397,3 +397,33 @@ def test_assoc_vae_loss_is_eq_5_12_closed_form():
     expected = (t["bce"] + kl_to_standard_normal(mu_v, lv_v) + kl_to_standard_normal(mu_m, lv_m)
                 + 0.7 * symmetric_kl(mu_v, lv_v, mu_m, lv_m)).numpy() + nll
     np.testing.assert_allclose(t["total"].numpy(), expected, rtol=1e-10)
+
+
+def test_assoc_vae_loss_terms_are_eq_5_12_from_independent_formulas():
+    """Eq. 5.12 at the encoder means, every term computed outside the code under test: Bernoulli NLL
+    of the pixels under expit(image_decoder(mu_v)), scipy Gaussian NLL of the motion under
+    motion_decoder(mu_m), and the full-matrix KL closed forms (to N(0, I) and both directions)."""
+    from scipy.special import expit
+
+    torch.manual_seed(1)
+    model = AssocVAE(motion_std=0.4, assoc_weight=0.6)
+    net = _AssocNet(3, (16, 8), (16, 8)).double()
+    xv = torch.rand(4, IMAGE_DIM, dtype=torch.float64)
+    xm = torch.randn(4, MOTION_DIM, dtype=torch.float64)
+    with torch.no_grad():
+        t = model._loss_terms(net, xv, xm, None, sample=False)
+        mu_v, lv_v = (a.numpy() for a in net.encode_image(xv))
+        mu_m, lv_m = (a.numpy() for a in net.encode_motion(xm))
+        p = expit(net.image_decoder(torch.from_numpy(mu_v)).numpy())
+        m_hat = net.motion_decoder(torch.from_numpy(mu_m)).numpy()
+    x = xv.numpy()
+    bce = -np.sum(x * np.log(p) + (1 - x) * np.log1p(-p), axis=1)
+    nll = -norm(m_hat, 0.4).logpdf(xm.numpy()).sum(-1)
+    expected = []
+    for i in range(4):
+        Sv, Sm, I, z = np.diag(np.exp(lv_v[i])), np.diag(np.exp(lv_m[i])), np.eye(3), np.zeros(3)
+        kl = _kl_full(mu_v[i], Sv, z, I) + _kl_full(mu_m[i], Sm, z, I)
+        assoc = _kl_full(mu_v[i], Sv, mu_m[i], Sm) + _kl_full(mu_m[i], Sm, mu_v[i], Sv)
+        expected.append(bce[i] + nll[i] + kl + 0.6 * assoc)
+    np.testing.assert_allclose(t["bce"].numpy(), bce, rtol=1e-10)
+    np.testing.assert_allclose(t["total"].numpy(), expected, rtol=1e-10)

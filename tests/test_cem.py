@@ -193,3 +193,55 @@ def test_the_elite_weighting_needs_no_temperature():
     cem = CrossEntropyMethod(importance="elite", eta=None, n_iter=2, n_samples=4, random_state=0)
     res = cem.minimize(lambda X: np.sum(X**2, axis=1), x0=np.ones(2), cov0=1.0)
     assert np.isfinite(res.fun)
+
+
+COV3 = np.array([[2.0, 0.9, -0.4], [0.9, 1.0, 0.3], [-0.4, 0.3, 0.5]])
+
+
+def test_gaussian_proposal_samples_have_the_proposal_covariance():
+    """Samples of q(theta | mu, Sigma): empirical mean and covariance of 200k draws match mu and a
+    non-diagonal Sigma (a wrong square root, R^T R instead of R R^T, gives another matrix)."""
+    mean = np.array([1.0, -2.0, 0.5])
+    x = GaussianProposal(mean, COV3).sample(200_000, np.random.default_rng(0))
+    np.testing.assert_allclose(x.mean(axis=0), mean, atol=0.01)
+    np.testing.assert_allclose(np.cov(x.T), COV3, atol=0.02)
+
+
+def test_gaussian_proposal_logpdf_and_entropy_are_scipys():
+    from scipy.stats import multivariate_normal
+
+    mean = np.array([1.0, -2.0, 0.5])
+    q = GaussianProposal(mean, COV3)
+    x = np.random.default_rng(1).normal(size=(7, 3))
+    np.testing.assert_allclose(q.logpdf(x), multivariate_normal(mean, COV3).logpdf(x), rtol=1e-12)
+    assert q.entropy() == pytest.approx(multivariate_normal(mean, COV3).entropy(), rel=1e-12)
+
+
+@pytest.mark.parametrize("alpha", [[1.0, 1.0], [0.5, 2.0, 7.0], [30.0, 0.2, 1.5, 4.0]])
+def test_dirichlet_proposal_entropy_is_scipys(alpha):
+    from scipy.stats import dirichlet
+
+    assert DirichletProposal(np.array(alpha)).entropy() == pytest.approx(dirichlet(np.array(alpha)).entropy(), rel=1e-12, abs=1e-12)
+
+
+def test_diagonal_refit_is_the_weighted_variance():
+    """covariance_type="diag": eq. 3.16's weighted variances (np.cov with aweights) on the diagonal."""
+    rng = np.random.default_rng(2)
+    X = rng.normal(size=(50, 3)) * np.array([2.0, 0.5, 1.0])
+    w = rng.random(50)
+    w /= w.sum()
+    q = GaussianProposal(np.zeros(3), 1.0, covariance_type="diag")
+    q.refit(X, w, floor=1e-12)
+    np.testing.assert_allclose(q.cov, np.diag(np.diag(np.cov(X.T, aweights=w, bias=True))), rtol=1e-12)
+
+
+def test_dirichlet_refit_matches_the_weighted_mean_and_grows_the_precision():
+    """The refit's mean alpha / sum(alpha) is the weighted sample mean; sum(alpha) is multiplied by precision_growth."""
+    rng = np.random.default_rng(3)
+    samples = rng.dirichlet([1.0, 2.0, 3.0], size=40)
+    w = rng.random(40)
+    w /= w.sum()
+    q = DirichletProposal(np.array([2.0, 2.0, 2.0]), precision_growth=1.5)
+    q.refit(samples, w, floor=0.0)
+    np.testing.assert_allclose(q.concentration.sum(), 6.0 * 1.5, rtol=1e-12)
+    np.testing.assert_allclose(q.mode(), w @ samples / (w @ samples).sum(), rtol=1e-12)

@@ -299,3 +299,109 @@ def test_cost_to_go_gradient_before_fit_is_a_not_fitted_error():
 
     with pytest.raises(NotFittedError):
         EnsembleIOC().cost_to_go_gradient(np.zeros((1, 2)))
+
+
+# ---------------------------------------------------------------- Alg. 3-4 against brute force
+
+
+def _eq_4_4_transitions(n=300, seed=12):
+    """Transitions drawn from eq. 4.4 with a known quadratic cost-to-go (MU, LAM) and B = I."""
+    rng = np.random.default_rng(seed)
+    A = np.array([[0.9, 0.2], [-0.1, 0.8]])
+    X = rng.normal(size=(n, 2))
+    F = X @ A.T
+    means, Sigma = passive_posterior(F, S0, MU, LAM)
+    Y = means + rng.multivariate_normal(np.zeros(2), Sigma, size=n)
+    return X, Y, PassiveDynamics(f=lambda Z: Z @ A.T, B=np.eye(2), noise_cov=S0)
+
+
+def test_one_leaf_passive_reestimate_is_the_bfgs_maximum_likelihood_of_eq_4_4():
+    """max_depth=0, one EM round: each tree's (mu, Lambda) is the eq. 4.4 ML fit (BFGS over mu, chol(Lambda))."""
+    X, Y, passive = _eq_4_4_transitions()
+    agent = EnsembleIOC(n_estimators=2, max_depth=0, n_em_iter=1, reestimate="passive", random_state=0)
+    agent.fit((X, Y), passive=passive)
+    S = agent.noise_cov_
+    F = passive.f(X)
+
+    def nll(theta):
+        L = np.array([[np.exp(theta[2]), 0.0], [theta[3], np.exp(theta[4])]])
+        return -np.sum(passive_log_likelihood(Y, F, S, theta[:2], L @ L.T))
+
+    res = minimize(nll, np.zeros(5), method="BFGS", options={"gtol": 1e-9, "maxiter": 2000})
+    L = np.array([[np.exp(res.x[2]), 0.0], [res.x[3], np.exp(res.x[4])]])
+    assert np.all(agent.n_leaves_ == 1)
+    for k in range(2):
+        np.testing.assert_allclose(agent.means_[k], res.x[:2], atol=1e-4)
+        np.testing.assert_allclose(agent.precisions_[k], L @ L.T, atol=1e-4)
+
+
+def test_leaf_weights_are_card_d_over_n_m():
+    """w_k^m = card(D_k^m) / (card(D) M) (Alg. 4), counted from the partitions."""
+    rng = np.random.default_rng(13)
+    X, Y, passive = _toy_transitions(rng, n=400)
+    M = 3
+    agent = EnsembleIOC(n_estimators=M, min_samples_leaf=30, random_state=1).fit((X, Y), passive=passive)
+    assert np.any(agent.n_leaves_ > 1)
+    expected = np.concatenate([np.bincount(lab) for lab in agent.leaf_labels_]) / (len(X) * M)
+    np.testing.assert_allclose(agent.weights_, expected, rtol=1e-14)
+    np.testing.assert_array_equal(agent.estimator_, np.repeat(np.arange(M), agent.n_leaves_))
+
+
+def test_reestimate_for_a_fixed_partition_is_passive_mle_with_brute_force_responsibilities():
+    """Alg. 4, one round: MaxEnt start per leaf (np.cov), eq. 4.11 responsibilities (scipy), weighted eq. 4.4 MLE."""
+    rng = np.random.default_rng(14)
+    X, Y, passive = _toy_transitions(rng, n=300)
+    reg = 1e-3
+    agent = EnsembleIOC(n_estimators=2, min_samples_leaf=40, n_em_iter=1, reg_covar=reg, random_state=2)
+    agent.fit((X, Y), passive=passive)
+    F = passive.f(X)
+    S = agent.noise_cov_
+    Si = np.linalg.inv(S)
+    for m, lab in enumerate(agent.leaf_labels_):
+        K = lab.max() + 1
+        assert K > 1
+        w = np.bincount(lab) / len(X)
+        logp = np.empty((K, len(X)))
+        for k in range(K):
+            mu0 = Y[lab == k].mean(axis=0)
+            lam0 = np.linalg.inv(np.cov(Y[lab == k].T, bias=True) + reg * np.eye(2))
+            Sig = np.linalg.inv(Si + lam0)
+            for i in range(len(X)):
+                logp[k, i] = np.log(w[k]) + multivariate_normal(Sig @ (Si @ F[i] + lam0 @ mu0), Sig).logpdf(Y[i])
+        resp = np.exp(logp - logp.max(0))
+        resp /= resp.sum(0)
+        mu, lam = passive_mle(Y, F, S, weights=resp, min_precision=agent.min_precision)
+        mine = agent.estimator_ == m
+        np.testing.assert_allclose(agent.means_[mine], mu, rtol=1e-7, atol=1e-9)
+        np.testing.assert_allclose(agent.precisions_[mine], 0.5 * (lam + np.swapaxes(lam, 1, 2)), rtol=1e-7, atol=1e-9)
+
+
+def test_entropy_split_is_the_size_weighted_argmin_of_eq_4_8():
+    """With 2000 candidates on one feature the split is the brute-force argmin over all cut points of
+    n_+/n H(D_+) + n_-/n H(D_-) (scipy Gaussian entropies); the unweighted sum would cut at min_samples."""
+    rng = np.random.default_rng(0)
+    n, ms = 200, 20
+    X = np.sort(rng.random(n))[:, None]
+    Y = np.where(X < 0.3, 0.05, 1.0) * rng.normal(size=(n, 2))
+    H = lambda Z: multivariate_normal(cov=np.cov(Z.T, bias=True) + 1e-3 * np.eye(2)).entropy()  # noqa: E731
+    cuts = np.arange(ms, n - ms + 1)
+    weighted = [s / n * H(Y[:s]) + (1 - s / n) * H(Y[s:]) for s in cuts]
+    unweighted = [H(Y[:s]) + H(Y[s:]) for s in cuts]
+    best = cuts[int(np.argmin(weighted))]
+    assert cuts[int(np.argmin(unweighted))] != best  # the two criteria disagree on this data
+    labels = random_subspace_partition(X, Y, 2000, ms, np.random.default_rng(3), max_depth=1)
+    np.testing.assert_array_equal(np.flatnonzero(np.diff(labels)) + 1, [best])
+
+
+def test_maxent_responsibilities_without_passive_dynamics_brute_force():
+    """MEIOC eq. 4.11: r_k(y) proportional to w_k N(y; mu_k, Lambda_k^-1) (scipy)."""
+    rng = np.random.default_rng(15)
+    n, K = 25, 3
+    X = rng.normal(size=(n, 2))
+    Y = rng.normal(size=(n, 2))
+    mu = rng.normal(size=(K, 2))
+    lam = np.stack([np.array([[2.0, 0.6], [0.6, 1.0]]), np.diag([0.3, 5.0]), 4.0 * np.eye(2)])
+    w = np.array([0.2, 0.5, 0.3])
+    got = EnsembleIOC()._responsibilities(X, Y, None, mu, lam, w)
+    p = np.stack([w[k] * multivariate_normal(mu[k], np.linalg.inv(lam[k])).pdf(Y) for k in range(K)])
+    np.testing.assert_allclose(got, p / p.sum(0), rtol=1e-10, atol=1e-14)

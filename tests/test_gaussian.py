@@ -74,3 +74,26 @@ def test_batched_mean_cov_rejects_bad_weights(W, match):
 
     with pytest.raises(ValueError, match=match):
         batched_weighted_mean_cov(np.zeros((4, 2)), W)
+
+
+def test_passive_mle_with_a_binding_precision_floor_maximizes_over_mu_at_the_clipped_lambda():
+    """Successors spread more than Sigma_0 allows along x: Lambda's eigenvalue is clipped at min_precision,
+    and mu_hat is then the BFGS argmax of the eq. 4.4 likelihood over mu at Lambda = lam_hat."""
+    from scipy.optimize import minimize
+
+    from iocgym.core.gaussian import passive_log_likelihood, passive_mle
+
+    rng = np.random.default_rng(0)
+    n = 400
+    X = rng.normal(size=(n, 2))
+    F = 0.2 * X
+    S0 = 0.05 * np.eye(2)
+    Y = F + np.array([0.3, -0.2]) + rng.normal(size=(n, 2)) * np.array([0.6, 0.1])  # variance 0.36 > 0.05 along x
+    w = rng.random(n)
+    floor = 0.5
+    mu, lam = passive_mle(Y, F, S0, weights=w, min_precision=floor)
+    vals = np.linalg.eigvalsh(lam)
+    assert vals[0] == pytest.approx(floor, rel=1e-10) and vals[1] > 2 * floor  # the floor binds on one axis only
+    nll = lambda m: -np.sum(w * passive_log_likelihood(Y, F, S0, m, lam))  # noqa: E731
+    res = minimize(nll, np.zeros(2), method="BFGS", options={"gtol": 1e-10})
+    np.testing.assert_allclose(mu, res.x, rtol=1e-6, atol=1e-6)

@@ -115,3 +115,41 @@ def test_bad_schedules():
         ImpedancePolicy(ref, np.zeros((11, 2, 2)), normal_force=-1.0).fit()
     with pytest.raises(ValueError, match="stiffness must be finite and >= 0 N/m"):
         ConstantImpedancePolicy(ref, -5.0).fit()
+
+
+def _frenet_stiffness(a, k_t, k_n):
+    """k_t t t^T + k_n n n^T on the counter-clockwise circle: t = (-sin a, cos a), n = t turned +90 deg = -(cos a, sin a)."""
+    t = np.stack([-np.sin(a), np.cos(a)], axis=1)
+    n = -np.stack([np.cos(a), np.sin(a)], axis=1)
+    return (k_t[:, None, None] * t[:, :, None] * t[:, None, :] + k_n[:, None, None] * n[:, :, None] * n[:, None, :])
+
+
+def test_from_local_on_a_circle_is_the_analytic_tangent_normal_stiffness():
+    """Eq. 3.7: from_local(ref, diag(k_t, k_n)) = k_t t t^T + k_n n n^T and to_local inverts it
+    (interior samples, where the central difference is exactly tangent to the circle)."""
+    ref, a = _circle()
+    k_t, k_n = np.linspace(100.0, 400.0, len(a)), np.linspace(900.0, 200.0, len(a))
+    local = np.stack([np.diag([kt, kn]) for kt, kn in zip(k_t, k_n)])
+    world = _frenet_stiffness(a, k_t, k_n)
+    np.testing.assert_allclose(from_local(ref, local)[1:-1], world[1:-1], atol=1e-9)
+    np.testing.assert_allclose(to_local(ref, world)[1:-1], local[1:-1], atol=1e-9)
+
+
+def test_radial_and_tangential_stiffness_of_an_analytic_circle_schedule():
+    """3.6.3: n^T K n and t^T K t of K = k_t t t^T + k_n n n^T are k_n and k_t."""
+    ref, a = _circle()
+    k_t, k_n = np.full(len(a), 150.0), 600.0 + 300.0 * np.sin(a)
+    pol = ImpedancePolicy(ref, _frenet_stiffness(a, k_t, k_n)).fit()
+    np.testing.assert_allclose(pol.radial_stiffness()[1:-1], k_n[1:-1], rtol=1e-12)
+    np.testing.assert_allclose(pol.tangential_stiffness()[1:-1], k_t[1:-1], rtol=1e-12)
+
+
+def test_transfer_from_a_circle_onto_a_vertical_line_is_diag_kn_kt():
+    """Fig. 3.16: along a +y line t = (0, 1), n = (-1, 0), so the local diag(k_t, k_n) becomes diag(k_n, k_t)."""
+    ref, a = _circle()
+    k_t, k_n = np.linspace(100.0, 400.0, len(a)), np.linspace(900.0, 200.0, len(a))
+    pol = ImpedancePolicy(ref, _frenet_stiffness(a, k_t, k_n)).fit()
+    line = np.stack([np.full(len(a), 0.3), np.linspace(0.0, 0.2, len(a))], axis=1)
+    K = pol.transfer(line).stiffness_
+    expected = np.stack([np.diag([kn, kt]) for kt, kn in zip(k_t, k_n)])
+    np.testing.assert_allclose(K[1:-1], expected[1:-1], atol=1e-9)

@@ -195,3 +195,28 @@ def test_extract_names_impossible_settings(kwargs, match):
     xy = np.column_stack([t, t**2])
     with pytest.raises(ValueError, match=match):
         extract(t, xy, **kwargs)
+
+
+@pytest.mark.parametrize("t0, mu, sigma", [(0.0, -1.5, 0.3), (0.2, -0.4, 1.0), (-0.1, 0.5, 2.0)])
+def test_lognormal_pdf_is_scipys_shifted_lognormal(t0, mu, sigma):
+    """Eq. 4.13 with D = 1 is scipy.stats.lognorm(s=sigma, loc=t0, scale=e^mu), zero for t <= t0."""
+    from scipy.stats import lognorm
+
+    t = np.concatenate([np.linspace(t0 - 1.0, t0, 5), np.linspace(t0 + 1e-3, t0 + 5.0, 300)])
+    np.testing.assert_allclose(ln.lognormal_pdf(t, t0, mu, sigma), lognorm(s=sigma, loc=t0, scale=np.exp(mu)).pdf(t),
+                               rtol=1e-12, atol=1e-300)
+
+
+@pytest.mark.parametrize("sigma", [0.5, 1.0, 2.0])
+def test_init_component_recovers_an_exact_single_lognormal(sigma):
+    """Characteristic points of one sampled lognormal (peak at t0 + 0.3, dt = 0.5 ms) give D and sigma
+    within 2 % and t0, mu within 0.02 of the generating values (the xzero closed forms)."""
+    tau_p = 0.3
+    true = np.array([1.5, 0.05, np.log(tau_p) + sigma**2, sigma, 0.3, 1.0])
+    t = np.arange(0.0, 0.05 + 8 * tau_p, 5e-4)
+    vel = ln.velocity(t, true[None])
+    peak = int(np.argmax(np.linalg.norm(vel, axis=1)))
+    p = ln.init_component(t, vel, peak, 0, len(t) - 1)
+    np.testing.assert_allclose(p[[0, 3]], true[[0, 3]], rtol=0.02)
+    np.testing.assert_allclose(p[[1, 2]], true[[1, 2]], atol=0.02)
+    np.testing.assert_allclose(p[[4, 5]], true[[4, 5]], atol=0.02)

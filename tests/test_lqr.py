@@ -215,3 +215,57 @@ def test_lqr_names_a_scalar_dynamics_matrix():
 
     with pytest.raises(ValueError, match="A must be"):
         lqr(1.0, np.eye(1), np.eye(1), np.eye(1), 3)
+
+
+def test_one_ilqr_iteration_solves_a_linear_quadratic_problem():
+    """Gauss-Newton is exact on linear dynamics with a quadratic cost: with reg=0 one backward pass
+    (the V_x recursion included) and the full step alpha = 1 give the Riccati solution of lqr()."""
+    A, B = point_mass_dynamics(0.1, 1)
+    T = 30
+    target = np.array([1.0, 0.0])
+    q, r = 2.0, 0.1
+    dyn = lambda X, U: X @ A.T + U @ B.T  # noqa: E731
+    res_fn = lambda X, U: np.concatenate([np.sqrt(q) * (X - target), np.sqrt(r) * U], axis=1)  # noqa: E731
+    term = lambda X: np.sqrt(10.0) * (X - target)  # noqa: E731
+    x0 = np.array([0.3, -0.5])
+    U0 = np.random.default_rng(0).normal(size=(T, 1))
+    out = ilqr(dyn, res_fn, x0, U0, terminal_residual=term, max_iter=1, reg=0.0)
+    sol = lqr(A, B, q * np.eye(2), r * np.eye(1), horizon=T, QT=10.0 * np.eye(2), reference=target)
+    X, U = sol.rollout(x0)
+    assert out.n_iter == 1
+    np.testing.assert_allclose(out.U, U, atol=1e-8)
+    np.testing.assert_allclose(out.X, X, atol=1e-8)
+
+
+def test_cost_to_go_reference_is_the_minimizer_of_v_t():
+    """mu_t = argmin 1/2 x^T P_t x - p_t^T x (BFGS); at t = T it is the terminal reference r_T."""
+    rng = np.random.default_rng(1)
+    A, B = point_mass_dynamics(0.1, 2)
+    T = 6
+    ref = rng.normal(size=(T + 1, 4))
+    sol = lqr(A, B, np.diag([3.0, 2.0, 0.5, 0.4]), 0.2 * np.eye(2), horizon=T, QT=np.diag([10.0, 8.0, 1.0, 2.0]), reference=ref)
+    mu = sol.cost_to_go_reference()
+    assert mu.shape == (T + 1, 4)
+    np.testing.assert_allclose(mu[T], ref[T], atol=1e-12)
+    for t in (0, 3):
+        v = lambda x: 0.5 * x @ sol.P[t] @ x - sol.p[t] @ x  # noqa: E731
+        best = scipy.optimize.minimize(v, np.zeros(4), method="BFGS", options={"gtol": 1e-11})
+        np.testing.assert_allclose(mu[t], best.x, atol=1e-6)
+
+
+def test_impedance_stability_spectral_radius_of_decoupled_axes():
+    """Diagonal K_t, D_t decouple the axes: each is p' = p + dt v + dt^2/2 u, v' = v + dt u with
+    u = -k p - c v, whose 2x2 closed loop has eigenvalues np.roots([1, -trace, det])."""
+    dt = 0.05
+    k = np.array([[40.0, 900.0], [5.0, 2500.0], [300.0, 10.0]])
+    c = np.array([[8.0, 20.0], [1.0, 90.0], [30.0, 0.5]])
+    K = np.stack([np.diag(r) for r in k])
+    D = np.stack([np.diag(r) for r in c])
+    expected = []
+    for kt, ct in zip(k, c):
+        radii = []
+        for ki, ci in zip(kt, ct):
+            M = np.array([[1 - 0.5 * dt**2 * ki, dt - 0.5 * dt**2 * ci], [-dt * ki, 1 - dt * ci]])
+            radii.append(np.abs(np.roots([1.0, -np.trace(M), np.linalg.det(M)])).max())
+        expected.append(max(radii))
+    np.testing.assert_allclose(impedance_stability(K, D, dt)["spectral_radius"], expected, rtol=1e-10)

@@ -169,3 +169,61 @@ def test_parameters_are_revalidated_when_used():
     with pytest.raises(ValueError, match="cost_sequences have 2 modes but n_modes = 3"):
         ModeFilter(n_modes=3).fit(seqs)
     assert ModeFilter(n_modes=2).fit(seqs).n_modes_ == 2
+
+
+@pytest.mark.parametrize("k", [2, 5])
+def test_transition_steps_is_the_k_th_root_of_the_thesis_transition(k):
+    """transition_steps=k: the per-update matrix S satisfies S^k = T (numpy matrix_power)."""
+    f = ModeFilter("thesis", transition_steps=k).reset()
+    np.testing.assert_allclose(np.linalg.matrix_power(f.step_transition_, k), THESIS_MAIL_TRANSITION, atol=1e-10)
+    np.testing.assert_allclose(f.transition_, THESIS_MAIL_TRANSITION)
+
+
+def test_transition_steps_of_an_embeddable_chain_is_expm_of_q_over_k():
+    """T = expm(Q) for a generator Q: the per-update matrix is expm(Q / k) (scipy), and k updates
+    (k - 1 without evidence, then the costs) equal one brute-force HMM step with T."""
+    from scipy.linalg import expm
+
+    Q = np.array([[-0.6, 0.4, 0.2], [0.1, -0.3, 0.2], [0.5, 0.25, -0.75]])
+    T, k = expm(Q), 4
+    f = ModeFilter(T, transition_steps=k, initial_belief=[0.2, 0.5, 0.3])
+    f.reset()
+    np.testing.assert_allclose(f.step_transition_, expm(Q / k), atol=1e-10)
+    costs = np.array([0.7, 0.1, 1.3])
+    for _ in range(k - 1):
+        f.update(np.zeros(3))
+    got = f.update(costs)
+    np.testing.assert_allclose(got, _brute_force_posterior(T, np.array([0.2, 0.5, 0.3]), costs[None]), atol=1e-10)
+
+
+def test_mode_costs_one_state_is_the_per_mode_weighted_soft_min():
+    """Eq. 4.9 per mode, J_i = -log sum_{k in i} (w_k / sum_{k in i} w_k) e^{-J_k}, +inf for an empty
+    mode, with unsorted groups of unequal sizes; the 1-D path equals the batched one (1e-12)."""
+    rng = np.random.default_rng(0)
+    groups = np.array([3, 0, 3, 1, 0, 3, 0, 3])  # mode 2 and mode 4 have no models
+    w = rng.uniform(0.2, 3.0, groups.size)
+    J = rng.uniform(-1.0, 4.0, groups.size)
+    expected = np.full(5, np.inf)
+    for i in (0, 1, 3):
+        k = groups == i
+        expected[i] = -np.log(np.sum(w[k] / w[k].sum() * np.exp(-J[k])))
+    got = mode_costs(J, groups, w, n_modes=5)
+    np.testing.assert_allclose(got, expected, rtol=1e-12)
+    np.testing.assert_allclose(got, mode_costs(J[None], groups, w, n_modes=5)[0], rtol=1e-12)
+    order = np.argsort(groups, kind="stable")  # sorted groups (the segment-reduction branch), every mode present
+    g, ws, Js = groups[order], w[order], J[order]
+    g = np.searchsorted(np.unique(g), g)
+    np.testing.assert_allclose(mode_costs(Js, g, ws), expected[[0, 1, 3]], rtol=1e-12)
+    np.testing.assert_allclose(mode_costs(Js, g, ws), mode_costs(Js[None], g, ws)[0], rtol=1e-12)
+
+
+def test_mode_costs_one_state_stay_finite_for_costs_far_apart():
+    """Costs 1e3 apart within a mode (e^{-1000} underflows): the soft min of each mode equals scipy's
+    logsumexp(-J, b=w / sum w), for sorted and unsorted groups."""
+    from scipy.special import logsumexp
+
+    J = np.array([0.5, 1000.0, 3.0, 900.0, 2.0, 1200.0])
+    w = np.array([1.0, 2.0, 0.5, 1.5, 3.0, 1.0])
+    for groups in (np.array([0, 0, 1, 1, 2, 2]), np.array([2, 0, 1, 0, 2, 1])):
+        expected = [-logsumexp(-J[groups == i], b=w[groups == i] / w[groups == i].sum()) for i in range(3)]
+        np.testing.assert_allclose(mode_costs(J, groups, w), expected, rtol=1e-12)

@@ -107,3 +107,34 @@ def test_basis_size_must_be_a_positive_integer(bad):
 
 def test_numpy_scalars_and_0d_arrays_are_integers():
     assert RBFBasis(np.array(5)).n_basis == 5 and RBFBasis(np.int64(4)).n_basis == 4 and RBFBasis(3.0).n_basis == 3
+
+
+def test_ridge_fit_is_the_augmented_least_squares_solution():
+    """fit(ridge=l) minimizes ||Phi w - x||^2 + l ||w||^2 (docstring): lstsq of [Phi; sqrt(l) I] w = [x; 0]."""
+    basis = RBFBasis(9)
+    rng = np.random.default_rng(4)
+    t = np.linspace(0, 1, 40)
+    x = rng.normal(size=(3, 40, 2))  # batched
+    lam = 0.7
+    Phi = basis.features(t)
+    aug = np.vstack([Phi, np.sqrt(lam) * np.eye(basis.n_features)])
+    for xi, wi in zip(x, basis.fit(x, t, ridge=lam)):
+        ref = np.linalg.lstsq(aug, np.vstack([xi, np.zeros((basis.n_features, 2))]), rcond=None)[0]
+        np.testing.assert_allclose(wi, ref, rtol=1e-10, atol=1e-12)
+
+
+def test_via_point_samples_have_covariance_var_in_the_nullspace():
+    """Fig. 3.6: samples are N(projected mean, var U U^T) per output dimension, U U^T = I - C^+ C;
+    their nullspace coordinates are N(., var I)."""
+    basis = RBFBasis(5)
+    rng = np.random.default_rng(5)
+    phases = np.array([0.0, 0.6, 1.0])
+    cons = ViaPointConstraints.from_points(basis, phases, rng.normal(size=(3, 2)))
+    var, n = 2.5, 40_000
+    samples = cons.sample(n, mean=rng.normal(size=(6, 2)), var=var, rng=rng)
+    C = basis.features(phases)
+    proj = np.eye(basis.n_features) - np.linalg.pinv(C) @ C
+    for d in range(2):
+        np.testing.assert_allclose(np.cov(samples[:, :, d].T), var * proj, atol=0.06)
+        z = cons.coordinates(samples)[:, :, d]
+        np.testing.assert_allclose(np.cov(z.T), var * np.eye(cons.dim), atol=0.08)

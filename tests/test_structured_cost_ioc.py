@@ -200,3 +200,100 @@ def test_a_failed_refit_leaves_the_previous_fit_intact():
         np.testing.assert_array_equal(getattr(model, k), v)
     assert not any(k.startswith("_X") or k == "_proposal" for k in vars(model))
     pickle.loads(pickle.dumps(model))  # no working state (closures) left behind
+
+
+# ---------------------------------------------------------------- partition functions against scipy
+
+_S2 = 1.5**2  # proposal_scale^2 (the default)
+_RELVAR = (_S2 / np.sqrt(2 * _S2 - 1)) ** 2 - 1  # Var_r[p / r] for r = N(0, s^2 Sigma), p = N(0, Sigma) in 2-D
+
+
+def _partition_at_fixed_theta(partition, K, steps, seed=0):
+    """log Z estimate of a model whose proposal r is centred at one fixed decoded theta (a half circle
+    with log-linear, anisotropic eigenvalues), and the decoded theta itself."""
+    from iocgym.core.cem import FactorizedProposal, GaussianProposal
+    from iocgym.core.rbf import RBFBasis
+
+    m = StructuredCostIOC(partition=partition, n_trajectories=K)
+    phase = np.linspace(0, 1, steps)
+    m.basis_ = RBFBasis(9)
+    m._Phi, m._dPhi = m.basis_.features(phase), m.basis_.derivative(phase)
+    m.constraints_ = None
+    m._rng = np.random.default_rng(seed)
+    W = m.basis_.fit(np.stack([np.cos(np.pi * phase), np.sin(np.pi * phase)], axis=1), phase)
+    E = np.zeros((10, 2))
+    E[:9] = np.log([40.0, 2.0])
+    E[9] = [1.0, -0.5]
+    prop = FactorizedProposal([("reference", GaussianProposal(W.ravel(), 1.0)), ("frame", GaussianProposal(W.ravel(), 1.0)),
+                               ("eigen", GaussianProposal(E.ravel(), 1.0))])
+    m._refresh_r(prop)
+    dec = m._decode(prop.unpack(prop.mode()[None]))
+    return m._log_partition(dec)[0], dec
+
+
+def _scipy_log_partition(dec):
+    """sum_t log int exp(-1/2 x^T Lambda_t x) dx = sum_t -log N(0; 0, Lambda_t^-1), Lambda_t = R diag(lam) R^T."""
+    total = 0.0
+    for a, lam in zip(dec["angles"][0], dec["lam"][0]):
+        R = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        total -= multivariate_normal(np.zeros(2), np.linalg.inv(R @ np.diag(lam) @ R.T)).logpdf(np.zeros(2))
+    return total
+
+
+def test_exact_log_partition_is_the_gaussian_normalizer():
+    """partition="exact" (footnote 1) equals scipy's Gaussian normalizers to 1e-12."""
+    est, dec = _partition_at_fixed_theta("exact", 2, 20)
+    assert np.ptp(dec["lam"][0, :, 0]) > 1.0  # eigenvalues vary along the path
+    assert est == pytest.approx(_scipy_log_partition(dec), rel=1e-12, abs=1e-12)
+
+
+def test_step_factorized_importance_log_partition_within_three_standard_errors():
+    """partition="importance": K = 20000 draws of r, per-step estimates; SE = sqrt(T Var[p/r] / K) in closed form."""
+    steps, K = 20, 20_000
+    est, dec = _partition_at_fixed_theta("importance", K, steps)
+    assert abs(est - _scipy_log_partition(dec)) < 3 * np.sqrt(steps * _RELVAR / K)
+
+
+def test_trajectory_importance_log_partition_within_three_standard_errors():
+    """partition="importance-trajectory" (Alg. 1 literally) on 8 curved, anisotropic steps (the cross term
+    Lambda_12 matters): SE = sqrt(((1 + Var[p/r])^T - 1) / K)."""
+    steps, K = 8, 20_000
+    est, dec = _partition_at_fixed_theta("importance-trajectory", K, steps)
+    assert np.ptp(np.sin(2 * dec["angles"][0])) > 1.0  # Lambda_t's off-diagonal changes sign along the path
+    assert abs(est - _scipy_log_partition(dec)) < 3 * np.sqrt(((1 + _RELVAR) ** steps - 1) / K)
+
+
+def test_sampled_objective_tracks_the_exact_nll_at_every_proposal_mean():
+    """Alg. 1 with K = 10000 perturbed trajectories: at each iteration's proposal mean (r centred there), the
+    importance objective minus the exact NLL is D (log Z_hat - log Z), within 4 closed-form standard errors."""
+    X, _, _ = _synthetic(n=12, seed=3)
+    K = 10_000
+    m = StructuredCostIOC(n_iter=4, partition="importance", n_trajectories=K, keep_history=False, random_state=0).fit(X)
+    se = X.shape[0] * np.sqrt(T * _RELVAR / K)
+    assert np.max(np.abs(m.loss_curve_ - m.nll_curve_)) < 4 * se
+
+
+def test_exact_nll_curve_ends_at_the_scipy_nll_of_the_final_cost():
+    """nll_curve_[-1] (normalized units) = -sum_{i,t} log N(x_t^i; x^r_t, Lambda_t^-1) (scipy, data units)
+    minus the change of variables D T log(scale^2)."""
+    X, _, _ = _synthetic(n=6, seed=5)
+    m = StructuredCostIOC(n_iter=5, partition="exact", keep_history=False, random_state=0).fit(X)
+    nll = -sum(multivariate_normal(m.reference_[t], m.covariances_[t]).logpdf(X[:, t]).sum() for t in range(T))
+    assert m.nll_curve_[-1] == pytest.approx(nll - X.shape[0] * T * np.log(m.scale_**2), rel=1e-10)
+    np.testing.assert_allclose(m.loss_curve_, m.nll_curve_, rtol=1e-12)
+
+
+def test_dirichlet_frame_is_a_convex_combination_of_the_reference_and_the_demonstrations():
+    """3.5.1: omega_alpha = pi_0 omega + sum_j pi_j omega_j, pi on the simplex, omega_j the demonstrations'
+    least-squares RBF fits (np.linalg.lstsq); found back by non-negative least squares with sum(pi) = 1."""
+    from scipy.optimize import nnls
+
+    X, _, _ = _synthetic(n=5, seed=6)
+    m = StructuredCostIOC(n_iter=6, frame="dirichlet", keep_history=False, random_state=0).fit(X)
+    Phi = m.basis_.features(m.phase_)
+    anchors = [np.linalg.lstsq(Phi, (x - m.offset_) / m.scale_, rcond=None)[0] for x in X]
+    A = np.stack([m.coef_["reference"].ravel()] + [a.ravel() for a in anchors], axis=1)
+    big = 1e4
+    pi, resid = nnls(np.vstack([A, big * np.ones((1, A.shape[1]))]), np.r_[m.coef_["frame"].ravel(), big])
+    assert resid < 1e-8 * np.abs(A).max()
+    assert pi.sum() == pytest.approx(1.0, abs=1e-9) and pi[0] > 0.05
