@@ -35,6 +35,13 @@ The pipeline of Fig. 3.10-3.13:
    letters of one writer joined, "allegro"; LASA's ``heee`` in ``--quick``) with the hand
    on the KUKA, once on a fixed board and once on a board a "human" tilts; trace error in
    the current board frame and contact ratio.
+
+Options (``--set key=value``): :data:`FULL` (``--quick``: :data:`QUICK`; ``iocgym bench
+allegro-decoding --describe`` lists both). Files: ``table.md``, ``table.csv``,
+``fig3_12_decoding_cost.png`` (cost per iteration of every decoder), ``fig3_13_joint_motion.png``
+(the decoded joint trajectories), ``fig3_14_word.png`` (the word on the fixed and the tilted
+board), ``allegro_e_trace.png`` (the written "e" against the decoded reference) and, where
+rendering works, ``allegro_e_frames.png``.
 """
 
 from __future__ import annotations

@@ -29,7 +29,11 @@ default every registered agent implementing ``CostToGoLearner``, ``CostLearner``
 ``TrajectoryPredictor`` is run; agents whose factory takes ``n_estimators`` are swept over the
 ensemble sizes M; those taking ``random_state`` get the run's seed and those taking
 ``periods`` are told the angle is periodic, ``(2 pi, None)``. Options (``--set key=value``): see :data:`FULL` (``--quick`` uses
-:data:`QUICK`).
+:data:`QUICK`; ``iocgym bench pendulum --describe`` lists both).
+
+Files: ``table.md``, ``table.csv``, ``fig4_8_ensemble_sizes.png`` (Ensemble IOC's cost-to-go per
+ensemble size beside V*), ``fig4_9_agents.png`` (every agent's), ``fig4_12_trajectories.png``
+(predicted against held-out trajectories).
 """
 
 from __future__ import annotations
