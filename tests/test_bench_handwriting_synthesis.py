@@ -96,3 +96,15 @@ def test_quick_run(tmp_path, monkeypatch):
         assert {row["label"] for row in csv.DictReader(fh)} == {"a", "s", "t"}
     with pytest.raises(ValueError, match="unknown handwriting-synthesis option"):
         bench.run(BenchmarkConfig(out=tmp_path, quick=True, options={"bogus": 1}))
+
+
+def test_label_shares_need_combine_to_be_split():
+    """With --jobs N the labels are fitted in N interleaved shares joined by combine(); a plug-in
+    synthesizer without combine() had been fitted on the first share only."""
+    from iocgym.agents.lognormal_handwriting import LognormalHandwritingModel
+    from iocgym.benchmarks.handwriting_synthesis import label_shares
+
+    labels = list("abcde")
+    assert label_shares(LognormalHandwritingModel(), labels, 2) == [["a", "c", "e"], ["b", "d"]]
+    assert label_shares(LognormalHandwritingModel(), labels, 9) == [[l] for l in labels]
+    assert label_shares(object(), labels, 2) == [labels]

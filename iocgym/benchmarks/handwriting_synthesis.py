@@ -96,6 +96,13 @@ def _snr_task(task: tuple[list[np.ndarray], dict]) -> list[tuple[float, int, int
     return out
 
 
+def label_shares(agent: Any, labels: Sequence[str], n_jobs: int) -> list[list[str]]:
+    """The labels each parallel fit of ``agent`` takes: ``n_jobs`` interleaved shares, joined again
+    by ``agent.combine``; one share of every label for a synthesizer without ``combine``."""
+    n = max(1, int(n_jobs)) if callable(getattr(agent, "combine", None)) else 1
+    return [list(labels[i::n]) for i in range(n) if labels[i::n]]
+
+
 def _fit_task(task: tuple[str, dict, list, list[str], int]) -> Any:
     """Fit agent ``name`` on the training characters for ``labels`` (one worker's share)."""
     from iocgym.agents import make
@@ -466,9 +473,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     # synthesizers (``runs``: checked above)
     sheet_model = None
     for name, shown, kw in runs:
-        # fits of label shares in parallel need combine() to join them; a synthesizer without it fits all at once
-        n_shares = n_jobs if callable(getattr(make(name, quick=bool(quick), **kw), "combine", None)) else 1
-        shares = [labels[i::n_shares] for i in range(n_shares)]
+        shares = label_shares(make(name, quick=bool(quick), **kw), labels, n_jobs)
         with Timer() as t_fit:
             parts = run_tasks(_fit_task, [(name, kw, [c for c in train if c.label in set(sh)], sh, quick) for sh in shares if sh], n_jobs=n_jobs)
         model = parts[0]
