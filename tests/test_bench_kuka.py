@@ -117,3 +117,19 @@ def test_a_plugin_policy_runs_and_a_broken_one_fails_alone(tmp_path):
     assert corner["none"]["rmse (mm)"] < 10 and np.isnan(corner["agree-radial"]["k push (N/m)"])
     low = [r for r in res.rows if r["policy"] == "constant-low" and r["push"] != "none"]
     assert all(r["k push (N/m)"] == pytest.approx(300.0) for r in low)  # k_low, not the registry's 150 N/m
+
+
+def test_options_that_set_nothing_in_this_run_are_warned_about(tmp_path):
+    """sb3_timesteps without SB3 agents, tables options without the tables part: accepted, but a
+    warning says they do nothing (they had been ignored silently)."""
+    from iocgym.benchmarks import get_benchmark
+
+    with pytest.warns(UserWarning, match="sb3_timesteps sets the training budget of SB3 agents"):
+        get_benchmark("kuka-impedance").run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"sb3_timesteps": 10}))
+    mail = get_benchmark("mail-delivery")
+    with pytest.warns(UserWarning, match=r"\['sb3_env'\] set the SB3 rows of the cloner part"):
+        mail.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"sb3_env": "base"}))
+    with pytest.warns(UserWarning, match=r"\['human_force'\] only set the tables part"):
+        mail.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"part": "clustering", "human_force": 50}))
+    with pytest.raises(ValueError, match="option person must be one of"):  # checked even when the part does not run
+        mail.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"part": "clustering", "person": "bogus"}))

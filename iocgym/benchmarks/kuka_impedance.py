@@ -297,6 +297,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     from iocgym.benchmarks.sb3 import is_sb3_agent
 
     rl_agents = [a for a in agents if is_sb3_agent(a)]
+    if "sb3_timesteps" in config.options and not rl_agents:
+        import warnings
+
+        warnings.warn("kuka-impedance option sb3_timesteps sets the training budget of SB3 agents, and this run has "
+                      "none (name them with --agents, e.g. sb3-ppo)", stacklevel=2)
     if config.dry_run:
         return None
     if rl_agents:

@@ -447,8 +447,13 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     """
     opts = _options(config)
     parts = opts["parts"]
-    if "cloner" in parts:
-        _rl_agents(config)  # an unknown agent fails here, not after the clustering part
+    rl = _rl_agents(config) if "cloner" in parts else []  # an unknown agent fails here, not after the clustering part
+    unused = sorted({"sb3_env", "sb3_timesteps"} & set(config.options)) if not rl else []
+    if unused:
+        import warnings
+
+        warnings.warn(f"mail-delivery option(s) {unused} set the SB3 rows of the cloner part, which this run has none "
+                      "of (name SB3 agents with --agents, e.g. sb3-ppo, and include the cloner part)", stacklevel=2)
     if config.dry_run:
         return None
     rows: list[dict[str, Any]] = []
