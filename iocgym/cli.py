@@ -177,7 +177,7 @@ def _option_summary(module: Any) -> str:
     quick = getattr(module, "QUICK", None) or getattr(module, "_QUICK", None) or {}
     if isinstance(full, dict) and full:
         width = max(len(k) for k in full)
-        lines = [f"\n--set options (default / with --quick; the text above says what each does):"]
+        lines = ["\n--set options (default / with --quick; the text above says what each does):"]
         for key, value in full.items():
             q = quick.get(key, value)
             lines.append(f"  {key:<{width}}  {value!r}" + (f" / {q!r}" if q != value else ""))
@@ -283,7 +283,8 @@ def _demo_policy(args: argparse.Namespace, env_id: str):
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """Render one rollout of ``ENV_ID`` to a GIF or MP4 with imageio."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    from iocgym._gl import default_mujoco_gl
+    default_mujoco_gl()
     out = Path(args.out)
     if out.suffix.lower() not in (".gif", ".mp4"):
         raise CLIError(f"--out must end in .gif or .mp4, got {out.name!r}")

@@ -201,3 +201,69 @@ def test_readme_env_table_states_the_default_spaces(env_id):
     else:
         assert f"`Box{env.observation_space.shape}`" in observation
     env.close()
+
+
+def test_the_egl_default_is_set_on_linux_only(monkeypatch):
+    """MuJoCo refuses to import with MUJOCO_GL=egl on macOS and Windows: iocgym's modules had set it
+    everywhere, breaking every MuJoCo env (Gymnasium's too) there."""
+    import os
+    import sys
+
+    from iocgym._gl import default_mujoco_gl
+
+    for platform, expected in (("darwin", None), ("win32", None), ("linux", "egl")):
+        monkeypatch.delenv("MUJOCO_GL", raising=False)
+        monkeypatch.setattr(sys, "platform", platform)
+        default_mujoco_gl()
+        assert os.environ.get("MUJOCO_GL") == expected, platform
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    default_mujoco_gl()
+    assert os.environ["MUJOCO_GL"] == "osmesa"  # the user's choice stays
+
+
+@pytest.mark.parametrize("env_id", IDS)
+def test_bad_actions_say_what_is_wrong(env_id):
+    """A wrong shape names the shape, NaN names NaN (Baxter and ImageToMotion had said only
+    "must be a finite array of shape (4,), got (4,)" for a NaN; the pendulum had taken any shape)."""
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
+    shape = env.action_space.shape
+    with pytest.raises(ValueError, match=rf"action must have shape \({shape[0]},\), got \({shape[0] + 1},\)"):
+        env.step(np.zeros(shape[0] + 1))
+    with pytest.raises(ValueError, match=r"action must have shape .*, got \(1, "):
+        env.step(np.zeros((1, *shape)))
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        env.step(np.full(shape, np.nan))
+    env.close()
+
+
+def test_a_terminated_allegro_episode_is_not_stepped_on():
+    import mujoco
+
+    from iocgym.envs.allegro_pen_writing import AllegroPenWritingEnv
+
+    env = AllegroPenWritingEnv()
+    env.reset(seed=0)
+    env.data.qpos[env._pen_qadr + 2] -= 0.05  # the pen tip under the paper: the next step terminates
+    env.data.qvel[:] = 0.0
+    mujoco.mj_forward(env.model, env.data)
+    assert env.step(np.zeros(12))[2]
+    with pytest.raises(RuntimeError, match="the episode is over .*call reset"):
+        env.step(np.zeros(12))  # it had gone on, charging the through-paper penalty again
+    env.reset(seed=0)
+    env.step(np.zeros(12))  # a reset starts a new episode
+    env.close()
+
+
+def test_human_rendering_with_an_unreachable_display_is_an_error_not_an_abort():
+    """GLFW aborts the process (C assert) when DISPLAY names no server; this is a RuntimeError first."""
+    import subprocess
+
+    code = ("import gymnasium as gym, iocgym\n"
+            "try:\n    gym.make('iocgym/KukaLetterWriting-v0', render_mode='human')\n"
+            "except RuntimeError as exc:\n    print('refused:', exc)\n")
+    env = {**__import__("os").environ, "DISPLAY": ":987"}
+    env.pop("WAYLAND_DISPLAY", None)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr[-1500:]
+    assert "refused: render_mode='human' opens a window, but GLFW cannot reach the display ':987'" in out.stdout

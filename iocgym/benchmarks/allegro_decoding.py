@@ -46,9 +46,8 @@ rendering works, ``allegro_e_frames.png``.
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")
+from iocgym._gl import default_mujoco_gl
+default_mujoco_gl()
 
 from typing import Any
 

@@ -329,10 +329,10 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
     to ``error.txt`` in the cell's folder, and no ``cell.json`` is written, so ``resume`` runs it
     again), so that one bad cell does not discard the others.
     """
-    import os
     import traceback
 
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    from iocgym._gl import default_mujoco_gl
+    default_mujoco_gl()
     import iocgym  # noqa: F401  (registers environments in a fresh worker)
 
     for stale in ("error.txt", CELL_RECORD):  # an earlier run's outcome of this cell

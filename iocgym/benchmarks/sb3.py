@@ -34,7 +34,6 @@ weights); ``kuka-impedance`` and ``mail-delivery`` use it when ``--agents`` name
 
 from __future__ import annotations
 
-import os
 import warnings
 from pathlib import Path
 from typing import Any, Callable
@@ -109,7 +108,8 @@ def reference_return(env_id: str, n_episodes: int, seed: int = EVAL_SEED) -> tup
 
 def _train_cell(task: dict[str, Any]) -> dict[str, Any]:
     """Train and evaluate one (env, agent) cell; runs in a worker process under ``--jobs``."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    from iocgym._gl import default_mujoco_gl
+    default_mujoco_gl()
     import iocgym  # noqa: F401  (registers the environments in a fresh worker)
     from iocgym.agents import make
 
@@ -185,7 +185,8 @@ def is_sb3_agent(name: str) -> bool:
 
 def _train_and_save(task: dict[str, Any]) -> dict[str, Any]:
     """One training unit (runs on the benchmark's backend): fit, save to ``task['path']``."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
+    from iocgym._gl import default_mujoco_gl
+    default_mujoco_gl()
     import iocgym  # noqa: F401  (registers the environments in a fresh worker)
     from iocgym.agents import make
 

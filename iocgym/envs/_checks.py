@@ -9,9 +9,12 @@ from collections.abc import Mapping, Sequence
 from numbers import Integral
 from typing import Any
 
+import numpy as np
+
 from iocgym.core.checks import finite_float, integer
 
-__all__ = ["check_camera", "check_render_args", "finite_float", "has_display", "reset_options", "whole_number"]
+__all__ = ["check_action", "check_camera", "check_render_args", "finite_float", "has_display", "reset_options",
+           "whole_number"]
 
 
 def whole_number(name: str, value: Any, minimum: int | None = None, unit: str = "") -> int:
@@ -24,6 +27,22 @@ def whole_number(name: str, value: Any, minimum: int | None = None, unit: str = 
 def has_display() -> bool:
     """Whether a window can be opened: always off Linux, else when ``DISPLAY`` or ``WAYLAND_DISPLAY`` is set."""
     return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def check_action(action: Any, shape: tuple[int, ...]) -> np.ndarray:
+    """``action`` as a float64 array of ``shape``; a wrong shape, or NaN / infinite entries, is a
+    ``ValueError`` saying which."""
+    try:
+        a = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"action must be a numeric array of shape {shape}, got {action!r}") from None
+    if a.shape != tuple(shape):
+        raise ValueError(f"action must have shape {tuple(shape)}, got {a.shape}")
+    bad = np.flatnonzero(~np.isfinite(a))
+    if bad.size:
+        raise ValueError(f"action contains NaN or infinite values at index {bad.tolist()}: {a.tolist()}; "
+                         "actions must be finite")
+    return a
 
 
 def reset_options(options: Any) -> dict[str, Any]:
@@ -45,9 +64,27 @@ def check_render_args(render_mode: str | None, render_modes: Sequence[str], widt
     if render_mode == "human" and not has_display():
         raise RuntimeError("render_mode='human' opens a window and needs a display (DISPLAY and WAYLAND_DISPLAY "
                            "are unset); render offscreen with render_mode='rgb_array'")
+    if render_mode == "human" and sys.platform.startswith("linux") and not _glfw_can_start():
+        raise RuntimeError(f"render_mode='human' opens a window, but GLFW cannot reach the display "
+                           f"{os.environ.get('DISPLAY') or os.environ.get('WAYLAND_DISPLAY')!r} (a stale DISPLAY?); "
+                           "render offscreen with render_mode='rgb_array'")
     for name, v in (("width", width), (height_name, height)):
         if isinstance(v, bool) or not isinstance(v, Integral) or v < 1:
             raise ValueError(f"{name} must be a whole number of pixels >= 1, got {v!r}")
+
+
+def _glfw_can_start() -> bool:
+    """Whether GLFW initializes (reaches the display server); without a server behind ``DISPLAY``
+    it fails, where a later window would abort the process."""
+    try:
+        import glfw
+    except ImportError:  # no GLFW: MuJoCo's viewer says so itself
+        return True
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # pyGLFW warns with the X11 error it then returns as False
+        return bool(glfw.init())
 
 
 def check_camera(model: Any, camera_name: str | None) -> None:

@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import math
-import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from iocgym._gl import default_mujoco_gl
+default_mujoco_gl()
 
 from typing import Any
 
@@ -263,7 +263,8 @@ class AllegroPenWritingEnv(MujocoEnv):
     step that ends an episode that way (see "Episode end"). Each term is in ``info``.
 
     ## Episode end
-    Truncated after ``horizon`` steps (``phase`` reaches 1); terminated if the simulation becomes
+    Truncated after ``horizon`` steps (``phase`` reaches 1); terminated (then ``step`` is a
+    ``RuntimeError`` until ``reset``) if the simulation becomes
     non-finite or the pen tip has passed through the paper (its centre below the sheet's
     underside, ``info["pen_through_paper"]``: a pen swung fast, e.g. by random actions that cross
     the fingertips, can tunnel through the 4 mm sheet in one physics step; writing never does).
@@ -316,13 +317,15 @@ class AllegroPenWritingEnv(MujocoEnv):
       code to rounding (joint angles within 2e-9 rad over 60 random steps), so the id is unchanged.
       Stricter argument checks since (valid input behaves as before); ``render_fps`` follows ``frame_skip``.
       Reset options apply to their episode only (a letter, source or scale given to one reset had
-      stayed for later plain resets).
+      stayed for later plain resets). A step after termination is a ``RuntimeError`` (it had gone
+      on, charging the through-paper penalty again); stepping past the horizon (truncation) is allowed.
     """
 
     metadata = {"render_modes": ["human", "rgb_array", "depth_array"]}  # render_fps = 1 / dt, set per instance
     N_PREVIEW = 6
 
     _episode_started = False  # set by reset: a new env has no episode to step
+    _terminated = False  # set by step: a terminated episode is not stepped on
 
     def __init__(
         self,
@@ -497,12 +500,15 @@ class AllegroPenWritingEnv(MujocoEnv):
         self.grasp.reset()
         self._prev_action = self.joints_to_action(q[_TRIPOD_JOINTS])
         mujoco.mj_forward(self.model, self.data)
-        self._episode_started = True
+        self._episode_started, self._terminated = True, False
         return self._get_obs(), {"reference": self._reference[0].copy(), "offset": self._offset.copy()}
 
     def step(self, action: np.ndarray):
         if not self._episode_started:
             raise RuntimeError("call reset() before step(): this env has no episode yet")
+        if self._terminated:  # stepping on would charge the through-paper penalty again
+            raise RuntimeError("the episode is over (terminated: the pen went through the paper or the simulation "
+                               "became non-finite); call reset()")
         action = np.asarray(action, dtype=np.float64)
         if action.shape != self.action_space.shape:
             raise ValueError(f"action must have shape {self.action_space.shape}, got {action.shape}")
@@ -541,4 +547,5 @@ class AllegroPenWritingEnv(MujocoEnv):
             self.render()
         truncated = self._t >= self.horizon
         terminated = not finite or through
+        self._terminated = terminated
         return obs, float(reward), terminated, truncated and not terminated, info

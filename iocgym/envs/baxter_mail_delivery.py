@@ -8,10 +8,10 @@ the rule except through ``info`` (the latent true mode and the success flag).
 
 from __future__ import annotations
 
-import os
 from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from iocgym._gl import default_mujoco_gl
+default_mujoco_gl()
 
 import gymnasium
 import mujoco
@@ -37,7 +37,7 @@ from iocgym.datasets.mail_delivery import (
     layout_from_options,
     sample_layout,
 )
-from iocgym.envs._checks import check_camera, check_render_args, finite_float, reset_options, whole_number
+from iocgym.envs._checks import check_action, check_camera, check_render_args, finite_float, reset_options, whole_number
 from iocgym.envs._rendering import render_frame, state_without_renderer
 from iocgym.envs.baxter_model import ARM_JOINTS, JOINT_RANGE, TORQUE_LIMIT, baxter_xml, solve_ik
 from iocgym.envs.controllers import OperationalSpaceImpedance
@@ -617,9 +617,7 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
         if self.delivered_box >= 0:
             raise RuntimeError(f"the episode is over (the mail was delivered into box {self.delivered_box}); "
                                "call reset()")
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != self.action_space.shape or not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be a finite array of shape {self.action_space.shape}, got {action.shape}")
+        action = check_action(action, self.action_space.shape)
         action = np.clip(action, self.action_space.low, self.action_space.high)
         for mv in self._moves:
             if mv["step"] == self.step_count:

@@ -52,6 +52,8 @@ def _info_values(info: Any, key: str, default: float) -> np.ndarray:
 
     ``default`` stands in where a dict lacks the key (SB3's replay buffers pre-fill their info
     slots with empty dicts)."""
+    if info is None:  # compute_reward(achieved, desired, None): no info, the defaults
+        return np.asarray(default, dtype=np.float64)
     if isinstance(info, dict):
         return np.asarray(info.get(key, default), dtype=np.float64)
     batch = np.asarray(info, dtype=object)  # the batch's own shape: (n,) from HER, (n, k) elsewhere
@@ -101,14 +103,25 @@ class KukaLetterWritingGoalEnv(_GoalMixin, KukaLetterWritingEnv, GoalEnv):
     **Reward** (``reward_type``):
 
     * ``"dense"`` (default): the base env's reward, written as a function of the goals:
-      ``-(tracking_weight ||a_uv - d_uv||^2 + lift_weight [a_n >= contact_distance]) + info["reward_effort"]``
-      (the effort term does not depend on the goal and is read from ``info``), so ``step``'s
-      reward equals ``KukaLetterWriting-v0``'s;
-    * ``"sparse"``: ``0`` if the tip is in contact and within ``distance_threshold`` (5 mm) of the
-      target in the board plane, else ``-1`` (gymnasium-robotics Fetch style).
+      ``-(tracking_weight ||a_uv - d_uv||^2 + lift_weight [a_n - d_n >= contact_distance]) + info["reward_effort"]``
+      (the effort term does not depend on the goal and is read from ``info``; ``info=None``
+      counts it as 0), so ``step``'s reward, whose ``d_n`` is 0, equals ``KukaLetterWriting-v0``'s;
+    * ``"sparse"``: ``0`` if the tip is within ``distance_threshold`` (5 mm) of the target in the
+      board plane and less than ``contact_distance`` above the goal's height (on the board for the
+      letter's targets), else ``-1`` (gymnasium-robotics Fetch style).
+
+    The pen's height is measured from the desired goal's ``n``, so a goal relabelled by HER to
+    a point the pen reached (``desired = achieved``) is a success, lifted or not, as in Fetch;
+    the letter's own targets lie on the board (``n = 0``), where this is the base env's contact
+    test. The desired goal moves with the phase (the target of the current step): HER's relabelled
+    goal is one point of the path, while ``observation`` still previews the letter's target.
 
     ``info["is_success"]`` is the sparse criterion; ``info["base_reward"]`` the base env's reward.
     Termination as the base env (phase 1 or the pen lifted for ``lift_timeout``).
+
+    Version history: v0 (2026-12-25) measures the pen's height from the desired goal (before: from
+    the board, so a relabelled ``desired = achieved`` above the board was a failure with the lift
+    penalty); step rewards are unchanged, HER's relabelled rewards are not.
     """
 
     def __init__(self, reward_type: str = "dense", distance_threshold: float = 0.005, **kwargs: Any):
@@ -135,7 +148,7 @@ class KukaLetterWritingGoalEnv(_GoalMixin, KukaLetterWritingEnv, GoalEnv):
     def _goal_success(self, achieved: np.ndarray, desired: np.ndarray, info: Any) -> np.ndarray:
         a, d = np.asarray(achieved, dtype=np.float64), np.asarray(desired, dtype=np.float64)
         close = np.linalg.norm(a[..., :2] - d[..., :2], axis=-1) < self.distance_threshold
-        return close & (a[..., 2] < self.contact_distance)
+        return close & (a[..., 2] - d[..., 2] < self.contact_distance)
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         """The step reward for one goal pair or a batch ``(n, 3)`` (``info`` one dict or ``n``)."""
@@ -143,7 +156,7 @@ class KukaLetterWritingGoalEnv(_GoalMixin, KukaLetterWritingEnv, GoalEnv):
         if self.reward_type == "sparse":
             return self._goal_success(a, d, info).astype(np.float64) - 1.0
         err2 = np.sum((a[..., :2] - d[..., :2]) ** 2, axis=-1)
-        lift = (a[..., 2] >= self.contact_distance).astype(np.float64)
+        lift = (a[..., 2] - d[..., 2] >= self.contact_distance).astype(np.float64)
         effort = _info_values(info, "reward_effort", 0.0)
         return -(self.tracking_weight * err2 + self.lift_weight * lift) + effort
 

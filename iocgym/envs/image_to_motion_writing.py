@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from iocgym._gl import default_mujoco_gl
+default_mujoco_gl()
 
 from functools import lru_cache
 from typing import Any
@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces, utils
 
 from iocgym.datasets import image_motion as im
-from iocgym.envs._checks import check_render_args, reset_options
+from iocgym.envs._checks import check_action, check_render_args, reset_options
 from iocgym.envs.baxter_model import ARM_JOINTS, JOINT_RANGE, baxter_xml
 
 __all__ = ["ImageToMotionWritingEnv", "MOTION_CENTER", "MOTION_SCALE", "SYMBOL_SETS", "target_set",
@@ -447,9 +447,7 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         return im.paths_to_images([strokes])[0], strokes, out
 
     def step(self, action: np.ndarray):
-        action = np.asarray(action, dtype=np.float64)
-        if action.shape != self.action_space.shape or not np.all(np.isfinite(action)):
-            raise ValueError(f"action must be a finite array of shape {self.action_space.shape}, got {action.shape}")
+        action = check_action(action, self.action_space.shape)
         action = np.clip(action, -1.0, 1.0)
         motion = action_to_motion(action)
         drawn, strokes, out = self.written_image(motion)

@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
-import os
 from numbers import Real
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from iocgym._gl import default_mujoco_gl
+default_mujoco_gl()
 
 from pathlib import Path
 from typing import Any
@@ -16,7 +16,7 @@ import numpy as np
 from gymnasium import spaces
 
 from iocgym.core.pendulum import TWO_PI, PendulumModel, wrap_angle
-from iocgym.envs._checks import check_render_args, finite_float, reset_options
+from iocgym.envs._checks import check_action, check_render_args, finite_float, reset_options
 from iocgym.envs._rendering import state_without_renderer
 
 ASSET = Path(__file__).parent / "assets" / "inverted_pendulum.xml"
@@ -173,9 +173,7 @@ class InvertedPendulumEnv(gym.Env):
         return obs
 
     def step(self, action: np.ndarray):
-        a = np.asarray(action, dtype=np.float64).reshape(-1)
-        if a.shape != (1,) or not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be one finite torque, got {action!r}")
+        a = check_action(action, (1,))  # one torque, shape (1,) as the action space (a scalar is refused)
         u = np.clip(a, -self.dynamics.max_torque, self.dynamics.max_torque)
         state_cost = float(self.dynamics.state_cost(self._state[None])[0])
         control_cost = float(self.dynamics.control_cost(u[None])[0])

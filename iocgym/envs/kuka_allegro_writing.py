@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import os
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+from iocgym._gl import default_mujoco_gl
+default_mujoco_gl()
 
 from functools import lru_cache
 from typing import Any

@@ -447,7 +447,8 @@ class KukaBackend(SimulatedBackend):
         super().__init__()
 
     def _make_env(self, duration: float):
-        os.environ.setdefault("MUJOCO_GL", "egl")
+        from iocgym._gl import default_mujoco_gl
+        default_mujoco_gl()
         from iocgym.envs.kuka_letter_writing import KukaLetterWritingEnv
 
         return KukaLetterWritingEnv(

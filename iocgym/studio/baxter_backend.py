@@ -102,7 +102,8 @@ class AssocVAEBackend(SimulatedBackend):
     # ---------------------------------------------------------------- lazily built parts
     def _environment(self) -> Any:
         if self._env is None:
-            os.environ.setdefault("MUJOCO_GL", "egl")
+            from iocgym._gl import default_mujoco_gl
+            default_mujoco_gl()
             from iocgym.envs.image_to_motion_writing import ImageToMotionWritingEnv
 
             self._env = ImageToMotionWritingEnv(render_mode="rgb_array", width=self.frame_size, height=self.frame_size)
