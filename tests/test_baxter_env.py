@@ -340,3 +340,157 @@ def test_reset_accepts_a_state_just_beyond_the_soft_joint_limits():
     e.reset(seed=0, options={"mode": 0, "qpos": q})
     np.testing.assert_allclose(e.data.qpos[e._qadr], q)
     e.close()
+
+
+# ---------------------------------------------------------------- mutation-audit additions
+# Independent truth: the class docstring's potential, grasp, visit and delivery rules recomputed
+# from obs / info and the task constants; torque limits typed in from robots.md 3.2.
+_BAXTER_TAU = np.array([50.0, 100.0, 50.0, 50.0, 15.0, 15.0, 15.0])
+
+
+def _potential(obs, info):
+    F = info["frames"][:, :3, 3]
+    mail, tip = info["mail_pos"], obs[OBS_INDEX["ee_pos"]]
+    if not info["holding"]:
+        return -np.linalg.norm(tip - (mail + [0, 0, md.MAIL_THICKNESS]))
+    cyan, orange = info["visited"]["cyan"], info["visited"]["orange"]
+    if not (cyan or orange):
+        return 1.0 - min(np.linalg.norm(F[i] + [0, 0, md.VIA_DIP] - mail) for i in (1, 2))
+    if cyan and orange:
+        return 1.0
+    boxes = (3,) if cyan else (4, 5)  # mode 0: cyan -> box 0; modes 1, 2: orange -> box 1 / box 2
+    return 2.0 - min(np.linalg.norm(F[b] + [0, 0, md.RELEASE_HEIGHT - md.MAIL_THICKNESS] - mail) for b in boxes)
+
+
+@pytest.mark.parametrize("mode", [0, 1])
+def test_reward_is_the_documented_potential_difference_plus_bonus(env, mode):
+    obs, info = env.reset(seed=40 + mode, options={"mode": mode})
+    pol = MailDeliveryDemonstrator(env, seed=mode)
+    phi = _potential(obs, info)
+    stages = set()
+    for _ in range(500):
+        obs, r, term, trunc, info = env.step(pol.act(obs))
+        if term:
+            assert info["reward_progress"] == 0.0 and info["reward_bonus"] == 10.0 and r == 10.0
+            break
+        new = _potential(obs, info)
+        assert info["reward_progress"] == pytest.approx(new - phi, abs=1e-12)
+        assert r == pytest.approx(new - phi, abs=1e-12) and info["reward_bonus"] == 0.0
+        stages.add((info["holding"], info["visited"]["cyan"] or info["visited"]["orange"]))
+        phi = new
+    assert term and {(False, False), (True, False), (True, True)} <= stages
+
+
+def test_displacement_actions_move_the_reference_by_max_step_from_the_tip():
+    """reference = clip(tip + 0.02 a[:3], WORKSPACE_LOW, WORKSPACE_HIGH), the workspace of the docs."""
+    from iocgym.envs.baxter_mail_delivery import WORKSPACE_HIGH, WORKSPACE_LOW
+
+    np.testing.assert_allclose(WORKSPACE_LOW, [0.30, -0.35, md.TABLE_Z])
+    np.testing.assert_allclose(WORKSPACE_HIGH, [0.85, 0.75, 0.35])
+    e = BaxterMailDeliveryEnv()
+    obs, _ = e.reset(seed=0)
+    seen = []
+    original = e.controller.torque
+    e.controller.torque = lambda data, x_ref, K, **kw: (seen.append(np.array(x_ref)), original(data, x_ref, K, **kw))[1]
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        a = rng.uniform(-1, 1, 4)
+        tip = obs[OBS_INDEX["ee_pos"]].copy()
+        seen.clear()
+        obs, *_ = e.step(a.astype(np.float32))
+        ref = np.clip(tip + 0.02 * a[:3].astype(np.float32), WORKSPACE_LOW, WORKSPACE_HIGH)
+        assert len(seen) == e.frame_skip  # the law is recomputed at every MuJoCo step, same reference
+        for x_ref in seen:
+            np.testing.assert_allclose(x_ref, ref, atol=1e-6)
+    e.close()
+
+
+def test_torque_actions_are_fractions_of_the_robots_md_limits():
+    e = BaxterMailDeliveryEnv(action_type="torque")
+    e.reset(seed=0)
+    rng = np.random.default_rng(2)
+    for _ in range(3):
+        a = rng.uniform(-0.2, 0.2, 8)
+        a[0] = 1.5  # beyond the box: the limit
+        e.step(a)
+        np.testing.assert_allclose(e.data.ctrl[e._act], np.clip(a[:7], -1, 1) * _BAXTER_TAU, rtol=1e-6)
+    e.close()
+
+
+def test_reset_joint_noise_is_uniform_within_the_noise_scale(env):
+    dev = np.array([env.reset(seed=s)[0][OBS_INDEX["qpos"]] - env.home_qpos for s in range(30)])
+    assert np.all(np.abs(dev) <= 0.01)
+    assert dev.min() < -0.008 and dev.max() > 0.008 and 70 < np.sum(dev < 0) < 140
+
+
+def test_suction_engages_within_the_documented_tolerance(env):
+    """Within 0.03 m of the mail top in the plane and 0.02 m in height (GRASP_TOLERANCE), with suction on."""
+    m, d = env.model, env.data
+    cases = [((0.0, 0.0, 0.015), True), ((0.0, 0.0, 0.025), False), ((0.025, 0.0, 0.005), True),
+             ((0.0, 0.035, 0.005), False), ((0.02, -0.02, 0.01), True)]
+    for offset, engages in cases:
+        env.reset(seed=6)
+        top = env._mail_pos + np.array([0.0, 0.0, md.MAIL_THICKNESS])
+        q, err = solve_ik(m, d, "left_ee", top + np.array(offset), TOOL_DOWN, q0=env.home_qpos, iters=300)
+        assert err < 1e-4  # the cases lie >= 5 mm from the tolerance's edges
+        d.qpos[env._qadr], d.qvel[:] = q, 0.0
+        mujoco.mj_forward(m, d)
+        env._suction(True)
+        assert env.holding == engages, offset
+
+
+def test_via_area_is_visited_within_its_radius_and_height(env):
+    """Visited when the carried mail is within VIA_RADIUS (0.06 m) of the area centre in the plane and
+    less than VIA_HEIGHT (0.09 m) above the table."""
+    cases = [((0.0, 0.0, 0.08), True), ((0.0, 0.0, 0.10), False), ((0.055, 0.0, 0.02), True),
+             ((0.0, -0.065, 0.02), False), ((0.04, 0.04, 0.05), True)]
+    for area, flag in ((1, "cyan"), (2, "orange")):
+        for (dx, dy, h), visited in cases:
+            env.reset(seed=7)
+            c = env.layout.positions[area]
+            env._mail_pos = np.array([c[0] + dx, c[1] + dy, md.TABLE_Z + h])
+            env._check_visits()
+            assert env.visited[area - 1] == visited and not env.visited[2 - area], (flag, dx, dy, h)
+
+
+@pytest.mark.parametrize("yaw", [0.7, -0.6])
+def test_release_over_a_turned_box_uses_the_box_frame(env, yaw):
+    """Delivered when the released mail's centre is over the opening: |x|, |y| < BOX_OPENING in the
+    frame of the box (turned by its yaw)."""
+    lay = md.sample_layout(11)
+    xy_yaw = np.column_stack([lay.positions[:, :2], lay.yaw])
+    xy_yaw[4, 2] = yaw  # box 1
+    c, s = np.cos(yaw), np.sin(yaw)
+    for local, inside in (((0.85, -0.85), True), ((0.85, 0.85), True), ((1.1, 0.0), False), ((0.3, -1.15), False)):
+        env.reset(seed=0, options={"layout": xy_yaw, "mode": 1})
+        box = env.layout.positions[4]
+        lx, ly = np.array(local) * md.BOX_OPENING
+        env.holding = True
+        env._mail_pos = np.array([box[0] + c * lx - s * ly, box[1] + s * lx + c * ly, box[2] + 0.03])
+        env._suction(False)
+        assert (env.delivered_box == 1) == inside, local
+
+
+def test_observation_is_the_documented_mujoco_state(env):
+    """ee position / quaternion / linear velocity of the cup tip site (mj_objectVelocity), the holding
+    flag, arm joint positions and velocities, the elapsed time."""
+    obs, _ = env.reset(seed=8)
+    m, d = env.model, env.data
+    ee = m.site("left_ee").id
+    rng = np.random.default_rng(0)
+    for k in range(1, 6):
+        target = obs[OBS_INDEX["ee_pos"]] + rng.uniform(-0.03, 0.03, 3)
+        obs, *_ = env.step(np.append(target, -1.0).astype(np.float32))
+        vel = np.zeros(6)
+        mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_SITE, ee, vel, 0)  # (angular, linear), world
+        np.testing.assert_allclose(obs[OBS_INDEX["ee_pos"]], d.site_xpos[ee], atol=1e-12)
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, obs[OBS_INDEX["ee_quat"]])
+        np.testing.assert_allclose(R.reshape(3, 3), d.site_xmat[ee].reshape(3, 3), atol=1e-9)
+        np.testing.assert_allclose(obs[OBS_INDEX["ee_vel"]], vel[3:], atol=1e-9)
+        assert np.abs(vel[3:]).max() > 1e-3
+        np.testing.assert_array_equal(obs[OBS_INDEX["holding"]], [0.0])
+        jnt = [m.joint(f"left_{j}").id for j in ARM_JOINTS]
+        np.testing.assert_array_equal(obs[OBS_INDEX["qpos"]], d.qpos[m.jnt_qposadr[jnt]])
+        np.testing.assert_array_equal(obs[OBS_INDEX["qvel"]], d.qvel[m.jnt_dofadr[jnt]])
+        assert obs[OBS_INDEX["time"]][0] == pytest.approx(k * 0.02)

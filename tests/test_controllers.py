@@ -206,3 +206,116 @@ def test_fast_inverse_equals_numpy_and_raises_on_singular():
     assert np.allclose(_inv(A) @ A, np.eye(6), atol=1e-10)
     with pytest.raises(np.linalg.LinAlgError), np.errstate(invalid="ignore"):
         _inv(np.zeros((6, 6)))
+
+
+# ---------------------------------------------------------------- mutation-audit additions
+# Independent truth: the impedance law of eq. 2.2 / 3.1 as the module docstring states it, rebuilt
+# here from mj_jacSite, the mass matrix (mj_mulM column by column), qfrc_bias / qfrc_gravcomp and
+# plain numpy linear algebra (no controller method is used to build the expectation).
+
+
+def _moving_state(seed=0, robot="iiwa14"):
+    m, d = _model(robot)
+    rng = np.random.default_rng(seed)
+    d.qpos[:7] = Q_HOME[robot] + rng.uniform(-0.2, 0.2, 7)
+    d.qvel[:7] = rng.normal(scale=0.4, size=7)
+    mujoco.mj_forward(m, d)
+    return m, d, rng
+
+
+def _truth_terms(m, d, site_id):
+    jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    mujoco.mj_jacSite(m, d, jp, jr, site_id)
+    M = np.zeros((m.nv, m.nv))
+    for j in range(m.nv):
+        e = np.zeros(m.nv)
+        e[j] = 1.0
+        col = np.zeros(m.nv)
+        mujoco.mj_mulM(m, d, col, e)
+        M[:, j] = col
+    return jp[:, :7], jr[:, :7], M[:7, :7]
+
+
+def _rand_spd(rng):
+    E = _rand_rotation(rng)
+    k = rng.uniform(100.0, 2000.0, 3)
+    return (E * k) @ E.T, k, E
+
+
+@pytest.mark.parametrize("orientation, zeta", [(30.0, 1.0), (None, 1.0), (30.0, 0.7)])
+def test_python_torque_is_the_documented_impedance_law(orientation, zeta):
+    """tau = J_p^T (K (x_r - x) + D (xd_r - xd) + Lambda_p xdd_r + f) + J_r^T (k_r e_R - d_r w)
+    + N^T (-k_p (q - q_0) - k_d dq) + qfrc_bias - qfrc_gravcomp, with D = sum 2 zeta sqrt(k_i m_i) e_i e_i^T,
+    m_i = e_i^T Lambda_p e_i, Lambda = (J M^-1 J^T)^-1 of the 6-D (or 3-D) task, N^T = I - J^T Lambda J M^-1,
+    the default gains k_d = 2 sqrt(k_p 0.1) and d_r = 2 zeta sqrt(k_r 0.01)."""
+    m, d, rng = _moving_state()
+    posture = Q_HOME["iiwa14"] + rng.uniform(-0.1, 0.1, 7)
+    ctrl = OperationalSpaceImpedance(m, "pen_tip", range(7), posture=posture, damping_ratio=zeta,
+                                     posture_stiffness=10.0, orientation_stiffness=orientation)
+    Jp, Jr, M = _truth_terms(m, d, ctrl.site_id)
+    J = np.vstack([Jp, Jr]) if orientation is not None else Jp
+    Minv = np.linalg.inv(M)
+    lam = np.linalg.inv(J @ Minv @ J.T)
+    lam_p = lam[:3, :3]
+    K, k, E = _rand_spd(rng)
+    D = sum(2 * zeta * np.sqrt(k[i] * (E[:, i] @ lam_p @ E[:, i])) * np.outer(E[:, i], E[:, i]) for i in range(3))
+    x = d.site_xpos[ctrl.site_id].copy()
+    R = d.site_xmat[ctrl.site_id].reshape(3, 3).copy()
+    x_ref = x + rng.normal(scale=0.01, size=3)
+    xd_ref, xdd_ref, f = rng.normal(scale=0.1, size=3), rng.normal(size=3), rng.normal(size=3)
+    R_ref = _rot_z(0.05) @ R
+    qd = d.qvel[:7]
+    F = K @ (x_ref - x) + D @ (xd_ref - Jp @ qd) + lam_p @ xdd_ref + f
+    tau = Jp.T @ F
+    if orientation is not None:
+        e_R = 0.5 * sum(np.cross(R[:, i], R_ref[:, i]) for i in range(3))
+        tau += Jr.T @ (orientation * e_R - 2 * zeta * np.sqrt(orientation * 0.01) * (Jr @ qd))
+    tau0 = -10.0 * (d.qpos[:7] - posture) - 2 * np.sqrt(10.0 * 0.1) * qd
+    tau += tau0 - J.T @ (lam @ (J @ Minv @ tau0))
+    tau += d.qfrc_bias[:7] - d.qfrc_gravcomp[:7]
+    got = ctrl.torque(d, x_ref, K, xd_ref=xd_ref, xdd_ref=xdd_ref, force=f, R_ref=R_ref)
+    np.testing.assert_allclose(got, tau, rtol=1e-8, atol=1e-8)
+    np.testing.assert_allclose(ctrl.last_D, D, rtol=1e-8, atol=1e-10)
+
+
+def test_nullspace_posture_torque_does_not_accelerate_the_task():
+    """Dynamically consistent nullspace (Khatib): with K = D = 0, no bias, the posture torque alone
+    gives the site zero operational acceleration, J M^-1 tau = 0, while it does move the joints."""
+    m, d, rng = _moving_state(seed=1)
+    ctrl = OperationalSpaceImpedance(m, "pen_tip", range(7), posture=Q_HOME["iiwa14"] + 0.3, orientation_stiffness=0.0,
+                                     orientation_damping=0.0, compensate_bias=False)
+    Jp, Jr, M = _truth_terms(m, d, ctrl.site_id)
+    tau = ctrl.torque(d, d.site_xpos[ctrl.site_id].copy(), np.zeros((3, 3)), np.zeros((3, 3)))
+    acc = np.vstack([Jp, Jr]) @ np.linalg.solve(M, tau)
+    assert np.abs(tau).max() > 0.5
+    np.testing.assert_allclose(acc, 0.0, atol=1e-9 * np.abs(np.linalg.solve(M, tau)).max())
+
+
+def test_mujoco_actuators_realize_the_documented_spring_damper():
+    """After ``set``, MuJoCo's Cartesian actuator forces are k_i e_i^T (x_r - x) + d_i e_i^T (v_r - v)
+    + e_i^T (f + Lambda_p a_r) with d_i = 2 zeta sqrt(k_i e_i^T Lambda_p e_i) (Lambda from J and M
+    here), and the joint motors get the nullspace posture torque (+ qfrc_bias - qfrc_gravcomp)."""
+    for zeta in (1.0, 0.6):
+        m, d, rng = _moving_state(seed=2)
+        ctrl = MujocoCartesianImpedance(m, "pen_tip", range(7), posture=Q_HOME["iiwa14"], damping_ratio=zeta)
+        Jp, Jr, M = _truth_terms(m, d, ctrl.site_id)
+        J = np.vstack([Jp, Jr])
+        Minv = np.linalg.inv(M)
+        lam = np.linalg.inv(J @ Minv @ J.T)
+        lam_p = lam[:3, :3]
+        E = _rand_rotation(rng)
+        k = rng.uniform(100.0, 2000.0, 3)
+        x = d.site_xpos[ctrl.site_id].copy()
+        x_ref = x + rng.normal(scale=0.01, size=3)
+        v_ref, a_ref, f = rng.normal(scale=0.1, size=3), rng.normal(size=3), rng.normal(size=3)
+        motors = ctrl.set(d, x_ref, k, E, xd_ref=v_ref, xdd_ref=a_ref, force=f, compensate_coriolis=True)
+        dd = 2 * zeta * np.sqrt(k * np.einsum("ji,jk,ki->i", E, lam_p, E))
+        np.testing.assert_allclose(ctrl.last_damping, dd, rtol=1e-9)
+        mujoco.mj_forward(m, d)
+        v = Jp @ d.qvel[:7]
+        expect = k * (E.T @ (x_ref - x)) + dd * (E.T @ (v_ref - v)) + E.T @ (f + lam_p @ a_ref)
+        trans = [m.actuator(f"imp_{c}").id for c in "xyz"]
+        np.testing.assert_allclose(d.actuator_force[trans], expect, rtol=1e-7, atol=1e-8)
+        tau0 = -10.0 * (d.qpos[:7] - Q_HOME["iiwa14"]) - 2 * np.sqrt(10.0 * 0.1) * d.qvel[:7]
+        posture = tau0 - J.T @ (lam @ (J @ Minv @ tau0))
+        np.testing.assert_allclose(motors, posture + d.qfrc_bias[:7] - d.qfrc_gravcomp[:7], rtol=1e-8, atol=1e-9)

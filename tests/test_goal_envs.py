@@ -155,3 +155,59 @@ def test_kuka_goal_env_render_without_mode_and_bad_render_mode():
     env.close()
     with pytest.raises(ValueError, match="render_mode must be one of"):
         gym.make("iocgym/KukaLetterWritingGoal-v0", render_mode="bogus")
+
+
+# ---------------------------------------------------------------- mutation-audit additions
+# Independent truth: the closed forms of the class docstrings evaluated on hand-made goal pairs.
+
+
+def test_kuka_sparse_reward_needs_contact_and_the_distance_threshold():
+    """0 if the tip is in contact (n < contact_distance, 1 mm) and within 5 mm in the board plane, else -1."""
+    env = gym.make("iocgym/KukaLetterWritingGoal-v0", reward_type="sparse").unwrapped
+    d = np.zeros(3)
+    cases = [((0.003, 0.0035, 0.0005), 0.0), ((0.003, 0.0035, 0.0015), -1.0), ((0.004, 0.0035, 0.0), -1.0),
+             ((-0.0049, 0.0, -0.001), 0.0)]
+    for a, r in cases:
+        assert env.compute_reward(np.array(a), d, {}) == r, a
+    np.testing.assert_array_equal(env.compute_reward(np.array([c[0] for c in cases]), np.zeros((4, 3)), [{}] * 4),
+                                  [c[1] for c in cases])
+    dense = gym.make("iocgym/KukaLetterWritingGoal-v0").unwrapped
+    a = np.array([0.003, -0.004, 0.002])
+    assert dense.compute_reward(a, d, {"reward_effort": -0.25}) == pytest.approx(-(1e4 * 25e-6 + 1.0) - 0.25)
+    env.close(), dense.close()
+
+
+def test_baxter_goal_reward_closed_forms():
+    """sparse: 0 iff the mail is in a box within BOX_OPENING sqrt(2) (0.0707 m) of the desired box and both
+    via flags match; dense: -(plane distance) - 0.5 per unmet flag; terminated iff in a box."""
+    sparse = gym.make("iocgym/BaxterMailDeliveryGoal-v0").unwrapped
+    dense = gym.make("iocgym/BaxterMailDeliveryGoal-v0", reward_type="dense").unwrapped
+    d = np.array([0.6, 0.2, 1.0, 0.0, 1.0])
+    cases = [((0.6 + 0.06, 0.2, 1.0, 0.0, 1.0), 0.0, -0.06), ((0.6 + 0.045, 0.2 + 0.045, 1.0, 0.0, 1.0), 0.0, -0.045 * np.sqrt(2)),
+             ((0.6 + 0.075, 0.2, 1.0, 0.0, 1.0), -1.0, -0.075), ((0.6, 0.2, 1.0, 1.0, 1.0), -1.0, -0.5),
+             ((0.6, 0.2 - 0.03, 0.0, 1.0, 0.0), -1.0, -0.03 - 1.5)]
+    for a, r_sparse, r_dense in cases:
+        a = np.array(a)
+        assert sparse.compute_reward(a, d, {}) == r_sparse, a
+        assert dense.compute_reward(a, d, {}) == pytest.approx(r_dense, abs=1e-12), a
+        assert sparse.compute_terminated(a, d, {}) == (a[2] == 1.0)
+    sparse.close(), dense.close()
+
+
+def test_kuka_goal_height_is_measured_from_the_desired_goal():
+    """Fetch convention for HER: desired = achieved is a success and has no lift penalty, lifted
+    or not; a letter target (n = 0) keeps the base env's contact test; info=None is no effort."""
+    env = gym.make("iocgym/KukaLetterWritingGoal-v0", reward_type="sparse").unwrapped
+    dense = gym.make("iocgym/KukaLetterWritingGoal-v0").unwrapped
+    lifted = np.array([0.02, 0.05, 0.004])  # 4 mm above the board (contact_distance 1 mm)
+    on_board = np.array([0.02, 0.05, 0.0])
+    assert env.compute_reward(lifted, lifted, {}) == 0.0
+    assert env.compute_reward(lifted, on_board, {}) == -1.0
+    assert env.compute_reward(on_board + [0.003, 0, 0], on_board, {}) == 0.0  # 3 mm off, within 5 mm
+    batch = np.stack([lifted, on_board])
+    np.testing.assert_array_equal(env.compute_reward(batch, batch, [{}, {}]), [0.0, 0.0])
+    assert dense.compute_reward(lifted, lifted, None) == 0.0
+    expected = -(dense.tracking_weight * 0.0 + dense.lift_weight * 1.0)
+    assert dense.compute_reward(lifted, on_board, None) == pytest.approx(expected)
+    env.close()
+    dense.close()

@@ -257,3 +257,21 @@ def test_no_ink_beyond_the_desk_or_under_it():
     under = np.full(len(u), -DESK_THICKNESS - 0.05)  # under the desk, inside its footprint
     assert env.drawn_strokes(on, under) == []
     env.close()
+
+
+# ---------------------------------------------------------------- mutation-audit additions
+
+
+def test_ink_fraction_is_the_share_of_the_path_below_the_ink_threshold(synthetic_pairs):
+    """``ink_fraction`` = mean(height < 1.5 mm) (the documented ``ink_threshold``), on a motion whose
+    pen rises steadily from the surface to ~2.8 cm, so the share depends on the threshold."""
+    env = ImageToMotionWritingEnv(symbols="novel")
+    env.reset(seed=0, options={"index": 0})
+    motion = synthetic_pairs.motions[0].copy()
+    motion[1 * 21 + 20] -= 0.05  # the shoulder turns over the motion: the pen rises
+    _, _, _, _, info = env.step(motion_to_action(motion).astype(np.float32))
+    h = info["height"]
+    share = np.mean(h < 1.5e-3)
+    assert 0.02 < share < 0.9 and np.mean(h < 3e-3) > share  # the threshold matters here
+    assert info["ink_fraction"] == pytest.approx(share, abs=1e-12)
+    env.close()

@@ -137,3 +137,74 @@ def test_frame_size_is_width_and_height():
     env.reset(seed=0)
     assert env.render().shape == (48, 64, 3)
     env.close()
+
+
+# ---------------------------------------------------------------- mutation-audit additions
+# Independent truth: the docstring's reward, preview and episode-end rules recomputed from info,
+# obs and the word path (linear interpolation of its samples at s = t / horizon).
+
+
+def _word_at(path, k, horizon):
+    s = np.clip(np.asarray(k, dtype=float) / horizon, 0.0, 1.0) * (len(path) - 1)
+    return np.stack([np.interp(s, np.arange(len(path)), path[:, j]) for j in range(2)], axis=-1)
+
+
+def test_reward_terms_and_preview_are_the_documented_formulas():
+    """reward = -(|tip_xy - ref_xy| / word_height)^2 - lift_penalty [no tip force]; obs 19-30 are the
+    next 6 word points minus the tip; a residual action of +1 along the normal lifts the pen."""
+    horizon = 40
+    env = KukaAllegroWritingEnv(horizon=horizon)
+    env.reset(seed=0)
+    word = env.word_path
+    lifted_seen = contact_seen = 0
+    for t in range(1, 25):
+        a = np.array([0.2, -0.1, 1.0 if 10 <= t < 18 else 0.0])  # raise the reference 2 cm for a while
+        obs, reward, term, trunc, info = env.step(a)
+        tip = env.pen_tip_board()
+        np.testing.assert_allclose(info["pen_tip"], tip, atol=1e-15)
+        np.testing.assert_allclose(obs[14:17], tip, atol=1e-15)
+        ref = _word_at(word, t, horizon)
+        np.testing.assert_allclose(info["reference"], ref, atol=1e-15)
+        err = np.linalg.norm(tip[:2] - ref)
+        lifted = info["normal_force"] <= 0.0
+        assert info["tracking_error"] == pytest.approx(err, rel=1e-12)
+        assert info["reward_tracking"] == pytest.approx(-(err / 0.03) ** 2, rel=1e-12)
+        assert info["reward_lift"] == -1.0 * lifted and info["contact"] == (not lifted)
+        assert reward == pytest.approx(-(err / 0.03) ** 2 - lifted, rel=1e-12)
+        np.testing.assert_allclose(obs[19:31], (_word_at(word, t + 1 + np.arange(6), horizon) - tip[:2]).ravel(), atol=1e-15)
+        assert obs[18] == pytest.approx(t / horizon)
+        lifted_seen += lifted
+        contact_seen += not lifted
+    assert lifted_seen > 0 and contact_seen > 0
+    env.close()
+
+
+def test_episode_truncates_after_exactly_horizon_steps():
+    env = KukaAllegroWritingEnv(horizon=5)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(3))[2:4] for _ in range(5)]
+    assert flags == [(False, False)] * 4 + [(False, True)]
+    env.close()
+
+
+def test_arm_stiffness_is_tangential_and_normal_stiffness_along_the_board_normal():
+    """The stiffness the arm controller is given: arm_stiffness in the board plane, normal_stiffness
+    along its normal (the nominal board's axes), for the controller's reference ``ctrl``."""
+    env = KukaAllegroWritingEnv(horizon=5, arm_stiffness=1200.0, normal_stiffness=250.0)
+    env.reset(seed=0)
+    seen = []
+    original = env.controller.torque
+
+    def spy(data, x_ref, K, **kw):
+        seen.append(np.array(K, dtype=float))
+        return original(data, x_ref, K, **kw)
+
+    env.controller.torque = spy
+    env.step(np.zeros(3))
+    R = env.data.xmat[env.model.body("board").id].reshape(3, 3)  # the nominal board (no tilt)
+    assert seen
+    for K in seen:
+        np.testing.assert_allclose(K @ R[:, 2], 250.0 * R[:, 2], atol=1e-9)
+        np.testing.assert_allclose(K @ R[:, 0], 1200.0 * R[:, 0], atol=1e-9)
+        np.testing.assert_allclose(K @ R[:, 1], 1200.0 * R[:, 1], atol=1e-9)
+    env.close()

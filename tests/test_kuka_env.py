@@ -378,3 +378,203 @@ def test_torque_actions_without_gravity_compensation_are_raw():
 def test_more_bad_constructor_arguments(kwargs, match):
     with pytest.raises(ValueError, match=match):
         gym.make(ENV_ID, **kwargs)
+
+
+# ---------------------------------------------------------------- mutation-audit additions
+# Independent truth: the class docstring's formulas recomputed from the observation and the
+# MuJoCo data, robots.md's torque limits, closed-form rotations and Jacobians from mj_ functions.
+TAU_MAX_IIWA = np.array([320.0, 320.0, 176.0, 176.0, 110.0, 40.0, 40.0])  # robots.md 1.1
+
+
+def _rotation(axis, angle):
+    k = np.asarray(axis, dtype=float) / np.linalg.norm(axis)
+    K = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * K @ K
+
+
+@pytest.mark.parametrize("action_type", ["impedance", "torque"])
+def test_reward_terms_are_the_documented_formulas(action_type):
+    """tracking 1e4 ||p_uv - target||^2, lift 1.0 when the tip is >= 1 mm above the board, effort
+    0.1 mean((qfrc_actuator / tau_max)^2); reward = -(sum); recomputed from obs and data."""
+    env = gym.make(ENV_ID, action_type=action_type, duration=0.6, lift_timeout=5.0).unwrapped
+    _, info = env.reset(seed=2)
+    path = info["target_path"]
+    rng = np.random.default_rng(5)
+    lifted_seen = contact_seen = 0
+    for t in range(1, env.n_steps + 1):
+        if action_type == "torque":
+            a = np.zeros(7)
+            a[1] = -0.3 if t < 20 else 0.0  # lifts the pen off the board, then lets it fall back
+        else:
+            a = rng.uniform(-1, 1, 7)
+        obs, reward, term, _, info = env.step(a.astype(np.float32))
+        tip = obs[14:17]
+        np.testing.assert_array_equal(info["target"], path[t])
+        np.testing.assert_allclose(info["tip"], tip[:2], atol=1e-15)
+        tracking = 1e4 * np.sum((tip[:2] - path[t]) ** 2)
+        lift = 0.0 if tip[2] < 1e-3 else 1.0
+        effort = 0.1 * np.mean((env.data.qfrc_actuator[:7] / TAU_MAX_IIWA) ** 2)
+        assert info["tracking_error"] == pytest.approx(np.linalg.norm(tip[:2] - path[t]), rel=1e-12, abs=1e-15)
+        assert info["reward_tracking"] == pytest.approx(-tracking, rel=1e-12, abs=1e-12)
+        assert info["reward_lift"] == -lift and info["in_contact"] == (lift == 0.0)
+        assert info["reward_effort"] == pytest.approx(-effort, rel=1e-12, abs=1e-15)
+        assert reward == pytest.approx(-(tracking + lift + effort), rel=1e-12, abs=1e-12)
+        lifted_seen += lift > 0
+        contact_seen += lift == 0
+        assert term == (t == env.n_steps)
+    assert contact_seen > 0 and (action_type == "impedance" or lifted_seen > 0)
+    env.close()
+
+
+def test_impedance_actions_decode_by_the_documented_maps_into_the_actuators():
+    """x_ref = a * 0.1 m, k = 30 (3000 / 30)^((a + 1) / 2) N/m, theta = a pi / 2, f_n = (a + 1) / 2 * 10 N,
+    clipped to [-1, 1] first; the MuJoCo Cartesian actuators get k_1, k_2, k_n along the ellipse axes
+    ``board R Rz(theta)``."""
+    env = gym.make(ENV_ID, duration=0.3).unwrapped
+    _, info = env.reset(seed=0)
+    m = env.model
+    imp = [m.actuator(f"imp_{c}").id for c in "xyz"]
+    frame_mocap = m.body_mocapid[m.body("impedance_frame").id]
+    R, origin = info["board_rotation"], info["board_position"]
+    rng = np.random.default_rng(3)
+    for _ in range(8):
+        raw = rng.uniform(-1.3, 1.3, 7)
+        a = np.clip(raw, -1, 1)
+        _, _, _, _, info = env.step(raw.astype(np.float32))
+        a = a.astype(np.float32).astype(np.float64)
+        logk = lambda x: 30.0 * 100.0 ** ((x + 1) / 2)  # noqa: E731
+        k1, k2, theta, f_n, k_n = info["impedance"]
+        np.testing.assert_allclose(info["x_ref"], 0.1 * a[:2], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose([k1, k2, k_n], [logk(a[2]), logk(a[3]), logk(a[6])], rtol=1e-12)
+        assert theta == pytest.approx(a[4] * np.pi / 2, rel=1e-12, abs=1e-15)
+        assert f_n == pytest.approx((a[5] + 1) / 2 * 10.0, rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(-m.actuator_biasprm[imp, 1], [k1, k2, k_n], rtol=1e-12)
+        Rf = np.zeros(9)
+        mujoco.mju_quat2Mat(Rf, env.data.mocap_quat[frame_mocap])
+        c, s = np.cos(theta), np.sin(theta)
+        np.testing.assert_allclose(Rf.reshape(3, 3), R @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]), atol=1e-9)
+        np.testing.assert_allclose(env.data.mocap_pos[frame_mocap], origin + R[:, :2] @ (0.1 * a[:2]), atol=1e-12)
+    env.close()
+
+
+def test_pushes_follow_their_profile_direction_and_duration_and_act_in_the_board_frame():
+    """A half-sine radial push (force F sin(pi (j + 1/2) / N) along the tangent rotated +90 deg) and a
+    constant (2,) board-frame push, each lasting round(duration / dt) steps from round(phase * n_steps);
+    the generalized force applied is J^T (R f) at the pen tip (J from mj_jac at the step's start)."""
+    env = gym.make(ENV_ID, duration=1.0, lift_timeout=5.0).unwrapped
+    pushes = [{"phase": 0.2, "duration": 0.12, "force": 4.0, "direction": "radial"},
+              {"phase": 0.6, "duration": 0.05, "force": [1.0, -2.0], "profile": "constant"}]
+    _, info = env.reset(seed=0, options={"letter": "G", "perturbation": pushes})
+    path, R, n = info["target_path"], info["board_rotation"], env.n_steps
+    k0 = round(0.2 * n)
+    tangent = path[k0 + 1] - path[k0 - 1]
+    tangent /= np.linalg.norm(tangent)
+    radial = np.array([-tangent[1], tangent[0], 0.0])
+    m, d = env.model, env.data
+    site, pen = m.site("pen_tip").id, m.body("pen").id
+    for k in range(n):  # k = the step's index (phase k / n at its start)
+        expect = np.zeros(3)
+        if k0 <= k < k0 + 12:
+            expect = 4.0 * np.sin(np.pi * (k - k0 + 0.5) / 12) * radial
+        if 60 <= k < 65:
+            expect = np.array([1.0, -2.0, 0.0])
+        jacp = np.zeros((3, m.nv))
+        mujoco.mj_jac(m, d, jacp, None, d.site_xpos[site].copy(), pen)
+        a = env.encode_impedance_action(path[k + 1], 1500.0 * np.eye(2), 3.0, 300.0)
+        _, _, _, _, info = env.step(a)
+        np.testing.assert_allclose(info["perturbation"], expect, atol=1e-12)
+        np.testing.assert_allclose(d.qfrc_applied, jacp.T @ (R @ expect), atol=1e-9)
+    env.close()
+
+
+def test_board_tilt_follows_the_documented_schedule():
+    """``amplitude sin(2 pi t / period)`` about the board-frame axis (default u), t = the step's start
+    time; the flat preset is the plane z = 0.15 at x = 0.625 with u = -y (the robot's right), v = +x."""
+    env = gym.make(ENV_ID, duration=0.3).unwrapped
+    _, info = env.reset(seed=0, options={"board_tilt": {"amplitude": 0.2, "period": 0.25}})
+    R0 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # columns u, v, n
+    np.testing.assert_allclose(info["board_rotation"], R0, atol=1e-12)
+    np.testing.assert_allclose(info["board_position"], [0.625, 0.0, 0.15], atol=1e-12)
+    board = env.model.body("board").id
+    for k in range(12):
+        env.step(np.zeros(7, dtype=np.float32))
+        expect = R0 @ _rotation([1.0, 0.0, 0.0], 0.2 * np.sin(2 * np.pi * k * env.dt / 0.25))
+        np.testing.assert_allclose(env.data.xmat[board].reshape(3, 3), expect, atol=1e-9)
+        np.testing.assert_allclose(env.data.xpos[board], [0.625, 0.0, 0.15], atol=1e-12)
+    env.close()
+
+
+@pytest.mark.parametrize("compensate", [True, False])
+def test_torque_actions_are_fractions_of_robots_md_limits_plus_bias(compensate):
+    """tau = clip(a tau_max + (qfrc_bias - qfrc_gravcomp if compensated), +-tau_max), robots.md limits."""
+    env = gym.make(ENV_ID, action_type="torque", torque_gravity_compensation=compensate, duration=0.2).unwrapped
+    env.reset(seed=0)
+    rng = np.random.default_rng(4)
+    for _ in range(6):
+        a = rng.uniform(-0.05, 0.05, 7)
+        a[6] = 1.2  # beyond the box: clipped to the limit
+        bias = (env.data.qfrc_bias[:7] - env.data.qfrc_gravcomp[:7]).copy()
+        env.step(a)
+        tau = np.clip(a, -1, 1) * TAU_MAX_IIWA + (bias if compensate else 0.0)
+        np.testing.assert_allclose(env.data.ctrl[:7], np.clip(tau, -TAU_MAX_IIWA, TAU_MAX_IIWA), rtol=1e-12, atol=1e-9)
+    env.close()
+
+
+def test_reset_joint_noise_is_uniform_within_the_noise_scale():
+    """qpos = IK solution + U(-reset_noise_scale, reset_noise_scale) per joint (1e-3 rad)."""
+    q_ik = gym.make(ENV_ID, reset_noise_scale=0.0).unwrapped
+    q_ik.reset(seed=0)
+    q0 = q_ik.data.qpos[:7].copy()
+    env = gym.make(ENV_ID).unwrapped
+    dev = []
+    for seed in range(30):
+        env.reset(seed=seed)
+        dev.append(env.data.qpos[:7] - q0)
+    dev = np.array(dev)
+    assert np.all(np.abs(dev) <= 1e-3)
+    assert dev.min() < -8e-4 and dev.max() > 8e-4
+    assert 70 < np.sum(dev < 0) < 140  # 210 draws, about half negative
+    env.close(), q_ik.close()
+
+
+@pytest.mark.parametrize("robot, board, centre", [
+    ("iiwa14", "flat", (0.625, 0.0, 0.15)), ("lwr4", "flat", (0.575, 0.0, 0.15)),
+    ("iiwa14", "upright", (0.70, 0.0, 0.60)), ("lwr4", "upright", (0.70, 0.0, 0.55)),
+])
+def test_board_presets_are_the_robots_md_writing_areas(robot, board, centre):
+    """robots.md 5.2: flat boards z = 0.15 (centre x 0.625 iiwa / 0.575 LWR), upright boards x = 0.70
+    facing the robot (centre z of the areas 0.475-0.725 iiwa / 0.425-0.675 LWR); u = the robot's right
+    (-y), v = letter up, n out of the board towards the pen; the pen starts on the board."""
+    env = gym.make(ENV_ID, robot=robot, board=board, duration=0.1).unwrapped
+    obs, info = env.reset(seed=0)
+    np.testing.assert_allclose(info["board_position"], centre, atol=1e-12)
+    u, v, n = info["board_rotation"].T
+    np.testing.assert_allclose(u, [0, -1, 0], atol=1e-12)
+    np.testing.assert_allclose(v, [1, 0, 0] if board == "flat" else [0, 0, 1], atol=1e-12)
+    np.testing.assert_allclose(n, [0, 0, 1] if board == "flat" else [-1, 0, 0], atol=1e-12)
+    assert abs(obs[16]) < 1e-3 and np.linalg.norm(obs[14:16] - info["target_path"][0]) < 1e-3
+    env.close()
+
+
+def test_observed_contact_force_is_the_normal_force_on_the_pen_tip():
+    """obs 20 / info normal_force: the pen-tip touch sensor, i.e. the summed normal contact force of the
+    pen-tip geom (mj_contactForce of the last sub-step's contacts), >= 0."""
+    env = gym.make(ENV_ID, duration=0.3).unwrapped
+    _, info = env.reset(seed=0)
+    path = info["target_path"]
+    m, d = env.model, env.data
+    tip = m.geom("pen_tip_geom").id
+    pressed = 0
+    for t in range(1, env.n_steps + 1):
+        obs, _, _, _, info = env.step(env.encode_impedance_action(path[t], 1000.0 * np.eye(2), 6.0, 300.0))
+        f = np.zeros(6)
+        total = 0.0
+        for i in range(d.ncon):
+            if tip in (d.contact[i].geom1, d.contact[i].geom2):
+                mujoco.mj_contactForce(m, d, i, f)
+                total += f[0]
+        assert obs[20] == info["normal_force"] >= 0.0
+        assert obs[20] == pytest.approx(total, rel=1e-6, abs=1e-9)
+        pressed += total > 1.0
+    assert pressed >= 2  # the frictional contact micro-bounces: the last sub-step often has none
+    env.close()

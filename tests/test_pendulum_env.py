@@ -182,3 +182,81 @@ def test_reset_states_lie_in_the_observation_space():
         obs, info = env.reset(seed=seed)
         assert env.observation_space.contains(obs) and set(info) == {"state_cost"}
     assert gym.make(ID, init_speed=20, max_speed=None).unwrapped.init_speed == 20.0  # unbounded velocity
+
+
+# ---------------------------------------------------------------- mutation-audit additions
+# Independent truth: eq. 4.17 integrated by hand (semi-implicit Euler, m = 1, l = 0.5, b = 0.1,
+# g = 9.81, dt = 0.05), the documented clips and the documented noise / reset distributions.
+_M, _L, _B, _G, _DT = 1.0, 0.5, 0.1, 9.81, 0.05
+_I = _M * _L * _L
+
+
+def _hand_step(theta, omega, u, vmax=10.0):
+    omega_next = omega + _DT * (u - _B * omega - _M * _G * _L * np.sin(theta)) / _I
+    omega_next = min(max(omega_next, -vmax), vmax)
+    return np.mod(theta + _DT * omega_next, 2 * np.pi), omega_next
+
+
+@pytest.mark.parametrize("u, clipped", [(7.0, 5.0), (-9.0, -5.0)])
+def test_out_of_range_torque_is_clipped_before_the_dynamics_and_the_cost(u, clipped):
+    env = gym.make(ID)
+    env.reset(seed=0, options={"state": [1.0, 2.0]})
+    _, reward, _, _, info = env.step(np.array([u]))
+    np.testing.assert_allclose(env.unwrapped.state, _hand_step(1.0, 2.0, clipped), atol=1e-12)
+    assert info["torque"] == clipped
+    assert info["control_cost"] == pytest.approx(0.5 * 0.1 * clipped**2)
+    assert reward == pytest.approx(-(0.5 * (1.0 - np.pi) ** 2 + 0.5 * 0.1 * clipped**2))
+    env.close()
+
+
+@pytest.mark.parametrize("state, u", [((1.5 * np.pi, 9.9), 5.0), ((0.5 * np.pi, -9.9), -5.0)])
+def test_velocity_is_clipped_to_max_speed_before_the_angle_update(state, u):
+    # unclipped the velocity would reach +-11.7 rad/s; the documented clip is max_speed = 10
+    env = gym.make(ID)
+    env.reset(seed=0, options={"state": list(state)})
+    obs, *_ = env.step(np.array([u]))
+    theta, omega = _hand_step(*state, u)
+    assert abs(omega) == 10.0
+    np.testing.assert_allclose(obs, [theta, omega], atol=1e-12)
+    env.close()
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.5])
+def test_control_noise_is_gaussian_with_covariance_R_inverse(scale):
+    """Torque noise ``control_noise * N(0, R^-1)``, R = 0.1 (eq. 2.12): recovered from the
+    transitions out of the upright rest state (omega' = dt u / I there), std = scale * sqrt(10)."""
+    env = gym.make(ID, control_noise=scale)
+    env.reset(seed=7)
+    applied = []
+    for _ in range(3000):
+        env.reset(options={"state": [np.pi, 0.0]})
+        _, _, _, _, info = env.step(np.array([1.0]))
+        omega = env.unwrapped.state[1]
+        applied.append(omega * _I / _DT + _M * _G * _L * np.sin(np.pi))  # the torque that acted
+        assert info["torque"] == 1.0  # info reports the commanded (clipped) torque, not the noisy one
+    noise = np.array(applied) - 1.0
+    assert abs(noise.mean()) < 0.1 * scale * np.sqrt(10.0)
+    assert noise.std() == pytest.approx(scale * np.sqrt(10.0), rel=0.06)
+    env.close()
+
+
+def test_noise_is_added_to_the_clipped_torque():
+    """With noise, a torque beyond the limit acts as the limit plus noise (not the raw command plus noise)."""
+    a, b = gym.make(ID, control_noise=1.0), gym.make(ID, control_noise=1.0)
+    for env in (a, b):
+        env.reset(seed=3, options={"state": [np.pi, 0.0]})
+    for _ in range(5):
+        np.testing.assert_array_equal(a.step(np.array([50.0]))[0], b.step(np.array([5.0]))[0])
+    a.close(), b.close()
+
+
+def test_reset_state_is_uniform_over_the_documented_box():
+    """Uniform over [0, 2 pi) x [-init_speed, init_speed] (init_speed = 1)."""
+    env = gym.make(ID)
+    S = np.array([env.reset(seed=s)[0] for s in range(400)])
+    assert np.all((S[:, 0] >= 0) & (S[:, 0] < 2 * np.pi)) and np.all(np.abs(S[:, 1]) <= 1.0)
+    # each half of each range holds about half of the draws (binomial sd 10 of 200)
+    assert 160 < np.sum(S[:, 0] >= np.pi) < 240
+    assert 160 < np.sum(S[:, 1] < 0.0) < 240
+    assert S[:, 0].max() > 6.0 and S[:, 1].min() < -0.9 and S[:, 1].max() > 0.9
+    env.close()
