@@ -112,3 +112,37 @@ def test_letters_are_stripped_and_not_repeated(tmp_path):
     assert module.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"letters": "G, N"})) is None
     with pytest.raises(ValueError, match="letters repeats GShape"):
         module.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"letters": "G,GShape"}))
+
+
+class _InflatedGaussian(_PerStepGaussian):
+    """Per-step Gaussian with variance + ``extra`` (mm^2): a hyperparameter for agent.extra."""
+
+    def __init__(self, extra=1.0):
+        self.extra = extra
+
+    def fit(self, X):
+        super().fit(X)
+        self.var_ = self.var_ - 1.0 + self.extra
+        return self
+
+
+def test_agent_options_set_the_agents_keywords(tmp_path):
+    from scipy.stats import norm
+
+    from iocgym.agents import registry
+    from iocgym.datasets import load_lasa
+
+    registry.register("t-inflated", _InflatedGaussian, protocols=("TrajectoryLearner",), overwrite=True, source="tests")
+    try:
+        module = get_benchmark("letter-encoding")
+        with pytest.raises(ValueError, match="got an unexpected keyword argument 'bogus'"):
+            module.run(BenchmarkConfig(out=tmp_path, dry_run=True, agents=["t-inflated"], options={"agent.bogus": 1}))
+        result = module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["t-inflated"],
+                                            options={"letters": "G", "folds": 1, "agent.extra": 25.0}))
+    finally:
+        registry._REGISTRY.pop("t-inflated", None)
+    X = load_lasa("GShape", align_end=True).resample(50).states
+    train, test = X[1:], X[:1]
+    sd = np.sqrt(train.var(axis=0) + 25.0)
+    expected = -norm.logpdf(test, train.mean(axis=0), sd).sum() / 50  # held-out NLL per step, by hand
+    assert result.rows[0]["nll_heldout"] == pytest.approx(expected, rel=1e-12)

@@ -195,3 +195,45 @@ def test_ensemble_sizes_may_not_repeat():
     config = BenchmarkConfig(out="unused", dry_run=True, options={"ensemble_sizes": "5,5"})
     with pytest.raises(ValueError, match="ensemble_sizes repeats 5"):
         get_benchmark("pendulum").run(config)
+
+
+class _ScaledCtg(_ConstantCtg):
+    """cost_to_go = scale * (1 + |x|^2): a hyperparameter the run can set with agent.scale."""
+
+    def __init__(self, scale=1.0):
+        self.scale = scale
+
+    def cost_to_go(self, X):
+        return self.scale * super().cost_to_go(X)
+
+
+def test_agent_options_reach_every_agent_and_unknown_keywords_are_refused(tmp_path):
+    registry.register("t-scaled", _ScaledCtg, protocols=("CostToGoLearner",), overwrite=True, source="tests")
+    try:
+        module = get_benchmark("pendulum")
+        with pytest.raises(ValueError, match="cannot make agent 't-scaled': got an unexpected keyword argument 'gain'"):
+            module.run(BenchmarkConfig(out=tmp_path, dry_run=True, agents=["t-scaled"], options={"agent.gain": 2}))
+        with pytest.raises(ValueError, match="n_estimators must be a positive integer, got 'abc'"):
+            module.run(BenchmarkConfig(out=tmp_path, dry_run=True, agents=["ensemble-ioc"],
+                                       options={"agent.n_estimators": "abc"}))
+        made = []
+        real_make = registry.make
+
+        def spy(name, quick=False, **kwargs):
+            made.append((name, kwargs.get("scale"), kwargs.get("n_estimators")))
+            return real_make(name, quick=quick, **kwargs)
+
+        import iocgym.agents
+
+        mp = pytest.MonkeyPatch()
+        mp.setattr(iocgym.agents, "make", spy)
+        try:
+            result = module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["t-scaled"],
+                                                options={**_TINY, "agent.scale": 3.0}))
+        finally:
+            mp.undo()
+    finally:
+        registry._REGISTRY.pop("t-scaled", None)
+    assert ("t-scaled", 3.0, None) in made and not result.failed  # the run made the agent with scale=3
+    with pytest.raises(ValueError, match=r"unknown pendulum option\(s\) \['bogus'\]; allowed: .* and agent.KEY"):
+        module.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"bogus": 1}))

@@ -208,6 +208,41 @@ def number_list(benchmark: str, key: str, value: Any, integer: bool = False) -> 
             for item in items]
 
 
+def split_agent_options(options: Mapping[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """``--set`` options split into the benchmark's own and the agents' (``agent.KEY=VALUE``:
+    keyword ``KEY`` of every agent the run makes, e.g. a plug-in's hyperparameter to sweep with
+    ``iocgym sweep NAME --grid agent.KEY=V1,V2``)."""
+    own = {k: v for k, v in options.items() if not k.startswith("agent.")}
+    agent = {k[len("agent."):]: v for k, v in options.items() if k.startswith("agent.")}
+    if "" in agent:
+        raise ValueError("agent. options need a keyword: agent.KEY=VALUE")
+    return own, agent
+
+
+def check_agent_options(name: str, quick: bool, agent_kw: Mapping[str, Any], **kwargs: Any) -> None:
+    """Make agent ``name`` with the run's keywords and ``agent_kw`` (a keyword it does not take is
+    the registry's ValueError) and check its hyperparameters where it can (``_validate_params``),
+    so a bad ``agent.KEY`` fails before any work."""
+    from iocgym.agents import make
+
+    import inspect
+
+    agent = make(name, quick=quick, **{**kwargs, **agent_kw})
+    if not agent_kw:
+        return
+    for hook in ("_validate_params", "_validate", "_check"):  # the agents' own checks of their settings
+        method = getattr(agent, hook, None)
+        try:
+            takes_nothing = callable(method) and not any(
+                p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+                for p in inspect.signature(method).parameters.values())
+        except (TypeError, ValueError):
+            takes_nothing = False
+        if takes_nothing:
+            method()
+            return
+
+
 def name_list(benchmark: str, key: str, value: Any, example: str) -> list[str]:
     """A list option of names, ``"a,b"`` or a JSON list: items stripped of spaces, at least one,
     none repeated (a repeat would only duplicate rows); ``example`` shows a valid value in the

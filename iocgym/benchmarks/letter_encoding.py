@@ -21,8 +21,9 @@ eq. 3.17 per iteration).
 
 Options (``--set key=value``): ``letters`` (comma list of LASA names), ``horizon`` (T, default
 100), ``folds`` (held-out demonstrations per letter, default all 7), ``n_iter`` (CEM iterations
-of the structured agent), ``dt`` (control period for the gains, default LASA's period at T).
-``--quick``: letters G and N, T = 50, 3 held-out folds, 60 iterations.
+of the structured agent), ``dt`` (control period for the gains, default LASA's period at T),
+``agent.KEY=VALUE`` (a keyword given to every agent of the run; one that does not take it is
+refused before any work). ``--quick``: letters G and N, T = 50, 3 held-out folds, 60 iterations.
 """
 
 from __future__ import annotations
@@ -37,7 +38,8 @@ from typing import Any
 import numpy as np
 
 from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, typed_options
-from iocgym.benchmarks.common import name_list
+from iocgym.benchmarks import accepts_keywords
+from iocgym.benchmarks.common import check_agent_options, name_list, split_agent_options
 
 DESCRIPTION = "Ch. 3.6.1: structured cost-to-go IOC (Alg. 1) vs unstructured Gaussian on LASA letters; Fig. 3.8, 3.9"
 PROTOCOL = "TrajectoryLearner"
@@ -62,7 +64,10 @@ def _limit_threads() -> Any:
     return threadpool_limits(1)
 
 
-def _make(name: str, quick: bool, seed: int, overrides: dict[str, Any]) -> Any:
+def _make(name: str, quick: bool, seed: int, overrides: dict[str, Any], agent_kw: dict[str, Any] | None = None) -> Any:
+    """Agent ``name`` with the benchmark's ``overrides`` where its factory takes them (``n_iter``,
+    ``keep_history``), the run's seed as ``random_state`` where it takes one, and the user's
+    ``agent.KEY`` keywords ``agent_kw`` (a keyword it does not take is the registry's ValueError)."""
     from iocgym.agents import get_spec, make
 
     spec = get_spec(name)
@@ -74,15 +79,15 @@ def _make(name: str, quick: bool, seed: int, overrides: dict[str, Any]) -> Any:
     kwargs = {k: v for k, v in overrides.items() if k in params}
     if "random_state" in params:
         kwargs["random_state"] = seed
-    return make(name, quick=quick, **kwargs)
+    return make(name, quick=quick, **{**kwargs, **(agent_kw or {})})
 
 
 def _heldout(args: tuple) -> tuple[float, float]:
     """Fit on all but one demonstration; (held-out NLL per step, train NLL per step)."""
-    name, quick, seed, overrides, train, test = args
+    name, quick, seed, overrides, agent_kw, train, test = args
     limiter = _limit_threads()
     try:
-        agent = _make(name, quick, seed, {**overrides, "keep_history": False}).fit(train)
+        agent = _make(name, quick, seed, {**overrides, "keep_history": False}, agent_kw).fit(train)
         if not hasattr(agent, "log_likelihood"):
             return float("nan"), float("nan")
         T = train.shape[1]
@@ -248,7 +253,7 @@ def _parse_letters(value: Any) -> list[str]:
 
 
 def _fit_and_score(agent: str, letter: str, X: np.ndarray, seeds: np.ndarray, n_folds: int,
-                   overrides: dict[str, Any], opts: dict[str, Any], dt_default: float,
+                   overrides: dict[str, Any], agent_kw: dict[str, Any], opts: dict[str, Any], dt_default: float,
                    config: BenchmarkConfig) -> tuple[dict[str, Any], Any]:
     """One agent on one letter: its table row and the model fitted on all 7 demonstrations.
     What the agent returns is checked against the shapes the columns need (a ValueError says which)."""
@@ -256,7 +261,7 @@ def _fit_and_score(agent: str, letter: str, X: np.ndarray, seeds: np.ndarray, n_
 
     T, d = X.shape[1:]
     with Timer() as timer:
-        model = _make(agent, config.quick, int(seeds[0]), overrides).fit(X)
+        model = _make(agent, config.quick, int(seeds[0]), overrides, agent_kw).fit(X)
     for attr, shape in (("reference_", (T, d)), ("covariances_", (T, d, d)), ("precisions_", (T, d, d))):
         if hasattr(model, attr) and np.shape(getattr(model, attr)) != shape:
             raise ValueError(f"{attr} has shape {np.shape(getattr(model, attr))}, expected {shape} for demonstrations "
@@ -273,7 +278,7 @@ def _fit_and_score(agent: str, letter: str, X: np.ndarray, seeds: np.ndarray, n_
         st = impedance_stability(K, D, dt)
         row["gains_stable"] = "yes" if (np.all(st["spectral_radius"] < 1.0) and np.all(st["max_real_part"] < 0)
                                         and np.all(st["min_stiffness_eig"] > 0)) else "no"
-    jobs = [(agent, config.quick, int(seeds[1 + f]), overrides, np.delete(X, f, axis=0), X[f:f + 1])
+    jobs = [(agent, config.quick, int(seeds[1 + f]), overrides, agent_kw, np.delete(X, f, axis=0), X[f:f + 1])
             for f in range(n_folds)]
     if config.n_jobs > 1:
         with ProcessPoolExecutor(max_workers=config.n_jobs) as pool:
@@ -296,10 +301,11 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     from iocgym.agents import get_spec
     from iocgym.datasets import load_lasa
 
-    unknown = sorted(set(config.options) - set(OPTIONS))
+    own, agent_kw = split_agent_options(config.options)
+    unknown = sorted(set(own) - set(OPTIONS))
     if unknown:
-        raise ValueError(f"unknown letter-encoding option(s) {unknown}; allowed: {', '.join(OPTIONS)}")
-    opts = typed_options("letter-encoding", config.options,
+        raise ValueError(f"unknown letter-encoding option(s) {unknown}; allowed: {', '.join(OPTIONS)} and agent.KEY")
+    opts = typed_options("letter-encoding", own,
                          {"letters": str, "horizon": int, "folds": int, "n_iter": int, "dt": float})
     letters = _parse_letters(opts.get("letters", QUICK_LETTERS if config.quick else LETTERS))
     T = int(opts.get("horizon", 50 if config.quick else 100))
@@ -321,6 +327,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     for agent in agents:  # get_spec: a ValueError names an unknown agent
         if PROTOCOL not in get_spec(agent).protocols:
             raise ValueError(f"agent {agent!r} does not implement {PROTOCOL}, which letter-encoding fits")
+        if agent_kw:  # a keyword the agent does not take, or a bad value, fails before any work
+            check_agent_options(agent, config.quick, agent_kw,
+                                **{k: v for k, v in overrides.items() if accepts_keywords(get_spec(agent).resolve(), k)})
     if config.dry_run:
         return None
     limiter = _limit_threads()
@@ -339,7 +348,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
             X = demos[letter]
             seeds = np.random.SeedSequence([config.seed, li, ai]).generate_state(n_folds + 1)
             try:  # one failing (third-party) agent must not hide the others' rows
-                row, model = _fit_and_score(agent, letter, X, seeds, n_folds, overrides, opts, dt_default, config)
+                row, model = _fit_and_score(agent, letter, X, seeds, n_folds, overrides, agent_kw, opts, dt_default,
+                                            config)
             except Exception as exc:
                 traceback.print_exc(file=sys.stderr)
                 failed.append(f"{agent} on {letter}: {type(exc).__name__}: {exc}")

@@ -29,7 +29,9 @@ default every registered agent implementing ``CostToGoLearner``, ``CostLearner``
 ``TrajectoryPredictor`` is run; agents whose factory takes ``n_estimators`` are swept over the
 ensemble sizes M; those taking ``random_state`` get the run's seed and those taking
 ``periods`` are told the angle is periodic, ``(2 pi, None)``. Options (``--set key=value``): see :data:`FULL` (``--quick`` uses
-:data:`QUICK`; ``iocgym bench pendulum --describe`` lists both).
+:data:`QUICK`; ``iocgym bench pendulum --describe`` lists both), and ``agent.KEY=VALUE``, a keyword
+given to every agent of the run (an agent that does not take it is refused before any work;
+``agent.n_estimators`` replaces the sweep over ``ensemble_sizes``).
 
 Files: ``table.md``, ``table.csv``, ``fig4_8_ensemble_sizes.png`` (Ensemble IOC's cost-to-go per
 ensemble size beside V*), ``fig4_9_agents.png`` (every agent's), ``fig4_12_trajectories.png``
@@ -47,7 +49,7 @@ import numpy as np
 from iocgym.benchmarks import accepts_keywords
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, number_list, progress,
                                       typed_options)
-from iocgym.benchmarks.common import distinct_numbers
+from iocgym.benchmarks.common import check_agent_options, distinct_numbers, split_agent_options
 
 DESCRIPTION = "inverted pendulum (4.7.1): cost-to-go error/time (Fig. 4.10), heat maps (4.8/4.9), trajectory prediction (4.12) and true cost (4.13)"
 PROTOCOL = ("CostToGoLearner", "CostLearner", "TrajectoryPredictor")
@@ -129,11 +131,25 @@ def greedy_rollout(model, value: Callable[[np.ndarray], np.ndarray], x0: np.ndar
     return out
 
 
+def _agent_kwargs(factory: Any, M: int | None, seed: int) -> dict[str, Any]:
+    """What the benchmark gives an agent's factory: the ensemble size M, the run's seed and the
+    angle's period, each where the factory takes it (``agent.KEY`` options come on top)."""
+    kwargs: dict[str, Any] = {}
+    if M is not None:
+        kwargs["n_estimators"] = M
+    if accepts_keywords(factory, "random_state", unknown=False):
+        kwargs["random_state"] = seed
+    if accepts_keywords(factory, "periods", unknown=False):
+        kwargs["periods"] = (2 * np.pi, None)
+    return kwargs
+
+
 def _settings(cfg: dict[str, Any], config: BenchmarkConfig) -> dict[str, Any]:
-    unknown = set(config.options) - set(FULL)
+    options, _ = split_agent_options(config.options)
+    unknown = set(options) - set(FULL)
     if unknown:
-        raise ValueError(f"unknown pendulum option(s) {sorted(unknown)}; allowed: {sorted(FULL)}")
-    out = {**cfg, **typed_options("pendulum", config.options, FULL)}
+        raise ValueError(f"unknown pendulum option(s) {sorted(unknown)}; allowed: {sorted(FULL)} and agent.KEY")
+    out = {**cfg, **typed_options("pendulum", options, FULL)}
     for key in ("n_demos", "n_train", "n_fit", "n_steps", "n_test_traj", "test_grid", "vi_angle", "vi_velocity",
                 "vi_actions", "greedy_actions"):
         least = 2 if key in ("test_grid", "vi_angle", "vi_velocity") else 1  # a grid axis needs two nodes
@@ -177,13 +193,19 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     bad = [sp.name for sp in specs if not set(PROTOCOL) & set(sp.protocols)]
     if bad:
         raise ValueError(f"agent(s) {bad} implement none of {', '.join(PROTOCOL)}")
+    _, agent_kw = split_agent_options(config.options)
     jobs: list[tuple[Any, int | None]] = []  # resolving a factory imports it: a broken plug-in fails here
     for sp in specs:
         factory = sp.resolve()
-        if accepts_keywords(factory, "n_estimators", unknown=False):
+        if "n_estimators" in agent_kw:  # one size given: no sweep over ensemble_sizes
+            jobs.append((sp, agent_kw["n_estimators"]))
+        elif accepts_keywords(factory, "n_estimators", unknown=False):
             jobs.extend((sp, m) for m in s["ensemble_sizes"])
         else:
             jobs.append((sp, None))
+    for sp, M in jobs:
+        if agent_kw:  # a keyword an agent does not take, or a bad value, fails before any work
+            check_agent_options(sp.name, config.quick, agent_kw, **_agent_kwargs(sp.resolve(), M, config.seed))
     if config.dry_run:
         return None
 
@@ -218,15 +240,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         label = sp.name if M is None else f"{sp.name} M={M}"
         row: dict[str, Any] = {"agent": sp.name, "M": "" if M is None else M}
         try:
-            factory = sp.resolve()
-            kwargs: dict[str, Any] = {}
-            if M is not None:
-                kwargs["n_estimators"] = M
-            if accepts_keywords(factory, "random_state", unknown=False):
-                kwargs["random_state"] = config.seed
-            if accepts_keywords(factory, "periods", unknown=False):
-                kwargs["periods"] = (2 * np.pi, None)
-            agent = make(sp.name, quick=config.quick, **kwargs)
+            agent = make(sp.name, quick=config.quick, **{**_agent_kwargs(sp.resolve(), M, config.seed), **agent_kw})
             protos = set(sp.protocols)
             value: Callable[[np.ndarray], np.ndarray] | None = None
             with Timer() as t_fit:
