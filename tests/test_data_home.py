@@ -123,3 +123,48 @@ def test_concurrent_writers_of_one_npz_each_leave_a_whole_file(tmp_path):
             i = int(f["i"])
             np.testing.assert_array_equal(f["a"], big * i)  # whole, and one writer's
     assert sorted(p.name for p in tmp_path.iterdir()) == ["c.npz"]
+
+
+def test_a_write_that_fails_midway_leaves_the_old_file_whole_and_no_temporary(tmp_path, monkeypatch):
+    """Atomic means: until the rename, readers see the previous file; a failure removes the partial one."""
+    import numpy as np
+
+    from iocgym.datasets._home import read_cache_npz, save_npz_atomic, write_bytes_atomic
+
+    path = tmp_path / "c.npz"
+    save_npz_atomic(path, a=np.arange(5))
+    before = path.read_bytes()
+
+    def broken(fh, **arrays):
+        fh.write(b"PK\x03\x04 half of a zip")
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(np, "savez_compressed", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        save_npz_atomic(path, a=np.arange(7))
+    monkeypatch.undo()
+    assert path.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["c.npz"]
+    np.testing.assert_array_equal(read_cache_npz(path, ("a",))[0], np.arange(5))
+    raw = tmp_path / "r.bin"
+    write_bytes_atomic(raw, b"old")
+    with pytest.raises(TypeError):
+        write_bytes_atomic(raw, 12345)  # not bytes: the write itself fails
+    assert raw.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["c.npz", "r.bin"]
+
+
+def test_atomic_writes_reach_the_disk_before_the_rename(tmp_path, monkeypatch):
+    import os
+
+    import numpy as np
+
+    from iocgym.datasets._home import save_npz_atomic, write_bytes_atomic
+
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(os, "fsync", lambda fd: (events.append("fsync"), real_fsync(fd))[1])
+    monkeypatch.setattr(os, "replace", lambda a, b: (events.append(("replace", Path(a).parent == Path(b).parent,
+                                                                    Path(a) != Path(b))), real_replace(a, b))[1])
+    save_npz_atomic(tmp_path / "c.npz", a=np.arange(3))
+    write_bytes_atomic(tmp_path / "b.bin", b"x")
+    # each: flushed, then renamed from a different name in the same folder (a rename is atomic only there)
+    assert events == ["fsync", ("replace", True, True)] * 2

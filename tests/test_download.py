@@ -3,6 +3,7 @@
 import hashlib
 import http.server
 import io
+import re
 import threading
 import zipfile
 
@@ -79,8 +80,10 @@ def test_wrong_checksum_writes_nothing(server, tmp_path):
 
 
 def test_truncated_transfer_is_detected(server, tmp_path):
-    with pytest.raises(ValueError, match="truncated|broke off"):
+    with pytest.raises(ValueError) as info:
         download_uji(2, url=f"{server}/truncated.zip", dest=tmp_path / "v2", progress=False, **_checks())
+    message = str(info.value).replace(f"{server}/truncated.zip", "URL")  # the URL itself says "truncated"
+    assert re.search("truncated|broke off", message), message
     assert list(tmp_path.iterdir()) == []
 
 
@@ -121,3 +124,58 @@ def test_a_damaged_archive_member_is_a_clear_error(tmp_path):
         download_uji(2, url=archive.as_uri(), dest=tmp_path / "v2", progress=False,
                      file_sha256={"ujipenchars2.txt": hashlib.sha256(PAYLOAD * 200).hexdigest()})
     assert not (tmp_path / "v2").exists()
+
+
+def test_a_short_transfer_is_reported_with_its_byte_counts(server, tmp_path):
+    """No archive checksum to fall back on: the Content-Length check itself must catch the short read."""
+    from iocgym.datasets.download import fetch
+
+    n = len(ARCHIVE)
+    with pytest.raises(ValueError, match=rf"truncated transfer of .*: got {n // 2} of {n} bytes"):
+        fetch(f"{server}/truncated.zip", progress=False)
+    with pytest.raises(ValueError, match=rf"got {n // 2} of {n} bytes"):
+        download_uji(2, url=f"{server}/truncated.zip", dest=tmp_path / "v2", progress=False,
+                     file_sha256=_checks()["file_sha256"])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_file_inside_a_zip_inside_the_archive_is_found(tmp_path):
+    inner = _zip({"ujipenchars2.txt": PAYLOAD})
+    outer = io.BytesIO()
+    with zipfile.ZipFile(outer, "w") as zf:
+        zf.writestr("wrapped/uji+pen+characters+version+2.zip", inner)
+        zf.writestr("wrapped/README", b"x")
+    archive = tmp_path / "outer.zip"
+    archive.write_bytes(outer.getvalue())
+    dest = download_uji(2, url=archive.as_uri(), dest=tmp_path / "v2", progress=False, **{
+        "file_sha256": _checks()["file_sha256"], "archive_sha256": hashlib.sha256(outer.getvalue()).hexdigest()})
+    assert (dest / "ujipenchars2.txt").read_bytes() == PAYLOAD
+
+
+def test_the_published_v1_checksums_are_those_of_the_real_files(uji_v1_dir, tmp_path):
+    """The table in download.py against sha256 of the files themselves and the datasets README's table,
+    then a v1 install from an archive of the real files with the built-in checksums."""
+    import re
+
+    from iocgym.datasets.download import UJI_FILE_SHA256
+
+    names = [f"UJIpenchars-w{i:02d}" for i in range(1, 12)]
+    real = {n: hashlib.sha256((uji_v1_dir / n).read_bytes()).hexdigest() for n in names}
+    assert {n: UJI_FILE_SHA256[n] for n in names} == real
+    readme = uji_v1_dir.parents[1] / "README.md"
+    if readme.is_file():
+        table = dict(re.findall(r"`datasets/uji/v1/(UJIpenchars-w\d\d)` \| \d+ \| `([0-9a-f]{64})`", readme.read_text()))
+        assert table == real
+    archive = tmp_path / "uji+pen+characters.zip"
+    archive.write_bytes(_zip({n: (uji_v1_dir / n).read_bytes() for n in names}))
+    dest = download_uji(1, url=archive.as_uri(), dest=tmp_path / "v1", progress=False)
+    assert sorted(p.name for p in dest.iterdir()) == names
+    assert all(hashlib.sha256((dest / n).read_bytes()).hexdigest() == real[n] for n in names)
+
+
+def test_force_downloads_again_even_when_the_files_are_intact(server, tmp_path):
+    dest = download_uji(2, url=f"{server}/good.zip", dest=tmp_path / "v2", progress=False, **_checks())
+    assert download_uji(2, url=f"{server}/missing.zip", dest=dest, progress=False, **_checks()) == dest
+    with pytest.raises(ValueError, match="cannot download"):  # force: the server is asked, and says 404
+        download_uji(2, url=f"{server}/missing.zip", dest=dest, progress=False, force=True, **_checks())
+    assert (dest / "ujipenchars2.txt").read_bytes() == PAYLOAD  # a failed forced download keeps the files

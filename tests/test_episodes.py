@@ -183,3 +183,17 @@ def test_episodes_of_two_calls_keep_every_label_whole():
     back, _ = from_episodes(to_episodes(a, "minari") + to_episodes(b, "minari"))
     assert back.labels["writer"].tolist() == ["w1", "w2", "w10", "w11"]
     assert back.labels["mode"].tolist() == [0.0, 1.0, 0.5, 1.5]
+
+
+def test_rollouts_mark_termination_or_truncation_at_the_last_step_only():
+    """Minari's convention: a terminated episode has terminations[-1], a truncated one truncations[-1]."""
+    r = np.random.default_rng(5)
+    obs = [r.normal(size=(4, 2)), r.normal(size=(3, 2))]
+    eps = episodes_from_rollouts(obs, [np.zeros((3, 1)), np.zeros((2, 1))], [np.ones(3), np.ones(2)], [True, False])
+    assert eps[0]["terminations"].tolist() == [False, False, True] and not eps[0]["truncations"].any()
+    assert eps[1]["truncations"].tolist() == [False, True] and not eps[1]["terminations"].any()
+    _, extra = from_episodes(eps, horizon=5)
+    assert extra["terminal"].tolist() == [True, False]
+    imitation = episodes_from_rollouts(obs, [np.zeros((3, 1)), np.zeros((2, 1))], [np.ones(3), np.ones(2)],
+                                       [True, False], layout="imitation")
+    assert [ep["terminal"] for ep in imitation] == [True, False]

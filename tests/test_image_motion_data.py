@@ -564,3 +564,90 @@ def test_subset_selections_and_numpy_metadata(tmp_path):
         pairs.subset([7])
     back = im.ImageMotionPairs.load(pairs.save(tmp_path / "p.npz"))
     assert back.meta == {"n": 4, "v": [1.0, 1.0]}
+
+
+# ---------------------------------------------------------------- independent truth: closed forms, origin ids
+
+
+def _aug_pairs(n_groups_per_label=(5, 10), copies=4, seed=0):
+    """Pairs of origin groups: one original (augmented False) plus ``copies - 1`` augmented copies each."""
+    rng = np.random.default_rng(seed)
+    labels, groups, writers = [], [], []
+    g = 0
+    for label, n_groups in zip("ab", n_groups_per_label):
+        for _ in range(n_groups):
+            labels += [label] * copies
+            groups += [g] * copies
+            writers += [f"w{g % 3:02d}"] * copies
+            g += 1
+    n = len(labels)
+    augmented = np.tile([False] + [True] * (copies - 1), n // copies)
+    return im.ImageMotionPairs(rng.random((n, 28, 28)), rng.normal(size=(n, 147)), labels, writers, groups,
+                               rng.normal(size=(n, 5, 2)), augmented=augmented)
+
+
+@pytest.mark.parametrize("fraction, per_label", [(0.2, {"a": 1, "b": 2}), (0.3, {"a": 2, "b": 3}), (0.01, {"a": 1, "b": 1})])
+def test_split_by_origin_sends_every_copy_with_its_original(fraction, per_label):
+    pairs = _aug_pairs()
+    for seed in range(4):
+        train, test = pairs.split(fraction, seed=seed)
+        assert len(train) + len(test) == len(pairs)
+        assert not set(train.groups) & set(test.groups)  # no origin on both sides
+        for side in (train, test):
+            originals = set(side.groups[~side.augmented])
+            assert set(side.groups[side.augmented]) <= originals  # each copy's original is on its side
+        # round(fraction * groups of the label), at least one and at most all but one
+        got = {lab: len(set(test.groups[test.labels == lab])) for lab in "ab"}
+        assert got == per_label, (seed, got)
+
+
+def _eq_3_9_features(T=im.N_STEPS, M=im.N_RBF):
+    """Normalized Gaussian RBFs on linspace(0, 1, M) centres, gamma = 1 / (2 spacing^2), plus the phase (eq. 3.9)."""
+    t = np.linspace(0.0, 1.0, T)
+    c = np.linspace(0.0, 1.0, M)
+    g = np.exp(-((t[:, None] - c[None]) ** 2) / (2 * (1.0 / (M - 1)) ** 2))
+    return np.column_stack([g / g.sum(axis=1, keepdims=True), t])
+
+
+@pytest.mark.parametrize("ridge", [im.MOTION_RIDGE, 1e-2, 0.0])
+def test_joints_to_motions_is_the_closed_form_ridge_towards_the_mean_posture(ridge):
+    """w = (Phi'Phi + ridge I)^-1 Phi'(q - m), then m added to the 20 RBF weights, joint-major (module docstring)."""
+    rng = np.random.default_rng(0)
+    t = np.linspace(0.0, 1.0, im.N_STEPS)[:, None]
+    joints = np.stack([im.Q_CENTER + 0.2 * np.sin(2 * np.pi * (t * rng.uniform(0.5, 2, 7) + rng.uniform(size=7)))
+                       + rng.normal(0, 1e-3, (im.N_STEPS, 7)) for _ in range(3)])
+    Phi = _eq_3_9_features()
+    got = im.joints_to_motions(joints, ridge=ridge)
+    for n in range(3):
+        m = joints[n].mean(axis=0)
+        if ridge > 0:
+            w = np.linalg.solve(Phi.T @ Phi + ridge * np.eye(21), Phi.T @ (joints[n] - m))
+        else:
+            w = np.linalg.lstsq(Phi, joints[n] - m, rcond=None)[0]
+        w[:im.N_RBF] += m
+        np.testing.assert_allclose(got[n], w.T.reshape(-1), rtol=1e-6, atol=1e-7)  # gram cond. ~1e9 at 1e-5
+        np.testing.assert_allclose(Phi @ got[n].reshape(7, 21).T, Phi @ w, atol=1e-9)
+
+
+def test_letter_reference_samples_the_pen_at_equal_time_steps():
+    """Without smoothing or the RBF filter, with as many steps as pen samples, the reference is the pen
+    samples themselves, scaled so the larger side is LETTER_SIZE and centred: points bunched as the pen
+    slowed stay bunched (equal time, not equal arc length)."""
+    s = np.linspace(0.0, 1.0, 60) ** 2
+    stroke = np.column_stack([s, 0.3 * s])  # extent 1 x 0.3
+    ref = im.letter_reference(stroke, n_steps=60, smooth_sigma=0.0, rbf_filter=False)
+    want = np.column_stack([0.1 * s - 0.05, 0.03 * s - 0.015])
+    np.testing.assert_allclose(ref, want, atol=1e-15)
+    half = im.letter_reference(stroke, n_steps=119, smooth_sigma=0.0, rbf_filter=False)
+    np.testing.assert_allclose(half[::2], want, atol=1e-15)  # every second step is a pen sample
+    np.testing.assert_allclose(half[1::2], (want[:-1] + want[1:]) / 2, atol=1e-15)  # and linear between
+
+
+def test_single_stroke_characters_keep_one_stroke_samples_of_at_least_min_points():
+    from iocgym.datasets import Character
+
+    line = lambda k: np.column_stack([np.arange(k, dtype=float), np.zeros(k)])  # noqa: E731
+    chars = [Character("a", "w01", 1, [line(5)]), Character("b", "w01", 1, [line(4)]),
+             Character("c", "w01", 1, [line(6), line(6)]), Character("d", "w01", 1, [np.zeros((8, 2))])]
+    assert [c.label for c in im.single_stroke_characters(chars)] == ["a"]
+    assert [c.label for c in im.single_stroke_characters(chars, min_points=4)] == ["a", "b"]

@@ -73,3 +73,25 @@ def test_normalize_accepts_numpy_and_int_sizes():
     ref = normalize_character(s, size=2.0)
     for size in (2, np.float64(2.0), np.int64(2), np.float32(2.0)):
         np.testing.assert_array_equal(normalize_character(s, size=size)[0], ref[0])
+
+
+def test_normalize_without_aspect_scales_each_axis_to_size():
+    strokes = [np.array([[10.0, 20.0], [30.0, 60.0]]), np.array([[20.0, 40.0]])]  # extent 20 x 40
+    pts = np.concatenate(normalize_character(strokes, size=3.0, keep_aspect=False))
+    np.testing.assert_allclose(np.ptp(pts, axis=0), [3.0, 3.0])
+    np.testing.assert_allclose((pts.min(0) + pts.max(0)) / 2, 0.0, atol=1e-12)
+    # the closed form per axis: (p - centre) * size / extent
+    np.testing.assert_allclose(pts[0], [(10 - 20) * 3 / 20, (20 - 40) * 3 / 40])
+    line = normalize_character([np.array([[5.0, 0.0], [5.0, 8.0]])], size=2.0, keep_aspect=False)[0]
+    np.testing.assert_allclose(line, [[0.0, -1.0], [0.0, 1.0]])  # no width: only centred on that axis
+
+
+def test_render_places_ink_by_geometry_top_is_high_y_left_is_low_x():
+    """A bar at the top (y = 1, x 0..1) and a dot at the bottom left (0, 0). The centre lines span
+    size - 2 margin - width = 22 px = 176 supersampled px: the bar's centre is 88 px above the canvas centre,
+    so with a 16 px pen it covers supersampled rows 16-31, output rows 2 and 3; the dot (radius 8 px at
+    supersampled row 199.5) touches output rows 23-25, columns 1-3."""
+    img = render_image([np.array([[0.0, 1.0], [1.0, 1.0]]), np.array([[0.0, 0.0]])])
+    np.testing.assert_allclose(img[2:4, 4:24], 1.0)  # whole pixels under the bar: the box filter gives 1
+    assert img[:2, 4:24].sum() == 0 and img[4:23].sum() == 0 and img[26:].sum() == 0  # (round caps touch rows 1, 23)
+    assert img[24:26, 2:4].min() > 0.5 and img[23:26, 4:].sum() == 0  # the dot: bottom left only

@@ -100,3 +100,45 @@ def test_demonstrate_accepts_numpy_integer_modes():
 def test_visited_areas_needs_n_by_3_positions(shape):
     with pytest.raises(ValueError, match=r"mail_positions must have shape \(n, 3\)"):
         md.visited_areas(np.zeros(shape), np.ones(4, bool), md.sample_layout(0))
+
+
+def test_demonstration_set_is_each_demo_resampled_on_its_own_phase():
+    """Every row is one demonstration (drawn in the documented order: a layout, then the demo, from one
+    generator) sampled at phase * duration with numpy's linear interpolation; the grasp flag is the nearest
+    sample's; the frames, layout and events are those of that demo."""
+    tr = md.mail_delivery_demonstrations(n_per_mode=1, seed=3, horizon=57)
+    rng = np.random.default_rng(3)
+    phase = np.linspace(0.0, 1.0, 57)
+    np.testing.assert_array_equal(tr.phase, phase)
+    for i, mode in enumerate((0, 1, 2)):
+        layout = md.sample_layout(rng)
+        demo = md.demonstrate(layout, mode, rng)
+        tq = phase * demo.t[-1]
+        want = np.column_stack([np.interp(tq, demo.t, demo.pos[:, k]) for k in range(3)])
+        np.testing.assert_allclose(tr.states[i], want, atol=1e-15)
+        nearest = np.clip(np.rint(tq / 0.02).astype(int), 0, len(demo.t) - 1)
+        np.testing.assert_array_equal(tr.extras["grasp"][i], demo.grasp[nearest])
+        assert tr.labels["mode"][i] == mode and tr.extras["duration"][i] == demo.t[-1]
+        np.testing.assert_allclose(tr.extras["events"][i],
+                                   [demo.events[k] / demo.t[-1] for k in ("grasp", "lift", "release")])
+        # closed forms: the start is HOME_EE, the end the release point over the mode's box
+        np.testing.assert_allclose(tr.states[i, 0], md.HOME_EE, atol=1e-12)
+        box = layout.positions[md.MODE_BOX[mode]]
+        np.testing.assert_allclose(tr.states[i, -1], box + [0.0, 0.0, md.RELEASE_HEIGHT], atol=1e-9)
+        # extras["layout"] is (x, y, yaw) per object, and each frame is the yaw rotation about z at that point
+        lay = tr.extras["layout"][i]
+        np.testing.assert_allclose(lay[:, :2], layout.positions[:, :2])
+        F = tr.frames[i]
+        np.testing.assert_allclose(F[:, :2, 3], lay[:, :2], atol=1e-12)
+        np.testing.assert_allclose(F[:, 0, 0], np.cos(lay[:, 2]), atol=1e-12)
+        np.testing.assert_allclose(F[:, 1, 0], np.sin(lay[:, 2]), atol=1e-12)
+
+
+def test_demonstration_at_interpolates_between_samples():
+    d = md.demonstrate(md.sample_layout(0), 0, 0)
+    k = int(np.argmax(np.linalg.norm(np.diff(d.pos, axis=0), axis=1)))  # where the hand moves fastest
+    pos, grasp = d.at(0.5 * (d.t[k] + d.t[k + 1]))
+    np.testing.assert_allclose(pos, 0.5 * (d.pos[k] + d.pos[k + 1]), atol=1e-15)
+    assert grasp == bool(d.grasp[k])
+    i_on = int(np.argmax(d.grasp))
+    assert d.at(d.t[i_on])[1] and not d.at(d.t[i_on] - 1e-6)[1]  # the command of the sample at or before

@@ -317,3 +317,63 @@ def test_analyze_leaves_the_database_file_as_it_was(tmp_path, capsys, uji_v1_dir
     assert hashlib.sha256(path.read_bytes()).hexdigest() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["chance.sqlite", "out"]  # no -wal / -shm / -journal
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["fig4_17.png", "study.json", "study.md"]
+
+
+def test_descriptive_numbers_equal_a_hand_tally():
+    """Per-participant, per-character and per-model means and sample sds, counted by hand from the rows."""
+    import statistics
+
+    rng = np.random.default_rng(12)
+    rows = []
+    for i in range(5):
+        for k in range(6):
+            rows.append({"token": f"t{i}", "position": k, "item": k, "character": "xyz"[k % 3],
+                         "model": "AB"[k % 2], "correct": int(rng.random() < 0.3 + 0.1 * i),
+                         "confidence": int(rng.integers(1, 6))})
+    rows[0]["correct"], rows[1]["correct"] = 1, 0  # t0 has a correct answer and a miss whatever the draw
+    demo = {f"t{i}": {"age": a, "gender": g} for i, (a, g) in enumerate([(21, "f"), (34, "m"), (29, "f"), (40, "x"), (25, "f")])}
+    rep = analyze_responses(rows, n_options=5, demographics=demo)
+
+    def by(key):
+        out = {}
+        for r in rows:
+            out.setdefault(r[key], []).append(r)
+        return out
+
+    conf_i = [statistics.mean(r["confidence"] for r in rs) for _, rs in sorted(by("token").items())]
+    assert rep.confidence_mean == pytest.approx(statistics.mean(conf_i))
+    assert rep.confidence_sd == pytest.approx(statistics.stdev(conf_i))
+    on_correct = [statistics.mean(r["confidence"] for r in rs if r["correct"])
+                  for _, rs in sorted(by("token").items()) if any(r["correct"] for r in rs)]
+    assert rep.confidence_correct_mean == pytest.approx(statistics.mean(on_correct))
+    assert rep.confidence_correct_sd == pytest.approx(statistics.stdev(on_correct))
+    chars = []
+    for c, rs in by("character").items():
+        chars.append({"character": c, "n": len(rs), "accuracy": statistics.mean(r["correct"] for r in rs),
+                      "confidence": statistics.mean(r["confidence"] for r in rs),
+                      "confidence_sd": statistics.stdev(r["confidence"] for r in rs)})
+    chars.sort(key=lambda d: (-d["accuracy"], d["character"]))  # by accuracy, best first
+    assert [d["character"] for d in rep.per_character] == [d["character"] for d in chars]
+    for got, want in zip(rep.per_character, chars):
+        assert got == {k: pytest.approx(v) if isinstance(v, float) else v for k, v in want.items()}
+    for row in rep.per_model:
+        rs = by("model")[row["model"]]
+        assert row["n"] == len(rs) == 15
+        assert row["accuracy"] == pytest.approx(statistics.mean(r["correct"] for r in rs))
+        assert row["confidence"] == pytest.approx(statistics.mean(r["confidence"] for r in rs))
+    ages = [21, 34, 29, 40, 25]
+    assert rep.demographics["age_mean"] == pytest.approx(statistics.mean(ages))
+    assert rep.demographics["age_sd"] == pytest.approx(statistics.stdev(ages))
+    assert rep.demographics["age_range"] == [21.0, 40.0] and rep.demographics["gender"] == {"f": 3, "m": 1, "x": 1}
+
+
+def test_zero_variance_t_tests_take_the_limit_of_small_variance():
+    """All answers equal: the p-value of a sample with a tiny spread around that value (scipy)."""
+    from iocgym.studio.analysis import ttest_1samp as exact
+
+    tiny = 0.2 + 1e-9 * np.array([-1.0, 1.0, -1.0, 1.0, 0.0])
+    for popmean in (0.1, 0.2, 0.3):
+        for alternative in ("greater", "less", "two-sided"):
+            t, p = exact(np.full(5, 0.2), popmean, alternative)
+            ref = stats.ttest_1samp(tiny, popmean, alternative=alternative).pvalue
+            assert p == pytest.approx(ref, abs=1e-6), (popmean, alternative)

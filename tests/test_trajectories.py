@@ -247,3 +247,55 @@ def test_fractional_split_rounds_to_nearest():
     tr = Trajectories(states=np.zeros((10, 5, 2)))
     a, b = tr.split(0.79, rng=0)
     assert (a.n, b.n) == (8, 2)
+
+
+# ------------------------------------------------------------------ independent truth: closed forms
+
+
+def test_resample_by_phase_follows_a_non_uniform_phase_exactly_for_a_cubic():
+    """A cubic spline reproduces a cubic polynomial exactly, so on an uneven phase grid the resampled
+    states are the polynomial at the new, uniform phase (a resampler that ignores the phase is not)."""
+    phase = np.linspace(0.0, 1.0, 30) ** 2
+    f = lambda p: np.stack([p**3 - 2.0 * p, 0.5 * p**2 + 1.0], axis=-1)  # noqa: E731
+    traj = Trajectories(states=np.stack([f(phase), 2.0 * f(phase)]), phase=phase)
+    out = traj.resample(17)
+    grid = np.linspace(0.0, 1.0, 17)
+    np.testing.assert_array_equal(out.phase, grid)
+    np.testing.assert_allclose(out.states, np.stack([f(grid), 2.0 * f(grid)]), atol=1e-12)
+
+
+def test_resample_curve_is_equally_spaced_in_euclidean_arc_length():
+    # three points (the linear branch): a 3-4-5 diagonal then 5 to the right; half the length is the corner
+    np.testing.assert_allclose(resample_curve(np.array([[0.0, 0.0], [3.0, 4.0], [8.0, 4.0]]), 3),
+                               [[0, 0], [3, 4], [8, 4]], atol=1e-12)
+    np.testing.assert_allclose(resample_curve(np.array([[0.0, 0.0], [3.0, 4.0], [8.0, 4.0]]), 5)[1], [1.5, 2.0], atol=1e-12)
+    # a quarter of the unit circle sampled unevenly (the spline branch): the new points lie on the circle
+    # (a polyline's chords sag by 1.5e-3 here) at equally spaced angles (arc length = angle)
+    th = 0.5 * np.pi * (np.arange(21) / 20) ** 1.5
+    out = resample_curve(np.column_stack([np.cos(th), np.sin(th)]), 11)
+    assert np.abs(np.linalg.norm(out, axis=1) - 1.0).max() < 1e-4
+    np.testing.assert_allclose(np.arctan2(out[:, 1], out[:, 0]), np.linspace(0.0, 0.5 * np.pi, 11), atol=1e-3)
+
+
+def test_save_load_round_trip_keeps_every_field_exactly(tmp_path):
+    rng = np.random.default_rng(7)
+    phase = np.linspace(0.0, 1.0, 6) ** 1.7
+    full = Trajectories(states=rng.normal(size=(2, 6, 3)), phase=phase, actions=rng.normal(size=(2, 5, 1)),
+                        frames=np.broadcast_to(np.eye(4), (2, 3, 4, 4)) + 0.01 * rng.normal(size=(2, 3, 4, 4)),
+                        labels={"mode": np.array([2, 0])}, extras={"scale": np.array([0.5, 1.5])}, dt=0.0123456789)
+    back = Trajectories.load(full.save(tmp_path / "t.npz"))
+    np.testing.assert_array_equal(back.phase, phase)
+    np.testing.assert_array_equal(back.actions, full.actions)
+    np.testing.assert_array_equal(back.frames, full.frames)
+    np.testing.assert_array_equal(back.labels["mode"], [2, 0])
+    np.testing.assert_array_equal(back.extras["scale"], [0.5, 1.5])
+    assert back.dt == 0.0123456789 and back.images is None
+
+
+def test_split_without_shuffle_keeps_the_order():
+    traj, _ = _circle(n_demo=5)
+    train, test = traj.split(3, shuffle=False)
+    np.testing.assert_array_equal(train.labels["id"], [0, 1, 2])
+    np.testing.assert_array_equal(test.labels["id"], [3, 4])
+    train, test = traj.split(3, rng=0)
+    assert sorted(np.r_[train.labels["id"], test.labels["id"]].tolist()) == [0, 1, 2, 3, 4]  # a partition

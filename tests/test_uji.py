@@ -23,12 +23,13 @@ def test_v1_counts_match_the_published_description(uji_v1_dir):
 
 
 def test_v1_y_points_up(uji_v1_dir):
-    # A descender ("g", "p", "y") reaches lower than the character's own x-height body;
-    # with y up, the lowest point of "g" lies well below the mean of its points.
+    # A descender ("g", "p", "y") reaches further below the character's body than its top rises
+    # above it: with y up, the lowest point lies farther from the mean than the highest (65 of
+    # the 66 samples; with y pointing down, 1 of 66). The check had passed either way.
     chars = load_uji(1, root=uji_v1_dir, labels=["g", "p", "y"])
-    for c in chars:
-        pts = c.points
-        assert pts[:, 1].min() < pts[:, 1].mean() - 0.25 * np.ptp(pts[:, 1])
+    below = np.array([c.points[:, 1].mean() - c.points[:, 1].min() for c in chars])
+    above = np.array([c.points[:, 1].max() - c.points[:, 1].mean() for c in chars])
+    assert len(chars) == 66 and np.mean(below > above) > 0.95
 
 
 def _write_v2(chars, path):
@@ -166,3 +167,73 @@ def test_version_must_be_an_integer(uji_v1_dir, version):
 
 def test_numpy_integer_versions_are_accepted(uji_v1_dir):
     assert len(load_uji(np.int64(1), root=uji_v1_dir)) == 1364
+
+
+# ------------------------------------------------------------------ independent truth: the files by hand
+
+
+def _hand_parse_v1(text):
+    """A deliberately different reading of a v1 file: split at '.SEGMENT', then at '.PEN_DOWN'/'.PEN_UP',
+    keeping the raw 'x y' integers (y down, as stored)."""
+    out = []
+    for chunk in text.split(".SEGMENT CHARACTER ")[1:]:
+        label = chunk.split('"')[1]
+        strokes = []
+        for piece in chunk.split(".PEN_DOWN")[1:]:
+            body = piece.split(".PEN_UP")[0]
+            strokes.append([tuple(int(v) for v in line.split()) for line in body.splitlines() if line.strip()])
+        out.append((label, strokes))
+    return out
+
+
+def test_v1_points_equal_a_hand_parse_with_x_right_and_y_flipped_up(uji_v1_dir):
+    # literal values read off UJIpenchars-w01: the first "a" starts at ' 557  844', the "j" (segment 9-10)
+    # has two strokes, its first starting at ' 447  974'
+    a = parse_v1(uji_v1_dir / "UJIpenchars-w01")
+    np.testing.assert_array_equal(a[0].strokes[0][:3], [[557, -844], [550, -803], [550, -803]])
+    assert a[9].label == "j" and a[9].n_strokes == 2
+    np.testing.assert_array_equal(a[9].strokes[0][0], [447, -974])
+    for name in ("UJIpenchars-w01", "UJIpenchars-w07"):
+        chars = parse_v1(uji_v1_dir / name)
+        hand = _hand_parse_v1((uji_v1_dir / name).read_text())
+        assert len(chars) == len(hand) == 124
+        for c, (label, strokes) in zip(chars, hand):
+            assert c.label == label and c.writer == name[-3:] and c.n_strokes == len(strokes)
+            for got, raw in zip(c.strokes, strokes):
+                raw = np.array(raw, dtype=float)
+                np.testing.assert_array_equal(got[:, 0], raw[:, 0])  # x as stored
+                np.testing.assert_array_equal(got[:, 1], -raw[:, 1])  # y flipped to point up
+
+
+def test_v2_literal_file_parses_field_by_field(tmp_path):
+    # a hand-written v2 file (the grammar of the README), with a Latin-1 label and a UPV test writer
+    text = ("// ASCII char: a\n"
+            "WORD a trn_UJI_W01-01\n"
+            "  NUMSTROKES 2\n"
+            "  POINTS 3 # 1 2 3 4 5 6\n"
+            "  POINTS 1 # 7 8\n"
+            "// Non-ASCII char: ntilde\n"
+            "WORD \xf1 tst_UPV_W33-02\n"
+            "  NUMSTROKES 1\n"
+            "  POINTS 2 # -1 0 10 20\n")
+    path = tmp_path / "ujipenchars2.txt"
+    path.write_bytes(text.encode("latin-1"))
+    a, n = parse_v2(path)
+    assert (a.label, a.writer, a.session, a.split, a.n_strokes) == ("a", "UJI_W01", 1, "trn", 2)
+    np.testing.assert_array_equal(a.strokes[0], [[1, -2], [3, -4], [5, -6]])
+    np.testing.assert_array_equal(a.strokes[1], [[7, -8]])
+    assert (n.label, n.writer, n.session, n.split, n.n_strokes) == ("\xf1", "UPV_W33", 2, "tst", 1)
+    np.testing.assert_array_equal(n.strokes[0], [[-1, 0], [10, -20]])
+    # an error in the second POINTS line (line 5 of the file) names line 5
+    path.write_text(text.replace("POINTS 1 # 7 8", "POINTS 1 # 7 8 9"), encoding="latin-1")
+    with pytest.raises(ValueError, match=r"ujipenchars2.txt, line 5: POINTS announces 1 points but has 3"):
+        parse_v2(path)
+
+
+def test_label_and_writer_filters_select_exactly_those_samples(uji_v1_dir):
+    """README counts: each of the 62 labels 22 times (11 writers x 2 sessions), 124 samples per writer;
+    labels are case-sensitive ("a" and "A" are different characters)."""
+    a = load_uji(1, root=uji_v1_dir, labels=["a"])
+    assert len(a) == 22 and {c.label for c in a} == {"a"} and len({c.writer for c in a}) == 11
+    both = load_uji(1, root=uji_v1_dir, labels=["A", "0"], writers=["w03", "w11"])
+    assert len(both) == 8 and {(c.label, c.writer) for c in both} == {(l, w) for l in "A0" for w in ("w03", "w11")}

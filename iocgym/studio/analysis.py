@@ -76,12 +76,15 @@ def ttest_1samp(x: np.ndarray, popmean: float, alternative: str) -> tuple[float,
     """scipy's one-sample t-test, with a sample of zero variance handled exactly.
 
     With all values equal, ``t`` is ``+/-inf`` (or 0 when equal to ``popmean``) and the
-    one-sided p-value is 0 or 1, the limit of the test as the variance goes to 0.
+    p-value is the limit of the test as the variance goes to 0: one-sided 0 or 1, or 0.5 at
+    ``popmean`` itself (where ``t`` is 0 for any variance); two-sided 0, or 1 at ``popmean``.
     """
     x = np.asarray(x, dtype=np.float64)
     if np.ptp(x) == 0:
         diff = float(x[0] - popmean)
         t = 0.0 if diff == 0 else float(np.sign(diff) * np.inf)
+        if alternative in ("greater", "less") and diff == 0:
+            return t, 0.5
         if alternative == "greater":
             return t, (0.0 if diff > 0 else 1.0)
         if alternative == "less":
