@@ -24,9 +24,8 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, finish, machine_note, progress, refuse_agents,
-                                      typed_options)
-from iocgym.benchmarks.common import name_list
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, finish, machine_note, name_list, progress,
+                                      refuse_agents, typed_options)
 
 DESCRIPTION = "steps per second of every iocgym environment and of Gymnasium's Pusher-v5 (same frame skip), as a ratio"
 PROTOCOL = None

@@ -73,9 +73,8 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, number_list, progress,
-                                      refuse_agents, typed_options)
-from iocgym.benchmarks.common import distinct_numbers, name_list
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, distinct_numbers, finish, machine_note,
+                                      name_list, number_list, progress, refuse_agents, typed_options)
 
 DESCRIPTION = "Handwriting adaptation (4.7.3.1, Fig. 4.18): a push switches the written 'D' to another plausible style"
 PROTOCOL = None

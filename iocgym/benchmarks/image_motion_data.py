@@ -26,9 +26,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, refuse_agents,
-                                      typed_options)
-from iocgym.benchmarks.common import name_list
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, name_list,
+                                      refuse_agents, typed_options)
 
 DESCRIPTION = "pairs/s of the 5.6.1 letter-image / Baxter joint-motion generator (1 vs N workers) and the full-size projection"
 PROTOCOL = None

@@ -136,11 +136,9 @@ from typing import Any
 import numpy as np
 
 from iocgym.benchmarks import accepts_keywords
-from iocgym.benchmarks.common import (
-    BenchmarkConfig, BenchmarkResult, Timer, finish, group_bootstrap_interval, machine_note, number_list, progress,
-    typed_options, welch_interval, wilson_interval,
-)
-from iocgym.benchmarks.common import name_list
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, group_bootstrap_interval,
+                                      machine_note, name_list, number_list, progress, typed_options, welch_interval,
+                                      wilson_interval)
 
 DESCRIPTION = "Ch. 5.6: associative VAE vs GMMs: image -> Baxter motion, occluded input, posterior CEM (Fig. 5.6-5.12)"
 PROTOCOL = "ImageToMotion"

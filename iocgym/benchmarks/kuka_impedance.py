@@ -60,8 +60,8 @@ from typing import Any
 import numpy as np
 
 from iocgym.benchmarks import refuse_agent_problems
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, typed_options
-from iocgym.benchmarks.common import name_list
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, name_list,
+                                      progress, typed_options)
 
 DESCRIPTION = "KUKA letter writing with learned vs constant stiffness under standardized pushes (3.6.3, Fig. 3.15-3.16)"
 PROTOCOL = "Policy"

@@ -37,9 +37,9 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, progress, typed_options
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, check_agent_options, finish,
+                                      machine_note, name_list, progress, split_agent_options, typed_options)
 from iocgym.benchmarks import accepts_keywords
-from iocgym.benchmarks.common import check_agent_options, name_list, split_agent_options
 
 DESCRIPTION = "Ch. 3.6.1: structured cost-to-go IOC (Alg. 1) vs unstructured Gaussian on LASA letters; Fig. 3.8, 3.9"
 PROTOCOL = "TrajectoryLearner"

@@ -47,9 +47,8 @@ from typing import Any, Callable
 import numpy as np
 
 from iocgym.benchmarks import accepts_keywords
-from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, number_list, progress,
-                                      typed_options)
-from iocgym.benchmarks.common import check_agent_options, distinct_numbers, split_agent_options
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, check_agent_options, distinct_numbers,
+                                      finish, machine_note, number_list, progress, split_agent_options, typed_options)
 
 DESCRIPTION = "inverted pendulum (4.7.1): cost-to-go error/time (Fig. 4.10), heat maps (4.8/4.9), trajectory prediction (4.12) and true cost (4.13)"
 PROTOCOL = ("CostToGoLearner", "CostLearner", "TrajectoryPredictor")

@@ -41,8 +41,8 @@ from typing import Any, Callable
 import numpy as np
 
 from iocgym.benchmarks import refuse_agent_problems
-from iocgym.benchmarks.common import BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, typed_options
-from iocgym.benchmarks.common import name_list
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, name_list,
+                                      typed_options)
 from iocgym.core.checks import finite_float
 
 DESCRIPTION = "Stable-Baselines3 PPO/SAC/TD3 on every iocgym environment's own reward (rl-zoo3-style table)"
