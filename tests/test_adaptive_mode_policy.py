@@ -379,3 +379,172 @@ def test_a_fit_that_fails_late_leaves_the_policy_as_it_was():
     np.testing.assert_array_equal(pol.means_, means)
     with pytest.raises(ValueError, match="durations must be 8 positive finite values"):
         AdaptiveModePolicy(n_modes=2, transition="uniform").fit(pos, frames, np.full(n, np.inf), args[3], labels=lab)
+
+
+# --- independent truth for the estimates, the time base, the evidences and the command ------------------
+
+
+def test_ensemble_members_are_dirichlet_weighted_windowed_maxent_estimates():
+    """Every local model is the MaxEnt estimate of its mode's demonstrations under one weight vector on
+    the simplex, pooled over the +-time_window steps (truncated at the ends). The weights are recovered
+    from the means by least squares (a linear system with many more equations than demonstrations); the
+    covariances must then be the weighted pooled second moments - mu mu^T + reg I with the same weights,
+    and the bootstrap gives every model its own weights."""
+    rng = np.random.default_rng(21)
+    w, reg = 2, 1e-4
+    pol, pos, frames, lab = _fit(rng, n_models=3, time_window=w, shrinkage=0.0, reg_covar=reg)
+    local = to_frames(pos, frames)  # (N, H, F, 3)
+    H = local.shape[1]
+    for mode in range(2):
+        X = local[lab == mode]  # (n, H, F, 3)
+        n = len(X)
+        windows = [range(max(0, t - w), min(H, t + w + 1)) for t in range(H)]
+        pooled = np.stack([X[:, list(win)].mean(axis=1) for win in windows], axis=1)  # (n, H, F, 3)
+        weights = []
+        for k in range(3):
+            a, *_ = np.linalg.lstsq(pooled.reshape(n, -1).T, pol.means_[mode, k].reshape(-1), rcond=None)
+            np.testing.assert_allclose(pooled.reshape(n, -1).T @ a, pol.means_[mode, k].reshape(-1), atol=1e-10)
+            assert np.all(a > -1e-10) and a.sum() == pytest.approx(1.0, abs=1e-10)
+            weights.append(a)
+            for t in (0, 1, 17, H - 1):
+                win = list(windows[t])
+                for f in range(2):
+                    x = X[:, win, f].reshape(-1, 3)  # (n * |win|, 3)
+                    aw = np.repeat(a, len(win)) / len(win)
+                    mu = aw @ x
+                    cov = (aw[:, None] * x).T @ x - np.outer(mu, mu) + reg * np.eye(3)
+                    np.testing.assert_allclose(np.linalg.inv(pol.precisions_[mode, k, t, f]), cov, atol=1e-10)
+        weights = np.array(weights)
+        assert np.abs(weights - 1.0 / n).max() > 0.05  # not the plain average
+        assert np.abs(weights[0] - weights[1]).max() > 0.05 and np.abs(weights[1] - weights[2]).max() > 0.05
+
+
+@pytest.mark.parametrize("align", ["global", "mode"])
+def test_time_base_and_grasp_window_of_every_mode(align):
+    """durations_: the mean demonstration duration of all demonstrations (``align="global"``) or of the
+    mode's own; phase_index(t) = round(min(t / D, 1) (H - 1)); grasp_window_: the mode's mean window; the
+    step's suction is on for on <= (t + dt) / D < off."""
+    rng = np.random.default_rng(22)
+    pos, frames, lab = _two_mode_demos(rng)
+    n, H = len(pos), pos.shape[1]
+    dur = np.where(lab == 0, 1.0, 3.0) + rng.uniform(-0.1, 0.1, n)
+    win = np.where(lab[:, None] == 0, [0.2, 0.6], [0.4, 0.9]) + rng.uniform(-0.05, 0.05, (n, 2))
+    pol = AdaptiveModePolicy(n_modes=2, n_models=1, transition="identity", align=align, random_state=0).fit(
+        pos, frames, dur, win, labels=lab)
+    D = np.array([dur.mean()] * 2) if align == "global" else np.array([dur[lab == 0].mean(), dur[lab == 1].mean()])
+    np.testing.assert_allclose(pol.durations_, D, rtol=1e-12)
+    np.testing.assert_allclose(pol.grasp_window_, [win[lab == 0].mean(0), win[lab == 1].mean(0)], rtol=1e-12)
+    for t in (0.0, 0.29, 0.61, 1.33, 2.2, 9.0):
+        expect = [int(np.floor(min(t / d, 1.0) * (H - 1) + 0.5)) for d in D]
+        np.testing.assert_array_equal(pol.phase_index(t), expect)
+    for mode in (0, 1):
+        pol.reset(mode)
+        on, off = pol.grasp_window_[mode]
+        for t in (0.1, 0.5 * D[mode], 0.75 * D[mode], 0.95 * D[mode]):
+            _, grasp, g = pol.step(pos[0, 0], frames[0], t, 0.02)
+            assert g == mode and grasp == bool(on <= min((t + 0.02) / D[mode], 1.0) < off)
+
+
+def test_density_and_frames_evidence_are_per_frame_gaussian_log_densities():
+    """"density": -sum_f log N(x^f; mu_f, Sigma_f + evidence_reg I) with x^f = R_f^T (p - b_f) (eq. 2.23,
+    scipy); "frames": its Mahalanobis part sum_f 1/2 d^T (Sigma_f + evidence_reg I)^-1 d."""
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(23)
+    pos, frames, lab = _two_mode_demos(rng)
+    n = len(pos)
+    args = (pos, frames, np.ones(n), np.tile([0.2, 0.8], (n, 1)))
+    kw = dict(n_modes=2, n_models=2, transition="uniform", evidence_reg=3e-3, random_state=0)
+    dens = AdaptiveModePolicy(evidence="density", **kw).fit(*args, labels=lab)
+    fr = AdaptiveModePolicy(evidence="frames", **kw).fit(*args, labels=lab)
+    F = _frames(np.random.default_rng(96), 1)[0]
+    t = 0.52
+    h = dens.phase_index(t)
+    for p in rng.normal(0, 0.2, (3, 3)):
+        Jd, Jf = dens.local_costs(p, F, t), fr.local_costs(p, F, t)
+        for m in range(2):
+            for k in range(2):
+                logp, maha = 0.0, 0.0
+                for f in range(2):
+                    x = F[f, :3, :3].T @ (p - F[f, :3, 3])
+                    S = np.linalg.inv(dens.precisions_[m, k, h[m], f]) + 3e-3 * np.eye(3)
+                    mu = dens.means_[m, k, h[m], f]
+                    logp += multivariate_normal(mu, S).logpdf(x)
+                    maha += 0.5 * (x - mu) @ np.linalg.solve(S, x - mu)
+                assert Jd[m, k] == pytest.approx(-logp, rel=1e-9, abs=1e-9)
+                assert Jf[m, k] == pytest.approx(maha, rel=1e-9, abs=1e-9)
+
+
+def test_phase_tolerance_is_the_uniform_soft_minimum_over_the_lagging_models():
+    """With phase_tolerance = L the "world" evidence of a model is -log (1/(L+1) sum_{s=0..L}
+    exp(-J(h - s))), J(i) the negative log density of the observation model at phase index i (one frame:
+    N(b + R mu_i, R Sigma_i R^T + evidence_reg I), scipy), indices clipped at 0."""
+    from scipy.special import logsumexp
+    from scipy.stats import multivariate_normal
+
+    rng = np.random.default_rng(24)
+    pos, frames, lab = _two_mode_demos(rng)
+    frames = frames[:, :1]
+    n = len(pos)
+    pol = AdaptiveModePolicy(n_modes=2, n_models=2, transition="uniform", evidence="world", evidence_reg=2e-3,
+                             phase_tolerance=2, random_state=0).fit(pos, frames, np.ones(n),
+                                                                    np.tile([0.2, 0.8], (n, 1)), labels=lab)
+    F = _frames(np.random.default_rng(95), 1)[0][:1]
+    R, b = F[0, :3, :3], F[0, :3, 3]
+
+    def J_at(m, k, i, p):
+        cov = R @ np.linalg.inv(pol.precisions_[m, k, i, 0]) @ R.T + 2e-3 * np.eye(3)
+        return -multivariate_normal(b + R @ pol.means_[m, k, i, 0], cov).logpdf(p)
+
+    for t in (0.0, 0.03, 0.4):
+        h = pol.phase_index(t)
+        for p in rng.normal(0, 0.2, (2, 3)):
+            J = pol.local_costs(p, F, t)
+            for m in range(2):
+                for k in range(2):
+                    Js = np.array([J_at(m, k, max(h[m] - s, 0), p) for s in range(3)])
+                    assert J[m, k] == pytest.approx(np.log(3) - logsumexp(-Js), rel=1e-9, abs=1e-9)
+
+
+def test_reset_puts_initial_confidence_on_the_intended_mode():
+    rng = np.random.default_rng(25)
+    pos, frames, _ = _two_mode_demos(rng)
+    n = len(pos)
+    lab = np.array([0, 0, 0, 1, 1, 1, 2, 2])
+    pol = AdaptiveModePolicy(n_modes=3, n_models=1, transition="uniform", initial_confidence=0.7,
+                             random_state=0).fit(pos, frames, np.ones(n), np.tile([0.2, 0.8], (n, 1)), labels=lab)
+    for mode in range(3):
+        pol.reset(mode)
+        expect = np.full(3, 0.15)
+        expect[mode] = 0.7
+        np.testing.assert_allclose(pol.belief_history_[0], expect, rtol=1e-12)
+        assert pol.mode_ == mode
+
+
+def test_command_of_an_ensemble_is_the_responsibility_weighted_one_step_lqr():
+    """n_models > 1: u = sum_k r_k u_k with u_k = argmin 1/2 c |u|^2 + J_k(p + u) (BFGS through the frame
+    transform) and r_k ∝ exp(-J_k(p)) at the current state, J_k(p) = sum_f 1/2 (x^f - mu_f)^T Lambda_f
+    (x^f - mu_f) (eq. 4.19 per model). The target of step is p + u for the next time step."""
+    rng = np.random.default_rng(26)
+    c = 50.0
+    pol, pos, frames, lab = _fit(rng, control_cost=c, n_models=3, transition="identity")
+    F = frames[5]
+    p = pos[5, 14] + np.array([0.03, -0.02, 0.01])
+    t = 0.37
+    h = pol.phase_index(t)[1]
+
+    def J(k, x_world):
+        d = to_frames(x_world[None], F)[0] - pol.means_[1, k, h]
+        return 0.5 * np.einsum("fa,fab,fb->", d, pol.precisions_[1, k, h], d)
+
+    us = np.array([minimize(lambda v: 0.5 * c * v @ v + J(k, p + v), np.zeros(3), method="BFGS",
+                            options={"gtol": 1e-11}).x for k in range(3)])
+    Jp = np.array([J(k, p) for k in range(3)])
+    r = np.exp(-(Jp - Jp.min()))
+    r /= r.sum()
+    assert r.max() < 0.999  # the models disagree enough for the weighting to matter
+    np.testing.assert_allclose(pol.command(1, p, F, t), r @ us, atol=1e-7)
+    pol.reset(1)
+    target, _, g = pol.step(p, F, t - 0.02, 0.02)
+    assert g == 1
+    np.testing.assert_allclose(target, p + r @ us, atol=1e-7)

@@ -140,3 +140,48 @@ def test_predict_draws_from_the_gaussian_unless_deterministic():
     drawn = bc.predict(X, deterministic=False)[0]
     spread = (drawn - bc.act(X)).std(axis=0)
     np.testing.assert_allclose(spread, bc.action_std(), rtol=0.25)  # the learned std, not zero
+
+
+def test_linear_policy_reaches_the_minimizer_of_the_bc_objective():
+    """net_arch=() makes the Gaussian policy linear, a = W o + c with state-independent log-std, so the
+    documented objective -1/n sum log N(a_i; W o_i + c, diag s^2) - w_ent H + w_l2 ||theta||^2 (theta:
+    W, c, log s, and the value head, which only the penalty sees and is therefore 0 at the optimum) is
+    smooth in 10 unknowns: scipy's BFGS gives its minimizer independently. Full-batch Adam must end there."""
+    from scipy.optimize import minimize
+
+    rng = np.random.default_rng(3)
+    K, b = np.array([[1.5, -0.7, 0.3], [-0.2, 0.4, 1.0]]), np.array([0.3, -0.5])
+    states = rng.uniform(-1, 1, size=(20, 11, 3))
+    actions = states[:, :-1] @ K.T + b + np.array([0.2, 0.4]) * rng.normal(size=(20, 10, 2))
+    obs, act = states[:, :-1].reshape(-1, 3), actions.reshape(-1, 2)
+    ent, l2 = 0.3, 0.02
+
+    def objective(th):
+        W, c, log_s = th[:6].reshape(2, 3), th[6:8], th[8:10]
+        r = act - obs @ W.T - c
+        nll = np.mean(np.sum(log_s + 0.5 * np.log(2 * np.pi) + 0.5 * r**2 * np.exp(-2 * log_s), axis=1))
+        entropy = np.sum(log_s + 0.5 * np.log(2 * np.pi * np.e))
+        return nll - ent * entropy + l2 * np.sum(th**2)
+
+    th = minimize(objective, np.zeros(10), method="BFGS", options={"gtol": 1e-10}).x
+    bc = BehaviorCloning(net_arch=(), n_epochs=300, batch_size=len(obs), learning_rate=5e-2, ent_weight=ent,
+                         l2_weight=l2, log_std_init=0.0, normalize=False, seed=0).fit(Trajectories(states=states, actions=actions))
+    X = rng.uniform(-1, 1, (50, 3))
+    np.testing.assert_allclose(bc.act(X), X @ th[:6].reshape(2, 3).T + th[6:8], atol=1e-4)
+    np.testing.assert_allclose(bc.action_std(), np.exp(th[8:10]), rtol=1e-4)
+    # with the entropy bonus the std sits above the residual spread (the w_ent = 0 stationarity point)
+    r = act - obs @ th[:6].reshape(2, 3).T - th[6:8]
+    assert np.all(bc.action_std() > np.sqrt(np.mean(r**2, axis=0)))
+
+
+def test_observation_standardization_uses_the_training_statistics():
+    demos, _, _ = _linear_demos(n=6, t=9, seed=4)
+    obs = demos.states[:, :-1].reshape(-1, 3) * [1.0, 10.0, 0.1] + [0.0, 5.0, -2.0]
+    scaled = Trajectories(states=np.concatenate([obs.reshape(6, 8, 3), np.zeros((6, 1, 3))], axis=1),
+                          actions=demos.actions)
+    bc = BehaviorCloning(n_epochs=1).fit(scaled)
+    np.testing.assert_allclose(bc.obs_mean_, obs.mean(axis=0), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(bc.obs_std_, obs.std(axis=0), rtol=1e-12)
+    raw = BehaviorCloning(n_epochs=1, normalize=False).fit(scaled)
+    np.testing.assert_array_equal(raw.obs_mean_, np.zeros(3))
+    np.testing.assert_array_equal(raw.obs_std_, np.ones(3))

@@ -305,3 +305,89 @@ def test_exported_from_the_agents_package_lazily():
     # importing the package does not import the optimizer module
     code = "import sys, iocgym.agents; print('iocgym.agents.cem_trajectory_optimizer' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "False"
+
+
+# --- the initial proposals, the floor and ceiling scales, and the refresh, against independent truth ----
+
+
+def _start_coordinates(opt, start):
+    """Nullspace coordinates z0 of the constant trajectory y_t = start: Phi (Wp + U z0) = start (lstsq)."""
+    Phi = opt.basis_.features(opt.phase_)
+    U, Wp = opt.constraints_.nullspace, opt.constraints_.particular
+    z0 = np.linalg.lstsq(Phi @ U, np.broadcast_to(start, (len(Phi), start.size)) - Phi @ Wp, rcond=None)[0]
+    np.testing.assert_allclose(Phi @ (Wp + U @ z0), np.broadcast_to(start, (len(Phi), start.size)), atol=1e-9)
+    return z0.reshape(-1)  # row-major (k, n_dof)
+
+
+def test_first_proposal_is_the_per_dof_prior_and_the_floor_is_relative_to_it():
+    """Iteration 0 samples the nullspace coordinates from N(z0, diag(init_var per DOF)) stacked row-major
+    (k, n_dof); with fewer samples than coordinates the refitted covariance is rank-deficient and its
+    other eigenvalues sit exactly on the floor eig_floor * mean(init_var)."""
+    start = np.array([0.3, -0.2])
+    var = np.array([0.5, 0.02])
+    cost = lambda Y: np.zeros(len(Y))
+    opt = CEMTrajectoryOptimizer(n_iter=1, n_samples=4000, init_var=var, record_samples=True, random_state=0)
+    opt.optimize(cost, start=start, horizon=25)
+    z0 = _start_coordinates(opt, start)
+    S = opt.result_.history["samples"][0]
+    k = len(z0) // 2
+    np.testing.assert_allclose(S.mean(axis=0), z0, atol=5 * np.sqrt(np.tile(var, k) / 4000).max())
+    np.testing.assert_allclose(S.var(axis=0), np.tile(var, k), rtol=0.12)
+    Y, _ = opt.rollout(opt.constraints_.coefficients(S[:50].reshape(50, k, 2)))
+    np.testing.assert_allclose(Y[:, 0], np.broadcast_to(start, (50, 2)), atol=1e-12)  # every rollout starts at start
+    few = CEMTrajectoryOptimizer(n_iter=1, n_samples=3, init_var=var, eig_floor=1e-2, eig_floor_decay=None,
+                                 random_state=0).optimize(lambda Y: np.sum(Y**2, axis=(1, 2)), start=start, horizon=25)
+    ev = np.linalg.eigvalsh(few.sampling_covariance_)
+    np.testing.assert_allclose(ev[: len(ev) - 3], 1e-2 * var.mean(), rtol=1e-9)
+
+
+def test_preconditioned_first_proposal_is_isotropic_at_the_starts_cost_scale():
+    """Whitened: u ~ N(0, s0 I), s0 = preconditioner_scale * 2 J(theta_0) / d with J(theta_0) the cost of the
+    constant start trajectory (computed here directly) and d the searched dimensions."""
+    t, target, cost, _ = _ill_quadratic()
+    G = np.diag(np.linspace(1.0, 50.0, 18))
+    opt = CEMTrajectoryOptimizer(n_iter=1, n_samples=3000, record_samples=True, preconditioner=G,
+                                 preconditioner_scale=0.5, random_state=0)
+    opt.optimize(cost, start=target[0], horizon=30)
+    j0 = float(np.einsum("d,td->", W_ILL, (target[0] - target) ** 2))
+    s0 = 0.5 * 2 * j0 / 18
+    U = opt.result_.history["samples"][0]
+    assert U.shape == (3000, 18)
+    np.testing.assert_allclose(U.var(axis=0).mean(), s0, rtol=0.03)
+    np.testing.assert_allclose(np.abs(U.mean(axis=0)).max(), 0.0, atol=5 * np.sqrt(s0 / 3000))
+
+
+def test_refresh_recentres_at_the_proposal_mean_with_the_shrunk_damping():
+    """A refresh after iteration 3 re-estimates the metric at theta_c + W u_mean (u_mean the proposal mean
+    then, W = L^-T of the first metric G + damping / init_var, both computed here from the linear residual
+    map), with the damping shrunk but not below preconditioner_damping_min, and carries the proposal over:
+    its mean sits at the new centre (u = 0)."""
+    t, target, cost, residuals = _ill_quadratic()
+    means = {}
+
+    def grab(it, prop, samples, costs):
+        means[it] = prop.mean.copy()
+
+    opt = CEMTrajectoryOptimizer(n_iter=5, eig_floor=0.1, init_var=0.05, preconditioner="gauss-newton",
+                                 preconditioner_damping=1e-2, preconditioner_damping_shrink=0.1,
+                                 preconditioner_damping_min=5e-3, preconditioner_refresh=[3], random_state=4)
+    opt.optimize(cost, start=target[0], horizon=30, residuals=residuals, callback=grab)
+    assert opt.preconditioner_refreshes_ == [3]
+    B, _ = _linear_residual_map(opt, t, target)
+    G = 2 * B.T @ B
+    W0 = np.linalg.inv(np.linalg.cholesky(G + 1e-2 / 0.05 * np.eye(len(G)))).T
+    theta0 = _start_coordinates(opt, target[0])
+    np.testing.assert_allclose(opt.metric_, G + 5e-3 / 0.05 * np.eye(len(G)), rtol=1e-4, atol=1e-3)
+    centre = theta0 + W0 @ means[2]
+    np.testing.assert_allclose(opt.whitening_centre_, centre, atol=1e-6 * max(1.0, np.abs(centre).max()))
+    assert np.linalg.norm(means[2]) > 1e-3  # the centre moved
+    np.testing.assert_allclose(opt.result_.history["mean"][3], 0.0, atol=1e-8)
+
+
+def test_eig_ceiling_is_relative_to_init_var():
+    """With equal costs the refit is the sample covariance, whose largest eigenvalues (40 samples in 18
+    dimensions) exceed the prior's; eig_ceiling = 1 caps them at 1 x init_var."""
+    opt = CEMTrajectoryOptimizer(n_iter=3, n_samples=40, init_var=1e-3, eig_floor=1e-3, eig_ceiling=1.0,
+                                 random_state=0).optimize(lambda Y: np.zeros(len(Y)), start=np.zeros(2), horizon=25)
+    ev = np.linalg.eigvalsh(opt.sampling_covariance_)
+    assert ev.max() <= 1e-3 * (1 + 1e-9) and ev.max() > 0.99e-3

@@ -137,3 +137,53 @@ def test_a_failed_refit_leaves_the_fit_intact():
         m.set_params(n_components_grid=(10, 20)).fit(images[:5], motions[:5])
     assert m.image_pca_ is pca and m.bic_ == bic
     np.testing.assert_array_equal(m.predict(images[:3]), before)
+
+
+def test_predict_is_sklearn_pca_and_mixture_with_the_gaussian_conditional_written_out():
+    """The fitted pipeline against its parts rebuilt here: scikit-learn PCAs (99 % -> here 90 % of each
+    modality's variance) fitted on the same data, the selected sklearn mixture's parameters, and per
+    component the conditional mu_m + S_mv S_vv^-1 (f_v - mu_v) weighted by pi_k N(f_v; mu_v, S_vv)
+    (scipy), mapped back through the motion PCA."""
+    from scipy.special import logsumexp
+    from sklearn.decomposition import PCA
+
+    rng = np.random.default_rng(6)
+    n = 120
+    lab = rng.integers(0, 2, n)
+    Xv = np.clip(rng.uniform(0, 1, (2, 784))[lab] + rng.normal(0, 0.05, (n, 784)), 0, 1)
+    latent = rng.normal(size=(n, 3))
+    Xm = rng.normal(size=(2, 147))[lab] + latent @ rng.normal(size=(3, 147)) + 0.3 * Xv[:, :3] @ rng.normal(size=(3, 147))
+    m = GMMImageToMotion("full", pca_variance=0.9, n_components_grid=(2,), n_init=1, reg_covar=1e-2,
+                         random_state=0).fit(Xv, Xm)
+    pv, pm = PCA(0.9, svd_solver="full").fit(Xv), PCA(0.9, svd_solver="full").fit(Xm)
+    assert m.n_image_features_ == pv.n_components_ and m.n_motion_features_ == pm.n_components_
+    g = m.gmm_
+    p = pv.n_components_
+    Xt = np.clip(rng.uniform(0, 1, (2, 784))[[0, 1, 1]] + rng.normal(0, 0.05, (3, 784)), 0, 1)
+    F = pv.transform(Xt)
+    expect = []
+    for f in F:
+        logr, cond = [], []
+        for k in range(2):
+            mu, S = g.means_[k], g.covariances_[k]
+            logr.append(np.log(g.weights_[k]) + multivariate_normal(mu[:p], S[:p, :p]).logpdf(f))
+            cond.append(mu[p:] + S[p:, :p] @ np.linalg.solve(S[:p, :p], f - mu[:p]))
+        r = np.exp(np.array(logr) - logsumexp(logr))
+        expect.append(r @ np.array(cond))
+    np.testing.assert_allclose(m.predict(Xt), pm.inverse_transform(np.array(expect)), rtol=1e-6, atol=1e-6)
+
+
+def test_one_component_mixture_is_the_ml_gaussian_of_the_concatenated_pca_scores():
+    """The mixture is fitted on [PCA_v(x_v), PCA_m(x_m)] (scikit-learn PCAs, refitted here): with one
+    component its mean and covariance are the scores' sample mean and ML covariance + reg_covar I."""
+    from sklearn.decomposition import PCA
+
+    rng = np.random.default_rng(7)
+    n = 80
+    Xv = rng.uniform(0, 1, (n, 784)) ** 3
+    Xm = Xv[:, :5] @ rng.normal(size=(5, 147)) + rng.normal(0, 0.1, (n, 147))
+    m = GMMImageToMotion("full", pca_variance=0.8, n_components_grid=(1,), n_init=1, reg_covar=1e-3).fit(Xv, Xm)
+    F = np.concatenate([PCA(0.8, svd_solver="full").fit_transform(Xv), PCA(0.8, svd_solver="full").fit_transform(Xm)], axis=1)
+    np.testing.assert_allclose(m.gmm_.means_[0], F.mean(axis=0), atol=1e-9)
+    np.testing.assert_allclose(m.gmm_.covariances_[0], np.cov(F.T, bias=True) + 1e-3 * np.eye(F.shape[1]),
+                               rtol=1e-7, atol=1e-9)

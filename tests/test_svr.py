@@ -130,3 +130,60 @@ def test_a_failed_refit_keeps_the_fit_and_the_cv_subsample_is_counted():
     with pytest.raises(ValueError, match=r"need at least 6 transitions .* got 2 \(max_cv_samples=2 of 40\)"):
         agent.set_params(max_cv_samples=2).fit((X, Y))
     np.testing.assert_array_equal(agent.predict_next(X[:3]), before)
+
+
+@pytest.mark.parametrize("target", ["increment", "next"])
+def test_final_model_is_sklearns_standardized_rbf_svr_on_all_transitions(target):
+    """With a one-point grid the search has no choice; the refit must then be scikit-learn's
+    StandardScaler + SVR(C, gamma, epsilon) on every transition (max_fit_samples=None), not only on the
+    cross-validation subsample, regressing x_{t+1} - x_t or x_{t+1}. The inputs have very different
+    scales, so the standardization matters. (Tolerance: libsvm's own stopping tolerance, 1e-3, lets the
+    solution depend on the sample order at the 1e-3 level.)"""
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVR
+
+    rng = np.random.default_rng(5)
+    X = rng.uniform(-1, 1, (150, 2)) * [5.0, 0.2]
+    Y = X + np.column_stack([np.sin(X[:, 0]), np.cos(8 * X[:, 1]) + 0.2 * X[:, 0]])
+    Z = rng.uniform(-0.9, 0.9, (20, 2)) * [5.0, 0.2]
+    agent = SVRCloner(target=target, C_grid=(7.0,), gamma_grid=(0.4,), epsilon_grid=(0.003,), max_cv_samples=30,
+                      max_fit_samples=None, random_state=0).fit((X, Y))
+    T = Y - X if target == "increment" else Y
+    ref = np.column_stack([make_pipeline(StandardScaler(), SVR(kernel="rbf", C=7.0, gamma=0.4, epsilon=0.003))
+                           .fit(X, T[:, j]).predict(Z) for j in range(2)])
+    np.testing.assert_allclose(agent.predict_next(Z), Z + ref if target == "increment" else ref, atol=1e-2)
+    assert agent.best_params_ == [{"C": 7.0, "gamma": 0.4, "epsilon": 0.003}] * 2
+
+
+def test_the_search_minimizes_the_cross_validated_squared_error():
+    """Heavy-tailed (Student t, 1.5 dof) process noise, where the squared-error and absolute-error
+    criteria choose different (C, epsilon): the choice is scikit-learn's grouped grid search on the mean
+    squared error of the increments."""
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+    from sklearn.svm import SVR
+
+    from iocgym.datasets import Trajectories
+
+    rng = np.random.default_rng(5)
+    A = np.array([[0.95, 0.1], [-0.1, 0.95]])
+    states = np.zeros((12, 30, 2))
+    states[:, 0] = rng.uniform(-1, 1, (12, 2))
+    for t in range(29):
+        states[:, t + 1] = states[:, t] @ A.T + 0.02 * rng.standard_t(1.5, size=(12, 2))
+    X, Y = Trajectories(states=states).transitions()
+    groups = np.repeat(np.arange(12), 29)
+    grids = dict(C_grid=(1.0, 10.0), gamma_grid=(0.3,), epsilon_grid=(0.001, 0.1))
+    grid = {"svr__C": [1.0, 10.0], "svr__gamma": [0.3], "svr__epsilon": [0.001, 0.1]}
+
+    def best(scoring, j):
+        search = GridSearchCV(make_pipeline(StandardScaler(), SVR(kernel="rbf")), grid, cv=GroupKFold(3),
+                              scoring=scoring).fit(X, (Y - X)[:, j], groups=groups)
+        return {k.split("__")[1]: float(v) for k, v in search.best_params_.items()}
+
+    mse = [best("neg_mean_squared_error", j) for j in range(2)]
+    assert mse != [best("neg_mean_absolute_error", j) for j in range(2)]  # the criterion matters here
+    agent = SVRCloner(max_cv_samples=None, random_state=0, **grids).fit((X, Y))
+    assert agent.best_params_ == mse

@@ -146,3 +146,152 @@ def test_multimode_cloner_checks_fit_state_and_finite_inputs():
         c.step(np.zeros(3), frames[0], np.nan, 0.02)
     with pytest.raises(ValueError, match="ee_pos must be finite"):
         c.mode_log_likelihood(np.full(3, np.inf), frames[0], 0.5)
+
+
+# --- independent truth for the product of eq. 2.26, GMR (eq. 2.21-2.22) and EM -----------------------
+
+
+def _random_pose(rng):
+    """A random rigid pose (4, 4): proper rotation from a QR decomposition, random translation."""
+    Q, R = np.linalg.qr(rng.normal(size=(3, 3)))
+    Q = Q * np.sign(np.diag(R))
+    if np.linalg.det(Q) < 0:
+        Q[:, 0] = -Q[:, 0]
+    F = np.eye(4)
+    F[:3, :3], F[:3, 3] = Q, rng.normal(size=3)
+    return F
+
+
+def _spd(rng, d, scale=1.0):
+    A = rng.normal(size=(d, d))
+    return scale * (A @ A.T + 0.3 * np.eye(d))
+
+
+def _hand_set_tpgmm(rng, K=3, M=2):
+    """A TPGMM with arbitrary (not fitted) per-frame parameters: distinct weights and phase spreads."""
+    g = TPGMM(n_components=K)
+    g.weights_ = np.array([0.6, 0.3, 0.1])[:K]
+    g.means_ = rng.normal(size=(K, M, 4))
+    g.covariances_ = np.stack([np.stack([_spd(rng, 4, 0.2 * (k + 1)) for _ in range(M)]) for k in range(K)])
+    g.n_frames_ = M
+    return g
+
+
+def test_world_gaussians_are_the_product_of_the_frame_gaussians_brute_force():
+    """Eq. 2.25 (A_m = blockdiag(1, R_m), b_m = [0, p_m]) then eq. 2.26, against (i) per-frame loops with
+    explicit inverses and (ii) the density itself: log prod_m N(x; mu_m, S_m) - log N(x; mean, cov) is
+    the same for every x."""
+    rng = np.random.default_rng(10)
+    g = _hand_set_tpgmm(rng)
+    frames = np.stack([_random_pose(rng) for _ in range(2)])
+    w, mean, cov = g.world_gaussians(frames)
+    np.testing.assert_array_equal(w, g.weights_)
+    for k in range(3):
+        P, h = np.zeros((4, 4)), np.zeros(4)
+        mus, covs = [], []
+        for m in range(2):
+            A = np.eye(4)
+            A[1:, 1:] = frames[m, :3, :3]
+            b = np.concatenate([[0.0], frames[m, :3, 3]])
+            mu_w, S_w = A @ g.means_[k, m] + b, A @ g.covariances_[k, m] @ A.T
+            mus.append(mu_w), covs.append(S_w)
+            P += np.linalg.inv(S_w)
+            h += np.linalg.inv(S_w) @ mu_w
+        np.testing.assert_allclose(cov[k], np.linalg.inv(P), rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(mean[k], np.linalg.solve(P, h), rtol=1e-9, atol=1e-12)
+        xs = rng.normal(size=(5, 4))
+        diff = [sum(mvn(mus[m], covs[m]).logpdf(x) for m in range(2)) - mvn(mean[k], cov[k]).logpdf(x) for x in xs]
+        np.testing.assert_allclose(diff, diff[0], rtol=0, atol=1e-8)
+
+
+def test_gmr_mean_covariance_and_score_against_the_precision_form_and_scipy():
+    """E[x | t], Cov[x | t] and log p(x | t) of the world mixture, computed independently: responsibilities
+    h_k(t) ∝ w_k N(t; mu_t, S_tt) with scipy, the per-component conditional from the precision matrix
+    (E = mu_x - Lam_xx^-1 Lam_xt (t - mu_t), Cov = Lam_xx^-1), the law of total covariance, and the
+    mixture density with scipy's multivariate normal."""
+    from scipy.special import logsumexp as lse
+    from scipy.stats import norm
+
+    rng = np.random.default_rng(11)
+    g = _hand_set_tpgmm(rng)
+    frames = np.stack([_random_pose(rng) for _ in range(2)])
+    w, mu, S = g.world_gaussians(frames)
+    t = np.array([-1.0, -0.2, 0.3, 0.9, 2.0])
+    x = rng.normal(size=(len(t), 3))
+    mean, cov = g.predict_cov(frames, t)
+    np.testing.assert_allclose(g.predict(frames, t), mean, rtol=1e-12, atol=1e-12)
+    score = g.score_samples(x, t, frames)
+    for i, ti in enumerate(t):
+        log_h = np.array([np.log(w[k]) + norm(mu[k, 0], np.sqrt(S[k, 0, 0])).logpdf(ti) for k in range(3)])
+        h = np.exp(log_h - lse(log_h))
+        ms, Cs = [], []
+        for k in range(3):
+            Lam = np.linalg.inv(S[k])
+            C = np.linalg.inv(Lam[1:, 1:])
+            ms.append(mu[k, 1:] - C @ Lam[1:, 0] * (ti - mu[k, 0]))
+            Cs.append(C)
+        m = sum(h[k] * ms[k] for k in range(3))
+        total = sum(h[k] * (Cs[k] + np.outer(ms[k] - m, ms[k] - m)) for k in range(3))
+        np.testing.assert_allclose(mean[i], m, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(cov[i], total, rtol=1e-9, atol=1e-10)
+        ref = lse([np.log(h[k]) + mvn(ms[k], Cs[k]).logpdf(x[i]) for k in range(3)])
+        assert score[i] == pytest.approx(ref, rel=1e-9, abs=1e-9)
+
+
+def test_em_converges_to_a_fixed_point_of_an_independent_em_step():
+    """After convergence the parameters reproduce themselves under one E + M step written here with
+    scipy: r_pk ∝ w_k prod_m N(xi^m_p; mu_km, S_km) (eq. 2.24), then the weighted moments + reg_covar I;
+    lower_bound_ is the mean log-likelihood of the data."""
+    from scipy.special import logsumexp as lse
+
+    rng = np.random.default_rng(12)
+    phase = np.linspace(0, 1, 25)
+    frames = np.stack([np.stack([_random_pose(rng) for _ in range(2)]) for _ in range(5)])
+    path = np.column_stack([np.sin(3 * phase), phase**2, 0.5 * phase])
+    pos = np.stack([F[0, :3, 3] + path @ F[0, :3, :3].T + rng.normal(0, 0.02, (25, 3)) for F in frames])
+    reg = 1e-3
+    g = TPGMM(n_components=3, reg_covar=reg, max_iter=2000, tol=1e-13).fit(pos, frames, phase)
+    assert g.converged_
+    Z = TPGMM.local_data(pos, frames, phase)  # (P, M, 4): [phase, R^T (x - b)] per frame
+    np.testing.assert_allclose(Z[:25, 1, 1:], np.einsum("ji,tj->ti", frames[0, 1, :3, :3], pos[0] - frames[0, 1, :3, 3]))
+    logp = np.stack([np.log(g.weights_[k]) + sum(mvn(g.means_[k, m], g.covariances_[k, m]).logpdf(Z[:, m])
+                                                  for m in range(2)) for k in range(3)], axis=1)
+    assert g.lower_bound_ == pytest.approx(lse(logp, axis=1).mean(), rel=1e-6)
+    r = np.exp(logp - lse(logp, axis=1, keepdims=True))
+    nk = r.sum(0)
+    np.testing.assert_allclose(g.weights_, nk / nk.sum(), atol=1e-6)
+    for k in range(3):
+        for m in range(2):
+            mk = r[:, k] @ Z[:, m] / nk[k]
+            d = Z[:, m] - mk
+            Sk = (r[:, k, None] * d).T @ d / nk[k] + reg * np.eye(4)
+            np.testing.assert_allclose(g.means_[k, m], mk, atol=1e-5)
+            np.testing.assert_allclose(g.covariances_[k, m], Sk, atol=1e-5)
+
+
+def test_cloner_tracks_its_group_one_step_ahead_with_the_group_means():
+    """Without switching, the reference for time + dt is the group's TP-GMM GMR mean at phase
+    (time + dt) / D_g, D_g the group's mean demonstration duration, and suction follows the group's
+    mean grasp window."""
+    rng = np.random.default_rng(13)
+    phase = np.linspace(0, 1, 30)
+    pos, frames = [], []
+    for k in range(6):
+        F = yaw_frames(np.array([[0.0, 1.0, 0.0], [0.0, -1.0, 0.0]]) + rng.normal(0, 0.05, (2, 3)) * [1, 1, 0], np.zeros(2))
+        pos.append(phase[:, None] * F[k % 2, :3, 3][None] + rng.normal(0, 0.003, (30, 3)))
+        frames.append(F)
+    pos, frames, lab = np.array(pos), np.array(frames), np.arange(6) % 2
+    dur = np.array([2.0, 4.0, 3.0, 5.0, 1.0, 3.0])
+    win = rng.uniform(0.1, 0.9, (6, 2))
+    win.sort(axis=1)
+    c = MultiModeCloner(2, n_components=3, switching=False).fit(pos, frames, dur, win, phase, labels=lab)
+    for g in (0, 1):
+        D = dur[lab == g].mean()
+        on, off = win[lab == g].mean(axis=0)
+        np.testing.assert_allclose(c.durations_[g], D)
+        c.reset(g)
+        for time in (0.0, 0.3, 0.9 * D, 1.5 * D):
+            target, grasp, followed = c.step(np.zeros(3), frames[0], time, 0.1)
+            ph = min((time + 0.1) / D, 1.0)
+            assert followed == g and grasp == bool(on <= ph < off)
+            np.testing.assert_allclose(target, c.models_[g].predict(frames[0], [ph])[0], rtol=1e-12, atol=1e-12)
