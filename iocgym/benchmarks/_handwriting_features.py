@@ -48,7 +48,10 @@ def kinematic_features(strokes: Sequence[np.ndarray], times: Sequence[np.ndarray
             move = np.linalg.norm(d, axis=1) > 1e-9
             da = np.angle(np.exp(1j * np.diff(ang[move]))) if move.sum() > 1 else np.zeros(0)
             turn.append(np.abs(da))
-            peaks += int(np.sum((speed[1:-1] > speed[:-2]) & (speed[1:-1] >= speed[2:])))
+            # a local maximum by more than round-off: floating-point ripples of a constant speed
+            # (relative 1e-16) had counted as peaks
+            tol = 1e-9 * float(speed.max())
+            peaks += int(np.sum((speed[1:-1] > speed[:-2] + tol) & (speed[1:-1] >= speed[2:] - tol)))
         if i < MAX_STROKES:
             length = float(np.sum(np.linalg.norm(np.diff(s, axis=0), axis=1)))
             per_stroke[i] = [s[0, 0], s[0, 1], s[-1, 0], s[-1, 1], length, dur, len(s)]
