@@ -33,7 +33,11 @@
    ``J_k(p) = 1/2 sum_f (p - c_f)^T W_f (p - c_f)`` in the world with ``W_f = R_f Lambda_f R_f^T``
    and ``c_f = b_f + R_f mu_f`` (eq. 2.25); the one-step LQR ``min 1/2 u^T R u + J_k(p_t + u)`` gives
    ``u_k = -(R + sum_f W_f)^-1 sum_f W_f (p_t - c_f)``, and the command is the
-   responsibility-weighted ``u = sum_k r_k u_k`` (eq. 4.10-4.11). ``R = control_cost * I``: where the
+   responsibility-weighted ``u = sum_k r_k u_k`` (eq. 4.10-4.11), ``r_k`` proportional to
+   ``exp(-J_k(p_t))`` (the models of a mode weigh alike). Eq. 4.10 takes the responsibilities at
+   ``x_{t+1}``, an implicit equation; the command evaluates them at ``p_t``, its explicit first
+   step, and does not iterate to the fixed point (on a 10-model fit the two commands differ by
+   3-4 mm, 2-4 % of a step). ``R = control_cost * I``: where the
    demonstrations vary (small ``Lambda``) the robot is compliant, where they agree it is stiff.
    The suction command follows the mode's mean demonstrated grasp window (phase).
 
