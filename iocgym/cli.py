@@ -231,6 +231,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                 raise CLIError(problem)
     if args.jobs == 0 or args.jobs < -1:
         raise CLIError(f"--jobs must be >= 1 or -1 (every core), got {args.jobs}")
+    if args.dry_run and not getattr(module, "SUPPORTS_DRY_RUN", False):
+        raise CLIError(f"benchmark {args.name!r} has no dry run (its module does not set SUPPORTS_DRY_RUN)")
     out = _out_folder(args.out, Path("results") / args.name)
     options = _parse_set(args.set or [])
     if args.part is not None:

@@ -863,3 +863,39 @@ def test_env_speed_ratio_is_the_median_of_the_per_round_ratios(monkeypatch, tmp_
     assert made["pusher_skip"] == 5
     assert row["ratio"] == pytest.approx(1.5)  # rounds 100/50, 300/200, 200/400
     assert row["steps/s"] == 200.0 and row["Pusher-v5 steps/s"] == 200.0 and row["ratio range"] == "0.5-2"
+
+
+def test_an_execution_whose_pen_goes_through_the_paper_is_scored_up_to_there():
+    """The Allegro env now refuses steps after termination: the execution stops at it and scores
+    the steps written (it had stepped on)."""
+    from iocgym.benchmarks.allegro_decoding import _execute
+
+    T, n_exec = 11, 25
+    phase = np.linspace(0.0, 1.0, T)
+    joints = np.stack([0.01 * np.sin(3 * phase + j) for j in range(12)], axis=1)
+    opt = SimpleNamespace(task_trajectory_=np.column_stack([joints[:, 0], joints[:, 1], np.zeros(T)]),
+                          trajectory_=joints, phase_=phase)
+
+    class Hand:
+        def reset(self, seed=None, options=None):
+            self.k, self.q = 0, None
+
+        def joints_to_action(self, q):
+            return np.array(q, dtype=float)
+
+        def step(self, action):
+            if self.k >= 40:
+                raise RuntimeError("stepped after termination")
+            self.k += 1
+            self.q = action
+            return None, 0.0, self.k == 40, False, {"contact": True}  # ends at the 10th executed step
+
+        def pen_tip_position(self):
+            return np.array([self.q[0], self.q[1], 0.0])
+
+        def render(self):
+            return "frame"
+
+    am = SimpleNamespace(reference_qpos=lambda: np.zeros(16))
+    trace, contact, frames, rmse = _execute(Hand(), am, np.arange(12), joints[0], opt, n_exec, seed=0)
+    assert trace.shape == (10, 2) and len(contact) == 10 and rmse == pytest.approx(0.0, abs=1e-12)

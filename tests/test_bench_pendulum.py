@@ -237,3 +237,45 @@ def test_agent_options_reach_every_agent_and_unknown_keywords_are_refused(tmp_pa
     assert ("t-scaled", 3.0, None) in made and not result.failed  # the run made the agent with scale=3
     with pytest.raises(ValueError, match=r"unknown pendulum option\(s\) \['bogus'\]; allowed: .* and agent.KEY"):
         module.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"bogus": 1}))
+
+
+def test_reserved_agent_keywords_and_sklearn_plugins():
+    """agent.quick / agent.name are refused in one line (they had been a TypeError); a plug-in
+    built on sklearn's BaseEstimator (as docs/plugins.md suggests) takes agent.KEY without its
+    unrelated _validate_params being called."""
+    from sklearn.base import BaseEstimator
+
+    class Sk(BaseEstimator, _ConstantCtg):
+        def __init__(self, bandwidth=0.3):
+            self.bandwidth = bandwidth
+
+    module = get_benchmark("pendulum")
+    for key in ("quick", "name"):
+        with pytest.raises(ValueError, match=f"agent.{key} is not an agent keyword the run can set"):
+            module.run(BenchmarkConfig(out="unused", dry_run=True, options={f"agent.{key}": 1}))
+    registry.register("t-sk", Sk, protocols=("CostToGoLearner",), overwrite=True, source="tests")
+    try:
+        assert module.run(BenchmarkConfig(out="unused", dry_run=True, agents=["t-sk"],
+                                          options={"agent.bandwidth": 0.1})) is None
+    finally:
+        registry._REGISTRY.pop("t-sk", None)
+
+
+def test_a_failed_agent_leaves_no_half_scored_row_and_its_traceback_reaches_the_sweep(tmp_path):
+    from iocgym.benchmarks import parallel
+
+    registry.register("t-transposed", _TransposedPredictor, protocols=("TrajectoryPredictor",), overwrite=True,
+                      source="tests")
+    try:
+        result = get_benchmark("pendulum").run(BenchmarkConfig(out=tmp_path / "b", quick=True, progress=False,
+                                                               agents=["t-transposed"], options=_TINY))
+        row = next(r for r in result.rows if r["agent"] == "t-transposed")
+        assert row["traj_via"] == "failed" and np.isnan(row["traj_greedy"]) and np.isnan(row["ctg_error"])
+        assert len(result.tracebacks) == 1 and "predict_trajectory" in result.tracebacks[0]
+        with pytest.raises(parallel.SweepCellsFailed):
+            parallel.run_sweep("pendulum", ["t-transposed"], [0], quick=True, options=_TINY, out=tmp_path / "s",
+                               progress_bar=False, echo=False)
+    finally:
+        registry._REGISTRY.pop("t-transposed", None)
+    error = (tmp_path / "s" / "cells" / "t-transposed_seed0_default" / "error.txt").read_text()
+    assert "Traceback" in error and "expected (n, n_steps + 1, d)" in error  # the agent's own traceback

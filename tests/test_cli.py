@@ -53,8 +53,9 @@ def test_user_mistakes_are_one_line_with_exit_2():
          "option person must be one of"),
         (("bench", "mail-delivery", "--dry-run", "--set", "motor_noise=-1"), "mail-delivery option motor_noise"),
         (("bench", "sb3", "--dry-run", "--set", "timesteps=100", "--set", "scale=2"), "not both"),
-        (("bench", "allegro-decoding", "--dry-run", "--set", "decode_pre_refresh=0"),
+        (("bench", "allegro-decoding", "--dry-run", "--set", "decode_pre_refresh=-5"),
          "decode_pre_refresh must be None, a positive integer period"),
+        (("bench", "pendulum", "--dry-run", "--set", "agent.quick=true"), "agent.quick is not an agent keyword"),
         (("sweep", "pendulum", "--seeds", "0,-3"), "seeds must be non-negative integers, got [-3]"),
         (("bench", "pendulum", "--set", "discount=abc"), "pendulum option discount must be a finite number, got 'abc'"),
         (("bench", "mail-delivery-tables", "--set", "gif=maybe"), "option gif must be true or false, got 'maybe'"),
@@ -174,5 +175,18 @@ def test_dry_run_and_describe():
     out = _run("bench", "pendulum", "--describe")
     assert out.returncode == 0 and "inverted pendulum experiment" in out.stdout
     assert re.search(r"^  ensemble_sizes +\[5, 10, 20, 30, 50, 75\] / \[5, 50\]$", out.stdout, re.M)
+    for args in (("allegro-decoding", "--set", "decode_pre_refresh=0"), ("sb3", "--set", "scale_envs=null")):
+        out = _run("bench", *args, "--dry-run")  # 0 = never refresh, null = no per-env scales, as before
+        assert out.returncode == 0, out.stderr
     out = _run("bench", "sb3", "--describe")
     assert "--set options: envs, eval_points, n_eval, resume, scale, scale_envs, threads, timesteps" in out.stdout
+
+
+def test_image_to_motion_takes_a_dataset_named_without_its_npz_suffix(tmp_path):
+    """`iocgym data generate image-motion --out pairs` writes pairs.npz, which `dataset=pairs` names
+    (ImageMotionPairs.load adds the suffix); the new existence check had refused it."""
+    (tmp_path / "pairs.npz").write_bytes(b"")
+    out = _run("bench", "image-to-motion", "--quick", "--dry-run", "--set", f"dataset={tmp_path / 'pairs'}")
+    assert out.returncode == 0, out.stderr
+    out = _run("bench", "image-to-motion", "--quick", "--dry-run", "--set", f"dataset={tmp_path / 'nope'}")
+    assert out.returncode == 2 and "option dataset: no file" in out.stderr

@@ -208,11 +208,14 @@ def _fake_plugin_module(monkeypatch):
         register("t-plugged", _Echo, protocols=("Policy",), source="fake-plugin")
         register("t-plugged-default", _Echo, protocols=("Policy",))  # no source: the plug-in's
 
+    own = type("Echo", (_Echo,), {"__module__": "fake_iocgym_plugin"})  # a class of the plug-in's own package
+
     def broken():
         from iocgym.agents import register
 
-        register("t-half", _Echo, protocols=("Policy",))  # registered, then the hook fails
-        register("sb3-ppo", _Echo, protocols=("Policy",), overwrite=True)
+        register("t-half", own, protocols=("Policy",))  # registered, then the hook fails
+        register("sb3-ppo", own, protocols=("Policy",), overwrite=True)
+        register("t-other", _Echo, protocols=("Policy",))  # another package's agent (e.g. a module it imported)
         raise RuntimeError("plug-in bug")
 
     mod.good, mod.broken = good, broken
@@ -237,6 +240,7 @@ def test_a_broken_plugin_is_skipped_and_reported_and_reloading_works(clean_regis
     assert get_spec("sb3-ppo").source == "iocgym"  # what the failed plug-in overwrote is restored
     with pytest.raises(ValueError, match="unknown agent 't-half'"):
         get_spec("t-half")  # and what it registered before failing is gone: it loads whole or not at all
+    assert get_spec("t-other").factory is _Echo  # what another package registered meanwhile stays
     assert "with every agent it had registered before the error" in messages
     from iocgym.agents import register
 

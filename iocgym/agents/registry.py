@@ -192,14 +192,27 @@ def _load_entry_points() -> None:
             if callable(hook):
                 hook()
         except Exception as exc:  # one broken plug-in must not take the registry down
-            _REGISTRY.clear()  # nor leave half of its agents: whatever it registered before failing goes too
-            _REGISTRY.update(before)
+            _roll_back(before, ep.value.partition(":")[0].split(".")[0])
             _plugin_failed(label, exc)
         finally:
             _loading_plugin = None
             for name, spec in _REGISTRY.items():
                 if before.get(name) is not spec:
                     _plugin_added.setdefault(name, before.get(name))
+
+
+def _roll_back(before: dict[str, AgentSpec], package: str) -> None:
+    """Undo what a failed plug-in hook registered from its own ``package`` (so it loads whole or not
+    at all): its new names are dropped and the specs it overwrote restored. Agents that modules of
+    other packages registered meanwhile (imported by the hook) stay."""
+    for name in list(_REGISTRY):
+        spec = _REGISTRY[name]
+        if before.get(name) is spec or _factory_package(spec.factory) != package:
+            continue
+        if name in before:
+            _REGISTRY[name] = before[name]
+        else:
+            del _REGISTRY[name]
 
 
 def _plugin_failed(label: str, exc: BaseException) -> None:

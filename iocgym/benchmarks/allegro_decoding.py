@@ -99,10 +99,11 @@ QUICK = {**FULL, "encode_iters": 40, "decode_iters": 150, "exec_steps": 120, "wo
 
 
 def _refresh_option(value: Any) -> Any:
-    """``decode_pre_refresh``: a period, a list of iterations, or ``none`` (JSON ``null``) for never;
-    anything else goes to the optimizer's check as it is (0, ``[]`` and ``""`` are refused there,
-    not read as never)."""
-    return None if value is None or (isinstance(value, str) and value.lower() in ("none", "null", "never")) else value
+    """``decode_pre_refresh``: a period, a list of iterations, or never (``0``, ``none``, JSON
+    ``null``); anything else goes to the optimizer's check as it is (``[]``, ``""`` and ``{}`` are
+    refused there, not read as never)."""
+    never = value is None or (isinstance(value, str) and value.lower() in ("none", "null", "never", "0"))
+    return None if never or (isinstance(value, (int, float)) and not isinstance(value, bool) and value == 0) else value
 
 
 def _minimum_jerk(tau: np.ndarray) -> np.ndarray:
@@ -444,17 +445,21 @@ def _execute(env: Any, am: Any, tripod: Any, start: np.ndarray, opt: Any, n_exec
     q_full[tripod] = start
     env.reset(seed=seed, options={"qpos": q_full})
     for _ in range(settle):  # hold the start to settle
-        env.step(env.joints_to_action(start))
+        if env.step(env.joints_to_action(start))[2]:
+            raise RuntimeError("the Allegro episode ended while the hand held its start pose (pen through the paper "
+                               "or a non-finite simulation)")
     origin = env.pen_tip_position()[:2] - decoded[0, :2]
     trace, contact, frames = [], [], []
     for k in range(n_exec):
-        _, _, _, _, info = env.step(env.joints_to_action(targets[k]))
+        _, _, terminated, _, info = env.step(env.joints_to_action(targets[k]))
         trace.append(env.pen_tip_position()[:2] - origin)
         contact.append(info["contact"])
         if k % max(1, n_exec // 6) == 0:
             frames.append(env.render())
+        if terminated:  # the env ends an episode whose pen went through the paper: score what was written
+            break
     trace = np.array(trace)
-    wanted = np.stack([np.interp(phase_exec, opt.phase_, decoded[:, j]) for j in range(2)], axis=1)
+    wanted = np.stack([np.interp(phase_exec, opt.phase_, decoded[:, j]) for j in range(2)], axis=1)[: len(trace)]
     return trace, contact, frames, float(np.sqrt(np.mean(np.sum((trace - wanted) ** 2, axis=1))))
 
 

@@ -216,6 +216,10 @@ def split_agent_options(options: Mapping[str, Any]) -> tuple[dict[str, Any], dic
     agent = {k[len("agent."):]: v for k, v in options.items() if k.startswith("agent.")}
     if "" in agent:
         raise ValueError("agent. options need a keyword: agent.KEY=VALUE")
+    reserved = sorted({"quick", "name"} & set(agent))
+    if reserved:
+        raise ValueError(f"agent.{reserved[0]} is not an agent keyword the run can set (quick is --quick; the agent's "
+                         "name is --agents)")
     return own, agent
 
 
@@ -225,17 +229,26 @@ def check_agent_options(name: str, quick: bool, agent_kw: Mapping[str, Any], **k
     so a bad ``agent.KEY`` fails before any work."""
     from iocgym.agents import make
 
+    agent = make(name, quick=quick, **{**kwargs, **agent_kw})
+    if agent_kw:
+        validate_agent(agent)
+
+
+def validate_agent(agent: Any) -> None:
+    """Run an iocgym agent's own check of its hyperparameters (``_validate_params``, ``_validate``
+    or ``_check``, whichever it defines without arguments), which its ``fit`` would run, so a bad
+    value fails before any work. Hooks not defined by iocgym (a plug-in's, scikit-learn's
+    ``BaseEstimator._validate_params``) are left alone."""
     import inspect
 
-    agent = make(name, quick=quick, **{**kwargs, **agent_kw})
-    if not agent_kw:
-        return
-    for hook in ("_validate_params", "_validate", "_check"):  # the agents' own checks of their settings
+    for hook in ("_validate_params", "_validate", "_check"):
         method = getattr(agent, hook, None)
+        func = getattr(method, "__func__", None)
+        if func is None or not getattr(func, "__module__", "").startswith("iocgym."):
+            continue
         try:
-            takes_nothing = callable(method) and not any(
-                p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
-                for p in inspect.signature(method).parameters.values())
+            takes_nothing = not any(p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+                                    for p in inspect.signature(method).parameters.values())
         except (TypeError, ValueError):
             takes_nothing = False
         if takes_nothing:
@@ -308,6 +321,7 @@ class BenchmarkResult:
     notes: list[str] = field(default_factory=list)
     files: list[Path] = field(default_factory=list)
     failed: list[str] = field(default_factory=list)
+    tracebacks: list[str] = field(default_factory=list)  # of the failures, for a sweep cell's error.txt
 
     def markdown(self) -> str:
         return markdown_table(self.rows, self.columns, self.notes)

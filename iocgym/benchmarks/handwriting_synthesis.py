@@ -37,7 +37,7 @@ import numpy as np
 from iocgym.benchmarks import refuse_agent_problems
 from iocgym.benchmarks.common import (
     BenchmarkConfig, BenchmarkResult, Timer, atomic_write_csv, finish, group_bootstrap_interval, machine_note, name_list,
-    progress, typed_options, wilson_interval,
+    progress, typed_options, validate_agent, wilson_interval,
 )
 
 DESCRIPTION = "4.7.2: lognormal handwriting synthesis on UJI: extraction SNR, classifier two-sample test, recognizability"
@@ -373,9 +373,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     for i, (name, shown, kw) in enumerate(runs):
         if accepts_keywords(get_spec(name).resolve(), "random_state", unknown=False):
             runs[i] = (name, shown, kw := {"random_state": seed, **kw})  # the run's seed, unless agent.random_state
-        agent = make(name, quick=bool(quick), **kw)
-        if callable(getattr(agent, "_validate_params", None)):  # a bad agent.<kw> value fails now, not after the SNR
-            agent._validate_params()
+        validate_agent(make(name, quick=bool(quick), **kw))  # a bad agent.<kw> value fails now, not after the SNR
     if config.dry_run:
         return None
     train = [c for c in chars if c.writer not in test_writers and c.label in labels]

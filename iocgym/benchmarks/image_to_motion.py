@@ -689,7 +689,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if chars is not None and not (chars.isalnum()):  # the data set's own check, before the dry run returns
         raise ValueError(f"{opt} chars must be UJI v1 labels (letters and digits, e.g. aeo2; leave it out for all of "
                          f"them), got {chars!r}")
-    if "dataset" in o and not Path(o["dataset"]).is_file():
+    if "dataset" in o and not (Path(o["dataset"]).is_file() or Path(f"{o['dataset']}.npz").is_file()):
         raise ValueError(f"{opt} dataset: no file {o['dataset']!r} (a .npz written by ImageMotionPairs.save or "
                          "`iocgym data generate image-motion --out`)")
     if "data_home" in o and Path(o["data_home"]).exists() and not Path(o["data_home"]).is_dir():

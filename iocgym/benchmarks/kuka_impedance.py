@@ -334,6 +334,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     checks: list[str] = []
     cells = [(letter, agent) for letter in letters for agent in agents]
     failed: list[str] = []
+    tracebacks: list[str] = []
     for letter, agent in progress(cells, config, desc="kuka-impedance"):
         target = lasa_board_demos(letter, scale, n_steps + 1).mean(axis=0)
         schedule = learned_g if letter == SOURCE_LETTER else learned_g.transfer(target, name="impedance-learned")
@@ -347,6 +348,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
             traceback.print_exc(file=sys.stderr)
             notes.append(f"{agent} on {letter} failed: {type(exc).__name__}: {exc}")
             failed.append(f"{agent} on {letter}: {type(exc).__name__}: {exc}")
+            tracebacks.append(traceback.format_exc())
             continue
         rows += cell_rows
         traces.update(cell_traces)
@@ -362,6 +364,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
             for direction in directions:
                 a_l, a_lo = peak(letter, "impedance-learned", f"agree-{direction}"), peak(letter, "constant-low", f"agree-{direction}")
                 v_l, v_hi = peak(letter, "impedance-learned", f"vary-{direction}"), peak(letter, "constant-high", f"vary-{direction}")
+                if not np.all(np.isfinite([a_l, a_lo, v_l, v_hi])):  # a policy failed on this letter
+                    checks.append(f"{letter} {direction}: comparison n/a (a policy failed, see above)")
+                    continue
                 checks.append(f"{letter} {direction}: where demos agree learned {a_l:.2f} mm vs constant-low {a_lo:.2f} mm "
                               f"({'less' if a_l < a_lo else 'NOT less'}); where they vary learned {v_l:.2f} mm vs constant-high "
                               f"{v_hi:.2f} mm ({'yields more' if v_l > v_hi else 'does NOT yield more'})")
@@ -385,7 +390,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     except Exception as exc:  # rendering back-ends differ between machines; the table stands alone
         notes.append(f"figures not written: {type(exc).__name__}: {exc}")
     env.close()
-    result = BenchmarkResult("kuka-impedance", rows, COLUMNS, notes, files, failed=failed)
+    result = BenchmarkResult("kuka-impedance", rows, COLUMNS, notes, files, failed=failed, tracebacks=tracebacks)
     return finish(result, config.out, echo=True)
 
 

@@ -37,9 +37,8 @@ from typing import Any
 
 import numpy as np
 
-from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, check_agent_options, finish,
-                                      machine_note, name_list, progress, split_agent_options, typed_options)
-from iocgym.benchmarks import accepts_keywords
+from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, name_list,
+                                      progress, split_agent_options, typed_options, validate_agent)
 
 DESCRIPTION = "Ch. 3.6.1: structured cost-to-go IOC (Alg. 1) vs unstructured Gaussian on LASA letters; Fig. 3.8, 3.9"
 PROTOCOL = "TrajectoryLearner"
@@ -328,8 +327,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         if PROTOCOL not in get_spec(agent).protocols:
             raise ValueError(f"agent {agent!r} does not implement {PROTOCOL}, which letter-encoding fits")
         if agent_kw:  # a keyword the agent does not take, or a bad value, fails before any work
-            check_agent_options(agent, config.quick, agent_kw,
-                                **{k: v for k, v in overrides.items() if accepts_keywords(get_spec(agent).resolve(), k)})
+            validate_agent(_make(agent, config.quick, config.seed, overrides, agent_kw))
     if config.dry_run:
         return None
     limiter = _limit_threads()
@@ -338,6 +336,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     history_fits: dict[str, Any] = {}
     models: dict[str, dict[str, Any]] = {}
     failed: list[str] = []
+    tracebacks: list[str] = []
     try:
         tasks = [(li, letter, ai, agent) for li, letter in enumerate(letters) for ai, agent in enumerate(agents)]
         for li, letter, ai, agent in progress(tasks, config, "letter-encoding"):
@@ -353,6 +352,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
             except Exception as exc:
                 traceback.print_exc(file=sys.stderr)
                 failed.append(f"{agent} on {letter}: {type(exc).__name__}: {exc}")
+                tracebacks.append(traceback.format_exc())
                 continue
             models.setdefault(letter, {})[agent] = model
             if hasattr(model, "history_") and hasattr(model, "nll_curve_") and letter not in history_fits:
@@ -393,7 +393,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     ]
     if config.quick:
         notes.append("--quick: letters G, N; T=50; 3 held-out folds; 60 CEM iterations.")
-    result = BenchmarkResult("letter-encoding", rows, COLUMNS, notes, failed=failed)
+    result = BenchmarkResult("letter-encoding", rows, COLUMNS, notes, failed=failed, tracebacks=tracebacks)
     config.out.mkdir(parents=True, exist_ok=True)
     if history_fits:
         p = config.out / "fig3_8_reference_evolution.png"

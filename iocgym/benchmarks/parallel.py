@@ -318,7 +318,12 @@ def benchmark_module(name: str):
 
 
 class AgentRunsFailed(RuntimeError):
-    """A sweep cell whose benchmark finished but reported failed agents (``BenchmarkResult.failed``)."""
+    """A sweep cell whose benchmark finished but reported failed agents (``BenchmarkResult.failed``),
+    with the tracebacks the benchmark kept of them."""
+
+    def __init__(self, message: str, tracebacks: Sequence[str] = ()) -> None:
+        super().__init__(message)
+        self.tracebacks = list(tracebacks)
 
 
 def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
@@ -346,11 +351,12 @@ def _run_cell(task: dict[str, Any]) -> dict[str, Any]:
         with contextlib.redirect_stdout(io.StringIO()):
             result = module.run(config)
         if getattr(result, "failed", None):  # the benchmark caught an agent's failure and went on
-            raise AgentRunsFailed("; ".join(result.failed))
+            raise AgentRunsFailed("; ".join(result.failed), list(getattr(result, "tracebacks", [])))
     except Exception as exc:  # noqa: BLE001  (reported per cell; KeyboardInterrupt still stops the sweep)
         folder = Path(task["out"])
         folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(folder / "error.txt", traceback.format_exc())
+        caught = exc.tracebacks if isinstance(exc, AgentRunsFailed) else []  # the agents' own, else this one
+        atomic_write_text(folder / "error.txt", "".join(caught or [traceback.format_exc()]))
         first = (str(exc).strip().splitlines() or [""])[0]
         return {"error": f"{type(exc).__name__}: {first}"[:300]}
     outcome = {"columns": list(result.columns), "rows": [dict(r) for r in result.rows]}

@@ -235,6 +235,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     preds: dict[tuple[str, int | None], np.ndarray] = {}
     notes: list[str] = []
     failed: list[str] = []
+    tracebacks: list[str] = []
     for sp, M in progress(jobs, config, desc="pendulum agents"):
         label = sp.name if M is None else f"{sp.name} M={M}"
         row: dict[str, Any] = {"agent": sp.name, "M": "" if M is None else M}
@@ -301,7 +302,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
             traceback.print_exc(file=sys.stderr)
             notes.append(f"{label} failed: {type(exc).__name__}: {exc}")
             failed.append(f"{label}: {type(exc).__name__}: {exc}")
-            row["traj_via"] = "failed"
+            tracebacks.append(traceback.format_exc())
+            row = {"agent": sp.name, "M": "" if M is None else M, "traj_via": "failed"}  # no half-scored row
+            maps.pop((sp.name, M), None)  # nor its heat map or trajectories in the figures
+            preds.pop((sp.name, M), None)
         rows.append(row)
 
     ref = next((r for r in rows if r["agent"] == REFERENCE[0] and r["M"] == REFERENCE[1] and "train_s" in r), None)
@@ -329,7 +333,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         f"train_ratio = train_s / train_s of {REFERENCE[0]} M={REFERENCE[1]} in this run; seed {config.seed}; "
         f"{'quick (CI) size' if config.quick else 'full size'}; {machine_note()}.",
     ]
-    result = BenchmarkResult(name="pendulum", rows=rows, columns=COLUMNS, notes=notes, failed=failed)
+    result = BenchmarkResult(name="pendulum", rows=rows, columns=COLUMNS, notes=notes, failed=failed, tracebacks=tracebacks)
     config.out.mkdir(parents=True, exist_ok=True)
     result.files.extend(_plots(config, expert, grid, v_star, maps, preds, truth, s))
     return finish(result, config.out)

@@ -306,7 +306,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if "timesteps" in opts and ("scale" in opts or "scale_envs" in opts):
         raise ValueError("sb3 option timesteps sets one budget for every run; scale and scale_envs multiply the table's "
                          "budgets: give timesteps or the scale options, not both")
-    scale_envs = opts.get("scale_envs", {})
+    scale_envs = opts.get("scale_envs") if opts.get("scale_envs") is not None else {}  # JSON null: none
     if not isinstance(scale_envs, dict):
         raise ValueError(f"sb3 option scale_envs must be a JSON object {{env_id: factor}}, got {scale_envs!r}")
     if scale_envs:
