@@ -92,14 +92,7 @@ def test_simulated_pen_tip_equals_kappa_free_of_contact():
 
 def test_paper_contact_pushes_back_on_the_fingers():
     q = am.reference_qpos()
-    # targets that would put the pen tip 4 mm into the paper (gradient steps on kappa's height)
-    pressed = q.copy()
-    for _ in range(100):
-        if am.pen_tip(pressed)[2] < am.PEN_TIP_RADIUS - 0.004:
-            break
-        grad = np.array([(am.pen_tip(pressed + 1e-6 * e)[2] - am.pen_tip(pressed)[2]) / 1e-6 for e in np.eye(16)])
-        grad[~np.isin(np.arange(16), _TRIPOD_JOINTS)] = 0.0
-        pressed -= 0.002 * grad / np.linalg.norm(grad)
+    pressed = _pressed_targets()  # targets that would put the pen tip 4 mm into the paper
     assert am.pen_tip(pressed)[2] < am.PEN_TIP_RADIUS - 0.004
     heights, forces = {}, {}
     for paper in (True, False):

@@ -876,7 +876,7 @@ def test_an_execution_whose_pen_goes_through_the_paper_is_scored_up_to_there():
     opt = SimpleNamespace(task_trajectory_=np.column_stack([joints[:, 0], joints[:, 1], np.zeros(T)]),
                           trajectory_=joints, phase_=phase)
 
-    class Hand:
+    class Hand:  # ends its episode at the 10th executed step (after 30 settling steps)
         def reset(self, seed=None, options=None):
             self.k, self.q = 0, None
 
@@ -884,17 +884,15 @@ def test_an_execution_whose_pen_goes_through_the_paper_is_scored_up_to_there():
             return np.array(q, dtype=float)
 
         def step(self, action):
-            if self.k >= 40:
-                raise RuntimeError("stepped after termination")
+            assert self.k < 40, "stepped after termination"
             self.k += 1
             self.q = action
-            return None, 0.0, self.k == 40, False, {"contact": True}  # ends at the 10th executed step
+            return None, 0.0, self.k == 40, False, {"contact": True}
 
         def pen_tip_position(self):
             return np.array([self.q[0], self.q[1], 0.0])
 
-        def render(self):
-            return "frame"
+        render = staticmethod(lambda: "frame")
 
     am = SimpleNamespace(reference_qpos=lambda: np.zeros(16))
     trace, contact, frames, rmse = _execute(Hand(), am, np.arange(12), joints[0], opt, n_exec, seed=0)
