@@ -5,6 +5,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import iocgym
 from iocgym.envs import ENV_SPECS
 
@@ -45,10 +47,6 @@ def test_user_mistakes_are_one_line_with_exit_2():
         (("bench", "image-to-motion", "--dry-run", "--set", "dataset=/nonexistent.npz"),
          "option dataset: no file '/nonexistent.npz'"),
         (("bench", "image-to-motion", "--dry-run", "--set", "chars=#"), "option chars must be UJI v1 labels"),
-        (("bench", "handwriting-synthesis", "--dry-run", "--set", "agent.n_points=abc"),
-         "n_points must be an integer >= 3, got 'abc'"),
-        (("bench", "handwriting-synthesis", "--dry-run", "--set", "agent.random_state=abc"),
-         "random_state must be None, an integer >= 0"),
         (("bench", "mail-delivery", "--dry-run", "--part", "clustering", "--set", "person=bogus"),
          "option person must be one of"),
         (("bench", "mail-delivery", "--dry-run", "--set", "motor_noise=-1"), "mail-delivery option motor_noise"),
@@ -190,3 +188,22 @@ def test_image_to_motion_takes_a_dataset_named_without_its_npz_suffix(tmp_path):
     assert out.returncode == 0, out.stderr
     out = _run("bench", "image-to-motion", "--quick", "--dry-run", "--set", f"dataset={tmp_path / 'nope'}")
     assert out.returncode == 2 and "option dataset: no file" in out.stderr
+
+
+def _uji_v1_available() -> bool:
+    from iocgym.datasets import load_uji
+
+    try:
+        load_uji(1, labels=["a"])
+    except (OSError, ValueError):
+        return False
+    return True
+
+
+@pytest.mark.skipif(not _uji_v1_available(), reason="UJI v1 not in the data home (IOCGYM_DATA)")
+def test_handwriting_synthesis_agent_options_are_checked_in_the_dry_run():
+    """Values from --set agent.KEY had been TypeErrors after the SNR stage of a real run."""
+    for args, needle in [(("--set", "agent.n_points=abc"), "n_points must be an integer >= 3, got 'abc'"),
+                         (("--set", "agent.random_state=abc"), "random_state must be None, an integer >= 0")]:
+        out = _run("bench", "handwriting-synthesis", "--dry-run", *args)
+        assert out.returncode == 2 and out.stderr.strip().count("\n") == 0 and needle in out.stderr, out.stderr
