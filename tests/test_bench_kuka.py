@@ -133,3 +133,21 @@ def test_options_that_set_nothing_in_this_run_are_warned_about(tmp_path):
         mail.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"part": "clustering", "human_force": 50}))
     with pytest.raises(ValueError, match="option person must be one of"):  # checked even when the part does not run
         mail.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"part": "clustering", "person": "bogus"}))
+
+
+def test_the_thesis_comparison_says_n_a_when_a_policy_failed(tmp_path):
+    """With constant-high failing, the learned-vs-constant notes had read "learned x mm vs constant
+    ... nan" as if the thesis's result did not reproduce."""
+    from iocgym.agents import registry
+    from iocgym.benchmarks import get_benchmark
+
+    saved = registry.get_spec("constant-high")
+    registry.register("constant-high", _WrongShapePolicy, protocols=("Policy",), overwrite=True, source="tests")
+    try:
+        res = get_benchmark("kuka-impedance").run(BenchmarkConfig(
+            out=tmp_path, quick=True, progress=False, options={"learner": "gaussian", "render": "false"}))
+    finally:
+        registry._REGISTRY["constant-high"] = saved
+    assert [f.split(":")[0] for f in res.failed] == ["constant-high on GShape"]
+    assert "GShape radial: comparison n/a (a policy failed, see above)" in res.notes
+    assert not any("nan mm" in n for n in res.notes)
