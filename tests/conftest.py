@@ -77,3 +77,23 @@ def saved_figures(monkeypatch) -> dict:
 
     monkeypatch.setattr(Figure, "savefig", recording_savefig)
     return seen
+
+
+@pytest.fixture()
+def temp_agent():
+    """``temp_agent(name, factory, *protocols)`` registers an agent for this test only; a spec it
+    replaced (an overwritten built-in) comes back after the test."""
+    from iocgym.agents import registry
+
+    replaced: dict = {}
+
+    def add(name, factory, *protocols):
+        replaced.setdefault(name, registry._REGISTRY.get(name))
+        registry.register(name, factory, protocols=protocols, overwrite=True, source="tests")
+
+    yield add
+    for name, spec in replaced.items():
+        if spec is None:
+            registry._REGISTRY.pop(name, None)
+        else:
+            registry._REGISTRY[name] = spec

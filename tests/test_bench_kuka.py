@@ -92,24 +92,19 @@ class _WrongShapePolicy:
         return np.zeros(3, dtype=np.float32)
 
 
-def test_a_plugin_policy_runs_and_a_broken_one_fails_alone(tmp_path):
+def test_a_plugin_policy_runs_and_a_broken_one_fails_alone(tmp_path, temp_agent):
     """The documented plug-in policy (docs/plugins.md, CornerStiff) runs; a policy returning the
     wrong action shape is reported in result.failed with the others' rows kept; the constant
     baselines take k_low / k_high."""
-    from iocgym.agents import registry
     from iocgym.benchmarks import get_benchmark
 
     scope: dict = {}
     exec(_doc_block("A policy that\nstiffens where the path turns:"), scope)
-    registry.register("t-corner", scope["CornerStiff"], protocols=("Policy",), overwrite=True, source="tests")
-    registry.register("t-wrong-shape", _WrongShapePolicy, protocols=("Policy",), overwrite=True, source="tests")
-    try:
-        res = get_benchmark("kuka-impedance").run(BenchmarkConfig(
-            out=tmp_path, quick=True, progress=False, agents=["t-corner", "t-wrong-shape", "constant-low"],
-            options={"learner": "gaussian", "render": "false", "k_low": 300.0}))
-    finally:
-        registry._REGISTRY.pop("t-corner", None)
-        registry._REGISTRY.pop("t-wrong-shape", None)
+    temp_agent("t-corner", scope["CornerStiff"], "Policy")
+    temp_agent("t-wrong-shape", _WrongShapePolicy, "Policy")
+    res = get_benchmark("kuka-impedance").run(BenchmarkConfig(
+        out=tmp_path, quick=True, progress=False, agents=["t-corner", "t-wrong-shape", "constant-low"],
+        options={"learner": "gaussian", "render": "false", "k_low": 300.0}))
     assert res.failed == ["t-wrong-shape on GShape: ValueError: action must have shape (7,), got (3,)"]
     policies = [r["policy"] for r in res.rows]
     assert policies.count("t-corner") == 3 and policies.count("constant-low") == 3 and "t-wrong-shape" not in policies
@@ -135,19 +130,14 @@ def test_options_that_set_nothing_in_this_run_are_warned_about(tmp_path):
         mail.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"part": "clustering", "person": "bogus"}))
 
 
-def test_the_thesis_comparison_says_n_a_when_a_policy_failed(tmp_path):
+def test_the_thesis_comparison_says_n_a_when_a_policy_failed(tmp_path, temp_agent):
     """With constant-high failing, the learned-vs-constant notes had read "learned x mm vs constant
     ... nan" as if the thesis's result did not reproduce."""
-    from iocgym.agents import registry
     from iocgym.benchmarks import get_benchmark
 
-    saved = registry.get_spec("constant-high")
-    registry.register("constant-high", _WrongShapePolicy, protocols=("Policy",), overwrite=True, source="tests")
-    try:
-        res = get_benchmark("kuka-impedance").run(BenchmarkConfig(
-            out=tmp_path, quick=True, progress=False, options={"learner": "gaussian", "render": "false"}))
-    finally:
-        registry._REGISTRY["constant-high"] = saved
+    temp_agent("constant-high", _WrongShapePolicy, "Policy")  # the built-in comes back after the test
+    res = get_benchmark("kuka-impedance").run(BenchmarkConfig(
+        out=tmp_path, quick=True, progress=False, options={"learner": "gaussian", "render": "false"}))
     assert [f.split(":")[0] for f in res.failed] == ["constant-high on GShape"]
     assert "GShape radial: comparison n/a (a policy failed, see above)" in res.notes
     assert not any("nan mm" in n for n in res.notes)

@@ -83,19 +83,14 @@ class _PerStepLikelihood(_PerStepGaussian):
         return super().log_likelihood(X)[:, None].repeat(X.shape[1], axis=1)  # (n, T): not one per trajectory
 
 
-def test_failing_agents_are_reported_and_the_others_scored(tmp_path):
-    from iocgym.agents import registry
+def test_failing_agents_are_reported_and_the_others_scored(tmp_path, temp_agent):
     from iocgym.datasets import load_lasa
 
     agents = {"t-gauss": _PerStepGaussian, "t-short": _ShortReference, "t-per-step": _PerStepLikelihood}
     for name, cls in agents.items():
-        registry.register(name, cls, protocols=("TrajectoryLearner",), overwrite=True, source="tests")
-    try:
-        result = get_benchmark("letter-encoding").run(BenchmarkConfig(
-            out=tmp_path, quick=True, progress=False, agents=list(agents), options={"letters": "G", "folds": 2}))
-    finally:
-        for name in agents:
-            registry._REGISTRY.pop(name, None)
+        temp_agent(name, cls, "TrajectoryLearner")
+    result = get_benchmark("letter-encoding").run(BenchmarkConfig(
+        out=tmp_path, quick=True, progress=False, agents=list(agents), options={"letters": "G", "folds": 2}))
     assert [r["method"] for r in result.rows] == ["t-gauss"]
     assert sorted(result.failed) == [
         "t-per-step on GShape: ValueError: log_likelihood of 1 trajectories returned shape (1, 50), expected (1,): one "
@@ -126,21 +121,17 @@ class _InflatedGaussian(_PerStepGaussian):
         return self
 
 
-def test_agent_options_set_the_agents_keywords(tmp_path):
+def test_agent_options_set_the_agents_keywords(tmp_path, temp_agent):
     from scipy.stats import norm
 
-    from iocgym.agents import registry
     from iocgym.datasets import load_lasa
 
-    registry.register("t-inflated", _InflatedGaussian, protocols=("TrajectoryLearner",), overwrite=True, source="tests")
-    try:
-        module = get_benchmark("letter-encoding")
-        with pytest.raises(ValueError, match="got an unexpected keyword argument 'bogus'"):
-            module.run(BenchmarkConfig(out=tmp_path, dry_run=True, agents=["t-inflated"], options={"agent.bogus": 1}))
-        result = module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["t-inflated"],
-                                            options={"letters": "G", "folds": 1, "agent.extra": 25.0}))
-    finally:
-        registry._REGISTRY.pop("t-inflated", None)
+    temp_agent("t-inflated", _InflatedGaussian, "TrajectoryLearner")
+    module = get_benchmark("letter-encoding")
+    with pytest.raises(ValueError, match="got an unexpected keyword argument 'bogus'"):
+        module.run(BenchmarkConfig(out=tmp_path, dry_run=True, agents=["t-inflated"], options={"agent.bogus": 1}))
+    result = module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["t-inflated"],
+                                        options={"letters": "G", "folds": 1, "agent.extra": 25.0}))
     X = load_lasa("GShape", align_end=True).resample(50).states
     train, test = X[1:], X[:1]
     sd = np.sqrt(train.var(axis=0) + 25.0)

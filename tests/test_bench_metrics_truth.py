@@ -845,7 +845,7 @@ def test_env_speed_ratio_is_the_median_of_the_per_round_ratios(monkeypatch, tmp_
             self.action_space = SimpleNamespace(seed=lambda s: None, sample=lambda: 0.0)
 
         def close(self):
-            pass
+            """Nothing to release: the fake holds no simulation."""
 
     made = {}
 

@@ -151,7 +151,7 @@ _TINY = {"n_demos": 24, "n_train": 16, "n_fit": 6, "n_test_traj": 3, "n_steps": 
          "vi_angle": 21, "vi_velocity": 21}
 
 
-def test_failing_agents_are_reported_and_the_others_kept(tmp_path):
+def test_failing_agents_are_reported_and_the_others_kept(tmp_path, temp_agent):
     """A raising fit and a wrong predict_trajectory shape are failures (result.failed, exit 1 in
     the CLI); a NaN cost-to-go is no failure but gets no greedy rollout; a CostLearner without the
     trajectories keyword runs."""
@@ -159,13 +159,9 @@ def test_failing_agents_are_reported_and_the_others_kept(tmp_path):
               "t-nan": (_NaNCtg, ("CostToGoLearner",)), "t-plain-cost": (_PlainCostLearner, ("CostLearner",)),
               "t-transposed": (_TransposedPredictor, ("TrajectoryPredictor",))}
     for name, (cls, protocols) in agents.items():
-        registry.register(name, cls, protocols=protocols, overwrite=True, source="tests")
-    try:
-        config = BenchmarkConfig(out=tmp_path, quick=True, agents=list(agents), progress=False, options=_TINY)
-        result = get_benchmark("pendulum").run(config)
-    finally:
-        for name in agents:
-            registry._REGISTRY.pop(name, None)
+        temp_agent(name, cls, *protocols)
+    config = BenchmarkConfig(out=tmp_path, quick=True, agents=list(agents), progress=False, options=_TINY)
+    result = get_benchmark("pendulum").run(config)
     rows = {r["agent"]: r for r in result.rows}
     assert sorted(f.split(":")[0] for f in result.failed) == ["t-raise", "t-transposed"]
     assert rows["t-raise"]["traj_via"] == "failed" and rows["t-transposed"]["traj_via"] == "failed"
@@ -176,16 +172,13 @@ def test_failing_agents_are_reported_and_the_others_kept(tmp_path):
     assert any(n.startswith("t-nan: cost_to_go is NaN") for n in result.notes)
 
 
-def test_cli_exits_1_when_an_agent_failed(tmp_path, monkeypatch, capsys):
+def test_cli_exits_1_when_an_agent_failed(tmp_path, capsys, temp_agent):
     from iocgym import cli
 
-    registry.register("t-raise", _RaisingFit, protocols=("CostToGoLearner",), overwrite=True, source="tests")
-    try:
-        args = ["bench", "pendulum", "--quick", "--quiet", "--agents", "t-raise", "--out", str(tmp_path)]
-        args += [a for k, v in _TINY.items() for a in ("--set", f"{k}={v}")]
-        rc = cli.main(args)
-    finally:
-        registry._REGISTRY.pop("t-raise", None)
+    temp_agent("t-raise", _RaisingFit, "CostToGoLearner")
+    args = ["bench", "pendulum", "--quick", "--quiet", "--agents", "t-raise", "--out", str(tmp_path)]
+    args += [a for k, v in _TINY.items() for a in ("--set", f"{k}={v}")]
+    rc = cli.main(args)
     err = capsys.readouterr().err
     assert rc == 1 and "1 agent run(s) of pendulum failed" in err and "my fit blew up" in err
     assert (tmp_path / "table.md").is_file()
@@ -207,39 +200,33 @@ class _ScaledCtg(_ConstantCtg):
         return self.scale * super().cost_to_go(X)
 
 
-def test_agent_options_reach_every_agent_and_unknown_keywords_are_refused(tmp_path):
-    registry.register("t-scaled", _ScaledCtg, protocols=("CostToGoLearner",), overwrite=True, source="tests")
-    try:
-        module = get_benchmark("pendulum")
-        with pytest.raises(ValueError, match="cannot make agent 't-scaled': got an unexpected keyword argument 'gain'"):
-            module.run(BenchmarkConfig(out=tmp_path, dry_run=True, agents=["t-scaled"], options={"agent.gain": 2}))
-        with pytest.raises(ValueError, match="n_estimators must be a positive integer, got 'abc'"):
-            module.run(BenchmarkConfig(out=tmp_path, dry_run=True, agents=["ensemble-ioc"],
-                                       options={"agent.n_estimators": "abc"}))
-        made = []
-        real_make = registry.make
+def test_agent_options_reach_every_agent_and_unknown_keywords_are_refused(tmp_path, monkeypatch, temp_agent):
+    import iocgym.agents
 
-        def spy(name, quick=False, **kwargs):
-            made.append((name, kwargs.get("scale"), kwargs.get("n_estimators")))
-            return real_make(name, quick=quick, **kwargs)
+    temp_agent("t-scaled", _ScaledCtg, "CostToGoLearner")
+    module = get_benchmark("pendulum")
+    with pytest.raises(ValueError, match="cannot make agent 't-scaled': got an unexpected keyword argument 'gain'"):
+        module.run(BenchmarkConfig(out=tmp_path, dry_run=True, agents=["t-scaled"], options={"agent.gain": 2}))
+    with pytest.raises(ValueError, match="n_estimators must be a positive integer, got 'abc'"):
+        module.run(BenchmarkConfig(out=tmp_path, dry_run=True, agents=["ensemble-ioc"],
+                                   options={"agent.n_estimators": "abc"}))
+    made = []
+    real_make = registry.make
 
-        import iocgym.agents
+    def spy(name, quick=False, **kwargs):
+        made.append((name, kwargs.get("scale"), kwargs.get("n_estimators")))
+        return real_make(name, quick=quick, **kwargs)
 
-        mp = pytest.MonkeyPatch()
-        mp.setattr(iocgym.agents, "make", spy)
-        try:
-            result = module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["t-scaled"],
-                                                options={**_TINY, "agent.scale": 3.0}))
-        finally:
-            mp.undo()
-    finally:
-        registry._REGISTRY.pop("t-scaled", None)
+    monkeypatch.setattr(iocgym.agents, "make", spy)
+    result = module.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, agents=["t-scaled"],
+                                        options={**_TINY, "agent.scale": 3.0}))
+    monkeypatch.undo()
     assert ("t-scaled", 3.0, None) in made and not result.failed  # the run made the agent with scale=3
     with pytest.raises(ValueError, match=r"unknown pendulum option\(s\) \['bogus'\]; allowed: .* and agent.KEY"):
         module.run(BenchmarkConfig(out=tmp_path, dry_run=True, options={"bogus": 1}))
 
 
-def test_reserved_agent_keywords_and_sklearn_plugins():
+def test_reserved_agent_keywords_and_sklearn_plugins(temp_agent):
     """agent.quick / agent.name are refused in one line (they had been a TypeError); a plug-in
     built on sklearn's BaseEstimator (as docs/plugins.md suggests) takes agent.KEY without its
     unrelated _validate_params being called."""
@@ -253,29 +240,22 @@ def test_reserved_agent_keywords_and_sklearn_plugins():
     for key in ("quick", "name"):
         with pytest.raises(ValueError, match=f"agent.{key} is not an agent keyword the run can set"):
             module.run(BenchmarkConfig(out="unused", dry_run=True, options={f"agent.{key}": 1}))
-    registry.register("t-sk", Sk, protocols=("CostToGoLearner",), overwrite=True, source="tests")
-    try:
-        assert module.run(BenchmarkConfig(out="unused", dry_run=True, agents=["t-sk"],
-                                          options={"agent.bandwidth": 0.1})) is None
-    finally:
-        registry._REGISTRY.pop("t-sk", None)
+    temp_agent("t-sk", Sk, "CostToGoLearner")
+    assert module.run(BenchmarkConfig(out="unused", dry_run=True, agents=["t-sk"],
+                                      options={"agent.bandwidth": 0.1})) is None
 
 
-def test_a_failed_agent_leaves_no_half_scored_row_and_its_traceback_reaches_the_sweep(tmp_path):
+def test_a_failed_agent_leaves_no_half_scored_row_and_its_traceback_reaches_the_sweep(tmp_path, temp_agent):
     from iocgym.benchmarks import parallel
 
-    registry.register("t-transposed", _TransposedPredictor, protocols=("TrajectoryPredictor",), overwrite=True,
-                      source="tests")
-    try:
-        result = get_benchmark("pendulum").run(BenchmarkConfig(out=tmp_path / "b", quick=True, progress=False,
-                                                               agents=["t-transposed"], options=_TINY))
-        row = next(r for r in result.rows if r["agent"] == "t-transposed")
-        assert row["traj_via"] == "failed" and np.isnan(row["traj_greedy"]) and np.isnan(row["ctg_error"])
-        assert len(result.tracebacks) == 1 and "predict_trajectory" in result.tracebacks[0]
-        with pytest.raises(parallel.SweepCellsFailed):
-            parallel.run_sweep("pendulum", ["t-transposed"], [0], quick=True, options=_TINY, out=tmp_path / "s",
-                               progress_bar=False, echo=False)
-    finally:
-        registry._REGISTRY.pop("t-transposed", None)
+    temp_agent("t-transposed", _TransposedPredictor, "TrajectoryPredictor")
+    result = get_benchmark("pendulum").run(BenchmarkConfig(out=tmp_path / "b", quick=True, progress=False,
+                                                           agents=["t-transposed"], options=_TINY))
+    row = next(r for r in result.rows if r["agent"] == "t-transposed")
+    assert row["traj_via"] == "failed" and np.isnan(row["traj_greedy"]) and np.isnan(row["ctg_error"])
+    assert len(result.tracebacks) == 1 and "predict_trajectory" in result.tracebacks[0]
+    with pytest.raises(parallel.SweepCellsFailed):
+        parallel.run_sweep("pendulum", ["t-transposed"], [0], quick=True, options=_TINY, out=tmp_path / "s",
+                           progress_bar=False, echo=False)
     error = (tmp_path / "s" / "cells" / "t-transposed_seed0_default" / "error.txt").read_text()
     assert "Traceback" in error and "expected (n, n_steps + 1, d)" in error  # the agent's own traceback
