@@ -5,7 +5,7 @@ import csv
 import numpy as np
 import pytest
 
-from iocgym.benchmarks.allegro_decoding import _iters_to_within, run, uji_letter_demos
+from iocgym.benchmarks.allegro_decoding import _iters_to_within, decoding_costs, run, uji_letter_demos
 from iocgym.benchmarks.common import BenchmarkConfig
 
 
@@ -15,6 +15,35 @@ def test_uji_demos_are_aligned_at_the_pen_start(uji_v1_dir):
     np.testing.assert_array_equal(demos[:, 0], 0.0)
     extent = np.ptp(demos, axis=1).max(axis=1)
     np.testing.assert_allclose(extent, 0.02, rtol=0.1)  # each larger side is the scale (less the smoothing)
+
+
+def test_decoding_residuals_square_to_the_decoding_cost():
+    """The Gauss-Newton metric's residuals: sum r^2 = task cost + joint cost (eq. 3.6 cost written as
+    1/2 delta^T Lambda delta, the height term, the limit and acceleration penalties), with joints
+    inside and outside their limits; kappa is relative to the start tip in x-y only."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(3)
+    T = 6
+    A = rng.normal(size=(T, 2, 2))
+    precisions = A @ np.swapaxes(A, 1, 2) + 0.5 * np.eye(2)
+    reference = rng.normal(size=(T, 2))
+
+    def trajectory_cost(X):
+        d = X - reference
+        return 0.5 * np.einsum("ntd,tde,nte->n", d, precisions, d)
+
+    model = SimpleNamespace(reference_=reference, precisions_=precisions, trajectory_cost=trajectory_cost)
+    lo, hi = -np.ones(12), np.ones(12)
+    tip0 = np.array([0.1, -0.2, 0.3])
+    kappa, task_cost, joint_cost, residuals = decoding_costs(lambda Y: Y[..., :3], model, tip0, lo, hi, 0.002)
+    Y = rng.uniform(-1.5, 1.5, (4, T, 12))  # some joints beyond their limits
+    X = kappa(Y)
+    np.testing.assert_allclose(X[..., :2], Y[..., :2] - tip0[:2])
+    np.testing.assert_allclose(X[..., 2], Y[..., 2])  # height stays absolute
+    r = residuals(X, Y)
+    np.testing.assert_allclose(np.sum(r**2, axis=1), task_cost(X) + joint_cost(Y), rtol=1e-10)
+    assert np.all(joint_cost(np.clip(Y, lo, hi) * 0.0) == 0.0)  # a still pose inside the limits costs nothing
 
 
 def test_iters_to_within_counts_the_last_excursion():

@@ -15,6 +15,7 @@ from iocgym.benchmarks import get_benchmark
 from iocgym.benchmarks.common import BenchmarkConfig
 from iocgym.benchmarks.image_to_motion import (
     LetterRecognizer, arc_length_resample, merge_same_shape, nearest_neighbour_fill, occlusion_masks,
+    reference_motion_errors,
 )
 
 
@@ -33,6 +34,20 @@ def test_straight_line_motion_is_a_joint_space_line():
     q = motions_to_joints(straight_line_motion(a, b)[None], n_steps=50)[0]
     t = np.linspace(0, 1, 50)[:, None]
     np.testing.assert_allclose(q, a + t * (b - a), atol=1e-12)
+
+
+def test_reference_motion_errors_by_hand():
+    """Fig. 5.9's references on a 2-D toy: the mean motion of all training motions, and the oracle
+    mean motion of each test letter's own label (test labels unseen in training are left out)."""
+    train = np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 4.0]])  # overall mean (2/3, 4/3)
+    train_labels = np.array(["a", "a", "b"])  # class means: a (1, 0), b (0, 4)
+    test = np.array([[1.0, 0.0], [3.0, 4.0], [0.0, 0.0]])
+    test_labels = np.array(["a", "b", "z"])  # "z" has no training letters
+    out = reference_motion_errors(train, train_labels, test, test_labels)
+    np.testing.assert_allclose(out["mean motion"], [np.hypot(1 / 3, 4 / 3), np.hypot(7 / 3, 8 / 3), np.hypot(2 / 3, 4 / 3)])
+    np.testing.assert_allclose(out["class-mean motion"], [0.0, 3.0])  # "z" dropped
+    none_known = reference_motion_errors(train, train_labels, test[:1], np.array(["q"]))
+    assert set(none_known) == {"mean motion"}
 
 
 def test_pixel_cost_and_cem_on_a_known_optimum():

@@ -237,3 +237,23 @@ def test_small_run_with_the_persistent_person(tmp_path):
     assert not any("kappa" in n or "arm stiffness" in n for n in res.notes)
     with pytest.raises(ValueError, match="person"):
         bench._options(BenchmarkConfig(out=".", quick=True, options={"person": "stubborn"}))
+
+
+def test_table42_success_rule_by_hand():
+    """Table 4.2 (4.7.3.2): mode 0 has its own via area, modes 1 and 2 share the orange one, so the
+    robot should yield only between modes 1 and 2 and hold its mode in every other cell."""
+    expected = {(0, 0): 0, (0, 1): 0, (0, 2): 0,  # (robot R, person H) -> the mode that counts as success
+                (1, 0): 1, (1, 1): 1, (1, 2): 2,
+                (2, 0): 2, (2, 1): 1, (2, 2): 2}
+    assert {(R, H): bench.table42_expected_mode(R, H) for R in range(3) for H in range(3)} == expected
+
+
+def test_person_options_follow_the_presets():
+    """The env's ``human`` option of a Table 4.2 rollout from each person preset: the give-up person
+    carries its give-up force and time and acts only after a visit; the persistent one has neither."""
+    gives_up = bench.person_options({**bench.PERSONS["gives-up"], "human_lookahead": 0.05}, 2, 100, 250)
+    assert gives_up == {"mode": 2, "start": 100, "stop": 250, "stiffness": 3000.0, "max_force": 100.0, "guide": "plan",
+                        "lookahead": 0.05, "after_visit": True, "give_up_force": 50.0, "give_up_time": 0.4}
+    persistent = bench.person_options({**bench.PERSONS["persistent"], "human_lookahead": 0.05}, 1, 10, 20)
+    assert persistent == {"mode": 1, "start": 10, "stop": 20, "stiffness": 300.0, "max_force": 40.0, "guide": "path",
+                          "lookahead": 0.05}

@@ -49,7 +49,7 @@ from __future__ import annotations
 from iocgym._gl import default_mujoco_gl
 default_mujoco_gl()
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -183,62 +183,12 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
 
 
 def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
-    from iocgym.agents.cem_trajectory_optimizer import (CEMTrajectoryOptimizer, check_gauss_newton_settings,
-                                                         check_preconditioner_rank)
+    from iocgym.agents.cem_trajectory_optimizer import CEMTrajectoryOptimizer
     from iocgym.agents.structured_cost_ioc import StructuredCostIOC
     from iocgym.envs import allegro_model as am
     from iocgym.envs.allegro_pen_writing import _TRIPOD_JOINTS, AllegroPenWritingEnv
 
-    unknown = set(config.options) - set(FULL)
-    if unknown:
-        raise ValueError(f"unknown allegro-decoding option(s) {sorted(unknown)}; allowed: {sorted(FULL)}")
-    # a refresh may be a list of iterations, a rank an int (count) or a float (threshold): not typed by default
-    schema = {k: v for k, v in FULL.items() if k not in ("decode_pre_refresh", "decode_sub_rank")}
-    p = {**(QUICK if config.quick else FULL), **typed_options("allegro-decoding", config.options, schema)}
-    refuse_agents("allegro-decoding", config, NO_AGENTS_REASON)
-    opt = "allegro-decoding option"
-    # the Kuka word env needs >= 2 steps (word_steps); CEM needs >= 2 samples and >= 1 iteration
-    for key in ("horizon", "exec_steps", "word_steps", "n_samples"):
-        if p[key] < 2:
-            raise ValueError(f"{opt} {key} must be an integer >= 2, got {p[key]}")
-    for key in ("n_basis", "encode_iters", "decode_iters"):
-        if p[key] < 1:
-            raise ValueError(f"{opt} {key} must be a positive integer, got {p[key]}")
-    if p["scale"] <= 0:
-        raise ValueError(f"{opt} scale must be positive (m), got {p['scale']}")
-    if p["press_depth"] < 0:
-        raise ValueError(f"{opt} press_depth must be >= 0 (m), got {p['press_depth']}")
-    if p["word"] not in WORDS:  # KukaAllegroWritingEnv's words, else refused there after the decodes
-        raise ValueError(f"{opt} word must be one of {', '.join(WORDS)}, got {p['word']!r}")
-    if p["decode_covariance"] not in ("full", "diag"):
-        raise ValueError(f"{opt} decode_covariance must be 'full' or 'diag' (the optimizer's covariance_type), "
-                         f"got {p['decode_covariance']!r}")
-    if p["decode_eta"] < 0:
-        raise ValueError(f"{opt} decode_eta must be a number >= 0, got {p['decode_eta']!r}")
-    if p["decode_init_var"] <= 0:
-        raise ValueError(f"{opt} decode_init_var must be positive, got {p['decode_init_var']!r}")
-    if not p["decode_eig_floor"] > 0 or not 0 < p["decode_eig_floor_decay"] <= 1:
-        raise ValueError(f"{opt} decode_eig_floor must be > 0 and decode_eig_floor_decay in (0, 1], got "
-                         f"{p['decode_eig_floor']!r} and {p['decode_eig_floor_decay']!r}")
-    if p["decode_preconditioner"] not in ("none", "gauss-newton"):
-        raise ValueError(f"{opt} decode_preconditioner must be 'none' or 'gauss-newton', got {p['decode_preconditioner']!r}")
-    if not isinstance(p["decode_subspace"], bool):
-        raise ValueError(f"{opt} decode_subspace must be true or false, got {p['decode_subspace']!r}")
-    check_preconditioner_rank(p["decode_sub_rank"], f"{opt} decode_sub_rank", allow_none=False)  # before the decodes
-    if p["decode_subspace"]:
-        if not p["decode_sub_damping"] > 0:
-            raise ValueError(f"{opt} decode_sub_damping must be a positive finite number, got {p['decode_sub_damping']!r}")
-        if not p["decode_sub_eig_floor"] > 0 or not 0 < p["decode_sub_eig_floor_decay"] <= 1:
-            raise ValueError(f"{opt} decode_sub_eig_floor must be > 0 and decode_sub_eig_floor_decay in (0, 1], got "
-                             f"{p['decode_sub_eig_floor']!r} and {p['decode_sub_eig_floor_decay']!r}")
-    # checked even with the preconditioner off, so a typo is not silently ignored
-    check_gauss_newton_settings(p["decode_pre_damping"], _refresh_option(p["decode_pre_refresh"]), p["decode_pre_damping_shrink"],
-                                p["decode_pre_damping_min"], prefix=f"{opt} decode_pre_")
-    if not p["decode_pre_eig_floor"] > 0 or not 0 < p["decode_pre_eig_floor_decay"] <= 1:
-        raise ValueError(f"{opt} decode_pre_eig_floor must be > 0 and decode_pre_eig_floor_decay in (0, 1], got "
-                         f"{p['decode_pre_eig_floor']!r} and {p['decode_pre_eig_floor_decay']!r}")
-    if int(p["decoder_seeds"]) != p["decoder_seeds"] or p["decoder_seeds"] < 1:
-        raise ValueError(f"{opt} decoder_seeds must be a positive integer, got {p['decoder_seeds']!r}")
+    p = _options(config)
     if config.dry_run:
         return None
     rng = np.random.default_rng(config.seed)
@@ -253,29 +203,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
     start = _press_start(env, p["press_depth"])
     tip0 = env.kappa_tripod(start)
     lo, hi = am.JOINT_RANGES[_TRIPOD_JOINTS, 0], am.JOINT_RANGES[_TRIPOD_JOINTS, 1]
-    z_press = am.PEN_TIP_RADIUS - p["press_depth"]
-    z_precision = 1.0 / 0.0005**2
-
-    def kappa(Y: np.ndarray) -> np.ndarray:
-        return env.kappa_tripod(Y) - tip0 * np.array([1.0, 1.0, 0.0])
-
-    def task_cost(X: np.ndarray) -> np.ndarray:
-        return model.trajectory_cost(X[..., :2]) + 0.5 * z_precision * np.sum((X[..., 2] - z_press) ** 2, axis=1)
-
-    def joint_cost(Y: np.ndarray) -> np.ndarray:
-        violation = np.maximum(lo - Y, 0.0) + np.maximum(Y - hi, 0.0)
-        accel = np.diff(Y, n=2, axis=1)
-        return 1e6 * np.sum(violation**2, axis=(1, 2)) + 1e2 * np.sum(accel**2, axis=(1, 2))
-
-    def residuals(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-        """Residuals with task_cost(X) + joint_cost(Y) = sum r^2 (for the Gauss-Newton metric)."""
-        n = X.shape[0]
-        chol = np.linalg.cholesky(model.precisions_)  # Lambda_t = C_t C_t^T
-        r_xy = np.sqrt(0.5) * np.einsum("tde,ntd->nte", chol, X[..., :2] - model.reference_).reshape(n, -1)
-        r_z = np.sqrt(0.5 * z_precision) * (X[..., 2] - z_press)
-        r_lim = 1e3 * (np.maximum(lo - Y, 0.0) + np.maximum(Y - hi, 0.0)).reshape(n, -1)
-        r_acc = 10.0 * np.diff(Y, n=2, axis=1).reshape(n, -1)
-        return np.concatenate([r_xy, r_z, r_lim, r_acc], axis=1)
+    kappa, task_cost, joint_cost, residuals = decoding_costs(env.kappa_tripod, model, tip0, lo, hi, p["press_depth"])
 
     # eta = 30 and a slow floor decay (0.99) keep exploring for longer than the optimizer's
     # defaults (10, 0.97): on this 108-dimensional search they end ~50x lower (0.12 vs 7.5 at
@@ -358,6 +286,120 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
                      "n_demos": len(demos), "encode_iters": model.n_iter_, "decode_iters": optimizer.n_iter_,
                      "samples": p["n_samples"], **{k: float(np.median(v)) for k, v in seed_stats.items()}})
 
+    notes = _notes(p, config, optimizer, plain_final, seed_stats, len(decoders))
+    columns = list(COLUMNS)
+    if len(decoders) > 1:
+        columns += PRECOND_COLUMNS
+    word_rows, word_traces = _word_rows(p, config.seed)
+    rows = rows + word_rows
+    result = BenchmarkResult("allegro-decoding", rows, columns, notes)
+    config.out.mkdir(parents=True, exist_ok=True)
+    result.files.extend(_plots(config.out, optimizer, demos, reference, decoded, trace, joints, frames, curves,
+                               executed[1:], [o for o, _ in seed_runs[1:]]))
+    result.files.append(_word_plot(config.out, word_traces))
+    return finish(result, config.out)
+
+
+def _options(config: BenchmarkConfig) -> dict[str, Any]:
+    """The run's settings (quick or full defaults, then the options), every one checked before any work."""
+    from iocgym.agents.cem_trajectory_optimizer import check_gauss_newton_settings, check_preconditioner_rank
+
+    unknown = set(config.options) - set(FULL)
+    if unknown:
+        raise ValueError(f"unknown allegro-decoding option(s) {sorted(unknown)}; allowed: {sorted(FULL)}")
+    # a refresh may be a list of iterations, a rank an int (count) or a float (threshold): not typed by default
+    schema = {k: v for k, v in FULL.items() if k not in ("decode_pre_refresh", "decode_sub_rank")}
+    p = {**(QUICK if config.quick else FULL), **typed_options("allegro-decoding", config.options, schema)}
+    refuse_agents("allegro-decoding", config, NO_AGENTS_REASON)
+    opt = "allegro-decoding option"
+    # the Kuka word env needs >= 2 steps (word_steps); CEM needs >= 2 samples and >= 1 iteration
+    for key in ("horizon", "exec_steps", "word_steps", "n_samples"):
+        if p[key] < 2:
+            raise ValueError(f"{opt} {key} must be an integer >= 2, got {p[key]}")
+    for key in ("n_basis", "encode_iters", "decode_iters"):
+        if p[key] < 1:
+            raise ValueError(f"{opt} {key} must be a positive integer, got {p[key]}")
+    if p["scale"] <= 0:
+        raise ValueError(f"{opt} scale must be positive (m), got {p['scale']}")
+    if p["press_depth"] < 0:
+        raise ValueError(f"{opt} press_depth must be >= 0 (m), got {p['press_depth']}")
+    if p["word"] not in WORDS:  # KukaAllegroWritingEnv's words, else refused there after the decodes
+        raise ValueError(f"{opt} word must be one of {', '.join(WORDS)}, got {p['word']!r}")
+    if p["decode_covariance"] not in ("full", "diag"):
+        raise ValueError(f"{opt} decode_covariance must be 'full' or 'diag' (the optimizer's covariance_type), "
+                         f"got {p['decode_covariance']!r}")
+    if p["decode_eta"] < 0:
+        raise ValueError(f"{opt} decode_eta must be a number >= 0, got {p['decode_eta']!r}")
+    if p["decode_init_var"] <= 0:
+        raise ValueError(f"{opt} decode_init_var must be positive, got {p['decode_init_var']!r}")
+    if not p["decode_eig_floor"] > 0 or not 0 < p["decode_eig_floor_decay"] <= 1:
+        raise ValueError(f"{opt} decode_eig_floor must be > 0 and decode_eig_floor_decay in (0, 1], got "
+                         f"{p['decode_eig_floor']!r} and {p['decode_eig_floor_decay']!r}")
+    if p["decode_preconditioner"] not in ("none", "gauss-newton"):
+        raise ValueError(f"{opt} decode_preconditioner must be 'none' or 'gauss-newton', got {p['decode_preconditioner']!r}")
+    if not isinstance(p["decode_subspace"], bool):
+        raise ValueError(f"{opt} decode_subspace must be true or false, got {p['decode_subspace']!r}")
+    check_preconditioner_rank(p["decode_sub_rank"], f"{opt} decode_sub_rank", allow_none=False)  # before the decodes
+    if p["decode_subspace"]:
+        if not p["decode_sub_damping"] > 0:
+            raise ValueError(f"{opt} decode_sub_damping must be a positive finite number, got {p['decode_sub_damping']!r}")
+        if not p["decode_sub_eig_floor"] > 0 or not 0 < p["decode_sub_eig_floor_decay"] <= 1:
+            raise ValueError(f"{opt} decode_sub_eig_floor must be > 0 and decode_sub_eig_floor_decay in (0, 1], got "
+                             f"{p['decode_sub_eig_floor']!r} and {p['decode_sub_eig_floor_decay']!r}")
+    # checked even with the preconditioner off, so a typo is not silently ignored
+    check_gauss_newton_settings(p["decode_pre_damping"], _refresh_option(p["decode_pre_refresh"]), p["decode_pre_damping_shrink"],
+                                p["decode_pre_damping_min"], prefix=f"{opt} decode_pre_")
+    if not p["decode_pre_eig_floor"] > 0 or not 0 < p["decode_pre_eig_floor_decay"] <= 1:
+        raise ValueError(f"{opt} decode_pre_eig_floor must be > 0 and decode_pre_eig_floor_decay in (0, 1], got "
+                         f"{p['decode_pre_eig_floor']!r} and {p['decode_pre_eig_floor_decay']!r}")
+    if int(p["decoder_seeds"]) != p["decoder_seeds"] or p["decoder_seeds"] < 1:
+        raise ValueError(f"{opt} decoder_seeds must be a positive integer, got {p['decoder_seeds']!r}")
+    return p
+
+
+def decoding_costs(tripod_kinematics: Callable[[np.ndarray], np.ndarray], model: Any, tip0: np.ndarray, lo: np.ndarray,
+                   hi: np.ndarray, press_depth: float) -> tuple[Callable, Callable, Callable, Callable]:
+    """The decoding problem of Alg. 2 on the hand (3.6.2): the tripod's forward kinematics relative to the
+    start tip in x-y, the task cost (the learned eq. 3.6 cost of the pen path plus a stiff pen-height
+    term at the press depth), the joint cost (limits, accelerations) and their residuals for the
+    Gauss-Newton metric (task_cost(X) + joint_cost(Y) = sum r^2).
+
+    ``tripod_kinematics``: ``(n, T, 12) -> (n, T, 3)`` pen-tip positions (the env's ``kappa_tripod``);
+    ``model``: a fitted :class:`~iocgym.agents.structured_cost_ioc.StructuredCostIOC` (``reference_``,
+    ``precisions_``, ``trajectory_cost``); ``tip0``: the start's tip; ``lo`` / ``hi``: the joint limits.
+    """
+    from iocgym.envs import allegro_model as am
+
+    z_press = am.PEN_TIP_RADIUS - press_depth
+    z_precision = 1.0 / 0.0005**2
+
+    def kappa(Y: np.ndarray) -> np.ndarray:
+        return tripod_kinematics(Y) - tip0 * np.array([1.0, 1.0, 0.0])
+
+    def task_cost(X: np.ndarray) -> np.ndarray:
+        return model.trajectory_cost(X[..., :2]) + 0.5 * z_precision * np.sum((X[..., 2] - z_press) ** 2, axis=1)
+
+    def joint_cost(Y: np.ndarray) -> np.ndarray:
+        violation = np.maximum(lo - Y, 0.0) + np.maximum(Y - hi, 0.0)
+        accel = np.diff(Y, n=2, axis=1)
+        return 1e6 * np.sum(violation**2, axis=(1, 2)) + 1e2 * np.sum(accel**2, axis=(1, 2))
+
+    def residuals(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+        """Residuals with task_cost(X) + joint_cost(Y) = sum r^2 (for the Gauss-Newton metric)."""
+        n = X.shape[0]
+        chol = np.linalg.cholesky(model.precisions_)  # Lambda_t = C_t C_t^T
+        r_xy = np.sqrt(0.5) * np.einsum("tde,ntd->nte", chol, X[..., :2] - model.reference_).reshape(n, -1)
+        r_z = np.sqrt(0.5 * z_precision) * (X[..., 2] - z_press)
+        r_lim = 1e3 * (np.maximum(lo - Y, 0.0) + np.maximum(Y - hi, 0.0)).reshape(n, -1)
+        r_acc = 10.0 * np.diff(Y, n=2, axis=1).reshape(n, -1)
+        return np.concatenate([r_xy, r_z, r_lim, r_acc], axis=1)
+
+    return kappa, task_cost, joint_cost, residuals
+
+
+def _notes(p: dict[str, Any], config: BenchmarkConfig, optimizer: Any, plain_final: float,
+           seed_stats: dict[str, list[float]], n_decoders: int) -> list[str]:
+    """The table's notes: the settings and what each column and extra row means."""
     notes = [
         f"letter 'e' at {1000 * p['scale']:.0f} mm on paper; encode {p['encode_iters']} CEM iterations, decode "
         f"{p['decode_iters']} iterations x {p['n_samples']} samples{' (--quick sizes)' if config.quick else ''}",
@@ -383,9 +425,6 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if seed_stats:
         notes.insert(-1, "decoder seeds (plain Alg. 2, the same learned cost and settings; the first is the executed row's): "
                      + "; ".join(f"{k} " + " / ".join(f"{x:.4g}" for x in v) for k, v in seed_stats.items()))
-    columns = list(COLUMNS)
-    if len(decoders) > 1:
-        columns += PRECOND_COLUMNS
     if p["decode_subspace"]:
         notes.insert(-1, (
             "Gauss-Newton subspace CEM row: the preconditioned variant of Alg. 2 (15 samples, eq. 3.15 weights, "
@@ -407,7 +446,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
             f"x{p['decode_pre_damping_shrink']:g} each time (damping {p['decode_pre_damping']:g} down to "
             f"{p['decode_pre_damping_min']:g}, floor "
             f"{p['decode_pre_eig_floor']:g} x s0 decaying {p['decode_pre_eig_floor_decay']:g}/iteration)"))
-    if len(decoders) > 1:
+    if n_decoders > 1:
         notes.insert(-1, (
             f"search_dims: dimensions the CEM searches (all {optimizer.preconditioner_rank_} nullspace coordinates "
             "for the plain decoder); cost_at_300: cost at the proposal mean after 300 iterations (n/a when the "
@@ -416,14 +455,7 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
             "iters_to_5pct_incl_precond adds those spent before that iteration, in units of one CEM iteration "
             f"({p['n_samples']} samples + the mean); iters_to_plain_final_incl_precond: first iteration (same "
             "units) after which the cost stays below the plain decoder's final cost"))
-    word_rows, word_traces = _word_rows(p, config.seed)
-    rows = rows + word_rows
-    result = BenchmarkResult("allegro-decoding", rows, columns, notes)
-    config.out.mkdir(parents=True, exist_ok=True)
-    result.files.extend(_plots(config.out, optimizer, demos, reference, decoded, trace, joints, frames, curves,
-                               executed[1:], [o for o, _ in seed_runs[1:]]))
-    result.files.append(_word_plot(config.out, word_traces))
-    return finish(result, config.out)
+    return notes
 
 
 def _seed_stats(runs: list[tuple[Any, float]]) -> dict[str, list[float]]:

@@ -129,6 +129,7 @@ so the test letters are of unseen writers).
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -656,22 +657,45 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
     plt.close(fig)
 
 
-def run(config: BenchmarkConfig) -> BenchmarkResult | None:
-    """Run the benchmark (see the module docstring); writes table.md/csv, grid.md, the PNGs and assoc_vae.pt.
+@dataclass(frozen=True)
+class _Settings:
+    """The checked options of one run (see the module docstring for each)."""
 
-    With ``config.dry_run``: the options and agents checked, then ``None`` before the data set is
-    loaded or generated.
-    """
-    from iocgym.agents import assoc_vae as _assoc_vae  # noqa: F401  (torch before anything that may render)
-    from iocgym.agents import get_spec, make
-    from iocgym.agents.posterior_optimization import (
-        motion_covariance_basis, motion_scale, optimize_motion, straight_line_motion,
-    )
-    from iocgym.benchmarks.common import markdown_table
-    from iocgym.datasets.image_motion import (
-        INK_THRESHOLD, SPLITS, ImageMotionPairs, draw_images, load_image_motion, motions_to_joints, motions_to_paths,
-        novel_symbols, rbf_basis, writing_cost,
-    )
+    quick: bool
+    n_per_char: int
+    chars: str | None
+    dataset: str | None
+    data_home: str | None
+    latents: list[int]
+    lambdas: list[float]
+    lr: float
+    max_epochs: int
+    n_occluded: int | None
+    rec_epochs: int
+    stop_on: str
+    motion_std: float
+    occ_weight: float
+    n_members: int
+    patience: int | None
+    image_encoder: str
+    conv_row: bool
+    post_iter: int
+    post_seeds: int
+    threads: int
+    post_proposal: str
+    post_gmms: bool
+    redraw: bool
+    ridge: float
+    split_by: str
+    symbols: list[str]
+    agents: list[str]
+
+
+def _settings(config: BenchmarkConfig) -> _Settings:
+    """Every option and agent checked (a ValueError naming what is allowed) before any work."""
+    from iocgym.agents import assoc_vae as _assoc_vae  # torch first, before anything that may render
+    from iocgym.agents import get_spec
+    from iocgym.datasets.image_motion import SPLITS, novel_symbols
 
     unknown = sorted(set(config.options) - set(OPTIONS))
     if unknown:
@@ -762,294 +786,400 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
             raise ValueError(f"agent {a!r} does not implement ImageToMotion")
     if "assoc-vae" not in agents:
         raise ValueError("the image-to-motion benchmark needs the assoc-vae agent (figures 5.7, 5.10, 5.11)")
+    return _Settings(
+        quick=quick, n_per_char=n_per_char, chars=chars, dataset=o.get("dataset"), data_home=o.get("data_home"),
+        latents=latents, lambdas=lambdas, lr=lr, max_epochs=max_epochs, n_occluded=n_occ, rec_epochs=rec_epochs,
+        stop_on=stop_on, motion_std=motion_std, occ_weight=occ_weight, n_members=int(n_members), patience=patience,
+        image_encoder=image_encoder, conv_row=conv_row, post_iter=post_iter, post_seeds=post_seeds, threads=threads,
+        post_proposal=post_proposal, post_gmms=post_gmms, redraw=redraw, ridge=ridge, split_by=split_by,
+        symbols=symbols, agents=agents)
+
+
+def run(config: BenchmarkConfig) -> BenchmarkResult | None:
+    """Run the benchmark (see the module docstring); writes table.md/csv, grid.md, the PNGs and assoc_vae.pt.
+
+    With ``config.dry_run``: the options and agents checked, then ``None`` before the data set is
+    loaded or generated.
+    """
+    s = _settings(config)  # imports torch (the AssocVAE) before anything that may render
     if config.dry_run:
         return None
-    seed = int(config.seed)
     rows: list[dict[str, Any]] = []
     files: list[Any] = []
     config.out.mkdir(parents=True, exist_ok=True)
     limiter = _limit_threads()
     try:
         with Timer() as t_data:
-            if "dataset" in o:
-                data = ImageMotionPairs.load(o["dataset"])
-                n_per_char = int(np.median(np.unique(data.labels, return_counts=True)[1]))
-            else:
-                data = load_image_motion(n_per_char=n_per_char, chars=chars, seed=seed, data_home=o.get("data_home"),
-                                         progress=config.progress, n_jobs=max(1, config.n_jobs))
-        if redraw:
-            data.paths = motions_to_paths(data.motions)
-            data.images = draw_images(data.motions)
-        if ridge > 0:
-            joints_raw = motions_to_joints(data.motions)
-            data.motions = np.ascontiguousarray(np.swapaxes(rbf_basis().fit(joints_raw, ridge=ridge), -1, -2)
-                                                .reshape(len(data), -1))
-            refit_rms = float(np.sqrt(np.mean((motions_to_joints(data.motions) - joints_raw) ** 2)))
-        else:
-            refit_rms = 0.0
-        train, test = data.split(test_fraction=0.2, seed=seed, by=split_by)
-        labels = sorted(set(data.labels.tolist()))
-
-        # ---- model selection and fits
-        vae, grid_rows = _fit_vae_grid(train, latents, lambdas, lr, max_epochs, threads, seed, quick, config,
-                                       early_stopping=stop_on, patience=patience, motion_std=motion_std,
-                                       image_encoder=image_encoder)
-        grid_md = markdown_table(grid_rows, list(grid_rows[0]), [
-            "every fit early-stops on the same group-wise 10 % validation split of the training data; selection: lowest "
-            "val_image_to_motion_mse (image -> latent mean -> motion decoder; mean squared error per coefficient in the model's scaled units: centred, one global scale)"])
-        (config.out / "grid.md").write_text(grid_md)
-        files.append(config.out / "grid.md")
-        files.append(vae.save(config.out / "assoc_vae.pt"))  # the selected model: `iocgym serve --assoc-vae`
-        models: dict[str, Any] = {"assoc-vae": vae}
-        fit_time = {"assoc-vae": vae.fit_time_s_}
-        for name in progress([a for a in agents if a != "assoc-vae"], config, "baselines"):
-            kwargs = {"random_state": seed} if "random_state" in _params(get_spec(name).resolve()) else {}
-            model = make(name, quick=quick, **kwargs)
-            # groups (each pair's origin) for learners that use them; ImageToMotion needs only (images, motions)
-            extra = {"groups": train.groups} if accepts_keywords(model.fit, "groups", unknown=False) else {}
-            with Timer() as t:
-                models[name] = model.fit(train.images, train.motions, **extra)
-            fit_time[name] = t.seconds
-
-        # ---- Fig. 5.9: motion prediction on the test split
-        errors: dict[str, np.ndarray] = {}
-        test_joints = motions_to_joints(test.motions)
-        for name, m in models.items():
-            batched, single = _latency(m, test.images)
-            sel = (f"latent {vae.latent_dim}, lambda {vae.assoc_weight:g}" if name == "assoc-vae"
-                   else f"K={m.n_components_}" if hasattr(m, "n_components_") else "")
-            errors[name], error_rows = _motion_error_rows(name, sel, m.predict(test.images), test.motions, test_joints)
-            rows += error_rows
-            rows.append({"figure": "5.9", "method": name, "case": "", "metric": "fit time (s)", "value": fit_time[name],
-                         "sd": "", "n": len(train)})
-            rows.append({"figure": "5.9", "method": name, "case": "batched", "metric": "latency (ms/sample)",
-                         "value": batched, "sd": "", "n": len(test)})
-            rows.append({"figure": "5.9", "method": name, "case": "one image per call", "metric": "latency (ms/sample)",
-                         "value": single, "sd": "", "n": len(test)})
-        mean_err = np.linalg.norm(train.motions.mean(axis=0) - test.motions, axis=1)
-        rows.append({"figure": "5.9", "method": "mean motion", "case": "reference", "metric": "test motion error",
-                     "value": float(mean_err.mean()), "sd": float(mean_err.std()), "n": len(test)})
-        class_mean = {lab: train.motions[train.labels == lab].mean(axis=0) for lab in set(train.labels.tolist())}
-        known = np.array([lab in class_mean for lab in test.labels])
-        if known.any():
-            cm_err = np.linalg.norm(np.array([class_mean[lab] for lab in test.labels[known]]) - test.motions[known], axis=1)
-            rows.append({"figure": "5.9", "method": "class-mean motion (oracle label)", "case": "reference",
-                         "metric": "test motion error", "value": float(cm_err.mean()), "sd": float(cm_err.std()),
-                         "n": int(known.sum())})
-        for case, (oracle_err, hyper) in _path_oracles(train, test).items():
-            rows.append({"figure": "5.9", "method": "regression from the exact pen path (oracle)", "case": f"{case}, {hyper}",
-                         "metric": "test motion error", "value": float(oracle_err.mean()), "sd": float(oracle_err.std()),
-                         "n": len(test)})
-        gmm_names = [n for n in models if n != "assoc-vae"]
-        if gmm_names:
-            best_gmm = min(gmm_names, key=lambda n: errors[n].mean())
-            kind = "GMM" if best_gmm.startswith("gmm") else "baseline"
-            rows.append({"figure": "5.9", "method": "assoc-vae", "case": f"vs best {kind} ({best_gmm})",
-                         "metric": "error ratio", "value": float(errors["assoc-vae"].mean() / errors[best_gmm].mean()),
-                         "sd": "", "n": len(test)})
-        p = config.out / "fig5_9_motion_error.png"
-        _plot_errors(p, errors)
-        files.append(p)
+            data, n_per_char, refit_rms = _load_pairs(s, config)
+        train, test = data.split(test_fraction=0.2, seed=int(config.seed), by=s.split_by)
+        vae, models, fit_time = _fit_models(s, train, config, files)
+        errors, best_gmm, motion_rows = _motion_prediction_rows(models, fit_time, vae, train, test)
+        rows += motion_rows
+        _plot_errors(config.out / "fig5_9_motion_error.png", errors)
+        files.append(config.out / "fig5_9_motion_error.png")
         gmms = {n: m for n, m in models.items() if hasattr(m, "bic_")}
         if gmms:
-            p = config.out / "fig5_6_bic.png"
-            _plot_bic(p, gmms)
-            files.append(p)
-
-        # ---- Fig. 5.7: the latent walk
-        p = config.out / "fig5_7_latent_walk.png"
-        dev = _plot_latent_walk(p, vae, motions_to_paths)
-        files.append(p)
-        rows.append({"figure": "5.7", "method": "assoc-vae", "case": "z1, z2 in [-5, 5]",
-                     "metric": "max |pen height above surface| (mm)", "value": dev * 1e3, "sd": "", "n": 49})
-
-        # ---- Fig. 5.10: occluded input
-        from sklearn.linear_model import LogisticRegression
-
-        recognizer = LetterRecognizer(n_epochs=rec_epochs, n_threads=threads, random_state=seed).fit(train.images, train.labels)
-        test_truth = merge_same_shape(test.labels)
-        rows.append({"figure": "5.10", "method": "recognizer", "case": f"all clean test images ({len(recognizer.classes_)} classes)",
-                     "metric": "recognized correctly (fraction)", "value": recognizer.score(test.images, test.labels),
-                     "sd": "", "n": len(test)})
-        rows.append({"figure": "5.10", "method": "recognizer", "case": "CNN on unoccluded training images",
-                     "metric": "fit time (s)", "value": recognizer.fit_time_s_, "sd": "", "n": len(train)})
-        rng = np.random.default_rng([seed, 10])
-        n_occ = len(test) if n_occ is None else min(n_occ, len(test))
-        idx = np.sort(rng.choice(len(test), size=n_occ, replace=False))
-        masks, _ = occlusion_masks(len(idx), rng)
-        clean = test.images[idx]
-        truth = test_truth[idx]
-        letter_groups = test.groups[idx]  # the human original each letter was augmented from
-        occluded = np.where(masks, clean, 0.0).astype(np.float32)
-        # the figure's six rows: six different characters spread over the alphabet (the sorted test split
-        # starts with many copies of one character)
-        fig_labels = np.unique(test.labels[idx])
-        fig_labels = fig_labels[np.linspace(0, len(fig_labels) - 1, min(6, len(fig_labels))).astype(int)]
-        fig_js = {int(np.flatnonzero(test.labels[idx] == lab)[0]) for lab in fig_labels}
-        recovered, completed, z_star, z_guess, cases, occ_motions = [], [], [], [], [], []
-        with Timer() as t_occ:
-            for j, i in enumerate(progress(range(len(idx)), config, "occluded inference")):
-                res = vae.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, random_state=seed + j)
-                recovered.append(res.image)
-                completed.append(res.completed)
-                z_star.append(res.z)
-                z_guess.append(res.z0)
-                occ_motions.append(res.motion)
-                if j in fig_js:
-                    cases.append({"j": j, "clean": clean[j], "mask": masks[j], "result": res, "label": test.labels[idx][j]})
-        recovered = np.asarray(recovered)
-        completed = np.asarray(completed)
-        # the earlier setting (eq. 3.16's full covariance refit from 20 samples, initial spread 0.5), for comparison
-        completed_full = np.asarray([vae.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, init_std=0.5,
-                                                        covariance="full", random_state=seed + j).completed
-                                     for j in range(len(idx))])
-        enc_rec = vae.reconstruct_images(occluded)
-        pred_clean = recognizer.predict(clean)
-        pred_occ = recognizer.predict(occluded)
-        pred_rec = recognizer.predict(recovered)
-        pred_enc = recognizer.predict(enc_rec)
-        pred_cmp = recognizer.predict(completed)
-        pred_cmp_full = recognizer.predict(completed_full)
-        pred_enc_cmp = recognizer.predict(np.where(masks, clean, enc_rec))
-        clean_rec = vae.reconstruct_images(clean)
-        pred_ceiling = recognizer.predict(clean_rec)
-        # references for the completed image: the quadrant filled from the model's reconstruction of the
-        # *clean* letter (what the decoder could give if inference knew the hidden pixels), and from the
-        # training image nearest on the observed pixels (no model at all)
-        pred_fill_ceiling = recognizer.predict(np.where(masks, clean, clean_rec))
-        pred_nn = recognizer.predict(nearest_neighbour_fill(clean, masks, train.images))
-        ok_clean = pred_clean == truth
-        for case in cases:
-            case["pred"] = pred_cmp[case.pop("j")]
-        for case_name, pred in (("clean test image", pred_clean), ("occluded, no recovery", pred_occ),
-                                ("encoder guess only (iteration 0)", pred_enc), ("recovered by latent CEM", pred_rec),
-                                ("encoder guess, observed pixels kept", pred_enc_cmp),
-                                ("recovered by latent CEM, observed pixels kept", pred_cmp),
-                                ("model reconstruction of the clean image (ceiling)", pred_ceiling)):
-            rows.append({"figure": "5.10", "method": "recognizer" if case_name.startswith(("clean", "occluded")) else "assoc-vae",
-                         "case": case_name, "metric": "recognized correctly (fraction)",
-                         "value": float(np.mean(pred == truth)), "sd": "", "n": len(idx)})
-        if ok_clean.any():
-            for case_name, pred in (("occluded, no recovery, among clean-correct", pred_occ),
-                                    ("recovered by latent CEM, among clean-correct", pred_rec),
-                                    ("encoder guess, observed pixels kept, among clean-correct", pred_enc_cmp),
-                                    ("recovered by latent CEM, observed pixels kept, among clean-correct", pred_cmp),
-                                    ("as above, full-covariance CEM (init_std 0.5), among clean-correct", pred_cmp_full),
-                                    ("nearest training image on the observed pixels fills the quadrant (reference), "
-                                     "among clean-correct", pred_nn),
-                                    ("reconstruction of the clean image fills the quadrant (ceiling), among clean-correct",
-                                     pred_fill_ceiling)):
-                method = ("recognizer" if "no recovery" in case_name else
-                          "nearest neighbour" if case_name.startswith("nearest") else "assoc-vae")
-                rows.append(_class_kept_row(method, case_name, pred, truth, ok_clean, letter_groups, seed))
-            rows += _written_letter_rows("assoc-vae", np.asarray(occ_motions), vae.predict(clean), recognizer, truth,
-                                         ok_clean, letter_groups, seed)
-        if occ_weight > 0:
-            rows += _occlusion_trained_rows(vae, occ_weight, int(n_members), train, test, test_joints, clean, masks, truth,
-                                            ok_clean, recognizer, seed, errors[best_gmm].mean() if gmm_names else None,
-                                            config, letter_groups)
-        posterior_models = {"assoc-vae": vae}  # the AssocVAEs that seed the posterior search
-        if conv_row:
-            variants = [({}, "assoc-vae, conv image encoder")]
-            if occ_weight > 0:
-                variants.append(({"occlusion_weight": occ_weight},
-                                 f"assoc-vae, conv image encoder, occlusion-trained (weight {occ_weight:g})"))
-            for extra, method in variants:
-                conv = type(vae)(**{**vae.get_params(), "image_encoder": "conv", "progress": config.progress,
-                                    **extra}).fit(train.images, train.motions, groups=train.groups)
-                if not extra:
-                    posterior_models["assoc-vae conv"] = conv
-                rows += _scored_occlusion_model(conv, method, train, test, test_joints, clean, masks, truth, ok_clean,
-                                                recognizer, seed, errors[best_gmm].mean() if gmm_names else None, config,
-                                                letter_groups)
-        ok_ceiling = pred_ceiling == truth
-        if ok_ceiling.any():
-            rows.append({"figure": "5.10", "method": "assoc-vae", "case": "recovered, among clean-reconstruction-correct",
-                         "metric": "class kept (fraction)",
-                         "value": float(np.mean(pred_rec[ok_ceiling] == truth[ok_ceiling])), "sd": "", "n": int(ok_ceiling.sum())})
-        # the same question asked in the latent space: a recognizer on the encodings of unoccluded training images
-        latent_rec = LogisticRegression(C=1.0, max_iter=1000).fit(vae.encode_images(train.images)[0],
-                                                                  merge_same_shape(train.labels))
-        for case_name, Z in (("latent of the clean image", vae.encode_images(clean)[0]),
-                             ("latent of the occluded image (encoder guess)", np.asarray(z_guess)),
-                             ("latent found by CEM (eq. 5.14)", np.asarray(z_star))):
-            rows.append({"figure": "5.10", "method": "assoc-vae", "case": case_name,
-                         "metric": "recognized correctly in the latent (fraction)",
-                         "value": float(np.mean(latent_rec.predict(Z) == truth)), "sd": "", "n": len(idx)})
-        rows.append({"figure": "5.10", "method": "assoc-vae", "case": "20 iterations x 20 samples",
-                     "metric": "latency (ms/image)", "value": t_occ.seconds / max(len(idx), 1) * 1e3, "sd": "", "n": len(idx)})
-        p = config.out / "fig5_10_occlusion.png"
-        _plot_occlusion(p, cases, motions_to_paths)
-        files.append(p)
-
-        # ---- Fig. 5.11-5.12: posterior trajectory optimization on novel symbols
-        joints = motions_to_joints(train.motions)
-        line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
-        scale = motion_covariance_basis(train.motions) if post_proposal == "correlated" else motion_scale(train.motions)
-        runs: dict[str, dict[str, list[Any]]] = {}  # symbol -> initializer -> one result per CEM seed
-        targets = {s: all_symbols[s] for s in symbols}
-        tasks = [(s, m) for s in symbols for m in ["straight-line", "assoc-vae full", "assoc-vae latent"]
-                 + (gmm_names if post_gmms else [])]
-        # the conv model's searches come last, so that the other tasks keep their seeds (task index k)
-        tasks += [(s, f"assoc-vae conv {space}") for s in symbols for space in ("full", "latent")
-                  if "assoc-vae conv" in posterior_models]
+            _plot_bic(config.out / "fig5_6_bic.png", gmms)
+            files.append(config.out / "fig5_6_bic.png")
+        rows.append(_latent_walk_row(vae, config.out / "fig5_7_latent_walk.png"))
+        files.append(config.out / "fig5_7_latent_walk.png")
+        best_error = errors[best_gmm].mean() if best_gmm is not None else None
+        occlusion = _occlusion_stage(s, config, vae, train, test, best_error)
+        rows += occlusion.rows
+        files.append(occlusion.figure)
         with Timer() as t_post:
-            for k, (sym, method) in enumerate(progress(tasks, config, "posterior optimization")):
-                cost = writing_cost(targets[sym])
-                model_name, _, space = method.rpartition(" ")
-                prior = posterior_models.get(model_name)
-                latent = prior is not None and space == "latent"
-                # the start, once per task: a latent encoding (latent search) or a motion (full-space search)
-                if latent:
-                    start, search = prior.encode_images(targets[sym][None])[0][0], dict(
-                        scale=1.0, decode=prior.decode_motions, n_samples=20)
-                else:
-                    start = line if method == "straight-line" else (prior if prior is not None else models[method]).predict(
-                        targets[sym][None])[0]
-                    search = dict(scale=scale, n_samples=50)
-                for r in range(post_seeds):
-                    # run 0 keeps the seed of the single-run protocol
-                    res = optimize_motion(cost, start, n_iter=post_iter, init_std=0.5,
-                                          random_state=[seed, 11, k] + ([r] if r else []), **search)
-                    runs.setdefault(sym, {}).setdefault(method, []).append(res)
-                finals = np.array([res.cost for res in runs[sym][method]])
-                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost of the initial guess",
-                             "value": runs[sym][method][0].initial_cost, "sd": "", "n": 1})
-                rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost after CEM (final)",
-                             "value": float(finals.mean()), "sd": float(finals.std(ddof=1)) if post_seeds > 1 else "",
-                             "n": post_seeds})
-        env_sse = _executed_pixel_errors(runs, targets)  # the final motions run in ImageToMotionWriting-v0
-        for sym in symbols:
-            for method, sse in env_sse[sym].items():
-                rows.append({"figure": "5.12", "method": method, "case": sym,
-                             "metric": "pixel SSE executed in the env (final motion)", "value": float(sse.mean()),
-                             "sd": float(sse.std(ddof=1)) if post_seeds > 1 else "", "n": post_seeds})
-        p1, p2 = config.out / "fig5_12_posterior_costs.png", config.out / "fig5_11_posterior_images.png"
-        _plot_posterior(p1, p2, runs, targets, partial(draw_images, ink_threshold=INK_THRESHOLD), motions_to_paths)
-        files += [p1, p2]
-        for method in ("assoc-vae full", "assoc-vae latent", "assoc-vae conv full", "assoc-vae conv latent"):
-            if method in runs[symbols[0]]:
-                rows += _posterior_win_rows(runs, method, "straight-line")
-                rows += _posterior_win_rows(runs, method, "straight-line", env_sse)
+            post_rows, post_files = _posterior_stage(s, config, models, occlusion.posterior_models, train, best_gmm)
+        rows += post_rows
+        files += post_files
     finally:
         if limiter is not None:
             limiter.unregister()
+    notes = _notes(s, data, n_per_char, refit_rms, train, test, t_data.seconds, vae, gmms, occlusion, t_post.seconds)
+    return finish(BenchmarkResult("image-to-motion", rows, COLUMNS, notes, files), config.out)
 
+
+def _load_pairs(s: _Settings, config: BenchmarkConfig) -> tuple[Any, int, float]:
+    """The image-motion pairs (loaded from ``dataset`` or generated / read from the cache), re-drawn and
+    re-fitted as the options ask; and the pairs per character and the RMS joint change of a re-fit."""
+    from iocgym.datasets.image_motion import (ImageMotionPairs, draw_images, load_image_motion, motions_to_joints,
+                                              motions_to_paths, rbf_basis)
+
+    n_per_char = s.n_per_char
+    if s.dataset is not None:
+        data = ImageMotionPairs.load(s.dataset)
+        n_per_char = int(np.median(np.unique(data.labels, return_counts=True)[1]))
+    else:
+        data = load_image_motion(n_per_char=n_per_char, chars=s.chars, seed=int(config.seed), data_home=s.data_home,
+                                 progress=config.progress, n_jobs=max(1, config.n_jobs))
+    if s.redraw:
+        data.paths = motions_to_paths(data.motions)
+        data.images = draw_images(data.motions)
+    refit_rms = 0.0
+    if s.ridge > 0:
+        joints_raw = motions_to_joints(data.motions)
+        data.motions = np.ascontiguousarray(np.swapaxes(rbf_basis().fit(joints_raw, ridge=s.ridge), -1, -2)
+                                            .reshape(len(data), -1))
+        refit_rms = float(np.sqrt(np.mean((motions_to_joints(data.motions) - joints_raw) ** 2)))
+    return data, n_per_char, refit_rms
+
+
+def _fit_models(s: _Settings, train: Any, config: BenchmarkConfig, files: list[Any]) -> tuple[Any, dict[str, Any], dict[str, float]]:
+    """The AssocVAE selected on the latent x lambda grid (grid.md, assoc_vae.pt added to ``files``) and
+    every other agent fitted on the training split; their fit times (s)."""
+    from iocgym.agents import get_spec, make
+    from iocgym.benchmarks.common import markdown_table
+
+    seed = int(config.seed)
+    vae, grid_rows = _fit_vae_grid(train, s.latents, s.lambdas, s.lr, s.max_epochs, s.threads, seed, s.quick, config,
+                                   early_stopping=s.stop_on, patience=s.patience, motion_std=s.motion_std,
+                                   image_encoder=s.image_encoder)
+    grid_md = markdown_table(grid_rows, list(grid_rows[0]), [
+        "every fit early-stops on the same group-wise 10 % validation split of the training data; selection: lowest "
+        "val_image_to_motion_mse (image -> latent mean -> motion decoder; mean squared error per coefficient in the model's scaled units: centred, one global scale)"])
+    (config.out / "grid.md").write_text(grid_md)
+    files.append(config.out / "grid.md")
+    files.append(vae.save(config.out / "assoc_vae.pt"))  # the selected model: `iocgym serve --assoc-vae`
+    models: dict[str, Any] = {"assoc-vae": vae}
+    fit_time = {"assoc-vae": vae.fit_time_s_}
+    for name in progress([a for a in s.agents if a != "assoc-vae"], config, "baselines"):
+        kwargs = {"random_state": seed} if "random_state" in _params(get_spec(name).resolve()) else {}
+        model = make(name, quick=s.quick, **kwargs)
+        # groups (each pair's origin) for learners that use them; ImageToMotion needs only (images, motions)
+        extra = {"groups": train.groups} if accepts_keywords(model.fit, "groups", unknown=False) else {}
+        with Timer() as t:
+            models[name] = model.fit(train.images, train.motions, **extra)
+        fit_time[name] = t.seconds
+    return vae, models, fit_time
+
+
+def reference_motion_errors(train_motions: np.ndarray, train_labels: np.ndarray, test_motions: np.ndarray,
+                            test_labels: np.ndarray) -> dict[str, np.ndarray]:
+    """Fig. 5.9's two references: the per-letter coefficient error (Euclidean, as the methods') of
+    predicting every test motion by the mean training motion (``"mean motion"``), and by the mean
+    training motion of its own, true label (``"class-mean motion"``, an oracle: the label is not an
+    input of the task; only the test letters whose label is in the training split)."""
+    train_motions, test_motions = np.asarray(train_motions, float), np.asarray(test_motions, float)
+    train_labels, test_labels = np.asarray(train_labels), np.asarray(test_labels)
+    out = {"mean motion": np.linalg.norm(train_motions.mean(axis=0) - test_motions, axis=1)}
+    class_mean = {lab: train_motions[train_labels == lab].mean(axis=0) for lab in set(train_labels.tolist())}
+    known = np.array([lab in class_mean for lab in test_labels.tolist()], dtype=bool)
+    if known.any():
+        out["class-mean motion"] = np.linalg.norm(
+            np.array([class_mean[lab] for lab in test_labels[known].tolist()]) - test_motions[known], axis=1)
+    return out
+
+
+def _motion_prediction_rows(models: dict[str, Any], fit_time: dict[str, float], vae: Any, train: Any,
+                            test: Any) -> tuple[dict[str, np.ndarray], str | None, list[dict[str, Any]]]:
+    """Fig. 5.9 on the test split: every model's per-letter errors, the best baseline (None without
+    one) and the rows (errors, fit times, latencies, the references, the AssocVAE's error ratio)."""
+    from iocgym.datasets.image_motion import motions_to_joints
+
+    rows: list[dict[str, Any]] = []
+    errors: dict[str, np.ndarray] = {}
+    test_joints = motions_to_joints(test.motions)
+    for name, m in models.items():
+        batched, single = _latency(m, test.images)
+        sel = (f"latent {vae.latent_dim}, lambda {vae.assoc_weight:g}" if name == "assoc-vae"
+               else f"K={m.n_components_}" if hasattr(m, "n_components_") else "")
+        errors[name], error_rows = _motion_error_rows(name, sel, m.predict(test.images), test.motions, test_joints)
+        rows += error_rows
+        rows.append({"figure": "5.9", "method": name, "case": "", "metric": "fit time (s)", "value": fit_time[name],
+                     "sd": "", "n": len(train)})
+        rows.append({"figure": "5.9", "method": name, "case": "batched", "metric": "latency (ms/sample)",
+                     "value": batched, "sd": "", "n": len(test)})
+        rows.append({"figure": "5.9", "method": name, "case": "one image per call", "metric": "latency (ms/sample)",
+                     "value": single, "sd": "", "n": len(test)})
+    references = reference_motion_errors(train.motions, train.labels, test.motions, test.labels)
+    for method, key in (("mean motion", "mean motion"), ("class-mean motion (oracle label)", "class-mean motion")):
+        if key in references:
+            err = references[key]
+            rows.append({"figure": "5.9", "method": method, "case": "reference", "metric": "test motion error",
+                         "value": float(err.mean()), "sd": float(err.std()), "n": len(err)})
+    for case, (oracle_err, hyper) in _path_oracles(train, test).items():
+        rows.append({"figure": "5.9", "method": "regression from the exact pen path (oracle)", "case": f"{case}, {hyper}",
+                     "metric": "test motion error", "value": float(oracle_err.mean()), "sd": float(oracle_err.std()),
+                     "n": len(test)})
+    baselines = [n for n in models if n != "assoc-vae"]
+    best = min(baselines, key=lambda n: errors[n].mean()) if baselines else None
+    if best is not None:
+        kind = "GMM" if best.startswith("gmm") else "baseline"
+        rows.append({"figure": "5.9", "method": "assoc-vae", "case": f"vs best {kind} ({best})",
+                     "metric": "error ratio", "value": float(errors["assoc-vae"].mean() / errors[best].mean()),
+                     "sd": "", "n": len(test)})
+    return errors, best, rows
+
+
+def _latent_walk_row(vae: Any, path: Path) -> dict[str, Any]:
+    """Fig. 5.7: the latent walk plotted to ``path``, and its row (how far the decoded pen leaves the surface)."""
+    from iocgym.datasets.image_motion import motions_to_paths
+
+    dev = _plot_latent_walk(path, vae, motions_to_paths)
+    return {"figure": "5.7", "method": "assoc-vae", "case": "z1, z2 in [-5, 5]",
+            "metric": "max |pen height above surface| (mm)", "value": dev * 1e3, "sd": "", "n": 49}
+
+
+@dataclass
+class _Occlusion:
+    """What the Fig. 5.10 stage gives the rest of the run."""
+
+    rows: list[dict[str, Any]]
+    figure: Path
+    posterior_models: dict[str, Any]  # the AssocVAEs that seed the posterior search
+    recognizer: Any
+    n_letters: int
+
+
+def _occlusion_stage(s: _Settings, config: BenchmarkConfig, vae: Any, train: Any, test: Any,
+                     best_gmm_error: float | None) -> _Occlusion:
+    """Fig. 5.10: occluded test letters recovered by eq. 5.14, scored by a recognizer of clean letters;
+    also the occlusion-trained and conv-encoder variants (beyond the thesis) on the same letters."""
+    from sklearn.linear_model import LogisticRegression
+
+    from iocgym.datasets.image_motion import motions_to_joints, motions_to_paths
+
+    seed = int(config.seed)
+    rows: list[dict[str, Any]] = []
+    recognizer = LetterRecognizer(n_epochs=s.rec_epochs, n_threads=s.threads, random_state=seed).fit(train.images, train.labels)
+    test_truth = merge_same_shape(test.labels)
+    rows.append({"figure": "5.10", "method": "recognizer", "case": f"all clean test images ({len(recognizer.classes_)} classes)",
+                 "metric": "recognized correctly (fraction)", "value": recognizer.score(test.images, test.labels),
+                 "sd": "", "n": len(test)})
+    rows.append({"figure": "5.10", "method": "recognizer", "case": "CNN on unoccluded training images",
+                 "metric": "fit time (s)", "value": recognizer.fit_time_s_, "sd": "", "n": len(train)})
+    rng = np.random.default_rng([seed, 10])
+    n_occ = len(test) if s.n_occluded is None else min(s.n_occluded, len(test))
+    idx = np.sort(rng.choice(len(test), size=n_occ, replace=False))
+    masks, _ = occlusion_masks(len(idx), rng)
+    clean = test.images[idx]
+    truth = test_truth[idx]
+    letter_groups = test.groups[idx]  # the human original each letter was augmented from
+    occluded = np.where(masks, clean, 0.0).astype(np.float32)
+    # the figure's six rows: six different characters spread over the alphabet (the sorted test split
+    # starts with many copies of one character)
+    fig_labels = np.unique(test.labels[idx])
+    fig_labels = fig_labels[np.linspace(0, len(fig_labels) - 1, min(6, len(fig_labels))).astype(int)]
+    fig_js = {int(np.flatnonzero(test.labels[idx] == lab)[0]) for lab in fig_labels}
+    recovered, completed, z_star, z_guess, cases, occ_motions = [], [], [], [], [], []
+    with Timer() as t_occ:
+        for j, i in enumerate(progress(range(len(idx)), config, "occluded inference")):
+            res = vae.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, random_state=seed + j)
+            recovered.append(res.image)
+            completed.append(res.completed)
+            z_star.append(res.z)
+            z_guess.append(res.z0)
+            occ_motions.append(res.motion)
+            if j in fig_js:
+                cases.append({"j": j, "clean": clean[j], "mask": masks[j], "result": res, "label": test.labels[idx][j]})
+    recovered = np.asarray(recovered)
+    completed = np.asarray(completed)
+    # the earlier setting (eq. 3.16's full covariance refit from 20 samples, initial spread 0.5), for comparison
+    completed_full = np.asarray([vae.infer_occluded(clean[j], masks[j], n_iter=20, n_samples=20, init_std=0.5,
+                                                    covariance="full", random_state=seed + j).completed
+                                 for j in range(len(idx))])
+    enc_rec = vae.reconstruct_images(occluded)
+    pred_clean = recognizer.predict(clean)
+    pred_occ = recognizer.predict(occluded)
+    pred_rec = recognizer.predict(recovered)
+    pred_enc = recognizer.predict(enc_rec)
+    pred_cmp = recognizer.predict(completed)
+    pred_cmp_full = recognizer.predict(completed_full)
+    pred_enc_cmp = recognizer.predict(np.where(masks, clean, enc_rec))
+    clean_rec = vae.reconstruct_images(clean)
+    pred_ceiling = recognizer.predict(clean_rec)
+    # references for the completed image: the quadrant filled from the model's reconstruction of the
+    # *clean* letter (what the decoder could give if inference knew the hidden pixels), and from the
+    # training image nearest on the observed pixels (no model at all)
+    pred_fill_ceiling = recognizer.predict(np.where(masks, clean, clean_rec))
+    pred_nn = recognizer.predict(nearest_neighbour_fill(clean, masks, train.images))
+    ok_clean = pred_clean == truth
+    for case in cases:
+        case["pred"] = pred_cmp[case.pop("j")]
+    for case_name, pred in (("clean test image", pred_clean), ("occluded, no recovery", pred_occ),
+                            ("encoder guess only (iteration 0)", pred_enc), ("recovered by latent CEM", pred_rec),
+                            ("encoder guess, observed pixels kept", pred_enc_cmp),
+                            ("recovered by latent CEM, observed pixels kept", pred_cmp),
+                            ("model reconstruction of the clean image (ceiling)", pred_ceiling)):
+        rows.append({"figure": "5.10", "method": "recognizer" if case_name.startswith(("clean", "occluded")) else "assoc-vae",
+                     "case": case_name, "metric": "recognized correctly (fraction)",
+                     "value": float(np.mean(pred == truth)), "sd": "", "n": len(idx)})
+    if ok_clean.any():
+        for case_name, pred in (("occluded, no recovery, among clean-correct", pred_occ),
+                                ("recovered by latent CEM, among clean-correct", pred_rec),
+                                ("encoder guess, observed pixels kept, among clean-correct", pred_enc_cmp),
+                                ("recovered by latent CEM, observed pixels kept, among clean-correct", pred_cmp),
+                                ("as above, full-covariance CEM (init_std 0.5), among clean-correct", pred_cmp_full),
+                                ("nearest training image on the observed pixels fills the quadrant (reference), "
+                                 "among clean-correct", pred_nn),
+                                ("reconstruction of the clean image fills the quadrant (ceiling), among clean-correct",
+                                 pred_fill_ceiling)):
+            method = ("recognizer" if "no recovery" in case_name else
+                      "nearest neighbour" if case_name.startswith("nearest") else "assoc-vae")
+            rows.append(_class_kept_row(method, case_name, pred, truth, ok_clean, letter_groups, seed))
+        rows += _written_letter_rows("assoc-vae", np.asarray(occ_motions), vae.predict(clean), recognizer, truth,
+                                     ok_clean, letter_groups, seed)
+    test_joints = motions_to_joints(test.motions)
+    if s.occ_weight > 0:
+        rows += _occlusion_trained_rows(vae, s.occ_weight, s.n_members, train, test, test_joints, clean, masks, truth,
+                                        ok_clean, recognizer, seed, best_gmm_error, config, letter_groups)
+    posterior_models = {"assoc-vae": vae}
+    if s.conv_row:
+        variants = [({}, "assoc-vae, conv image encoder")]
+        if s.occ_weight > 0:
+            variants.append(({"occlusion_weight": s.occ_weight},
+                             f"assoc-vae, conv image encoder, occlusion-trained (weight {s.occ_weight:g})"))
+        for extra, method in variants:
+            conv = type(vae)(**{**vae.get_params(), "image_encoder": "conv", "progress": config.progress,
+                                **extra}).fit(train.images, train.motions, groups=train.groups)
+            if not extra:
+                posterior_models["assoc-vae conv"] = conv
+            rows += _scored_occlusion_model(conv, method, train, test, test_joints, clean, masks, truth, ok_clean,
+                                            recognizer, seed, best_gmm_error, config, letter_groups)
+    ok_ceiling = pred_ceiling == truth
+    if ok_ceiling.any():
+        rows.append({"figure": "5.10", "method": "assoc-vae", "case": "recovered, among clean-reconstruction-correct",
+                     "metric": "class kept (fraction)",
+                     "value": float(np.mean(pred_rec[ok_ceiling] == truth[ok_ceiling])), "sd": "", "n": int(ok_ceiling.sum())})
+    # the same question asked in the latent space: a recognizer on the encodings of unoccluded training images
+    latent_rec = LogisticRegression(C=1.0, max_iter=1000).fit(vae.encode_images(train.images)[0],
+                                                              merge_same_shape(train.labels))
+    for case_name, Z in (("latent of the clean image", vae.encode_images(clean)[0]),
+                         ("latent of the occluded image (encoder guess)", np.asarray(z_guess)),
+                         ("latent found by CEM (eq. 5.14)", np.asarray(z_star))):
+        rows.append({"figure": "5.10", "method": "assoc-vae", "case": case_name,
+                     "metric": "recognized correctly in the latent (fraction)",
+                     "value": float(np.mean(latent_rec.predict(Z) == truth)), "sd": "", "n": len(idx)})
+    rows.append({"figure": "5.10", "method": "assoc-vae", "case": "20 iterations x 20 samples",
+                 "metric": "latency (ms/image)", "value": t_occ.seconds / max(len(idx), 1) * 1e3, "sd": "", "n": len(idx)})
+    figure = config.out / "fig5_10_occlusion.png"
+    _plot_occlusion(figure, cases, motions_to_paths)
+    return _Occlusion(rows, figure, posterior_models, recognizer, len(idx))
+
+
+def _posterior_stage(s: _Settings, config: BenchmarkConfig, models: dict[str, Any], posterior_models: dict[str, Any],
+                     train: Any, best_gmm: str | None) -> tuple[list[dict[str, Any]], list[Path]]:
+    """Fig. 5.11-5.12: CEM posterior trajectory optimization of every novel symbol from every initializer
+    (the rows, and the two figures)."""
+    from iocgym.agents.posterior_optimization import (
+        motion_covariance_basis, motion_scale, optimize_motion, straight_line_motion,
+    )
+    from iocgym.datasets.image_motion import (
+        INK_THRESHOLD, draw_images, motions_to_joints, motions_to_paths, novel_symbols, writing_cost,
+    )
+
+    seed = int(config.seed)
+    rows: list[dict[str, Any]] = []
+    gmm_names = [n for n in models if n != "assoc-vae"]
+    joints = motions_to_joints(train.motions)
+    line = straight_line_motion(joints[:, 0].mean(axis=0), joints[:, -1].mean(axis=0))
+    scale = motion_covariance_basis(train.motions) if s.post_proposal == "correlated" else motion_scale(train.motions)
+    runs: dict[str, dict[str, list[Any]]] = {}  # symbol -> initializer -> one result per CEM seed
+    all_symbols = novel_symbols()
+    targets = {sym: all_symbols[sym] for sym in s.symbols}
+    tasks = [(sym, m) for sym in s.symbols for m in ["straight-line", "assoc-vae full", "assoc-vae latent"]
+             + (gmm_names if s.post_gmms else [])]
+    # the conv model's searches come last, so that the other tasks keep their seeds (task index k)
+    tasks += [(sym, f"assoc-vae conv {space}") for sym in s.symbols for space in ("full", "latent")
+              if "assoc-vae conv" in posterior_models]
+    for k, (sym, method) in enumerate(progress(tasks, config, "posterior optimization")):
+        cost = writing_cost(targets[sym])
+        model_name, _, space = method.rpartition(" ")
+        prior = posterior_models.get(model_name)
+        latent = prior is not None and space == "latent"
+        # the start, once per task: a latent encoding (latent search) or a motion (full-space search)
+        if latent:
+            start, search = prior.encode_images(targets[sym][None])[0][0], dict(
+                scale=1.0, decode=prior.decode_motions, n_samples=20)
+        else:
+            start = line if method == "straight-line" else (prior if prior is not None else models[method]).predict(
+                targets[sym][None])[0]
+            search = dict(scale=scale, n_samples=50)
+        for r in range(s.post_seeds):
+            # run 0 keeps the seed of the single-run protocol
+            res = optimize_motion(cost, start, n_iter=s.post_iter, init_std=0.5,
+                                  random_state=[seed, 11, k] + ([r] if r else []), **search)
+            runs.setdefault(sym, {}).setdefault(method, []).append(res)
+        finals = np.array([res.cost for res in runs[sym][method]])
+        rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost of the initial guess",
+                     "value": runs[sym][method][0].initial_cost, "sd": "", "n": 1})
+        rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost after CEM (final)",
+                     "value": float(finals.mean()), "sd": float(finals.std(ddof=1)) if s.post_seeds > 1 else "",
+                     "n": s.post_seeds})
+    env_sse = _executed_pixel_errors(runs, targets)  # the final motions run in ImageToMotionWriting-v0
+    for sym in s.symbols:
+        for method, sse in env_sse[sym].items():
+            rows.append({"figure": "5.12", "method": method, "case": sym,
+                         "metric": "pixel SSE executed in the env (final motion)", "value": float(sse.mean()),
+                         "sd": float(sse.std(ddof=1)) if s.post_seeds > 1 else "", "n": s.post_seeds})
+    p1, p2 = config.out / "fig5_12_posterior_costs.png", config.out / "fig5_11_posterior_images.png"
+    _plot_posterior(p1, p2, runs, targets, partial(draw_images, ink_threshold=INK_THRESHOLD), motions_to_paths)
+    for method in ("assoc-vae full", "assoc-vae latent", "assoc-vae conv full", "assoc-vae conv latent"):
+        if method in runs[s.symbols[0]]:
+            rows += _posterior_win_rows(runs, method, "straight-line")
+            rows += _posterior_win_rows(runs, method, "straight-line", env_sse)
+    return rows, [p1, p2]
+
+
+def _notes(s: _Settings, data: Any, n_per_char: int, refit_rms: float, train: Any, test: Any, data_seconds: float,
+           vae: Any, gmms: dict[str, Any], occlusion: _Occlusion, post_seconds: float) -> list[str]:
+    """The table's notes: data, models, protocols and timings of the run."""
+    labels = sorted(set(data.labels.tolist()))
+    recognizer, occ_weight, n_members = occlusion.recognizer, s.occ_weight, s.n_members
     notes = [
         f"data: {len(data)} pairs ({n_per_char} per character, {len(labels)} characters: {''.join(labels)}), "
         f"train {len(train)} / test {len(test)} split by "
-        + ("origin group (the test letters are new samples of the training writers)" if split_by == "origin" else
+        + ("origin group (the test letters are new samples of the training writers)" if s.split_by == "origin" else
            f"writer (test writers {', '.join(sorted(set(test.writers.tolist())))}, unseen in training)")
-        + f"; data load/generation {t_data.seconds:.1f} s; "
-        + (f"coefficients re-fitted with ridge {ridge:g} (joint trajectories moved by {refit_rms:.2e} rad RMS)" if ridge > 0
+        + f"; data load/generation {data_seconds:.1f} s; "
+        + (f"coefficients re-fitted with ridge {s.ridge:g} (joint trajectories moved by {refit_rms:.2e} rad RMS)" if s.ridge > 0
            else f"generator version {data.meta.get('generator_version', '?')}, coefficients as generated")
-        + ("; images and paths re-drawn from the motions with the current draw_images." if redraw else "."),
-        f"AssocVAE: Adam lr {lr:g} (thesis 1e-4), batch 64, image "
-        f"{'784-256-128-z' if image_encoder == 'mlp' else 'conv 32-64-64 (3x3, 2x2 max pooling)-256-z (beyond the thesis)'}, "
+        + ("; images and paths re-drawn from the motions with the current draw_images." if s.redraw else "."),
+        f"AssocVAE: Adam lr {s.lr:g} (thesis 1e-4), batch 64, image "
+        f"{'784-256-128-z' if s.image_encoder == 'mlp' else 'conv 32-64-64 (3x3, 2x2 max pooling)-256-z (beyond the thesis)'}, "
         "motion 147-128-64-z, motion decoder "
-        f"sigma {motion_std:g} (coefficients centred and divided by one global scale), early stopping on the validation '{stop_on}' (patience {vae.patience}, max {max_epochs} epochs); grid latent "
-        f"{latents} x lambda {lambdas} -> latent {vae.latent_dim}, lambda {vae.assoc_weight:g} (grid.md); "
-        f"{threads} torch thread(s).",
+        f"sigma {s.motion_std:g} (coefficients centred and divided by one global scale), early stopping on the validation '{s.stop_on}' (patience {vae.patience}, max {s.max_epochs} epochs); grid latent "
+        f"{s.latents} x lambda {s.lambdas} -> latent {vae.latent_dim}, lambda {vae.assoc_weight:g} (grid.md); "
+        f"{s.threads} torch thread(s).",
         "GMMs: sklearn GaussianMixture, K-means init, reg_covar 1e-3, K by training BIC over the grid of the agent "
         "(" + ", ".join(f"{n} {sorted(m.bic_)}->{m.n_components_}" for n, m in gmms.items()) + "); restarts x EM "
         "iterations (most) per K: " + ", ".join(f"{n} {m.n_init} x {m.max_iter}" for n, m in gmms.items())
@@ -1058,8 +1188,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
            or "none") + "; motion by GMR.",
         "Fig. 5.9 rows: test motion error = Euclidean distance in the 147-D coefficient space (rad), value = mean, "
         "sd = standard deviation; latency rows: the whole test split in one call (batched) and one image per call.",
-        f"Fig. 5.10: {len(idx)} held-out test letters, one random quadrant blanked each; recognizer = a small CNN "
-        f"(LetterRecognizer: 3 conv layers, {rec_epochs} epochs of shift/scale/rotation-augmented unoccluded training images, "
+        f"Fig. 5.10: {occlusion.n_letters} held-out test letters, one random quadrant blanked each; recognizer = a small CNN "
+        f"(LetterRecognizer: 3 conv layers, {s.rec_epochs} epochs of shift/scale/rotation-augmented unoccluded training images, "
         f"{recognizer.fit_time_s_:.3g} s) over {len(recognizer.classes_)} classes: same-shape characters merged "
         f"({' '.join('/'.join(g) for g in SAME_SHAPE_CLASSES)}); 'class kept among clean-correct' = of the letters the "
         "recognizer gets right unoccluded, the fraction whose recovered image it still gets right; CEM eq. 5.14 with "
@@ -1081,29 +1211,28 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
            "image_encoder='conv' (3x3 conv layers of 32, 64, 64 channels with 2x2 max pooling, then 256 ReLU units, in "
            "place of the 784-256-128 MLP), scored on the same letters, occlusions and CEM seeds"
            + (f", once as it is and once also with occlusion_weight={occ_weight:g}" if occ_weight > 0 else "") + "."
-           if conv_row else ""),
-        f"Fig. 5.11-5.12: CEM {post_iter} iterations, soft elite (eta 10, range-scaled), for every full-space initializer "
+           if s.conv_row else ""),
+        f"Fig. 5.11-5.12: CEM {s.post_iter} iterations, soft elite (eta 10, range-scaled), for every full-space initializer "
         + ("a Gaussian proposal shaped by the training motions' covariance (shrunk 1% to its diagonal), initial sd 0.5 x that "
-           "covariance's square root, refitted diagonally in its whitened coordinates" if post_proposal == "correlated" else
+           "covariance's square root, refitted diagonally in its whitened coordinates" if s.post_proposal == "correlated" else
            "a diagonal Gaussian proposal with initial sd 0.5 x (training sd per coefficient)")
         + " (50 samples), and sd 0.5 around the "
         "latent encoding for 'assoc-vae latent' (20 samples); cost = writing cost, the negative of ImageToMotionWriting-v0's "
         "reward by forward kinematics (summed squared pixel error of the image the pen draws where its tip is within 1.5 mm "
         "of the surface, plus 1000 per m of mean tip height above it and 1e5 per m of mean depth "
         "commanded into it beyond 1.5 mm, where forward kinematics stops describing the env); "
-        f"{post_seeds} CEM run(s) per symbol and initializer, each with its own seed: 'after CEM (final)' value = "
+        f"{s.post_seeds} CEM run(s) per symbol and initializer, each with its own seed: 'after CEM (final)' value = "
         "mean over the runs of the best cost found, sd = their standard deviation, n = runs; 'pixel SSE executed in the "
         "env' = the final motions run in the simulated env (servo, pen contact); 'symbols with lower final cost' / 'env "
         "pixel SSE' compare those means, 'index-paired runs' run r against run r (each its own seed), 'beyond the 95% interval' = Welch's t "
         "interval of the difference of the two means over the runs excludes 0; "
-        f"{t_post.seconds:.1f} s in all.",
+        f"{post_seconds:.1f} s in all.",
         machine_note() + "; BLAS limited to 1 thread.",
     ]
-    if quick:
-        notes.append(f"--quick: {n_per_char} pairs per character of '{chars}', latent grid {latents}, lambda {lambdas}, "
-                     f"{max_epochs} epochs max, {n_occ} occluded letters, {post_iter} posterior iterations on {symbols}.")
-    result = BenchmarkResult("image-to-motion", rows, COLUMNS, notes, files)
-    return finish(result, config.out)
+    if s.quick:
+        notes.append(f"--quick: {n_per_char} pairs per character of '{s.chars}', latent grid {s.latents}, lambda {s.lambdas}, "
+                     f"{s.max_epochs} epochs max, {occlusion.n_letters} occluded letters, {s.post_iter} posterior iterations on {s.symbols}.")
+    return notes
 
 
 def _motion_error_rows(method: str, case: str, pred: np.ndarray, motions: np.ndarray,

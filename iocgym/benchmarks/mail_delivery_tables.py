@@ -408,7 +408,7 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
     import gymnasium
 
     import iocgym  # noqa: F401 - registers the environments
-    from iocgym.datasets.mail_delivery import BOX_APPROACH, MODE_BOX, MODE_VIA, layout_from_options, sample_layout
+    from iocgym.datasets.mail_delivery import BOX_APPROACH, MODE_BOX, layout_from_options, sample_layout
 
     opts = _options(config)
     methods = _methods(config)
@@ -483,17 +483,10 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
         grid = np.zeros((3, 3), dtype=int)  # [H, R]
         for R in range(3):
             for H in range(3):
-                expected = H if MODE_VIA[H] == MODE_VIA[R] else R
+                expected = table42_expected_mode(R, H)
                 for j in range(n42):
                     s = int(seeds42[R, H, j])
-                    human = {"mode": H, "start": h_start, "stop": h_stop, "stiffness": float(opts["human_stiffness"]),
-                             "max_force": float(opts["human_force"]), "guide": opts["human_guide"],
-                             "lookahead": float(opts["human_lookahead"])}
-                    if opts["human_after_visit"]:
-                        human["after_visit"] = True
-                    if opts["human_give_up_force"] is not None:
-                        human["give_up_force"] = float(opts["human_give_up_force"])
-                        human["give_up_time"] = float(opts["human_give_up_time"])
+                    human = person_options(opts, H, h_start, h_stop)
                     options = {"mode": R, "human": human}
                     if opts["human_guide"] == "plan":  # the person's timed plan needs the layout first
                         _, info0 = env42.reset(seed=s, options={"mode": R})
@@ -526,6 +519,16 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
     files.append(_plot_cost(config, prop, examples, coarse=config.quick))
     if opts["gif"]:
         files += _write_gifs(config, examples.get("Proposed Approach", []))
+    notes = _notes(config, opts, finfo, prop, move_step, D, h_start, h_stop, dt, (n41, n50, n42))
+    columns = ["part", "method", "row", "col 0", "col 1", "col 2", "total", "s / rollout"]
+    return BenchmarkResult(name="mail-delivery-tables", rows=rows, columns=columns, notes=notes, files=files)
+
+
+def _notes(config: BenchmarkConfig, opts: dict[str, Any], finfo: dict[str, Any], prop: Any, move_step: int, D: float,
+           h_start: int, h_stop: int, dt: float, trials: tuple[int, int, int]) -> list[str]:
+    """The table's notes: the protocol of both tables, the person, the proposed policy's settings and
+    the mode filter's measured update time."""
+    n41, n50, n42 = trials
     notes = [
         "Table 4.1: cells are col k = intended mode k; Table 4.2: rows H = the person's intended mode, "
         "col R = the robot's initial mode (the thesis's layout); rollouts.csv: every rollout (layout seed, expected "
@@ -572,8 +575,30 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
                  f"soft minimum per mode + update), {ft['per-model']:.0f} us (240 modes, dense 240 x 240 T); "
                  "median of 21 batches of 100 calls, single process, measured in this run.")
     notes.append(machine_note())
-    columns = ["part", "method", "row", "col 0", "col 1", "col 2", "total", "s / rollout"]
-    return BenchmarkResult(name="mail-delivery-tables", rows=rows, columns=columns, notes=notes, files=files)
+    return notes
+
+
+def table42_expected_mode(robot_mode: int, person_mode: int) -> int:
+    """Table 4.2's success rule (4.7.3.2): the robot should follow the person's intended mode when it
+    uses the via area of the robot's own mode (the area already passed when the person steps in), and
+    hold its own mode when it does not."""
+    from iocgym.datasets.mail_delivery import MODE_VIA
+
+    return int(person_mode) if MODE_VIA[person_mode] == MODE_VIA[robot_mode] else int(robot_mode)
+
+
+def person_options(opts: dict[str, Any], mode: int, start: int, stop: int) -> dict[str, Any]:
+    """The env's ``human`` reset option of a Table 4.2 rollout: a person pulling towards ``mode`` during
+    control steps ``[start, stop)``, as the benchmark's person options set it (see the module docstring)."""
+    human = {"mode": mode, "start": start, "stop": stop, "stiffness": float(opts["human_stiffness"]),
+             "max_force": float(opts["human_force"]), "guide": opts["human_guide"],
+             "lookahead": float(opts["human_lookahead"])}
+    if opts["human_after_visit"]:
+        human["after_visit"] = True
+    if opts["human_give_up_force"] is not None:
+        human["give_up_force"] = float(opts["human_give_up_force"])
+        human["give_up_time"] = float(opts["human_give_up_time"])
+    return human
 
 
 ROLLOUT_COLUMNS = ["part", "method", "robot_mode", "person_mode", "trial", "seed", "expected", "executed", "success",
