@@ -13,8 +13,8 @@ import numpy as np
 
 from iocgym.core.checks import finite_float, integer
 
-__all__ = ["check_action", "check_camera", "check_render_args", "finite_float", "has_display", "reset_options",
-           "whole_number"]
+__all__ = ["check_action", "check_camera", "check_render_args", "finite_float", "has_display", "is_finite_number",
+           "reset_options", "whole_number"]
 
 
 def whole_number(name: str, value: Any, minimum: int | None = None, unit: str = "") -> int:
@@ -22,6 +22,19 @@ def whole_number(name: str, value: Any, minimum: int | None = None, unit: str = 
     ``ValueError`` such as ``"horizon must be a whole number >= 2, got 2.7"`` (``unit`` follows
     "a whole number" in the message)."""
     return integer(name, value, minimum, noun=f"a whole number{unit}")
+
+
+def is_finite_number(value: Any) -> bool:
+    """Whether ``value`` is one finite real number (a Python or numpy scalar, or a 0-d array); None, a
+    string, a bool or a sequence is not (``np.isfinite`` raises a TypeError for None or a string,
+    where the constructors' checks must raise their ValueError)."""
+    if value is None or isinstance(value, (str, bytes, bool, np.bool_)):
+        return False
+    try:
+        arr = np.asarray(value)
+    except Exception:  # an object numpy cannot hold
+        return False
+    return arr.ndim == 0 and arr.dtype.kind in "iuf" and bool(np.isfinite(arr))
 
 
 def has_display() -> bool:

@@ -37,7 +37,8 @@ from iocgym.datasets.mail_delivery import (
     layout_from_options,
     sample_layout,
 )
-from iocgym.envs._checks import check_action, check_camera, check_render_args, finite_float, reset_options, whole_number
+from iocgym.envs._checks import (check_action, check_camera, check_render_args, finite_float, is_finite_number,
+                                 reset_options, whole_number)
 from iocgym.envs._rendering import render_frame, state_without_renderer
 from iocgym.envs.baxter_model import ARM_JOINTS, JOINT_RANGE, TORQUE_LIMIT, baxter_xml, solve_ik
 from iocgym.envs.controllers import OperationalSpaceImpedance
@@ -292,17 +293,17 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
     ) -> None:
         if action_type not in ("displacement", "target", "torque"):
             raise ValueError(f"action_type must be 'displacement', 'target' or 'torque', got {action_type!r}")
-        if int(frame_skip) != frame_skip or frame_skip < 1:
+        if not is_finite_number(frame_skip) or int(frame_skip) != frame_skip or frame_skip < 1:
             raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
         for name, v in (("max_step", max_step), ("orientation_stiffness", orientation_stiffness)):
-            if not (np.isfinite(v) and v > 0):
+            if not (is_finite_number(v) and v > 0):
                 raise ValueError(f"{name} must be positive, got {v!r}")
         for name, v in (("motor_noise", motor_noise), ("tag_noise", tag_noise), ("tag_yaw_noise", tag_yaw_noise),
                         ("success_bonus", success_bonus), ("wrong_box_penalty", wrong_box_penalty),
                         ("reset_noise_scale", reset_noise_scale)):
-            if not (np.isfinite(v) and v >= 0):
+            if not (is_finite_number(v) and v >= 0):
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
-        if not 0.0 <= tag_dropout < 1.0:
+        if not (is_finite_number(tag_dropout) and 0.0 <= tag_dropout < 1.0):
             raise ValueError(f"tag_dropout must lie in [0, 1), got {tag_dropout!r}")
         K = np.broadcast_to(np.asarray(stiffness, dtype=float), (3,)).copy()
         if not np.all(np.isfinite(K)) or np.any(K <= 0):

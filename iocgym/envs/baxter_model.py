@@ -40,6 +40,7 @@ from typing import Sequence
 
 import numpy as np
 
+from iocgym.envs._checks import is_finite_number
 from iocgym.core.baxter_kinematics import (  # noqa: F401  (re-exported: the kinematics live in core)
     ARM_JOINTS,
     JOINT_RANGE,
@@ -209,8 +210,8 @@ def baxter_xml(
             after it (``<equality>``, ``<sensor>`` ...). Actuators of the active arms are added here.
         model_name: the ``<mujoco model=...>`` name.
     """
-    if not (np.isfinite(timestep) and 0 < timestep <= 0.01):
-        raise ValueError(f"timestep must lie in (0, 0.01] s, got {timestep}")
+    if not (is_finite_number(timestep) and 0 < timestep <= 0.01):
+        raise ValueError(f"timestep must lie in (0, 0.01] s, got {timestep!r}")
     arms = []
     actuators = []
     for side, mode, tool in (("left", left, left_tool), ("right", right, right_tool)):

@@ -52,6 +52,8 @@ from typing import Iterable, Sequence
 import mujoco
 import numpy as np
 
+from iocgym.envs._checks import is_finite_number
+
 
 try:  # numpy.linalg.inv's LAPACK kernel without its Python wrapper (a third of a 6x6 inverse's cost)
     from numpy.linalg import _umath_linalg as _ul
@@ -146,12 +148,12 @@ class OperationalSpaceImpedance:
             if posture_arr.shape != dofs_arr.shape:
                 raise ValueError(f"posture must have one value per dof ({dofs_arr.size}), got shape {posture_arr.shape}")
         for name, value in (("damping_ratio", damping_ratio), ("posture_stiffness", posture_stiffness)):
-            if not np.isfinite(value) or value < 0:
-                raise ValueError(f"{name} must be finite and >= 0, got {value}")
-        if orientation_stiffness is not None and (not np.isfinite(orientation_stiffness) or orientation_stiffness < 0):
+            if not is_finite_number(value) or value < 0:
+                raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+        if orientation_stiffness is not None and (not is_finite_number(orientation_stiffness) or orientation_stiffness < 0):
             raise ValueError(f"orientation_stiffness must be None or finite >= 0, got {orientation_stiffness}")
         for name, value in (("posture_damping", posture_damping), ("orientation_damping", orientation_damping)):
-            if value is not None and (not np.isfinite(value) or value < 0):  # negative damping injects energy
+            if value is not None and (not is_finite_number(value) or value < 0):  # negative damping injects energy
                 raise ValueError(f"{name} must be None or finite >= 0, got {value}")
         self.model = model
         self.site = site
@@ -480,7 +482,7 @@ class MujocoCartesianImpedance(OperationalSpaceImpedance):
         self._last_planar = None
         self.last_damping = None
         self.last_masses = None
-        if int(refresh_every) != refresh_every or refresh_every < 1:
+        if not is_finite_number(refresh_every) or int(refresh_every) != refresh_every or refresh_every < 1:
             raise ValueError(f"refresh_every must be a positive integer, got {refresh_every}")
         self.refresh_every = int(refresh_every)
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None

@@ -25,6 +25,7 @@ import numpy as np
 from gymnasium import spaces
 
 from iocgym.datasets.mail_delivery import BOX_OPENING, MODE_BOX, MODE_VIA
+from iocgym.envs._checks import is_finite_number
 from iocgym.envs.baxter_mail_delivery import BaxterMailDeliveryEnv
 from iocgym.envs.kuka_letter_writing import KukaLetterWritingEnv, lift_timed_out
 
@@ -127,7 +128,7 @@ class KukaLetterWritingGoalEnv(_GoalMixin, KukaLetterWritingEnv, GoalEnv):
     def __init__(self, reward_type: str = "dense", distance_threshold: float = 0.005, **kwargs: Any):
         if reward_type not in REWARD_TYPES:
             raise ValueError(f"reward_type must be one of {REWARD_TYPES}, got {reward_type!r}")
-        if not (np.isfinite(distance_threshold) and distance_threshold > 0):
+        if not (is_finite_number(distance_threshold) and distance_threshold > 0):
             raise ValueError(f"distance_threshold must be positive, got {distance_threshold!r}")
         super().__init__(**kwargs)
         from gymnasium import utils

@@ -15,7 +15,7 @@ import numpy as np
 from gymnasium import spaces, utils
 
 from iocgym.datasets import image_motion as im
-from iocgym.envs._checks import check_action, check_render_args, reset_options
+from iocgym.envs._checks import check_action, check_render_args, is_finite_number, reset_options
 from iocgym.envs.baxter_model import ARM_JOINTS, JOINT_RANGE, baxter_xml
 
 __all__ = ["ImageToMotionWritingEnv", "MOTION_CENTER", "MOTION_SCALE", "SYMBOL_SETS", "target_set",
@@ -266,7 +266,7 @@ class ImageToMotionWritingEnv(gymnasium.Env, utils.EzPickle):
         if observation_dtype not in ("uint8", "float32"):
             raise ValueError(f"observation_dtype must be 'uint8' or 'float32', got {observation_dtype!r}")
         for name, v in (("off_surface_weight", off_surface_weight), ("ink_threshold", ink_threshold), ("kp", kp)):
-            if not np.isfinite(v) or v < 0:
+            if not is_finite_number(v) or v < 0:
                 raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
         check_render_args(render_mode, self.metadata["render_modes"], width, height)
         if pairs is not None and not isinstance(pairs, im.ImageMotionPairs):

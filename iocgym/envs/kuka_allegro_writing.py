@@ -167,7 +167,8 @@ class KukaAllegroWritingEnv(MujocoEnv):
         height: int = 360,
     ) -> None:
         horizon = whole_number("horizon", horizon, 2)
-        for name, value in (("arm_stiffness", arm_stiffness), ("normal_stiffness", normal_stiffness)):
+        for name, value in (("arm_stiffness", arm_stiffness), ("normal_stiffness", normal_stiffness),
+                            ("grasp_stiffness", grasp_stiffness), ("grasp_rot_stiffness", grasp_rot_stiffness)):
             finite_float(name, value, minimum=0.0, strict=True)
         for name, value in (("press_depth", press_depth), ("action_scale", action_scale), ("lift_penalty", lift_penalty)):
             finite_float(name, value, minimum=0.0)

@@ -16,7 +16,7 @@ from gymnasium import utils
 from gymnasium.envs.mujoco import MujocoEnv
 from gymnasium.spaces import Box
 
-from iocgym.envs._checks import check_camera, check_render_args, finite_float, reset_options, whole_number
+from iocgym.envs._checks import check_camera, check_render_args, finite_float, is_finite_number, reset_options, whole_number
 from iocgym.envs._rendering import close_mujoco_renderer, render_frame
 from iocgym.envs.controllers import MujocoCartesianImpedance, OperationalSpaceImpedance
 from iocgym.envs.kuka_model import ROBOTS, asset_path
@@ -46,6 +46,15 @@ def lift_timed_out(lift_time: Any, lift_timeout: float) -> Any:
     """Whether the pen has been off the board for ``lift_timeout`` s (``lift_time`` is a whole
     number of steps times ``dt``, exact up to round-off; arrays broadcast)."""
     return lift_time >= lift_timeout - 1e-9
+
+
+def _number_pair(value: Any) -> tuple[float, float]:
+    """``(lo, hi)`` of a two-number range; anything else (None, one number, strings) gives NaNs, which
+    the caller's range check refuses with its ValueError."""
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__") or len(value) != 2 \
+            or not all(is_finite_number(v) for v in value):
+        return math.nan, math.nan
+    return float(value[0]), float(value[1])
 
 
 def _rpy_matrix(rpy: Sequence[float]) -> np.ndarray:
@@ -318,14 +327,14 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
             raise ValueError(f"unknown source {source!r}; allowed: {SOURCES}")
         if controller not in CONTROLLERS:
             raise ValueError(f"unknown controller {controller!r}; allowed: {CONTROLLERS}")
-        if not np.isfinite(contact_distance) or contact_distance < 0:
+        if not is_finite_number(contact_distance) or contact_distance < 0:
             raise ValueError(f"contact_distance must be >= 0 m, got {contact_distance}")
         if board not in BOARDS:
             raise ValueError(f"unknown board {board!r}; allowed: {BOARDS}")
-        k_lo, k_hi = (float(v) for v in stiffness_range)
+        k_lo, k_hi = _number_pair(stiffness_range)
         if not (0 < k_lo < k_hi < np.inf):
             raise ValueError(f"stiffness_range must satisfy 0 < k_min < k_max < inf, got {stiffness_range}")
-        f_lo, f_hi = (float(v) for v in normal_force_range)
+        f_lo, f_hi = _number_pair(normal_force_range)
         if not (0 <= f_lo <= f_hi < np.inf) or f_lo != 0.0:
             raise ValueError(f"normal_force_range must be (0, f_max) with f_max >= 0, got {normal_force_range}")
         for name, value in (("duration", duration), ("scale", scale), ("workspace_half_size", workspace_half_size),
@@ -341,8 +350,8 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         if k_cart.shape != (2,) or not np.all(np.isfinite(k_cart)) or np.any(k_cart <= 0):
             raise ValueError(f"cartesian_stiffness must be two positive finite stiffnesses (N/m), got {cartesian_stiffness!r}")
         check_render_args(kwargs.get("render_mode"), self.metadata["render_modes"], width, height)
-        if int(frame_skip) != frame_skip or frame_skip < 1:
-            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip}")
+        if not is_finite_number(frame_skip) or int(frame_skip) != frame_skip or frame_skip < 1:
+            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
         whole_number("n_lookahead", n_lookahead, 0)
         whole_number("lookahead_stride", lookahead_stride, 1)
         self.robot = robot

@@ -30,6 +30,10 @@ the matching status code):
                                             the statistics can be computed)
 =========================================  ===================================================
 
+A request that needs a data set the server lacks (UJI v1, for the study's stimuli) gets 503 with a
+message saying how to get it; ``/api/draw`` still executes the drawing then, with an empty
+``neighbours`` list and a ``neighbours_note`` saying why.
+
 Researcher endpoints and the ``/admin`` page need the admin token (header ``X-Admin-Token``
 or ``?token=``), compared in constant time; without it they answer 403.
 
@@ -278,6 +282,12 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
     def _value_error(exc: ValueError):
         return jsonify({"error": {"status": 400, "message": str(exc)}}), 400
 
+    @app.errorhandler(FileNotFoundError)
+    def _missing_data(exc: FileNotFoundError):
+        # a data set the server lacks (UJI v1 for the study's stimuli): the server's fault, not the
+        # request's; the message says how to get it (it had been a bare 500)
+        return jsonify({"error": {"status": 503, "message": f"the server is missing data: {exc}"}}), 503
+
     @app.errorhandler(HTTPException)
     def _http_error(exc: HTTPException):
         if request.path.startswith("/api/") or request.path.startswith("/admin"):
@@ -354,6 +364,12 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
         drawn_image = backend_mod.render_image(drawn) if drawn and float(np.ptp(np.concatenate(drawn), axis=0).max()) > 0 else np.zeros_like(req.image)
         gif = backend_mod.encode_gif(result.frames, result.fps)
         step = max(1, len(result.trace) // 400)
+        neighbours, neighbours_note = result.neighbours, result.neighbours_note
+        if neighbours is None:
+            try:
+                neighbours, neighbours_note = studio.neighbours.query(req.image, 3), NEIGHBOUR_NOTE
+            except FileNotFoundError as exc:  # no UJI v1 here: the drawing was executed, only the look-up is missing
+                neighbours, neighbours_note = [], f"no nearest UJI v1 characters: {exc}"
         return jsonify({
             "backend": result.backend,
             "kind": result.kind,
@@ -369,8 +385,8 @@ def create_app(db_path: str | Path | None = None, admin_token: str | None = None
             "trace": np.round(result.trace[::step], 5).tolist(),
             "trace_pen_down": result.trace_pen_down[::step].astype(bool).tolist(),
             "dt": result.dt * step,
-            "neighbours": studio.neighbours.query(req.image, 3) if result.neighbours is None else result.neighbours,
-            "neighbours_note": NEIGHBOUR_NOTE if result.neighbours is None else result.neighbours_note,
+            "neighbours": neighbours,
+            "neighbours_note": neighbours_note,
             "images": [{"caption": caption, "png": _png_data_url(img, 6)} for caption, img in result.images],
             "latency_ms": round(1000 * (time.perf_counter() - t0), 1),
         })
