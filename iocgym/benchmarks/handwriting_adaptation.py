@@ -40,8 +40,8 @@ letter and the nearest human "D" (both resampled to 64 points along the arc leng
 ``recognized`` and ``P(D)``: the recognizer's label for the written letter and its probability of
 "D"; ``peak force (N)`` / ``mean force (N)``: the largest / mean spring force
 ``|K (x_ref - x)|`` the controller exerts against the pen from the push onset to 0.5 s after its
-end (the force fought); ``peak dev (mm)``: the largest distance of the pen from the initial plan in
-that window.
+end (the force fought); ``peak dev (mm)``: the largest distance of the pen from the initial plan (read
+at each step's phase, as the policy reads it) in that window.
 
 Recognizer: a support-vector classifier (RBF kernel, ``gamma="scale"``, C = 10, on the features as
 they are, not standardized) on the 26 upper-case UJI v1
@@ -244,6 +244,82 @@ def _toward_direction(means: np.ndarray, styles: np.ndarray, k0: int, i0: int, i
     return (d / n if n > 1e-9 else np.array([0.0, 1.0])), j
 
 
+# ---------------------------------------------------------------------- per-episode metrics
+def force_window(phase: float | None, n: int, n_steps: int, dt: float, push_duration: float,
+                 tail: float = FORCE_TAIL) -> tuple[int, int]:
+    """Steps ``[s0, s1)`` of an ``n``-step episode over which the force fought is measured
+    (4.7.3.1): from the push onset (the env's step ``round(phase n_steps)``) to ``tail`` s after
+    the push ends, clipped to the episode; the whole episode without a push (``phase`` None)."""
+    if phase is None:
+        return 0, n
+    s0 = int(round(phase * n_steps))
+    return s0, min(n, s0 + int(round((push_duration + tail) / dt)))
+
+
+def plan_at_steps(plan: np.ndarray, n: int, n_steps: int) -> np.ndarray:
+    """``(n, 2)`` points of a reference ``(H, 2)`` where the pen should be after steps 0..n-1:
+    phase ``(i + 1) / n_steps``, linearly interpolated, as the policy reads its reference one step
+    ahead (Fig. 4.6)."""
+    plan = np.asarray(plan, dtype=np.float64)
+    s = np.minimum(np.arange(1, n + 1) / n_steps, 1.0) * (len(plan) - 1)
+    knots = np.arange(len(plan))
+    return np.stack([np.interp(s, knots, plan[:, k]) for k in range(plan.shape[1])], axis=1)
+
+
+def spring_force(ref: np.ndarray, tip: np.ndarray, stiffness: float) -> np.ndarray:
+    """``|K (x_ref - x)|`` per step (N): the in-plane force of the constant isotropic stiffness
+    ``K`` (N/m) pulling the pen towards the reference (4.7.3.1)."""
+    return stiffness * np.linalg.norm(np.asarray(ref, dtype=np.float64) - np.asarray(tip, dtype=np.float64), axis=1)
+
+
+def switch_count(mode: np.ndarray) -> int:
+    """How often the followed local model changes along an episode (Fig. 4.18)."""
+    return int(np.count_nonzero(np.diff(np.asarray(mode))))
+
+
+def _style_weights(belief: np.ndarray, model_style: np.ndarray, n_styles: int) -> np.ndarray:
+    """``(T, S)`` weight of each style over time: the belief over the local models (eq. 4.16)
+    summed over the models of that style (Fig. 4.18 d)."""
+    return np.asarray(belief) @ np.eye(n_styles)[np.asarray(model_style)]
+
+
+def recognize(recognizer: Any, path: np.ndarray, letter: str = "D") -> tuple[str, float]:
+    """The recognizer's most probable label for a written path and its probability of ``letter``."""
+    p = recognizer.predict_proba(letter_features(path)[None])[0]
+    classes = list(recognizer.classes_)
+    return str(classes[int(np.argmax(p))]), float(p[classes.index(letter)])
+
+
+def episode_metrics(tip: np.ndarray, ref: np.ndarray, mode: np.ndarray, plan: np.ndarray, demos: np.ndarray,
+                    stiffness: float, window: tuple[int, int], n_steps: int, pushed: bool) -> dict[str, Any]:
+    """The numbers of one episode's table row (4.7.3.1), SI units, models and demonstrations by index.
+
+    ``tip`` ``(n, 2)`` pen positions after each step, ``ref`` the references commanded (at least
+    ``n``), ``mode`` the followed model at each step, ``plan`` ``(H, 2)`` the initial model's
+    reference, ``demos`` ``(N, H', 2)`` the human letters, ``window`` from :func:`force_window`.
+    Returns ``mode before`` (at the push onset, the start without a push) / ``mode after`` (the
+    last step), ``switches``, ``nearest`` / ``d human`` (the closest demonstration and its mean
+    distance, :func:`path_distance`), ``d plan``, ``peak force`` / ``mean force``
+    (:func:`spring_force` in the window) and ``peak dev`` (largest distance from the plan in the
+    window, :func:`plan_at_steps`; NaN without a push). Window values are NaN when the episode
+    ended before the push onset.
+    """
+    tip = np.asarray(tip, dtype=np.float64)
+    n = len(tip)
+    s0, s1 = window
+    force = spring_force(np.asarray(ref)[:n], tip, stiffness)[s0:s1]
+    dev = np.linalg.norm(tip - plan_at_steps(plan, n, n_steps), axis=1)[s0:s1]
+    d_h = np.array([path_distance(tip, d) for d in demos])
+    empty = force.size == 0
+    return {
+        "mode before": int(mode[min(s0, n - 1)]), "mode after": int(mode[-1]), "switches": switch_count(mode),
+        "nearest": int(np.argmin(d_h)), "d human": float(np.min(d_h)), "d plan": path_distance(tip, plan),
+        "peak force": float("nan") if empty else float(force.max()),
+        "mean force": float("nan") if empty else float(force.mean()),
+        "peak dev": float(dev.max()) if pushed and not empty else float("nan"),
+    }
+
+
 def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     """Run the benchmark (see the module docstring).
 
@@ -306,14 +382,9 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
     # ---- the recognizer
     with Timer() as t_rec:
         recognizer, acc, recall_d, n_rec, misread = train_recognizer(chars, config.seed)
-    classes = list(recognizer.classes_)
     notes.append(f"recognizer: RBF SVC on {n_rec} human UJI v1 letters of the {len(LETTERS)} upper-case classes (joined pen path: "
                  f"14x14 image + arc-length shape); leave-one-writer-out accuracy {acc:.3f} (chance {1 / len(LETTERS):.3f}), "
                  f"recall of 'D' {recall_d:.3f} (held-out 'D' misread: {', '.join(misread) or 'none'}); {t_rec.seconds:.1f} s")
-
-    def recognize(path: np.ndarray) -> tuple[str, float]:
-        p = recognizer.predict_proba(letter_features(path)[None])[0]
-        return str(classes[int(np.argmax(p))]), float(p[classes.index("D")])
 
     # ---- the robot
     base = env.unwrapped
@@ -361,23 +432,16 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
                        "profile": "constant"}]
         tr = rollout(env, policies[pname], k0, pushes, config.seed, scale)
         traces[(init, direction, phase if direction != "none" else -1.0, pname)] = {**tr, "k0": k0, "alt": alt, "pushes": pushes}
-        tip, ref, mode = tr["tip"], tr["ref"], tr["mode"]
-        n = len(tip)
-        s0 = int(round(phase * n_steps)) if direction != "none" else 0
-        s1 = min(n, s0 + int(round((float(o["push_duration"]) + FORCE_TAIL) / dt))) if direction != "none" else n
-        force = K * np.linalg.norm(ref[:n] - tip, axis=1)
-        plan_t = plan[np.round(np.linspace(0, 1, n + 1)[1:] * (H - 1)).astype(int)]
-        dev = np.linalg.norm(tip - plan_t, axis=1)
-        d_h = [path_distance(tip, d) for d in demos]
-        label, p_d = recognize(tip)
+        pushed = direction != "none"
+        window = force_window(phase if pushed else None, len(tr["tip"]), n_steps, dt, float(o["push_duration"]))
+        m = episode_metrics(tr["tip"], tr["ref"], tr["mode"], plan, demos, K, window, n_steps, pushed)
+        label, p_d = recognize(recognizer, tr["tip"])
         rows.append({
             "initial": init, "push": direction, "phase": phase, "policy": pname,
-            "style before": style_names[model_style[mode[min(s0, n - 1)]]], "style after": style_names[model_style[mode[-1]]],
-            "switches": int(np.count_nonzero(np.diff(mode))),
-            "d human (mm)": float(np.min(d_h)) * 1e3, "nearest": names[int(np.argmin(d_h))],
-            "d plan (mm)": path_distance(tip, plan) * 1e3, "recognized": label, "P(D)": p_d,
-            "peak force (N)": float(force[s0:s1].max()), "mean force (N)": float(force[s0:s1].mean()),
-            "peak dev (mm)": float(dev[s0:s1].max()) * 1e3 if direction != "none" else float("nan"),
+            "style before": style_names[model_style[m["mode before"]]], "style after": style_names[model_style[m["mode after"]]],
+            "switches": m["switches"], "d human (mm)": m["d human"] * 1e3, "nearest": names[m["nearest"]],
+            "d plan (mm)": m["d plan"] * 1e3, "recognized": label, "P(D)": p_d,
+            "peak force (N)": m["peak force"], "mean force (N)": m["mean force"], "peak dev (mm)": m["peak dev"] * 1e3,
         })
     env.close()
 
@@ -427,10 +491,6 @@ def _run(config: BenchmarkConfig) -> BenchmarkResult | None:
         notes.append(f"figures not written: {type(exc).__name__}: {exc}")
     result = BenchmarkResult("handwriting-adaptation", rows, COLUMNS, notes, files)
     return finish(result, config.out, echo=True)
-
-
-def _style_weights(belief: np.ndarray, model_style: np.ndarray, n_styles: int) -> np.ndarray:
-    return belief @ np.eye(n_styles)[model_style]
 
 
 def _figures(out, traces, ens, demos, model_style, style_names, o, n_steps, dt) -> list:

@@ -194,6 +194,38 @@ def writer_bootstrap_interval(correct: np.ndarray, y: np.ndarray, groups: np.nda
     return group_bootstrap_interval(correct, groups, strata=y, seed=seed, n_boot=n_boot, level=level)
 
 
+def two_sample_row(generator: str, compared: str, y: np.ndarray, correct: np.ndarray, labs: np.ndarray,
+                   groups: np.ndarray, labels: Sequence[str], seed: int, recognizer_accuracy: float,
+                   fit_s: float) -> tuple[dict[str, Any], list[dict[str, Any]], tuple[float, float]]:
+    """One table row of the classifier two-sample test (4.7.2.2) from the out-of-fold correctness
+    of every sample (:func:`two_sample_test`: side ``y``, ``correct``, label ``labs``).
+
+    ``groups`` labels every sample for :func:`writer_bootstrap_interval` (real: writer; generated:
+    one each). Returns the row (``k / n``, the 95% writer-bootstrap interval, ``labels with CI above
+    0.5`` as ``"m/len(labels)"``, the recognizer accuracy and fit time given), one per-character row
+    for each of ``labels`` (accuracy and a 500-draw bootstrap interval; NaN for a label without
+    samples) and the Wilson 95% interval over characters.
+    """
+    correct, y, labs, groups = np.asarray(correct, dtype=bool), np.asarray(y), np.asarray(labs), np.asarray(groups)
+    k, n = int(correct.sum()), len(correct)
+    lo, hi = writer_bootstrap_interval(correct, y, groups, seed)
+    above = 0
+    per_char: list[dict[str, Any]] = []
+    for l in labels:
+        m = labs == l
+        kl, nl = int(correct[m].sum()), int(m.sum())
+        acc, llo, lhi = float("nan"), float("nan"), float("nan")
+        if nl:
+            acc = kl / nl
+            llo, lhi = writer_bootstrap_interval(correct[m], y[m], groups[m], seed, n_boot=500)
+        above += llo > 0.5
+        per_char.append({"generator": generator, "label": l, "n": nl, "accuracy": acc, "ci_low": llo, "ci_high": lhi})
+    row = {"generator": generator, "compared with": compared, "n": n, "two-sample accuracy": k / n,
+           "95% CI low": lo, "95% CI high": hi, "labels with CI above 0.5": f"{above}/{len(labels)}",
+           "recognizer accuracy": recognizer_accuracy, "fit (s)": fit_s}
+    return row, per_char, wilson_interval(k, n)
+
+
 # ------------------------------------------------------------------------------ plots
 
 
@@ -437,20 +469,10 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         X_gen = features(gen_prep)
         y, correct, labs, _ = two_sample_test(X_test, X_gen, lab_test, np.asarray(lab_gen), seed, groups_real=writer_test)
         boot_groups = np.r_[writer_test, np.arange(len(X_gen)).astype(str)]
-        k, n = int(correct.sum()), len(correct)
-        lo, hi = writer_bootstrap_interval(correct, y, boot_groups, seed)
-        above = 0
-        for l in labels:
-            m = labs == l
-            kl, nl = int(correct[m].sum()), int(m.sum())
-            llo, lhi = writer_bootstrap_interval(correct[m], y[m], boot_groups[m], seed, n_boot=500) if nl else (0.0, 1.0)
-            above += llo > 0.5
-            per_char.append({"generator": name, "label": l, "n": nl, "accuracy": kl / max(nl, 1), "ci_low": llo, "ci_high": lhi})
-        wlo, whi = wilson_interval(k, n)
+        row, chars_rows, (wlo, whi) = two_sample_row(name, compared, y, correct, labs, boot_groups, labels, seed, recog_value, fit_s)
+        rows.append(row)
+        per_char.extend(chars_rows)
         binomial.append(f"{name} [{wlo:.3f}, {whi:.3f}]")
-        rows.append({"generator": name, "compared with": compared, "n": n, "two-sample accuracy": k / n,
-                     "95% CI low": lo, "95% CI high": hi, "labels with CI above 0.5": f"{above}/{len(labels)}",
-                     "recognizer accuracy": recog_value, "fit (s)": fit_s})
 
     # controls: human (training writers) vs held-out, and the naive generator
     g = np.random.default_rng([seed, 1])
