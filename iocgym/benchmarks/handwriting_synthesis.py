@@ -427,7 +427,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         all_chars = [[chars[flat[p][0]].strokes[flat[p][1]]] for p in sorted(pick)]
     chunks = [all_chars[i::max(n_jobs * 4, 1)] for i in range(max(n_jobs * 4, 1))]
     with Timer() as t_snr:
-        snr_rows = [r for part in run_tasks(_snr_task, [(ch, pipeline) for ch in chunks if ch], n_jobs=n_jobs) for r in part]
+        snr_rows = [r for part in run_tasks(_snr_task, [(ch, pipeline) for ch in chunks if ch], n_jobs=n_jobs,
+                                                     progress=config.progress, desc="extraction SNR") for r in part]
     snr = np.array([r[0] for r in snr_rows])
     comps = np.array([r[1] for r in snr_rows])
     share = float(np.mean(snr >= 25.0))
@@ -495,7 +496,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     for name, shown, kw in runs:
         shares = label_shares(make(name, quick=bool(quick), **kw), labels, n_jobs)
         with Timer() as t_fit:
-            parts = run_tasks(_fit_task, [(name, kw, [c for c in train if c.label in set(sh)], sh, quick) for sh in shares if sh], n_jobs=n_jobs)
+            parts = run_tasks(_fit_task, [(name, kw, [c for c in train if c.label in set(sh)], sh, quick) for sh in shares if sh],
+                              n_jobs=n_jobs, progress=config.progress, desc=f"fit {shown} (label shares)")
         model = parts[0]
         for p in parts[1:]:
             model = model.combine(p)

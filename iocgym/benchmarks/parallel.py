@@ -157,14 +157,15 @@ def run_tasks(
     backend = backend or ("serial" if int(n_jobs) == 1 else "loky")
     _check_backend(backend, n_jobs)
     tasks = list(tasks)
-    if backend == "serial" or not tasks:
-        from tqdm.auto import tqdm
+    from tqdm.auto import tqdm
 
+    if backend == "serial" or not tasks:
         return [fn(t) for t in tqdm(tasks, desc=desc, disable=not progress, leave=False)]
     if backend == "loky":
         from joblib import Parallel, delayed
 
-        return list(Parallel(n_jobs=int(n_jobs), backend="loky")(delayed(fn)(t) for t in tasks))
+        results = Parallel(n_jobs=int(n_jobs), backend="loky", return_as="generator")(delayed(fn)(t) for t in tasks)
+        return list(tqdm(results, desc=desc, total=len(tasks), disable=not progress, leave=False))
     return _run_ray(fn, tasks, int(n_jobs), address)
 
 
