@@ -81,7 +81,6 @@ from __future__ import annotations
 import hashlib
 import json
 import numbers
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -93,7 +92,7 @@ from iocgym.core import lognormal as ln
 from iocgym.core.baxter_kinematics import JOINT_RANGE, dh_forward_kinematics, dls_ik, tool_pose_jacobian
 from iocgym.core.checks import integer
 from iocgym.core.rbf import RBFBasis
-from iocgym.datasets._home import cache_home, json_default, save_npz_atomic
+from iocgym.datasets._home import cache_home, json_default, save_npz_atomic, write_bytes_atomic
 from iocgym.datasets.letters import normalize_character, render_image, smooth_strokes
 from iocgym.datasets.trajectories import Character
 
@@ -1107,9 +1106,7 @@ def load_image_motion(
     pairs.meta = dict(manifest)
     pairs.save(path)
     pairs.meta.update(from_cache=False, path=str(path))
-    tmp = manifest_path.with_name(f".{manifest_path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(manifest, indent=1))
-    os.replace(tmp, manifest_path)
+    write_bytes_atomic(manifest_path, json.dumps(manifest, indent=1).encode())
     return pairs
 
 
