@@ -95,3 +95,27 @@ def test_render_places_ink_by_geometry_top_is_high_y_left_is_low_x():
     np.testing.assert_allclose(img[2:4, 4:24], 1.0)  # whole pixels under the bar: the box filter gives 1
     assert img[:2, 4:24].sum() == 0 and img[4:23].sum() == 0 and img[26:].sum() == 0  # (round caps touch rows 1, 23)
     assert img[24:26, 2:4].min() > 0.5 and img[23:26, 4:].sum() == 0  # the dot: bottom left only
+
+
+@pytest.mark.parametrize("call, name", [
+    (lambda s: smooth_strokes(s, sigma=None), "sigma"), (lambda s: smooth_strokes(s, sigma="wide"), "sigma"),
+    (lambda s: render_image(s, line_width=float("nan")), "line_width"), (lambda s: render_image(s, line_width=None), "line_width"),
+    (lambda s: render_image(s, size=28.5), "size"), (lambda s: render_image(s, supersample=True), "supersample"),
+    (lambda s: render_image(s, margin=None), "margin"),
+])
+def test_bad_pipeline_settings_are_value_errors_naming_the_setting(call, name):
+    """None, NaN, strings, bools and fractional sizes are ValueErrors that name the setting (None and
+    strings had been TypeErrors from numpy)."""
+    strokes = [np.array([[0.0, 0.0], [1.0, 0.5], [2.0, 0.0]])]
+    with pytest.raises(ValueError, match=name):
+        call(strokes)
+    np.testing.assert_array_equal(render_image(strokes, size=np.int64(28), margin=2.0),
+                                  render_image(strokes))  # integral numpy / float settings still pass
+
+
+def test_letter_path_scale_and_n_are_value_errors():
+    from iocgym.envs.letters import letter_path
+
+    for kwargs in ({"scale": None}, {"scale": "big"}, {"scale": -0.1}, {"n": 1}, {"n": 10.5}):
+        with pytest.raises(ValueError, match="scale|n must"):
+            letter_path("G", **kwargs)

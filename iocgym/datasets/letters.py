@@ -12,6 +12,7 @@ import numpy as np
 from PIL import Image, ImageDraw
 from scipy.ndimage import gaussian_filter1d
 
+from iocgym.core.checks import finite_float, integer
 from iocgym.datasets.trajectories import _finite_array, resample_curve
 
 Strokes = Sequence[np.ndarray]
@@ -51,8 +52,7 @@ def normalize_character(strokes: Strokes, size: float = 1.0, keep_aspect: bool =
 
 def smooth_strokes(strokes: Strokes, sigma: float = 1.0) -> list[np.ndarray]:
     """Gaussian smoothing of every stroke along its samples (``sigma`` in samples; 0 = copy)."""
-    if sigma < 0 or not np.isfinite(sigma):
-        raise ValueError(f"sigma must be a finite number >= 0, got {sigma}")
+    sigma = finite_float("sigma", sigma, 0.0)
     strokes = _check_strokes(strokes)
     if sigma == 0:
         return [s.copy() for s in strokes]
@@ -86,10 +86,11 @@ def render_image(
     row is the highest y.
     """
     strokes = _check_strokes(strokes)
-    if size < 4 or margin < 0 or 2 * margin >= size:
+    size, margin = integer("size", size, 4), integer("margin", margin, 0)
+    if 2 * margin >= size:
         raise ValueError(f"need size >= 4 and 0 <= margin < size / 2, got size={size}, margin={margin}")
-    if line_width <= 0 or supersample < 1:
-        raise ValueError(f"line_width must be > 0 and supersample >= 1, got {line_width}, {supersample}")
+    line_width = finite_float("line_width", line_width, 0.0, strict=True)
+    supersample = integer("supersample", supersample, 1)
     pts = np.concatenate(strokes)
     lo, hi = pts.min(axis=0), pts.max(axis=0)
     centre = (lo + hi) / 2.0

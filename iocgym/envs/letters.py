@@ -20,6 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from iocgym.core.checks import finite_float, integer
 from iocgym.datasets import data_home, lasa_names, load_lasa, load_uji, resample_curve
 from iocgym.datasets.letters import normalize_character
 
@@ -78,10 +79,8 @@ def _lasa_demos_cached(name: str, scale: float, n: int) -> np.ndarray:
 
 
 def _check(scale: float, n: int) -> None:
-    if not np.isfinite(scale) or scale <= 0:
-        raise ValueError(f"scale must be a positive letter size in metres, got {scale}")
-    if int(n) != n or n < 2:
-        raise ValueError(f"n must be an integer >= 2, got {n}")
+    finite_float("scale (the letter size in metres)", scale, 0.0, strict=True)
+    integer("n", n, 2)
 
 
 def lasa_board_demos(letter: str, scale: float = 0.12, n: int = 201) -> np.ndarray:
