@@ -532,12 +532,14 @@ def _figures(out, traces, ens, demos, model_style, style_names, o, n_steps, dt) 
             a, b = min(s0, len(tip) - 1), min(s1, len(tip) - 1)
             ax.plot(tip[a:b, 0], tip[a:b, 1], color="tab:orange", lw=3.5, label="during push", zorder=4)
             f = np.asarray(tr["pushes"][0]["force"])
-            ax.annotate("", xy=tip[a] + 8 * f / np.linalg.norm(f), xytext=tip[a],
-                        arrowprops={"arrowstyle": "->", "color": "tab:orange", "lw": 2})
-            ax.plot(*tip[a], "*", color="k", ms=12, zorder=5)
+            ax.annotate("", xy=tip[a] + 20 * f / np.linalg.norm(f), xytext=tip[a], zorder=6,
+                        arrowprops={"arrowstyle": "-|>", "color": "tab:purple", "lw": 2.2})
+            ax.plot([], [], color="tab:purple", lw=2.2, label="push direction")
+            ax.plot(*tip[a], "*", color="k", ms=12, zorder=5, label="push onset")
         ax.set_aspect("equal")
         ax.set_title(title, fontsize=9)
         ax.set_xlabel("u (mm)", fontsize=8)
+        ax.set_ylabel("v (mm)", fontsize=8)
         ax.legend(fontsize=6, loc="lower right")
     ax = axes[3]
     t = np.arange(n_steps) * dt
@@ -552,10 +554,14 @@ def _figures(out, traces, ens, demos, model_style, style_names, o, n_steps, dt) 
     ax.axvspan(s0 * dt, s1 * dt, color="tab:orange", alpha=0.25, label="push")
     ax.set_xlabel("time (s)", fontsize=8)
     ax.set_ylabel("style weight", fontsize=8)
-    ax.set_title(f"(d) style weights (dotted: fixed), push {direction} at phase {phase:g}", fontsize=9)
+    push_words = {"toward": "toward another style", "normal+": "across the path (+)", "normal-": "across the path (-)"}
+    ax.set_title(f"(d) style weights (dotted: fixed)\npush {push_words.get(direction, direction)} at phase {phase:g}",
+                 fontsize=9)
     ax.legend(fontsize=6)
-    fig.suptitle(f"Fig. 4.18: writing 'D' from the style of {init}; belief over {ens.n_models_} local models "
-                 "(reference lightness = final weight)", fontsize=10)
+    start = adaptive or fixed or free
+    start_style = f", style {style_names[model_style[start['k0']]]}" if start is not None else ""
+    fig.suptitle(f"Fig. 4.18: writing 'D' from the demonstration {init}{start_style}; belief over {ens.n_models_} "
+                 "local models (reference lightness = final weight)", fontsize=10)
     fig.tight_layout()
     path = out / "fig_4_18_adaptation.png"
     fig.savefig(path, dpi=110)

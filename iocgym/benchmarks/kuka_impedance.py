@@ -419,7 +419,7 @@ def _figures(config, env, base, learned_g, traces, letters, agents, scale, k_hig
         ax = fig.add_subplot(gs[0, i])
         ax.imshow(fr)
         ax.set_axis_off()
-        ax.set_title(f"learned, frame {i + 1}", fontsize=8)
+        ax.set_title(f"learned, phase {at[i]:.2f}" + (" (push starts)" if i == 1 else ""), fontsize=8)
     row = 1 if n_top else 0
     ncol = max(n_top, 3)
     spans = [slice(0, ncol // 3), slice(ncol // 3, 2 * ncol // 3), slice(2 * ncol // 3, ncol)]
@@ -428,23 +428,43 @@ def _figures(config, env, base, learned_g, traces, letters, agents, scale, k_hig
         ax0.plot(d[:, 0] * 1e3, d[:, 1] * 1e3, color="0.75", lw=0.8)
     ax0.plot(learned_g.reference_[:, 0] * 1e3, learned_g.reference_[:, 1] * 1e3, "k--", lw=1)
     _ellipses(ax0, learned_g.reference_, learned_g.stiffness_, k_high, max(1, len(learned_g.reference_) // 25), "tab:red")
-    ax0.set_title("(a) demos, reference, learned stiffness", fontsize=8)
+    from matplotlib.patches import Circle
+
+    lo = np.min(learned_g.reference_, axis=0) * 1e3
+    ax0.add_patch(Circle((lo[0], lo[1] - 12.0), 6.0, fill=False, color="tab:red", lw=0.9))
+    ax0.annotate(f"{k_high:g} N/m", (lo[0] + 8.0, lo[1] - 12.0), fontsize=6, va="center")
+    ax0.set_title("(a) demos, reference, learned stiffness\n(glyph diameter ~ sqrt(stiffness): bigger = stiffer)",
+                  fontsize=8)
     for j, where in enumerate(("vary", "agree")):
         ax = fig.add_subplot(gs[row, spans[j + 1]])
         key0 = (letter, agents[0], "none")
         if key0 in traces:
             tgt = traces[key0]["target"]
             ax.plot(tgt[:, 0] * 1e3, tgt[:, 1] * 1e3, "k--", lw=1, label="target")
-        for agent in agents:
+        # the learned policy last, so the baselines it coincides with in places do not hide it
+        order = sorted(agents, key=lambda a: a == "impedance-learned")
+        inset = ax.inset_axes([0.62, 0.62, 0.36, 0.36])
+        k = int(round(phases[where] * base.n_steps))
+        p = traces[key0]["target"][k] * 1e3 if key0 in traces and k < len(traces[key0]["target"]) else None
+        for agent in order:
             tr = traces.get((letter, agent, f"{where}-radial"))
             if tr is not None:
-                ax.plot(tr["tip"][:, 0] * 1e3, tr["tip"][:, 1] * 1e3, color=colors.get(agent, None), lw=1.1, label=agent)
-        k = int(round(phases[where] * base.n_steps))
-        if key0 in traces and k < len(traces[key0]["target"]):
-            p = traces[key0]["target"][k] * 1e3
-            ax.plot(*p, "o", color="k", ms=4)
+                learned = agent == "impedance-learned"
+                style = dict(color=colors.get(agent, None), lw=1.8 if learned else 1.1, ls=(0, (4, 2)) if learned else "-")
+                ax.plot(tr["tip"][:, 0] * 1e3, tr["tip"][:, 1] * 1e3, label=agent, **style)
+                inset.plot(tr["tip"][:, 0] * 1e3, tr["tip"][:, 1] * 1e3, **style)
+        if key0 in traces:
+            inset.plot(tgt[:, 0] * 1e3, tgt[:, 1] * 1e3, "k--", lw=1)
+        if p is not None:
+            ax.plot(*p, "o", color="k", ms=4, label="push point")
+            inset.plot(*p, "o", color="k", ms=3)
+            inset.set_xlim(p[0] - 10.0, p[0] + 10.0)
+            inset.set_ylim(p[1] - 10.0, p[1] + 10.0)
+        inset.set_aspect("equal")
+        inset.tick_params(labelsize=5)
+        inset.text(0.04, 0.88, "zoom: +-10 mm", transform=inset.transAxes, fontsize=5)
         ax.set_title(f"({'b' if j == 0 else 'c'}) radial push where demos {where} (phase {phases[where]:.2f})", fontsize=8)
-        ax.legend(fontsize=6, loc="best")
+        ax.legend(fontsize=6, loc="lower left")
     for ax in fig.axes[n_top:]:
         ax.set_aspect("equal")
         ax.set_xlabel("u (mm)", fontsize=7)
