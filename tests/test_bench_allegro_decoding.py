@@ -43,7 +43,22 @@ def test_decoding_residuals_square_to_the_decoding_cost():
     np.testing.assert_allclose(X[..., 2], Y[..., 2])  # height stays absolute
     r = residuals(X, Y)
     np.testing.assert_allclose(np.sum(r**2, axis=1), task_cost(X) + joint_cost(Y), rtol=1e-10)
-    assert np.all(joint_cost(np.clip(Y, lo, hi) * 0.0) == 0.0)  # a still pose inside the limits costs nothing
+    # hand values of each term (weights of 3.6.2's decoding problem: 1/2 (0.5 mm)^-2 on the pen
+    # height, 1e6 on the limits, 1e2 on the accelerations)
+    from iocgym.envs.allegro_model import PEN_TIP_RADIUS
+
+    z_press = PEN_TIP_RADIUS - 0.002
+    on_ref = np.concatenate([reference[None], np.full((1, T, 1), z_press)], axis=2)
+    assert task_cost(on_ref)[0] == pytest.approx(0.0, abs=1e-12)
+    assert task_cost(on_ref + [0.0, 0.0, 0.0005])[0] == pytest.approx(0.5 * T)
+    still = np.zeros((1, T, 12))
+    assert joint_cost(still)[0] == 0.0
+    past = still.copy()
+    past[..., 4] = 1.1  # 0.1 rad beyond the upper limit at every step, no acceleration
+    assert joint_cost(past)[0] == pytest.approx(1e6 * 0.01 * T)
+    bump = still.copy()
+    bump[0, 3, 7] = 0.2  # second differences 0.2, -0.4, 0.2
+    assert joint_cost(bump)[0] == pytest.approx(1e2 * 6 * 0.2**2)
 
 
 def test_iters_to_within_counts_the_last_excursion():

@@ -111,6 +111,21 @@ def test_episode_metrics_pushed_window_by_hand():
     assert m["nearest"] == 0 and m["d human"] == pytest.approx(0.0, abs=1e-15)
 
 
+def test_episode_metrics_short_episode_reads_the_plan_at_its_true_phase():
+    """An episode that ends early (30 of 40 steps, e.g. the pen lifted too long) with a push inside it:
+    the plan is read at phase (i + 1) / n_steps, not stretched over the 30 steps it lasted. The pen
+    on the straight plan at that phase (x = 0.1 (i + 1) / 40, closed form) deviates by 0 except where
+    pushed; reading the plan over 30 steps would put it up to 0.1 / 4 m off."""
+    n, n_steps = 30, 40
+    plan = _straight_plan()
+    tip = np.stack([0.1 * np.arange(1, n + 1) / n_steps, np.zeros(n)], axis=1)
+    tip[12, 1] = 0.003  # the push moves the pen 3 mm off the plan
+    window = force_window(0.25, n, n_steps, 0.05, 0.2, tail=0.1)
+    assert window == (10, 16)
+    m = episode_metrics(tip, tip, np.zeros(n, int), plan, tip[None], 500.0, window, n_steps, True)
+    assert m["peak dev"] == pytest.approx(0.003, abs=1e-12)
+
+
 def test_episode_metrics_episode_ended_before_the_push():
     n_steps = 40
     plan = _straight_plan()

@@ -809,8 +809,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     config.out.mkdir(parents=True, exist_ok=True)
     limiter = _limit_threads()
     try:
-        with Timer() as t_data:
-            data, n_per_char, refit_rms = _load_pairs(s, config)
+        data, n_per_char, refit_rms, data_seconds = _load_pairs(s, config)
         train, test = data.split(test_fraction=0.2, seed=int(config.seed), by=s.split_by)
         vae, models, fit_time = _fit_models(s, train, config, files)
         errors, best_gmm, motion_rows = _motion_prediction_rows(models, fit_time, vae, train, test)
@@ -827,30 +826,32 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         occlusion = _occlusion_stage(s, config, vae, train, test, best_error)
         rows += occlusion.rows
         files.append(occlusion.figure)
-        with Timer() as t_post:
-            post_rows, post_files = _posterior_stage(s, config, models, occlusion.posterior_models, train, best_gmm)
+        post_rows, post_files, post_seconds = _posterior_stage(s, config, models, occlusion.posterior_models, train,
+                                                               best_gmm)
         rows += post_rows
         files += post_files
     finally:
         if limiter is not None:
             limiter.unregister()
-    notes = _notes(s, data, n_per_char, refit_rms, train, test, t_data.seconds, vae, gmms, occlusion, t_post.seconds)
+    notes = _notes(s, data, n_per_char, refit_rms, train, test, data_seconds, vae, gmms, occlusion, post_seconds)
     return finish(BenchmarkResult("image-to-motion", rows, COLUMNS, notes, files), config.out)
 
 
-def _load_pairs(s: _Settings, config: BenchmarkConfig) -> tuple[Any, int, float]:
+def _load_pairs(s: _Settings, config: BenchmarkConfig) -> tuple[Any, int, float, float]:
     """The image-motion pairs (loaded from ``dataset`` or generated / read from the cache), re-drawn and
-    re-fitted as the options ask; and the pairs per character and the RMS joint change of a re-fit."""
+    re-fitted as the options ask; the pairs per character, the RMS joint change of a re-fit and the
+    seconds the load (or generation) alone took."""
     from iocgym.datasets.image_motion import (ImageMotionPairs, draw_images, load_image_motion, motions_to_joints,
                                               motions_to_paths, rbf_basis)
 
     n_per_char = s.n_per_char
-    if s.dataset is not None:
-        data = ImageMotionPairs.load(s.dataset)
-        n_per_char = int(np.median(np.unique(data.labels, return_counts=True)[1]))
-    else:
-        data = load_image_motion(n_per_char=n_per_char, chars=s.chars, seed=int(config.seed), data_home=s.data_home,
-                                 progress=config.progress, n_jobs=max(1, config.n_jobs))
+    with Timer() as t_load:
+        if s.dataset is not None:
+            data = ImageMotionPairs.load(s.dataset)
+            n_per_char = int(np.median(np.unique(data.labels, return_counts=True)[1]))
+        else:
+            data = load_image_motion(n_per_char=n_per_char, chars=s.chars, seed=int(config.seed), data_home=s.data_home,
+                                     progress=config.progress, n_jobs=max(1, config.n_jobs))
     if s.redraw:
         data.paths = motions_to_paths(data.motions)
         data.images = draw_images(data.motions)
@@ -860,7 +861,7 @@ def _load_pairs(s: _Settings, config: BenchmarkConfig) -> tuple[Any, int, float]
         data.motions = np.ascontiguousarray(np.swapaxes(rbf_basis().fit(joints_raw, ridge=s.ridge), -1, -2)
                                             .reshape(len(data), -1))
         refit_rms = float(np.sqrt(np.mean((motions_to_joints(data.motions) - joints_raw) ** 2)))
-    return data, n_per_char, refit_rms
+    return data, n_per_char, refit_rms, t_load.seconds
 
 
 def _fit_models(s: _Settings, train: Any, config: BenchmarkConfig, files: list[Any]) -> tuple[Any, dict[str, Any], dict[str, float]]:
@@ -1097,9 +1098,9 @@ def _occlusion_stage(s: _Settings, config: BenchmarkConfig, vae: Any, train: Any
 
 
 def _posterior_stage(s: _Settings, config: BenchmarkConfig, models: dict[str, Any], posterior_models: dict[str, Any],
-                     train: Any, best_gmm: str | None) -> tuple[list[dict[str, Any]], list[Path]]:
+                     train: Any, best_gmm: str | None) -> tuple[list[dict[str, Any]], list[Path], float]:
     """Fig. 5.11-5.12: CEM posterior trajectory optimization of every novel symbol from every initializer
-    (the rows, and the two figures)."""
+    (the rows, the two figures, and the seconds the CEM searches took)."""
     from iocgym.agents.posterior_optimization import (
         motion_covariance_basis, motion_scale, optimize_motion, straight_line_motion,
     )
@@ -1121,30 +1122,31 @@ def _posterior_stage(s: _Settings, config: BenchmarkConfig, models: dict[str, An
     # the conv model's searches come last, so that the other tasks keep their seeds (task index k)
     tasks += [(sym, f"assoc-vae conv {space}") for sym in s.symbols for space in ("full", "latent")
               if "assoc-vae conv" in posterior_models]
-    for k, (sym, method) in enumerate(progress(tasks, config, "posterior optimization")):
-        cost = writing_cost(targets[sym])
-        model_name, _, space = method.rpartition(" ")
-        prior = posterior_models.get(model_name)
-        latent = prior is not None and space == "latent"
-        # the start, once per task: a latent encoding (latent search) or a motion (full-space search)
-        if latent:
-            start, search = prior.encode_images(targets[sym][None])[0][0], dict(
-                scale=1.0, decode=prior.decode_motions, n_samples=20)
-        else:
-            start = line if method == "straight-line" else (prior if prior is not None else models[method]).predict(
-                targets[sym][None])[0]
-            search = dict(scale=scale, n_samples=50)
-        for r in range(s.post_seeds):
-            # run 0 keeps the seed of the single-run protocol
-            res = optimize_motion(cost, start, n_iter=s.post_iter, init_std=0.5,
-                                  random_state=[seed, 11, k] + ([r] if r else []), **search)
-            runs.setdefault(sym, {}).setdefault(method, []).append(res)
-        finals = np.array([res.cost for res in runs[sym][method]])
-        rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost of the initial guess",
-                     "value": runs[sym][method][0].initial_cost, "sd": "", "n": 1})
-        rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost after CEM (final)",
-                     "value": float(finals.mean()), "sd": float(finals.std(ddof=1)) if s.post_seeds > 1 else "",
-                     "n": s.post_seeds})
+    with Timer() as t_search:
+        for k, (sym, method) in enumerate(progress(tasks, config, "posterior optimization")):
+            cost = writing_cost(targets[sym])
+            model_name, _, space = method.rpartition(" ")
+            prior = posterior_models.get(model_name)
+            latent = prior is not None and space == "latent"
+            # the start, once per task: a latent encoding (latent search) or a motion (full-space search)
+            if latent:
+                start, search = prior.encode_images(targets[sym][None])[0][0], dict(
+                    scale=1.0, decode=prior.decode_motions, n_samples=20)
+            else:
+                start = line if method == "straight-line" else (prior if prior is not None else models[method]).predict(
+                    targets[sym][None])[0]
+                search = dict(scale=scale, n_samples=50)
+            for r in range(s.post_seeds):
+                # run 0 keeps the seed of the single-run protocol
+                res = optimize_motion(cost, start, n_iter=s.post_iter, init_std=0.5,
+                                      random_state=[seed, 11, k] + ([r] if r else []), **search)
+                runs.setdefault(sym, {}).setdefault(method, []).append(res)
+            finals = np.array([res.cost for res in runs[sym][method]])
+            rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost of the initial guess",
+                         "value": runs[sym][method][0].initial_cost, "sd": "", "n": 1})
+            rows.append({"figure": "5.12", "method": method, "case": sym, "metric": "writing cost after CEM (final)",
+                         "value": float(finals.mean()), "sd": float(finals.std(ddof=1)) if s.post_seeds > 1 else "",
+                         "n": s.post_seeds})
     env_sse = _executed_pixel_errors(runs, targets)  # the final motions run in ImageToMotionWriting-v0
     for sym in s.symbols:
         for method, sse in env_sse[sym].items():
@@ -1157,7 +1159,7 @@ def _posterior_stage(s: _Settings, config: BenchmarkConfig, models: dict[str, An
         if method in runs[s.symbols[0]]:
             rows += _posterior_win_rows(runs, method, "straight-line")
             rows += _posterior_win_rows(runs, method, "straight-line", env_sse)
-    return rows, [p1, p2]
+    return rows, [p1, p2], t_search.seconds
 
 
 def _notes(s: _Settings, data: Any, n_per_char: int, refit_rms: float, train: Any, test: Any, data_seconds: float,
