@@ -592,10 +592,10 @@ def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, cur
         m = np.asarray(opt.history_["cost_at_mean"], dtype=np.float64)
         s = np.asarray(opt.history_["cost_samples"], dtype=np.float64)
         ax.plot(np.arange(1, len(s) + 1), np.log(np.nanmin(np.where(np.isfinite(s), s, np.nan), axis=1)),
-                color=color, lw=0.5, alpha=0.5)
+                color=color, lw=0.5, alpha=0.5, label=f"best sample ({name})")
         ax.plot(np.arange(len(m)), np.log(m), color=color, lw=2, label=f"proposal mean ({name})")
     ax.set_xlabel("iteration")
-    ax.set_ylabel("log cost")
+    ax.set_ylabel("ln cost")
     ax.set_title(f"Fig. 3.12: decoding the 'e' cost ({finite.shape[1]} samples per iteration)")
     ax.legend()
     fig.tight_layout()
@@ -617,11 +617,11 @@ def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, cur
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(4.5, 4.5))
-    for d in demos:
-        ax.plot(1000 * d[:, 0], 1000 * d[:, 1], color="0.8", lw=0.8)
+    for i, d in enumerate(demos):
+        ax.plot(1000 * d[:, 0], 1000 * d[:, 1], color="0.8", lw=0.8, label="UJI v1 demonstrations" if i == 0 else None)
     ax.plot(1000 * reference[:, 0], 1000 * reference[:, 1], "b--", label="learned reference")
-    ax.plot(1000 * decoded[:, 0], 1000 * decoded[:, 1], "g", label="decoded kappa(y)")
-    ax.plot(1000 * trace[:, 0], 1000 * trace[:, 1], "r", lw=1, label="written (simulated)")
+    ax.plot(1000 * decoded[:, 0], 1000 * decoded[:, 1], "g", label="decoded kappa(y), plain Alg. 2")
+    ax.plot(1000 * trace[:, 0], 1000 * trace[:, 1], "r", lw=1, label="written (simulated), plain Alg. 2")
     for (task, _), (dec_x, trace_x, _, _) in zip(list(curves)[1:], extra):  # the other decoders, if run
         name, color = _variant_style(task)
         ax.plot(1000 * dec_x[:, 0], 1000 * dec_x[:, 1], color=color, ls=":", label=f"decoded, {name}")
@@ -629,7 +629,8 @@ def _plots(out, optimizer, demos, reference, decoded, trace, joints, frames, cur
     ax.set_aspect("equal")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
-    ax.legend(fontsize=7)
+    ax.set_title("'e' by the Allegro tripod: decoded and written (Fig. 3.12-3.13)", fontsize=9)
+    ax.legend(fontsize=6, loc="lower right")
     fig.tight_layout()
     files.append(out / "allegro_e_trace.png")
     fig.savefig(files[-1], dpi=120)
