@@ -110,7 +110,10 @@ def test_quick_run_decodes_and_writes(uji_v1_dir, tmp_path, saved_figures):
     # Fig. 3.12: one legend entry for the thin per-sample curves, singular for one other seed
     assert saved_figures["fig3_12_decoding_cost.png"]["legends"] == [
         "sample costs (plain Alg. 2, one curve each)", "proposal mean, 1 other decoder seed", "proposal mean (plain Alg. 2)",
-        "proposal mean (Gauss-Newton-preconditioned)", "proposal mean (Gauss-Newton subspace)"]
+        "best sample (Gauss-Newton-preconditioned)", "proposal mean (Gauss-Newton-preconditioned)",
+        "best sample (Gauss-Newton subspace)", "proposal mean (Gauss-Newton subspace)"]
+    assert saved_figures["allegro_e_trace.png"]["legends"][:4] == [
+        "UJI v1 demonstrations", "learned reference", "decoded kappa(y), plain Alg. 2", "written (simulated), plain Alg. 2"]
     for name in ("fig3_12_decoding_cost.png", "fig3_13_joint_motion.png", "allegro_e_trace.png", "fig3_14_word.png"):
         assert (tmp_path / name).stat().st_size > 1000
 
