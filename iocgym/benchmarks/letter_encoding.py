@@ -185,6 +185,10 @@ def _plot_ellipses(path: os.PathLike, models: dict[str, dict[str, Any]], demos: 
     methods = sorted({m for d in models.values() for m in d}, key=lambda m: (m != "structured-cost-ioc", m))
     fig, axes = plt.subplots(len(letters), len(methods), figsize=(3.2 * len(methods), 3.0 * len(letters)), squeeze=False)
     for r, letter in enumerate(letters):
+        # one scale per letter (row): the demonstrations' box with a margin, so ellipses compare across methods
+        pts = np.concatenate(demos[letter])
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        pad = 0.15 * float(np.max(hi - lo))
         for c, method in enumerate(methods):
             ax = axes[r, c]
             model = models[letter].get(method)
@@ -193,6 +197,8 @@ def _plot_ellipses(path: os.PathLike, models: dict[str, dict[str, Any]], demos: 
             if model is not None and hasattr(model, "covariances_"):
                 _ellipses(ax, model)
                 ax.plot(model.reference_[:, 0], model.reference_[:, 1], "k--", lw=1.0)
+            ax.set_xlim(lo[0] - pad, hi[0] + pad)
+            ax.set_ylim(lo[1] - pad, hi[1] + pad)
             ax.set_aspect("equal")
             ax.set_xticks([])
             ax.set_yticks([])
@@ -200,8 +206,18 @@ def _plot_ellipses(path: os.PathLike, models: dict[str, dict[str, Any]], demos: 
                 ax.set_title(method, fontsize=9)
             if c == 0:
                 ax.set_ylabel(letter, fontsize=9)
-    fig.suptitle("Fig. 3.9: 1-sd ellipses of Lambda_t^-1 along the reference (colour: phase 0 -> 1)", fontsize=10)
-    fig.tight_layout()
+                x0, y0 = lo[0] - 0.6 * pad, lo[1] - 0.6 * pad
+                ax.plot([x0, x0 + 10.0], [y0, y0], color="k", lw=2)
+                ax.text(x0, y0 + 0.15 * pad, "10 mm", fontsize=6)
+    fig.suptitle("Fig. 3.9 (every letter and method; the thesis shows one letter by phase): 1-sd ellipses of "
+                 "Lambda_t^-1 along the reference, one scale per row", fontsize=10)
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import Normalize
+
+    fig.tight_layout(rect=(0, 0, 0.92, 0.97))
+    cax = fig.add_axes((0.935, 0.25, 0.012, 0.5))
+    fig.colorbar(ScalarMappable(Normalize(0.0, 1.0), __import__("matplotlib").colormaps["plasma"]), cax=cax,
+                 label="phase")
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

@@ -372,7 +372,8 @@ def _plots(config, expert, grid, v_star, maps, preds, truth, s) -> list:
             panel(ax, maps[("ensemble-ioc", m)], f"ensemble-ioc M={m}")
         for ax in list(axes.flat)[k:]:
             ax.axis("off")
-        fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, label="cost-to-go")
+        fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, extend="both",
+                     label="cost-to-go (affine fit to V*; arrows: beyond V*'s range)")
         fig.suptitle("Fig. 4.8: learned cost-to-go (affinely fitted to V*) vs ensemble size", fontsize=10)
         path = config.out / "fig4_8_ensemble_sizes.png"
         fig.savefig(path, dpi=110)
@@ -394,7 +395,8 @@ def _plots(config, expert, grid, v_star, maps, preds, truth, s) -> list:
             panel(ax, maps[(name, m)], name if m is None else f"{name} M={m}")
         for ax in list(axes.flat)[k:]:
             ax.axis("off")
-        fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, label="cost-to-go")
+        fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, extend="both",
+                     label="cost-to-go (affine fit to V*; arrows: beyond V*'s range)")
         fig.suptitle("Fig. 4.9: learned cost-to-go of every agent (affinely fitted to V*)", fontsize=10)
         path = config.out / "fig4_9_agents.png"
         fig.savefig(path, dpi=110)
