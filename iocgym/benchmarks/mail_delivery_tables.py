@@ -515,7 +515,7 @@ def run_tables(config: BenchmarkConfig) -> BenchmarkResult:
     if env42 is not env:
         env42.close()
     files = [_write_records(config, records)]
-    files.append(_plot_beliefs(config, examples, human_examples, dt))
+    files.append(_plot_beliefs(config, examples, human_examples, dt, move_step * dt, (h_start * dt, h_stop * dt)))
     files.append(_plot_cost(config, prop, examples, coarse=config.quick))
     if opts["gif"]:
         files += _write_gifs(config, examples.get("Proposed Approach", []))
@@ -628,21 +628,32 @@ def _write_records(config: BenchmarkConfig, records: list[dict[str, Any]]):
     return path
 
 
-def _plot_beliefs(config: BenchmarkConfig, examples, human_examples, dt: float):
+def _plot_beliefs(config: BenchmarkConfig, examples, human_examples, dt: float, move_s: float | None = None,
+                  person_s: tuple[float, float] | None = None):
+    """Fig. 4.24-4.27: the proposed approach's belief (eq. 4.16) in Table 4.1 (mailbox moved at
+    ``move_s``) and in the two Table 4.2 cases of the thesis (the person's window ``person_s``), and
+    the cloner's most likely mode."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     colors = ["tab:cyan", "tab:orange", "tab:red"]
-    panels = [(f"Proposed, Table 4.1, intended mode {m}", r) for m, r in enumerate(examples.get("Proposed Approach", []))]
-    panels += [(f"Proposed, Table 4.2, R={R} H={H}", human_examples[(R, H)]) for (R, H) in [(1, 0), (1, 2)]
-               if (R, H) in human_examples]
-    panels += [(f"Baseline, Table 4.1, intended mode {m}", r) for m, r in enumerate(examples.get("Baseline", []))]
+    panels = [(f"Fig. 4.25: proposed, Table 4.1, intended mode {m}", r, "move")
+              for m, r in enumerate(examples.get("Proposed Approach", []))]
+    cases = {(1, 0): "Fig. 4.26 (should hold): robot 1, person pulls to 0",
+             (1, 2): "Fig. 4.27 (should yield): robot 1, person pulls to 2"}
+    panels += [(title, human_examples[key], "person") for key, title in cases.items() if key in human_examples]
+    panels += [(f"Fig. 4.24: cloner, Table 4.1, intended mode {m}", r, "move")
+               for m, r in enumerate(examples.get("Baseline", []))]
     n = max(len(panels), 1)
     cols = 3
-    fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(11, 2.6 * ((n + cols - 1) // cols)), squeeze=False)
-    for ax, (title, r) in zip(axes.flat, panels):
+    fig, axes = plt.subplots((n + cols - 1) // cols, cols, figsize=(11, 2.9 * ((n + cols - 1) // cols)), squeeze=False)
+    for ax, (title, r, event) in zip(axes.flat, panels):
+        if event == "move" and move_s is not None:
+            ax.axvline(move_s, color="0.3", ls=":", lw=1, label="mailbox moved")
+        if event == "person" and person_s is not None:
+            ax.axvspan(*person_s, color="0.85", label="person may pull")
         if "belief" in r:
             b = r["belief"]
             t = np.arange(len(b)) * dt
@@ -655,13 +666,17 @@ def _plot_beliefs(config: BenchmarkConfig, examples, human_examples, dt: float):
             for m in range(3):
                 ax.plot(t, (f == m).astype(float), color=colors[m], label=f"mode {m}")
             ax.set_ylabel("followed (most likely)")
-        ax.set_title(f"{title} -> executed {r['executed']}", fontsize=8)
+        ax.set_title(f"{title}\n-> executed mode {r['executed']}", fontsize=8)
         ax.set_xlabel("time (s)")
         ax.set_ylim(-0.05, 1.05)
     for ax in list(axes.flat)[len(panels):]:
         ax.axis("off")
     axes.flat[0].legend(fontsize=7)
-    fig.suptitle("Fig. 4.24-4.25: mode belief of the proposed approach (eq. 4.16) vs the cloner's most likely mode", fontsize=9)
+    person_axes = [ax for ax, p in zip(axes.flat, panels) if p[2] == "person"]
+    if person_axes:
+        person_axes[0].legend(fontsize=6)
+    fig.suptitle("Fig. 4.24-4.27: mode belief of the proposed approach (eq. 4.16) vs the cloner's most likely mode "
+                 "(the person lets go earlier once the arm resists)", fontsize=9)
     fig.tight_layout()
     config.out.mkdir(parents=True, exist_ok=True)
     path = config.out / "fig_4_25_belief.png"
