@@ -15,7 +15,7 @@ from iocgym.benchmarks import get_benchmark
 from iocgym.benchmarks.common import BenchmarkConfig
 from iocgym.benchmarks.image_to_motion import (
     LetterRecognizer, arc_length_resample, merge_same_shape, nearest_neighbour_fill, occlusion_masks,
-    reference_motion_errors,
+    best_cost_so_far, reference_motion_errors,
 )
 
 
@@ -71,6 +71,19 @@ def test_pixel_cost_and_cem_on_a_known_optimum():
     lat = optimize_motion(lambda X: np.sum((X - 1.0) ** 2, axis=1), np.zeros(2), 1.0, decode=dec, n_samples=20,
                           n_iter=20, init_std=0.5, random_state=0)
     assert lat.motion.shape == (147,) and lat.cost < 0.05 * lat.initial_cost
+
+
+def test_best_cost_so_far_ends_at_the_runs_final_cost():
+    """Fig. 5.12's curves: the best cost seen after each iteration, by brute force over the samples
+    and proposal means, non-increasing, from the start's cost to the cost the run reports."""
+    c = np.linspace(1, 2, 147)
+    res = optimize_motion(lambda X: np.sum(c * (X - 1.0) ** 2, axis=1), np.zeros(147), 1.0, n_samples=20,
+                          n_iter=15, init_std=0.5, random_state=3)
+    curve = best_cost_so_far(res)
+    assert curve.shape == (16,) and curve[0] == pytest.approx(res.initial_cost)
+    for k in range(1, 16):
+        assert curve[k] == min(res.cost_at_mean[: k + 1].min(), res.cost_samples[:k].min())
+    assert np.all(np.diff(curve) <= 0) and curve[-1] == pytest.approx(res.cost)
 
 
 def test_motion_covariance_basis_factors_the_shrunk_covariance():

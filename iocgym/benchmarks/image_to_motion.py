@@ -534,15 +534,16 @@ def _plot_occlusion(path: Any, cases: list[dict], paths_fn: Any) -> None:
         ax.plot(p[:, 0], p[:, 1], lw=1.0)
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_facecolor("#f4f4f4")
-        axes[r, 0].set_ylabel(f"{case['label']} -> {case['pred']}", fontsize=8)
-    titles = ["clean", "input"] + [f"iter {i}" for i in CHECKPOINTS] + ["completed", "motion"]
+        kept = case["pred"] == merge_same_shape(np.array([case["label"]]))[0]  # same-shape classes merged
+        axes[r, 0].set_ylabel(f"{case['label']} -> {case['pred']}\n({'kept' if kept else 'lost'})", fontsize=8)
+    titles = ["clean", "input"] + [f"iter {i}" for i in CHECKPOINTS] + ["completed", "pen path"]
     for j, t in enumerate(titles):
         axes[0, j].set_title(t, fontsize=8)
     for ax in axes.ravel():
         ax.set_xticks([])
         ax.set_yticks([])
-    _suptitle(fig, "Fig. 5.10: occluded quadrant (grey) recovered by latent CEM (eq. 5.14); row label: true -> recognized (completed image)",
-                 fontsize=8)
+    _suptitle(fig, "Fig. 5.10: occluded quadrant (grey) recovered by latent CEM (eq. 5.14); row label: true -> recognized "
+                 "(completed image; same-shape classes such as 0/o/O count as kept)", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -600,6 +601,17 @@ def _executed_pixel_errors(runs: dict[str, dict[str, list[Any]]],
         env.close()
 
 
+def best_cost_so_far(result: Any) -> np.ndarray:
+    """``(n_iter + 1,)`` the lowest writing cost a CEM run has seen after each iteration (0: its start,
+    the proposal mean), over the samples and the proposal means; its last value is the run's
+    ``cost`` (:func:`~iocgym.agents.posterior_optimization.optimize_motion` returns the best of both)."""
+    at_mean = np.asarray(result.cost_at_mean, dtype=np.float64)
+    samples = np.asarray(result.cost_samples, dtype=np.float64)
+    seen = np.r_[at_mean[0], np.minimum(np.nanmin(np.where(np.isfinite(samples), samples, np.nan), axis=1),
+                                        at_mean[1:len(samples) + 1])]
+    return np.minimum.accumulate(seen)
+
+
 def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str, list[Any]]], targets: dict[str, np.ndarray],
                     draw: Any, paths_fn: Any) -> None:
     plt = _plt()
@@ -607,22 +619,30 @@ def _plot_posterior(path_curves: Any, path_images: Any, runs: dict[str, dict[str
     cols = min(4, len(symbols))
     rows = int(np.ceil(len(symbols) / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(4.0 * cols, 3.0 * rows), squeeze=False)
+    main = ("straight-line", "assoc-vae full")  # the comparison of the text; the other initializers thinner
     for i, sym in enumerate(symbols):
         ax = axes.ravel()[i]
         for method, results in runs[sym].items():
-            c = np.concatenate([res.cost_samples for res in results], axis=1)  # samples of every CEM seed
-            it = np.arange(1, len(c) + 1)
-            line, = ax.plot(it, c.mean(axis=1), label=method, lw=1.2)
-            ax.fill_between(it, c.mean(axis=1) - c.std(axis=1), c.mean(axis=1) + c.std(axis=1),
-                            color=line.get_color(), alpha=0.15)
+            best = np.array([best_cost_so_far(res) for res in results])  # (runs, iterations + 1)
+            it = np.arange(best.shape[1])
+            mean, sd = best.mean(axis=0), best.std(axis=0, ddof=1) if len(best) > 1 else np.zeros(best.shape[1])
+            line, = ax.plot(it, mean, label=method, lw=2.0 if method in main else 0.9,
+                            alpha=1.0 if method in main else 0.7)
+            if method in main:
+                ax.fill_between(it, mean - sd, mean + sd, color=line.get_color(), alpha=0.15)
         ax.set_title(sym, fontsize=9)
         ax.set_xlabel("CEM iteration")
-        ax.set_ylabel("writing cost of the samples")
-    for ax in axes.ravel()[len(symbols):]:
+        ax.set_ylabel("best writing cost so far")
+    spare = axes.ravel()[len(symbols):]
+    for ax in spare:
         ax.axis("off")
-    axes.ravel()[0].legend(fontsize=7)
-    _suptitle(fig, "Fig. 5.12: sample cost (mean +- sd over the samples of every CEM seed) of posterior trajectory "
-                 "optimization per initializer", fontsize=9)
+    handles, labels = axes.ravel()[0].get_legend_handles_labels()
+    if len(spare):
+        spare[0].legend(handles, labels, fontsize=8, loc="center")
+    else:
+        axes.ravel()[0].legend(fontsize=7)
+    _suptitle(fig, "Fig. 5.12: best writing cost found so far by the posterior trajectory optimization per initializer "
+                 "(mean +- sd over the CEM runs; the last value is the table's final cost)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path_curves, dpi=100)
     plt.close(fig)
