@@ -492,6 +492,38 @@ def test_the_throughput_benchmark_names_unknown_writers(uji_v1_dir, tmp_path):
     assert not any(tmp_path.iterdir())  # refused before any work
 
 
+def test_the_throughput_benchmark_reports_medians_of_interleaved_runs(uji_v1_dir, tmp_path, monkeypatch):
+    """Each stage is run ``repeats`` times with 1 and with N workers in turn; the table gives the
+    median seconds (here of known fake durations), pairs / median and the ratio to 1 worker."""
+    from iocgym.benchmarks import image_motion_data
+    from iocgym.benchmarks.common import BenchmarkConfig
+
+    calls = []
+    fake_seconds = iter([4.0, 1.0, 2.0, 3.0, 6.0, 2.0,  # originals: 1, 2, 1, 2, 1, 2 workers
+                         10.0, 5.0, 30.0, 4.0, 20.0, 6.0])  # augmented
+
+    class FakeTimer:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            self.seconds = next(fake_seconds)
+
+    def fake_build(source, n_per_char, chars, seed, n_jobs, progress):
+        calls.append(n_jobs)
+        return list(range(12))  # 12 pairs
+
+    monkeypatch.setattr(image_motion_data, "Timer", FakeTimer)
+    monkeypatch.setattr("iocgym.datasets.image_motion.build_image_motion", fake_build)
+    result = image_motion_data.run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, n_jobs=2,
+                                                   options={"repeats": 3, "uji_root": str(uji_v1_dir)}))
+    assert calls == [1, 2] * 6
+    got = {(r["stage"], r["workers"]): (r["seconds"], r["pairs/s"], r["speed-up"]) for r in result.rows}
+    assert got == {("originals", 1): (4.0, 3.0, 1.0), ("originals", 2): (2.0, 6.0, 2.0),
+                   ("augmented", 1): (20.0, 0.6, 1.0), ("augmented", 2): (5.0, 2.4, 4.0)}
+    assert "median of 3 run(s)" in result.notes[0]
+
+
 def test_cache_keys_on_the_uji_files_contents_not_their_folder(uji_v1_dir, tmp_path):
     """A copy of UJI with other contents gets its own set; an identical copy elsewhere shares it."""
     import shutil

@@ -13,18 +13,22 @@ has ~70,000). Two stages are timed separately:
   ~1.6 % originals with ~60 augmentations each, close to this mix, so its rate is what the
   projection uses.
 
-The UJI files are loaded and the worker pool is started once before timing. Wall times on a
-shared machine are inflated by other processes; the speed-up is a ratio from the same run.
+The UJI files are loaded and the worker pool is started once before timing. Each stage is timed
+``repeats`` times with 1 and with N workers in turn, and the table gives the median (single runs
+on this machine moved by up to 40 %). Wall times on a shared machine are inflated by other
+processes (the last note gives the load average); the speed-up is a ratio from the same run.
 Options (``--set key=value``): ``chars`` (default ``"aeoS2"``, quick ``"eo2"``), ``writers``
 (comma-separated, of the augmented stage; default ``w01,w02``, quick ``w01``), ``n_per_char``
-(pairs per character of the augmented stage; default 100, quick 30), ``uji_root``.
+(pairs per character of the augmented stage; default 100, quick 30), ``repeats`` (default 3,
+quick 1), ``uji_root``.
 """
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, name_list,
                                       refuse_agents, typed_options)
@@ -36,7 +40,7 @@ NO_AGENTS_REASON = "it times the image / joint-motion generator"
 SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 PARALLEL_UNITS = "generation workers (the throughput of 1 and of --jobs, at least 2, workers is measured)"
 COLUMNS = ["stage", "workers", "pairs", "seconds", "pairs/s", "speed-up"]
-_OPTIONS = {"chars", "n_per_char", "uji_root", "writers"}
+_OPTIONS = {"chars", "n_per_char", "repeats", "uji_root", "writers"}
 FULL_PER_CHAR = 1000
 
 
@@ -55,7 +59,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if unknown:
         raise ValueError(f"unknown image-motion-data option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
     options = typed_options("image-motion-data", config.options,
-                            {"chars": str, "n_per_char": int, "writers": str, "uji_root": str})
+                            {"chars": str, "n_per_char": int, "repeats": int, "writers": str, "uji_root": str})
     refuse_agents("image-motion-data", config, NO_AGENTS_REASON)
     chars = options.get("chars", "eo2" if config.quick else "aeoS2")
     n_aug = options.get("n_per_char", 30 if config.quick else 100)
@@ -65,6 +69,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         raise ValueError("image-motion-data option chars must name at least one character, got ''")
     if n_aug < 1:  # else build_image_motion refuses it, after the originals stage
         raise ValueError(f"image-motion-data option n_per_char must be a positive integer, got {n_aug}")
+    repeats = options.get("repeats", 1 if config.quick else 3)
+    if repeats < 1:
+        raise ValueError(f"image-motion-data option repeats must be a positive integer, got {repeats}")
     workers = max(2, config.n_jobs)  # BenchmarkConfig stores -1 as the core count
     if "uji_root" in options and not Path(options["uji_root"]).is_dir():
         raise ValueError(f"image-motion-data option uji_root: no folder {options['uji_root']!r} (the UJI v1 folder, "
@@ -87,26 +94,30 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     Parallel(n_jobs=workers, backend="loky")(delayed(abs)(i) for i in range(workers))  # start the pool
     stages = [("originals", characters, n_orig_per_char), ("augmented", few, n_aug)]
     for stage, source, per_char in stages:
+        seconds: dict[int, list[float]] = {1: [], workers: []}
+        for _ in range(repeats):  # 1 and N workers in turn, so a slow spell of the machine hits both
+            for n_jobs in (1, workers):
+                with threadpool_limits(1), Timer() as t:
+                    pairs = im.build_image_motion(source, n_per_char=per_char, chars=chars, seed=config.seed,
+                                                  n_jobs=n_jobs, progress=config.progress)
+                seconds[n_jobs].append(t.seconds)
         for n_jobs in (1, workers):
-            with threadpool_limits(1), Timer() as t:
-                pairs = im.build_image_motion(source, n_per_char=per_char, chars=chars, seed=config.seed,
-                                              n_jobs=n_jobs, progress=config.progress)
-            rate = len(pairs) / t.seconds
-            rates[stage, n_jobs] = rate
-            rows.append({"stage": stage, "workers": n_jobs, "pairs": len(pairs), "seconds": t.seconds,
-                         "pairs/s": rate, "speed-up": rate / rates[stage, 1]})
+            median = float(np.median(seconds[n_jobs]))
+            rates[stage, n_jobs] = len(pairs) / median
+            rows.append({"stage": stage, "workers": n_jobs, "pairs": len(pairs), "seconds": median,
+                         "pairs/s": rates[stage, n_jobs], "speed-up": rates[stage, n_jobs] / rates[stage, 1]})
     all_labels = {c.label for c in im.single_stroke_characters(characters)}
     full = len(all_labels) * FULL_PER_CHAR
     rate = rates["augmented", workers]
     notes = [
+        f"seconds: median of {repeats} run(s) per stage and worker count, 1 and {workers} workers in turn",
         f"characters {chars}; originals stage: {n_orig_per_char} UJI samples per character; augmented stage: "
         f"{n_few} originals of writer(s) {','.join(writers)} augmented to {n_aug} pairs per character",
         f"full size: {len(all_labels)} single-stroke characters x {FULL_PER_CHAR} = {full} pairs; projected "
         f"{full / rate / 3600:.2f} h with {workers} workers at the augmented rate ({rate:.1f} pairs/s)"
         + (f" (--quick: {len(pairs)} pairs of {len(chars)} characters, too few to project from; the full-size "
            "run's rate is in the README)" if config.quick else ""),
-        f"load average at the end {os.getloadavg()[0]:.1f}: wall times on a shared machine are inflated",
-        machine_note(),
+        machine_note(),  # with the load average: above the core count, other jobs inflated the wall times
     ]
     result = BenchmarkResult("image-motion-data", rows, COLUMNS, notes)
     return finish(result, config.out, echo=True)
