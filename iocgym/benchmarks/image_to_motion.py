@@ -822,6 +822,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     loaded or generated.
     """
     s = _settings(config)  # imports torch (the AssocVAE) before anything that may render
+    from iocgym.datasets.image_motion import motions_to_joints
+
     if config.dry_run:
         return None
     rows: list[dict[str, Any]] = []
@@ -831,8 +833,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     try:
         data, n_per_char, refit_rms, data_seconds = _load_pairs(s, config)
         train, test = data.split(test_fraction=0.2, seed=int(config.seed), by=s.split_by)
+        test_joints = motions_to_joints(test.motions)
         vae, models, fit_time = _fit_models(s, train, config, files)
-        errors, best_gmm, motion_rows = _motion_prediction_rows(models, fit_time, vae, train, test)
+        errors, best_gmm, motion_rows = _motion_prediction_rows(models, fit_time, vae, train, test, test_joints)
         rows += motion_rows
         _plot_errors(config.out / "fig5_9_motion_error.png", errors)
         files.append(config.out / "fig5_9_motion_error.png")
@@ -843,7 +846,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         rows.append(_latent_walk_row(vae, config.out / "fig5_7_latent_walk.png"))
         files.append(config.out / "fig5_7_latent_walk.png")
         best_error = errors[best_gmm].mean() if best_gmm is not None else None
-        occlusion = _occlusion_stage(s, config, vae, train, test, best_error)
+        occlusion = _occlusion_stage(s, config, vae, train, test, test_joints, best_error)
         rows += occlusion.rows
         files.append(occlusion.figure)
         post_rows, post_files, post_seconds = _posterior_stage(s, config, models, occlusion.posterior_models, train,
@@ -930,15 +933,13 @@ def reference_motion_errors(train_motions: np.ndarray, train_labels: np.ndarray,
     return out
 
 
-def _motion_prediction_rows(models: dict[str, Any], fit_time: dict[str, float], vae: Any, train: Any,
-                            test: Any) -> tuple[dict[str, np.ndarray], str | None, list[dict[str, Any]]]:
-    """Fig. 5.9 on the test split: every model's per-letter errors, the best baseline (None without
-    one) and the rows (errors, fit times, latencies, the references, the AssocVAE's error ratio)."""
-    from iocgym.datasets.image_motion import motions_to_joints
-
+def _motion_prediction_rows(models: dict[str, Any], fit_time: dict[str, float], vae: Any, train: Any, test: Any,
+                            test_joints: np.ndarray) -> tuple[dict[str, np.ndarray], str | None, list[dict[str, Any]]]:
+    """Fig. 5.9 on the test split (``test_joints``: its joint trajectories): every model's per-letter
+    errors, the best baseline (None without one) and the rows (errors, fit times, latencies, the
+    references, the AssocVAE's error ratio)."""
     rows: list[dict[str, Any]] = []
     errors: dict[str, np.ndarray] = {}
-    test_joints = motions_to_joints(test.motions)
     for name, m in models.items():
         batched, single = _latency(m, test.images)
         sel = (f"latent {vae.latent_dim}, lambda {vae.assoc_weight:g}" if name == "assoc-vae"
@@ -991,13 +992,13 @@ class _Occlusion:
     n_letters: int
 
 
-def _occlusion_stage(s: _Settings, config: BenchmarkConfig, vae: Any, train: Any, test: Any,
+def _occlusion_stage(s: _Settings, config: BenchmarkConfig, vae: Any, train: Any, test: Any, test_joints: np.ndarray,
                      best_gmm_error: float | None) -> _Occlusion:
     """Fig. 5.10: occluded test letters recovered by eq. 5.14, scored by a recognizer of clean letters;
     also the occlusion-trained and conv-encoder variants (beyond the thesis) on the same letters."""
     from sklearn.linear_model import LogisticRegression
 
-    from iocgym.datasets.image_motion import motions_to_joints, motions_to_paths
+    from iocgym.datasets.image_motion import motions_to_paths
 
     seed = int(config.seed)
     rows: list[dict[str, Any]] = []
@@ -1079,7 +1080,6 @@ def _occlusion_stage(s: _Settings, config: BenchmarkConfig, vae: Any, train: Any
             rows.append(_class_kept_row(method, case_name, pred, truth, ok_clean, letter_groups, seed))
         rows += _written_letter_rows("assoc-vae", np.asarray(occ_motions), vae.predict(clean), recognizer, truth,
                                      ok_clean, letter_groups, seed)
-    test_joints = motions_to_joints(test.motions)
     if s.occ_weight > 0:
         rows += _occlusion_trained_rows(vae, s.occ_weight, s.n_members, train, test, test_joints, clean, masks, truth,
                                         ok_clean, recognizer, seed, best_gmm_error, config, letter_groups)

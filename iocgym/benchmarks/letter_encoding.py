@@ -216,7 +216,7 @@ def _plot_ellipses(path: os.PathLike, models: dict[str, dict[str, Any]], demos: 
 
     fig.tight_layout(rect=(0, 0, 0.92, 0.97))
     cax = fig.add_axes((0.935, 0.25, 0.012, 0.5))
-    fig.colorbar(ScalarMappable(Normalize(0.0, 1.0), __import__("matplotlib").colormaps["plasma"]), cax=cax,
+    fig.colorbar(ScalarMappable(Normalize(0.0, 1.0), matplotlib.colormaps["plasma"]), cax=cax,
                  label="phase")
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -360,6 +360,10 @@ def _plots(config, expert, grid, v_star, maps, preds, truth, s) -> list:
         ax.tick_params(labelsize=7)
         return im
 
+    def colorbar(fig, axes, im):
+        fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, extend="both",
+                     label="cost-to-go (affine fit to V*; arrows: beyond V*'s range)")
+
     # Fig. 4.8: ensemble sizes beside the target
     ens = sorted((m for (name, m) in maps if name == "ensemble-ioc"), key=lambda m: m)
     if ens:
@@ -372,8 +376,7 @@ def _plots(config, expert, grid, v_star, maps, preds, truth, s) -> list:
             panel(ax, maps[("ensemble-ioc", m)], f"ensemble-ioc M={m}")
         for ax in list(axes.flat)[k:]:
             ax.axis("off")
-        fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, extend="both",
-                     label="cost-to-go (affine fit to V*; arrows: beyond V*'s range)")
+        colorbar(fig, axes, im)
         fig.suptitle("Fig. 4.8: learned cost-to-go (affinely fitted to V*) vs ensemble size", fontsize=10)
         path = config.out / "fig4_8_ensemble_sizes.png"
         fig.savefig(path, dpi=110)
@@ -395,8 +398,7 @@ def _plots(config, expert, grid, v_star, maps, preds, truth, s) -> list:
             panel(ax, maps[(name, m)], name if m is None else f"{name} M={m}")
         for ax in list(axes.flat)[k:]:
             ax.axis("off")
-        fig.colorbar(im, ax=axes.ravel().tolist(), shrink=0.8, extend="both",
-                     label="cost-to-go (affine fit to V*; arrows: beyond V*'s range)")
+        colorbar(fig, axes, im)
         fig.suptitle("Fig. 4.9: learned cost-to-go of every agent (affinely fitted to V*)", fontsize=10)
         path = config.out / "fig4_9_agents.png"
         fig.savefig(path, dpi=110)

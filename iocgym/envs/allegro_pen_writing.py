@@ -15,8 +15,9 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.envs.mujoco import MujocoEnv
 
+from iocgym.core.checks import integer
 from iocgym.envs import allegro_model as am
-from iocgym.envs._checks import check_render_args, finite_float, is_finite_number, reset_options, whole_number
+from iocgym.envs._checks import check_render_args, finite_float, reset_options, whole_number
 from iocgym.envs._rendering import close_mujoco_renderer, render_frame, state_without_renderer
 from iocgym.envs.letters import letter_path
 
@@ -344,8 +345,7 @@ class AllegroPenWritingEnv(MujocoEnv):
         height: int = 360,
     ) -> None:
         horizon = whole_number("horizon", horizon, 2)
-        if not is_finite_number(frame_skip) or int(frame_skip) != frame_skip or frame_skip < 1:
-            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
+        integer("frame_skip", frame_skip, 1, noun="a positive integer")
         for name, value in (("grasp_stiffness", grasp_stiffness), ("grasp_rot_stiffness", grasp_rot_stiffness)):
             finite_float(name, value, minimum=0.0, strict=True)
         for name, value in (("lift_penalty", lift_penalty), ("effort", effort), ("init_noise", init_noise)):

@@ -37,6 +37,7 @@ from iocgym.datasets.mail_delivery import (
     layout_from_options,
     sample_layout,
 )
+from iocgym.core.checks import integer
 from iocgym.envs._checks import (check_action, check_camera, check_render_args, finite_float, is_finite_number,
                                  reset_options, whole_number)
 from iocgym.envs._rendering import render_frame, state_without_renderer
@@ -293,8 +294,7 @@ class BaxterMailDeliveryEnv(gymnasium.Env):
     ) -> None:
         if action_type not in ("displacement", "target", "torque"):
             raise ValueError(f"action_type must be 'displacement', 'target' or 'torque', got {action_type!r}")
-        if not is_finite_number(frame_skip) or int(frame_skip) != frame_skip or frame_skip < 1:
-            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
+        integer("frame_skip", frame_skip, 1, noun="a positive integer")
         for name, v in (("max_step", max_step), ("orientation_stiffness", orientation_stiffness)):
             if not (is_finite_number(v) and v > 0):
                 raise ValueError(f"{name} must be positive, got {v!r}")

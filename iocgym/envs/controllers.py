@@ -52,6 +52,7 @@ from typing import Iterable, Sequence
 import mujoco
 import numpy as np
 
+from iocgym.core.checks import integer
 from iocgym.envs._checks import is_finite_number
 
 
@@ -482,8 +483,7 @@ class MujocoCartesianImpedance(OperationalSpaceImpedance):
         self._last_planar = None
         self.last_damping = None
         self.last_masses = None
-        if not is_finite_number(refresh_every) or int(refresh_every) != refresh_every or refresh_every < 1:
-            raise ValueError(f"refresh_every must be a positive integer, got {refresh_every}")
+        integer("refresh_every", refresh_every, 1, noun="a positive integer")
         self.refresh_every = int(refresh_every)
         self._cache: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._calls = 0

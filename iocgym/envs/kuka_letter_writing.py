@@ -16,6 +16,7 @@ from gymnasium import utils
 from gymnasium.envs.mujoco import MujocoEnv
 from gymnasium.spaces import Box
 
+from iocgym.core.checks import integer
 from iocgym.envs._checks import check_camera, check_render_args, finite_float, is_finite_number, reset_options, whole_number
 from iocgym.envs._rendering import close_mujoco_renderer, render_frame
 from iocgym.envs.controllers import MujocoCartesianImpedance, OperationalSpaceImpedance
@@ -350,8 +351,7 @@ class KukaLetterWritingEnv(MujocoEnv, utils.EzPickle):
         if k_cart.shape != (2,) or not np.all(np.isfinite(k_cart)) or np.any(k_cart <= 0):
             raise ValueError(f"cartesian_stiffness must be two positive finite stiffnesses (N/m), got {cartesian_stiffness!r}")
         check_render_args(kwargs.get("render_mode"), self.metadata["render_modes"], width, height)
-        if not is_finite_number(frame_skip) or int(frame_skip) != frame_skip or frame_skip < 1:
-            raise ValueError(f"frame_skip must be a positive integer, got {frame_skip!r}")
+        integer("frame_skip", frame_skip, 1, noun="a positive integer")
         whole_number("n_lookahead", n_lookahead, 0)
         whole_number("lookahead_stride", lookahead_stride, 1)
         self.robot = robot
