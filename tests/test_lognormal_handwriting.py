@@ -131,6 +131,34 @@ def test_deformities_increase_deviation():
         ens.sample(2, deformity="wobble")
 
 
+def test_deformity_rng_keeps_the_base_draws_and_changes_only_the_deformed_coordinates():
+    """With deformity_rng, one rng seed gives the same characters plain and deformed: every
+    parameter equals the plain draw's except the deformed component's coordinates of its kind
+    (proportion: log D, i.e. D scaled; continuity: t0), and a zero strength changes nothing."""
+    from iocgym.core import lognormal as ln
+
+    X, _, _, _ = _two_styles()
+    ens = LognormalTrajectoryEnsemble(n_estimators=2, random_state=0).fit(X)
+    plain = ens.sample_parameters(6, rng=5)
+    for kind, column in (("proportion", 0), ("continuity", 1)):
+        bent = ens.sample_parameters(6, rng=5, deformity=kind, deformity_scale=2.0, deformity_rng=9)
+        assert [k for k, _, _ in bent] == [k for k, _, _ in plain]  # the same leaves
+        for (_, p_plain, x_plain), (_, p_bent, x_bent) in zip(plain, bent):
+            for a, b, xa, xb in zip(p_plain, p_bent, x_plain, x_bent):
+                np.testing.assert_array_equal(xa, xb)
+                changed = np.argwhere(~np.isclose(a.reshape(-1, ln.N_PARAMS), b.reshape(-1, ln.N_PARAMS),
+                                                  rtol=1e-12, atol=0.0))
+                assert len(changed) == 1, (kind, changed)  # one component, one parameter
+                assert changed[0][1] == column, kind
+        same = ens.sample_parameters(6, rng=5, deformity=kind, deformity_scale=0.0, deformity_rng=9)
+        for (_, pa, _), (_, pb, _) in zip(plain, same):
+            for a, b in zip(pa, pb):
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
+    # without deformity_rng the deformity draws from rng (the earlier stream, kept for reproducibility)
+    shared = ens.sample_parameters(6, rng=5, deformity="proportion", deformity_scale=0.0)
+    assert not all(np.allclose(a, b) for (_, pa, _), (_, pb, _) in zip(plain, shared) for a, b in zip(pa, pb))
+
+
 def test_ensemble_bad_input():
     with pytest.raises(ValueError, match="shape"):
         LognormalTrajectoryEnsemble().fit(np.zeros((3, 10, 3)))

@@ -400,6 +400,7 @@ class LognormalTrajectoryEnsemble(ParamsMixin):
         deformity_scale: float = 1.0,
         components: Sequence[int] | None = None,
         noise_scale: float = 1.0,
+        deformity_rng: np.random.Generator | int | None = None,
     ) -> list[tuple[int, list[np.ndarray], list[np.ndarray]]]:
         """Draw ``n`` characters' lognormal parameters: a list of ``(leaf index, [params_s], [x0_s])``.
 
@@ -407,7 +408,10 @@ class LognormalTrajectoryEnsemble(ParamsMixin):
         (one or several of :data:`DEFORMITIES`) adds independent noise of standard deviation
         ``deformity_scale * DEFAULT_DEFORMITY_STD[kind]`` to ``components`` (indices into each
         stroke's components; default one random component per stroke): the controlled
-        deformities of Fig. 4.16.
+        deformities of Fig. 4.16. The deformity's draws (its components and noise) come from
+        ``rng`` after each stroke's own draw, unless ``deformity_rng`` is given: then ``rng``
+        draws exactly what it draws without a deformity, so one ``rng`` seed gives the same
+        characters plain and deformed (a side-by-side comparison, as in Fig. 4.16).
         """
         self._check_fitted()
         if n < 0:
@@ -419,6 +423,7 @@ class LognormalTrajectoryEnsemble(ParamsMixin):
         if noise_scale < 0 or deformity_scale < 0:
             raise ValueError("noise_scale and deformity_scale must be >= 0")
         rng = np.random.default_rng(rng)
+        deform_rng = rng if deformity_rng is None else np.random.default_rng(deformity_rng)
         which = rng.choice(len(self.leaves_), size=n, p=self.weights_ / self.weights_.sum())
         out = []
         for k in which:
@@ -429,11 +434,11 @@ class LognormalTrajectoryEnsemble(ParamsMixin):
                 q = th[:-2].reshape(-1, ln.N_PARAMS)
                 if kinds:
                     K = len(q)
-                    comps = [int(rng.integers(K))] if components is None else [c for c in components if 0 <= c < K]
+                    comps = [int(deform_rng.integers(K))] if components is None else [c for c in components if 0 <= c < K]
                     for kind in kinds:
                         sd = deformity_scale * DEFAULT_DEFORMITY_STD[kind]
                         for c in comps:
-                            e = rng.standard_normal() * sd
+                            e = deform_rng.standard_normal() * sd
                             if kind == "proportion":
                                 q[c, 0] += e
                             elif kind == "alignment":
@@ -675,6 +680,7 @@ class LognormalHandwritingModel(ParamsMixin):
         deformity_scale: float = 1.0,
         components: Sequence[int] | None = None,
         noise_scale: float = 1.0,
+        deformity_rng: np.random.Generator | int | None = None,
     ) -> list[SyntheticCharacter]:
         """``n`` synthesized characters ``label`` with their trajectories (the data-augmentation API).
 
@@ -686,8 +692,9 @@ class LognormalHandwritingModel(ParamsMixin):
                 to the training data.
             dt: output sampling period (default the model's ``dt``); strokes are evaluated at
                 ``0, dt, 2 dt, ...`` over their duration, like the pen data.
-            deformity, deformity_scale, components, noise_scale: see
-                :meth:`LognormalTrajectoryEnsemble.sample_parameters` (Fig. 4.16).
+            deformity, deformity_scale, components, noise_scale, deformity_rng: see
+                :meth:`LognormalTrajectoryEnsemble.sample_parameters` (Fig. 4.16; with
+                ``deformity_rng`` the same ``rng`` gives the same characters plain and deformed).
         """
         self._check_fitted()
         keys = [k for k in self.models_ if k[0] == label and (n_strokes is None or k[1] == n_strokes)]
@@ -698,6 +705,7 @@ class LognormalHandwritingModel(ParamsMixin):
         if dt <= 0:
             raise ValueError(f"dt must be > 0, got {dt}")
         rng = np.random.default_rng(rng)
+        deform_rng = None if deformity_rng is None else np.random.default_rng(deformity_rng)
         counts = np.array([self.group_counts_[k] for k in keys], dtype=float)
         which = rng.choice(len(keys), size=n, p=counts / counts.sum())
         out: list[SyntheticCharacter] = []
@@ -706,7 +714,8 @@ class LognormalHandwritingModel(ParamsMixin):
             if m == 0:
                 continue
             ens = self.models_[keys[g]]
-            for k, plist, xlist in ens.sample_parameters(m, rng, deformity, deformity_scale, components, noise_scale):
+            for k, plist, xlist in ens.sample_parameters(m, rng, deformity, deformity_scale, components, noise_scale,
+                                                          deform_rng):
                 times = [np.arange(0.0, ens.leaves_[k].durations[s] + 0.5 * dt, dt) for s in range(ens.n_strokes_)]
                 times = [t if len(t) >= 2 else np.array([0.0, dt]) for t in times]
                 strokes = [ln.position(t, p, x0) for t, p, x0 in zip(times, plist, xlist)]

@@ -262,14 +262,21 @@ def _deformity_sheet(model, labels: Sequence[str], path: Path, seed: int, n_cols
     from iocgym.agents.lognormal_handwriting import DEFORMITIES
 
     labels = [l for l in labels if l in model.labels_]
-    rows = [(lab, kind) for lab in labels for kind in (None, *DEFORMITIES)]
+    rows = [(i, lab, kind) for i, lab in enumerate(labels) for kind in (None, *DEFORMITIES)]
     fig, axes = plt.subplots(len(rows), n_cols, figsize=(1.1 * n_cols + 1.2, 1.1 * len(rows)), squeeze=False)
-    for r, (lab, kind) in enumerate(rows):
-        chars = model.synthesize(lab, n_cols, np.random.default_rng([seed, r]), deformity=kind, deformity_scale=1.5)
+    plain = {}  # label index -> its plain characters, drawn in the label's first row
+    for r, (i, lab, kind) in enumerate(rows):
+        # one base draw per label (rng [seed, i]); each deformity row deforms those same characters
+        chars = model.synthesize(lab, n_cols, np.random.default_rng([seed, i]), deformity=kind, deformity_scale=1.5,
+                                 deformity_rng=np.random.default_rng([seed, i, r]))
+        plain.setdefault(i, chars)
         for j, c in enumerate(chars):
+            if kind:
+                _plot_strokes(axes[r, j], plain[i][j].strokes, color="0.8")
             _plot_strokes(axes[r, j], c.strokes, color="C3" if kind else "C0")
         axes[r, 0].text(-0.1, 0.5, kind or "model", transform=axes[r, 0].transAxes, ha="right", va="center", fontsize=8)
-    fig.suptitle("controlled deformities (Fig. 4.16), 1.5x the default strength", fontsize=9)
+    fig.suptitle("controlled deformities (Fig. 4.16), 1.5x the default strength: each column's character\n"
+                 "(blue) with one deformity (red; the plain character in grey behind it)", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=80)
     plt.close(fig)
