@@ -177,7 +177,7 @@ def test_dry_run_and_describe():
         out = _run("bench", *args, "--dry-run")  # 0 = never refresh, null = no per-env scales, as before
         assert out.returncode == 0, out.stderr
     out = _run("bench", "sb3", "--describe")
-    assert "--set options: envs, eval_points, n_eval, resume, scale, scale_envs, threads, timesteps" in out.stdout
+    assert "--set options: envs, eval_points, floors, n_eval, resume, scale, scale_envs, threads, timesteps" in out.stdout
 
 
 def test_image_to_motion_takes_a_dataset_named_without_its_npz_suffix(tmp_path):

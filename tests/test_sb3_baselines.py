@@ -183,18 +183,58 @@ def test_pendulum_reference_is_the_value_iteration_expert_return():
     assert value == pytest.approx(-costs.reshape(3, 100).sum(axis=1).mean(), rel=1e-6)
 
 
+def test_floor_returns_roll_the_pendulum_model_with_zero_and_seeded_uniform_torques():
+    """Independent truth: the pendulum's own dynamics and costs, with u = 0 and with the torques a
+    Box seeded like the floor's draws (the seed of episode i, one sample per step)."""
+    from gymnasium import spaces
+
+    from iocgym.benchmarks.sb3 import floor_returns, zero_action
+    from iocgym.core.pendulum import PendulumModel
+
+    import iocgym  # noqa: F401
+
+    floors = floor_returns("iocgym/InvertedPendulum-v0", n_episodes=3, seed=77)
+    model = PendulumModel()
+    box = spaces.Box(-model.max_torque, model.max_torque, (1,), np.float64)
+    for name, draw in (("zero action", lambda _box: np.zeros(1)), ("random actions", lambda b: b.sample())):
+        expected = []
+        for i in range(3):
+            x = gym.make("iocgym/InvertedPendulum-v0").unwrapped
+            x.reset(seed=77 + i)
+            state, total = np.asarray(x.state, dtype=float), 0.0
+            box.seed(77 + i)
+            for _ in range(100):  # the registered episode length
+                u = np.clip(draw(box), -model.max_torque, model.max_torque)
+                total -= float(model.state_cost(state[None])[0] + model.control_cost(u[None])[0])
+                state = model.step(state[None], u[None], clip_action=False)[0]
+            expected.append(total)
+        np.testing.assert_allclose(floors[name].returns, expected, rtol=1e-9)
+        assert list(floors[name].lengths) == [100] * 3 and floors[name].successes is None
+    # zero clipped into a box that excludes it; only Box spaces have one
+    box = spaces.Box(np.array([0.5, -2.0]), np.array([1.0, -1.0]), dtype=np.float64)
+    np.testing.assert_array_equal(zero_action(box), [0.5, -1.0])
+    with pytest.raises(ValueError, match="Box"):
+        zero_action(spaces.Discrete(3))
+
+
 def test_quick_sb3_benchmark_on_the_pendulum(tmp_path):
     from iocgym.benchmarks.common import BenchmarkConfig
-    from iocgym.benchmarks.sb3 import run
+    from iocgym.benchmarks.sb3 import floor_returns, run
 
     import iocgym  # noqa: F401
 
     res = run(BenchmarkConfig(out=tmp_path, quick=True, progress=False,
                               options={"envs": "iocgym/InvertedPendulum-v0", "n_eval": 3}))
-    assert [r["algo"] for r in res.rows] == ["PPO", "SAC"]
+    assert [r["algo"] for r in res.rows] == ["PPO", "SAC", "zero action", "random actions"]
     for r in res.rows:
-        assert r["eval episodes"] == 3 and r["timesteps"] > 0 and np.isfinite(r["mean return"])
+        assert r["eval episodes"] == 3 and np.isfinite(r["mean return"])
         assert r["vs reference"] == pytest.approx((r["mean return"] - r["reference"]) / abs(r["reference"]))
+    assert [r["timesteps"] > 0 for r in res.rows] == [True, True, False, False]
+    floors = floor_returns("iocgym/InvertedPendulum-v0", 3)  # the agents' env_kwargs here are none
+    assert [r["mean return"] for r in res.rows[2:]] == [floors["zero action"].mean, floors["random actions"].mean]
+    no_floors = run(BenchmarkConfig(out=tmp_path / "nf", quick=True, progress=False, agents=["sb3-ppo"],
+                                    options={"envs": "iocgym/InvertedPendulum-v0", "n_eval": 2, "floors": False}))
+    assert [r["algo"] for r in no_floors.rows] == ["PPO"]
     assert (tmp_path / "table.md").is_file() and (tmp_path / "curve_InvertedPendulum-v0.png").is_file()
     with pytest.raises(ValueError, match="unknown environment"):
         run(BenchmarkConfig(out=tmp_path, quick=True, progress=False, options={"envs": "iocgym/Nope-v0"}))

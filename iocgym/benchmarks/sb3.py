@@ -16,14 +16,25 @@ Where a reference controller exists its return over the same seeds is in the tab
 ``vs reference`` column is the agent's return gap relative to it (``(R - R*) / |R*|``; 0 means
 as good as the expert, ``-0.1`` is 10 % worse).
 
+Every environment also gets two rows that learn nothing, over the same seeds and on the env as
+the agents were evaluated on it (their ``env_kwargs``): **zero action** (the action 0, clipped
+into the action box, at every step; what 0 means is each env's own: no torque on the pendulum, the
+reference at the workspace centre with mid-range stiffness on KukaLetterWriting, every tripod joint
+at mid-range on AllegroPenWriting, the scripted word on KukaAllegroWriting, the end effector held
+on BaxterMailDelivery, the arm held at the centre of the writing area on ImageToMotionWriting)
+and **random actions** (uniform over the box, the action space seeded with the episode's seed).
+A learned agent below both has learned nothing useful; they are dash-dotted grey lines on the curves
+(:func:`floor_returns`).
+
 Options (``--set key=value``): ``envs`` (comma-separated ids; default all registered),
 ``timesteps`` (one budget for every run), ``scale`` (multiplies every table budget),
 ``scale_envs`` (a JSON object ``{env_id: factor}`` overriding ``scale`` per environment),
 ``n_eval`` (evaluation episodes, default 20; 5 with ``--quick``), ``eval_points`` (evaluations
 on the learning curve over 3 seeds, default 5; 0 with ``--quick``), ``threads`` (``torch.set_num_threads``
-per run, default 1), ``resume`` (true: reuse the cells of an earlier run in the same ``--out``
-whose settings are identical; every finished cell is written at once to ``OUT/cells/*.json``, so a
-long full run that is stopped keeps what it finished). ``--jobs N`` trains the (environment,
+per run, default 1), ``floors`` (false: no zero-action / random-action rows), ``resume`` (true:
+reuse the cells of an earlier run in the same ``--out`` whose settings are identical; every
+finished cell is written at once to ``OUT/cells/*.json``, so a long full run that is stopped
+keeps what it finished). ``--jobs N`` trains the (environment,
 agent) cells in N worker processes, ``--backend loky|ray [--address ...]`` chooses where
 (:mod:`iocgym.benchmarks.parallel`); the numbers equal the serial run's for the same seed.
 
@@ -53,7 +64,9 @@ SUPPORTS_DRY_RUN = True  # run() honours config.dry_run (iocgym.benchmarks)
 COLUMNS = ["algo", "env", "mean return", "std return", "success rate", "reference", "vs reference",
            "timesteps", "train time (s)", "eval episodes", "hyperparams"]
 EVAL_SEED = 10_000
-_OPTIONS = {"envs", "timesteps", "scale", "scale_envs", "n_eval", "eval_points", "threads", "resume"}
+_OPTIONS = {"envs", "timesteps", "scale", "scale_envs", "n_eval", "eval_points", "threads", "resume", "floors"}
+#: the policies of the rows that learn nothing (see :func:`floor_returns`), in row order
+FLOORS = ("zero action", "random actions")
 
 
 def _pendulum_expert_act(env_id: str) -> Callable[[Any], Callable[[np.ndarray], np.ndarray]]:
@@ -106,6 +119,82 @@ def reference_return(env_id: str, n_episodes: int, seed: int = EVAL_SEED) -> tup
     return name, float(np.mean(total))
 
 
+def zero_action(space: Any) -> np.ndarray:
+    """The action 0 clipped into a ``Box`` (its nearest point to 0); ValueError for other spaces."""
+    from gymnasium import spaces
+
+    if not isinstance(space, spaces.Box):
+        raise ValueError(f"zero action is defined for Box action spaces, got {space}")
+    return np.clip(np.zeros(space.shape), space.low, space.high).astype(space.dtype)
+
+
+def floor_returns(env_id: str, n_episodes: int, seed: int = EVAL_SEED,
+                  env_kwargs: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Returns of the two policies that learn nothing, episode ``i`` from ``reset(seed=seed + i)``.
+
+    ``"zero action"``: :func:`zero_action` at every step; ``"random actions"``: a uniform sample of
+    the action space, which is seeded with ``seed + i`` at the start of episode ``i`` (so episode
+    ``i``'s actions do not depend on how many episodes ran before). The env is
+    ``gymnasium.make(env_id, **env_kwargs)`` (the agents' ``env_kwargs``, e.g. a quick run's
+    shorter episodes; observation wrappers do not matter to policies that ignore the
+    observation). Maps each name of :data:`FLOORS` to an
+    :class:`~iocgym.agents.baselines.sb3.EvalResult`; the zero-action entry is absent for an
+    action space that is not a ``Box``.
+    """
+    import gymnasium
+
+    from iocgym.agents.baselines.sb3 import EvalResult
+
+    seeds = seed + np.arange(int(n_episodes))
+
+    def make() -> Any:
+        return gymnasium.make(env_id, **(env_kwargs or {}))
+
+    probe = make()
+    fixed: dict[str, np.ndarray | None] = {}  # policy name -> its constant action (None: sampled)
+    try:
+        fixed["zero action"] = zero_action(probe.action_space)
+    except ValueError:
+        pass
+    finally:
+        probe.close()
+    fixed["random actions"] = None
+    results: dict[str, Any] = {}
+    for name, constant in fixed.items():
+        returns, lengths, successes = np.zeros(seeds.size), np.zeros(seeds.size, dtype=int), []
+        for i, s in enumerate(seeds):
+            env = make()
+            env.reset(seed=int(s))
+            env.action_space.seed(int(s))
+            done, info = False, {}
+            while not done:
+                _, r, term, trunc, info = env.step(constant if constant is not None else env.action_space.sample())
+                returns[i] += float(r)
+                lengths[i] += 1
+                done = term or trunc
+            successes.append(info.get("is_success"))
+            env.close()
+        has_success = all(ok is not None for ok in successes)
+        results[name] = EvalResult(returns, lengths, np.array(successes, dtype=bool) if has_success else None, seeds)
+    return results
+
+
+def _floor_rows(env_id: str, env_cells: list[dict[str, Any]], n_eval: int) -> list[dict[str, Any]]:
+    """The :data:`FLOORS` rows of one env: one pair per distinct ``env_kwargs`` its agents ran with."""
+    import json
+
+    kwarg_sets = {json.dumps(c.get("env_kwargs") or {}, sort_keys=True) for c in env_cells} or {"{}"}
+    rows = []
+    for text in sorted(kwarg_sets):
+        kwargs = json.loads(text)
+        for name, res in floor_returns(env_id, n_eval, EVAL_SEED, kwargs).items():
+            rows.append({"algo": name, "env": env_id, "mean return": res.mean, "std return": res.std,
+                         "success rate": res.success_rate, "timesteps": 0, "train time (s)": 0.0,
+                         "eval episodes": len(res.returns),
+                         "hyperparams": f"env_kwargs {text}" if kwargs else "-", "env_kwargs": kwargs})
+    return rows
+
+
 def _train_cell(task: dict[str, Any]) -> dict[str, Any]:
     """Train and evaluate one (env, agent) cell; runs in a worker process under ``--jobs``."""
     from iocgym._gl import default_mujoco_gl
@@ -130,7 +219,7 @@ def _train_cell(task: dict[str, Any]) -> dict[str, Any]:
         "algo": agent.algo.upper(), "env": task["env_id"], "agent": task["agent"],
         "mean return": res.mean, "std return": res.std, "success rate": res.success_rate,
         "timesteps": agent.timesteps_, "train time (s)": t.seconds, "eval episodes": len(res.returns),
-        "hyperparams": f"v{agent.hyperparams_version_}",
+        "hyperparams": f"v{agent.hyperparams_version_}", "env_kwargs": dict(agent.env_kwargs_),
         "curve": {"train_t": agent.curve_.train_timesteps, "train_r": agent.curve_.train_returns,
                   "eval_t": agent.curve_.eval_timesteps, "eval_m": agent.curve_.eval_means,
                   "eval_s": agent.curve_.eval_stds},
@@ -235,7 +324,8 @@ def _env_ids(option: Any) -> list[str]:
     return wanted
 
 
-def _plot_curves(env_id: str, cells: list[dict[str, Any]], reference: tuple[str, float] | None, out) -> Any:
+def _plot_curves(env_id: str, cells: list[dict[str, Any]], reference: tuple[str, float] | None, out,
+                 floors: list[dict[str, Any]] = ()) -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -256,6 +346,9 @@ def _plot_curves(env_id: str, cells: list[dict[str, Any]], reference: tuple[str,
                    label=f"{cell['algo']} final ({cell['eval episodes']} seeds)")
     if reference is not None:
         ax.axhline(reference[1], color="k", ls="--", label=reference[0])
+    for row, grey in zip(floors, ("0.45", "0.7") * len(floors)):
+        kwargs = f" {row['env_kwargs']}" if row.get("env_kwargs") else ""
+        ax.axhline(row["mean return"], color=grey, ls="-.", lw=1.2, label=f"{row['algo']}{kwargs}")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode return")
     ax.set_title(env_id)
@@ -287,7 +380,8 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if unknown:
         raise ValueError(f"unknown sb3 option(s) {unknown}; allowed: {sorted(_OPTIONS)}")
     opts = typed_options("sb3", config.options, {"envs": str, "timesteps": int, "scale": float, "n_eval": int,
-                                                  "eval_points": int, "threads": int, "resume": bool})
+                                                  "eval_points": int, "threads": int, "resume": bool,
+                                                  "floors": bool})
     if opts.get("threads", 1) < 1:
         raise ValueError(f"sb3 option threads must be >= 1, got {opts['threads']}")
     if opts.get("scale", 1.0) <= 0:
@@ -337,14 +431,16 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     reused = len(tasks) - len(order)
     references = {e: reference_return(e, n_eval) for e in envs}
     config.out.mkdir(parents=True, exist_ok=True)
-    files = []
+    files, rows = [], []
     for e in envs:
         ref = references[e]
         env_cells = [c for c in cells if c["env"] == e]
-        for c in env_cells:
+        floors = _floor_rows(e, env_cells, n_eval) if opts.get("floors", True) else []
+        for c in env_cells + floors:
             c["reference"] = ref[1] if ref else float("nan")
             c["vs reference"] = (c["mean return"] - ref[1]) / abs(ref[1]) if ref and ref[1] != 0 else float("nan")
-        files.append(_plot_curves(e, env_cells, ref, config.out))
+        files.append(_plot_curves(e, env_cells, ref, config.out, floors))
+        rows += [{k: v for k, v in c.items() if k != "curve"} for c in env_cells] + floors
     notes = [
         f"{'quick (CI) budgets' if config.quick else 'budgets'} from sb3_hyperparams.toml"
         + (f" x {opts['scale']}" if opts.get("scale") is not None else "")
@@ -360,6 +456,9 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     for e, ref in references.items():
         if ref:
             notes.append(f"{e}: {ref[0]} mean return {ref[1]:.4g}.")
-    rows = [{k: v for k, v in c.items() if k != "curve"} for c in cells]
+    if opts.get("floors", True):
+        notes.append("zero action / random actions: policies that learn nothing, over the same seeds (the action 0 "
+                     "clipped into the action box at every step; uniform actions, the action space seeded with the "
+                     "episode's seed); hyperparams shows the env_kwargs they ran with where the agents had any.")
     result = BenchmarkResult("sb3", rows, COLUMNS, notes, files)
     return finish(result, config.out)
