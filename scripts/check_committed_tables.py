@@ -40,6 +40,7 @@ CHECKS: dict[str, tuple[str, list[str], float]] = {
     "handwriting-synthesis": ("handwriting-synthesis", ["handwriting-synthesis", "--jobs", "2", "--set",
                                                         "agent.n_estimators=5"], 3.5),
     "image-to-motion": ("image-to-motion", ["image-to-motion", "--jobs", "2"], 30.0),
+    "sb3-pendulum": ("sb3", ["sb3", "--jobs", "2", "--set", "envs=iocgym/InvertedPendulum-v0"], 2.3),
 }
 DEFAULT = [n for n, (_, _, minutes) in CHECKS.items() if minutes <= 5]
 

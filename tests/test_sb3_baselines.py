@@ -215,6 +215,9 @@ def test_floor_returns_roll_the_pendulum_model_with_zero_and_seeded_uniform_torq
     np.testing.assert_array_equal(zero_action(box), [0.5, -1.0])
     with pytest.raises(ValueError, match="Box"):
         zero_action(spaces.Discrete(3))
+    for bad in (0, 2.5, True):
+        with pytest.raises(ValueError, match="n_episodes must be an integer >= 1"):
+            floor_returns("iocgym/InvertedPendulum-v0", n_episodes=bad)
 
 
 def test_quick_sb3_benchmark_on_the_pendulum(tmp_path):

@@ -54,7 +54,7 @@ import numpy as np
 from iocgym.benchmarks import refuse_agent_problems
 from iocgym.benchmarks.common import (BenchmarkConfig, BenchmarkResult, Timer, finish, machine_note, name_list,
                                       typed_options)
-from iocgym.core.checks import finite_float
+from iocgym.core.checks import finite_float, integer
 
 DESCRIPTION = "Stable-Baselines3 PPO/SAC/TD3 on every iocgym environment's own reward (rl-zoo3-style table)"
 PROTOCOL = "Policy"
@@ -145,7 +145,7 @@ def floor_returns(env_id: str, n_episodes: int, seed: int = EVAL_SEED,
 
     from iocgym.agents.baselines.sb3 import EvalResult
 
-    seeds = seed + np.arange(int(n_episodes))
+    seeds = seed + np.arange(integer("n_episodes", n_episodes, 1, allow_float=False))
 
     def make() -> Any:
         return gymnasium.make(env_id, **(env_kwargs or {}))
