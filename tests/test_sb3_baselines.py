@@ -215,9 +215,26 @@ def test_floor_returns_roll_the_pendulum_model_with_zero_and_seeded_uniform_torq
     np.testing.assert_array_equal(zero_action(box), [0.5, -1.0])
     with pytest.raises(ValueError, match="Box"):
         zero_action(spaces.Discrete(3))
+    short = floor_returns("iocgym/InvertedPendulum-v0", n_episodes=2, seed=77, env_kwargs={"max_episode_steps": 7})
+    assert [list(r.lengths) for r in short.values()] == [[7, 7], [7, 7]]
+    np.testing.assert_array_less(floors["zero action"].returns[:2], short["zero action"].returns)  # costs >= 0
     for bad in (0, 2.5, True):
         with pytest.raises(ValueError, match="n_episodes must be an integer >= 1"):
             floor_returns("iocgym/InvertedPendulum-v0", n_episodes=bad)
+
+
+def test_resume_reruns_cell_files_written_before_cells_kept_their_env_kwargs(tmp_path):
+    """The floor rows run on the agents' env_kwargs: a stored cell without them is not reused."""
+    from iocgym.benchmarks.sb3 import _read_cell, _write_cell
+
+    task = {"agent": "sb3-ppo", "env_id": "iocgym/InvertedPendulum-v0", "quick": True, "seed": 0, "n_eval": 2}
+    path = tmp_path / "cell.json"
+    cell = {"algo": "PPO", "env": task["env_id"], "mean return": -1.0}
+    _write_cell(path, task, cell)
+    assert _read_cell(path, task) is None
+    _write_cell(path, task, {**cell, "env_kwargs": {"max_episode_steps": 50}})
+    assert _read_cell(path, task)["env_kwargs"] == {"max_episode_steps": 50}
+    assert _read_cell(path, {**task, "seed": 1}) is None  # other settings
 
 
 def test_quick_sb3_benchmark_on_the_pendulum(tmp_path):

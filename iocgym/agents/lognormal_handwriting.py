@@ -434,7 +434,10 @@ class LognormalTrajectoryEnsemble(ParamsMixin):
                 q = th[:-2].reshape(-1, ln.N_PARAMS)
                 if kinds:
                     K = len(q)
-                    comps = [int(deform_rng.integers(K))] if components is None else [c for c in components if 0 <= c < K]
+                    if components is None:
+                        comps = [int(deform_rng.integers(K))]
+                    else:
+                        comps = [c for c in components if 0 <= c < K]
                     for kind in kinds:
                         sd = deformity_scale * DEFAULT_DEFORMITY_STD[kind]
                         for c in comps:

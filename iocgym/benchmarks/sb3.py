@@ -18,10 +18,12 @@ as good as the expert, ``-0.1`` is 10 % worse).
 
 Every environment also gets two rows that learn nothing, over the same seeds and on the env as
 the agents were evaluated on it (their ``env_kwargs``): **zero action** (the action 0, clipped
-into the action box, at every step; what 0 means is each env's own: no torque on the pendulum, the
-reference at the workspace centre with mid-range stiffness on KukaLetterWriting, every tripod joint
-at mid-range on AllegroPenWriting, the scripted word on KukaAllegroWriting, the end effector held
-on BaxterMailDelivery, the arm held at the centre of the writing area on ImageToMotionWriting)
+into the action box, at every step; what 0 means is each env's own, with its default
+``action_type``: no torque on the pendulum; on KukaLetterWriting the reference at the workspace
+centre, the geometric middle of the stiffness range (300 N/m of 30-3000) and half the pressing
+force (5 N); every tripod joint at mid-range on AllegroPenWriting; the scripted word on
+KukaAllegroWriting; the end effector held, suction off, on BaxterMailDelivery; the arm held at the
+centre of the writing area on ImageToMotionWriting)
 and **random actions** (uniform over the box, the action space seeded with the episode's seed).
 A learned agent below both has learned nothing useful; they are dash-dotted grey lines on the curves
 (:func:`floor_returns`).
@@ -47,7 +49,7 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
@@ -253,6 +255,8 @@ def _read_cell(path: Path, task: dict[str, Any]) -> dict[str, Any] | None:
     if not isinstance(stored, dict) or stored.get("task") != json.loads(json.dumps(_cell_key(task))) \
             or not isinstance(stored.get("cell"), dict):
         return None  # not a cell file of these settings: the cell is run again
+    if "env_kwargs" not in stored["cell"]:
+        return None  # written before cells kept their env_kwargs, which the floor rows need
     return stored["cell"]
 
 
@@ -325,7 +329,7 @@ def _env_ids(option: Any) -> list[str]:
 
 
 def _plot_curves(env_id: str, cells: list[dict[str, Any]], reference: tuple[str, float] | None, out,
-                 floors: list[dict[str, Any]] = ()) -> Any:
+                 floors: Sequence[dict[str, Any]] = ()) -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -346,8 +350,10 @@ def _plot_curves(env_id: str, cells: list[dict[str, Any]], reference: tuple[str,
                    label=f"{cell['algo']} final ({cell['eval episodes']} seeds)")
     if reference is not None:
         ax.axhline(reference[1], color="k", ls="--", label=reference[0])
-    for row, grey in zip(floors, ("0.45", "0.7") * len(floors)):
-        kwargs = f" {row['env_kwargs']}" if row.get("env_kwargs") else ""
+    several = len({repr(row.get("env_kwargs")) for row in floors}) > 1  # name the env_kwargs only then
+    for row in floors:
+        grey = "0.45" if row["algo"] == "zero action" else "0.7"
+        kwargs = f" {row['env_kwargs'] or '(no env_kwargs)'}" if several else ""
         ax.axhline(row["mean return"], color=grey, ls="-.", lw=1.2, label=f"{row['algo']}{kwargs}")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode return")
