@@ -26,7 +26,8 @@ KukaAllegroWriting; the end effector held, suction off, on BaxterMailDelivery; t
 centre of the writing area on ImageToMotionWriting)
 and **random actions** (uniform over the box, the action space seeded with the episode's seed).
 A learned agent below both has learned nothing useful; they are dash-dotted grey lines on the curves
-(:func:`floor_returns`).
+(:func:`floor_returns`; one work unit per environment, in parallel under ``--jobs`` like the
+training cells).
 
 Options (``--set key=value``): ``envs`` (comma-separated ids; default all registered),
 ``timesteps`` (one budget for every run), ``scale`` (multiplies every table budget),
@@ -181,19 +182,30 @@ def floor_returns(env_id: str, n_episodes: int, seed: int = EVAL_SEED,
     return results
 
 
-def _floor_rows(env_id: str, env_cells: list[dict[str, Any]], n_eval: int) -> list[dict[str, Any]]:
-    """The :data:`FLOORS` rows of one env: one pair per distinct ``env_kwargs`` its agents ran with."""
+def _floor_tasks(env_id: str, env_cells: list[dict[str, Any]], n_eval: int) -> list[dict[str, Any]]:
+    """One :func:`_floor_unit` per distinct ``env_kwargs`` the env's agents ran with."""
     import json
 
     kwarg_sets = {json.dumps(c.get("env_kwargs") or {}, sort_keys=True) for c in env_cells} or {"{}"}
+    return [{"env_id": env_id, "n_eval": n_eval, "env_kwargs": json.loads(text)} for text in sorted(kwarg_sets)]
+
+
+def _floor_unit(task: dict[str, Any]) -> list[dict[str, Any]]:
+    """The :data:`FLOORS` rows of one (env, env_kwargs); runs in a worker process under ``--jobs``."""
+    import json
+
+    from iocgym._gl import default_mujoco_gl
+    default_mujoco_gl()
+    import iocgym  # noqa: F401  (registers the environments in a fresh worker)
+
+    kwargs = task["env_kwargs"]
     rows = []
-    for text in sorted(kwarg_sets):
-        kwargs = json.loads(text)
-        for name, res in floor_returns(env_id, n_eval, EVAL_SEED, kwargs).items():
-            rows.append({"algo": name, "env": env_id, "mean return": res.mean, "std return": res.std,
-                         "success rate": res.success_rate, "timesteps": 0, "train time (s)": 0.0,
-                         "eval episodes": len(res.returns),
-                         "hyperparams": f"env_kwargs {text}" if kwargs else "-", "env_kwargs": kwargs})
+    for name, res in floor_returns(task["env_id"], task["n_eval"], EVAL_SEED, kwargs).items():
+        rows.append({"algo": name, "env": task["env_id"], "mean return": res.mean, "std return": res.std,
+                     "success rate": res.success_rate, "timesteps": 0, "train time (s)": 0.0,
+                     "eval episodes": len(res.returns),
+                     "hyperparams": f"env_kwargs {json.dumps(kwargs, sort_keys=True)}" if kwargs else "-",
+                     "env_kwargs": kwargs})
     return rows
 
 
@@ -436,12 +448,17 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
         cells[i] = cell
     reused = len(tasks) - len(order)
     references = {e: reference_return(e, n_eval) for e in envs}
+    floor_tasks = [t for e in envs for t in _floor_tasks(e, [c for c in cells if c["env"] == e], n_eval)] \
+        if opts.get("floors", True) else []
+    with Timer() as floor_wall:
+        floor_rows = [r for unit in run_tasks(_floor_unit, floor_tasks, n_jobs=config.n_jobs,
+                                              progress=config.progress, desc="sb3 floors") for r in unit]
     config.out.mkdir(parents=True, exist_ok=True)
     files, rows = [], []
     for e in envs:
         ref = references[e]
         env_cells = [c for c in cells if c["env"] == e]
-        floors = _floor_rows(e, env_cells, n_eval) if opts.get("floors", True) else []
+        floors = [r for r in floor_rows if r["env"] == e]
         for c in env_cells + floors:
             c["reference"] = ref[1] if ref else float("nan")
             c["vs reference"] = (c["mean return"] - ref[1]) / abs(ref[1]) if ref and ref[1] != 0 else float("nan")
@@ -465,6 +482,7 @@ def run(config: BenchmarkConfig) -> BenchmarkResult | None:
     if opts.get("floors", True):
         notes.append("zero action / random actions: policies that learn nothing, over the same seeds (the action 0 "
                      "clipped into the action box at every step; uniform actions, the action space seeded with the "
-                     "episode's seed); hyperparams shows the env_kwargs they ran with where the agents had any.")
+                     f"episode's seed); hyperparams shows the env_kwargs they ran with where the agents had any; "
+                     f"{floor_wall.seconds:.0f} s with --jobs {config.n_jobs}.")
     result = BenchmarkResult("sb3", rows, COLUMNS, notes, files)
     return finish(result, config.out)
