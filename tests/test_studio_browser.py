@@ -28,9 +28,11 @@ from selenium.webdriver.support import expected_conditions as EC  # noqa: E402
 from selenium.webdriver.support.ui import Select, WebDriverWait  # noqa: E402
 
 from iocgym.studio.app import ServerThread, create_app  # noqa: E402
+from iocgym.studio.study import THESIS_CHARACTERS  # noqa: E402
 
 ADMIN = "browser-admin-token-0123456789"
-CHARS = list("abegk2")
+# the thesis's 20-character study for the README's screenshots; 6 characters for the test otherwise
+CHARS = list(THESIS_CHARACTERS) if os.environ.get("IOCGYM_STUDIO_SCREENSHOTS") else list("abegk2")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
          "--disable-dev-shm-usage", "--window-size=1300,1000"]
