@@ -1,13 +1,15 @@
 """Merge new sb3 cells (OUT/cells/*.json) into docs/sb3/full/table.{md,csv}, keeping the other rows.
 
 usage: python docs/sb3/merge_cells.py LABEL OUT_DIR [LABEL OUT_DIR ...]
-A row of the same (algo, env) is replaced, others are appended; curve PNGs are copied. The notes
-are those of IOCGYM_SB3_NOTES (a JSON list of strings) if set, else the current table.md notes.
+A row of the same (algo, env) is replaced, others are appended; curve PNGs are copied. The
+zero-action / random-action rows of the run's own OUT/table.csv replace those of the same (algo,
+env, hyperparams), after the env's other rows. The notes are those of IOCGYM_SB3_NOTES (a JSON
+list of strings) if set, else the current table.md notes.
 """
 import csv, json, os, shutil, sys
 from pathlib import Path
 from iocgym.benchmarks.common import BenchmarkResult, finish
-from iocgym.benchmarks.sb3 import COLUMNS
+from iocgym.benchmarks.sb3 import COLUMNS, FLOORS
 
 DOC = Path(__file__).resolve().parent / "full"
 cols = COLUMNS + ["budget"]
@@ -40,6 +42,15 @@ for label, out in zip(args[::2], args[1::2]):
         else:
             rows.append(new)
         print("row", key, new["mean return"], new["timesteps"], label)
+    run_table = out / "table.csv"
+    floors = [{**{k: num(v) for k, v in r.items()}, "budget": "no training"}
+              for r in (csv.DictReader(run_table.open()) if run_table.is_file() else []) if r["algo"] in FLOORS]
+    for new in floors:
+        key = (new["algo"], new["env"], new["hyperparams"])
+        rows = [r for r in rows if (r["algo"], r["env"], r["hyperparams"]) != key]
+        last = max((i for i, r in enumerate(rows) if r["env"] == new["env"]), default=len(rows) - 1)
+        rows.insert(last + 1, new)
+        print("floor", key, new["mean return"])
     for png in out.glob("curve_*.png"):
         shutil.copy(png, DOC / png.name)
         print("copied", png.name)
