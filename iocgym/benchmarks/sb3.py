@@ -99,6 +99,20 @@ REFERENCES: dict[str, tuple[str, Callable[[str], Callable[[Any], Callable]]]] = 
 }
 
 
+def _run_episode(env: Any, act: Callable[[Any], np.ndarray], seed: int) -> tuple[float, int, dict[str, Any]]:
+    """One episode of ``act(obs)`` from ``reset(seed=seed)``, the action space seeded alike:
+    ``(return, length, last info)``."""
+    obs, _ = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    ret, length, done, info = 0.0, 0, False, {}
+    while not done:
+        obs, r, term, trunc, info = env.step(act(obs))
+        ret += float(r)
+        length += 1
+        done = term or trunc
+    return ret, length, info
+
+
 def reference_return(env_id: str, n_episodes: int, seed: int = EVAL_SEED) -> tuple[str, float] | None:
     """Mean return of the env's reference controller over the evaluation seeds (None if none)."""
     if env_id not in REFERENCES:
@@ -111,14 +125,8 @@ def reference_return(env_id: str, n_episodes: int, seed: int = EVAL_SEED) -> tup
     for i in range(n_episodes):
         env = gymnasium.make(env_id)
         act = make_act(env)
-        obs, _ = env.reset(seed=seed + i)
-        ret, done = 0.0, False
-        while not done:
-            obs, r, term, trunc, _ = env.step(act(obs)[0])
-            ret += float(r)
-            done = term or trunc
+        total.append(_run_episode(env, lambda obs: act(obs)[0], seed + i)[0])
         env.close()
-        total.append(ret)
     return name, float(np.mean(total))
 
 
@@ -145,6 +153,7 @@ def floor_returns(env_id: str, n_episodes: int, seed: int = EVAL_SEED,
     action space that is not a ``Box``.
     """
     import gymnasium
+    from gymnasium import spaces
 
     from iocgym.agents.baselines.sb3 import EvalResult
 
@@ -154,27 +163,18 @@ def floor_returns(env_id: str, n_episodes: int, seed: int = EVAL_SEED,
         return gymnasium.make(env_id, **(env_kwargs or {}))
 
     probe = make()
-    fixed: dict[str, np.ndarray | None] = {}  # policy name -> its constant action (None: sampled)
-    try:
-        fixed["zero action"] = zero_action(probe.action_space)
-    except ValueError:
-        pass
-    finally:
-        probe.close()
+    space = probe.action_space
+    probe.close()
+    # policy name -> its constant action (None: sampled); no zero action outside a Box
+    fixed: dict[str, np.ndarray | None] = {"zero action": zero_action(space)} if isinstance(space, spaces.Box) else {}
     fixed["random actions"] = None
     results: dict[str, Any] = {}
     for name, constant in fixed.items():
         returns, lengths, successes = np.zeros(seeds.size), np.zeros(seeds.size, dtype=int), []
         for i, s in enumerate(seeds):
             env = make()
-            env.reset(seed=int(s))
-            env.action_space.seed(int(s))
-            done, info = False, {}
-            while not done:
-                _, r, term, trunc, info = env.step(constant if constant is not None else env.action_space.sample())
-                returns[i] += float(r)
-                lengths[i] += 1
-                done = term or trunc
+            act = (lambda _obs: constant) if constant is not None else (lambda _obs: env.action_space.sample())
+            returns[i], lengths[i], info = _run_episode(env, act, int(s))
             successes.append(info.get("is_success"))
             env.close()
         has_success = all(ok is not None for ok in successes)
